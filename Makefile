@@ -1,0 +1,32 @@
+# One entry point for everything CI runs: lint, format check, type check, tests.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+
+.PHONY: test lint typecheck pytest demo bench schema
+
+$(VENV)/.installed: pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $@
+
+test: $(VENV)/.installed lint typecheck pytest
+
+lint: $(VENV)/.installed
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+typecheck: $(VENV)/.installed
+	$(VENV)/bin/mypy
+
+pytest: $(VENV)/.installed
+	$(VENV)/bin/pytest
+
+demo: $(VENV)/.installed
+	$(VENV)/bin/eif-exec compile plans/house.yaml
+
+bench: $(VENV)/.installed
+	$(PY) benchmarks/bench_compile.py
+
+schema: $(VENV)/.installed
+	$(VENV)/bin/eif-exec schema > plans/plan.schema.json

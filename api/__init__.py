@@ -1,0 +1,1 @@
+"""api: placeholder package; filled in by later issues."""

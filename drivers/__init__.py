@@ -1,0 +1,1 @@
+"""drivers: placeholder package; filled in by later issues."""

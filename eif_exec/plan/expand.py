@@ -1,0 +1,210 @@
+"""Flattening a plan: repeats unrolled, includes read, defaults applied, ids given.
+
+The result is a ``ResolvedPlan``: plain bricks in plan order, each with the position of
+the item it came from, ready for the structural checks and the compiler.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from pydantic import JsonValue
+
+from eif_exec.bricks import BrickType, brick_type
+from eif_exec.errors import PlanError, PlanIssue, SourcePos
+from eif_exec.plan.loader import LoadedPlan, parse_plan, read_text
+from eif_exec.plan.model import Board, Brick, Color, Defaults, Include, Item, Plan, Repeat, Stock
+from eif_exec.plan.source import Path, SourceMap
+
+IncludeReader = Callable[[str, SourcePos], tuple[str, str]]
+"""Reads an included plan: (reference as written, position of the include) -> (text, name)."""
+
+MAX_BRICKS = 1_000_000
+MAX_INCLUDE_DEPTH = 16
+
+
+@dataclass(frozen=True, slots=True)
+class PlacedBrick:
+    """One brick of a resolved plan, with everything the checks and compiler need."""
+
+    id: str
+    type: BrickType
+    x: int
+    y: int
+    layer: int
+    rot: int
+    color: Color | None
+    grasp: str | int
+    inspect: str
+    stock: str | None
+    meta: dict[str, JsonValue] | None
+    pos: SourcePos
+
+    def footprint(self) -> list[tuple[int, int]]:
+        return self.type.footprint(self.x, self.y, self.rot)
+
+    def describe(self) -> str:
+        return f"brick {self.id} ({self.type.name} at [{self.x}, {self.y}, {self.layer}])"
+
+
+@dataclass
+class ResolvedPlan:
+    """A plan with its bricks flattened, in the order written."""
+
+    name: str
+    mode: str
+    order: str
+    board: Board
+    stock: Stock
+    existing: list[PlacedBrick]
+    bricks: list[PlacedBrick]
+    source: SourceMap
+    plan: Plan
+    files: list[str] = field(default_factory=list)
+
+
+def filesystem_reader(ref: str, at: SourcePos) -> tuple[str, str]:
+    """Read ``ref`` relative to the folder of the file that includes it."""
+    base = os.path.dirname(at.file)
+    path = os.path.normpath(os.path.join(base, ref))
+    return read_text(path, path, at), path
+
+
+def no_includes(ref: str, at: SourcePos) -> tuple[str, str]:
+    """A reader for untrusted plans: any include is an error."""
+    raise PlanError.at(at.file, at.line, at.column, f"include {ref!r}: includes are disabled here")
+
+
+def resolve(loaded: LoadedPlan, reader: IncludeReader = filesystem_reader) -> ResolvedPlan:
+    """Flatten ``loaded``; every problem (in any included file too) is one ``PlanError``."""
+    plan = loaded.plan
+    x = _Expander(reader, loaded.source.file)
+    existing = x.items(plan.existing, ("existing",), loaded.source, plan.defaults, _Ctx())
+    bricks = x.items(plan.bricks, ("bricks",), loaded.source, plan.defaults, _Ctx())
+    if x.issues:
+        raise PlanError(x.issues)
+    _assign_ids(existing, "e")
+    _assign_ids(bricks, "b", taken={b.id for b in existing if b.id})
+    return ResolvedPlan(
+        name=plan.name or os.path.splitext(os.path.basename(loaded.source.file))[0],
+        mode=plan.mode,
+        order=plan.order,
+        board=plan.board or Board(),
+        stock=plan.stock,
+        existing=[_freeze(b) for b in existing],
+        bricks=[_freeze(b) for b in bricks],
+        source=loaded.source,
+        plan=plan,
+        files=x.files,
+    )
+
+
+@dataclass(frozen=True)
+class _Ctx:
+    dx: int = 0
+    dy: int = 0
+    dl: int = 0
+    prefix: str = ""
+    suffix: str = ""
+    stack: tuple[str, ...] = ()
+
+
+@dataclass
+class _Draft:
+    id: str | None
+    brick: Brick
+    defaults: Defaults
+    ctx: _Ctx
+    pos: SourcePos
+
+
+class _Expander:
+    def __init__(self, reader: IncludeReader, root_file: str) -> None:
+        self.reader = reader
+        self.issues: list[PlanIssue] = []
+        self.files = [root_file]
+        self.count = 0
+        self.root = root_file
+
+    def items(
+        self, items: Sequence[Item], path: Path, src: SourceMap, defaults: Defaults, ctx: _Ctx
+    ) -> list[_Draft]:
+        out: list[_Draft] = []
+        for i, item in enumerate(items):
+            here = (*path, i)
+            if isinstance(item, Brick):
+                self.count += 1
+                if self.count > MAX_BRICKS:
+                    p = src.value(here)
+                    raise PlanError.at(p.file, p.line, p.column, f"more than {MAX_BRICKS} bricks")
+                bid = None if item.id is None else f"{ctx.prefix}{item.id}{ctx.suffix}"
+                out.append(_Draft(bid, item, defaults, ctx, src.value(here)))
+            elif isinstance(item, Repeat):
+                for k in range(item.repeat):
+                    dx, dy, dl = (k * o for o in item.offset)
+                    sub = _Ctx(
+                        ctx.dx + dx, ctx.dy + dy, ctx.dl + dl, ctx.prefix,
+                        f"{ctx.suffix}-{k + 1}", ctx.stack,
+                    )  # fmt: skip
+                    out.extend(self.items(item.items, (*here, "items"), src, defaults, sub))
+            else:
+                out.extend(self.include(item, src.value(here), defaults, ctx))
+        return out
+
+    def include(self, item: Include, at: SourcePos, defaults: Defaults, ctx: _Ctx) -> list[_Draft]:
+        stack = ctx.stack or (self.root,)
+        if len(stack) > MAX_INCLUDE_DEPTH:
+            self.issues.append(PlanIssue(at, f"includes nest deeper than {MAX_INCLUDE_DEPTH}"))
+            return []
+        try:
+            text, name = self.reader(item.include, at)
+            if os.path.abspath(name) in {os.path.abspath(s) for s in stack}:
+                chain = " -> ".join([*stack, name])
+                self.issues.append(PlanIssue(at, f"include cycle: {chain}"))
+                return []
+            loaded = parse_plan(text, name)
+        except PlanError as exc:
+            self.issues.extend(exc.issues)
+            return []
+        self.files.append(name)
+        own = loaded.plan.defaults
+        merged = defaults.model_copy(update={k: getattr(own, k) for k in own.model_fields_set})
+        dx, dy, dl = item.offset
+        sub = _Ctx(
+            ctx.dx + dx, ctx.dy + dy, ctx.dl + dl, ctx.prefix + (item.prefix or ""), ctx.suffix,
+            (*stack, name),
+        )  # fmt: skip
+        return self.items(loaded.plan.bricks, ("bricks",), loaded.source, merged, sub)
+
+
+def _assign_ids(drafts: list[_Draft], letter: str, taken: set[str] | None = None) -> None:
+    used = set(taken or ()) | {d.id for d in drafts if d.id is not None}
+    n = 0
+    for d in drafts:
+        if d.id is None:
+            n += 1
+            while f"{letter}{n}" in used:
+                n += 1
+            d.id = f"{letter}{n}"
+
+
+def _freeze(d: _Draft) -> PlacedBrick:
+    b, df, c = d.brick, d.defaults, d.ctx
+    x, y, layer = b.at
+    assert d.id is not None
+    return PlacedBrick(
+        id=d.id,
+        type=brick_type(b.type),
+        x=x + c.dx,
+        y=y + c.dy,
+        layer=layer + c.dl,
+        rot=b.rot if b.rot is not None else df.rot,
+        color=b.color if b.color is not None else df.color,
+        grasp=b.grasp if b.grasp is not None else df.grasp,
+        inspect=b.inspect if b.inspect is not None else df.inspect,
+        stock=b.stock,
+        meta=b.meta,
+        pos=d.pos,
+    )

@@ -1,0 +1,117 @@
+"""Safe YAML parsing that remembers where every key and value stands.
+
+libyaml (through PyYAML's C composer) builds the node tree; this module turns nodes into
+plain data while recording marks in a ``SourceMap``. It refuses what a plan never needs
+and an attacker likes: anchors/aliases (no alias bombs), duplicate keys, non-string keys,
+merge keys, custom tags, deep nesting and oversized documents.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import yaml
+from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
+
+from eif_exec.errors import PlanError, SourcePos
+from eif_exec.plan.source import Path, SourceMap
+
+MAX_BYTES = 16 * 1024 * 1024
+MAX_DEPTH = 64
+
+_Loader: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_STR = "tag:yaml.org,2002:str"
+_INT = "tag:yaml.org,2002:int"
+_FLOAT = "tag:yaml.org,2002:float"
+_BOOL = "tag:yaml.org,2002:bool"
+_NULL = "tag:yaml.org,2002:null"
+_SEQ = "tag:yaml.org,2002:seq"
+_MAP = "tag:yaml.org,2002:map"
+_constructor = yaml.constructor.SafeConstructor()
+
+
+def _pos(file: str, node: Node) -> SourcePos:
+    return SourcePos(file, node.start_mark.line + 1, node.start_mark.column + 1)
+
+
+def parse_yaml(text: str, file: str) -> tuple[Any, SourceMap]:
+    """Parse one YAML document into plain data and the positions of its parts.
+
+    Raises ``PlanError`` with the position for every syntax error and refused construct.
+    """
+    if len(text.encode("utf-8", errors="replace")) > MAX_BYTES:
+        raise PlanError.at(file, 1, 1, f"plan is larger than {MAX_BYTES // (1024 * 1024)} MiB")
+    source = SourceMap(file)
+    try:
+        loader = _Loader(text)
+        try:
+            root = loader.get_single_node()
+        finally:
+            loader.dispose()
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line, col = (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
+        problem = exc.problem or exc.context or "invalid YAML"
+        raise PlanError.at(file, line, col, f"YAML syntax error: {problem}") from None
+    except yaml.YAMLError as exc:
+        raise PlanError.at(file, 1, 1, f"YAML error: {exc}") from None
+    except RecursionError:
+        raise PlanError.at(file, 1, 1, f"YAML nests deeper than {MAX_DEPTH} levels") from None
+    if root is None:
+        raise PlanError.at(file, 1, 1, "the plan is empty: expected a mapping with 'version: 1'")
+    walker = _Walker(file, source)
+    data = walker.build(root, (), 0)
+    return data, source
+
+
+class _Walker:
+    def __init__(self, file: str, source: SourceMap) -> None:
+        self.file = file
+        self.source = source
+        self.seen: set[int] = set()
+
+    def fail(self, node: Node, message: str) -> PlanError:
+        p = _pos(self.file, node)
+        return PlanError.at(p.file, p.line, p.column, message)
+
+    def build(self, node: Node, path: Path, depth: int, key: SourcePos | None = None) -> Any:
+        if depth > MAX_DEPTH:
+            raise self.fail(node, f"YAML nests deeper than {MAX_DEPTH} levels")
+        if not isinstance(node, ScalarNode):
+            if id(node) in self.seen:
+                raise self.fail(node, "YAML anchors and aliases are not supported in plans")
+            self.seen.add(id(node))
+        self.source.record(path, _pos(self.file, node), key)
+        if isinstance(node, ScalarNode):
+            return self.scalar(node)
+        if isinstance(node, SequenceNode):
+            if node.tag != _SEQ:
+                raise self.fail(node, f"YAML tag {node.tag!r} is not supported")
+            return [self.build(item, (*path, i), depth + 1) for i, item in enumerate(node.value)]
+        if isinstance(node, MappingNode):
+            if node.tag != _MAP:
+                raise self.fail(node, f"YAML tag {node.tag!r} is not supported")
+            out: dict[str, Any] = {}
+            for knode, vnode in node.value:
+                if not isinstance(knode, ScalarNode) or knode.tag not in (_STR, _INT):
+                    raise self.fail(knode, "mapping keys must be plain names")
+                if knode.tag == _INT or knode.value == "<<":
+                    raise self.fail(knode, f"mapping key {knode.value!r} is not a name")
+                name = knode.value
+                if name in out:
+                    raise self.fail(knode, f"duplicate key {name!r}")
+                out[name] = self.build(vnode, (*path, name), depth + 1, _pos(self.file, knode))
+            return out
+        raise self.fail(node, "unsupported YAML node")  # the composer makes no other kinds
+
+    def scalar(self, node: ScalarNode) -> Any:
+        tag = node.tag
+        if tag == _STR:
+            return node.value
+        if tag in (_INT, _FLOAT, _BOOL, _NULL):
+            try:
+                return _constructor.construct_object(node)
+            except (ValueError, yaml.YAMLError) as exc:
+                kind = tag.rsplit(":", 1)[-1]
+                raise self.fail(node, f"bad {kind} {node.value!r}: {exc}") from None
+        raise self.fail(node, f"YAML tag {tag!r} is not supported in plans")

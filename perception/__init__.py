@@ -1,0 +1,1 @@
+"""perception: placeholder package; filled in by later issues."""

@@ -1,0 +1,1 @@
+"""sim: placeholder package; filled in by later issues."""
