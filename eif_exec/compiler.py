@@ -1,0 +1,296 @@
+"""Plan -> Program: order the bricks, check them, give each a stock slot, emit the steps.
+
+Assembly, per brick: ``peek`` (servo on the support's knobs at the placement site; the
+converged offset is recorded under the site key), ``pick`` (servo onto the stock brick,
+press, twist free), ``place`` (the site pose corrected by the recorded offset), ``inspect``
+(re-measure the placed brick; read tilt from the LED reflection). Disassembly, top-down:
+``peek`` and ``pick`` from the structure, ``place`` into stock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+from eif_exec.bricks import BrickType, Cell, brick_type, to_board
+from eif_exec.errors import PlanError, PlanIssue, SourcePos
+from eif_exec.geometry import Pose, knob_top_mm, layer_top_mm, stud_centre_mm, wrap_deg
+from eif_exec.plan.checks import Site, check_assembly, check_disassembly
+from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
+from eif_exec.plan.model import Stock
+from eif_exec.program import Program, Step, StepKind, Target
+
+
+@dataclass(frozen=True, slots=True)
+class Slot:
+    """A place on the storage plate holding (or receiving) one brick."""
+
+    id: str
+    type: BrickType
+    x: int
+    y: int
+    layer: int
+    rot: int
+
+
+def compile_plan(
+    rp: ResolvedPlan, board_pose: Pose | None = None, stock_pose: Pose | None = None
+) -> Program:
+    """Compile ``rp``; the poses (a cell's calibration) override the plan's nominal ones.
+
+    Raises ``PlanError`` listing every brick that cannot be placed (or removed) and why.
+    """
+    board_pose = board_pose or rp.board.pose
+    stock_pose = stock_pose or rp.stock.pose
+    if rp.mode == "assemble":
+        bricks = auto_order(rp.bricks, top_down=False) if rp.order == "auto" else rp.bricks
+        sites = check_assembly(rp.board.studs, rp.existing, bricks)
+    else:
+        removals = _removals(rp)
+        if rp.order == "auto" or not rp.bricks:
+            removals = auto_order(removals, top_down=True)
+        sites = check_disassembly(rp.board.studs, rp.existing, removals)
+    slots = assign_slots(rp.stock, [s.brick for s in sites], rp.source.value(("stock",)))
+    steps: list[Step] = []
+    for site, slot in zip(sites, slots, strict=True):
+        if rp.mode == "assemble":
+            steps.extend(_assembly_steps(site, slot, board_pose, stock_pose, len(steps)))
+        else:
+            steps.extend(_disassembly_steps(site, slot, board_pose, stock_pose, len(steps)))
+    return Program(
+        plan=rp.name,
+        mode=rp.plan.mode,
+        order=rp.plan.order,
+        board_studs=rp.board.studs,
+        board_pose=board_pose,
+        stock_pose=stock_pose,
+        bricks=len(sites),
+        travel_mm=round(travel_mm(steps), 1),
+        steps=steps,
+    )
+
+
+def auto_order(bricks: Sequence[PlacedBrick], *, top_down: bool) -> list[PlacedBrick]:
+    """Layer by layer (bottom-up, or top-down), each layer swept row by row in a serpentine.
+
+    Bottom-up keeps every brick's support ahead of it; the serpentine keeps consecutive
+    sites close, which shortens travel without a quadratic tour search.
+    """
+
+    def key(b: PlacedBrick) -> tuple[int, int, int]:
+        row = b.y
+        return (-b.layer if top_down else b.layer, row, b.x if row % 2 == 0 else -b.x)
+
+    return sorted(bricks, key=key)
+
+
+def _removals(rp: ResolvedPlan) -> list[PlacedBrick]:
+    if not rp.bricks:
+        return list(rp.existing)
+
+    def shape(b: PlacedBrick) -> tuple[str, int, int, int, int]:
+        square = b.type.studs_x == b.type.studs_y
+        return (b.type.name, b.x, b.y, b.layer, 0 if square else b.rot)
+
+    by_shape = {shape(b): b for b in rp.existing}
+    out: list[PlacedBrick] = []
+    issues: list[PlanIssue] = []
+    for b in rp.bricks:
+        match = by_shape.get(shape(b))
+        if match is None:
+            issues.append(
+                PlanIssue(b.pos, f"{b.describe()}: is not part of the existing structure")
+            )
+        else:
+            out.append(replace(match, grasp=b.grasp, inspect=b.inspect))
+    if issues:
+        raise PlanError(issues)
+    return out
+
+
+def assign_slots(stock: Stock, bricks: Sequence[PlacedBrick], at: SourcePos) -> list[Slot]:
+    """One stock slot per brick: the slot a brick names, else the next free one of its type.
+
+    Without explicit slots the bricks are laid out on the storage plate in program order,
+    in columns, ``stock.gap`` studs apart.
+    """
+    if stock.slots is None:
+        return _auto_slots(stock, bricks, at)
+    slots = [
+        Slot(s.id or f"s{i + 1}", brick_type(s.type), s.at[0], s.at[1], s.at[2], s.rot)
+        for i, s in enumerate(stock.slots)
+    ]
+    by_id = {s.id: s for s in slots}
+    free: dict[str, list[Slot]] = {}
+    for s in slots:
+        free.setdefault(s.type.name, []).append(s)
+    used: set[str] = set()
+    out: list[Slot] = []
+    issues: list[PlanIssue] = []
+    for b in bricks:
+        if b.stock is not None:
+            slot = by_id.get(b.stock)
+            if slot is None:
+                issues.append(PlanIssue(b.pos, f"{b.describe()}: no stock slot {b.stock!r}"))
+                continue
+            if slot.type is not b.type:
+                issues.append(
+                    PlanIssue(
+                        b.pos, f"{b.describe()}: stock slot {slot.id} holds a {slot.type.name}"
+                    )
+                )
+                continue
+        else:
+            pool = free.get(b.type.name, [])
+            while pool and pool[0].id in used:
+                pool.pop(0)
+            if not pool:
+                total = sum(1 for s in slots if s.type is b.type)
+                issues.append(
+                    PlanIssue(
+                        b.pos,
+                        f"{b.describe()}: no stock slot left for a {b.type.name} "
+                        f"(the stock has {total})",
+                    )
+                )
+                continue
+            slot = pool[0]
+        if slot.id in used:
+            issues.append(PlanIssue(b.pos, f"{b.describe()}: stock slot {slot.id} is used twice"))
+            continue
+        used.add(slot.id)
+        out.append(slot)
+    if issues:
+        raise PlanError(issues)
+    return out
+
+
+def _auto_slots(stock: Stock, bricks: Sequence[PlacedBrick], at: SourcePos) -> list[Slot]:
+    width, height = stock.studs
+    out: list[Slot] = []
+    x = y = col_w = 0
+    for b in bricks:
+        sx, sy = b.type.size(0)
+        if y + sy > height:
+            x, y, col_w = x + col_w + stock.gap, 0, 0
+        if x + sx > width or sy > height:
+            raise PlanError.at(
+                at.file,
+                at.line,
+                at.column,
+                f"the {width}x{height} storage plate holds {len(out)} of the {len(bricks)} bricks "
+                f"laid out {stock.gap} studs apart; enlarge stock.studs or list stock.slots",
+            )
+        out.append(Slot(f"s{len(out) + 1}", b.type, x, y, 1, 0))
+        y += sy + stock.gap
+        col_w = max(col_w, sx)
+    return out
+
+
+def _centre(cells: Sequence[Cell]) -> tuple[float, float]:
+    xs = [stud_centre_mm(x, y) for x, y in cells]
+    return (sum(p[0] for p in xs) / len(xs), sum(p[1] for p in xs) / len(xs))
+
+
+def _target(frame: str, cells: Sequence[Cell], z_mm: float, pose: Pose, yaw_deg: float) -> Target:
+    x_mm, y_mm = _centre(cells)
+    rx, ry, rz = pose.apply((x_mm, y_mm, z_mm))
+    robot = Pose(
+        x_mm=round(rx, 4),
+        y_mm=round(ry, 4),
+        z_mm=round(rz, 4),
+        roll_deg=pose.roll_deg,
+        pitch_deg=pose.pitch_deg,
+        yaw_deg=round(wrap_deg(pose.yaw_deg + yaw_deg), 6),
+    )
+    return Target(
+        frame="board" if frame == "board" else "stock",
+        x_mm=round(x_mm, 4),
+        y_mm=round(y_mm, 4),
+        z_mm=round(z_mm, 4),
+        yaw_deg=yaw_deg,
+        robot=robot,
+    )
+
+
+def _pair_yaw(cells: Sequence[Cell]) -> float:
+    """Direction of the knob pair axis in the plate frame: 0 along x, 90 along y."""
+    return 90.0 if len(cells) == 2 and cells[0][1] != cells[1][1] else 0.0
+
+
+def _engaged(t: BrickType, k: int | None, x: int, y: int, rot: int) -> list[Cell]:
+    """Board studs the tool engages on a brick at (x, y, rot): its pair k, or its one knob."""
+    if k is None:
+        return [(x, y)]
+    return [to_board(c, x, y, rot) for c in t.pair_cells(k)]
+
+
+def _site_key(b: PlacedBrick) -> str:
+    return f"{b.layer}:{b.x},{b.y}:{b.rot}"
+
+
+def _step(site: Site, kind: StepKind, index: int, target: Target, **extra: object) -> Step:
+    b = site.brick
+    return Step(
+        id=f"{b.id}/{kind}",
+        index=index,
+        kind=kind,
+        brick=b.id,
+        brick_type=b.type.name,
+        at=(b.x, b.y, b.layer),
+        rot=b.rot,
+        target=target,
+        site=_site_key(b),
+        **extra,
+    )
+
+
+def _assembly_steps(site: Site, slot: Slot, board: Pose, stock: Pose, n: int) -> list[Step]:
+    b, k = site.brick, site.grasp_pair
+    assert site.peek_cells is not None
+    peek_cells = list(site.peek_cells)
+    peek = _target("board", peek_cells, knob_top_mm(b.layer - 1), board, _pair_yaw(peek_cells))
+    slot_cells = _engaged(slot.type, k, slot.x, slot.y, slot.rot)
+    pick = _target("stock", slot_cells, knob_top_mm(slot.layer), stock, _pair_yaw(slot_cells))
+    cells = _engaged(b.type, k, b.x, b.y, b.rot)
+    yaw = _pair_yaw(cells)
+    place = _target("board", cells, knob_top_mm(b.layer), board, yaw)
+    steps = [
+        _step(site, "peek", n, peek),
+        _step(site, "pick", n + 1, pick, slot=slot.id),
+        _step(site, "place", n + 2, place, apply_offset=_site_key(b)),
+    ]
+    if b.inspect != "none":
+        reflection = None
+        if b.inspect == "full" and k is not None:
+            refl_cells = [to_board(c, b.x, b.y, b.rot) for c in b.type.reflection_cells(k)]
+            reflection = _target("board", refl_cells, layer_top_mm(b.layer), board, yaw)
+        steps.append(_step(site, "inspect", n + 3, place, inspect=b.inspect, reflection=reflection))
+    return steps
+
+
+def _disassembly_steps(site: Site, slot: Slot, board: Pose, stock: Pose, n: int) -> list[Step]:
+    b, k = site.brick, site.grasp_pair
+    assert site.peek_cells is not None
+    cells = list(site.peek_cells)
+    here = _target("board", cells, knob_top_mm(b.layer), board, _pair_yaw(cells))
+    slot_cells = _engaged(slot.type, k, slot.x, slot.y, slot.rot)
+    put = _target("stock", slot_cells, knob_top_mm(slot.layer), stock, _pair_yaw(slot_cells))
+    return [
+        _step(site, "peek", n, here),
+        _step(site, "pick", n + 1, here, apply_offset=_site_key(b)),
+        _step(site, "place", n + 2, put, slot=slot.id),
+    ]
+
+
+def travel_mm(steps: Sequence[Step]) -> float:
+    """Length of the tool's path through the step targets, in the robot's xy plane."""
+    total = 0.0
+    last: tuple[float, float] | None = None
+    for s in steps:
+        p = (s.target.robot.x_mm, s.target.robot.y_mm)
+        if last is not None:
+            total += math.dist(last, p)
+        last = p
+    return total

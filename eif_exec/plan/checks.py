@@ -1,0 +1,283 @@
+"""Structural checks of a resolved plan: what makes a plan impossible before any motion.
+
+Assembly, in the order the bricks will be placed: inside the plate, no overlaps, not under
+a brick already in place, supported by the plate or a brick on the layer below sharing a
+stud, and a knob pair under the footprint for the peek to servo on. Disassembly: the
+existing structure is sound, each brick removed has nothing on top and offers a knob pair,
+and no removal leaves a brick hanging free. Every problem is reported, not just the first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from eif_exec.bricks import Cell, to_board
+from eif_exec.errors import PlanError, PlanIssue
+from eif_exec.plan.expand import PlacedBrick
+
+Cell3 = tuple[int, int, int]
+
+PRESS_UP = (
+    "a brick that hangs from a brick above needs pressing up from below, "
+    "which a tool that presses down cannot do"
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Site:
+    """A brick that passed the checks, with the knob pairs the compiler targets."""
+
+    brick: PlacedBrick
+    grasp_pair: int | None
+    """Index of the knob pair the tool engages (None: a 1x1, engaged on its one knob)."""
+    peek_cells: tuple[Cell, Cell] | None
+    """Board studs of the two knobs the peek servos on (support knobs when assembling)."""
+
+
+class _Structure:
+    """Occupied studs per layer and the highest occupied layer per stud."""
+
+    def __init__(self) -> None:
+        self.occ: dict[Cell3, PlacedBrick] = {}
+        self.top: dict[Cell, int] = {}
+
+    def add(self, b: PlacedBrick) -> None:
+        for x, y in b.footprint():
+            self.occ[(x, y, b.layer)] = b
+            if self.top.get((x, y), 0) < b.layer:
+                self.top[(x, y)] = b.layer
+
+    def remove(self, b: PlacedBrick) -> None:
+        for x, y in b.footprint():
+            del self.occ[(x, y, b.layer)]
+            layer = b.layer - 1
+            while layer > 0 and (x, y, layer) not in self.occ:
+                layer -= 1
+            if layer:
+                self.top[(x, y)] = layer
+            else:
+                self.top.pop((x, y), None)
+
+    def at(self, cells: Iterable[Cell], layer: int) -> list[PlacedBrick]:
+        """Distinct bricks on ``layer`` over any of ``cells``, in the order met."""
+        found: dict[str, PlacedBrick] = {}
+        for x, y in cells:
+            b = self.occ.get((x, y, layer))
+            if b is not None:
+                found.setdefault(b.id, b)
+        return list(found.values())
+
+    def above(self, cells: Iterable[Cell], layer: int) -> list[PlacedBrick]:
+        """Bricks higher than ``layer`` over any of ``cells``."""
+        found: dict[str, PlacedBrick] = {}
+        for x, y in cells:
+            for level in range(layer + 1, self.top.get((x, y), 0) + 1):
+                b = self.occ.get((x, y, level))
+                if b is not None:
+                    found.setdefault(b.id, b)
+        return list(found.values())
+
+
+def _names(bricks: Sequence[PlacedBrick]) -> str:
+    shown = ", ".join(f"{b.id} (line {b.pos.line})" for b in bricks[:4])
+    return shown + (f" and {len(bricks) - 4} more" if len(bricks) > 4 else "")
+
+
+class _Checker:
+    def __init__(self, board_studs: tuple[int, int]) -> None:
+        self.w, self.h = board_studs
+        self.issues: list[PlanIssue] = []
+        self.ids: dict[str, PlacedBrick] = {}
+
+    def fail(self, b: PlacedBrick, why: str) -> None:
+        self.issues.append(PlanIssue(b.pos, f"{b.describe()}: {why}"))
+
+    def basic(self, b: PlacedBrick) -> bool:
+        """Id, plate bounds, layer and grasp: the checks that need no neighbours."""
+        ok = True
+        first = self.ids.setdefault(b.id, b)
+        if first is not b:
+            self.fail(b, f"duplicate id {b.id!r} (first used at line {first.pos.line})")
+            ok = False
+        sx, sy = b.type.size(b.rot)
+        if b.x < 0 or b.y < 0 or b.x + sx > self.w or b.y + sy > self.h:
+            self.fail(
+                b,
+                f"off the plate: it covers studs x {b.x}..{b.x + sx - 1}, y {b.y}..{b.y + sy - 1} "
+                f"but the board has x 0..{self.w - 1}, y 0..{self.h - 1}",
+            )
+            ok = False
+        if b.layer < 1:
+            self.fail(b, f"layer {b.layer} is below the plate (layer 1 stands on the plate)")
+            ok = False
+        return ok
+
+    def grasp_pair(self, b: PlacedBrick) -> tuple[bool, int | None]:
+        n = b.type.pair_count
+        if n == 0:
+            return True, None
+        if b.grasp == "start":
+            return True, 0
+        if b.grasp == "end":
+            return True, n - 1
+        assert isinstance(b.grasp, int)
+        if b.grasp >= n:
+            self.fail(b, f"grasp {b.grasp} does not exist: a {b.type.name} has pairs 0..{n - 1}")
+            return False, None
+        return True, b.grasp
+
+
+def _pair_candidates(b: PlacedBrick, k: int | None) -> list[tuple[Cell, Cell]]:
+    """Knob pairs under the footprint, the engaged pair first, then the brick's others."""
+    n = b.type.pair_count
+    order = ([k] if k is not None else []) + [i for i in range(n) if i != k]
+    return [
+        (to_board(c1, b.x, b.y, b.rot), to_board(c2, b.x, b.y, b.rot))
+        for c1, c2 in (b.type.pair_cells(i) for i in order)
+    ]
+
+
+def _adjacent_pairs(cells: Sequence[Cell]) -> list[tuple[Cell, Cell]]:
+    s = set(cells)
+    return [((x, y), n) for x, y in cells for n in ((x + 1, y), (x, y + 1)) if n in s]
+
+
+def check_assembly(
+    board_studs: tuple[int, int], existing: Sequence[PlacedBrick], bricks: Sequence[PlacedBrick]
+) -> list[Site]:
+    """Check ``bricks`` placed in this order onto ``existing``; ``PlanError`` lists all issues."""
+    c = _Checker(board_studs)
+    world = _check_existing(c, existing)
+    sites: list[Site] = []
+    floating: list[PlacedBrick] = []
+    for b in bricks:
+        ok, k = c.grasp_pair(b)
+        if not c.basic(b) or not ok:
+            continue
+        cells = b.footprint()
+        clash = world.at(cells, b.layer)
+        if clash:
+            c.fail(b, f"overlaps {_names(clash)}")
+            continue
+        over = world.above(cells, b.layer)
+        below = {cell for cell in cells if b.layer == 1 or (*cell, b.layer - 1) in world.occ}
+        if over and not below:
+            c.fail(b, f"hangs from {_names(over)} above it: {PRESS_UP}")
+        elif over:
+            c.fail(b, f"cannot be pressed into place under {_names(over)}, already in place above")
+        elif not below:
+            floating.append(b)
+        else:
+            peek = next(
+                (p for p in [*_pair_candidates(b, k), *_adjacent_pairs(cells)] if set(p) <= below),
+                None,
+            )
+            if peek is None:
+                c.fail(b, _no_pair_reason(b, below))
+            else:
+                sites.append(Site(b, k, peek))
+        world.add(b)
+    for b in floating:
+        c.fail(b, _float_reason(b, world))
+    if c.issues:
+        raise PlanError(c.issues)
+    return sites
+
+
+def _no_pair_reason(b: PlacedBrick, below: set[Cell]) -> str:
+    head = "its placement site shows no knob pair to peek at: "
+    if len(b.footprint()) == 1:
+        return head + "a 1x1 brick covers a single knob"
+    studs = ", ".join(f"({x}, {y})" for x, y in sorted(below))
+    return head + f"only stud {studs} under it has a knob, and the peek needs two adjacent ones"
+
+
+def _float_reason(b: PlacedBrick, final: _Structure) -> str:
+    """Why a brick floats, with what would hold it in the finished structure."""
+    cells = b.footprint()
+    head = f"floats when it is placed: nothing on layer {b.layer - 1} under it"
+    later_below = [o for o in final.at(cells, b.layer - 1) if o is not b]
+    if later_below:
+        first = "place them first or use order: auto"
+        return f"{head}; {_names(later_below)} below it come later in the plan: {first}"
+    later_above = [o for o in final.at(cells, b.layer + 1) if o is not b]
+    if later_above:
+        return f"{head}; it only hangs from {_names(later_above)} added later above it: {PRESS_UP}"
+    return f"{head}, ever"
+
+
+def _check_existing(c: _Checker, existing: Sequence[PlacedBrick]) -> _Structure:
+    """Existing bricks: in bounds, no overlaps, and every one connected to the plate."""
+    world = _Structure()
+    placed: list[PlacedBrick] = []
+    for b in existing:
+        if not c.basic(b):
+            continue
+        clash = world.at(b.footprint(), b.layer)
+        if clash:
+            c.fail(b, f"overlaps {_names(clash)}")
+            continue
+        world.add(b)
+        placed.append(b)
+    parent = {b.id: b.id for b in placed}
+
+    def find(i: str) -> str:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    ground = "\0plate"
+    parent[ground] = ground
+    for b in placed:
+        if b.layer == 1:
+            parent[find(b.id)] = find(ground)
+        for o in world.at(b.footprint(), b.layer - 1):
+            parent[find(b.id)] = find(o.id)
+    for b in placed:
+        if find(b.id) != find(ground):
+            c.fail(b, "is not connected to the plate through the bricks of the existing structure")
+    return world
+
+
+def check_disassembly(
+    board_studs: tuple[int, int], existing: Sequence[PlacedBrick], removals: Sequence[PlacedBrick]
+) -> list[Site]:
+    """Check removing ``removals`` (bricks of ``existing``) in this order."""
+    c = _Checker(board_studs)
+    world = _check_existing(c, existing)
+    if c.issues:
+        raise PlanError(c.issues)
+    c.ids = {}
+    sites: list[Site] = []
+    gone: set[str] = set()
+    for b in removals:
+        ok, k = c.grasp_pair(b)
+        if not ok:
+            continue
+        if b.id in gone:
+            c.fail(b, "is removed twice")
+            continue
+        over = world.above(b.footprint(), b.layer)
+        if over:
+            c.fail(b, f"cannot be removed while {_names(over)} above it is in place")
+            continue
+        if b.type.pair_count == 0:
+            c.fail(b, "a 1x1 brick shows a single knob: the tool needs a knob pair to servo on")
+            continue
+        world.remove(b)
+        gone.add(b.id)
+        for o in world.at(b.footprint(), b.layer - 1):
+            held = (
+                o.layer == 1
+                or world.at(o.footprint(), o.layer - 1)
+                or world.at(o.footprint(), o.layer + 1)
+            )
+            if not held:
+                c.fail(b, f"removing it leaves {_names([o])} hanging with nothing holding it")
+        pair = _pair_candidates(b, k)[0]
+        sites.append(Site(b, k, pair))
+    if c.issues:
+        raise PlanError(c.issues)
+    return sites
