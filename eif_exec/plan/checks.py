@@ -201,10 +201,17 @@ def _float_reason(b: PlacedBrick, final: _Structure) -> str:
     if later_below:
         first = "place them first or use order: auto"
         return f"{head}; {_names(later_below)} below it come later in the plan: {first}"
-    later_above = [o for o in final.at(cells, b.layer + 1) if o is not b]
-    if later_above:
-        return f"{head}; it only hangs from {_names(later_above)} added later above it: {PRESS_UP}"
-    return f"{head}, ever"
+    holders = [
+        o
+        for o in final.at(cells, b.layer + 1)
+        if o.layer == 1 or any(u is not b for u in final.at(o.footprint(), o.layer - 1))
+    ]
+    if holders:
+        return f"{head}; it only hangs from {_names(holders)} added later above it: {PRESS_UP}"
+    return (
+        f"{head}, and nothing ever will be: a plan that continues a structure needs that "
+        "structure as existing bricks, or its lowest layer on the plate"
+    )
 
 
 def _check_existing(c: _Checker, existing: Sequence[PlacedBrick]) -> _Structure:

@@ -187,6 +187,9 @@ class Plan(_Model):
         description="bricks in place when the job starts: the structure a build continues or "
         "a disassembly takes apart",
     )
+    meta: Meta | None = Field(
+        default=None, description="free annotations (e.g. an importer's), kept on export"
+    )
     bricks: list[Item] = Field(
         default_factory=list,
         description="assemble: bricks to place, in order; disassemble: bricks to remove, in "

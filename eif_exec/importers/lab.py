@@ -1,0 +1,302 @@
+"""The CMU Intelligent Control Lab's task files: import into plans and export back.
+
+A task file maps step numbers ("1", "2", ...) to ``{"x", "y", "z", "brick_id", "ori", ...}``:
+x, y the stud of the brick's minimum corner, z its layer, ``ori`` 1 for a brick turned 90
+degrees, ``brick_id`` a shape of ``lego_library.json`` (``height`` studs along x and
+``width`` along y at ori 0). Fields the lab's planners add (``brick_seq``, ``press_side``,
+``robot_id``, ``sup_*``, ...) are kept in each brick's ``meta`` and written back on export,
+so task -> plan -> task round-trips exactly.
+
+Layers: a task whose lowest z is 0 counts layers from 0; otherwise z is the plan layer.
+``ground`` rebases the lowest layer onto the plate; ``existing`` puts other tasks' bricks in
+place first (for ``*_top`` tasks that continue a structure). The shift applied is stored in
+the plan's ``meta.lab_layer_offset`` so export writes the original z again.
+
+``env_setup*.json`` gives the plates (metres and radians, pose of the plate's centre) and
+the stock bricks ``b{brick_id}_{seq}``; a task brick picks the slot named by its
+``brick_id`` and ``brick_seq``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+from eif_exec.bricks import BrickType, by_lab_id, by_size
+from eif_exec.errors import PlanError, PlanIssue, SourcePos
+from eif_exec.geometry import STUD_PITCH_MM, Pose
+from eif_exec.importers.common import ImportedBrick, loaded_plan
+from eif_exec.plan.expand import ResolvedPlan
+from eif_exec.plan.loader import LoadedPlan, read_text
+from eif_exec.plan.source import SourceMap
+from eif_exec.plan.yamlsrc import parse_yaml
+
+CORE_FIELDS = ("x", "y", "z", "brick_id", "ori")
+LAYER_OFFSET_KEY = "lab_layer_offset"
+SHAPES = dict[int, tuple[BrickType, int]]
+
+
+@dataclass(frozen=True)
+class LabSource:
+    """A lab JSON file's text and the name errors should show for it."""
+
+    text: str
+    file: str
+
+    @classmethod
+    def read(cls, path: str) -> LabSource:
+        return cls(read_text(path, path, SourcePos(path, 1, 1)), path)
+
+
+def parse_json(src: LabSource) -> tuple[Any, SourceMap]:
+    """JSON with the position of every key (through the YAML composer, JSON's superset)."""
+    try:
+        return parse_yaml(src.text, src.file)
+    except PlanError:
+        try:
+            data = json.loads(src.text)
+        except json.JSONDecodeError as exc:
+            raise PlanError.at(
+                src.file, exc.lineno, exc.colno, f"invalid JSON: {exc.msg}"
+            ) from None
+        return data, SourceMap(src.file)
+
+
+def library_shapes(src: LabSource | None) -> SHAPES:
+    """brick_id -> (type, base rot) from a lab library file, or the built-in table."""
+    if src is None:
+        return {lab_id: (t, 0) for lab_id, t in by_lab_id().items()}
+    data, smap = parse_json(src)
+    if not isinstance(data, dict):
+        raise PlanError.at(src.file, 1, 1, "a lego library maps brick ids to {height, width}")
+    shapes: SHAPES = {}
+    issues: list[PlanIssue] = []
+    for key, entry in data.items():
+        pos = smap.key((key,))
+        h = entry.get("height") if isinstance(entry, dict) else None
+        w = entry.get("width") if isinstance(entry, dict) else None
+        found = by_size(h, w) if isinstance(h, int) and isinstance(w, int) else None
+        if not key.isdigit():
+            issues.append(PlanIssue(pos, f"brick id {key!r} is not a number"))
+        elif found is None:
+            issues.append(PlanIssue(pos, f"brick id {key}: no library brick is {h} x {w} studs"))
+        else:
+            shapes[int(key)] = found
+    if issues:
+        raise PlanError(issues)
+    return shapes
+
+
+def _plate_pose(entry: Any, pos: SourcePos) -> tuple[Pose, tuple[int, int]]:
+    """The board frame (corner of stud 0,0) of a lab plate given by its centre pose."""
+    try:
+        studs = (int(entry["width"]), int(entry["height"]))
+        centre = Pose(
+            x_mm=float(entry["x"]) * 1000.0,
+            y_mm=float(entry["y"]) * 1000.0,
+            z_mm=float(entry["z"]) * 1000.0,
+            roll_deg=math.degrees(float(entry["roll"])),
+            pitch_deg=math.degrees(float(entry["pitch"])),
+            yaw_deg=math.degrees(float(entry["yaw"])),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PlanError.at(
+            pos.file,
+            pos.line,
+            pos.column,
+            f"plate needs x, y, z, roll, pitch, yaw, width, height: {exc}",
+        ) from None
+    cx, cy, cz = centre.apply((-studs[0] * STUD_PITCH_MM / 2, -studs[1] * STUD_PITCH_MM / 2, 0.0))
+    corner = centre.model_copy(
+        update={"x_mm": round(cx, 4), "y_mm": round(cy, 4), "z_mm": round(cz, 4)}
+    )
+    return corner, studs
+
+
+def _env_header(src: LabSource, shapes: SHAPES) -> dict[str, Any]:
+    data, smap = parse_json(src)
+    if not isinstance(data, dict):
+        raise PlanError.at(src.file, 1, 1, "an env_setup file is a JSON object")
+    header: dict[str, Any] = {}
+    for plate, key in (("assemble_plate", "board"), ("storage_plate", "stock")):
+        if plate in data:
+            pose, studs = _plate_pose(data[plate], smap.key((plate,)))
+            header[key] = {"studs": list(studs), "pose": pose.model_dump()}
+    slots: list[dict[str, Any]] = []
+    issues: list[PlanIssue] = []
+    for name, entry in data.items():
+        if not name.startswith("b"):
+            continue
+        pos = smap.key((name,))
+        try:
+            lab_id = int(name[1:].split("_", 1)[0])
+            t, base = shapes[lab_id]
+            at = [int(entry["x"]), int(entry["y"]), int(entry["z"])]
+            rot = (base + 90 * int(entry.get("ori", 0))) % 180
+        except (KeyError, TypeError, ValueError, IndexError):
+            issues.append(
+                PlanIssue(
+                    pos, f"stock brick {name!r}: expected b<brick_id>_<seq> with x, y, z, ori"
+                )
+            )
+            continue
+        slots.append({"id": name, "type": t.name, "at": at, "rot": rot})
+    if issues:
+        raise PlanError(issues)
+    header.setdefault("stock", {})["slots"] = slots
+    return header
+
+
+def _task_bricks(src: LabSource, shapes: SHAPES) -> list[tuple[ImportedBrick, int]]:
+    """The task's bricks in step order with their raw z."""
+    data, smap = parse_json(src)
+    if not isinstance(data, dict) or not data:
+        raise PlanError.at(src.file, 1, 1, 'a lab task maps step numbers to bricks: {"1": {...}}')
+    issues: list[PlanIssue] = []
+    steps: list[tuple[int, str]] = []
+    for key in data:
+        if not (isinstance(key, str) and key.isdigit()):
+            issues.append(PlanIssue(smap.key((key,)), f"step key {key!r} is not a number"))
+        else:
+            steps.append((int(key), key))
+    out: list[tuple[ImportedBrick, int]] = []
+    for _, key in sorted(steps):
+        entry = data[key]
+        pos = smap.key((key,))
+        if not isinstance(entry, dict):
+            issues.append(
+                PlanIssue(pos, f"step {key}: expected an object with x, y, z, brick_id, ori")
+            )
+            continue
+        missing = [f for f in CORE_FIELDS if f not in entry]
+        bad = [f for f in CORE_FIELDS if f in entry and not _is_int(entry[f])]
+        if missing or bad:
+            what = "missing " + ", ".join(missing) if missing else "non-integer " + ", ".join(bad)
+            issues.append(PlanIssue(pos, f"step {key}: {what}"))
+            continue
+        lab_id = entry["brick_id"]
+        if lab_id not in shapes:
+            known = ", ".join(str(i) for i in sorted(shapes))
+            issues.append(
+                PlanIssue(
+                    smap.value((key, "brick_id")),
+                    f"step {key}: unknown brick_id {lab_id}; known: {known}",
+                )
+            )
+            continue
+        if entry["ori"] not in (0, 1):
+            issues.append(PlanIssue(smap.value((key, "ori")), f"step {key}: ori must be 0 or 1"))
+            continue
+        t, base = shapes[lab_id]
+        meta: dict[str, Any] = {k: v for k, v in entry.items() if k not in CORE_FIELDS}
+        color = meta.pop("color", None) if _is_rgb(entry.get("color")) else None
+        if not t.lab_ids or lab_id != t.lab_ids[0]:
+            meta["brick_id"] = lab_id
+        stock = None
+        if "brick_seq" in entry:
+            stock = f"b{lab_id}_{entry['brick_seq']}"
+        brick = ImportedBrick(
+            type=t.name,
+            x=entry["x"],
+            y=entry["y"],
+            layer=entry["z"],
+            rot=(base + 90 * entry["ori"]) % 180,
+            pos=pos,
+            color=color,
+            stock=stock,
+            meta=meta or None,
+        )
+        out.append((brick, entry["z"]))
+    if issues:
+        raise PlanError(issues)
+    return out
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_rgb(v: Any) -> bool:
+    return isinstance(v, list) and len(v) in (3, 4) and all(isinstance(c, int | float) for c in v)
+
+
+def _layer_offset(zs: Sequence[int], ground: bool) -> int:
+    low = min(zs)
+    if ground:
+        return low - 1
+    return -1 if low == 0 else 0
+
+
+def load_lab(
+    task: LabSource,
+    *,
+    env: LabSource | None = None,
+    library: LabSource | None = None,
+    existing: Sequence[LabSource] = (),
+    ground: bool = False,
+) -> LoadedPlan:
+    """A plan from a lab task (plus optional env_setup, library and prior tasks)."""
+    shapes = library_shapes(library)
+    header = _env_header(env, shapes) if env is not None else {}
+    slot_ids = {s["id"] for s in header.get("stock", {}).get("slots", [])}
+    raw = _task_bricks(task, shapes)
+    prior = [b for src in existing for b in _task_bricks(src, shapes)]
+    offset = _layer_offset([z for _, z in raw + prior], ground)
+
+    def place(items: list[tuple[ImportedBrick, int]], keep_stock: bool) -> list[ImportedBrick]:
+        out = []
+        for b, z in items:
+            stock = b.stock if keep_stock and b.stock in slot_ids else None
+            out.append(replace(b, layer=z - offset, stock=stock))
+        return out
+
+    bricks = place(raw, keep_stock=True)
+    prior_bricks = [
+        replace(b, id=f"e{i + 1}") for i, b in enumerate(place(prior, keep_stock=False))
+    ]
+    if offset:
+        header["meta"] = {LAYER_OFFSET_KEY: offset}
+    header.setdefault("description", f"imported from {os.path.basename(task.file)}")
+    name = os.path.splitext(os.path.basename(task.file))[0]
+    return loaded_plan(task.file, bricks, name=name, existing=prior_bricks, header=header)
+
+
+def export_lab(rp: ResolvedPlan) -> dict[str, dict[str, Any]]:
+    """The plan's bricks as a lab task (step -> fields), written in plan order.
+
+    Raises ``PlanError`` for a brick whose type has no lab ``brick_id``.
+    """
+    raw_offset = (rp.plan.meta or {}).get(LAYER_OFFSET_KEY, 0)
+    offset = raw_offset if isinstance(raw_offset, int) else 0
+    out: dict[str, dict[str, Any]] = {}
+    issues: list[PlanIssue] = []
+    for i, b in enumerate(rp.bricks, start=1):
+        meta = dict(b.meta or {})
+        lab_id = meta.pop("brick_id", None)
+        if lab_id is None:
+            if not b.type.lab_ids:
+                issues.append(
+                    PlanIssue(b.pos, f"{b.describe()}: a {b.type.name} has no lab brick_id")
+                )
+                continue
+            lab_id = b.type.lab_ids[0]
+        entry: dict[str, Any] = {"x": b.x, "y": b.y, "z": b.layer + offset, "brick_id": lab_id}
+        if "brick_seq" in meta:
+            entry["brick_seq"] = meta.pop("brick_seq")
+        entry["ori"] = b.rot // 90
+        if isinstance(b.color, list):
+            entry["color"] = b.color
+        entry.update(meta)
+        out[str(i)] = entry
+    if issues:
+        raise PlanError(issues)
+    return out
+
+
+def dump_lab(task: dict[str, dict[str, Any]]) -> str:
+    """Lab-style JSON text (four-space indent, no space after colons)."""
+    return json.dumps(task, indent=4, separators=(",", ":")) + "\n"
