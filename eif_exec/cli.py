@@ -1,0 +1,210 @@
+"""The ``eif-exec`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from typing import TextIO
+
+from eif_exec import __version__
+from eif_exec.compiler import compile_plan
+from eif_exec.errors import PlanError, SourcePos
+from eif_exec.importers.lab import dump_lab, export_lab
+from eif_exec.plan.dump import dump_plan
+from eif_exec.plan.expand import ResolvedPlan, resolve
+from eif_exec.plan.loader import LoadedPlan, read_text
+from eif_exec.plan.model import Plan
+from eif_exec.program import Program
+from eif_exec.sources import FORMATS, load_file, load_source
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="eif-exec",
+        description="Assembly executive for robotic LEGO assembly with an Eye-in-Finger tool.",
+    )
+    p.add_argument("--version", action="version", version=f"eif-exec {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def source_args(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--format", choices=FORMATS, help="source format (default: detected)")
+        sp.add_argument("--env", help="lab env_setup JSON (plates and stock) for a lab task")
+        sp.add_argument("--library", help="lab lego_library.json (default: found beside the task)")
+        sp.add_argument(
+            "--existing",
+            action="append",
+            default=[],
+            metavar="TASK",
+            help="lab task whose bricks are already in place (repeatable)",
+        )
+        sp.add_argument(
+            "--ground", action="store_true", help="rebase the lowest layer onto the plate"
+        )
+
+    v = sub.add_parser(
+        "validate",
+        help="check plans without running them",
+        description="Check plans (any format) up to a compiled program. Prints one "
+        "FILE:LINE:COL: message line per problem; exit 1 if any plan has one.",
+    )
+    v.add_argument("plans", nargs="+", metavar="PLAN")
+    source_args(v)
+
+    c = sub.add_parser(
+        "compile",
+        help="compile a plan into its program of steps",
+        description="Compile a plan into peek/pick/place/inspect steps and print them as a "
+        "table, or as JSON with --json.",
+    )
+    c.add_argument("plan", metavar="PLAN")
+    c.add_argument("--json", action="store_true", help="print the program as JSON")
+    source_args(c)
+
+    i = sub.add_parser(
+        "import",
+        help="convert a lab task, BrickGPT text or LDraw model into a YAML plan",
+        description="Convert a foreign model into a YAML plan, checked before it is written.",
+    )
+    i.add_argument("source", metavar="SRC")
+    i.add_argument("-o", "--output", metavar="OUT.yaml", help="write here (default: stdout)")
+    i.add_argument(
+        "--no-check", action="store_true", help="write the plan even if it cannot be compiled"
+    )
+    source_args(i)
+
+    e = sub.add_parser(
+        "export",
+        help="write a plan as a lab task JSON",
+        description="Write a plan's bricks as the lab's task JSON (round-trips lab imports).",
+    )
+    e.add_argument("plan", metavar="PLAN")
+    e.add_argument("--format", dest="to", choices=["lab"], default="lab", help="output format")
+    e.add_argument("-o", "--output", metavar="OUT.json", help="write here (default: stdout)")
+
+    sub.add_parser(
+        "schema",
+        help="print the JSON Schema of the plan language",
+        description="Print the JSON Schema of the YAML plan format, for editors.",
+    )
+    return p
+
+
+def _emit(text: str, output: str | None, out: TextIO) -> None:
+    """Write to stdout, or to ``output`` atomically (never a half-written file)."""
+    if output is None:
+        out.write(text)
+        return
+    tmp = f"{output}.tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    os.replace(tmp, output)
+
+
+def format_program(program: Program) -> str:
+    """The program as a table a person can read."""
+    lines = [
+        f"plan {program.plan}: {program.mode}, {program.bricks} bricks, {len(program.steps)} "
+        f"steps, order {program.order}, est. travel {program.travel_mm / 1000:.2f} m",
+        f"board {program.board_studs[0]}x{program.board_studs[1]} studs",
+        "",
+    ]
+    header = ("#", "step", "kind", "type", "at", "rot", "target mm (plate)", "robot mm", "yaw", "")
+    rows: list[tuple[str, ...]] = [header]
+    for s in program.steps:
+        t = s.target
+        note = ""
+        if s.slot:
+            note = f"slot {s.slot}"
+        if s.apply_offset:
+            note = f"+offset {s.apply_offset}"
+        if s.kind == "inspect":
+            note = s.inspect or ""
+            if s.reflection is not None:
+                note += f", reflection {s.reflection.x_mm:g},{s.reflection.y_mm:g}"
+        rows.append(
+            (
+                str(s.index),
+                s.id,
+                s.kind,
+                s.brick_type,
+                "[{}, {}, {}]".format(*s.at),
+                str(s.rot),
+                f"{t.frame} {t.x_mm:7.2f} {t.y_mm:7.2f} {t.z_mm:6.2f}",
+                f"{t.robot.x_mm:8.2f} {t.robot.y_mm:8.2f} {t.robot.z_mm:7.2f}",
+                f"{t.robot.yaw_deg:6.1f}",
+                note,
+            )
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    for r in rows:
+        lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
+    return "\n".join(lines) + "\n"
+
+
+def _loaded(args: argparse.Namespace, path: str) -> LoadedPlan:
+    text = read_text(path, path, SourcePos(path, 1, 1))
+    return load_source(
+        text,
+        path,
+        getattr(args, "format", None),
+        env=getattr(args, "env", None),
+        library=getattr(args, "library", None),
+        existing=getattr(args, "existing", ()),
+        ground=getattr(args, "ground", False),
+    )
+
+
+def _resolved(args: argparse.Namespace, path: str) -> ResolvedPlan:
+    if getattr(args, "to", None):
+        return load_file(path)
+    return resolve(_loaded(args, path))
+
+
+def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
+    """Run the command line; returns the exit status (0 ok, 1 plan errors, 2 usage)."""
+    out = out or sys.stdout
+    args = _parser().parse_args(argv)
+    try:
+        return _run(args, out)
+    except PlanError as exc:
+        print(str(exc), file=sys.stderr)
+        return 1
+    except BrokenPipeError:
+        return 0
+
+
+def _run(args: argparse.Namespace, out: TextIO) -> int:
+    if args.command == "schema":
+        out.write(json.dumps(Plan.model_json_schema(), indent=2) + "\n")
+        return 0
+    if args.command == "validate":
+        status = 0
+        for path in args.plans:
+            try:
+                program = compile_plan(_resolved(args, path))
+            except PlanError as exc:
+                print(str(exc), file=sys.stderr)
+                status = 1
+                continue
+            out.write(f"{path}: ok, {program.bricks} bricks, {len(program.steps)} steps\n")
+        return status
+    if args.command == "compile":
+        program = compile_plan(_resolved(args, args.plan))
+        if args.json:
+            out.write(program.model_dump_json(indent=2) + "\n")
+        else:
+            out.write(format_program(program))
+        return 0
+    if args.command == "import":
+        loaded = _loaded(args, args.source)
+        if not args.no_check:
+            compile_plan(resolve(loaded))
+        _emit(dump_plan(loaded.plan), args.output, out)
+        return 0
+    if args.command == "export":
+        _emit(dump_lab(export_lab(_resolved(args, args.plan))), args.output, out)
+        return 0
+    raise AssertionError(args.command)  # argparse allows no other command

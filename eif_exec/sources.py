@@ -1,0 +1,103 @@
+"""Any plan source to a resolved plan: YAML plans, lab task JSON, BrickGPT text, LDraw."""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Sequence
+from typing import Literal
+
+from eif_exec.errors import SourcePos
+from eif_exec.importers.brickgpt import load_brickgpt
+from eif_exec.importers.lab import LabSource, load_lab
+from eif_exec.importers.ldraw import load_ldraw
+from eif_exec.plan.expand import IncludeReader, ResolvedPlan, filesystem_reader, resolve
+from eif_exec.plan.loader import LoadedPlan, parse_plan, read_text
+
+Format = Literal["yaml", "lab", "brickgpt", "ldraw"]
+FORMATS: tuple[Format, ...] = ("yaml", "lab", "brickgpt", "ldraw")
+_EXTENSIONS: dict[str, Format] = {
+    ".yaml": "yaml",
+    ".yml": "yaml",
+    ".json": "lab",
+    ".txt": "brickgpt",
+    ".ldr": "ldraw",
+    ".mpd": "ldraw",
+}
+_BRICKGPT_LINE = re.compile(r"^\s*\d+\s*x\s*\d+\s*\(", re.MULTILINE)
+_LDRAW_LINE = re.compile(r"^\s*[0-5]\s", re.MULTILINE)
+
+
+def detect_format(name: str, text: str) -> Format:
+    """The format of a source: by file extension, else by its content."""
+    ext = os.path.splitext(name)[1].lower()
+    if ext in _EXTENSIONS:
+        return _EXTENSIONS[ext]
+    head = text.lstrip()[:4096]
+    if head.startswith("{"):
+        return "lab"
+    if _BRICKGPT_LINE.search(head):
+        return "brickgpt"
+    if _LDRAW_LINE.match(head):
+        return "ldraw"
+    return "yaml"
+
+
+def _near(path: str, names: Sequence[str]) -> str | None:
+    """The first of ``names`` found beside ``path`` or in its parent folder."""
+    folder = os.path.dirname(os.path.abspath(path))
+    for d in (folder, os.path.dirname(folder)):
+        for n in names:
+            candidate = os.path.join(d, n)
+            if os.path.isfile(candidate):
+                return candidate
+    return None
+
+
+def load_source(
+    text: str,
+    name: str,
+    fmt: Format | None = None,
+    *,
+    env: str | None = None,
+    library: str | None = None,
+    existing: Sequence[str] = (),
+    ground: bool = False,
+) -> LoadedPlan:
+    """Parse a source of any format. Lab imports look for ``env_setup_<task>.json`` and
+    ``lego_library.json`` beside the task (or one folder up) unless given."""
+    fmt = fmt or detect_format(name, text)
+    if fmt == "yaml":
+        return parse_plan(text, name)
+    if fmt == "brickgpt":
+        return load_brickgpt(text, name)
+    if fmt == "ldraw":
+        return load_ldraw(text, name)
+    stem = os.path.splitext(os.path.basename(name))[0]
+    env = env or _near(name, [f"env_setup_{stem}.json"])
+    library = library or _near(name, ["lego_library.json"])
+    return load_lab(
+        LabSource(text, name),
+        env=LabSource.read(env) if env else None,
+        library=LabSource.read(library) if library else None,
+        existing=[LabSource.read(p) for p in existing],
+        ground=ground,
+    )
+
+
+def load_file(
+    path: str,
+    fmt: Format | None = None,
+    *,
+    env: str | None = None,
+    library: str | None = None,
+    existing: Sequence[str] = (),
+    ground: bool = False,
+    reader: IncludeReader = filesystem_reader,
+) -> ResolvedPlan:
+    """Read, parse and flatten a plan file of any format (``PlanError`` on any problem)."""
+    text = read_text(path, path, SourcePos(path, 1, 1))
+    loaded = load_source(
+        text, path, fmt, env=env, library=library, existing=existing, ground=ground
+    )
+    return resolve(loaded, reader)
