@@ -103,7 +103,7 @@ def _removals(rp: ResolvedPlan) -> list[PlacedBrick]:
                 PlanIssue(b.pos, f"{b.describe()}: is not part of the existing structure")
             )
         else:
-            out.append(replace(match, grasp=b.grasp, inspect=b.inspect))
+            out.append(replace(match, grasp=b.grasp, inspect=b.inspect, pos=b.pos))
     if issues:
         raise PlanError(issues)
     return out

@@ -29,9 +29,9 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterator
-from dataclasses import dataclass, replace
-from pathlib import PurePath, PurePosixPath
+from dataclasses import dataclass
+from pathlib import PurePath
+from typing import NamedTuple
 
 from eif_exec.bricks import BrickType, by_ldraw, library
 from eif_exec.errors import PlanError, PlanIssue, SourcePos
@@ -55,11 +55,10 @@ GEOMETRY_FIELDS = {"2": 8, "3": 11, "4": 14, "5": 14}
 LdrawColour = int | str
 
 _TOKEN = re.compile(r"\S+")
-_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
 _COLOUR = re.compile(r"([0-9]{1,9})|0x2([0-9A-Fa-f]{6})", re.ASCII)
 _COS_SIN = ((1, 0), (0, 1), (-1, 0), (0, -1))
 """Cosine and sine of 0, 90, 180 and 270 degrees."""
-_TURNS: dict[tuple[int, ...], int] = {
+_TURNS: dict[tuple[float, ...], int] = {
     (c, 0, s, 0, 1, 0, -s, 0, c): turns for turns, (c, s) in enumerate(_COS_SIN)
 }
 """The accepted matrices (rows a b c d e f g h i) by quarter turns about Y."""
@@ -122,15 +121,30 @@ def load_ldraw(text: str, file: str) -> LoadedPlan:
     resolved = _resolve(models, issues)
     main = next(iter(models))
     placed = _Flattener(resolved, issues).flatten(main, (main,))
-    bricks = [b for b in (_to_brick(p, issues) for p in placed) if b is not None]
+    on_grid = [b for b in (_on_grid(p, issues) for p in placed) if b is not None]
     if issues:
         raise PlanError(set(issues))
-    return loaded_plan(file, _normalised(bricks), name=PurePath(file).stem)
+    return loaded_plan(file, _board_bricks(on_grid), name=PurePath(file).stem)
 
 
-def _lines(text: str) -> Iterator[tuple[int, str]]:
-    for number, line in enumerate(text.split("\n"), start=1):
-        yield number, line.rstrip("\r")
+@dataclass(slots=True)
+class _Line:
+    """One line of the file and its whitespace-separated fields (the 15th holds the rest)."""
+
+    file: str
+    number: int
+    text: str
+    fields: list[str]
+
+    @property
+    def start(self) -> SourcePos:
+        """Where the line's first field is."""
+        return SourcePos(self.file, self.number, len(self.text) - len(self.text.lstrip()) + 1)
+
+    def issue(self, index: int, message: str) -> PlanIssue:
+        """An issue at field ``index`` (columns are only worked out for errors)."""
+        starts = [m.start() for m in _TOKEN.finditer(self.text)]
+        return PlanIssue(SourcePos(self.file, self.number, starts[index] + 1), message)
 
 
 def _read_models(text: str, file: str) -> tuple[Models, list[PlanIssue]]:
@@ -140,19 +154,20 @@ def _read_models(text: str, file: str) -> tuple[Models, list[PlanIssue]]:
     defined_at: dict[str, int] = {}
     current = main
     issues: list[PlanIssue] = []
-    for number, line in _lines(text):
-        tokens = line.split(maxsplit=2)
-        if not tokens:
+    for number, raw in enumerate(text.split("\n"), start=1):
+        fields = raw.split(maxsplit=TYPE1_FIELDS - 1)
+        if not fields:
             continue
-        if tokens[0] == "0":
-            if tokens[1:2] == ["FILE"]:
-                started = _start_model(tokens, line, file, number, main, models, defined_at)
+        line = _Line(file, number, raw.rstrip("\r"), fields)
+        if fields[0] == "0":
+            if fields[1:2] == ["FILE"]:
+                started = _start_model(line, main, models, defined_at)
                 if isinstance(started, PlanIssue):
                     issues.append(started)
                     started = []
                 current = started
             continue
-        parsed = _parse_command(line, file, number)
+        parsed = _parse_command(line)
         if isinstance(parsed, Reference):
             current.append(parsed)
         elif parsed is not None:
@@ -163,107 +178,92 @@ def _read_models(text: str, file: str) -> tuple[Models, list[PlanIssue]]:
 
 
 def _start_model(
-    tokens: list[str],
-    line: str,
-    file: str,
-    number: int,
-    main: list[Reference],
-    models: Models,
-    defined_at: dict[str, int],
+    line: _Line, main: list[Reference], models: Models, defined_at: dict[str, int]
 ) -> list[Reference] | PlanIssue:
     """The reference list a ``0 FILE`` line starts (the main one for the first FILE)."""
-    column = line.index(tokens[0]) + 1
-    if len(tokens) < 3:
-        return PlanIssue(SourcePos(file, number, column), "expected '0 FILE <name>'")
-    name = tokens[2].strip()
+    rest = line.text.split(maxsplit=2)
+    if len(rest) < 3:
+        return line.issue(0, "expected '0 FILE <name>'")
+    name = rest[2].strip()
     key = name.lower()
     if key in defined_at:
-        return PlanIssue(
-            SourcePos(file, number, column),
-            f"submodel {name!r} is defined twice (first at line {defined_at[key]})",
+        return line.issue(
+            0, f"submodel {name!r} is defined twice (first at line {defined_at[key]})"
         )
-    defined_at[key] = number
+    defined_at[key] = line.number
     models[key] = main if not models else []
     return models[key]
 
 
-def _parse_command(line: str, file: str, number: int) -> Reference | PlanIssue | None:
+def _parse_command(line: _Line) -> Reference | PlanIssue | None:
     """A type-1 line's reference, the issue with a line, or None for ignored geometry."""
-    fields = list(_TOKEN.finditer(line))
-    kind = fields[0].group()
+    kind = line.fields[0]
     if kind == "1":
-        return _parse_reference(line, fields, file, number)
+        return _parse_reference(line)
     if kind in GEOMETRY_FIELDS:
-        return _check_geometry(fields, GEOMETRY_FIELDS[kind], file, number)
-    return PlanIssue(
-        SourcePos(file, number, fields[0].start() + 1),
-        f"unknown line type {kind!r}: LDraw lines start with 0 to 5",
-    )
+        return _check_geometry(line, GEOMETRY_FIELDS[kind])
+    return line.issue(0, f"unknown line type {kind!r}: LDraw lines start with 0 to 5")
 
 
-def _check_geometry(
-    fields: list[re.Match[str]], expected: int, file: str, number: int
-) -> PlanIssue | None:
+def _check_geometry(line: _Line, expected: int) -> PlanIssue | None:
     """None for a well-formed line, triangle, quad or optional line, else its issue."""
+    fields = line.text.split()
     if len(fields) != expected:
-        return PlanIssue(
-            SourcePos(file, number, fields[0].start() + 1),
-            f"a type {fields[0].group()} line has {expected} fields, not {len(fields)}",
-        )
-    colour = _parse_colour(fields[1], file, number)
+        return line.issue(0, f"a type {fields[0]} line has {expected} fields, not {len(fields)}")
+    colour = _parse_colour(line, fields[1])
     if isinstance(colour, PlanIssue):
         return colour
-    numbers = _parse_numbers(fields[2:], file, number)
+    numbers = _parse_numbers(line, fields, 2)
     return numbers if isinstance(numbers, PlanIssue) else None
 
 
-def _parse_reference(
-    line: str, fields: list[re.Match[str]], file: str, number: int
-) -> Reference | PlanIssue:
-    at = SourcePos(file, number, fields[0].start() + 1)
+def _parse_reference(line: _Line) -> Reference | PlanIssue:
+    fields = line.fields
     if len(fields) < TYPE1_FIELDS:
-        return PlanIssue(at, f"expected {TYPE1_SYNTAX!r}, got {len(fields)} fields")
-    colour = _parse_colour(fields[1], file, number)
+        return line.issue(0, f"expected {TYPE1_SYNTAX!r}, got {len(fields)} fields")
+    colour = _parse_colour(line, fields[1])
     if isinstance(colour, PlanIssue):
         return colour
-    numbers = _parse_numbers(fields[2:14], file, number)
+    numbers = _parse_numbers(line, fields[: TYPE1_FIELDS - 1], 2)
     if isinstance(numbers, PlanIssue):
         return numbers
     turns = _quarter_turns(numbers[3:])
     if turns is None:
-        matrix = " ".join(f.group() for f in fields[5:14])
-        return PlanIssue(
-            SourcePos(file, number, fields[5].start() + 1),
-            f"matrix {matrix} is not a rotation about the vertical axis by a multiple of "
-            "90 degrees (tilted, mirrored and scaled parts are not supported)",
+        return line.issue(
+            5,
+            f"matrix {' '.join(fields[5:14])} is not a rotation about the vertical axis by a "
+            "multiple of 90 degrees (tilted, mirrored and scaled parts are not supported)",
         )
     x, y, z = numbers[:3]
-    name = line[fields[TYPE1_FIELDS - 1].start() :].strip()
-    return Reference(at, colour, Placement(turns, x, y, z), name)
+    return Reference(line.start, colour, Placement(turns, x, y, z), fields[-1].strip())
 
 
-def _parse_colour(field: re.Match[str], file: str, number: int) -> LdrawColour | PlanIssue:
-    match = _COLOUR.fullmatch(field.group())
+def _parse_colour(line: _Line, field: str) -> LdrawColour | PlanIssue:
+    match = _COLOUR.fullmatch(field)
     if match is None:
-        return PlanIssue(
-            SourcePos(file, number, field.start() + 1),
-            f"expected an LDraw colour code, got {field.group()!r}",
-        )
+        return line.issue(1, f"expected an LDraw colour code, got {field!r}")
     code, direct = match.groups()
     return int(code) if code is not None else f"#{direct.lower()}"
 
 
-def _parse_numbers(fields: list[re.Match[str]], file: str, number: int) -> list[float] | PlanIssue:
+def _parse_numbers(line: _Line, fields: list[str], first: int) -> list[float] | PlanIssue:
+    """The numbers ``fields[first:]``, or the issue at the first that is not one."""
     values: list[float] = []
-    for field in fields:
-        value = float(field.group()) if _NUMBER.fullmatch(field.group()) else math.nan
-        if not math.isfinite(value):
-            return PlanIssue(
-                SourcePos(file, number, field.start() + 1),
-                f"expected a number, got {field.group()!r}",
-            )
+    for index in range(first, len(fields)):
+        value = _number(fields[index])
+        if value is None:
+            return line.issue(index, f"expected a number, got {fields[index]!r}")
         values.append(value)
     return values
+
+
+def _number(field: str) -> float | None:
+    """A finite decimal number written in ASCII (no ``nan``, ``inf`` or ``1_000``)."""
+    try:
+        value = float(field)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) and field.isascii() and "_" not in field else None
 
 
 def _whole(value: float) -> int | None:
@@ -274,6 +274,9 @@ def _whole(value: float) -> int | None:
 
 def _quarter_turns(matrix: list[float]) -> int | None:
     """Quarter turns about Y of a 3x3 matrix (row by row), None for any other matrix."""
+    exact = _TURNS.get(tuple(matrix))
+    if exact is not None:
+        return exact
     nearest = tuple(round(v) for v in matrix)
     if any(abs(v - n) > GRID_TOLERANCE for v, n in zip(matrix, nearest, strict=True)):
         return None
@@ -282,7 +285,9 @@ def _quarter_turns(matrix: list[float]) -> int | None:
 
 def _part_number(name: str) -> str:
     """``parts\\3001.DAT`` -> ``3001``."""
-    return PurePosixPath(name.replace("\\", "/")).stem.lower()
+    base = name.replace("\\", "/").rpartition("/")[2]
+    stem, dot, _ = base.rpartition(".")
+    return (stem if dot else base).lower()
 
 
 def _supported_parts() -> str:
@@ -354,8 +359,18 @@ class _Flattener:
         return True
 
 
-def _to_brick(placed: Placed, issues: list[PlanIssue]) -> ImportedBrick | None:
-    """The board brick of a placed part (its layer not yet normalised), or None + an issue."""
+class _OnGrid(NamedTuple):
+    """A placed brick's minimum corner stud, level (-Y in layers) and rot on the board."""
+
+    placed: Placed
+    x: int
+    y: int
+    level: int
+    rot: int
+
+
+def _on_grid(placed: Placed, issues: list[PlanIssue]) -> _OnGrid | None:
+    """Where a placed brick is on the board grid, or None and an issue saying why not."""
     p, part = placed.placement, placed.part
     along_x = part.length if p.turns % 2 == 0 else part.width
     along_y = part.width if p.turns % 2 == 0 else part.length
@@ -381,14 +396,25 @@ def _to_brick(placed: Placed, issues: list[PlanIssue]) -> ImportedBrick | None:
     if x is None or y is None or level is None:
         return None
     rot = 0 if part.size(0) == (along_x, along_y) else 90
-    return ImportedBrick(part.name, x, y, level, rot, placed.pos, color=placed.colour)
+    return _OnGrid(placed, x, y, level, rot)
 
 
-def _normalised(bricks: list[ImportedBrick]) -> list[ImportedBrick]:
-    """Lowest brick on layer 1; an axis with negative studs shifted to start at 0."""
-    if not bricks:
-        return bricks
-    lift = 1 - min(b.layer for b in bricks)
-    shift_x = max(0, -min(b.x for b in bricks))
-    shift_y = max(0, -min(b.y for b in bricks))
-    return [replace(b, x=b.x + shift_x, y=b.y + shift_y, layer=b.layer + lift) for b in bricks]
+def _board_bricks(on_grid: list[_OnGrid]) -> list[ImportedBrick]:
+    """The bricks with the lowest on layer 1 and an axis with negative studs starting at 0."""
+    if not on_grid:
+        return []
+    lift = 1 - min(b.level for b in on_grid)
+    shift_x = max(0, -min(b.x for b in on_grid))
+    shift_y = max(0, -min(b.y for b in on_grid))
+    return [
+        ImportedBrick(
+            b.placed.part.name,
+            b.x + shift_x,
+            b.y + shift_y,
+            b.level + lift,
+            b.rot,
+            b.placed.pos,
+            color=b.placed.colour,
+        )
+        for b in on_grid
+    ]

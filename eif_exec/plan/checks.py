@@ -190,7 +190,9 @@ def _no_pair_reason(b: PlacedBrick, below: set[Cell]) -> str:
     if len(b.footprint()) == 1:
         return head + "a 1x1 brick covers a single knob"
     studs = ", ".join(f"({x}, {y})" for x, y in sorted(below))
-    return head + f"only stud {studs} under it has a knob, and the peek needs two adjacent ones"
+    if len(below) == 1:
+        return head + f"only stud {studs} under it has a knob"
+    return head + f"the studs under it with knobs, {studs}, are not adjacent"
 
 
 def _float_reason(b: PlacedBrick, final: _Structure) -> str:

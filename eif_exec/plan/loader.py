@@ -186,7 +186,7 @@ def _message(path: Path, errs: list[ErrorDetails]) -> str:
         return str(values[0]["msg"]).removeprefix("Value error, ")
     field = _field(path)
     got = _show(errs[0].get("input"))
-    if field in _HINTS:
+    if field in _HINTS and path and not isinstance(path[-1], int):
         return f"{label}: {_HINTS[field]}, got {got}"
     if any(e["type"] in ("model_type", "model_attributes_type", "dict_type") for e in errs):
         if field in ("bricks", "existing", "items") and isinstance(path[-1], int):

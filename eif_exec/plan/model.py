@@ -168,7 +168,7 @@ Item = Annotated[
 
 
 class Plan(_Model):
-    """A build plan. ``board`` is required except in a file that is only included."""
+    """A build plan. Of a file that is included, only ``bricks`` and ``defaults`` count."""
 
     version: Literal[1] = Field(description="plan language version")
     name: Annotated[str, Field(max_length=200)] | None = None
@@ -179,7 +179,7 @@ class Plan(_Model):
         description="plan: keep the written order; auto: bottom-up (top-down to disassemble), "
         "short travel",
     )
-    board: Board | None = None
+    board: Board = Field(default_factory=Board)
     stock: Stock = Field(default_factory=Stock)
     defaults: Defaults = Field(default_factory=Defaults)
     existing: list[Item] = Field(

@@ -1,0 +1,195 @@
+"""Structural checks: every impossible brick is named with the reason, before any motion."""
+
+from __future__ import annotations
+
+import pytest
+
+from eif_exec.errors import PlanError
+
+from ...conftest import compile_text
+
+
+def rejection(text: str) -> list[str]:
+    with pytest.raises(PlanError) as info:
+        compile_text(text)
+    return [str(i) for i in info.value.issues]
+
+
+def test_off_plate_below_plate_duplicate_ids() -> None:
+    errs = rejection(
+        """\
+        version: 1
+        board: {studs: [8, 8]}
+        bricks:
+          - {id: a, type: 2x4, at: [7, 0, 1]}
+          - {id: a, type: 2x4, at: [0, 0, 1]}
+          - {type: 2x4, at: [4, 0, 0]}
+        """
+    )
+    assert errs == [
+        "plan.yaml:4:5: brick a (2x4 at [7, 0, 1]): off the plate: it covers studs x 7..8, y 0..3 "
+        "but the board has x 0..7, y 0..7",
+        "plan.yaml:5:5: brick a (2x4 at [0, 0, 1]): duplicate id 'a' (first used at line 4)",
+        "plan.yaml:6:5: brick b1 (2x4 at [4, 0, 0]): layer 0 is below the plate (layer 1 stands "
+        "on the plate)",
+    ]
+
+
+def test_overlap_names_the_other_brick() -> None:
+    (err,) = rejection(
+        "version: 1\nbricks:\n  - {type: 2x4, at: [0, 0, 1]}\n  - {type: 1x2, at: [1, 3, 1]}\n"
+    )
+    assert err == "plan.yaml:4:5: brick b2 (1x2 at [1, 3, 1]): overlaps b1 (line 3)"
+
+
+def test_floating_brick_and_plan_order() -> None:
+    text = """\
+        version: 1
+        {order}
+        bricks:
+          - {{type: 2x4, at: [0, 0, 2]}}
+          - {{type: 2x4, at: [0, 0, 1]}}
+        """
+    floats, blocked = rejection(text.format(order=""))
+    assert "brick b1 (2x4 at [0, 0, 2]): floats when it is placed" in floats
+    assert "b2 (line 5) below it come later in the plan: place them first or use order: auto" in floats
+    assert "brick b2 (2x4 at [0, 0, 1]): cannot be pressed into place under b1" in blocked
+    program = compile_text(text.format(order="order: auto"))
+    assert [s.brick for s in program.steps if s.kind == "place"] == ["b2", "b1"]
+
+
+def test_brick_hanging_from_above_needs_pressing_up() -> None:
+    errs = rejection(
+        """\
+        version: 1
+        bricks:
+          - {type: 2x4, at: [0, 0, 1]}
+          - {type: 2x4, at: [0, 2, 2]}
+          - {type: 2x2, at: [0, 5, 1], id: under}
+          - {type: 2x2, at: [0, 7, 2], id: hang}
+        """
+    )
+    assert errs == [
+        "plan.yaml:5:5: brick under (2x2 at [0, 5, 1]): cannot be pressed into place under b2 "
+        "(line 4), already in place above",
+        "plan.yaml:6:5: brick hang (2x2 at [0, 7, 2]): floats when it is placed: nothing on "
+        "layer 1 under it, and nothing ever will be: a plan that continues a structure needs "
+        "that structure as existing bricks, or its lowest layer on the plate",
+    ]
+    (err,) = rejection(
+        """\
+        version: 1
+        bricks:
+          - {type: 2x4, at: [0, 0, 1]}
+          - {type: 2x2, at: [0, 2, 2]}
+          - {type: 2x4, at: [0, 2, 3]}
+          - {type: 2x2, at: [0, 4, 2], id: hang}
+        """
+    )
+    assert err.startswith("plan.yaml:6:5: brick hang (2x2 at [0, 4, 2]): hangs from b3 (line 5)")
+    assert "needs pressing up from below" in err
+
+
+def test_floats_until_bricks_above_are_added() -> None:
+    (err,) = rejection(
+        """\
+        version: 1
+        bricks:
+          - {type: 2x4, at: [0, 0, 1]}
+          - {type: 2x2, at: [0, 2, 2]}
+          - {type: 2x2, at: [0, 4, 2], id: hanging}
+          - {type: 2x4, at: [0, 2, 3]}
+        """
+    )
+    assert "brick hanging (2x2 at [0, 4, 2]): floats when it is placed" in err
+    assert "it only hangs from b3 (line 6) added later above it" in err
+    assert "needs pressing up from below, which a tool that presses down cannot do" in err
+
+
+def test_peek_needs_a_knob_pair_under_the_footprint() -> None:
+    errs = rejection(
+        """\
+        version: 1
+        bricks:
+          - {type: 1x1, at: [0, 0, 1]}
+          - {type: 1x2, at: [4, 0, 1]}
+          - {type: 1x2, at: [4, 4, 1]}
+          - {type: 1x4, at: [4, 1, 2], id: bridge}
+        """
+    )
+    assert errs == [
+        "plan.yaml:3:5: brick b1 (1x1 at [0, 0, 1]): its placement site shows no knob pair to "
+        "peek at: a 1x1 brick covers a single knob",
+        "plan.yaml:6:5: brick bridge (1x4 at [4, 1, 2]): its placement site shows no knob pair to "
+        "peek at: the studs under it with knobs, (4, 1), (4, 4), are not adjacent",
+    ]
+
+
+def test_peek_falls_back_to_a_supported_pair_when_the_grasp_end_overhangs() -> None:
+    program = compile_text(
+        """\
+        version: 1
+        bricks:
+          - {type: 2x4, at: [0, 0, 1]}
+          - {type: 2x4, at: [0, 2, 2], grasp: end}
+        """
+    )
+    peek = program.steps[4]
+    assert peek.kind == "peek"
+    assert (peek.target.x_mm, peek.target.y_mm) == (8.0, 20.0)  # pair in row y=2, over b1
+    place = program.steps[6]
+    assert (place.target.x_mm, place.target.y_mm) == (8.0, 44.0)  # the engaged end, row y=5
+
+
+def test_existing_structure_must_be_sound() -> None:
+    errs = rejection(
+        """\
+        version: 1
+        existing:
+          - {type: 2x4, at: [0, 0, 1]}
+          - {type: 2x4, at: [0, 0, 1]}
+          - {type: 2x2, at: [9, 9, 3]}
+        bricks:
+          - {type: 2x4, at: [0, 0, 2]}
+        """
+    )
+    assert errs == [
+        "plan.yaml:4:5: brick e2 (2x4 at [0, 0, 1]): overlaps e1 (line 3)",
+        "plan.yaml:5:5: brick e3 (2x2 at [9, 9, 3]): is not connected to the plate through the "
+        "bricks of the existing structure",
+    ]
+
+
+def test_disassembly_order_and_rules() -> None:
+    base = """\
+        version: 1
+        mode: disassemble
+        {order}
+        existing:
+          - {{type: 2x4, at: [0, 0, 1]}}
+          - {{type: 2x4, at: [0, 2, 2]}}
+          - {{type: 1x1, at: [10, 10, 1]}}
+        bricks:
+          - {{type: 2x4, at: [0, 0, 1]}}
+          - {{type: 2x4, at: [0, 2, 2]}}
+        """
+    (err,) = rejection(base.format(order=""))
+    assert err == (
+        "plan.yaml:9:5: brick e1 (2x4 at [0, 0, 1]): cannot be removed while e2 (line 6) above it "
+        "is in place"
+    )
+    program = compile_text(base.format(order="order: auto").replace("1x1", "1x2"))
+    assert [s.id for s in program.steps] == [
+        f"{b}/{k}" for b in ("e2", "e1") for k in ("peek", "pick", "place")
+    ]
+    (err,) = rejection(
+        "version: 1\nmode: disassemble\nexisting: [{type: 2x4, at: [0, 0, 1]}]\n"
+        "bricks: [{type: 2x4, at: [0, 1, 1]}]\n"
+    )
+    assert err == (
+        "plan.yaml:4:10: brick b1 (2x4 at [0, 1, 1]): is not part of the existing structure"
+    )
+    (err,) = rejection(
+        "version: 1\nmode: disassemble\nexisting: [{type: 1x1, at: [1, 1, 1]}]\n"
+    )
+    assert "a 1x1 brick shows a single knob" in err
