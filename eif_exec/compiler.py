@@ -9,6 +9,7 @@ press, twist free), ``place`` (the site pose corrected by the recorded offset), 
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -51,7 +52,12 @@ def compile_plan(
         if rp.order == "auto" or not rp.bricks:
             removals = auto_order(removals, top_down=True)
         sites = check_disassembly(rp.board.studs, rp.existing, removals)
-    slots = assign_slots(rp.stock, [s.brick for s in sites], rp.source.value(("stock",)))
+    slots = assign_slots(
+        rp.stock,
+        [s.brick for s in sites],
+        rp.source.value(("stock",)),
+        filling=rp.mode == "disassemble",
+    )
     steps: list[Step] = []
     for site, slot in zip(sites, slots, strict=True):
         if rp.mode == "assemble":
@@ -77,12 +83,12 @@ def auto_order(bricks: Sequence[PlacedBrick], *, top_down: bool) -> list[PlacedB
     Bottom-up keeps every brick's support ahead of it; the serpentine keeps consecutive
     sites close, which shortens travel without a quadratic tour search.
     """
-
-    def key(b: PlacedBrick) -> tuple[int, int, int]:
-        row = b.y
-        return (-b.layer if top_down else b.layer, row, b.x if row % 2 == 0 else -b.x)
-
-    return sorted(bricks, key=key)
+    ordered = sorted(bricks, key=lambda b: (-b.layer if top_down else b.layer, b.y, b.x))
+    out: list[PlacedBrick] = []
+    for _, layer in itertools.groupby(ordered, key=lambda b: b.layer):
+        for rank, (_, row) in enumerate(itertools.groupby(layer, key=lambda b: b.y)):
+            out.extend(reversed(list(row)) if rank % 2 else row)
+    return out
 
 
 def _removals(rp: ResolvedPlan) -> list[PlacedBrick]:
@@ -109,9 +115,13 @@ def _removals(rp: ResolvedPlan) -> list[PlacedBrick]:
     return out
 
 
-def assign_slots(stock: Stock, bricks: Sequence[PlacedBrick], at: SourcePos) -> list[Slot]:
-    """One stock slot per brick: the slot a brick names, else the next free one of its type.
+def assign_slots(
+    stock: Stock, bricks: Sequence[PlacedBrick], at: SourcePos, *, filling: bool = False
+) -> list[Slot]:
+    """One stock slot per brick: the slot a brick names, else the next usable one of its type.
 
+    Assembly empties slots, so a slot under a still-full one cannot be picked; a disassembly
+    (``filling``) fills them, so a slot needs its support filled first and nothing above it.
     Without explicit slots the bricks are laid out on the storage plate in program order,
     in columns, ``stock.gap`` studs apart.
     """
@@ -121,49 +131,83 @@ def assign_slots(stock: Stock, bricks: Sequence[PlacedBrick], at: SourcePos) -> 
         Slot(s.id or f"s{i + 1}", brick_type(s.type), s.at[0], s.at[1], s.at[2], s.rot)
         for i, s in enumerate(stock.slots)
     ]
+    stack = _SlotStack(slots, full=not filling)
     by_id = {s.id: s for s in slots}
-    free: dict[str, list[Slot]] = {}
-    for s in slots:
-        free.setdefault(s.type.name, []).append(s)
-    used: set[str] = set()
-    out: list[Slot] = []
-    issues: list[PlanIssue] = []
-    for b in bricks:
+    pools: dict[str, list[Slot]] = {}
+    for slot in slots:
+        pools.setdefault(slot.type.name, []).append(slot)
+
+    def choose(b: PlacedBrick) -> Slot | str:
         if b.stock is not None:
-            slot = by_id.get(b.stock)
-            if slot is None:
-                issues.append(PlanIssue(b.pos, f"{b.describe()}: no stock slot {b.stock!r}"))
-                continue
-            if slot.type is not b.type:
-                issues.append(
-                    PlanIssue(
-                        b.pos, f"{b.describe()}: stock slot {slot.id} holds a {slot.type.name}"
-                    )
-                )
-                continue
-        else:
-            pool = free.get(b.type.name, [])
-            while pool and pool[0].id in used:
-                pool.pop(0)
-            if not pool:
-                total = sum(1 for s in slots if s.type is b.type)
-                issues.append(
-                    PlanIssue(
-                        b.pos,
-                        f"{b.describe()}: no stock slot left for a {b.type.name} "
-                        f"(the stock has {total})",
-                    )
-                )
-                continue
-            slot = pool[0]
-        if slot.id in used:
-            issues.append(PlanIssue(b.pos, f"{b.describe()}: stock slot {slot.id} is used twice"))
+            named = by_id.get(b.stock)
+            if named is None:
+                return f"no stock slot {b.stock!r}"
+            if named.type is not b.type:
+                return f"stock slot {named.id} holds a {named.type.name}"
+            return stack.blocked(named) or named
+        pool = pools.get(b.type.name, [])
+        while pool and pool[0].id in stack.used:
+            pool.pop(0)
+        found = next((c for c in pool if stack.blocked(c) is None), None)
+        if found is None:
+            total = sum(1 for c in slots if c.type is b.type)
+            return f"no usable stock slot left for a {b.type.name} (the stock has {total})"
+        return found
+
+    issues: list[PlanIssue] = []
+    out: list[Slot] = []
+    for b in bricks:
+        choice = choose(b)
+        if isinstance(choice, str):
+            issues.append(PlanIssue(b.pos, f"{b.describe()}: {choice}"))
             continue
-        used.add(slot.id)
-        out.append(slot)
+        stack.toggle(choice)
+        out.append(choice)
     if issues:
         raise PlanError(issues)
     return out
+
+
+class _SlotStack:
+    """Which slots hold a brick, with the slots over and under each one."""
+
+    def __init__(self, slots: Sequence[Slot], *, full: bool) -> None:
+        self.full_at_start = full
+        self.full = {s.id for s in slots} if full else set()
+        self.used: set[str] = set()
+        cover: dict[Cell, list[Slot]] = {}
+        for s in slots:
+            for c in s.type.footprint(s.x, s.y, s.rot):
+                cover.setdefault(c, []).append(s)
+        self.above: dict[str, list[Slot]] = {}
+        self.below: dict[str, list[Slot]] = {}
+        for s in slots:
+            cells = s.type.footprint(s.x, s.y, s.rot)
+            others = {o.id: o for c in cells for o in cover[c] if o is not s}
+            self.above[s.id] = [o for o in others.values() if o.layer > s.layer]
+            self.below[s.id] = [o for o in others.values() if o.layer == s.layer - 1]
+
+    def blocked(self, s: Slot) -> str | None:
+        """Why ``s`` cannot be used now, or None."""
+        if s.id in self.used:
+            return f"stock slot {s.id} is used twice"
+        over = [o.id for o in self.above[s.id] if o.id in self.full]
+        if over:
+            return f"stock slot {s.id} is under {', '.join(over)}, still full then"
+        if (
+            not self.full_at_start
+            and s.layer > 1
+            and not any(o.id in self.full for o in self.below[s.id])
+        ):
+            return f"stock slot {s.id} on layer {s.layer} has no brick under it yet"
+        return None
+
+    def toggle(self, s: Slot) -> None:
+        self.used.add(s.id)
+        if self.full_at_start:
+            self.full.discard(s.id)
+        else:
+            self.full.add(s.id)
 
 
 def _auto_slots(stock: Stock, bricks: Sequence[PlacedBrick], at: SourcePos) -> list[Slot]:

@@ -52,7 +52,9 @@ def test_floating_brick_and_plan_order() -> None:
         """
     floats, blocked = rejection(text.format(order=""))
     assert "brick b1 (2x4 at [0, 0, 2]): floats when it is placed" in floats
-    assert "b2 (line 5) below it come later in the plan: place them first or use order: auto" in floats
+    assert (
+        "b2 (line 5) below it come later in the plan: place them first or use order: auto" in floats
+    )
     assert "brick b2 (2x4 at [0, 0, 1]): cannot be pressed into place under b1" in blocked
     program = compile_text(text.format(order="order: auto"))
     assert [s.brick for s in program.steps if s.kind == "place"] == ["b2", "b1"]
@@ -189,7 +191,5 @@ def test_disassembly_order_and_rules() -> None:
     assert err == (
         "plan.yaml:4:10: brick b1 (2x4 at [0, 1, 1]): is not part of the existing structure"
     )
-    (err,) = rejection(
-        "version: 1\nmode: disassemble\nexisting: [{type: 1x1, at: [1, 1, 1]}]\n"
-    )
+    (err,) = rejection("version: 1\nmode: disassemble\nexisting: [{type: 1x1, at: [1, 1, 1]}]\n")
     assert "a 1x1 brick shows a single knob" in err

@@ -27,7 +27,9 @@ def test_unknown_brick_type_points_at_the_value() -> None:
         """
     )
     assert len(errs) == 1
-    assert errs[0].startswith("plans/house.yaml:4:11: brick type '2x5' is unknown; known types: 1x1,")
+    assert errs[0].startswith(
+        "plans/house.yaml:4:11: brick type '2x5' is unknown; known types: 1x1,"
+    )
 
 
 def test_unknown_key_points_at_the_key_and_lists_the_allowed_ones() -> None:

@@ -1,0 +1,164 @@
+"""The compiler: step sequence, targets in both frames, stock slots, order and travel."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import random
+import textwrap
+
+import pytest
+
+from eif_exec.compiler import compile_plan
+from eif_exec.errors import PlanError
+from eif_exec.geometry import Pose
+from eif_exec.program import Program
+
+from ..conftest import compile_text, resolve_text
+
+TWO = """\
+    version: 1
+    board:
+      studs: [16, 16]
+      pose: {x_mm: 100.0, y_mm: 200.0, z_mm: 50.0, yaw_deg: 90.0}
+    stock:
+      pose: {x_mm: 0.0, y_mm: -300.0, z_mm: 50.0}
+    bricks:
+      - {id: base, type: 2x4, at: [0, 0, 1]}
+      - {id: top, type: 1x4, at: [1, 0, 2], inspect: position}
+      - {id: quiet, type: 2x2, at: [4, 4, 1], inspect: none}
+    """
+
+
+def test_steps_per_brick_with_stable_ids() -> None:
+    program = compile_text(TWO)
+    assert [s.id for s in program.steps] == [
+        "base/peek", "base/pick", "base/place", "base/inspect",
+        "top/peek", "top/pick", "top/place", "top/inspect",
+        "quiet/peek", "quiet/pick", "quiet/place",
+    ]  # fmt: skip
+    assert [s.index for s in program.steps] == list(range(11))
+    assert compile_text(TWO) == program
+    assert Program.model_validate_json(program.model_dump_json()) == program
+
+
+def test_targets_in_the_board_and_robot_frames() -> None:
+    steps = {s.id: s for s in compile_text(TWO).steps}
+    peek = steps["base/peek"].target
+    # the engaged pair of a 2-wide brick is across its width at the start end: studs (0,0),(1,0)
+    assert (peek.frame, peek.x_mm, peek.y_mm, peek.z_mm, peek.yaw_deg) == (
+        "board",
+        8.0,
+        4.0,
+        1.7,
+        0.0,
+    )
+    # yaw 90: board (8, 4) -> robot (100 - 4, 200 + 8); z on top of the plate's pose
+    assert (peek.robot.x_mm, peek.robot.y_mm, peek.robot.z_mm) == pytest.approx((96, 208, 51.7))
+    assert peek.robot.yaw_deg == 90.0
+    place = steps["base/place"]
+    assert place.target.z_mm == pytest.approx(11.3)
+    assert place.apply_offset == steps["base/peek"].site == "1:0,0:0"
+    pick = steps["base/pick"]
+    assert pick.target.frame == "stock"
+    assert pick.slot == "s1"
+    assert (pick.target.robot.x_mm, pick.target.robot.y_mm) == pytest.approx((8.0, -296.0))
+
+
+def test_peek_looks_at_the_support_and_inspect_at_the_reflection_target() -> None:
+    steps = {s.id: s for s in compile_text(TWO).steps}
+    # a 1-wide brick's pair lies along its length; the peek sees base's knobs one layer down
+    top_peek = steps["top/peek"].target
+    assert (top_peek.x_mm, top_peek.y_mm, top_peek.z_mm, top_peek.yaw_deg) == (
+        12.0, 8.0, pytest.approx(11.3), 90.0
+    )  # fmt: skip
+    full = steps["base/inspect"]
+    assert full.inspect == "full"
+    assert full.reflection is not None
+    # centre of four knobs for a 2-wide brick, on its flat top
+    assert (full.reflection.x_mm, full.reflection.y_mm, full.reflection.z_mm) == (
+        8.0, 8.0, pytest.approx(9.6)
+    )  # fmt: skip
+    assert steps["top/inspect"].inspect == "position"
+    assert steps["top/inspect"].reflection is None
+    assert "quiet/inspect" not in steps
+
+
+def test_calibration_overrides_the_nominal_board_pose() -> None:
+    rp = resolve_text(TWO)
+    shifted = compile_plan(rp, board_pose=Pose(x_mm=100.5, y_mm=200.0, z_mm=50.0, yaw_deg=90.0))
+    nominal = compile_plan(rp)
+    a, b = shifted.steps[0].target.robot, nominal.steps[0].target.robot
+    assert a.x_mm - b.x_mm == pytest.approx(0.5)
+    assert shifted.steps[0].target.x_mm == nominal.steps[0].target.x_mm
+
+
+def test_auto_stock_layout_and_its_limit() -> None:
+    program = compile_text(
+        "version: 1\nstock: {studs: [8, 16], gap: 2}\nbricks:\n"
+        + "".join(f"  - {{type: 2x4, at: [{x}, 0, 1]}}\n" for x in (0, 2, 4))
+        + "  - {type: 2x2, at: [6, 0, 1]}\n"
+    )
+    picks = [(s.slot, s.target.x_mm, s.target.y_mm) for s in program.steps if s.kind == "pick"]
+    # column 0 holds three 2x4 (y 0, 6, 12); the 2x2 starts column 2 studs further on
+    assert picks == [("s1", 8, 4), ("s2", 8, 52), ("s3", 8, 100), ("s4", 40, 4)]
+    with pytest.raises(PlanError, match="the 4x4 storage plate holds 1 of the 2 bricks"):
+        compile_text(
+            "version: 1\nstock: {studs: [4, 4]}\n"
+            "bricks: [{type: 2x4, at: [0, 0, 1]}, {type: 2x4, at: [2, 0, 1]}]"
+        )
+
+
+def test_explicit_stock_slots() -> None:
+    base = """\
+        version: 1
+        stock:
+          slots:
+            - {id: low, type: 2x4, at: [0, 0, 1]}
+            - {id: high, type: 2x4, at: [0, 0, 2]}
+            - {id: one, type: 1x2, at: [5, 5, 1]}
+        bricks:
+        """
+    base = textwrap.dedent(base)
+    program = compile_text(
+        base + "  - {type: 2x4, at: [0, 0, 1]}\n  - {type: 2x4, at: [4, 0, 1]}\n"
+    )
+    assert [s.slot for s in program.steps if s.kind == "pick"] == ["high", "low"]
+    with pytest.raises(PlanError) as info:
+        compile_text(
+            base
+            + "  - {type: 2x4, at: [0, 0, 1], stock: low}\n"
+            + "  - {type: 1x2, at: [4, 0, 1], stock: low}\n"
+            + "  - {type: 1x2, at: [6, 0, 1], stock: nope}\n"
+            + "  - {type: 1x2, at: [8, 0, 1]}\n"
+            + "  - {type: 1x2, at: [10, 0, 1]}\n"
+        )
+    assert [i.message.split(": ", 1)[1] for i in info.value.issues] == [
+        "stock slot low is under high, still full then",
+        "stock slot low holds a 2x4",
+        "no stock slot 'nope'",
+        "no usable stock slot left for a 1x2 (the stock has 1)",
+    ]
+
+
+def _site_path_mm(program: Program) -> float:
+    places = [s.target for s in program.steps if s.kind == "place"]
+    return sum(math.dist((a.x_mm, a.y_mm), (b.x_mm, b.y_mm)) for a, b in itertools.pairwise(places))
+
+
+def test_auto_order_is_bottom_up_and_shortens_travel() -> None:
+    cells = [(x, y) for x in range(0, 32, 4) for y in range(0, 32, 4)]
+    random.Random(7).shuffle(cells)
+
+    def plan(order: str, layers: tuple[int, ...]) -> str:
+        items = "".join(
+            f"  - {{type: 2x2, at: [{x}, {y}, {layer}]}}\n" for layer in layers for x, y in cells
+        )
+        return f"version: 1\norder: {order}\nstock: {{studs: [48, 48]}}\nbricks:\n{items}"
+
+    two_layers = compile_text(plan("auto", (2, 1)))
+    assert [s.at[2] for s in two_layers.steps if s.kind == "place"] == [1] * 64 + [2] * 64
+    auto, written = compile_text(plan("auto", (1,))), compile_text(plan("plan", (1,)))
+    assert _site_path_mm(auto) == pytest.approx(63 * 32.0)  # one grid step between sites
+    assert _site_path_mm(auto) < 0.5 * _site_path_mm(written)
+    assert auto.travel_mm < written.travel_mm
