@@ -12,7 +12,7 @@ pair.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
 
@@ -29,6 +29,12 @@ class BrickType:
     ldraw: str
     lab_ids: tuple[int, ...]
     title: str
+    pair_count: int = field(init=False)
+    """How many knob pairs the brick offers (0 for a 1x1)."""
+
+    def __post_init__(self) -> None:
+        pairs = max(self.studs_y - 1, 0) if self.studs_x == 1 else self.studs_y
+        object.__setattr__(self, "pair_count", pairs)
 
     @property
     def width(self) -> int:
@@ -49,12 +55,6 @@ class BrickType:
         sx, sy = self.size(rot)
         return [(x + i, y + j) for i in range(sx) for j in range(sy)]
 
-    @property
-    def pair_count(self) -> int:
-        """How many knob pairs the brick offers (0 for a 1x1)."""
-        if self.width == 1:
-            return max(self.length - 1, 0)
-        return self.length
 
     def pair_cells(self, k: int) -> tuple[Cell, Cell]:
         """Brick-local (across, along) studs of knob pair ``k``."""

@@ -17,7 +17,7 @@ from eif_exec.plan.dump import dump_plan
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import LoadedPlan, read_text
 from eif_exec.plan.model import Plan
-from eif_exec.program import Program
+from eif_exec.program import Program, program_json
 from eif_exec.sources import FORMATS, load_file, load_source
 
 
@@ -194,7 +194,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     if args.command == "compile":
         program = compile_plan(_resolved(args, args.plan))
         if args.json:
-            out.write(program.model_dump_json(indent=2) + "\n")
+            out.write(program_json(program, indent=2) + "\n")
         else:
             out.write(format_program(program))
         return 0

@@ -11,16 +11,18 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any, Literal
 
 from eif_exec.bricks import BrickType, Cell, brick_type, to_board
 from eif_exec.errors import PlanError, PlanIssue, SourcePos
-from eif_exec.geometry import Pose, knob_top_mm, layer_top_mm, stud_centre_mm, wrap_deg
+from eif_exec.gcpause import paused_gc
+from eif_exec.geometry import STUD_PITCH_MM, Pose, knob_top_mm, layer_top_mm, wrap_deg
 from eif_exec.plan.checks import Site, check_assembly, check_disassembly
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
 from eif_exec.plan.model import Stock
-from eif_exec.program import Program, Step, StepKind, Target
+from eif_exec.program import Program, RobotPose, Step, StepKind, Target
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,8 +44,11 @@ def compile_plan(
 
     Raises ``PlanError`` listing every brick that cannot be placed (or removed) and why.
     """
-    board_pose = board_pose or rp.board.pose
-    stock_pose = stock_pose or rp.stock.pose
+    with paused_gc():
+        return _compile(rp, board_pose or rp.board.pose, stock_pose or rp.stock.pose)
+
+
+def _compile(rp: ResolvedPlan, board_pose: Pose, stock_pose: Pose) -> Program:
     if rp.mode == "assemble":
         bricks = auto_order(rp.bricks, top_down=False) if rp.order == "auto" else rp.bricks
         sites = check_assembly(rp.board.studs, rp.existing, bricks)
@@ -58,12 +63,13 @@ def compile_plan(
         rp.source.value(("stock",)),
         filling=rp.mode == "disassemble",
     )
+    board, stock = _Frame("board", board_pose), _Frame("stock", stock_pose)
     steps: list[Step] = []
     for site, slot in zip(sites, slots, strict=True):
         if rp.mode == "assemble":
-            steps.extend(_assembly_steps(site, slot, board_pose, stock_pose, len(steps)))
+            steps.extend(_assembly_steps(site, slot, board, stock, len(steps)))
         else:
-            steps.extend(_disassembly_steps(site, slot, board_pose, stock_pose, len(steps)))
+            steps.extend(_disassembly_steps(site, slot, board, stock, len(steps)))
     return Program(
         plan=rp.name,
         mode=rp.plan.mode,
@@ -72,8 +78,8 @@ def compile_plan(
         board_pose=board_pose,
         stock_pose=stock_pose,
         bricks=len(sites),
-        travel_mm=round(travel_mm(steps), 1),
-        steps=steps,
+        travel_mm=round(_travel_mm(steps), 1),
+        steps=tuple(steps),
     )
 
 
@@ -233,29 +239,38 @@ def _auto_slots(stock: Stock, bricks: Sequence[PlacedBrick], at: SourcePos) -> l
 
 
 def _centre(cells: Sequence[Cell]) -> tuple[float, float]:
-    xs = [stud_centre_mm(x, y) for x, y in cells]
-    return (sum(p[0] for p in xs) / len(xs), sum(p[1] for p in xs) / len(xs))
+    sx = sy = 0
+    for x, y in cells:
+        sx += x
+        sy += y
+    n = len(cells)
+    return ((sx / n + 0.5) * STUD_PITCH_MM, (sy / n + 0.5) * STUD_PITCH_MM)
 
 
-def _target(frame: str, cells: Sequence[Cell], z_mm: float, pose: Pose, yaw_deg: float) -> Target:
-    x_mm, y_mm = _centre(cells)
-    rx, ry, rz = pose.apply((x_mm, y_mm, z_mm))
-    robot = Pose(
-        x_mm=round(rx, 4),
-        y_mm=round(ry, 4),
-        z_mm=round(rz, 4),
-        roll_deg=pose.roll_deg,
-        pitch_deg=pose.pitch_deg,
-        yaw_deg=round(wrap_deg(pose.yaw_deg + yaw_deg), 6),
-    )
-    return Target(
-        frame="board" if frame == "board" else "stock",
-        x_mm=round(x_mm, 4),
-        y_mm=round(y_mm, 4),
-        z_mm=round(z_mm, 4),
-        yaw_deg=yaw_deg,
-        robot=robot,
-    )
+class _Frame:
+    """A plate's calibrated pose with its rotation worked out once, not once per target."""
+
+    def __init__(self, name: Literal["board", "stock"], pose: Pose) -> None:
+        self.name: Literal["board", "stock"] = name
+        self.r = pose.rotation()
+        self.t = (pose.x_mm, pose.y_mm, pose.z_mm)
+        self.roll_pitch = (pose.roll_deg, pose.pitch_deg)
+        self.yaw = {y: wrap_deg(pose.yaw_deg + y) for y in (0.0, 90.0)}
+
+    def target(self, cells: Sequence[Cell], z_mm: float, yaw_deg: float) -> Target:
+        """The target over the centre of ``cells`` at height ``z_mm`` (rounded to nm, which
+        drops float noise such as 11.299999999999999), in both frames."""
+        x, y = _centre(cells)
+        z = round(z_mm, 6)
+        (r0, r1, r2), (tx, ty, tz) = self.r, self.t
+        robot = RobotPose(
+            round(r0[0] * x + r0[1] * y + r0[2] * z + tx, 4),
+            round(r1[0] * x + r1[1] * y + r1[2] * z + ty, 4),
+            round(r2[0] * x + r2[1] * y + r2[2] * z + tz, 4),
+            *self.roll_pitch,
+            self.yaw[yaw_deg],
+        )
+        return Target(self.name, x, y, z, yaw_deg, robot)
 
 
 def _pair_yaw(cells: Sequence[Cell]) -> float:
@@ -274,61 +289,59 @@ def _site_key(b: PlacedBrick) -> str:
     return f"{b.layer}:{b.x},{b.y}:{b.rot}"
 
 
-def _step(site: Site, kind: StepKind, index: int, target: Target, **extra: object) -> Step:
-    b = site.brick
-    return Step(
-        id=f"{b.id}/{kind}",
-        index=index,
-        kind=kind,
-        brick=b.id,
-        brick_type=b.type.name,
-        at=(b.x, b.y, b.layer),
-        rot=b.rot,
-        target=target,
-        site=_site_key(b),
-        **extra,
-    )
+def _stepper(b: PlacedBrick, first: int) -> Callable[..., Step]:
+    """A maker of ``b``'s steps, numbered on from ``first``, sharing what they have in common."""
+    at, site, index = (b.x, b.y, b.layer), _site_key(b), itertools.count(first)
+
+    def step(kind: StepKind, target: Target, **extra: Any) -> Step:
+        return Step(
+            f"{b.id}/{kind}", next(index), kind, b.id, b.type.name, at, b.rot, target, site, **extra
+        )
+
+    return step
 
 
-def _assembly_steps(site: Site, slot: Slot, board: Pose, stock: Pose, n: int) -> list[Step]:
+def _assembly_steps(site: Site, slot: Slot, board: _Frame, stock: _Frame, n: int) -> list[Step]:
     b, k = site.brick, site.grasp_pair
     assert site.peek_cells is not None
     peek_cells = list(site.peek_cells)
-    peek = _target("board", peek_cells, knob_top_mm(b.layer - 1), board, _pair_yaw(peek_cells))
+    peek = board.target(peek_cells, knob_top_mm(b.layer - 1), _pair_yaw(peek_cells))
     slot_cells = _engaged(slot.type, k, slot.x, slot.y, slot.rot)
-    pick = _target("stock", slot_cells, knob_top_mm(slot.layer), stock, _pair_yaw(slot_cells))
+    pick = stock.target(slot_cells, knob_top_mm(slot.layer), _pair_yaw(slot_cells))
     cells = _engaged(b.type, k, b.x, b.y, b.rot)
     yaw = _pair_yaw(cells)
-    place = _target("board", cells, knob_top_mm(b.layer), board, yaw)
+    place = board.target(cells, knob_top_mm(b.layer), yaw)
+    step = _stepper(b, n)
     steps = [
-        _step(site, "peek", n, peek),
-        _step(site, "pick", n + 1, pick, slot=slot.id),
-        _step(site, "place", n + 2, place, apply_offset=_site_key(b)),
+        step("peek", peek),
+        step("pick", pick, slot=slot.id),
+        step("place", place, apply_offset=_site_key(b)),
     ]
     if b.inspect != "none":
         reflection = None
         if b.inspect == "full" and k is not None:
             refl_cells = [to_board(c, b.x, b.y, b.rot) for c in b.type.reflection_cells(k)]
-            reflection = _target("board", refl_cells, layer_top_mm(b.layer), board, yaw)
-        steps.append(_step(site, "inspect", n + 3, place, inspect=b.inspect, reflection=reflection))
+            reflection = board.target(refl_cells, layer_top_mm(b.layer), yaw)
+        steps.append(step("inspect", place, inspect=b.inspect, reflection=reflection))
     return steps
 
 
-def _disassembly_steps(site: Site, slot: Slot, board: Pose, stock: Pose, n: int) -> list[Step]:
+def _disassembly_steps(site: Site, slot: Slot, board: _Frame, stock: _Frame, n: int) -> list[Step]:
     b, k = site.brick, site.grasp_pair
     assert site.peek_cells is not None
     cells = list(site.peek_cells)
-    here = _target("board", cells, knob_top_mm(b.layer), board, _pair_yaw(cells))
+    here = board.target(cells, knob_top_mm(b.layer), _pair_yaw(cells))
     slot_cells = _engaged(slot.type, k, slot.x, slot.y, slot.rot)
-    put = _target("stock", slot_cells, knob_top_mm(slot.layer), stock, _pair_yaw(slot_cells))
+    put = stock.target(slot_cells, knob_top_mm(slot.layer), _pair_yaw(slot_cells))
+    step = _stepper(b, n)
     return [
-        _step(site, "peek", n, here),
-        _step(site, "pick", n + 1, here, apply_offset=_site_key(b)),
-        _step(site, "place", n + 2, put, slot=slot.id),
+        step("peek", here),
+        step("pick", here, apply_offset=_site_key(b)),
+        step("place", put, slot=slot.id),
     ]
 
 
-def travel_mm(steps: Sequence[Step]) -> float:
+def _travel_mm(steps: Sequence[Step]) -> float:
     """Length of the tool's path through the step targets, in the robot's xy plane."""
     total = 0.0
     last: tuple[float, float] | None = None

@@ -1,10 +1,18 @@
-"""The compiled program: the steps an executor runs, as plain JSON-serialisable data."""
+"""The compiled program: the steps an executor runs, as plain JSON-serialisable data.
+
+Slotted dataclasses rather than pydantic models (and not frozen, whose ``__init__`` is
+four times slower): the compiler builds tens of thousands of steps from data it has
+already checked, and validating each again cost more than the whole compilation. Treat
+them as read-only. ``program_json`` / ``program_from_json`` go through one pydantic
+``TypeAdapter``, which validates a program read back from outside.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import TypeAdapter
 
 from eif_exec.geometry import Pose
 
@@ -12,17 +20,26 @@ StepKind = Literal["peek", "pick", "place", "inspect"]
 PROGRAM_VERSION: Literal[1] = 1
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+@dataclass(slots=True)
+class RobotPose:
+    """A target in the robot frame: mm and degrees (the UR driver converts at its edge)."""
+
+    x_mm: float
+    y_mm: float
+    z_mm: float
+    roll_deg: float
+    pitch_deg: float
+    yaw_deg: float
 
 
-class Target(_Model):
+@dataclass(slots=True)
+class Target:
     """Where the tool centre goes: on a plate (``frame``) and in the robot frame.
 
     ``x_mm``/``y_mm`` are in the plate's board frame, ``z_mm`` is the height of the surface
     the camera looks at or the tool presses on (knob tops; the flat top for a reflection
-    target), ``yaw_deg`` the direction of the knob pair axis. ``robot`` is the same point
-    through the plate's calibration, with the plate's roll and pitch.
+    target), ``yaw_deg`` the direction of the knob pair axis (0 along x, 90 along y).
+    ``robot`` is the same point through the plate's calibration, with its roll and pitch.
     """
 
     frame: Literal["board", "stock"]
@@ -30,11 +47,18 @@ class Target(_Model):
     y_mm: float
     z_mm: float
     yaw_deg: float
-    robot: Pose
+    robot: RobotPose
 
 
-class Step(_Model):
-    """One motion step. ``id`` is stable: the same plan always compiles to the same ids."""
+@dataclass(slots=True)
+class Step:
+    """One motion step. ``id`` is stable: the same plan always compiles to the same ids.
+
+    ``site`` keys the placement site: the peek records its measured offset under it and a
+    place (or a disassembly's pick) with ``apply_offset`` applies it. ``slot`` is the stock
+    slot picked from (assembly) or put into (disassembly). An inspect step re-measures the
+    brick at ``target`` and, for ``inspect == "full"``, reads tilt at ``reflection``.
+    """
 
     id: str
     index: int
@@ -45,20 +69,16 @@ class Step(_Model):
     rot: int
     target: Target
     site: str
-    """Key of the placement site: the peek records its measured offset under it."""
     apply_offset: str | None = None
-    """For place (and a disassembly's pick): the site whose recorded offset to apply."""
     slot: str | None = None
-    """The stock slot picked from (assembly) or put into (disassembly)."""
     inspect: Literal["full", "position"] | None = None
     reflection: Target | None = None
-    """Inspect: where the LED ring's reflection is read (flat top between 2 or 4 knobs)."""
 
 
-class Program(_Model):
+@dataclass(frozen=True)
+class Program:
     """A plan compiled for one board calibration."""
 
-    version: Literal[1] = PROGRAM_VERSION
     plan: str
     mode: Literal["assemble", "disassemble"]
     order: Literal["plan", "auto"]
@@ -68,4 +88,23 @@ class Program(_Model):
     bricks: int
     travel_mm: float
     """Estimated tool travel in the plate plane over the whole program."""
-    steps: list[Step]
+    steps: tuple[Step, ...]
+    version: Literal[1] = PROGRAM_VERSION
+
+
+_ADAPTER: TypeAdapter[Program] = TypeAdapter(Program)
+
+
+def program_json(program: Program, *, indent: int | None = None) -> str:
+    """The program as JSON text."""
+    return _ADAPTER.dump_json(program, indent=indent).decode()
+
+
+def program_from_json(text: str | bytes) -> Program:
+    """A program read back from JSON, validated (``pydantic.ValidationError`` if not one)."""
+    return _ADAPTER.validate_json(text)
+
+
+def program_schema() -> dict[str, object]:
+    """JSON Schema of the program format."""
+    return _ADAPTER.json_schema()

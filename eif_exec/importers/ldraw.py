@@ -49,6 +49,8 @@ MAX_BRICKS = 1_000_000
 """Most bricks a model may expand to (submodels can multiply quickly)."""
 TYPE1_FIELDS = 15
 TYPE1_SYNTAX = "1 <colour> x y z a b c d e f g h i <file>"
+MATRIX_FIELD = 5
+"""Index of ``a``, the first matrix entry, in a type-1 line; ``x y z`` come before it."""
 GEOMETRY_FIELDS = {"2": 8, "3": 11, "4": 14, "5": 14}
 """Field count of the line, triangle, quad and optional line commands."""
 
@@ -227,15 +229,17 @@ def _parse_reference(line: _Line) -> Reference | PlanIssue:
     numbers = _parse_numbers(line, fields[: TYPE1_FIELDS - 1], 2)
     if isinstance(numbers, PlanIssue):
         return numbers
-    turns = _quarter_turns(numbers[3:])
+    x, y, z, *matrix = numbers
+    turns = _quarter_turns(matrix)
     if turns is None:
+        written = " ".join(fields[MATRIX_FIELD : TYPE1_FIELDS - 1])
         return line.issue(
-            5,
-            f"matrix {' '.join(fields[5:14])} is not a rotation about the vertical axis by a "
-            "multiple of 90 degrees (tilted, mirrored and scaled parts are not supported)",
+            MATRIX_FIELD,
+            f"matrix {written} is not a rotation about the vertical axis by a multiple of "
+            "90 degrees (tilted, mirrored and scaled parts are not supported)",
         )
-    x, y, z = numbers[:3]
-    return Reference(line.start, colour, Placement(turns, x, y, z), fields[-1].strip())
+    name = fields[TYPE1_FIELDS - 1].strip()
+    return Reference(line.start, colour, Placement(turns, x, y, z), name)
 
 
 def _parse_colour(line: _Line, field: str) -> LdrawColour | PlanIssue:

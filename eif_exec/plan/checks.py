@@ -9,7 +9,7 @@ and no removal leaves a brick hanging free. Every problem is reported, not just 
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 from eif_exec.bricks import Cell, to_board
@@ -43,13 +43,13 @@ class _Structure:
         self.top: dict[Cell, int] = {}
 
     def add(self, b: PlacedBrick) -> None:
-        for x, y in b.footprint():
+        for x, y in b.cells:
             self.occ[(x, y, b.layer)] = b
             if self.top.get((x, y), 0) < b.layer:
                 self.top[(x, y)] = b.layer
 
     def remove(self, b: PlacedBrick) -> None:
-        for x, y in b.footprint():
+        for x, y in b.cells:
             del self.occ[(x, y, b.layer)]
             layer = b.layer - 1
             while layer > 0 and (x, y, layer) not in self.occ:
@@ -128,19 +128,19 @@ class _Checker:
         return True, b.grasp
 
 
-def _pair_candidates(b: PlacedBrick, k: int | None) -> list[tuple[Cell, Cell]]:
-    """Knob pairs under the footprint, the engaged pair first, then the brick's others."""
+def _pair_candidates(b: PlacedBrick, k: int | None) -> Iterator[tuple[Cell, Cell]]:
+    """Knob pairs under the footprint: the engaged pair, the brick's other pairs, then any
+    two adjacent studs (lazily: the first usually fits)."""
     n = b.type.pair_count
     order = ([k] if k is not None else []) + [i for i in range(n) if i != k]
-    return [
-        (to_board(c1, b.x, b.y, b.rot), to_board(c2, b.x, b.y, b.rot))
-        for c1, c2 in (b.type.pair_cells(i) for i in order)
-    ]
-
-
-def _adjacent_pairs(cells: Sequence[Cell]) -> list[tuple[Cell, Cell]]:
-    s = set(cells)
-    return [((x, y), n) for x, y in cells for n in ((x + 1, y), (x, y + 1)) if n in s]
+    for i in order:
+        c1, c2 = b.type.pair_cells(i)
+        yield (to_board(c1, b.x, b.y, b.rot), to_board(c2, b.x, b.y, b.rot))
+    cells = set(b.cells)
+    for x, y in b.cells:
+        for other in ((x + 1, y), (x, y + 1)):
+            if other in cells:
+                yield ((x, y), other)
 
 
 def check_assembly(
@@ -155,7 +155,7 @@ def check_assembly(
         ok, k = c.grasp_pair(b)
         if not c.basic(b) or not ok:
             continue
-        cells = b.footprint()
+        cells = b.cells
         clash = world.at(cells, b.layer)
         if clash:
             c.fail(b, f"overlaps {_names(clash)}")
@@ -170,8 +170,7 @@ def check_assembly(
             floating.append(b)
         else:
             peek = next(
-                (p for p in [*_pair_candidates(b, k), *_adjacent_pairs(cells)] if set(p) <= below),
-                None,
+                (p for p in _pair_candidates(b, k) if p[0] in below and p[1] in below), None
             )
             if peek is None:
                 c.fail(b, _no_pair_reason(b, below))
@@ -187,7 +186,7 @@ def check_assembly(
 
 def _no_pair_reason(b: PlacedBrick, below: set[Cell]) -> str:
     head = "its placement site shows no knob pair to peek at: "
-    if len(b.footprint()) == 1:
+    if len(b.cells) == 1:
         return head + "a 1x1 brick covers a single knob"
     studs = ", ".join(f"({x}, {y})" for x, y in sorted(below))
     if len(below) == 1:
@@ -197,7 +196,7 @@ def _no_pair_reason(b: PlacedBrick, below: set[Cell]) -> str:
 
 def _float_reason(b: PlacedBrick, final: _Structure) -> str:
     """Why a brick floats, with what would hold it in the finished structure."""
-    cells = b.footprint()
+    cells = b.cells
     head = f"floats when it is placed: nothing on layer {b.layer - 1} under it"
     later_below = [o for o in final.at(cells, b.layer - 1) if o is not b]
     if later_below:
@@ -206,7 +205,7 @@ def _float_reason(b: PlacedBrick, final: _Structure) -> str:
     holders = [
         o
         for o in final.at(cells, b.layer + 1)
-        if o.layer == 1 or any(u is not b for u in final.at(o.footprint(), o.layer - 1))
+        if o.layer == 1 or any(u is not b for u in final.at(o.cells, o.layer - 1))
     ]
     if holders:
         return f"{head}; it only hangs from {_names(holders)} added later above it: {PRESS_UP}"
@@ -223,7 +222,7 @@ def _check_existing(c: _Checker, existing: Sequence[PlacedBrick]) -> _Structure:
     for b in existing:
         if not c.basic(b):
             continue
-        clash = world.at(b.footprint(), b.layer)
+        clash = world.at(b.cells, b.layer)
         if clash:
             c.fail(b, f"overlaps {_names(clash)}")
             continue
@@ -242,7 +241,7 @@ def _check_existing(c: _Checker, existing: Sequence[PlacedBrick]) -> _Structure:
     for b in placed:
         if b.layer == 1:
             parent[find(b.id)] = find(ground)
-        for o in world.at(b.footprint(), b.layer - 1):
+        for o in world.at(b.cells, b.layer - 1):
             parent[find(b.id)] = find(o.id)
     for b in placed:
         if find(b.id) != find(ground):
@@ -268,7 +267,7 @@ def check_disassembly(
         if b.id in gone:
             c.fail(b, "is removed twice")
             continue
-        over = world.above(b.footprint(), b.layer)
+        over = world.above(b.cells, b.layer)
         if over:
             c.fail(b, f"cannot be removed while {_names(over)} above it is in place")
             continue
@@ -277,15 +276,11 @@ def check_disassembly(
             continue
         world.remove(b)
         gone.add(b.id)
-        for o in world.at(b.footprint(), b.layer - 1):
-            held = (
-                o.layer == 1
-                or world.at(o.footprint(), o.layer - 1)
-                or world.at(o.footprint(), o.layer + 1)
-            )
+        for o in world.at(b.cells, b.layer - 1):
+            held = o.layer == 1 or world.at(o.cells, o.layer - 1) or world.at(o.cells, o.layer + 1)
             if not held:
                 c.fail(b, f"removing it leaves {_names([o])} hanging with nothing holding it")
-        pair = _pair_candidates(b, k)[0]
+        pair = next(_pair_candidates(b, k))
         sites.append(Site(b, k, pair))
     if c.issues:
         raise PlanError(c.issues)

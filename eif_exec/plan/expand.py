@@ -14,6 +14,7 @@ from pydantic import JsonValue
 
 from eif_exec.bricks import BrickType, brick_type
 from eif_exec.errors import PlanError, PlanIssue, SourcePos
+from eif_exec.gcpause import paused_gc
 from eif_exec.plan.loader import LoadedPlan, parse_plan, read_text
 from eif_exec.plan.model import Board, Brick, Color, Defaults, Include, Item, Plan, Repeat, Stock
 from eif_exec.plan.source import Path, SourceMap
@@ -25,9 +26,13 @@ MAX_BRICKS = 1_000_000
 MAX_INCLUDE_DEPTH = 16
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True, eq=False)
 class PlacedBrick:
-    """One brick of a resolved plan, with everything the checks and compiler need."""
+    """One brick of a resolved plan, with everything the checks and compiler need.
+
+    Read-only by convention (not ``frozen``: plans have up to a million of them, and a
+    frozen dataclass is four times slower to build). Compared by identity.
+    """
 
     id: str
     type: BrickType
@@ -41,9 +46,8 @@ class PlacedBrick:
     stock: str | None
     meta: dict[str, JsonValue] | None
     pos: SourcePos
-
-    def footprint(self) -> list[tuple[int, int]]:
-        return self.type.footprint(self.x, self.y, self.rot)
+    cells: tuple[tuple[int, int], ...]
+    """Board studs covered (the footprint), worked out once."""
 
     def describe(self) -> str:
         return f"brick {self.id} ({self.type.name} at [{self.x}, {self.y}, {self.layer}])"
@@ -79,6 +83,11 @@ def no_includes(ref: str, at: SourcePos) -> tuple[str, str]:
 
 def resolve(loaded: LoadedPlan, reader: IncludeReader = filesystem_reader) -> ResolvedPlan:
     """Flatten ``loaded``; every problem (in any included file too) is one ``PlanError``."""
+    with paused_gc():
+        return _resolve(loaded, reader)
+
+
+def _resolve(loaded: LoadedPlan, reader: IncludeReader) -> ResolvedPlan:
     plan = loaded.plan
     x = _Expander(reader, loaded.source.file)
     existing = x.items(plan.existing, ("existing",), loaded.source, plan.defaults, _Ctx())
@@ -193,18 +202,22 @@ def _assign_ids(drafts: list[_Draft], letter: str, taken: set[str] | None = None
 def _freeze(d: _Draft) -> PlacedBrick:
     b, df, c = d.brick, d.defaults, d.ctx
     x, y, layer = b.at
+    x, y = x + c.dx, y + c.dy
+    t = brick_type(b.type)
+    rot = b.rot if b.rot is not None else df.rot
     assert d.id is not None
     return PlacedBrick(
         id=d.id,
-        type=brick_type(b.type),
-        x=x + c.dx,
-        y=y + c.dy,
+        type=t,
+        x=x,
+        y=y,
         layer=layer + c.dl,
-        rot=b.rot if b.rot is not None else df.rot,
+        rot=rot,
         color=b.color if b.color is not None else df.color,
         grasp=b.grasp if b.grasp is not None else df.grasp,
         inspect=b.inspect if b.inspect is not None else df.inspect,
         stock=b.stock,
         meta=b.meta,
         pos=d.pos,
+        cells=tuple(t.footprint(x, y, rot)),
     )

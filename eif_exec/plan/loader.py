@@ -15,6 +15,7 @@ from pydantic import BaseModel, ValidationError
 from pydantic_core import ErrorDetails
 
 from eif_exec.errors import PlanError, PlanIssue, SourcePos
+from eif_exec.gcpause import paused_gc
 from eif_exec.geometry import Pose
 from eif_exec.plan.model import (
     ITEM_TAGS,
@@ -67,8 +68,9 @@ _HINTS = {
 
 def parse_plan(text: str, file: str) -> LoadedPlan:
     """Parse and schema-check one plan document (no includes are read)."""
-    data, source = parse_yaml(text, file)
-    return validate_data(data, source)
+    with paused_gc():
+        data, source = parse_yaml(text, file)
+        return validate_data(data, source)
 
 
 def load_plan_file(path: str | FsPath) -> LoadedPlan:

@@ -19,13 +19,22 @@ class SourceMap:
 
     def __init__(self, file: str) -> None:
         self.file = file
-        self._values: dict[Path, SourcePos] = {}
-        self._keys: dict[Path, SourcePos] = {}
+        self._values: dict[Path, SourcePos | tuple[int, int]] = {}
+        self._keys: dict[Path, SourcePos | tuple[int, int]] = {}
 
     def record(self, path: Path, value: SourcePos, key: SourcePos | None = None) -> None:
         self._values[path] = value
         if key is not None:
             self._keys[path] = key
+
+    def mark(self, path: Path, line: int, column: int, key: tuple[int, int] | None) -> None:
+        """``record`` for this map's own file, without building positions up front."""
+        self._values[path] = (line, column)
+        if key is not None:
+            self._keys[path] = key
+
+    def _pos(self, found: SourcePos | tuple[int, int]) -> SourcePos:
+        return found if isinstance(found, SourcePos) else SourcePos(self.file, *found)
 
     def value(self, path: Path) -> SourcePos:
         """Position of the value at ``path`` (or of its nearest recorded ancestor)."""
@@ -33,13 +42,14 @@ class SourceMap:
         while p:
             pos = self._values.get(p)
             if pos is not None:
-                return pos
+                return self._pos(pos)
             p = p[:-1]
-        return self._values.get((), SourcePos(self.file, 1, 1))
+        return self._pos(self._values.get((), (1, 1)))
 
     def key(self, path: Path) -> SourcePos:
         """Position of the mapping key that names ``path``, else of its value."""
-        return self._keys.get(tuple(path)) or self.value(path)
+        found = self._keys.get(tuple(path))
+        return self.value(path) if found is None else self._pos(found)
 
     def has(self, path: Path) -> bool:
         return tuple(path) in self._values

@@ -8,18 +8,40 @@ merge keys, custom tags, deep nesting and oversized documents.
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
 from eif_exec.errors import PlanError, SourcePos
+from eif_exec.gcpause import paused_gc
 from eif_exec.plan.source import Path, SourceMap
 
 MAX_BYTES = 16 * 1024 * 1024
 MAX_DEPTH = 64
 
-_Loader: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_Base: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_TAGS: dict[tuple[str, tuple[bool, bool]], str] = {}
+
+
+class _Loader(_Base):  # type: ignore[misc, valid-type]
+    """The C loader with scalar tag resolution memoised: plans repeat the same few
+    scalars (types, small integers) thousands of times."""
+
+    def resolve(self, kind: type[Node], value: Any, implicit: tuple[bool, bool]) -> str:
+        if kind is not ScalarNode:
+            return str(super().resolve(kind, value, implicit))
+        key = (value, implicit)
+        tag = _TAGS.get(key)
+        if tag is None:
+            tag = str(super().resolve(kind, value, implicit))
+            if len(_TAGS) > 4096:
+                _TAGS.clear()
+            _TAGS[key] = tag
+        return tag
+
+
 _STR = "tag:yaml.org,2002:str"
 _INT = "tag:yaml.org,2002:int"
 _FLOAT = "tag:yaml.org,2002:float"
@@ -28,6 +50,7 @@ _NULL = "tag:yaml.org,2002:null"
 _SEQ = "tag:yaml.org,2002:seq"
 _MAP = "tag:yaml.org,2002:map"
 _constructor = yaml.constructor.SafeConstructor()
+_DECIMAL = re.compile(r"[-+]?(?:0|[1-9][0-9]{0,17})\Z")
 
 
 def _pos(file: str, node: Node) -> SourcePos:
@@ -41,6 +64,11 @@ def parse_yaml(text: str, file: str) -> tuple[Any, SourceMap]:
     """
     if len(text.encode("utf-8", errors="replace")) > MAX_BYTES:
         raise PlanError.at(file, 1, 1, f"plan is larger than {MAX_BYTES // (1024 * 1024)} MiB")
+    with paused_gc():
+        return _parse(text, file)
+
+
+def _parse(text: str, file: str) -> tuple[Any, SourceMap]:
     source = SourceMap(file)
     try:
         loader = _Loader(text)
@@ -74,14 +102,15 @@ class _Walker:
         p = _pos(self.file, node)
         return PlanError.at(p.file, p.line, p.column, message)
 
-    def build(self, node: Node, path: Path, depth: int, key: SourcePos | None = None) -> Any:
+    def build(self, node: Node, path: Path, depth: int, key: tuple[int, int] | None = None) -> Any:
         if depth > MAX_DEPTH:
             raise self.fail(node, f"YAML nests deeper than {MAX_DEPTH} levels")
         if not isinstance(node, ScalarNode):
             if id(node) in self.seen:
                 raise self.fail(node, "YAML anchors and aliases are not supported in plans")
             self.seen.add(id(node))
-        self.source.record(path, _pos(self.file, node), key)
+        mark = node.start_mark
+        self.source.mark(path, mark.line + 1, mark.column + 1, key)
         if isinstance(node, ScalarNode):
             return self.scalar(node)
         if isinstance(node, SequenceNode):
@@ -100,7 +129,10 @@ class _Walker:
                 name = knode.value
                 if name in out:
                     raise self.fail(knode, f"duplicate key {name!r}")
-                out[name] = self.build(vnode, (*path, name), depth + 1, _pos(self.file, knode))
+                km = knode.start_mark
+                out[name] = self.build(
+                    vnode, (*path, name), depth + 1, (km.line + 1, km.column + 1)
+                )
             return out
         raise self.fail(node, "unsupported YAML node")  # the composer makes no other kinds
 
@@ -108,6 +140,8 @@ class _Walker:
         tag = node.tag
         if tag == _STR:
             return node.value
+        if tag == _INT and _DECIMAL.match(node.value):
+            return int(node.value)  # the common case, without PyYAML's general int parser
         if tag in (_INT, _FLOAT, _BOOL, _NULL):
             try:
                 return _constructor.construct_object(node)

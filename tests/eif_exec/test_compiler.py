@@ -12,7 +12,7 @@ import pytest
 from eif_exec.compiler import compile_plan
 from eif_exec.errors import PlanError
 from eif_exec.geometry import Pose
-from eif_exec.program import Program
+from eif_exec.program import Program, program_from_json, program_json
 
 from ..conftest import compile_text, resolve_text
 
@@ -39,7 +39,7 @@ def test_steps_per_brick_with_stable_ids() -> None:
     ]  # fmt: skip
     assert [s.index for s in program.steps] == list(range(11))
     assert compile_text(TWO) == program
-    assert Program.model_validate_json(program.model_dump_json()) == program
+    assert program_from_json(program_json(program)) == program
 
 
 def test_targets_in_the_board_and_robot_frames() -> None:
@@ -69,16 +69,15 @@ def test_peek_looks_at_the_support_and_inspect_at_the_reflection_target() -> Non
     steps = {s.id: s for s in compile_text(TWO).steps}
     # a 1-wide brick's pair lies along its length; the peek sees base's knobs one layer down
     top_peek = steps["top/peek"].target
-    assert (top_peek.x_mm, top_peek.y_mm, top_peek.z_mm, top_peek.yaw_deg) == (
-        12.0, 8.0, pytest.approx(11.3), 90.0
-    )  # fmt: skip
+    assert (top_peek.x_mm, top_peek.y_mm, top_peek.z_mm, top_peek.yaw_deg) == pytest.approx(
+        (12.0, 8.0, 11.3, 90.0)
+    )
     full = steps["base/inspect"]
     assert full.inspect == "full"
     assert full.reflection is not None
     # centre of four knobs for a 2-wide brick, on its flat top
-    assert (full.reflection.x_mm, full.reflection.y_mm, full.reflection.z_mm) == (
-        8.0, 8.0, pytest.approx(9.6)
-    )  # fmt: skip
+    refl = full.reflection
+    assert (refl.x_mm, refl.y_mm, refl.z_mm) == pytest.approx((8.0, 8.0, 9.6))
     assert steps["top/inspect"].inspect == "position"
     assert steps["top/inspect"].reflection is None
     assert "quiet/inspect" not in steps

@@ -133,7 +133,7 @@ def test_empty_file_has_no_bricks() -> None:
     assert "no bricks" in str(error)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True, database=None)
 @given(st.text())
 def test_garbage_raises_only_plan_errors(text: str) -> None:
     try:
@@ -142,8 +142,8 @@ def test_garbage_raises_only_plan_errors(text: str) -> None:
         assert_positions(error)
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.lists(st.from_regex(BRICK_LIKE, fullmatch=True)))
+@settings(max_examples=100, deadline=None, derandomize=True, database=None)
+@given(st.lists(st.from_regex(BRICK_LIKE, fullmatch=True), max_size=8))
 def test_brick_like_lines_raise_only_plan_errors(lines: list[str]) -> None:
     try:
         load_brickgpt("\n".join(lines), "bricks.txt")

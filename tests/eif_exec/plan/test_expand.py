@@ -106,5 +106,5 @@ def test_include_cycles_missing_files_and_inner_errors_are_reported(write_plan: 
 
 def test_untrusted_plans_can_refuse_includes() -> None:
     loaded = parse_plan("version: 1\nbricks: [{include: /etc/passwd}]\n", "upload.yaml")
-    with pytest.raises(PlanError, match="upload.yaml:2:10: include '/etc/passwd': includes are"):
+    with pytest.raises(PlanError, match=r"upload\.yaml:2:10: include '/etc/passwd': includes are"):
         resolve(loaded, no_includes)

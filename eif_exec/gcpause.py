@@ -1,0 +1,25 @@
+"""Pausing the cyclic garbage collector around bulk, acyclic allocation.
+
+Parsing and compiling a plan allocates hundreds of thousands of small containers and no
+reference cycles; each generation-2 collection triggered meanwhile walks the whole heap,
+which made a 10k-brick plan several times slower (see docs/performance.md). Reference
+counting still frees everything as usual while the collector is paused.
+"""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+
+@contextmanager
+def paused_gc() -> Iterator[None]:
+    """Disable the cyclic collector inside the block, restoring its previous state after."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()

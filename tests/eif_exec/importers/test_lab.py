@@ -1,0 +1,124 @@
+"""The lab's real task files: every one imports, and compiles or is rejected brick by brick."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from eif_exec.compiler import compile_plan
+from eif_exec.errors import PlanError
+from eif_exec.importers.lab import LabSource, dump_lab, export_lab, load_lab
+from eif_exec.plan.dump import dump_plan
+from eif_exec.plan.expand import resolve
+from eif_exec.plan.loader import parse_plan
+from eif_exec.sources import load_file
+
+COMPILES = {"AI": 10, "RI": 12, "bridge": 36, "stairs": 10, "stairs_rotated": 13, "tower": 5}
+REJECTED = {
+    # task: (bricks named in the errors, a phrase every error has)
+    "bridge_top": (4, "floats when it is placed"),
+    "chair": (4, "shows no knob pair to peek at"),
+    "stack_1x1": (8, "a 1x1 brick covers a single knob"),
+    "stairs_top": (1, "floats when it is placed"),
+    "wtts": (6, "overlaps"),
+}
+TASKS = sorted([*COMPILES, *REJECTED, "test"])
+
+
+def task_path(datasets: Path, name: str) -> Path:
+    return datasets / "lab-tasks" / "assembly_tasks" / f"{name}.json"
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_every_task_imports_and_round_trips_exactly(datasets: Path, name: str) -> None:
+    path = task_path(datasets, name)
+    rp = load_file(str(path))
+    original = json.loads(path.read_text())
+    assert export_lab(rp) == original
+    assert json.loads(dump_lab(export_lab(rp))) == original
+    # through the YAML plan as a person would keep it
+    again = resolve(parse_plan(dump_plan(rp.plan), "roundtrip.yaml"))
+    assert export_lab(again) == original
+
+
+@pytest.mark.parametrize("name", sorted(COMPILES))
+def test_feasible_tasks_compile(datasets: Path, name: str) -> None:
+    program = compile_plan(load_file(str(task_path(datasets, name))))
+    assert program.bricks == COMPILES[name]
+    assert len({s.id for s in program.steps}) == len(program.steps)
+
+
+@pytest.mark.parametrize("name", sorted(REJECTED))
+def test_infeasible_tasks_name_each_brick_and_why(datasets: Path, name: str) -> None:
+    count, phrase = REJECTED[name]
+    path = task_path(datasets, name)
+    with pytest.raises(PlanError) as info:
+        compile_plan(load_file(str(path)))
+    issues = info.value.issues
+    assert len(issues) == count
+    for issue in issues:
+        assert issue.pos.file == str(path)
+        assert issue.pos.line > 1
+        assert issue.message.startswith("brick ")
+        assert phrase in issue.message
+
+
+def test_the_task_whose_bricks_float_until_bricks_above_are_added(datasets: Path) -> None:
+    with pytest.raises(PlanError) as info:
+        compile_plan(load_file(str(task_path(datasets, "test"))))
+    messages = [i.message for i in info.value.issues]
+    hanging = [m for m in messages if "only hangs from" in m]
+    assert hanging, messages
+    assert all("needs pressing up from below" in m for m in hanging)
+    reasons = ("a 1x1 brick covers a single knob", "only hangs from", "no knob pair to peek")
+    assert all(any(r in m for r in reasons) for m in messages)
+
+
+def test_layers_from_zero_and_the_ground_and_existing_options(datasets: Path) -> None:
+    test = load_file(str(task_path(datasets, "test")))
+    assert min(b.layer for b in test.bricks) == 1  # z counted from 0
+    top = str(task_path(datasets, "stairs_top"))
+    grounded = load_file(top, ground=True)
+    assert [b.layer for b in grounded.bricks] == [1, 2, 3, 4]
+    assert compile_plan(grounded).bricks == 4
+    assert export_lab(grounded) == json.loads(Path(top).read_text())
+    bridge = str(task_path(datasets, "bridge"))
+    continued = load_file(str(task_path(datasets, "bridge_top")), existing=[bridge])
+    assert len(continued.existing) == 36
+    with pytest.raises(PlanError, match="overlaps e"):
+        compile_plan(continued)
+
+
+def test_env_setup_gives_plates_and_stock(datasets: Path) -> None:
+    rp = load_file(str(task_path(datasets, "tower")))  # env_setup_tower.json is found
+    assert rp.board.studs == (48, 48)
+    # the lab's plate pose is its centre: the board frame sits half a plate back
+    assert rp.board.pose.x_mm == pytest.approx(408.1 - 192.0 * 0.99996, abs=5.0)
+    assert rp.stock.slots is not None
+    assert [b.stock for b in rp.bricks] == ["b2_1", "b2_6", "b2_2", "b2_7", "b2_3"]
+    program = compile_plan(rp)
+    assert [s.slot for s in program.steps if s.kind == "pick"] == [
+        "b2_1", "b2_6", "b2_2", "b2_7", "b2_3"
+    ]  # fmt: skip
+
+
+def test_bad_task_files_are_errors_at_their_lines(tmp_path: Path) -> None:
+    task = tmp_path / "bad.json"
+    task.write_text(
+        '{\n  "1": {"x": 0, "y": 0, "z": 1, "brick_id": 99, "ori": 0},\n'
+        '  "2": {"x": 0, "y": "a", "z": 1, "brick_id": 2, "ori": 0},\n'
+        '  "two": {"x": 0, "y": 0, "z": 1, "brick_id": 2, "ori": 3}\n}\n'
+    )
+    with pytest.raises(PlanError) as info:
+        load_lab(LabSource.read(str(task)))
+    assert [str(i).split(str(tmp_path) + "/")[1] for i in info.value.issues] == [
+        "bad.json:2:45: step 1: unknown brick_id 99; known: 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12",
+        "bad.json:3:3: step 2: non-integer y",
+        "bad.json:4:3: step key 'two' is not a number",
+    ]
+    broken = tmp_path / "broken.json"
+    broken.write_text('{"1": {"x": 0,, }}')
+    with pytest.raises(PlanError, match=r"broken\.json:1:\d+: "):
+        load_lab(LabSource.read(str(broken)))

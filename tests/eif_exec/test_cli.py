@@ -1,0 +1,109 @@
+"""The command line, run in-process and once as the installed command."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import jsonschema
+import pytest
+import yaml
+
+from eif_exec.cli import main
+from eif_exec.plan.model import Plan
+
+from ..conftest import PLANS, REPO
+
+
+def run(*argv: str) -> tuple[int, str]:
+    out = io.StringIO()
+    return main(list(argv), out), out.getvalue()
+
+
+def test_compile_prints_a_table_of_steps() -> None:
+    status, out = run("compile", str(PLANS / "house.yaml"))
+    assert status == 0
+    lines = out.splitlines()
+    assert lines[0].startswith("plan house: assemble, 26 bricks, 104 steps")
+    assert lines[3].split()[:3] == ["#", "step", "kind"]
+    assert lines[4].split()[:3] == ["0", "front-1a/peek", "peek"]
+    assert any("lintel/inspect" in line for line in lines)
+
+
+def test_compile_json_is_the_program() -> None:
+    status, out = run("compile", str(PLANS / "tower.yaml"), "--json")
+    assert status == 0
+    program = json.loads(out)
+    assert program["bricks"] == 6
+    assert program["steps"][-1]["id"] == "top/inspect"
+
+
+def test_validate_reports_each_error_and_exits_1(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("version: 1\nbricks:\n  - {type: 2x5, at: [0, 0, 1]}\n  - {type: 2x4}\n")
+    status, out = run("validate", str(PLANS / "tower.yaml"), str(bad))
+    assert status == 1
+    assert out == f"{PLANS / 'tower.yaml'}: ok, 6 bricks, 24 steps\n"
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith(f"{bad}:3:12: brick type '2x5' is unknown; known types: ")
+    assert err[1] == f"{bad}:4:5: missing required key 'at'"
+
+
+def test_import_writes_a_checked_plan_and_export_restores_the_task(
+    datasets: Path, tmp_path: Path
+) -> None:
+    task = datasets / "lab-tasks" / "assembly_tasks" / "stairs.json"
+    out_yaml = tmp_path / "stairs.yaml"
+    assert run("import", str(task), "-o", str(out_yaml))[0] == 0
+    assert run("validate", str(out_yaml))[0] == 0
+    status, exported = run("export", str(out_yaml), "--format", "lab")
+    assert status == 0
+    assert json.loads(exported) == json.loads(task.read_text())
+
+
+def test_import_refuses_an_infeasible_model_unless_told(
+    datasets: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    task = datasets / "lab-tasks" / "assembly_tasks" / "stack_1x1.json"
+    out_yaml = tmp_path / "stack.yaml"
+    assert run("import", str(task), "-o", str(out_yaml))[0] == 1
+    assert not out_yaml.exists()
+    assert "a 1x1 brick covers a single knob" in capsys.readouterr().err
+    assert run("import", str(task), "--no-check", "-o", str(out_yaml))[0] == 0
+    assert out_yaml.exists()
+
+
+def test_schema_is_current_and_validates_every_example_plan() -> None:
+    status, out = run("schema")
+    assert status == 0
+    schema = json.loads(out)
+    assert schema == Plan.model_json_schema()
+    committed = json.loads((PLANS / "plan.schema.json").read_text())
+    assert committed == schema, "run `make schema` to refresh plans/plan.schema.json"
+    for path in sorted(PLANS.rglob("*.yaml")):
+        jsonschema.validate(yaml.safe_load(path.read_text()), schema)
+
+
+def test_help_of_every_command() -> None:
+    for command in ("validate", "compile", "import", "export", "schema"):
+        with pytest.raises(SystemExit) as info:
+            run(command, "--help")
+        assert info.value.code == 0
+
+
+def test_the_installed_command_runs() -> None:
+    exe = shutil.which("eif-exec") or str(REPO / ".venv" / "bin" / "eif-exec")
+    result = subprocess.run(
+        [exe, "compile", str(PLANS / "tower.yaml")],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=60,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "plan tower" in result.stdout
