@@ -55,7 +55,6 @@ class BrickType:
         sx, sy = self.size(rot)
         return [(x + i, y + j) for i in range(sx) for j in range(sy)]
 
-
     def pair_cells(self, k: int) -> tuple[Cell, Cell]:
         """Brick-local (across, along) studs of knob pair ``k``."""
         if not 0 <= k < self.pair_count:

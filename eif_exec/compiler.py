@@ -9,6 +9,7 @@ press, twist free), ``place`` (the site pose corrected by the recorded offset), 
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Callable, Sequence
@@ -25,7 +26,7 @@ from eif_exec.plan.model import Stock
 from eif_exec.program import Program, RobotPose, Step, StepKind, Target
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True, eq=False)
 class Slot:
     """A place on the storage plate holding (or receiving) one brick."""
 
@@ -258,19 +259,28 @@ class _Frame:
         self.yaw = {y: wrap_deg(pose.yaw_deg + y) for y in (0.0, 90.0)}
 
     def target(self, cells: Sequence[Cell], z_mm: float, yaw_deg: float) -> Target:
-        """The target over the centre of ``cells`` at height ``z_mm`` (rounded to nm, which
-        drops float noise such as 11.299999999999999), in both frames."""
+        """The target over the centre of ``cells`` at height ``z_mm``, in both frames."""
         x, y = _centre(cells)
-        z = round(z_mm, 6)
         (r0, r1, r2), (tx, ty, tz) = self.r, self.t
         robot = RobotPose(
-            round(r0[0] * x + r0[1] * y + r0[2] * z + tx, 4),
-            round(r1[0] * x + r1[1] * y + r1[2] * z + ty, 4),
-            round(r2[0] * x + r2[1] * y + r2[2] * z + tz, 4),
+            r0[0] * x + r0[1] * y + r0[2] * z_mm + tx,
+            r1[0] * x + r1[1] * y + r1[2] * z_mm + ty,
+            r2[0] * x + r2[1] * y + r2[2] * z_mm + tz,
             *self.roll_pitch,
             self.yaw[yaw_deg],
         )
-        return Target(self.name, x, y, z, yaw_deg, robot)
+        return Target(self.name, x, y, z_mm, yaw_deg, robot)
+
+
+@functools.cache
+def _knob_top(layer: int) -> float:
+    """Knob-top height of ``layer``, rounded to nm (drops noise like 11.299999999999999)."""
+    return round(knob_top_mm(layer), 6)
+
+
+@functools.cache
+def _layer_top(layer: int) -> float:
+    return round(layer_top_mm(layer), 6)
 
 
 def _pair_yaw(cells: Sequence[Cell]) -> float:
@@ -305,12 +315,12 @@ def _assembly_steps(site: Site, slot: Slot, board: _Frame, stock: _Frame, n: int
     b, k = site.brick, site.grasp_pair
     assert site.peek_cells is not None
     peek_cells = list(site.peek_cells)
-    peek = board.target(peek_cells, knob_top_mm(b.layer - 1), _pair_yaw(peek_cells))
+    peek = board.target(peek_cells, _knob_top(b.layer - 1), _pair_yaw(peek_cells))
     slot_cells = _engaged(slot.type, k, slot.x, slot.y, slot.rot)
-    pick = stock.target(slot_cells, knob_top_mm(slot.layer), _pair_yaw(slot_cells))
+    pick = stock.target(slot_cells, _knob_top(slot.layer), _pair_yaw(slot_cells))
     cells = _engaged(b.type, k, b.x, b.y, b.rot)
     yaw = _pair_yaw(cells)
-    place = board.target(cells, knob_top_mm(b.layer), yaw)
+    place = board.target(cells, _knob_top(b.layer), yaw)
     step = _stepper(b, n)
     steps = [
         step("peek", peek),
@@ -321,7 +331,7 @@ def _assembly_steps(site: Site, slot: Slot, board: _Frame, stock: _Frame, n: int
         reflection = None
         if b.inspect == "full" and k is not None:
             refl_cells = [to_board(c, b.x, b.y, b.rot) for c in b.type.reflection_cells(k)]
-            reflection = board.target(refl_cells, layer_top_mm(b.layer), yaw)
+            reflection = board.target(refl_cells, _layer_top(b.layer), yaw)
         steps.append(step("inspect", place, inspect=b.inspect, reflection=reflection))
     return steps
 
@@ -330,9 +340,9 @@ def _disassembly_steps(site: Site, slot: Slot, board: _Frame, stock: _Frame, n: 
     b, k = site.brick, site.grasp_pair
     assert site.peek_cells is not None
     cells = list(site.peek_cells)
-    here = board.target(cells, knob_top_mm(b.layer), _pair_yaw(cells))
+    here = board.target(cells, _knob_top(b.layer), _pair_yaw(cells))
     slot_cells = _engaged(slot.type, k, slot.x, slot.y, slot.rot)
-    put = stock.target(slot_cells, knob_top_mm(slot.layer), _pair_yaw(slot_cells))
+    put = stock.target(slot_cells, _knob_top(slot.layer), _pair_yaw(slot_cells))
     step = _stepper(b, n)
     return [
         step("peek", here),

@@ -24,7 +24,7 @@ PRESS_UP = (
 )
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True, eq=False)
 class Site:
     """A brick that passed the checks, with the knob pairs the compiler targets."""
 
@@ -43,10 +43,11 @@ class _Structure:
         self.top: dict[Cell, int] = {}
 
     def add(self, b: PlacedBrick) -> None:
-        for x, y in b.cells:
-            self.occ[(x, y, b.layer)] = b
-            if self.top.get((x, y), 0) < b.layer:
-                self.top[(x, y)] = b.layer
+        occ, top, layer = self.occ, self.top, b.layer
+        for cell in b.cells:
+            occ[(*cell, layer)] = b
+            if top.get(cell, 0) < layer:
+                top[cell] = layer
 
     def remove(self, b: PlacedBrick) -> None:
         for x, y in b.cells:
@@ -58,6 +59,21 @@ class _Structure:
                 self.top[(x, y)] = layer
             else:
                 self.top.pop((x, y), None)
+
+    def probe(self, cells: Iterable[Cell], layer: int) -> tuple[bool, bool, set[Cell]]:
+        """In one pass: is any stud taken on ``layer``, is anything above, and which studs
+        have a knob below (all of them on layer 1, the plate's)."""
+        occ, top = self.occ, self.top
+        clash = blocked = False
+        below: set[Cell] = set()
+        for x, y in cells:
+            if (x, y, layer) in occ:
+                clash = True
+            if top.get((x, y), 0) > layer:
+                blocked = True
+            if layer == 1 or (x, y, layer - 1) in occ:
+                below.add((x, y))
+        return clash, blocked, below
 
     def at(self, cells: Iterable[Cell], layer: int) -> list[PlacedBrick]:
         """Distinct bricks on ``layer`` over any of ``cells``, in the order met."""
@@ -155,13 +171,12 @@ def check_assembly(
         ok, k = c.grasp_pair(b)
         if not c.basic(b) or not ok:
             continue
-        cells = b.cells
-        clash = world.at(cells, b.layer)
+        cells, layer = b.cells, b.layer
+        clash, blocked, below = world.probe(cells, layer)
         if clash:
-            c.fail(b, f"overlaps {_names(clash)}")
+            c.fail(b, f"overlaps {_names(world.at(cells, layer))}")
             continue
-        over = world.above(cells, b.layer)
-        below = {cell for cell in cells if b.layer == 1 or (*cell, b.layer - 1) in world.occ}
+        over = world.above(cells, layer) if blocked else []
         if over and not below:
             c.fail(b, f"hangs from {_names(over)} above it: {PRESS_UP}")
         elif over:

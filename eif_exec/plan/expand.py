@@ -102,8 +102,8 @@ def _resolve(loaded: LoadedPlan, reader: IncludeReader) -> ResolvedPlan:
         order=plan.order,
         board=plan.board,
         stock=plan.stock,
-        existing=[_freeze(b) for b in existing],
-        bricks=[_freeze(b) for b in bricks],
+        existing=existing,
+        bricks=bricks,
         source=loaded.source,
         plan=plan,
         files=x.files,
@@ -120,15 +120,6 @@ class _Ctx:
     stack: tuple[str, ...] = ()
 
 
-@dataclass
-class _Draft:
-    id: str | None
-    brick: Brick
-    defaults: Defaults
-    ctx: _Ctx
-    pos: SourcePos
-
-
 class _Expander:
     def __init__(self, reader: IncludeReader, root_file: str) -> None:
         self.reader = reader
@@ -139,8 +130,8 @@ class _Expander:
 
     def items(
         self, items: Sequence[Item], path: Path, src: SourceMap, defaults: Defaults, ctx: _Ctx
-    ) -> list[_Draft]:
-        out: list[_Draft] = []
+    ) -> list[PlacedBrick]:
+        out: list[PlacedBrick] = []
         for i, item in enumerate(items):
             here = (*path, i)
             if isinstance(item, Brick):
@@ -148,8 +139,7 @@ class _Expander:
                 if self.count > MAX_BRICKS:
                     p = src.value(here)
                     raise PlanError.at(p.file, p.line, p.column, f"more than {MAX_BRICKS} bricks")
-                bid = None if item.id is None else f"{ctx.prefix}{item.id}{ctx.suffix}"
-                out.append(_Draft(bid, item, defaults, ctx, src.value(here)))
+                out.append(_placed(item, defaults, ctx, src.value(here)))
             elif isinstance(item, Repeat):
                 for k in range(item.repeat):
                     dx, dy, dl = (k * o for o in item.offset)
@@ -162,7 +152,9 @@ class _Expander:
                 out.extend(self.include(item, src.value(here), defaults, ctx))
         return out
 
-    def include(self, item: Include, at: SourcePos, defaults: Defaults, ctx: _Ctx) -> list[_Draft]:
+    def include(
+        self, item: Include, at: SourcePos, defaults: Defaults, ctx: _Ctx
+    ) -> list[PlacedBrick]:
         stack = ctx.stack or (self.root,)
         if len(stack) > MAX_INCLUDE_DEPTH:
             self.issues.append(PlanIssue(at, f"includes nest deeper than {MAX_INCLUDE_DEPTH}"))
@@ -188,26 +180,27 @@ class _Expander:
         return self.items(loaded.plan.bricks, ("bricks",), loaded.source, merged, sub)
 
 
-def _assign_ids(drafts: list[_Draft], letter: str, taken: set[str] | None = None) -> None:
-    used = set(taken or ()) | {d.id for d in drafts if d.id is not None}
+def _assign_ids(bricks: list[PlacedBrick], letter: str, taken: set[str] | None = None) -> None:
+    """Give bricks without an id ``<letter><n>``, skipping ids already in use."""
+    used = set(taken or ()) | {b.id for b in bricks if b.id}
     n = 0
-    for d in drafts:
-        if d.id is None:
+    for b in bricks:
+        if not b.id:
             n += 1
             while f"{letter}{n}" in used:
                 n += 1
-            d.id = f"{letter}{n}"
+            b.id = f"{letter}{n}"
 
 
-def _freeze(d: _Draft) -> PlacedBrick:
-    b, df, c = d.brick, d.defaults, d.ctx
+def _placed(b: Brick, df: Defaults, c: _Ctx, pos: SourcePos) -> PlacedBrick:
+    """The brick as placed: offsets of its blocks added, defaults filled in (id "" until
+    ``_assign_ids``)."""
     x, y, layer = b.at
     x, y = x + c.dx, y + c.dy
     t = brick_type(b.type)
     rot = b.rot if b.rot is not None else df.rot
-    assert d.id is not None
     return PlacedBrick(
-        id=d.id,
+        id="" if b.id is None else f"{c.prefix}{b.id}{c.suffix}",
         type=t,
         x=x,
         y=y,
@@ -218,6 +211,6 @@ def _freeze(d: _Draft) -> PlacedBrick:
         inspect=b.inspect if b.inspect is not None else df.inspect,
         stock=b.stock,
         meta=b.meta,
-        pos=d.pos,
+        pos=pos,
         cells=tuple(t.footprint(x, y, rot)),
     )

@@ -88,6 +88,9 @@ def _parse(text: str, file: str) -> tuple[Any, SourceMap]:
     if root is None:
         raise PlanError.at(file, 1, 1, "the plan is empty: expected a mapping with 'version: 1'")
     walker = _Walker(file, source)
+    if isinstance(root, ScalarNode):
+        source.node((), root)
+        return walker.scalar(root), source
     data = walker.build(root, (), 0)
     return data, source
 
@@ -102,21 +105,22 @@ class _Walker:
         p = _pos(self.file, node)
         return PlanError.at(p.file, p.line, p.column, message)
 
-    def build(self, node: Node, path: Path, depth: int, key: tuple[int, int] | None = None) -> Any:
+    def build(self, node: Node, path: Path, depth: int) -> Any:
+        """Plain data for a container node; scalars are built inline and located on demand."""
         if depth > MAX_DEPTH:
             raise self.fail(node, f"YAML nests deeper than {MAX_DEPTH} levels")
-        if not isinstance(node, ScalarNode):
-            if id(node) in self.seen:
-                raise self.fail(node, "YAML anchors and aliases are not supported in plans")
-            self.seen.add(id(node))
-        mark = node.start_mark
-        self.source.mark(path, mark.line + 1, mark.column + 1, key)
-        if isinstance(node, ScalarNode):
-            return self.scalar(node)
+        if id(node) in self.seen:
+            raise self.fail(node, "YAML anchors and aliases are not supported in plans")
+        self.seen.add(id(node))
+        self.source.node(path, node)
         if isinstance(node, SequenceNode):
             if node.tag != _SEQ:
                 raise self.fail(node, f"YAML tag {node.tag!r} is not supported")
-            return [self.build(item, (*path, i), depth + 1) for i, item in enumerate(node.value)]
+            return [
+                self.scalar(item) if isinstance(item, ScalarNode)
+                else self.build(item, (*path, i), depth + 1)
+                for i, item in enumerate(node.value)
+            ]  # fmt: skip
         if isinstance(node, MappingNode):
             if node.tag != _MAP:
                 raise self.fail(node, f"YAML tag {node.tag!r} is not supported")
@@ -129,10 +133,10 @@ class _Walker:
                 name = knode.value
                 if name in out:
                     raise self.fail(knode, f"duplicate key {name!r}")
-                km = knode.start_mark
-                out[name] = self.build(
-                    vnode, (*path, name), depth + 1, (km.line + 1, km.column + 1)
-                )
+                if isinstance(vnode, ScalarNode):
+                    out[name] = self.scalar(vnode)
+                else:
+                    out[name] = self.build(vnode, (*path, name), depth + 1)
             return out
         raise self.fail(node, "unsupported YAML node")  # the composer makes no other kinds
 
