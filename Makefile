@@ -22,7 +22,7 @@ typecheck: $(VENV)/.installed
 pytest: $(VENV)/.installed
 	$(VENV)/bin/pytest
 
-demo: $(VENV)/.installed
+demo: $(VENV)/.installed ## set up and run the main job
 	$(VENV)/bin/eif-exec compile plans/house.yaml
 
 bench: $(VENV)/.installed

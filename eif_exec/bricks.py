@@ -32,9 +32,20 @@ class BrickType:
     pair_count: int = field(init=False)
     """How many knob pairs the brick offers (0 for a 1x1)."""
 
+    pair_offsets: dict[int, tuple[tuple[Cell, Cell], ...]] = field(init=False, repr=False)
+    """Per rot, the board offsets (from the brick's corner) of each knob pair's two studs."""
+
     def __post_init__(self) -> None:
         pairs = max(self.studs_y - 1, 0) if self.studs_x == 1 else self.studs_y
         object.__setattr__(self, "pair_count", pairs)
+        offsets = {
+            rot: tuple(
+                (to_board(c1, 0, 0, rot), to_board(c2, 0, 0, rot))
+                for c1, c2 in (self.pair_cells(k) for k in range(pairs))
+            )
+            for rot in (0, 90)
+        }
+        object.__setattr__(self, "pair_offsets", offsets)
 
     @property
     def width(self) -> int:

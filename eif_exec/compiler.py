@@ -14,7 +14,7 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Literal
+from typing import Literal
 
 from eif_exec.bricks import BrickType, Cell, brick_type, to_board
 from eif_exec.errors import PlanError, PlanIssue, SourcePos
@@ -303,10 +303,18 @@ def _stepper(b: PlacedBrick, first: int) -> Callable[..., Step]:
     """A maker of ``b``'s steps, numbered on from ``first``, sharing what they have in common."""
     at, site, index = (b.x, b.y, b.layer), _site_key(b), itertools.count(first)
 
-    def step(kind: StepKind, target: Target, **extra: Any) -> Step:
+    def step(
+        kind: StepKind,
+        target: Target,
+        apply_offset: str | None = None,
+        slot: str | None = None,
+        inspect: Literal["full", "position"] | None = None,
+        reflection: Target | None = None,
+    ) -> Step:
         return Step(
-            f"{b.id}/{kind}", next(index), kind, b.id, b.type.name, at, b.rot, target, site, **extra
-        )
+            f"{b.id}/{kind}", next(index), kind, b.id, b.type.name, at, b.rot, target, site,
+            apply_offset, slot, inspect, reflection,
+        )  # fmt: skip
 
     return step
 

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 
 class EifError(Exception):
     """Root of every error eif-exec raises on purpose."""
 
 
-@dataclass(frozen=True, order=True)
-class SourcePos:
-    """A place in a source file: 1-based line and column."""
+class SourcePos(NamedTuple):
+    """A place in a source file: 1-based line and column (ordered file, line, column)."""
 
     file: str
     line: int

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from typing import Literal
 
 from eif_exec.errors import SourcePos
+from eif_exec.gcpause import paused_gc
 from eif_exec.importers.brickgpt import load_brickgpt
 from eif_exec.importers.lab import LabSource, load_lab
 from eif_exec.importers.ldraw import load_ldraw
@@ -66,6 +67,19 @@ def load_source(
 ) -> LoadedPlan:
     """Parse a source of any format. Lab imports look for ``env_setup_<task>.json`` and
     ``lego_library.json`` beside the task (or one folder up) unless given."""
+    with paused_gc():
+        return _load(text, name, fmt, env, library, existing, ground)
+
+
+def _load(
+    text: str,
+    name: str,
+    fmt: Format | None,
+    env: str | None,
+    library: str | None,
+    existing: Sequence[str],
+    ground: bool,
+) -> LoadedPlan:
     fmt = fmt or detect_format(name, text)
     if fmt == "yaml":
         return parse_plan(text, name)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
-from eif_exec.bricks import Cell, to_board
+from eif_exec.bricks import Cell
 from eif_exec.errors import PlanError, PlanIssue
 from eif_exec.plan.expand import PlacedBrick
 
@@ -116,11 +116,11 @@ class _Checker:
         if first is not b:
             self.fail(b, f"duplicate id {b.id!r} (first used at line {first.pos.line})")
             ok = False
-        sx, sy = b.type.size(b.rot)
-        if b.x < 0 or b.y < 0 or b.x + sx > self.w or b.y + sy > self.h:
+        (x0, y0), (x1, y1) = b.cells[0], b.cells[-1]  # the footprint's opposite corners
+        if x0 < 0 or y0 < 0 or x1 >= self.w or y1 >= self.h:
             self.fail(
                 b,
-                f"off the plate: it covers studs x {b.x}..{b.x + sx - 1}, y {b.y}..{b.y + sy - 1} "
+                f"off the plate: it covers studs x {x0}..{x1}, y {y0}..{y1} "
                 f"but the board has x 0..{self.w - 1}, y 0..{self.h - 1}",
             )
             ok = False
@@ -144,14 +144,18 @@ class _Checker:
         return True, b.grasp
 
 
+def _at(b: PlacedBrick, pair: tuple[Cell, Cell]) -> tuple[Cell, Cell]:
+    (dx1, dy1), (dx2, dy2) = pair
+    return ((b.x + dx1, b.y + dy1), (b.x + dx2, b.y + dy2))
+
+
 def _pair_candidates(b: PlacedBrick, k: int | None) -> Iterator[tuple[Cell, Cell]]:
     """Knob pairs under the footprint: the engaged pair, the brick's other pairs, then any
     two adjacent studs (lazily: the first usually fits)."""
-    n = b.type.pair_count
-    order = ([k] if k is not None else []) + [i for i in range(n) if i != k]
+    pairs = b.type.pair_offsets[b.rot]
+    order = ([k] if k is not None else []) + [i for i in range(len(pairs)) if i != k]
     for i in order:
-        c1, c2 = b.type.pair_cells(i)
-        yield (to_board(c1, b.x, b.y, b.rot), to_board(c2, b.x, b.y, b.rot))
+        yield _at(b, pairs[i])
     cells = set(b.cells)
     for x, y in b.cells:
         for other in ((x + 1, y), (x, y + 1)):
@@ -184,9 +188,10 @@ def check_assembly(
         elif not below:
             floating.append(b)
         else:
-            peek = next(
-                (p for p in _pair_candidates(b, k) if p[0] in below and p[1] in below), None
-            )
+            peek = _at(b, b.type.pair_offsets[b.rot][k]) if k is not None else None
+            if peek is None or peek[0] not in below or peek[1] not in below:
+                candidates = _pair_candidates(b, k)
+                peek = next((p for p in candidates if p[0] in below and p[1] in below), None)
             if peek is None:
                 c.fail(b, _no_pair_reason(b, below))
             else:

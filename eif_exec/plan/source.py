@@ -26,6 +26,8 @@ class SourceMap:
         self._values: dict[Path, SourcePos] = {}
         self._keys: dict[Path, SourcePos] = {}
         self._nodes: dict[Path, Node] = {}
+        self._index: dict[int, dict[object, tuple[Node, Node]]] = {}
+        """Key lookup tables of the mapping nodes searched so far (by node identity)."""
 
     def record(self, path: Path, value: SourcePos, key: SourcePos | None = None) -> None:
         self._values[path] = value
@@ -57,7 +59,10 @@ class SourceMap:
         key_node: Node | None = None
         for elem in rest:
             if isinstance(node, MappingNode):
-                match = next(((k, v) for k, v in node.value if k.value == elem), None)
+                index = self._index.get(id(node))
+                if index is None:
+                    index = self._index[id(node)] = {k.value: (k, v) for k, v in node.value}
+                match = index.get(elem)
                 if match is None:
                     break
                 key_node, node = match

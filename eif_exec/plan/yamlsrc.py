@@ -16,7 +16,7 @@ from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
 from eif_exec.errors import PlanError, SourcePos
 from eif_exec.gcpause import paused_gc
-from eif_exec.plan.source import Path, SourceMap
+from eif_exec.plan.source import SourceMap
 
 MAX_BYTES = 16 * 1024 * 1024
 MAX_DEPTH = 64
@@ -88,10 +88,10 @@ def _parse(text: str, file: str) -> tuple[Any, SourceMap]:
     if root is None:
         raise PlanError.at(file, 1, 1, "the plan is empty: expected a mapping with 'version: 1'")
     walker = _Walker(file, source)
+    source.node((), root)
     if isinstance(root, ScalarNode):
-        source.node((), root)
         return walker.scalar(root), source
-    data = walker.build(root, (), 0)
+    data = walker.build(root, 0)
     return data, source
 
 
@@ -105,21 +105,20 @@ class _Walker:
         p = _pos(self.file, node)
         return PlanError.at(p.file, p.line, p.column, message)
 
-    def build(self, node: Node, path: Path, depth: int) -> Any:
-        """Plain data for a container node; scalars are built inline and located on demand."""
+    def build(self, node: Node, depth: int) -> Any:
+        """Plain data for a container node. Positions are not copied out: the source map
+        keeps the root node and finds any path's position in the tree when asked."""
         if depth > MAX_DEPTH:
             raise self.fail(node, f"YAML nests deeper than {MAX_DEPTH} levels")
         if id(node) in self.seen:
             raise self.fail(node, "YAML anchors and aliases are not supported in plans")
         self.seen.add(id(node))
-        self.source.node(path, node)
         if isinstance(node, SequenceNode):
             if node.tag != _SEQ:
                 raise self.fail(node, f"YAML tag {node.tag!r} is not supported")
             return [
-                self.scalar(item) if isinstance(item, ScalarNode)
-                else self.build(item, (*path, i), depth + 1)
-                for i, item in enumerate(node.value)
+                self.scalar(item) if isinstance(item, ScalarNode) else self.build(item, depth + 1)
+                for item in node.value
             ]  # fmt: skip
         if isinstance(node, MappingNode):
             if node.tag != _MAP:
@@ -134,9 +133,9 @@ class _Walker:
                 if name in out:
                     raise self.fail(knode, f"duplicate key {name!r}")
                 if isinstance(vnode, ScalarNode):
-                    out[name] = self.scalar(vnode)
+                    out[name] = vnode.value if vnode.tag == _STR else self.scalar(vnode)
                 else:
-                    out[name] = self.build(vnode, (*path, name), depth + 1)
+                    out[name] = self.build(vnode, depth + 1)
             return out
         raise self.fail(node, "unsupported YAML node")  # the composer makes no other kinds
 

@@ -107,3 +107,15 @@ def test_the_installed_command_runs() -> None:
     )
     assert result.returncode == 0, result.stderr
     assert "plan tower" in result.stdout
+
+
+def test_the_readme_shows_what_validate_really_says(capsys: pytest.CaptureFixture[str]) -> None:
+    readme = (REPO / "README.md").read_text()
+    for example in ("typos", "infeasible"):
+        path = f"docs/examples/{example}.yaml"
+        shown = readme.split(f"$ eif-exec validate {path}\n", 1)[1].split("$ ", 1)[0]
+        shown = shown.split("```", 1)[0]
+        status, _ = run("validate", str(REPO / path))
+        assert status == 1
+        said = capsys.readouterr().err.replace(f"{REPO}/", "")
+        assert said == shown
