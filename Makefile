@@ -26,7 +26,8 @@ demo: $(VENV)/.installed ## set up and run the main job
 	$(VENV)/bin/eif-exec compile plans/house.yaml
 
 bench: $(VENV)/.installed
-	$(PY) benchmarks/bench_compile.py
+	$(PY) benchmarks/bench_compile.py --repeat 5
+	$(PY) benchmarks/bench_import.py
 
 schema: $(VENV)/.installed
 	$(VENV)/bin/eif-exec schema > plans/plan.schema.json

@@ -5,7 +5,7 @@ cover the whole path a user's file takes: parse (libyaml), schema, flatten, stru
 checks, stock layout and step generation. Prints one row per size and the growth factor
 from one size to the next (10.0 would be exactly linear).
 
-    .venv/bin/python benchmarks/bench_compile.py [--sizes 1000,10000,100000] [--repeat 3]
+    .venv/bin/python benchmarks/bench_compile.py [--sizes 1000,10000,100000] [--repeat 3] [--gc]
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from typing import TypeVar
 
+from eif_exec import gcpause
 from eif_exec.compiler import compile_plan
 from eif_exec.plan.expand import resolve
 from eif_exec.plan.loader import parse_plan
@@ -62,7 +63,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1000,10000,100000")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument(
+        "--gc", action="store_true", help="leave the cyclic GC running (no pause), to compare"
+    )
     args = ap.parse_args()
+    gcpause.PAUSE = not args.gc
     sizes = [int(s) for s in args.sizes.split(",")]
     print(f"{'bricks':>8} {'parse+schema':>13} {'flatten':>8} {'compile':>8} {'total s':>8} "
           f"{'us/brick':>9} {'growth':>7}")  # fmt: skip

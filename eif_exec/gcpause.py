@@ -12,10 +12,16 @@ import gc
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+PAUSE = True
+"""Set to False to leave the collector running (the benchmark measures both)."""
+
 
 @contextmanager
 def paused_gc() -> Iterator[None]:
     """Disable the cyclic collector inside the block, restoring its previous state after."""
+    if not PAUSE:
+        yield
+        return
     was_enabled = gc.isenabled()
     gc.disable()
     try:
