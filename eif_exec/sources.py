@@ -67,36 +67,24 @@ def load_source(
 ) -> LoadedPlan:
     """Parse a source of any format. Lab imports look for ``env_setup_<task>.json`` and
     ``lego_library.json`` beside the task (or one folder up) unless given."""
-    with paused_gc():
-        return _load(text, name, fmt, env, library, existing, ground)
-
-
-def _load(
-    text: str,
-    name: str,
-    fmt: Format | None,
-    env: str | None,
-    library: str | None,
-    existing: Sequence[str],
-    ground: bool,
-) -> LoadedPlan:
     fmt = fmt or detect_format(name, text)
-    if fmt == "yaml":
-        return parse_plan(text, name)
-    if fmt == "brickgpt":
-        return load_brickgpt(text, name)
-    if fmt == "ldraw":
-        return load_ldraw(text, name)
-    stem = os.path.splitext(os.path.basename(name))[0]
-    env = env or _near(name, [f"env_setup_{stem}.json"])
-    library = library or _near(name, ["lego_library.json"])
-    return load_lab(
-        LabSource(text, name),
-        env=LabSource.read(env) if env else None,
-        library=LabSource.read(library) if library else None,
-        existing=[LabSource.read(p) for p in existing],
-        ground=ground,
-    )
+    with paused_gc():
+        if fmt == "yaml":
+            return parse_plan(text, name)
+        if fmt == "brickgpt":
+            return load_brickgpt(text, name)
+        if fmt == "ldraw":
+            return load_ldraw(text, name)
+        stem = os.path.splitext(os.path.basename(name))[0]
+        env = env or _near(name, [f"env_setup_{stem}.json"])
+        library = library or _near(name, ["lego_library.json"])
+        return load_lab(
+            LabSource(text, name),
+            env=LabSource.read(env) if env else None,
+            library=LabSource.read(library) if library else None,
+            existing=[LabSource.read(p) for p in existing],
+            ground=ground,
+        )
 
 
 def load_file(

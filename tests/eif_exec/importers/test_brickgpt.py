@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -11,32 +9,11 @@ from hypothesis import strategies as st
 from eif_exec.bricks import known_types
 from eif_exec.errors import PlanError, SourcePos
 from eif_exec.importers.brickgpt import load_brickgpt
-from eif_exec.plan.loader import LoadedPlan
-from eif_exec.plan.model import Brick
 
-DATASETS = Path(__file__).resolve().parents[3] / ".." / "shared" / "datasets"
+from .support import BrickKey, assert_positions, dataset, keys, plan_bricks
+
 CHAIR_BRICKS = 67
 BRICK_LIKE = r"[0-9]{1,3}x[0-9]{1,3} ?\( ?-?[0-9]{1,7},[0-9]{1,3},[0-9]{1,3}\)"
-
-BrickKey = tuple[str, int, int, int, int]
-
-
-def dataset(name: str) -> str:
-    """A BrickGPT data set file's text; the test is skipped when the data sets are absent."""
-    if not DATASETS.is_dir():
-        pytest.skip(f"data sets folder {DATASETS} is absent")
-    return (DATASETS / "brickgpt" / name).read_text(encoding="utf-8")
-
-
-def plan_bricks(loaded: LoadedPlan) -> list[Brick]:
-    bricks = [b for b in loaded.plan.bricks if isinstance(b, Brick)]
-    assert len(bricks) == len(loaded.plan.bricks)
-    return bricks
-
-
-def keys(loaded: LoadedPlan) -> list[BrickKey]:
-    """(type, x, y, layer, rot) of every brick, in plan order."""
-    return [(b.type, *b.at, b.rot or 0) for b in plan_bricks(loaded)]
 
 
 def raised(text: str, file: str = "model.txt") -> PlanError:
@@ -44,13 +21,6 @@ def raised(text: str, file: str = "model.txt") -> PlanError:
         load_brickgpt(text, file)
     assert_positions(info.value)
     return info.value
-
-
-def assert_positions(error: PlanError) -> None:
-    assert error.issues
-    for issue in error.issues:
-        assert issue.pos.line >= 1
-        assert issue.pos.column >= 1
 
 
 def test_chair_imports_every_brick() -> None:

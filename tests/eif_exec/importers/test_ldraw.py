@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -13,35 +11,15 @@ from eif_exec.importers import ldraw
 from eif_exec.importers.brickgpt import load_brickgpt
 from eif_exec.importers.ldraw import LDU_PER_LAYER, LDU_PER_STUD, load_ldraw
 from eif_exec.plan.loader import LoadedPlan
-from eif_exec.plan.model import Brick
 
-DATASETS = Path(__file__).resolve().parents[3] / ".." / "shared" / "datasets"
+from .support import assert_positions, dataset, keys, plan_bricks
 
 IDENTITY = "1 0 0 0 1 0 0 0 1"
 TURN_90 = "0 0 1 0 1 0 -1 0 0"
 TURN_180 = "-1 0 0 0 1 0 0 0 -1"
 TURN_270 = "0 0 -1 0 1 0 1 0 0"
 
-BrickKey = tuple[str, int, int, int, int]
 ColouredKey = tuple[str, int, int, int, int, object]
-
-
-def dataset(name: str) -> str:
-    """A BrickGPT data set file's text; the test is skipped when the data sets are absent."""
-    if not DATASETS.is_dir():
-        pytest.skip(f"data sets folder {DATASETS} is absent")
-    return (DATASETS / "brickgpt" / name).read_text(encoding="utf-8")
-
-
-def plan_bricks(loaded: LoadedPlan) -> list[Brick]:
-    bricks = [b for b in loaded.plan.bricks if isinstance(b, Brick)]
-    assert len(bricks) == len(loaded.plan.bricks)
-    return bricks
-
-
-def keys(loaded: LoadedPlan) -> list[BrickKey]:
-    """(type, x, y, layer, rot) of every brick, in plan order."""
-    return [(b.type, *b.at, b.rot or 0) for b in plan_bricks(loaded)]
 
 
 def coloured(loaded: LoadedPlan) -> list[ColouredKey]:
@@ -50,13 +28,6 @@ def coloured(loaded: LoadedPlan) -> list[ColouredKey]:
 
 def lines(*rows: str) -> str:
     return "\n".join(rows) + "\n"
-
-
-def assert_positions(error: PlanError) -> None:
-    assert error.issues
-    for issue in error.issues:
-        assert issue.pos.line >= 1
-        assert issue.pos.column >= 1
 
 
 def raised(text: str, file: str = "model.ldr") -> PlanError:
