@@ -18,7 +18,7 @@ from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import LoadedPlan, read_text
 from eif_exec.plan.model import Plan
 from eif_exec.program import Program, program_json
-from eif_exec.sources import FORMATS, load_file, load_source
+from eif_exec.sources import FORMATS, load_source
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -158,8 +158,6 @@ def _loaded(args: argparse.Namespace, path: str) -> LoadedPlan:
 
 
 def _resolved(args: argparse.Namespace, path: str) -> ResolvedPlan:
-    if getattr(args, "to", None):
-        return load_file(path)
     return resolve(_loaded(args, path))
 
 

@@ -122,3 +122,32 @@ def test_bad_task_files_are_errors_at_their_lines(tmp_path: Path) -> None:
     broken.write_text('{"1": {"x": 0,, }}')
     with pytest.raises(PlanError, match=r"broken\.json:1:\d+: "):
         load_lab(LabSource.read(str(broken)))
+
+
+APEX_STEP = (
+    '"brick_id": 2, "ori": 0, "press_side": 1, "press_offset": 0, "manipulate_type": {m}, '
+    '"attack_dir": -1, "press_x": {x}, "press_y": {y}, "press_z": {pz}, "press_ori": 0, '
+    '"support_x": -1, "support_y": -1, "support_z": 0, "support_ori": -1, "brick_seq": {n}'
+)
+
+
+def test_apex_mr_fields_are_kept_and_a_brick_pressed_up_from_below_is_rejected(
+    tmp_path: Path,
+) -> None:
+    steps = [(0, 0, 1, 0), (0, 2, 2, 0), (0, 4, 3, 0), (0, 6, 2, 1)]  # x, y, z, manipulate_type
+    body = ",\n".join(
+        f'  "{n}": {{"x": {x}, "y": {y}, "z": {z}, '
+        + APEX_STEP.format(m=m, x=x, y=y, pz=z + 1 if m == 0 else z - 1, n=n)
+        + "}"
+        for n, (x, y, z, m) in enumerate(steps, start=1)
+    )
+    task = tmp_path / "apex.json"
+    task.write_text("{\n" + body + "\n}\n")
+    rp = load_file(str(task))
+    assert export_lab(rp) == json.loads(task.read_text())
+    with pytest.raises(PlanError) as info:
+        compile_plan(rp)
+    (issue,) = info.value.issues
+    assert issue.pos.line == 5
+    assert issue.message.startswith("brick b4 (2x4 at [0, 6, 2]): hangs from b3 (line 4) above it")
+    assert "pressing up from below" in issue.message
