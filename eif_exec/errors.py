@@ -69,3 +69,11 @@ class PlanError(EifError):
             {"file": i.pos.file, "line": i.pos.line, "column": i.pos.column, "message": i.message}
             for i in self.issues
         ]
+
+
+class ConfigError(PlanError):
+    """A configuration file (camera, cell) that fails validation, with positions."""
+
+
+class PerceptionError(EifError):
+    """A frame that cannot be measured: unreadable, or no knob pair in view."""

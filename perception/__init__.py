@@ -1,1 +1,1 @@
-"""perception: placeholder package; filled in by later issues."""
+"""EiF perception: knob segmentation, knob-pair pose (the paper's Algorithm 1) and tilt."""

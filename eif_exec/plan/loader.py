@@ -9,12 +9,12 @@ from __future__ import annotations
 from collections.abc import Hashable
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Any
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 from pydantic_core import ErrorDetails
 
-from eif_exec.errors import PlanError, PlanIssue, SourcePos
+from eif_exec.errors import ConfigError, PlanError, PlanIssue, SourcePos
 from eif_exec.gcpause import paused_gc
 from eif_exec.geometry import Pose
 from eif_exec.plan.model import (
@@ -196,3 +196,16 @@ def _message(path: Path, errs: list[ErrorDetails]) -> str:
         return f"{label}: expected a mapping, got {got}"
     msgs = list(dict.fromkeys(str(e["msg"]) for e in errs))
     return f"{label}: " + " or ".join(m[0].lower() + m[1:] for m in msgs) + f", got {got}"
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def load_model(text: str, file: str, model: type[M]) -> M:
+    """A YAML document validated as ``model``; ``ConfigError`` with positions otherwise."""
+    with paused_gc():
+        data, source = parse_yaml(text, file)
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(translate_errors(exc.errors(), data, source)) from None

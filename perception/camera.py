@@ -1,0 +1,117 @@
+"""The EiF camera and tool calibration, and the pixel <-> millimetre conversions.
+
+Image frame: u to the right, v down, origin at the top-left pixel, in px. The camera looks
+straight down the tool axis; at peek its optical centre is ``peek_height_mm`` above the
+knob tops, so one pixel at the image centre spans ``peek_height_mm / fx`` mm there.
+
+The tool calibration is the paper's: one reading with the tool aligned by hand gives the
+pixel where an aligned target pair's midpoint appears, the yaw of that pair in the image,
+and the pixel of the LED ring's reflection on a flat brick top. Offsets and tilts are
+measured against those references, which removes fabrication error of the tool.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from eif_exec.errors import SourcePos
+from eif_exec.geometry import KNOB_DIAMETER_MM
+from eif_exec.plan.loader import load_model, read_text
+
+Px = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Intrinsics(_Model):
+    """Pinhole intrinsics of the endoscope camera (px)."""
+
+    width: Annotated[int, Field(ge=16, le=8192)] = 640
+    height: Annotated[int, Field(ge=16, le=8192)] = 480
+    fx: Positive = 830.0
+    fy: Positive = 830.0
+    cx: Px | None = Field(default=None, description="principal point; default: image centre")
+    cy: Px | None = None
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        """The principal point (cx, cy)."""
+        return (
+            self.cx if self.cx is not None else self.width / 2,
+            self.cy if self.cy is not None else self.height / 2,
+        )
+
+
+class ToolCalibration(_Model):
+    """References from one hand-aligned reading (defaults: the image centre, a vertical pair)."""
+
+    pair_midpoint_px: tuple[Px, Px] | None = Field(
+        default=None, description="where an aligned target pair's midpoint appears"
+    )
+    yaw_deg: Annotated[float, Field(ge=-180, le=180)] = Field(
+        default=90.0, description="image angle of the aligned pair's axis (90: vertical)"
+    )
+    reflection_px: tuple[Px, Px] | None = Field(
+        default=None, description="where the LED reflection appears on a flat brick top"
+    )
+
+
+class KnobFit(_Model):
+    """Weights of the paper's cost C(r) = alpha (1 - |M n C| / |M|) + beta |E_area - pi r^2|."""
+
+    alpha: Positive = 3.5e4
+    beta: Positive = 1.0
+
+
+class Segmentation(_Model):
+    """Which knob segmenter to use and its settings."""
+
+    backend: Literal["onnx", "yolo", "classical"] = "classical"
+    model: str | None = Field(default=None, description="ONNX model file (onnx: the shipped one)")
+    confidence: Annotated[float, Field(gt=0, lt=1)] = 0.25
+    iou: Annotated[float, Field(gt=0, lt=1)] = 0.5
+
+
+class CameraConfig(_Model):
+    """Everything perception needs to turn a frame into a measurement."""
+
+    intrinsics: Intrinsics = Field(default_factory=Intrinsics)
+    peek_height_mm: Positive = Field(default=25.0, description="camera above the knob tops at peek")
+    calibration: ToolCalibration = Field(default_factory=ToolCalibration)
+    knob_fit: KnobFit = Field(default_factory=KnobFit)
+    segmentation: Segmentation = Field(default_factory=Segmentation)
+
+    @property
+    def pair_reference_px(self) -> tuple[float, float]:
+        return self.calibration.pair_midpoint_px or self.intrinsics.centre
+
+    @property
+    def reflection_reference_px(self) -> tuple[float, float]:
+        return self.calibration.reflection_px or self.intrinsics.centre
+
+    def mm_per_px(self, height_mm: float | None = None) -> tuple[float, float]:
+        """Size of one pixel (u, v) on a plane ``height_mm`` below the camera."""
+        z = self.peek_height_mm if height_mm is None else height_mm
+        return (z / self.intrinsics.fx, z / self.intrinsics.fy)
+
+    def knob_radius_px(self, height_mm: float | None = None) -> float:
+        """The radius a knob top appears with at ``height_mm`` (default: the peek height)."""
+        z = self.peek_height_mm if height_mm is None else height_mm
+        return self.intrinsics.fx * (KNOB_DIAMETER_MM / 2) / z
+
+    def expected_knob_area_px(self, height_mm: float | None = None) -> float:
+        """E_area(z) of the paper's cost: the area of a knob top's image."""
+        return math.pi * self.knob_radius_px(height_mm) ** 2
+
+
+def load_camera_config(path: str | Path) -> CameraConfig:
+    """Read a camera/tool YAML config; ``ConfigError`` with file:line:col on bad input."""
+    name = str(path)
+    return load_model(read_text(name, name, SourcePos(name, 1, 1)), name, CameraConfig)

@@ -1,0 +1,1 @@
+"""Knob instance segmentation: one interface, several backends chosen by config."""
