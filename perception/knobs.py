@@ -1,0 +1,261 @@
+"""Knob centres from partly occluded masks: the paper's Algorithm 1, and the knob pair pose.
+
+For each knob mask, the horizontal and vertical bounding lines on the side nearer the tool
+centre are trusted (segmentation is best near the image centre, where shadows and the
+tool's occlusion are least). The knob is a circle tangent to both lines, on the mask's
+side; its radius minimises
+
+    C(r) = alpha * (1 - |M n C(r)| / |M|) + beta * |E_area - pi r^2|
+
+(the share of the mask outside the circle, and the gap to the area a knob top should have
+at the camera height; the paper uses alpha = 3.5e4, beta = 1). The centre of that circle is
+the knob centre.
+
+``fit_knob`` finds the global minimum without a general-purpose optimiser: a mask pixel at
+depth (dx, dy) into the corner formed by the two lines lies inside the tangent circle of
+radius r exactly for r in [s - q, s + q] with s = dx + dy and q = sqrt(2 dx dy), so the
+inside count over all r is a difference of two cumulative histograms, and C is evaluated
+for every radius on a fine grid at once. ``fit_knob_reference`` minimises the same cost the
+straightforward way (direct pixel counting inside a scipy optimiser); tests check the two
+agree and the benchmark measures the speed-up.
+
+Pixel convention: pixel (u, v) is the unit square centred at (u, v); bounding lines lie on
+the outer edges of the extreme pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from eif_exec.errors import PerceptionError
+from perception.camera import CameraConfig
+from perception.segment.base import Mask
+
+RADIUS_STEP_PX = 0.01
+"""Radius resolution of the fast fit (the reference refines continuously)."""
+MIN_MASK_PX = 20
+"""Masks smaller than this are noise, not knobs."""
+PAIR_SPACING_TOLERANCE = 0.35
+"""A pair's centres must be one stud apart, within this fraction."""
+
+
+@dataclass(frozen=True, slots=True)
+class Knob:
+    """A fitted knob top: centre (u, v) and radius r, in px."""
+
+    u: float
+    v: float
+    r: float
+
+
+@dataclass(frozen=True, slots=True)
+class Corner:
+    """The two trusted bounding lines of a mask and which way the mask lies from them."""
+
+    u_line: float
+    v_line: float
+    su: int
+    """+1: the mask lies at larger u than the vertical line (the line is its left edge)."""
+    sv: int
+
+    def centre(self, r: float) -> tuple[float, float]:
+        return (self.u_line + self.su * r, self.v_line + self.sv * r)
+
+
+def trusted_corner(
+    mask: Mask, tool_centre: tuple[float, float]
+) -> tuple[Corner, NDArray[np.float64], NDArray[np.float64]]:
+    """The bounding lines nearer the tool centre, and the mask pixels' depths into them."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        raise PerceptionError("knob mask is empty")
+    v0, u0 = int(rows[0]), int(cols[0])
+    vs, us = np.nonzero(mask[v0 : int(rows[-1]) + 1, u0 : int(cols[-1]) + 1])
+    if us.size < MIN_MASK_PX:
+        raise PerceptionError(f"knob mask of {us.size} px is too small to fit")
+    us = us + u0
+    vs = vs + v0
+    cu, cv = tool_centre
+    su = 1 if float(us.mean()) >= cu else -1  # mask right of the centre: trust its left edge
+    sv = 1 if float(vs.mean()) >= cv else -1
+    u_line = u0 - 0.5 if su > 0 else float(cols[-1]) + 0.5
+    v_line = v0 - 0.5 if sv > 0 else float(rows[-1]) + 0.5
+    dx = (us - u_line) * su
+    dy = (vs - v_line) * sv
+    return Corner(u_line, v_line, su, sv), dx.astype(np.float64), dy.astype(np.float64)
+
+
+def knob_cost(
+    r: float, dx: NDArray[np.float64], dy: NDArray[np.float64], expected_area: float,
+    alpha: float, beta: float,
+) -> float:  # fmt: skip
+    """C(r) by direct counting: the cost both fits minimise."""
+    inside = np.count_nonzero((dx - r) ** 2 + (dy - r) ** 2 <= r * r)
+    return alpha * (1.0 - inside / dx.size) + beta * abs(expected_area - math.pi * r * r)
+
+
+def fit_knob(
+    mask: Mask,
+    tool_centre: tuple[float, float],
+    expected_area: float,
+    *,
+    alpha: float = 3.5e4,
+    beta: float = 1.0,
+) -> Knob:
+    """Algorithm 1 for one mask: the global minimum of C(r) on a 0.01 px radius grid.
+
+    Only radii that can beat the cost at the expected radius are searched: C(r) is at least
+    its area term, so r must satisfy beta |E - pi r^2| <= C(r_expected). The per-pixel
+    work is a handful of OpenCV passes over the mask's bounding box.
+    """
+    m8 = mask.view(np.uint8)
+    x, y, w, h = cv2.boundingRect(m8)
+    crop = m8[y : y + h, x : x + w]
+    moments = cv2.moments(crop, binaryImage=True)
+    n = moments["m00"]
+    if n < MIN_MASK_PX:
+        raise PerceptionError(f"knob mask of {int(n)} px is too small to fit")
+    cu, cv = tool_centre
+    su = 1 if x + moments["m10"] / n >= cu else -1  # right of the centre: trust its left edge
+    sv = 1 if y + moments["m01"] / n >= cv else -1
+    corner = Corner(x - 0.5 if su > 0 else x + w - 0.5, y - 0.5 if sv > 0 else y + h - 0.5, su, sv)
+    # depth of each pixel centre into the corner, along u and along v
+    dx = np.arange(w, dtype=np.float32) + 0.5
+    dy = np.arange(h, dtype=np.float32) + 0.5
+    if su < 0:
+        dx = dx[::-1].copy()
+    if sv < 0:
+        dy = dy[::-1].copy()
+    s = dy[:, None] + dx[None, :]
+    q = cv2.sqrt(np.multiply.outer(dy, dx) * np.float32(2.0))
+    r_exp = math.sqrt(expected_area / math.pi)
+    inside_exp = _inside_count(r_exp, s, q, crop)
+    bound = (alpha * (1.0 - inside_exp / n) + beta * abs(expected_area - math.pi * r_exp**2)) / beta
+    first = math.floor(math.sqrt(max(expected_area - bound, 0.0) / math.pi) / RADIUS_STEP_PX)
+    n_bins = math.ceil(math.sqrt((expected_area + bound) / math.pi) / RADIUS_STEP_PX) - first + 1
+    # pixel i is inside for r in [s - q, s + q]; on the grid that is bins floor(lo/step) -
+    # first + 1 up to floor(hi/step) - first (inclusive). One extra bin takes whatever lies
+    # beyond the window; values below it land in bin 0.
+    edges = [(first - 1) * RADIUS_STEP_PX, (first + n_bins) * RADIUS_STEP_PX]
+    top = np.float32(edges[1] - RADIUS_STEP_PX / 2)
+    starts = _hist(np.clip(s - q, edges[0], top), crop, n_bins + 1, edges)
+    ends = _hist(np.clip(s + q, edges[0], top), crop, n_bins + 1, edges)
+    inside = (np.cumsum(starts) - np.cumsum(np.concatenate(([0.0], ends[:-1]))))[:n_bins]
+    radii = (np.arange(n_bins, dtype=np.float64) + first) * RADIUS_STEP_PX
+    cost = alpha * (1.0 - inside / n) + beta * np.abs(expected_area - math.pi * radii**2)
+    r = float(radii[int(np.argmin(cost))])
+    u, v = corner.centre(r)
+    return Knob(u, v, r)
+
+
+def _hist(
+    values: NDArray[np.float32], mask: NDArray[np.uint8], bins: int, edges: list[float]
+) -> NDArray[np.float64]:
+    hist = cv2.calcHist([values.astype(np.float32)], [0], mask, [bins], edges)
+    return hist.ravel().astype(np.float64)
+
+
+def _inside_count(
+    r: float, s: NDArray[np.float32], q: NDArray[np.float32], mask: NDArray[np.uint8]
+) -> int:
+    """How many mask pixels lie inside the tangent circle of radius ``r``."""
+    return int(np.count_nonzero((np.abs(s - np.float32(r)) <= q) & (mask > 0)))
+
+
+def fit_knob_reference(
+    mask: Mask,
+    tool_centre: tuple[float, float],
+    expected_area: float,
+    *,
+    alpha: float = 3.5e4,
+    beta: float = 1.0,
+    minimise: Callable[..., float] | None = None,
+) -> Knob:
+    """The same fit the straightforward way: a coarse scan, then scipy's bounded scalar
+    minimiser around the best scan point, counting pixels directly at every evaluation."""
+    from scipy.optimize import minimize_scalar  # a test/benchmark dependency only
+
+    corner, dx, dy = trusted_corner(mask, tool_centre)
+    r_max = float((dx + dy).max()) + 1.0
+
+    def cost(r: float) -> float:
+        return knob_cost(r, dx, dy, expected_area, alpha, beta)
+
+    scan = np.linspace(0.0, r_max, 64)
+    best = int(np.argmin([cost(float(r)) for r in scan]))
+    lo, hi = float(scan[max(best - 1, 0)]), float(scan[min(best + 1, scan.size - 1)])
+    result = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
+    r = float(result.x)
+    u, v = corner.centre(r)
+    return Knob(u, v, r)
+
+
+@dataclass(frozen=True, slots=True)
+class PairPose:
+    """The target knob pair and where it is relative to the calibrated reference."""
+
+    knobs: tuple[Knob, Knob]
+    midpoint_px: tuple[float, float]
+    yaw_deg: float
+    """Rotation of the pair from the reference yaw, folded into (-90, 90]."""
+    offset_mm: tuple[float, float]
+    """Midpoint minus the reference, in image axes (u right, v down), in mm at the knob tops."""
+
+
+def _fold_90(angle_deg: float) -> float:
+    a = math.fmod(angle_deg, 180.0)
+    if a <= -90.0:
+        a += 180.0
+    elif a > 90.0:
+        a -= 180.0
+    return a
+
+
+def pair_pose(
+    knobs: Sequence[Knob], config: CameraConfig, height_mm: float | None = None
+) -> PairPose:
+    """The pair of knobs nearest the tool centre, its midpoint, yaw and offset.
+
+    Raises ``PerceptionError`` when fewer than two knobs are seen or the two nearest are not
+    one stud apart (then they are not a pair of one brick's knobs, or the view is wrong).
+    """
+    if len(knobs) < 2:
+        raise PerceptionError(f"no knob pair in view: {len(knobs)} knob(s) found")
+    cu, cv = config.pair_reference_px
+    a, b = sorted(knobs, key=lambda k: math.hypot(k.u - cu, k.v - cv))[:2]
+    spacing_px = (
+        config.intrinsics.fx * 8.0 / (config.peek_height_mm if height_mm is None else height_mm)
+    )
+    gap = math.hypot(a.u - b.u, a.v - b.v)
+    if abs(gap - spacing_px) > PAIR_SPACING_TOLERANCE * spacing_px:
+        raise PerceptionError(
+            f"the two knobs nearest the centre are {gap:.0f} px apart, not one stud "
+            f"({spacing_px:.0f} px): no knob pair in view"
+        )
+    mid = ((a.u + b.u) / 2, (a.v + b.v) / 2)
+    angle = math.degrees(math.atan2(b.v - a.v, b.u - a.u))
+    yaw = _fold_90(angle - config.calibration.yaw_deg)
+    mm_u, mm_v = config.mm_per_px(height_mm)
+    offset = ((mid[0] - cu) * mm_u, (mid[1] - cv) * mm_v)
+    return PairPose((a, b), mid, yaw, offset)
+
+
+def fit_knobs(
+    masks: Sequence[Mask], config: CameraConfig, height_mm: float | None = None
+) -> list[Knob]:
+    """Algorithm 1 over every mask (masks too small to fit are skipped)."""
+    area = config.expected_knob_area_px(height_mm)
+    centre = config.pair_reference_px
+    fit = config.knob_fit
+    out: list[Knob] = []
+    for m in masks:
+        if np.count_nonzero(m) >= MIN_MASK_PX:
+            out.append(fit_knob(m, centre, area, alpha=fit.alpha, beta=fit.beta))
+    return out

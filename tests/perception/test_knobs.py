@@ -1,0 +1,130 @@
+"""Algorithm 1: the fast fit finds the reference's minimum; pair pose geometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from eif_exec.errors import PerceptionError
+from perception.camera import CameraConfig, ToolCalibration
+from perception.knobs import (
+    Knob,
+    fit_knob,
+    fit_knob_reference,
+    fit_knobs,
+    knob_cost,
+    pair_pose,
+    trusted_corner,
+)
+from perception.segment.base import Mask
+
+H, W = 480, 640
+CONFIG = CameraConfig()
+AREA = CONFIG.expected_knob_area_px()
+R = CONFIG.knob_radius_px()
+
+
+def disc(u0: float, v0: float, r: float, *, cut: tuple[str, float] | None = None) -> Mask:
+    """A rasterised disc (pixel centres inside), optionally cut off beyond a line."""
+    vv, uu = np.mgrid[0:H, 0:W]
+    m = (uu - u0) ** 2 + (vv - v0) ** 2 <= r * r
+    if cut is not None:
+        side, at = cut
+        m &= {"u>": uu <= at, "u<": uu >= at, "v>": vv <= at, "v<": vv >= at}[side]
+    return m
+
+
+@pytest.mark.parametrize(
+    ("u0", "v0", "cut"),
+    [
+        (200.3, 150.7, None),
+        (450.6, 330.2, None),
+        (190.2, 140.9, ("u<", 150.0)),  # the far side (from the centre) occluded
+        (470.8, 345.1, ("v>", 390.0)),
+    ],
+)
+def test_fit_recovers_the_centre_of_partly_occluded_knobs(
+    u0: float, v0: float, cut: tuple[str, float] | None
+) -> None:
+    knob = fit_knob(disc(u0, v0, R, cut=cut), (W / 2, H / 2), AREA)
+    assert math.hypot(knob.u - u0, knob.v - v0) < 0.8
+    assert knob.r == pytest.approx(R, abs=1.0)
+
+
+def test_the_trusted_lines_are_those_nearer_the_tool_centre() -> None:
+    corner, dx, dy = trusted_corner(disc(500, 100, 40), (W / 2, H / 2))
+    # right of and above the centre: its left edge and its bottom edge are trusted
+    assert (corner.su, corner.sv) == (1, -1)
+    assert corner.u_line == pytest.approx(500 - 40 - 0.5, abs=1.0)
+    assert corner.v_line == pytest.approx(100 + 40 + 0.5, abs=1.0)
+    assert dx.min() >= 0
+    assert dy.min() >= 0
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_fast_fit_matches_the_reference_optimiser(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    u0, v0 = rng.uniform(150, 490), rng.uniform(120, 360)
+    r = R * rng.uniform(0.8, 1.2)  # the camera height is not exactly known
+    mask = disc(u0, v0, r)
+    mask &= rng.random(mask.shape) > 0.05  # noisy segmentation
+    mask = disc(u0 + rng.normal(0, 3), v0, r * 0.9) | mask  # and a bulge
+    fast = fit_knob(mask, (W / 2, H / 2), AREA)
+    ref = fit_knob_reference(mask, (W / 2, H / 2), AREA)
+    _, dx, dy = trusted_corner(mask, (W / 2, H / 2))
+    c_fast = knob_cost(fast.r, dx, dy, AREA, 3.5e4, 1.0)
+    c_ref = knob_cost(ref.r, dx, dy, AREA, 3.5e4, 1.0)
+    # the fast fit is on a 0.01 px grid: at most one grid step's worth of area cost more
+    assert c_fast <= c_ref + 2 * math.pi * R * 0.01 + 1e-6
+    # the cost's count term is a step function: near-equal minima may lie a little apart
+    assert abs(fast.r - ref.r) < 0.5
+    assert math.hypot(fast.u - ref.u, fast.v - ref.v) < 0.75
+
+
+def test_fast_fit_is_the_global_minimum_on_its_grid() -> None:
+    rng = np.random.default_rng(11)
+    mask = disc(300.4, 120.6, R * 1.1, cut=("v<", 70.0)) & (rng.random((H, W)) > 0.1)
+    fast = fit_knob(mask, (W / 2, H / 2), AREA)
+    _, dx, dy = trusted_corner(mask, (W / 2, H / 2))
+    grid = np.arange(0.5 * R, 1.5 * R, 0.01)
+    costs = [knob_cost(float(r), dx, dy, AREA, 3.5e4, 1.0) for r in grid]
+    assert knob_cost(fast.r, dx, dy, AREA, 3.5e4, 1.0) <= min(costs) + 1e-6
+
+
+def test_tiny_masks_are_refused() -> None:
+    with pytest.raises(PerceptionError, match="too small"):
+        fit_knob(disc(100, 100, 1.5), (W / 2, H / 2), AREA)
+    assert fit_knobs([disc(100, 100, 1.5)], CONFIG) == []
+
+
+def pair(mid: tuple[float, float], angle_deg: float, spacing: float) -> list[Knob]:
+    du = math.cos(math.radians(angle_deg)) * spacing / 2
+    dv = math.sin(math.radians(angle_deg)) * spacing / 2
+    return [Knob(mid[0] - du, mid[1] - dv, R), Knob(mid[0] + du, mid[1] + dv, R)]
+
+
+def test_pair_pose_midpoint_yaw_and_offset_in_mm() -> None:
+    spacing = CONFIG.intrinsics.fx * 8.0 / CONFIG.peek_height_mm
+    far = Knob(600, 50, R)
+    pose = pair_pose([far, *pair((330.0, 236.0), 92.0, spacing)], CONFIG)
+    assert pose.midpoint_px == pytest.approx((330.0, 236.0))
+    assert pose.yaw_deg == pytest.approx(2.0)
+    mm = 25.0 / 830.0
+    assert pose.offset_mm == pytest.approx((10 * mm, -4 * mm))
+    # the reference comes from the calibration
+    calibrated = CameraConfig(calibration=ToolCalibration(pair_midpoint_px=(330, 236), yaw_deg=92))
+    pose = pair_pose(pair((330.0, 236.0), 92.0, spacing), calibrated)
+    assert pose.offset_mm == pytest.approx((0.0, 0.0))
+    assert pose.yaw_deg == pytest.approx(0.0)
+    # the pair's direction does not matter: a pair is symmetric
+    flipped = pair_pose(list(reversed(pair((330.0, 236.0), 92.0 + 180, spacing))), calibrated)
+    assert flipped.yaw_deg == pytest.approx(0.0)
+
+
+def test_no_pair_is_an_error_not_a_guess() -> None:
+    with pytest.raises(PerceptionError, match="1 knob"):
+        pair_pose([Knob(320, 240, R)], CONFIG)
+    with pytest.raises(PerceptionError, match="not one stud"):
+        pair_pose([Knob(320, 240, R), Knob(330, 250, R)], CONFIG)
