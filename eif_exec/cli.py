@@ -11,7 +11,7 @@ from typing import TextIO
 
 from eif_exec import __version__
 from eif_exec.compiler import compile_plan
-from eif_exec.errors import PlanError, SourcePos
+from eif_exec.errors import PerceptionError, PlanError, SourcePos
 from eif_exec.importers.lab import dump_lab, export_lab
 from eif_exec.plan.dump import dump_plan
 from eif_exec.plan.expand import ResolvedPlan, resolve
@@ -83,6 +83,20 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("plan", metavar="PLAN")
     e.add_argument("--format", dest="to", choices=["lab"], default="lab", help="output format")
     e.add_argument("-o", "--output", metavar="OUT.json", help="write here (default: stdout)")
+
+    pc = sub.add_parser(
+        "perceive",
+        help="measure knob pairs and tilt in EiF camera frames",
+        description="Segment the knobs, fit them (the paper's Algorithm 1), pose the knob "
+        "pair nearest the tool centre and read the tilt from the LED reflection. One JSON "
+        "object per image; exit 1 if any image is unreadable or shows no knob pair.",
+    )
+    pc.add_argument("images", nargs="+", metavar="IMAGE")
+    pc.add_argument("--config", help="camera/tool YAML config (default: built-in defaults)")
+    pc.add_argument("--backend", choices=["onnx", "yolo", "classical"], help="segmenter")
+    pc.add_argument("--model", help="ONNX model file for the onnx or yolo backend")
+    pc.add_argument("--json", action="store_true", help="one compact JSON object per line")
+    pc.add_argument("--annotate", metavar="DIR", help="write annotated frames (PNG) here")
 
     sub.add_parser(
         "schema",
@@ -167,7 +181,7 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return _run(args, out)
-    except PlanError as exc:
+    except (PlanError, PerceptionError) as exc:
         print(str(exc), file=sys.stderr)
         return 1
     except BrokenPipeError:
@@ -205,4 +219,8 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     if args.command == "export":
         _emit(dump_lab(export_lab(_resolved(args, args.plan))), args.output, out)
         return 0
+    if args.command == "perceive":
+        from eif_exec.perceive_cli import perceive
+
+        return perceive(args, out)
     raise AssertionError(args.command)  # argparse allows no other command

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from eif_exec.errors import PerceptionError
+from eif_exec.geometry import STUD_PITCH_MM
 from perception.camera import CameraConfig
 from perception.segment.base import Mask
 
@@ -41,7 +42,7 @@ RADIUS_STEP_PX = 0.01
 """Radius resolution of the fast fit (the reference refines continuously)."""
 MIN_MASK_PX = 20
 """Masks smaller than this are noise, not knobs."""
-PAIR_SPACING_TOLERANCE = 0.35
+PAIR_SPACING_TOLERANCE = 0.25
 """A pair's centres must be one stud apart, within this fraction."""
 
 
@@ -221,24 +222,32 @@ def _fold_90(angle_deg: float) -> float:
 def pair_pose(
     knobs: Sequence[Knob], config: CameraConfig, height_mm: float | None = None
 ) -> PairPose:
-    """The pair of knobs nearest the tool centre, its midpoint, yaw and offset.
+    """The knob pair nearest the tool centre, its midpoint, yaw and offset.
 
-    Raises ``PerceptionError`` when fewer than two knobs are seen or the two nearest are not
-    one stud apart (then they are not a pair of one brick's knobs, or the view is wrong).
+    Of the knobs one stud apart, the two closest to the tool centre (the paper's rule; a
+    stray detection that has no partner one stud away cannot win). Raises
+    ``PerceptionError`` when no two knobs are one stud apart.
     """
     if len(knobs) < 2:
         raise PerceptionError(f"no knob pair in view: {len(knobs)} knob(s) found")
     cu, cv = config.pair_reference_px
-    a, b = sorted(knobs, key=lambda k: math.hypot(k.u - cu, k.v - cv))[:2]
-    spacing_px = (
-        config.intrinsics.fx * 8.0 / (config.peek_height_mm if height_mm is None else height_mm)
-    )
-    gap = math.hypot(a.u - b.u, a.v - b.v)
-    if abs(gap - spacing_px) > PAIR_SPACING_TOLERANCE * spacing_px:
+    z = config.peek_height_mm if height_mm is None else height_mm
+    spacing_px = config.intrinsics.fx * STUD_PITCH_MM / z
+    best: tuple[float, Knob, Knob] | None = None
+    for i, a in enumerate(knobs):
+        for b in knobs[i + 1 :]:
+            gap = math.hypot(a.u - b.u, a.v - b.v)
+            if abs(gap - spacing_px) > PAIR_SPACING_TOLERANCE * spacing_px:
+                continue
+            score = math.hypot(a.u - cu, a.v - cv) + math.hypot(b.u - cu, b.v - cv)
+            if best is None or score < best[0]:
+                best = (score, a, b)
+    if best is None:
         raise PerceptionError(
-            f"the two knobs nearest the centre are {gap:.0f} px apart, not one stud "
-            f"({spacing_px:.0f} px): no knob pair in view"
+            f"no knob pair in view: no two of the {len(knobs)} knobs are one stud "
+            f"({spacing_px:.0f} px) apart"
         )
+    _, a, b = best
     mid = ((a.u + b.u) / 2, (a.v + b.v) / 2)
     angle = math.degrees(math.atan2(b.v - a.v, b.u - a.u))
     yaw = _fold_90(angle - config.calibration.yaw_deg)

@@ -9,24 +9,19 @@ from __future__ import annotations
 from collections.abc import Hashable
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Any, TypeVar
+from typing import Any, TypeVar, get_args
 
 from pydantic import BaseModel, ValidationError
 from pydantic_core import ErrorDetails
 
 from eif_exec.errors import ConfigError, PlanError, PlanIssue, SourcePos
 from eif_exec.gcpause import paused_gc
-from eif_exec.geometry import Pose
 from eif_exec.plan.model import (
     ITEM_TAGS,
-    Board,
     Brick,
-    Defaults,
     Include,
     Plan,
     Repeat,
-    Stock,
-    StockSlot,
 )
 from eif_exec.plan.source import Path, SourceMap
 from eif_exec.plan.yamlsrc import parse_yaml
@@ -40,14 +35,6 @@ class LoadedPlan:
     source: SourceMap
 
 
-_CHILD_MODELS: dict[tuple[type[BaseModel], str], type[BaseModel]] = {
-    (Plan, "board"): Board,
-    (Plan, "stock"): Stock,
-    (Plan, "defaults"): Defaults,
-    (Board, "pose"): Pose,
-    (Stock, "pose"): Pose,
-    (Stock, "slots"): StockSlot,
-}
 _TAG_MODELS: dict[str, type[BaseModel]] = {"Brick": Brick, "Repeat": Repeat, "Include": Include}
 
 _HINTS = {
@@ -123,15 +110,25 @@ def data_path(loc: tuple[int | str, ...], data: Any) -> tuple[Path, bool]:
     return tuple(path), complete
 
 
-def _model_at(loc: tuple[int | str, ...]) -> type[BaseModel] | None:
-    model: type[BaseModel] | None = Plan
+def _models_in(annotation: Any) -> list[type[BaseModel]]:
+    """The pydantic models an annotation can hold (through unions, lists, Annotated...)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [m for arg in get_args(annotation) for m in _models_in(arg)]
+
+
+def _model_at(root: type[BaseModel], loc: tuple[int | str, ...]) -> type[BaseModel] | None:
+    """The model whose keys are at ``loc`` (None where a union leaves it open)."""
+    model: type[BaseModel] | None = root
     for elem in loc:
         if isinstance(elem, int):
             continue
         if elem in _TAG_MODELS:
             model = _TAG_MODELS[elem]
         elif model is not None:
-            model = _CHILD_MODELS.get((model, elem))
+            field = model.model_fields.get(elem)
+            found = _models_in(field.annotation) if field is not None else []
+            model = found[0] if len(found) == 1 else None
     return model
 
 
@@ -157,7 +154,9 @@ def _show(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def translate_errors(errors: list[ErrorDetails], data: Any, source: SourceMap) -> list[PlanIssue]:
+def translate_errors(
+    errors: list[ErrorDetails], data: Any, source: SourceMap, root: type[BaseModel] = Plan
+) -> list[PlanIssue]:
     """Plan issues, one per faulty place, from pydantic's error list."""
     by_path: dict[Path, list[ErrorDetails]] = {}
     issues: list[PlanIssue] = []
@@ -166,7 +165,7 @@ def translate_errors(errors: list[ErrorDetails], data: Any, source: SourceMap) -
         kind = err["type"]
         if kind == "extra_forbidden":
             path, _ = data_path(loc, data)
-            model = _model_at(loc[:-1])
+            model = _model_at(root, loc[:-1])
             allowed = ", ".join(model.model_fields) if model is not None else ""
             msg = f"unknown key {loc[-1]!r}" + (f"; expected one of: {allowed}" if allowed else "")
             issues.append(PlanIssue(source.key(path), msg))
@@ -208,4 +207,4 @@ def load_model(text: str, file: str, model: type[M]) -> M:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(translate_errors(exc.errors(), data, source)) from None
+        raise ConfigError(translate_errors(exc.errors(), data, source, model)) from None

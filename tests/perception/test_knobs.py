@@ -29,7 +29,7 @@ R = CONFIG.knob_radius_px()
 def disc(u0: float, v0: float, r: float, *, cut: tuple[str, float] | None = None) -> Mask:
     """A rasterised disc (pixel centres inside), optionally cut off beyond a line."""
     vv, uu = np.mgrid[0:H, 0:W]
-    m = (uu - u0) ** 2 + (vv - v0) ** 2 <= r * r
+    m: Mask = np.asarray((uu - u0) ** 2 + (vv - v0) ** 2 <= r * r, dtype=np.bool_)
     if cut is not None:
         side, at = cut
         m &= {"u>": uu <= at, "u<": uu >= at, "v>": vv <= at, "v<": vv >= at}[side]
@@ -126,5 +126,12 @@ def test_pair_pose_midpoint_yaw_and_offset_in_mm() -> None:
 def test_no_pair_is_an_error_not_a_guess() -> None:
     with pytest.raises(PerceptionError, match="1 knob"):
         pair_pose([Knob(320, 240, R)], CONFIG)
-    with pytest.raises(PerceptionError, match="not one stud"):
+    with pytest.raises(PerceptionError, match="one stud"):
         pair_pose([Knob(320, 240, R), Knob(330, 250, R)], CONFIG)
+
+
+def test_a_stray_knob_without_a_partner_does_not_make_a_pair() -> None:
+    spacing = CONFIG.intrinsics.fx * 8.0 / CONFIG.peek_height_mm
+    stray = Knob(320, 240, R)  # nearest the centre, but nothing one stud from it
+    pose = pair_pose([stray, *pair((320.0, 300.0), 0.0, spacing)], CONFIG)
+    assert pose.midpoint_px == pytest.approx((320.0, 300.0))

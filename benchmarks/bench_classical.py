@@ -1,0 +1,83 @@
+"""Latency and accuracy of the classical knob segmenter on the real legoscope-studs frames.
+
+.venv/bin/python benchmarks/bench_classical.py [--frames 200] [--aspect 1.2]
+
+Latency: median ms per ``segment`` call over ``--frames`` calls, on the real 640x640
+frames and on the same frames resized to the camera's 640x480 (the project target is
+under 5 ms for the whole classical pipeline). Accuracy: mean matched IoU (see
+``perception.metrics``) and the fraction of labelled frames where some predicted mask
+matches a labelled knob with IoU > 0.5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from perception.labels import list_labelled, load_yolo_polygons
+from perception.metrics import match_masks, mean_matched_iou
+from perception.segment.classical import ClassicalSegmenter
+
+DATASET = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "legoscope-studs"
+DATASET_ASPECT = 1.2
+"""Vertical / horizontal knob radius in these frames (640x480 video stretched to 640x640)."""
+HIT_IOU = 0.5
+CAMERA_SIZE = (640, 480)
+
+
+def median_ms(segmenter: ClassicalSegmenter, frames: list[NDArray[np.uint8]], n: int) -> float:
+    times = []
+    for k in range(n):
+        start = time.perf_counter()
+        segmenter.segment(frames[k % len(frames)])
+        times.append(time.perf_counter() - start)
+    return 1000 * statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=200, help="segment calls timed")
+    ap.add_argument("--aspect", type=float, default=DATASET_ASPECT)
+    args = ap.parse_args()
+
+    labelled = list_labelled(DATASET)
+    segmenter = ClassicalSegmenter(aspect=args.aspect)
+    images = []
+    ious = []
+    hits = 0
+    with_knobs = 0
+    for frame in labelled:
+        read = cv2.imread(str(frame.image))
+        if read is None:
+            raise SystemExit(f"{frame.image}: unreadable")
+        image = np.asarray(read, dtype=np.uint8)
+        images.append(image)
+        truth = load_yolo_polygons(frame.label, image.shape[1], image.shape[0])
+        pred = segmenter.segment(image)
+        ious.append(mean_matched_iou(pred, truth))
+        if truth:
+            with_knobs += 1
+            hits += any(iou > HIT_IOU for _, _, iou in match_masks(pred, truth))
+
+    camera_frames = [
+        np.asarray(cv2.resize(im, CAMERA_SIZE, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+        for im in images
+    ]
+    camera_segmenter = ClassicalSegmenter(aspect=args.aspect * CAMERA_SIZE[1] / CAMERA_SIZE[0])
+    print(f"frames: {len(labelled)} ({with_knobs} with labelled knobs)")
+    print(f"mean matched IoU: {statistics.mean(ious):.3f}")
+    print(f"frames with a knob matched at IoU > {HIT_IOU}: {hits}/{with_knobs}")
+    print(f"median latency 640x640: {median_ms(segmenter, images, args.frames):.2f} ms")
+    print(
+        f"median latency 640x480: {median_ms(camera_segmenter, camera_frames, args.frames):.2f} ms"
+    )
+
+
+if __name__ == "__main__":
+    main()

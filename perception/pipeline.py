@@ -1,0 +1,137 @@
+"""One frame to one measurement: segment the knobs, fit them, pose the pair, read the tilt."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from eif_exec.errors import PerceptionError
+from perception.camera import CameraConfig
+from perception.knobs import Knob, PairPose, fit_knobs, pair_pose
+from perception.segment.base import Image, Mask, Segmenter
+from perception.tilt import find_reflection, tilt_deg
+
+
+def make_segmenter(config: CameraConfig) -> Segmenter:
+    """The segmenter the config names (``PerceptionError`` when it cannot be built)."""
+    seg = config.segmentation
+    if seg.backend == "classical":
+        from perception.segment.classical import ClassicalSegmenter
+
+        intr = config.intrinsics
+        return ClassicalSegmenter(config.knob_radius_px(), aspect=intr.fy / intr.fx)
+    if seg.backend == "yolo":
+        if seg.model is None:
+            raise PerceptionError("the yolo backend needs segmentation.model: an ONNX export")
+        from perception.segment.yolo import YoloSegmenter
+
+        return YoloSegmenter(seg.model, confidence=seg.confidence, iou=seg.iou)
+    raise PerceptionError(
+        "the onnx backend's shipped model is not trained yet: use classical or yolo"
+    )
+
+
+@dataclass
+class Measurement:
+    """What one frame shows. ``error`` says why a part is missing (no pair in view, ...)."""
+
+    image: str
+    knobs: list[Knob] = field(default_factory=list)
+    pair: PairPose | None = None
+    reflection: tuple[float, float] | None = None
+    tilt_deg: tuple[float, float] | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    error: str | None = None
+    masks: list[Mask] = field(default_factory=list, repr=False)
+
+    def as_json(self) -> dict[str, Any]:
+        """The CLI's JSON object for this frame."""
+        p = self.pair
+        return {
+            "image": self.image,
+            "knobs": [
+                {"u": round(k.u, 3), "v": round(k.v, 3), "r": round(k.r, 3)} for k in self.knobs
+            ],
+            "pair_midpoint": None if p is None else [round(c, 3) for c in p.midpoint_px],
+            "yaw_deg": None if p is None else round(p.yaw_deg, 4),
+            "offset_mm": None if p is None else [round(c, 5) for c in p.offset_mm],
+            "reflection": None
+            if self.reflection is None
+            else [round(c, 3) for c in self.reflection],
+            "tilt_deg": None if self.tilt_deg is None else [round(c, 4) for c in self.tilt_deg],
+            "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
+            "error": self.error,
+        }
+
+
+class Perception:
+    """The perception pipeline for one camera and tool calibration."""
+
+    def __init__(self, config: CameraConfig, segmenter: Segmenter | None = None) -> None:
+        self.config = config
+        self.segmenter = segmenter if segmenter is not None else make_segmenter(config)
+
+    def measure(self, image: Image, name: str = "frame", *, tilt: bool = True) -> Measurement:
+        """Measure one BGR frame; a frame without a knob pair gives ``error``, not a guess."""
+        m = Measurement(image=name)
+        t0 = time.perf_counter()
+        m.masks = self.segmenter.segment(image)
+        t1 = time.perf_counter()
+        m.knobs = fit_knobs(m.masks, self.config)
+        t2 = time.perf_counter()
+        try:
+            m.pair = pair_pose(m.knobs, self.config)
+        except PerceptionError as exc:
+            m.error = str(exc)
+        t3 = time.perf_counter()
+        m.timings_ms = {"segment": (t1 - t0) * 1e3, "fit": (t2 - t1) * 1e3, "pair": (t3 - t2) * 1e3}
+        if tilt:
+            m.reflection = find_reflection(image, knob_masks=m.masks)
+            if m.reflection is not None:
+                intr = self.config.intrinsics
+                ref = self.config.reflection_reference_px
+                m.tilt_deg = tilt_deg(m.reflection, ref, intr.fx, intr.fy)
+            m.timings_ms["tilt"] = (time.perf_counter() - t3) * 1e3
+        m.timings_ms["total"] = (time.perf_counter() - t0) * 1e3
+        return m
+
+
+def read_frame(path: str | Path) -> Image:
+    """A frame from an image file (``PerceptionError`` if it cannot be read as one)."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise PerceptionError(f"{path}: not a readable image")
+    return np.ascontiguousarray(image, dtype=np.uint8)
+
+
+MASK_TINT = (255, 160, 0)
+CIRCLE = (0, 255, 0)
+MIDPOINT = (0, 0, 255)
+CENTRE = (255, 255, 255)
+REFLECTION = (255, 0, 255)
+
+
+def annotate(image: Image, m: Measurement, config: CameraConfig) -> Image:
+    """The frame with masks, fitted circles, pair midpoint, tool centre and reflection."""
+    out = image.copy()
+    for mask in m.masks:
+        out[mask] = (0.6 * out[mask] + 0.4 * np.array(MASK_TINT)).astype(np.uint8)
+    for k in m.knobs:
+        cv2.circle(out, (round(k.u), round(k.v)), round(k.r), CIRCLE, 2, cv2.LINE_AA)
+        cv2.drawMarker(out, (round(k.u), round(k.v)), CIRCLE, cv2.MARKER_CROSS, 12, 2)
+    cu, cv = config.pair_reference_px
+    cv2.drawMarker(out, (round(cu), round(cv)), CENTRE, cv2.MARKER_CROSS, 40, 1)
+    if m.pair is not None:
+        a, b = m.pair.knobs
+        cv2.line(out, (round(a.u), round(a.v)), (round(b.u), round(b.v)), MIDPOINT, 1, cv2.LINE_AA)
+        mu, mv = m.pair.midpoint_px
+        cv2.circle(out, (round(mu), round(mv)), 5, MIDPOINT, -1)
+    if m.reflection is not None:
+        ru, rv = m.reflection
+        cv2.drawMarker(out, (round(ru), round(rv)), REFLECTION, cv2.MARKER_DIAMOND, 16, 2)
+    return out
