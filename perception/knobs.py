@@ -25,6 +25,7 @@ the outer edges of the extreme pixels.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -38,8 +39,11 @@ from eif_exec.geometry import STUD_PITCH_MM
 from perception.camera import CameraConfig
 from perception.segment.base import Mask
 
-RADIUS_STEP_PX = 0.01
-"""Radius resolution of the fast fit (the reference refines continuously)."""
+RADIUS_STEP_PX = 0.02
+"""Radius resolution of the fast fit (0.0006 mm at the knob tops; the reference refines
+continuously)."""
+FIRST_WINDOW = 0.2
+"""The fast fit first searches radii within this fraction of the expected radius."""
 MIN_MASK_PX = 20
 """Masks smaller than this are noise, not knobs."""
 PAIR_SPACING_TOLERANCE = 0.25
@@ -83,14 +87,10 @@ def trusted_corner(
         raise PerceptionError(f"knob mask of {us.size} px is too small to fit")
     us = us + u0
     vs = vs + v0
-    cu, cv = tool_centre
-    su = 1 if float(us.mean()) >= cu else -1  # mask right of the centre: trust its left edge
-    sv = 1 if float(vs.mean()) >= cv else -1
-    u_line = u0 - 0.5 if su > 0 else float(cols[-1]) + 0.5
-    v_line = v0 - 0.5 if sv > 0 else float(rows[-1]) + 0.5
-    dx = (us - u_line) * su
-    dy = (vs - v_line) * sv
-    return Corner(u_line, v_line, su, sv), dx.astype(np.float64), dy.astype(np.float64)
+    corner = _corner(u0, v0, int(cols[-1]) - u0 + 1, int(rows[-1]) - v0 + 1, tool_centre)
+    dx = (us - corner.u_line) * corner.su
+    dy = (vs - corner.v_line) * corner.sv
+    return corner, dx.astype(np.float64), dy.astype(np.float64)
 
 
 def knob_cost(
@@ -110,64 +110,88 @@ def fit_knob(
     alpha: float = 3.5e4,
     beta: float = 1.0,
 ) -> Knob:
-    """Algorithm 1 for one mask: the global minimum of C(r) on a 0.01 px radius grid.
+    """Algorithm 1 for one mask: the global minimum of C(r) on a 0.02 px radius grid.
 
-    Only radii that can beat the cost at the expected radius are searched: C(r) is at least
-    its area term, so r must satisfy beta |E - pi r^2| <= C(r_expected). The per-pixel
-    work is a handful of OpenCV passes over the mask's bounding box.
+    C is first evaluated for radii within 20% of the expected one. Outside any window C(r)
+    is at least its area term, so if the best cost found is below the area term at the
+    window's edges it is the global minimum; otherwise the window grows to every radius
+    that could still beat it. The per-pixel work is two histograms over the mask's
+    bounding box; the depth grids for a box size are computed once and reused.
     """
     m8 = mask.view(np.uint8)
     x, y, w, h = cv2.boundingRect(m8)
-    crop = m8[y : y + h, x : x + w]
-    moments = cv2.moments(crop, binaryImage=True)
-    n = moments["m00"]
+    if w * h < MIN_MASK_PX:
+        raise PerceptionError(f"knob mask of {w * h} px is too small to fit")
+    corner = _corner(x, y, w, h, tool_centre)
+    # turn the box so the trusted corner is its top-left: depths are then the same for
+    # every mask of this size
+    crop = np.ascontiguousarray(m8[y : y + h, x : x + w][:: corner.sv, :: corner.su])
+    n = cv2.countNonZero(crop)
     if n < MIN_MASK_PX:
-        raise PerceptionError(f"knob mask of {int(n)} px is too small to fit")
-    cu, cv = tool_centre
-    su = 1 if x + moments["m10"] / n >= cu else -1  # right of the centre: trust its left edge
-    sv = 1 if y + moments["m01"] / n >= cv else -1
-    corner = Corner(x - 0.5 if su > 0 else x + w - 0.5, y - 0.5 if sv > 0 else y + h - 0.5, su, sv)
-    # depth of each pixel centre into the corner, along u and along v
-    dx = np.arange(w, dtype=np.float32) + 0.5
-    dy = np.arange(h, dtype=np.float32) + 0.5
-    if su < 0:
-        dx = dx[::-1].copy()
-    if sv < 0:
-        dy = dy[::-1].copy()
-    s = dy[:, None] + dx[None, :]
-    q = cv2.sqrt(np.multiply.outer(dy, dx) * np.float32(2.0))
+        raise PerceptionError(f"knob mask of {n} px is too small to fit")
     r_exp = math.sqrt(expected_area / math.pi)
-    inside_exp = _inside_count(r_exp, s, q, crop)
-    bound = (alpha * (1.0 - inside_exp / n) + beta * abs(expected_area - math.pi * r_exp**2)) / beta
-    first = math.floor(math.sqrt(max(expected_area - bound, 0.0) / math.pi) / RADIUS_STEP_PX)
-    n_bins = math.ceil(math.sqrt((expected_area + bound) / math.pi) / RADIUS_STEP_PX) - first + 1
-    # pixel i is inside for r in [s - q, s + q]; on the grid that is bins floor(lo/step) -
-    # first + 1 up to floor(hi/step) - first (inclusive). One extra bin takes whatever lies
-    # beyond the window; values below it land in bin 0.
-    edges = [(first - 1) * RADIUS_STEP_PX, (first + n_bins) * RADIUS_STEP_PX]
-    top = np.float32(edges[1] - RADIUS_STEP_PX / 2)
-    starts = _hist(np.clip(s - q, edges[0], top), crop, n_bins + 1, edges)
-    ends = _hist(np.clip(s + q, edges[0], top), crop, n_bins + 1, edges)
-    inside = (np.cumsum(starts) - np.cumsum(np.concatenate(([0.0], ends[:-1]))))[:n_bins]
-    radii = (np.arange(n_bins, dtype=np.float64) + first) * RADIUS_STEP_PX
-    cost = alpha * (1.0 - inside / n) + beta * np.abs(expected_area - math.pi * radii**2)
-    r = float(radii[int(np.argmin(cost))])
+    lo, hi = (1 - FIRST_WINDOW) * r_exp, (1 + FIRST_WINDOW) * r_exp
+    while True:
+        radii, cost = _costs(crop, n, expected_area, alpha, beta, lo, hi)
+        best = int(np.argmin(cost))
+        floor = beta * min(
+            abs(expected_area - math.pi * lo**2), abs(expected_area - math.pi * hi**2)
+        )
+        if cost[best] <= floor or lo <= 0.0:
+            break
+        bound = float(cost[best]) / beta
+        lo = math.sqrt(max(expected_area - bound, 0.0) / math.pi)
+        hi = math.sqrt((expected_area + bound) / math.pi)
+    r = float(radii[best])
     u, v = corner.centre(r)
     return Knob(u, v, r)
 
 
-def _hist(
-    values: NDArray[np.float32], mask: NDArray[np.uint8], bins: int, edges: list[float]
-) -> NDArray[np.float64]:
-    hist = cv2.calcHist([values.astype(np.float32)], [0], mask, [bins], edges)
-    return hist.ravel().astype(np.float64)
+def _corner(x: int, y: int, w: int, h: int, tool_centre: tuple[float, float]) -> Corner:
+    """The trusted corner of a mask's bounding box: the sides facing the tool centre."""
+    cu, cv = tool_centre
+    su = 1 if x + w / 2 >= cu else -1  # right of the centre: its left edge is trusted
+    sv = 1 if y + h / 2 >= cv else -1
+    return Corner(x - 0.5 if su > 0 else x + w - 0.5, y - 0.5 if sv > 0 else y + h - 0.5, su, sv)
 
 
-def _inside_count(
-    r: float, s: NDArray[np.float32], q: NDArray[np.float32], mask: NDArray[np.uint8]
-) -> int:
-    """How many mask pixels lie inside the tangent circle of radius ``r``."""
-    return int(np.count_nonzero((np.abs(s - np.float32(r)) <= q) & (mask > 0)))
+def _costs(
+    crop: NDArray[np.uint8], n: int, area: float, alpha: float, beta: float, lo: float, hi: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """C(r) on the radius grid from ``lo`` to ``hi`` for a mask with its corner top-left."""
+    first = math.floor(lo / RADIUS_STEP_PX)
+    n_bins = math.ceil(hi / RADIUS_STEP_PX) - first + 1
+    enter, leave = _depth_bins(crop.shape[0], crop.shape[1], first, n_bins)
+    edges = [0.0, float(n_bins + 1)]
+    starts = cv2.calcHist([enter], [0], crop, [n_bins + 1], edges).ravel()
+    ends = cv2.calcHist([leave], [0], crop, [n_bins + 1], edges).ravel()
+    inside = (np.cumsum(starts) - np.cumsum(ends))[:n_bins]
+    radii = (np.arange(n_bins, dtype=np.float64) + first) * RADIUS_STEP_PX
+    return radii, alpha * (1.0 - inside / n) + beta * np.abs(area - math.pi * radii**2)
+
+
+@functools.lru_cache(maxsize=64)
+def _depth_bins(
+    h: int, w: int, first: int, n_bins: int
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """For a box with its corner top-left: per pixel, the grid bin (as a float for
+    calcHist, clipped to the window plus one overflow bin) where it enters the tangent
+    circle and where it has left it.
+
+    A pixel at depth (dx, dy) is inside for r in [s - q, s + q], s = dx + dy,
+    q = sqrt(2 dx dy): inside at grid radius g exactly when enter <= g < leave.
+    """
+    dx = np.arange(w, dtype=np.float64) + 0.5
+    dy = np.arange(h, dtype=np.float64) + 0.5
+    s = dy[:, None] + dx[None, :]
+    q = np.sqrt(2.0 * np.multiply.outer(dy, dx))
+    enter = np.ceil((s - q) / RADIUS_STEP_PX) - first
+    leave = np.floor((s + q) / RADIUS_STEP_PX) + 1 - first
+    top = n_bins + 0.5  # the overflow bin's middle
+    return (
+        np.clip(enter, 0.5, top).astype(np.float32),
+        np.clip(leave, 0.5, top).astype(np.float32),
+    )
 
 
 def fit_knob_reference(

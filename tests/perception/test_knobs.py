@@ -10,6 +10,7 @@ import pytest
 from eif_exec.errors import PerceptionError
 from perception.camera import CameraConfig, ToolCalibration
 from perception.knobs import (
+    RADIUS_STEP_PX,
     Knob,
     fit_knob,
     fit_knob_reference,
@@ -76,8 +77,8 @@ def test_fast_fit_matches_the_reference_optimiser(seed: int) -> None:
     _, dx, dy = trusted_corner(mask, (W / 2, H / 2))
     c_fast = knob_cost(fast.r, dx, dy, AREA, 3.5e4, 1.0)
     c_ref = knob_cost(ref.r, dx, dy, AREA, 3.5e4, 1.0)
-    # the fast fit is on a 0.01 px grid: at most one grid step's worth of area cost more
-    assert c_fast <= c_ref + 2 * math.pi * R * 0.01 + 1e-6
+    # the fast fit is on a grid: at most one grid step's worth of area cost more
+    assert c_fast <= c_ref + 2 * math.pi * R * RADIUS_STEP_PX + 1e-6
     # the cost's count term is a step function: near-equal minima may lie a little apart
     assert abs(fast.r - ref.r) < 0.5
     assert math.hypot(fast.u - ref.u, fast.v - ref.v) < 0.75
@@ -88,7 +89,7 @@ def test_fast_fit_is_the_global_minimum_on_its_grid() -> None:
     mask = disc(300.4, 120.6, R * 1.1, cut=("v<", 70.0)) & (rng.random((H, W)) > 0.1)
     fast = fit_knob(mask, (W / 2, H / 2), AREA)
     _, dx, dy = trusted_corner(mask, (W / 2, H / 2))
-    grid = np.arange(0.5 * R, 1.5 * R, 0.01)
+    grid = np.arange(0.5 * R, 1.5 * R, RADIUS_STEP_PX)
     costs = [knob_cost(float(r), dx, dy, AREA, 3.5e4, 1.0) for r in grid]
     assert knob_cost(fast.r, dx, dy, AREA, 3.5e4, 1.0) <= min(costs) + 1e-6
 
