@@ -137,7 +137,8 @@ def fit_knob(
         floor = beta * min(
             abs(expected_area - math.pi * lo**2), abs(expected_area - math.pi * hi**2)
         )
-        if cost[best] <= floor or lo <= 0.0:
+        if cost[best] <= floor * (1 + 1e-9) or lo <= 0.0:  # (the widened window's edges
+            # cost exactly the previous best, up to rounding)
             break
         bound = float(cost[best]) / beta
         lo = math.sqrt(max(expected_area - bound, 0.0) / math.pi)
@@ -161,36 +162,43 @@ def _costs(
     """C(r) on the radius grid from ``lo`` to ``hi`` for a mask with its corner top-left."""
     first = math.floor(lo / RADIUS_STEP_PX)
     n_bins = math.ceil(hi / RADIUS_STEP_PX) - first + 1
-    enter, leave = _depth_bins(crop.shape[0], crop.shape[1], first, n_bins)
-    edges = [0.0, float(n_bins + 1)]
-    starts = cv2.calcHist([enter], [0], crop, [n_bins + 1], edges).ravel()
-    ends = cv2.calcHist([leave], [0], crop, [n_bins + 1], edges).ravel()
-    inside = (np.cumsum(starts) - np.cumsum(ends))[:n_bins]
+    grid = _depth_grid(crop.shape[0], crop.shape[1], first, n_bins)
+    always = cv2.countNonZero(cv2.bitwise_and(crop, grid.always))
+    chosen = crop.ravel()[grid.crossing].view(np.bool_)
+    starts = np.bincount(grid.enter[chosen], minlength=n_bins + 1)
+    ends = np.bincount(grid.leave[chosen], minlength=n_bins + 1)
+    inside = (always + np.cumsum(starts) - np.cumsum(ends))[:n_bins]
     radii = (np.arange(n_bins, dtype=np.float64) + first) * RADIUS_STEP_PX
     return radii, alpha * (1.0 - inside / n) + beta * np.abs(area - math.pi * radii**2)
 
 
-@functools.lru_cache(maxsize=64)
-def _depth_bins(
-    h: int, w: int, first: int, n_bins: int
-) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """For a box with its corner top-left: per pixel, the grid bin (as a float for
-    calcHist, clipped to the window plus one overflow bin) where it enters the tangent
-    circle and where it has left it.
+@dataclass(frozen=True)
+class _DepthGrid:
+    """For a box with its corner top-left and one radius window: which pixels are inside the
+    tangent circle for every radius of the window (``always``), and for the pixels whose
+    interval crosses the window (``crossing``, flat indices) the grid bins where they enter
+    and where they have left (clipped to the window plus one overflow bin)."""
 
-    A pixel at depth (dx, dy) is inside for r in [s - q, s + q], s = dx + dy,
-    q = sqrt(2 dx dy): inside at grid radius g exactly when enter <= g < leave.
-    """
+    always: NDArray[np.uint8]
+    crossing: NDArray[np.intp]
+    enter: NDArray[np.intp]
+    leave: NDArray[np.intp]
+
+
+@functools.lru_cache(maxsize=64)
+def _depth_grid(h: int, w: int, first: int, n_bins: int) -> _DepthGrid:
+    """A pixel at depth (dx, dy) is inside for r in [s - q, s + q], s = dx + dy,
+    q = sqrt(2 dx dy): inside at grid radius g exactly when enter <= g < leave."""
     dx = np.arange(w, dtype=np.float64) + 0.5
     dy = np.arange(h, dtype=np.float64) + 0.5
     s = dy[:, None] + dx[None, :]
     q = np.sqrt(2.0 * np.multiply.outer(dy, dx))
-    enter = np.ceil((s - q) / RADIUS_STEP_PX) - first
-    leave = np.floor((s + q) / RADIUS_STEP_PX) + 1 - first
-    top = n_bins + 0.5  # the overflow bin's middle
-    return (
-        np.clip(enter, 0.5, top).astype(np.float32),
-        np.clip(leave, 0.5, top).astype(np.float32),
+    enter = np.clip(np.ceil((s - q) / RADIUS_STEP_PX) - first, 0, n_bins).astype(np.intp)
+    leave = np.clip(np.floor((s + q) / RADIUS_STEP_PX) + 1 - first, 0, n_bins).astype(np.intp)
+    always = (enter == 0) & (leave == n_bins)
+    crossing = np.flatnonzero(~always & (enter < leave))
+    return _DepthGrid(
+        always.astype(np.uint8), crossing, enter.ravel()[crossing], leave.ravel()[crossing]
     )
 
 

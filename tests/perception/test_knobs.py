@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 
 from eif_exec.errors import PerceptionError
+from perception import knobs
 from perception.camera import CameraConfig, ToolCalibration
 from perception.knobs import (
     RADIUS_STEP_PX,
@@ -136,3 +138,27 @@ def test_a_stray_knob_without_a_partner_does_not_make_a_pair() -> None:
     stray = Knob(320, 240, R)  # nearest the centre, but nothing one stud from it
     pose = pair_pose([stray, *pair((320.0, 300.0), 0.0, spacing)], CONFIG)
     assert pose.midpoint_px == pytest.approx((320.0, 300.0))
+
+
+@pytest.mark.parametrize("scale", [1.25, 1.45])
+def test_a_knob_much_larger_than_expected_widens_the_search(
+    scale: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the camera is much closer than configured: the first window (+-20%) cannot prove its
+    # minimum global, so the search widens, and still finds the reference's minimum
+    windows: list[tuple[float, float]] = []
+    costs = knobs._costs
+
+    def spy(*args: Any) -> Any:
+        windows.append((args[-2], args[-1]))
+        return costs(*args)
+
+    monkeypatch.setattr(knobs, "_costs", spy)
+    mask = disc(200.2, 140.6, scale * R)
+    fast = fit_knob(mask, (W / 2, H / 2), AREA)
+    ref = fit_knob_reference(mask, (W / 2, H / 2), AREA)
+    assert len(windows) == 2
+    assert windows[1][1] > windows[0][1]
+    _, dx, dy = trusted_corner(mask, (W / 2, H / 2))
+    c_fast = knob_cost(fast.r, dx, dy, AREA, 3.5e4, 1.0)
+    assert c_fast <= knob_cost(ref.r, dx, dy, AREA, 3.5e4, 1.0) + 2 * math.pi * R * RADIUS_STEP_PX
