@@ -85,11 +85,13 @@ def knob_top_mm(layer: int) -> float:
     return layer_top_mm(layer) + KNOB_HEIGHT_MM
 
 
-def wrap_deg(angle_deg: float) -> float:
-    """An angle folded into (-180, 180]."""
-    a = math.fmod(angle_deg, 360.0)
-    if a <= -180.0:
-        a += 360.0
-    elif a > 180.0:
-        a -= 360.0
+def wrap_deg(angle_deg: float, period_deg: float = 360.0) -> float:
+    """An angle folded into (-period/2, period/2]: (-180, 180] by default; a period of 180
+    folds the direction of an axis (a knob pair) into (-90, 90]."""
+    half = period_deg / 2
+    a = math.fmod(angle_deg, period_deg)
+    if a <= -half:
+        a += period_deg
+    elif a > half:
+        a -= period_deg
     return a

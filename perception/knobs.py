@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from eif_exec.errors import PerceptionError
-from eif_exec.geometry import STUD_PITCH_MM
+from eif_exec.geometry import STUD_PITCH_MM, wrap_deg
 from perception.camera import CameraConfig
 from perception.segment.base import Mask
 
@@ -242,15 +242,6 @@ class PairPose:
     """Midpoint minus the reference, in image axes (u right, v down), in mm at the knob tops."""
 
 
-def _fold_90(angle_deg: float) -> float:
-    a = math.fmod(angle_deg, 180.0)
-    if a <= -90.0:
-        a += 180.0
-    elif a > 90.0:
-        a -= 180.0
-    return a
-
-
 def pair_pose(
     knobs: Sequence[Knob], config: CameraConfig, height_mm: float | None = None
 ) -> PairPose:
@@ -282,7 +273,7 @@ def pair_pose(
     _, a, b = best
     mid = ((a.u + b.u) / 2, (a.v + b.v) / 2)
     angle = math.degrees(math.atan2(b.v - a.v, b.u - a.u))
-    yaw = _fold_90(angle - config.calibration.yaw_deg)
+    yaw = wrap_deg(angle - config.calibration.yaw_deg, 180.0)
     mm_u, mm_v = config.mm_per_px(height_mm)
     offset = ((mid[0] - cu) * mm_u, (mid[1] - cv) * mm_v)
     return PairPose((a, b), mid, yaw, offset)

@@ -44,3 +44,9 @@ def test_rotation_matches_z_y_x_composition() -> None:
 )
 def test_wrap_deg(angle: float, folded: float) -> None:
     assert wrap_deg(angle) == pytest.approx(folded)
+
+
+def test_wrap_deg_with_a_period_of_180_folds_axis_directions() -> None:
+    assert wrap_deg(92.0 - 180.0 - 90.0, 180.0) == pytest.approx(2.0)
+    assert wrap_deg(90.0, 180.0) == pytest.approx(90.0)
+    assert wrap_deg(-90.0, 180.0) == pytest.approx(90.0)
