@@ -98,6 +98,31 @@ def _parser() -> argparse.ArgumentParser:
     pc.add_argument("--json", action="store_true", help="one compact JSON object per line")
     pc.add_argument("--annotate", metavar="DIR", help="write annotated frames (PNG) here")
 
+    ev = sub.add_parser(
+        "eval",
+        help="measure the accuracy of perception",
+        description="Accuracy figures: see 'eif-exec eval perception --help'.",
+    )
+    ev_sub = ev.add_subparsers(dest="target", required=True)
+    ep = ev_sub.add_parser(
+        "perception",
+        help="perception accuracy on labelled frames or on the rendered sweep",
+        description="With --labelled DIR (images/ + labels/, YOLO polygons): mean matched mask "
+        "IoU, frames with a knob pair and the median pair-midpoint error against the labelled "
+        "masks (frames resized to the config's size; default: the legoscope-studs frames at "
+        "640x542). With --sweep: the paper's measurement-accuracy protocol on rendered frames, "
+        "with the configured segmenter and with the ground-truth oracle: std, mean and max "
+        "error per axis (x, y mm; yaw, pitch, roll deg) and the frames that failed.",
+    )
+    what = ep.add_mutually_exclusive_group(required=True)
+    what.add_argument("--labelled", metavar="DIR", help="a labelled folder (images/ + labels/)")
+    what.add_argument("--sweep", action="store_true", help="the rendered sweep")
+    ep.add_argument("--config", help="camera/tool YAML config (default: built-in defaults)")
+    ep.add_argument("--backend", choices=["onnx", "yolo", "classical"], help="segmenter")
+    ep.add_argument("--model", help="ONNX model file for the onnx or yolo backend")
+    ep.add_argument("--json", action="store_true", help="one JSON object instead of a table")
+    ep.add_argument("--seed", type=int, default=0, help="first render seed of the sweep")
+
     sub.add_parser(
         "schema",
         help="print the JSON Schema of the plan language",
@@ -219,6 +244,10 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
     if args.command == "export":
         _emit(dump_lab(export_lab(_resolved(args, args.plan))), args.output, out)
         return 0
+    if args.command == "eval":
+        from eif_exec.perceive_cli import evaluate
+
+        return evaluate(args, out)
     if args.command == "perceive":
         from eif_exec.perceive_cli import perceive
 

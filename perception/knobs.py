@@ -237,7 +237,8 @@ class PairPose:
     knobs: tuple[Knob, Knob]
     midpoint_px: tuple[float, float]
     yaw_deg: float
-    """Rotation of the pair from the reference yaw, folded into (-90, 90]."""
+    """Rotation of the pair from the reference yaw, folded into (-90, 90]; positive is
+    clockwise in the image (from +u towards +v, v pointing down)."""
     offset_mm: tuple[float, float]
     """Midpoint minus the reference, in image axes (u right, v down), in mm at the knob tops."""
 

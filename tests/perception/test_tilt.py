@@ -1,14 +1,16 @@
-"""LED-ring reflection finding (synthetic frames) and the tilt equation."""
+"""LED-ring reflection finding (synthetic and real frames) and the tilt equation."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from perception.labels import list_labelled, load_yolo_polygons
 from perception.tilt import find_reflection, tilt_deg
 
 BRICK_BGR = (40, 80, 200)
@@ -89,3 +91,41 @@ def test_tilt_equation() -> None:
     )
     with pytest.raises(ValueError, match="focal"):
         tilt_deg((0.0, 0.0), (0.0, 0.0), 0.0, 830.0)
+
+
+REAL_FLOWERS = {
+    "WIN_20250115_01_02_58_Pro_mp4-0001_jpg.rf.": (228.0, 370.0),
+    "WIN_20250115_01_02_58_Pro_mp4-0011_jpg.rf.": (232.0, 382.0),
+}
+"""Hand-marked centres (u, v) px of the LED reflection flower in real labelled frames."""
+
+
+@pytest.mark.parametrize("prefix", sorted(REAL_FLOWERS))
+def test_real_frames_washed_out_reflection(datasets: Path, prefix: str) -> None:
+    root = datasets / "legoscope-studs"
+    frame = next(f for f in list_labelled(root) if f.image.name.startswith(prefix))
+    image = np.asarray(cv2.imread(str(frame.image)), dtype=np.uint8)
+    knobs = load_yolo_polygons(frame.label, image.shape[1], image.shape[0])
+    found = find_reflection(image, knob_masks=knobs)
+    assert found is not None
+    u, v = REAL_FLOWERS[prefix]
+    assert math.hypot(found[0] - u, found[1] - v) < 25.0
+
+
+def test_exposure_change_keeps_the_ring() -> None:
+    for gain in (0.45, 1.0):
+        image = draw_ring(brick_frame(), (330.0, 250.0))
+        dimmed = np.asarray(np.clip(image.astype(np.float32) * gain, 0, 255), dtype=np.uint8)
+        found = find_reflection(dimmed)
+        assert found is not None
+        assert found == pytest.approx((330.0, 250.0), abs=1.0)
+
+
+def test_washed_out_patch_is_found() -> None:
+    image = brick_frame()
+    cv2.circle(image, (300, 260), 30, (250, 250, 252), -1, cv2.LINE_AA)
+    found = find_reflection(image)
+    assert found == pytest.approx((300.0, 260.0), abs=1.5)
+    grey = np.full((480, 640, 3), 120, dtype=np.uint8)
+    cv2.circle(grey, (300, 260), 30, (250, 250, 252), -1, cv2.LINE_AA)
+    assert find_reflection(grey) is None

@@ -1,0 +1,83 @@
+"""The paper's measurement-accuracy sweep on rendered frames, and the labelled evaluation on
+the real legoscope-studs frames.
+
+.venv/bin/python benchmarks/bench_sweep.py [--colours red yellow blue green] [--seed 0]
+
+Sweep (``perception.evaluate.rendered_sweep``): x, y jogs of 0.5 mm (7 x 7), yaw steps of
+2 deg (9), pitch x roll steps of 2 deg (7 x 7), per brick colour, with the classical
+segmenter and with the oracle (the renderer's ground-truth masks: the fitting error alone).
+Printed per axis: the sample standard deviation of the error, its mean, the largest
+absolute error and the frames that failed, next to the issue's targets and the paper's.
+
+Labelled (``perception.evaluate.evaluate_labelled``): the real frames are 640x640 px,
+stretched from the camera's video so that knobs look 1.18 times taller than wide; they are
+resized to 640x542 px (``legoscope_config``), which makes pixels square again so that the
+default fx = fy and Algorithm 1's circle model hold.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from perception.camera import CameraConfig
+from perception.evaluate import (
+    AXES,
+    OracleSegmenter,
+    SweepReport,
+    evaluate_labelled,
+    legoscope_config,
+    rendered_sweep,
+)
+from perception.pipeline import make_segmenter
+
+DATASET = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "legoscope-studs"
+TARGET = {"x": 0.012, "y": 0.012, "yaw": 0.08, "pitch": 0.07, "roll": 0.07}
+PAPER = {"x": 0.024, "y": 0.019, "yaw": 0.158, "pitch": 0.125, "roll": 0.139}
+
+
+def print_sweep(report: SweepReport) -> None:
+    print(
+        f"\n{report.segmenter}: bricks {', '.join(report.colours)}, seed {report.seed}, "
+        f"{report.seconds:.0f} s"
+    )
+    print(
+        f"{'axis':6}{'unit':>5}{'std':>9}{'mean':>9}{'max':>8}{'failed':>10}{'target':>8}{'paper':>7}"
+    )
+    for axis in AXES:
+        a = report.axes[axis]
+        std = "-" if a.std is None else f"{a.std:.4f}"
+        mean = "-" if a.mean is None else f"{a.mean:+.4f}"
+        peak = "-" if a.max_abs is None else f"{a.max_abs:.3f}"
+        print(
+            f"{axis:6}{a.unit:>5}{std:>9}{mean:>9}{peak:>8}{f'{a.failed}/{a.commanded}':>10}"
+            f"{TARGET[axis]:>8}{PAPER[axis]:>7}"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--colours", nargs="+", default=["red", "yellow", "blue", "green"])
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    camera = CameraConfig()
+    for segmenter in (make_segmenter(camera), OracleSegmenter()):
+        print_sweep(rendered_sweep(segmenter, camera, args.seed, colours=args.colours))
+
+    config = legoscope_config()
+    report = evaluate_labelled(DATASET, make_segmenter(config), config)
+    w, h = report.frame_size
+    median = report.median_midpoint_error_px
+    print(f"\nlabelled: {report.n_frames} frames of {DATASET.name}, resized to {w}x{h} px")
+    print(f"mean matched IoU {report.mean_iou:.3f}")
+    print(
+        f"frames with a pair {report.frames_with_pair} "
+        f"(from the labelled masks: {report.frames_with_labelled_pair})"
+    )
+    print(f"median pair midpoint error {'-' if median is None else f'{median:.2f}'} px")
+    print(f"median time per frame {report.median_total_ms:.1f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,133 @@
+"""The labelled evaluation on a few real frames, a reduced rendered sweep, and the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from eif_exec.errors import PerceptionError
+from eif_exec.perceive_cli import evaluate
+from perception.camera import CameraConfig
+from perception.evaluate import (
+    AXES,
+    OracleSegmenter,
+    SweepReport,
+    brick_tilt_deg,
+    evaluate_labelled,
+    legoscope_config,
+    rendered_sweep,
+)
+from perception.labels import list_labelled
+from perception.pipeline import make_segmenter
+from perception.segment.base import Segmenter
+
+FRAMES = 3
+
+
+@pytest.fixture
+def few_frames(datasets: Path, tmp_path: Path) -> Path:
+    """A copy of the first labelled legoscope-studs frames in the images/ + labels/ layout."""
+    (tmp_path / "images").mkdir()
+    (tmp_path / "labels").mkdir()
+    for frame in list_labelled(datasets / "legoscope-studs")[:FRAMES]:
+        shutil.copy(frame.image, tmp_path / "images")
+        shutil.copy(frame.label, tmp_path / "labels")
+    return tmp_path
+
+
+def test_labelled_evaluation_on_real_frames(few_frames: Path) -> None:
+    config = legoscope_config()
+    report = evaluate_labelled(few_frames, make_segmenter(config), config)
+    assert report.n_frames == FRAMES
+    assert report.frame_size == (640, 542)
+    assert 0.0 < report.mean_iou <= 1.0
+    assert report.frames_with_labelled_pair == FRAMES
+    assert all(r.timings_ms["total"] > 0 for r in report.frames)
+    errors = [r.midpoint_error_px for r in report.frames if r.midpoint_error_px is not None]
+    assert len(errors) == sum(r.pair is not None for r in report.frames)
+    if errors:
+        assert report.median_midpoint_error_px is not None
+    json.dumps(report.as_json())
+
+
+def test_labelled_evaluation_needs_frames(tmp_path: Path) -> None:
+    (tmp_path / "images").mkdir()
+    with pytest.raises(PerceptionError, match="no labelled frames"):
+        evaluate_labelled(tmp_path, OracleSegmenter(), CameraConfig())
+
+
+def test_legoscope_config_has_square_pixels_at_the_frames_aspect() -> None:
+    intr = legoscope_config().intrinsics
+    assert (intr.width, intr.height) == (640, 542)
+    assert intr.fx == intr.fy
+    assert intr.centre == (320.0, 271.0)
+
+
+def testbrick_tilt_deg_signs() -> None:
+    # A brick pitched by +p puts the reflection at -u (theta_u < 0); rolled by +r at -v.
+    assert brick_tilt_deg((-2.0, 0.0)) == pytest.approx((2.0, 0.0))
+    assert brick_tilt_deg((0.0, 3.0)) == pytest.approx((0.0, -3.0))
+
+
+def test_reduced_oracle_sweep_is_accurate() -> None:
+    report = rendered_sweep(
+        OracleSegmenter(), CameraConfig(), seed=7, xy_steps=1, yaw_steps=1, tilt_steps=1
+    )
+    assert report.segmenter == "oracle"
+    assert tuple(report.axes) == AXES
+    counts = {a: r.commanded for a, r in report.axes.items()}
+    assert counts == {"x": 9, "y": 9, "yaw": 3, "pitch": 9, "roll": 9}
+    assert all(r.failed == 0 for r in report.axes.values())
+    limits = {"x": 0.05, "y": 0.05, "yaw": 0.2, "pitch": 0.15, "roll": 0.15}
+    for axis, limit in limits.items():
+        r = report.axes[axis]
+        assert r.std is not None
+        assert r.max_abs is not None
+        assert r.max_abs < limit, axis
+    assert "errors" not in report.as_json()["axes"]["x"]
+    assert len(report.as_json(errors=True)["axes"]["x"]["errors"]) == 9
+
+
+def _args(**kw: object) -> argparse.Namespace:
+    base: dict[str, object] = {
+        "labelled": None,
+        "sweep": False,
+        "config": None,
+        "backend": None,
+        "model": None,
+        "json": False,
+        "seed": None,
+    }
+    return argparse.Namespace(**{**base, **kw})
+
+
+def test_cli_labelled_table_and_json(few_frames: Path) -> None:
+    out = io.StringIO()
+    assert evaluate(_args(labelled=str(few_frames)), out) == 0
+    assert "mean matched IoU" in out.getvalue()
+    assert f"{FRAMES} frames at 640x542 px" in out.getvalue()
+    out = io.StringIO()
+    assert evaluate(_args(labelled=str(few_frames), json=True), out) == 0
+    assert json.loads(out.getvalue())["n_frames"] == FRAMES
+
+
+def test_cli_sweep_runs_both_segmenters(monkeypatch: pytest.MonkeyPatch) -> None:
+    import eif_exec.perceive_cli as cli
+
+    def reduced(segmenter: Segmenter, config: CameraConfig, seed: int) -> SweepReport:
+        return rendered_sweep(segmenter, config, seed, xy_steps=0, yaw_steps=1, tilt_steps=0)
+
+    monkeypatch.setattr(cli, "rendered_sweep", reduced)
+    out = io.StringIO()
+    assert evaluate(_args(sweep=True, seed=3), out) == 0
+    text = out.getvalue()
+    assert "ClassicalSegmenter" in text
+    assert "oracle" in text
+    out = io.StringIO()
+    assert evaluate(_args(sweep=True, json=True), out) == 0
+    assert [r["segmenter"] for r in json.loads(out.getvalue())] == ["ClassicalSegmenter", "oracle"]
