@@ -73,8 +73,10 @@ class KnobFit(_Model):
 class Segmentation(_Model):
     """Which knob segmenter to use and its settings."""
 
-    backend: Literal["onnx", "yolo", "classical"] = "classical"
-    model: str | None = Field(default=None, description="ONNX model file (onnx: the shipped one)")
+    backend: Literal["onnx", "yolo", "classical"] = "onnx"
+    model: str | None = Field(
+        default=None, description="ONNX model file (default for onnx: the shipped model)"
+    )
     confidence: Annotated[float, Field(gt=0, lt=1)] = 0.25
     iou: Annotated[float, Field(gt=0, lt=1)] = 0.5
 

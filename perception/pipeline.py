@@ -31,9 +31,9 @@ def make_segmenter(config: CameraConfig) -> Segmenter:
         from perception.segment.yolo import YoloSegmenter
 
         return YoloSegmenter(seg.model, confidence=seg.confidence, iou=seg.iou)
-    raise PerceptionError(
-        "the onnx backend's shipped model is not trained yet: use classical or yolo"
-    )
+    from perception.segment.onnx_model import OnnxKnobSegmenter
+
+    return OnnxKnobSegmenter(seg.model)  # None: the shipped model
 
 
 @dataclass

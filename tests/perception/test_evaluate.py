@@ -126,8 +126,8 @@ def test_cli_sweep_runs_both_segmenters(monkeypatch: pytest.MonkeyPatch) -> None
     out = io.StringIO()
     assert evaluate(_args(sweep=True, seed=3), out) == 0
     text = out.getvalue()
-    assert "ClassicalSegmenter" in text
+    assert "OnnxKnobSegmenter" in text
     assert "oracle" in text
     out = io.StringIO()
     assert evaluate(_args(sweep=True, json=True), out) == 0
-    assert [r["segmenter"] for r in json.loads(out.getvalue())] == ["ClassicalSegmenter", "oracle"]
+    assert [r["segmenter"] for r in json.loads(out.getvalue())] == ["OnnxKnobSegmenter", "oracle"]

@@ -58,7 +58,9 @@ def test_no_pair_is_reported_not_guessed() -> None:
 
 
 def test_backends_are_chosen_by_config(tmp_path: Path) -> None:
-    assert type(make_segmenter(CameraConfig())).__name__ == "ClassicalSegmenter"
+    assert type(make_segmenter(CameraConfig())).__name__ == "OnnxKnobSegmenter"
+    classical = CameraConfig.model_validate({"segmentation": {"backend": "classical"}})
+    assert type(make_segmenter(classical)).__name__ == "ClassicalSegmenter"
     cfg = tmp_path / "camera.yaml"
     cfg.write_text("segmentation: {backend: yolo}\npeek_height_mm: 30\n")
     with pytest.raises(PerceptionError, match=r"needs segmentation\.model"):

@@ -1,0 +1,100 @@
+"""Accuracy and latency of the ONNX knob segmenter, against the classical one, on held-out frames.
+
+.venv/bin/python benchmarks/bench_onnx.py [--frames 200] [--model PATH]
+
+Accuracy on the real ``legoscope-studs`` frames whose source frame is in the fixed
+validation split (``split_by_source(frames, 0.25, seed 0)``, never trained on): mean
+matched IoU (``perception.metrics.mean_matched_iou``, mean over the frames) and the
+median centroid error in px (640 px wide frames) over all matched knobs, for
+``OnnxKnobSegmenter`` and ``ClassicalSegmenter(aspect=1.2)``. Latency: median ms per
+``segment`` call over ``--frames`` calls of the whole ONNX pipeline (preprocess,
+inference, instances, upsampling) on the held-out frames resized to the camera's 640x480.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from perception.labels import list_labelled, load_yolo_polygons, split_by_source
+from perception.metrics import matched_centroid_errors, mean_matched_iou
+from perception.segment.base import Segmenter
+from perception.segment.classical import ClassicalSegmenter
+from perception.segment.onnx_model import OnnxKnobSegmenter
+
+DATASET = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "legoscope-studs"
+VAL_FRACTION = 0.25
+VAL_SEED = 0
+DATASET_ASPECT = 1.2
+CAMERA_SIZE = (640, 480)
+
+Frame = NDArray[np.uint8]
+Masks = list[NDArray[np.bool_]]
+
+
+def accuracy(
+    segmenter: Segmenter, images: Sequence[Frame], truths: Sequence[Masks]
+) -> tuple[float, float]:
+    """(mean matched IoU over frames, median centroid error px over matched knobs)."""
+    ious: list[float] = []
+    errors: list[float] = []
+    for image, truth in zip(images, truths, strict=True):
+        pred = segmenter.segment(image)
+        ious.append(mean_matched_iou(pred, truth))
+        errors += matched_centroid_errors(pred, truth)
+    return statistics.mean(ious), statistics.median(errors) if errors else float("nan")
+
+
+def median_ms(segmenter: Segmenter, frames: Sequence[Frame], n: int) -> float:
+    """Median wall time of ``segment`` over ``n`` calls cycling through ``frames``, in ms."""
+    for frame in frames[:3]:
+        segmenter.segment(frame)
+    times = []
+    for k in range(n):
+        start = time.perf_counter()
+        segmenter.segment(frames[k % len(frames)])
+        times.append(time.perf_counter() - start)
+    return 1000 * statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=200, help="segment calls timed")
+    ap.add_argument("--model", type=Path, default=None, help="ONNX file (default: shipped)")
+    args = ap.parse_args()
+
+    _, val = split_by_source(list_labelled(DATASET), VAL_FRACTION, VAL_SEED)
+    images: list[Frame] = []
+    truths: list[Masks] = []
+    for frame in val:
+        read = cv2.imread(str(frame.image))
+        if read is None:
+            raise SystemExit(f"{frame.image}: unreadable")
+        images.append(np.asarray(read, dtype=np.uint8))
+        truths.append(load_yolo_polygons(frame.label, read.shape[1], read.shape[0]))
+    print(f"held-out: {len(val)} images of {len({f.source for f in val})} source frames")
+
+    onnx = OnnxKnobSegmenter(args.model)
+    for name, segmenter in (
+        ("onnx", onnx),
+        ("classical", ClassicalSegmenter(aspect=DATASET_ASPECT)),
+    ):
+        iou, error = accuracy(segmenter, images, truths)
+        print(f"{name:9s} mean matched IoU {iou:.3f}  median centroid error {error:.2f} px")
+
+    camera = [
+        np.asarray(cv2.resize(im, CAMERA_SIZE, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+        for im in images
+    ]
+    print(f"onnx median latency 640x480: {median_ms(onnx, camera, args.frames):.2f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,137 @@
+"""The trained knob segmenter: a tiny U-Net (``perception/models/knobseg.onnx``) on onnxruntime.
+
+Pipeline for one BGR frame of any size (640x480 from the camera, 640x640 in the
+``legoscope-studs`` data set, which is the camera's video stretched vertically):
+
+1. ``preprocess``: resize (``cv2.INTER_AREA``) to the fixed ``INPUT_SIZE`` regardless of the
+   aspect ratio (so a 640x480 frame is stretched exactly as the 640x640 training frames
+   are), scale to [0, 1] float32, NCHW. Training uses this same function.
+2. The network gives per-pixel logits of ``CLASSES``: background, knob top, knob boundary
+   (the outer ``BOUNDARY_PX``-wide ring of each knob top at the input resolution).
+3. ``instances_from_logits``: connected components (8-connected) of the pixels whose most
+   likely class is the knob top are the knob cores (the boundary class cuts touching
+   knobs apart); cores under ``MIN_CORE_PX`` input pixels are dropped; each core is grown
+   back by ``BOUNDARY_PX`` pixels into the knob foreground (top or boundary more likely
+   than background).
+4. Each instance is upsampled to the frame's resolution (bilinear on the 0/1 mask,
+   threshold 0.5), so the masks are H x W like the frame.
+
+Failure modes: a missing, unreadable or non-model file raises ``PerceptionError``, as does
+a model whose input/output shapes are not the expected ``(1, 3, H, W)`` / ``(1, 3, H, W)``;
+a frame that is not H x W x 3 uint8 raises ``ValueError``. A frame with no knob (or a
+black frame) gives an empty list.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+from numpy.typing import NDArray
+
+from eif_exec.errors import PerceptionError
+from perception.segment.base import Image, Mask
+
+INPUT_SIZE = (160, 160)
+"""Network input (width, height) in px; every frame is resized to it."""
+CLASSES = ("background", "knob_top", "knob_boundary")
+BOUNDARY_PX = 2
+"""Width of the boundary ring in input pixels (8 px of a 640 px wide frame)."""
+MIN_CORE_PX = 25
+"""Knob cores smaller than this (input px; a whole knob top is about 1100) are noise."""
+DEFAULT_THREADS = 2
+MODEL_RESOURCE = "knobseg.onnx"
+
+
+def default_model_path() -> Path:
+    """The shipped model, ``perception/models/knobseg.onnx``."""
+    return Path(__file__).resolve().parents[1] / "models" / MODEL_RESOURCE
+
+
+def preprocess(image: Image) -> NDArray[np.float32]:
+    """A BGR uint8 H x W x 3 frame as the network's ``(1, 3, h, w)`` float32 input in [0, 1].
+
+    ``ValueError`` for anything but a non-empty H x W x 3 uint8 array.
+    """
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
+        raise ValueError(f"expected an H x W x 3 uint8 BGR frame, got {image.dtype} {image.shape}")
+    small = cv2.resize(image, INPUT_SIZE, interpolation=cv2.INTER_AREA)
+    chw = np.transpose(np.asarray(small, dtype=np.float32), (2, 0, 1)) * np.float32(1 / 255)
+    return np.ascontiguousarray(chw[np.newaxis])
+
+
+def instances_from_logits(logits: NDArray[np.float32]) -> list[NDArray[np.uint8]]:
+    """0/1 uint8 instance masks at the input resolution from ``(3, h, w)`` logits.
+
+    See step 3 of the module docstring. Ordered by component label (top to bottom scan).
+    """
+    best = np.argmax(logits, axis=0)
+    core = (best == 1).astype(np.uint8)
+    foreground = (logits[0] < np.maximum(logits[1], logits[2])).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
+    kept = [k for k in range(1, count) if stats[k, cv2.CC_STAT_AREA] >= MIN_CORE_PX]
+    if not kept:
+        return []
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * BOUNDARY_PX + 1,) * 2)
+    masks = []
+    for k in kept:
+        grown = cv2.dilate((labels == k).astype(np.uint8), kernel)
+        masks.append(np.asarray(grown & foreground, dtype=np.uint8))
+    return masks
+
+
+class OnnxKnobSegmenter:
+    """``Segmenter`` backed by the trained ONNX knob model (CPU onnxruntime)."""
+
+    def __init__(
+        self, model_path: str | Path | None = None, threads: int = DEFAULT_THREADS
+    ) -> None:
+        """Load ``model_path`` (default: the shipped model) with ``threads`` intra-op threads.
+
+        Raises ``PerceptionError`` when the file is missing, is not a loadable ONNX model,
+        or does not map ``(1, 3, h, w)`` to ``(1, 3, h, w)`` at ``INPUT_SIZE``.
+        """
+        path = Path(model_path) if model_path is not None else default_model_path()
+        if not path.is_file():
+            raise PerceptionError(f"{path}: knob segmentation model not found")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.log_severity_level = 3
+        try:
+            self._session = ort.InferenceSession(
+                str(path), sess_options=options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:  # onnxruntime raises its own untyped exception classes
+            raise PerceptionError(f"{path}: not a loadable ONNX model: {exc}") from exc
+        inputs, outputs = self._session.get_inputs(), self._session.get_outputs()
+        w, h = INPUT_SIZE
+        expected = [1, 3, h, w]
+        if (
+            len(inputs) != 1
+            or len(outputs) != 1
+            or list(inputs[0].shape) != expected
+            or list(outputs[0].shape) != [1, len(CLASSES), h, w]
+        ):
+            raise PerceptionError(
+                f"{path}: expected a model mapping {expected} to [1, {len(CLASSES)}, {h}, {w}], "
+                f"got {[i.shape for i in inputs]} -> {[o.shape for o in outputs]}"
+            )
+        self._input = str(inputs[0].name)
+        self.path = path
+
+    def logits(self, image: Image) -> NDArray[np.float32]:
+        """The network's ``(3, h, w)`` logits for ``image`` (see ``preprocess``)."""
+        out = self._session.run(None, {self._input: preprocess(image)})
+        return np.asarray(out[0][0], dtype=np.float32)
+
+    def segment(self, image: Image) -> list[Mask]:
+        """Knob-top instance masks, H x W bool like ``image`` (any order, maybe none)."""
+        height, width = image.shape[:2]
+        masks: list[Mask] = []
+        for small in instances_from_logits(self.logits(image)):
+            up = cv2.resize(small * np.float32(1), (width, height), interpolation=cv2.INTER_LINEAR)
+            masks.append(np.asarray(up > 0.5, dtype=np.bool_))
+        return masks

@@ -1,0 +1,242 @@
+"""Training data of the knob model: real labelled frames, rendered frames, augmentation.
+
+Every sample is cached at ``CACHE_SIZE`` (320x320 px): the BGR image resized with
+``cv2.INTER_AREA`` regardless of its aspect ratio (the real 640x640 frames are already the
+camera's 640x480 video stretched vertically; rendered 640x480 frames get the same
+stretch) and one 0/1 mask per knob top, resized the same way (area average, threshold
+0.5). ``augment`` draws a geometric and photometric variant at that size, then
+``perception.segment.onnx_model.preprocess`` (the run-time preprocessing) makes the
+network input, and ``class_targets`` the per-pixel classes at the input resolution.
+
+Real frames: ``legoscope-studs`` (YOLO polygons via ``perception.labels``). Rendered
+frames: ``random_view`` scenes through ``sim.eif_render.render``; a knob counts when at
+least ``MIN_RENDERED_KNOB_PX`` of it is visible. Everything is a pure function of its seed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from perception.camera import CameraConfig
+from perception.labels import LabelledFrame, load_yolo_polygons
+from perception.segment.onnx_model import BOUNDARY_PX, INPUT_SIZE, preprocess
+from sim.eif_render import render
+from sim.eif_scene import (
+    BRICK_COLOURS,
+    PLATE_GREEN,
+    PLATE_GREY,
+    EifScene,
+    SceneBrick,
+    ToolView,
+)
+
+CACHE_SIZE = (320, 320)
+"""(width, height) px at which samples are cached and augmented (2x the network input)."""
+MIN_RENDERED_KNOB_PX = 2000
+"""Visible knob-top area (px of the 640x480 render, a whole top is about 20 000) below which
+a sliver is left unlabelled, as in the real labels (whose smallest knob is about 8 000)."""
+BRICK_TYPES = ("1x2", "1x3", "1x4", "2x2", "2x3", "2x4", "2x6")
+"""Brick types the rendered scenes use (all have knob pairs the tool engages)."""
+MAX_VIEW_OFFSET_MM = 2.5
+MAX_YAW_DEG = 10.0
+HEIGHT_RANGE_MM = (22.0, 28.0)
+
+U8 = NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One cached frame: ``image`` CACHE_SIZE BGR, ``masks`` (K, h, w) 0/1 knob tops."""
+
+    image: U8
+    masks: U8
+
+
+def _cache(image: U8, masks: Sequence[NDArray[np.bool_]]) -> Sample:
+    small = np.asarray(cv2.resize(image, CACHE_SIZE, interpolation=cv2.INTER_AREA), np.uint8)
+    w, h = CACHE_SIZE
+    cached = [
+        cv2.resize(m.astype(np.float32), CACHE_SIZE, interpolation=cv2.INTER_AREA) > 0.5
+        for m in masks
+    ]
+    stack = np.array([m for m in cached if m.any()], dtype=np.uint8).reshape(-1, h, w)
+    return Sample(small, stack)
+
+
+def load_real(frames: Sequence[LabelledFrame]) -> list[Sample]:
+    """The labelled frames as samples; ``PerceptionError`` for an unreadable label."""
+    samples = []
+    for frame in frames:
+        read = cv2.imread(str(frame.image))
+        if read is None:
+            raise OSError(f"{frame.image}: unreadable image")
+        image = np.asarray(read, dtype=np.uint8)
+        masks = load_yolo_polygons(frame.label, image.shape[1], image.shape[0])
+        samples.append(_cache(image, masks))
+    return samples
+
+
+def _free(cells: set[tuple[int, int, int]], brick: SceneBrick) -> bool:
+    return all((brick.layer, *c) not in cells for c in brick.footprint())
+
+
+def random_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView]:
+    """A scene around a random target brick and a peek view of one of its knob pairs.
+
+    Target: a random ``BRICK_TYPES`` brick, rot 0/90, layer 1-2, any ``BRICK_COLOURS``
+    colour, misplaced (up to 0.6 mm, 3 deg yaw, 4 deg tilt) with probability 0.3; up to
+    three neighbours within 4 studs (same or lower layer, no overlap); the plate grey,
+    green or a brick colour. View: a random pair's midpoint plus an offset of up to
+    ``MAX_VIEW_OFFSET_MM`` (uniform in the disc), yaw up to ``MAX_YAW_DEG``, height in
+    ``HEIGHT_RANGE_MM``, exposure 0.6-1.4, sensor-noise seed ``seed``.
+    """
+    colours = list(BRICK_COLOURS.values())
+
+    def brick(x: int, y: int, layer: int, misplace: bool) -> SceneBrick:
+        d = rng.uniform(-1, 1, 5) if misplace else np.zeros(5)
+        return SceneBrick(
+            str(rng.choice(BRICK_TYPES)),
+            x,
+            y,
+            layer=layer,
+            rot=int(rng.choice([0, 90])),
+            colour=colours[int(rng.integers(len(colours)))],
+            roll_deg=4 * float(d[0]),
+            pitch_deg=4 * float(d[1]),
+            dx_mm=0.6 * float(d[2]),
+            dy_mm=0.6 * float(d[3]),
+            dyaw_deg=3 * float(d[4]),
+        )
+
+    target = brick(
+        int(rng.integers(12, 30)),
+        int(rng.integers(12, 30)),
+        int(rng.integers(1, 3)),
+        bool(rng.random() < 0.3),
+    )
+    bricks = [target]
+    cells = {(target.layer, *c) for c in target.footprint()}
+    for _ in range(int(rng.integers(0, 4))):
+        other = brick(
+            target.x + int(rng.integers(-4, 5)),
+            target.y + int(rng.integers(-4, 5)),
+            int(rng.integers(1, target.layer + 1)),
+            False,
+        )
+        if _free(cells, other):
+            bricks.append(other)
+            cells |= {(other.layer, *c) for c in other.footprint()}
+    plates = [PLATE_GREY, PLATE_GREEN, *colours]
+    plate = plates[int(rng.integers(len(plates)))]
+    pair = int(rng.integers(target.kind.pair_count))
+    mx, my = target.pair_midpoint_mm(pair)
+    radius = MAX_VIEW_OFFSET_MM * math.sqrt(float(rng.random()))
+    angle = float(rng.uniform(0, 2 * math.pi))
+    view = ToolView(
+        mx + radius * math.cos(angle),
+        my + radius * math.sin(angle),
+        yaw_deg=float(rng.uniform(-MAX_YAW_DEG, MAX_YAW_DEG)),
+        height_mm=float(rng.uniform(*HEIGHT_RANGE_MM)),
+        exposure=float(rng.uniform(0.6, 1.4)),
+        seed=seed,
+    )
+    # The target brick first in painter's order does not matter: render sorts by layer.
+    return EifScene(tuple(bricks), plate_colour=plate), view
+
+
+def _render_one(args: tuple[int, int]) -> Sample:
+    seed, index = args
+    scene, view = random_view(np.random.default_rng([seed, index]), index)
+    frame = render(scene, view, CameraConfig())
+    masks = [k.mask for k in frame.knobs if int(k.mask.sum()) >= MIN_RENDERED_KNOB_PX]
+    return _cache(frame.image, masks)
+
+
+def render_samples(count: int, seed: int, workers: int = 2) -> list[Sample]:
+    """``count`` rendered samples, frame ``i`` from ``default_rng([seed, i])`` (any ``workers``)."""
+    jobs = [(seed, i) for i in range(count)]
+    if workers <= 1:
+        return [_render_one(j) for j in jobs]
+    with ProcessPoolExecutor(workers) as pool:
+        return list(pool.map(_render_one, jobs, chunksize=8))
+
+
+def class_targets(masks: U8) -> NDArray[np.int64]:
+    """Per-pixel classes (0 background, 1 knob top, 2 boundary) of (K, h, w) 0/1 masks.
+
+    A knob pixel is boundary when the knob's mask eroded by a disc of radius
+    ``BOUNDARY_PX`` does not contain it, so where knobs touch both rims are boundary.
+    """
+    h, w = masks.shape[1:]
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * BOUNDARY_PX + 1,) * 2)
+    foreground = np.zeros((h, w), dtype=bool)
+    interior = np.zeros((h, w), dtype=bool)
+    for m in masks:
+        foreground |= m.astype(bool)
+        interior |= cv2.erode(m, kernel, borderType=cv2.BORDER_REPLICATE).astype(bool)
+    classes = np.where(foreground, 2, 0).astype(np.int64)
+    classes[interior] = 1
+    return classes
+
+
+def _photometric(image: U8, rng: np.random.Generator, hue_range: float) -> U8:
+    """Hue rotation (OpenCV units, 0-180), gains, contrast, gamma, blur, noise."""
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV).astype(np.int32)
+    hsv[..., 0] = (hsv[..., 0] + round(rng.uniform(-hue_range, hue_range))) % 180
+    hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(0.7, 1.3), 0, 255)
+    bgr = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2BGR)
+    out = np.asarray(bgr, dtype=np.float32) / np.float32(255)
+    out *= rng.uniform(0.85, 1.15, 3).astype(np.float32)
+    mean = float(out.mean())
+    out = (out - mean) * rng.uniform(0.7, 1.3) + mean * rng.uniform(0.7, 1.3)
+    out = np.clip(out, 0, 1) ** rng.uniform(0.7, 1.4)
+    if rng.random() < 0.5:
+        out = np.asarray(cv2.GaussianBlur(out, (0, 0), rng.uniform(0.2, 1.0)), np.float32)
+    out = out + rng.normal(0, rng.uniform(0, 0.025), out.shape).astype(np.float32)
+    return np.asarray(np.clip(out * 255 + 0.5, 0, 255), dtype=np.uint8)
+
+
+def augment(
+    sample: Sample, rng: np.random.Generator, hue_range: float
+) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """A random variant: network input ``(3, h, w)`` and class targets ``(h, w)``.
+
+    Geometry (image and masks alike): flips, rotation up to 15 deg, scale 0.85-1.2,
+    shift up to 8 % of the size, reflected border; then the area resize to ``INPUT_SIZE``
+    and ``_photometric`` there (hue rotations of up to ``hue_range``), so ``preprocess``
+    only scales.
+    """
+    w, h = CACHE_SIZE
+    angle = rng.uniform(-15, 15)
+    scale = rng.uniform(0.85, 1.2)
+    matrix = np.asarray(
+        cv2.getRotationMatrix2D((w / 2 - 0.5, h / 2 - 0.5), angle, scale), dtype=np.float64
+    )
+    matrix[:, 2] += rng.uniform(-0.08, 0.08, 2) * (w, h)
+    flip_x, flip_y = rng.random() < 0.5, rng.random() < 0.5
+    if flip_x:
+        matrix[0] = -matrix[0]
+        matrix[0, 2] += w - 1
+    if flip_y:
+        matrix[1] = -matrix[1]
+        matrix[1, 2] += h - 1
+    warped = cv2.warpAffine(
+        sample.image, matrix, CACHE_SIZE, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101
+    )
+    masks = [
+        cv2.warpAffine(m.astype(np.float32), matrix, CACHE_SIZE, borderMode=cv2.BORDER_REFLECT101)
+        for m in sample.masks
+    ]
+    small = [cv2.resize(m, INPUT_SIZE, interpolation=cv2.INTER_AREA) > 0.5 for m in masks]
+    iw, ih = INPUT_SIZE
+    stack = np.array([m for m in small if m.any()], dtype=np.uint8).reshape(-1, ih, iw)
+    image = np.asarray(cv2.resize(warped, INPUT_SIZE, interpolation=cv2.INTER_AREA), np.uint8)
+    x = preprocess(_photometric(image, rng, hue_range))[0]
+    return x, class_targets(stack)

@@ -1,0 +1,174 @@
+"""Train the knob segmentation model and export it to ONNX, deterministically, on CPU.
+
+One command (about 25 minutes on one CPU core, rendering on two)::
+
+    .venv/bin/python -m perception.train.train --out perception/models/knobseg.onnx
+
+Data (``perception.train.data``): the real ``legoscope-studs`` frames split by source frame
+with ``split_by_source(frames, VAL_FRACTION, VAL_SEED)`` (the validation sources are never
+trained on and are printed), plus ``--rendered`` frames of random scenes from
+``sim.eif_render``. Each batch holds ``--batch`` samples, each real with probability
+``REAL_FRACTION``, freshly augmented. Loss: cross-entropy over the three classes with
+``CLASS_WEIGHTS``; AdamW with a one-cycle learning rate over ``--steps`` steps.
+
+Determinism: Python, NumPy and torch are seeded from ``--seed``, torch runs with
+``use_deterministic_algorithms(True)`` and ``--threads`` intra-op threads (default 1),
+OpenCV single threaded; the rendered frames depend only on their index (not on
+``--workers``). The same command on the same machine and versions gives the same weights.
+
+Export: ONNX opset 17, static input ``(1, 3, 160, 160)`` named ``image``, output
+``logits``; the onnxruntime output is checked against torch on a batch of validation
+inputs (max abs difference under ``EXPORT_TOLERANCE``), then the held-out metrics of
+the exported model are printed (reported only, never used to choose anything).
+Failure: a missing data set or a failed export check raise ``SystemExit`` with a message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import statistics
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+import torch
+from torch import nn
+
+from perception.labels import list_labelled, load_yolo_polygons, split_by_source
+from perception.metrics import matched_centroid_errors, mean_matched_iou
+from perception.segment.onnx_model import INPUT_SIZE, OnnxKnobSegmenter, preprocess
+from perception.train.data import Sample, augment, load_real, render_samples
+from perception.train.model import KnobUNet
+
+DATASET = Path(__file__).resolve().parents[3] / "shared" / "datasets" / "legoscope-studs"
+VAL_FRACTION = 0.25
+VAL_SEED = 0
+REAL_FRACTION = 0.5
+REAL_HUE_RANGE = 90.0
+"""Hue rotation (OpenCV units, half a turn) of real frames: all recorded knobs are red."""
+RENDERED_HUE_RANGE = 8.0
+CLASS_WEIGHTS = (1.0, 1.0, 2.0)
+EXPORT_TOLERANCE = 1e-3
+OPSET = 17
+
+
+def seed_everything(seed: int, threads: int) -> None:
+    """Seed Python, NumPy and torch; deterministic torch kernels on ``threads`` threads."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True)
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(1)
+
+
+def batch(
+    real: list[Sample], rendered: list[Sample], size: int, rng: np.random.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``size`` augmented samples: inputs ``(N, 3, h, w)`` and class targets ``(N, h, w)``."""
+    xs, ys = [], []
+    for _ in range(size):
+        if rng.random() < REAL_FRACTION:
+            x, y = augment(real[int(rng.integers(len(real)))], rng, REAL_HUE_RANGE)
+        else:
+            x, y = augment(rendered[int(rng.integers(len(rendered)))], rng, RENDERED_HUE_RANGE)
+        xs.append(x)
+        ys.append(y)
+    return torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ys))
+
+
+def train(
+    model: KnobUNet, real: list[Sample], rendered: list[Sample], args: argparse.Namespace
+) -> None:
+    """Fit ``model`` in place for ``args.steps`` steps, printing the loss every 50."""
+    rng = np.random.default_rng(args.seed)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps)
+    loss_fn = nn.CrossEntropyLoss(weight=torch.tensor(CLASS_WEIGHTS))
+    model.train()
+    start = time.perf_counter()
+    running = 0.0
+    for step in range(1, args.steps + 1):
+        x, y = batch(real, rendered, args.batch, rng)
+        opt.zero_grad()
+        loss = loss_fn(model(x), y)
+        loss.backward()
+        opt.step()
+        sched.step()
+        running += loss.item()
+        if step % 50 == 0:
+            elapsed = time.perf_counter() - start
+            print(f"step {step}/{args.steps} loss {running / 50:.4f} {elapsed:.0f} s", flush=True)
+            running = 0.0
+
+
+def export(model: KnobUNet, out: Path, check: torch.Tensor) -> None:
+    """Write ``model`` as ONNX to ``out`` and check onnxruntime against torch on ``check``."""
+    model.eval()
+    w, h = INPUT_SIZE
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.onnx.export(
+        model,
+        (torch.zeros(1, 3, h, w),),
+        str(out),
+        input_names=["image"],
+        output_names=["logits"],
+        opset_version=OPSET,
+        dynamo=False,
+    )
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        expected = model(check).numpy()
+    got = np.concatenate([session.run(None, {"image": x[None].numpy()})[0] for x in check])
+    diff = float(np.abs(got - expected).max())
+    print(f"onnxruntime vs torch on {len(check)} inputs: max abs diff {diff:.2e}")
+    if diff > EXPORT_TOLERANCE:
+        raise SystemExit(f"export check failed: max abs diff {diff} > {EXPORT_TOLERANCE}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True, help="ONNX file to write")
+    ap.add_argument("--steps", type=int, default=700)
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=4e-3)
+    ap.add_argument("--rendered", type=int, default=400, help="rendered frames to generate")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--workers", type=int, default=2, help="render processes")
+    args = ap.parse_args()
+
+    if not DATASET.is_dir():
+        raise SystemExit(f"{DATASET}: real training frames not found")
+    seed_everything(args.seed, args.threads)
+    begin = time.perf_counter()
+    train_frames, val_frames = split_by_source(list_labelled(DATASET), VAL_FRACTION, VAL_SEED)
+    print(f"real: {len(train_frames)} train images, {len(val_frames)} validation images")
+    print("validation sources:", " ".join(sorted({f.source for f in val_frames})))
+    real = load_real(train_frames)
+    rendered = render_samples(args.rendered, args.seed + 1, workers=args.workers)
+    print(f"rendered: {len(rendered)} frames in {time.perf_counter() - begin:.0f} s", flush=True)
+
+    model = KnobUNet()
+    print(f"parameters: {sum(p.numel() for p in model.parameters())}")
+    train(model, real, rendered, args)
+
+    images = [np.asarray(cv2.imread(str(f.image)), dtype=np.uint8) for f in val_frames]
+    export(model, args.out, torch.from_numpy(np.concatenate([preprocess(i) for i in images])))
+    segmenter = OnnxKnobSegmenter(args.out)
+    ious, errors = [], []
+    for frame, image in zip(val_frames, images, strict=True):
+        truth = load_yolo_polygons(frame.label, image.shape[1], image.shape[0])
+        pred = segmenter.segment(image)
+        ious.append(mean_matched_iou(pred, truth))
+        errors += matched_centroid_errors(pred, truth)
+    print(f"held-out mean matched IoU {statistics.mean(ious):.3f}")
+    print(f"held-out median centroid error {statistics.median(errors):.2f} px")
+    print(f"total {time.perf_counter() - begin:.0f} s; model {args.out.stat().st_size} bytes")
+
+
+if __name__ == "__main__":
+    main()
