@@ -46,6 +46,9 @@ FIRST_WINDOW = 0.2
 """The fast fit first searches radii within this fraction of the expected radius."""
 MIN_MASK_PX = 20
 """Masks smaller than this are noise, not knobs."""
+REFINE_SPAN = 0.6
+"""Rows (columns) within this fraction of the radius from the centre refine a line."""
+REFINE_MIN_ROWS = 8
 PAIR_SPACING_TOLERANCE = 0.25
 """A pair's centres must be one stud apart, within this fraction."""
 
@@ -280,15 +283,63 @@ def pair_pose(
     return PairPose((a, b), mid, yaw, offset)
 
 
+def refine_lines(mask: Mask, knob: Knob, tool_centre: tuple[float, float]) -> Knob:
+    """``knob`` with its trusted bounding lines moved to sub-pixel positions.
+
+    Algorithm 1 places each bounding line on the outer edge of the extreme pixel, so the
+    centre inherits up to half a pixel of quantisation, the same for both knobs of a pair.
+    Along the trusted side the mask's boundary follows the fitted circle: each row (for the
+    vertical line; each column for the horizontal one) within 0.6 r of the centre gives an
+    estimate of the line as its boundary pixel's edge minus the circle's sagitta there, and
+    their mean dithers the quantisation away. The radius is kept.
+    """
+    m8 = mask.view(np.uint8)
+    x, y, w, h = cv2.boundingRect(m8)
+    corner = _corner(x, y, w, h, tool_centre)
+    crop = mask[y : y + h, x : x + w]
+    u_line = _subpixel_line(crop, x, knob.v - y, knob.r, corner.su, corner.u_line)
+    v_line = _subpixel_line(crop.T, y, knob.u - x, knob.r, corner.sv, corner.v_line)
+    return Knob(u_line + corner.su * knob.r, v_line + corner.sv * knob.r, knob.r)
+
+
+def _subpixel_line(
+    crop: NDArray[np.bool_], offset: int, centre_row: float, r: float, side: int, line: float
+) -> float:
+    """The line's position from the boundary pixel of each row near the circle's centre
+    (``side`` +1: the line is the boundary at the rows' low end); ``line`` if too few rows."""
+    rows = np.arange(crop.shape[0], dtype=np.float64)
+    near = np.abs(rows - centre_row) <= REFINE_SPAN * r
+    filled = crop.any(axis=1) & near
+    if np.count_nonzero(filled) < REFINE_MIN_ROWS:
+        return line
+    picked = crop[filled]
+    if side > 0:
+        edge = offset + picked.argmax(axis=1) - 0.5
+    else:
+        edge = offset + picked.shape[1] - 1 - picked[:, ::-1].argmax(axis=1) + 0.5
+    sagitta = r - np.sqrt(np.maximum(r * r - (rows[filled] - centre_row) ** 2, 0.0))
+    estimates = edge - side * sagitta
+    # the true line lies within half a pixel of the extreme pixel's edge: rows whose
+    # boundary is far from the circle (occluded, noisy) say nothing about it
+    estimates = np.sort(estimates[np.abs(estimates - line) <= 1.0])
+    if estimates.size < REFINE_MIN_ROWS:
+        return line
+    trim = estimates.size // 5
+    refined = float(estimates[trim : estimates.size - trim].mean())
+    return min(max(refined, line - 0.5), line + 0.5)
+
+
 def fit_knobs(
     masks: Sequence[Mask], config: CameraConfig, height_mm: float | None = None
 ) -> list[Knob]:
-    """Algorithm 1 over every mask (masks too small to fit are skipped)."""
+    """Algorithm 1 over every mask, with sub-pixel bounding lines (``refine_lines``); masks
+    too small to fit are skipped."""
     area = config.expected_knob_area_px(height_mm)
     centre = config.pair_reference_px
     fit = config.knob_fit
     out: list[Knob] = []
     for m in masks:
         if np.count_nonzero(m) >= MIN_MASK_PX:
-            out.append(fit_knob(m, centre, area, alpha=fit.alpha, beta=fit.beta))
+            knob = fit_knob(m, centre, area, alpha=fit.alpha, beta=fit.beta)
+            out.append(refine_lines(m, knob, centre))
     return out

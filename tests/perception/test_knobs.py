@@ -19,6 +19,7 @@ from perception.knobs import (
     fit_knobs,
     knob_cost,
     pair_pose,
+    refine_lines,
     trusted_corner,
 )
 from perception.segment.base import Mask
@@ -162,3 +163,27 @@ def test_a_knob_much_larger_than_expected_widens_the_search(
     _, dx, dy = trusted_corner(mask, (W / 2, H / 2))
     c_fast = knob_cost(fast.r, dx, dy, AREA, 3.5e4, 1.0)
     assert c_fast <= knob_cost(ref.r, dx, dy, AREA, 3.5e4, 1.0) + 2 * math.pi * R * RADIUS_STEP_PX
+
+
+def test_subpixel_lines_remove_the_quantisation_of_algorithm_1() -> None:
+    rng = np.random.default_rng(1)
+    raw, refined = [], []
+    for _ in range(40):
+        u0, v0 = rng.uniform(150, 490), rng.uniform(120, 360)
+        mask = disc(u0, v0, R)
+        knob = fit_knob(mask, (W / 2, H / 2), AREA)
+        better = refine_lines(mask, knob, (W / 2, H / 2))
+        assert better.r == knob.r
+        raw.append(knob.u - u0)
+        refined.append(better.u - u0)
+    assert float(np.std(raw)) > 0.2  # whole-pixel lines: about 1/sqrt(12) px
+    assert float(np.std(refined)) < 0.12
+
+
+def test_subpixel_lines_ignore_an_occluded_boundary() -> None:
+    # the trusted (left) side is bitten into near the centre row: those rows are not used
+    mask = disc(420.3, 300.7, R)
+    mask[290:312, :380] = False
+    knob = fit_knob(mask, (W / 2, H / 2), AREA)
+    better = refine_lines(mask, knob, (W / 2, H / 2))
+    assert abs(better.u - knob.u) <= 0.5
