@@ -130,8 +130,18 @@ class OnnxKnobSegmenter:
     def segment(self, image: Image) -> list[Mask]:
         """Knob-top instance masks, H x W bool like ``image`` (any order, maybe none)."""
         height, width = image.shape[:2]
+        logits = self.logits(image)
+        # edges come from the knob probability interpolated to the frame, not from the
+        # blocky low-resolution labels: at 160 px a cell is 4 px of a 640 px frame
+        shifted = np.exp(logits - logits.max(axis=0, keepdims=True))
+        knob = 1.0 - shifted[0] / shifted.sum(axis=0)
+        knob_up = cv2.resize(
+            knob.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR
+        )
+        room = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         masks: list[Mask] = []
-        for small in instances_from_logits(self.logits(image)):
-            up = cv2.resize(small * np.float32(1), (width, height), interpolation=cv2.INTER_LINEAR)
-            masks.append(np.asarray(up > 0.5, dtype=np.bool_))
+        for small in instances_from_logits(logits):
+            region = cv2.dilate(small, room).astype(np.float32)
+            up = cv2.resize(region, (width, height), interpolation=cv2.INTER_LINEAR) > 0.5
+            masks.append(np.asarray(up & (knob_up > 0.5), dtype=np.bool_))
         return masks
