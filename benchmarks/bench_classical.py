@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from timing import median_ms
 
 from perception.labels import list_labelled, load_yolo_polygons
 from perception.metrics import match_masks, mean_matched_iou
@@ -29,15 +28,6 @@ DATASET_ASPECT = 1.2
 """Vertical / horizontal knob radius in these frames (640x480 video stretched to 640x640)."""
 HIT_IOU = 0.5
 CAMERA_SIZE = (640, 480)
-
-
-def median_ms(segmenter: ClassicalSegmenter, frames: list[NDArray[np.uint8]], n: int) -> float:
-    times = []
-    for k in range(n):
-        start = time.perf_counter()
-        segmenter.segment(frames[k % len(frames)])
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
 
 
 def main() -> None:

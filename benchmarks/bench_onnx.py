@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from timing import median_ms
 
 from perception.labels import list_labelled, load_yolo_polygons, split_by_source
 from perception.metrics import matched_centroid_errors, mean_matched_iou
@@ -50,18 +50,6 @@ def accuracy(
         ious.append(mean_matched_iou(pred, truth))
         errors += matched_centroid_errors(pred, truth)
     return statistics.mean(ious), statistics.median(errors) if errors else float("nan")
-
-
-def median_ms(segmenter: Segmenter, frames: Sequence[Frame], n: int) -> float:
-    """Median wall time of ``segment`` over ``n`` calls cycling through ``frames``, in ms."""
-    for frame in frames[:3]:
-        segmenter.segment(frame)
-    times = []
-    for k in range(n):
-        start = time.perf_counter()
-        segmenter.segment(frames[k % len(frames)])
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
 
 
 def main() -> None:
