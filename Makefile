@@ -28,6 +28,10 @@ demo: $(VENV)/.installed ## set up and run the main job
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_compile.py --repeat 5
 	$(PY) benchmarks/bench_import.py
+	$(PY) benchmarks/bench_knobs.py
+	$(PY) benchmarks/bench_classical.py
+	$(PY) benchmarks/bench_onnx.py
+	$(PY) benchmarks/bench_sweep.py
 
 schema: $(VENV)/.installed
 	$(VENV)/bin/eif-exec schema > plans/plan.schema.json
