@@ -103,8 +103,3 @@ def program_json(program: Program, *, indent: int | None = None) -> str:
 def program_from_json(text: str | bytes) -> Program:
     """A program read back from JSON, validated (``pydantic.ValidationError`` if not one)."""
     return _ADAPTER.validate_json(text)
-
-
-def program_schema() -> dict[str, object]:
-    """JSON Schema of the program format."""
-    return _ADAPTER.json_schema()

@@ -17,7 +17,6 @@ from pydantic_core import ErrorDetails
 from eif_exec.errors import ConfigError, PlanError, PlanIssue, SourcePos
 from eif_exec.gcpause import paused_gc
 from eif_exec.plan.model import (
-    ITEM_TAGS,
     Brick,
     Include,
     Plan,
@@ -93,21 +92,17 @@ def validate_data(data: Any, source: SourceMap) -> LoadedPlan:
     return LoadedPlan(plan, source)
 
 
-def data_path(loc: tuple[int | str, ...], data: Any) -> tuple[Path, bool]:
-    """The part of a pydantic ``loc`` that exists in ``data``, and whether all of it does."""
+def data_path(loc: tuple[int | str, ...], data: Any) -> Path:
+    """The part of a pydantic ``loc`` that exists in ``data`` (union tags and keys a
+    default filled in are skipped)."""
     path: list[Hashable] = []
     cur = data
-    complete = True
     for elem in loc:
         in_map = isinstance(cur, dict) and isinstance(elem, str) and elem in cur
         if in_map or (isinstance(cur, list) and isinstance(elem, int) and 0 <= elem < len(cur)):
             cur = cur[elem]
             path.append(elem)
-        elif elem in ITEM_TAGS:
-            continue
-        else:
-            complete = False
-    return tuple(path), complete
+    return tuple(path)
 
 
 def _models_in(annotation: Any) -> list[type[BaseModel]]:
@@ -164,16 +159,16 @@ def translate_errors(
         loc = tuple(err["loc"])
         kind = err["type"]
         if kind == "extra_forbidden":
-            path, _ = data_path(loc, data)
+            path = data_path(loc, data)
             model = _model_at(root, loc[:-1])
             allowed = ", ".join(model.model_fields) if model is not None else ""
             msg = f"unknown key {loc[-1]!r}" + (f"; expected one of: {allowed}" if allowed else "")
             issues.append(PlanIssue(source.key(path), msg))
         elif kind == "missing" and not isinstance(loc[-1], int):
-            path, _ = data_path(loc[:-1], data)
+            path = data_path(loc[:-1], data)
             issues.append(PlanIssue(source.value(path), f"missing required key {loc[-1]!r}"))
         else:
-            path, _ = data_path(loc, data)
+            path = data_path(loc, data)
             by_path.setdefault(path, []).append(err)
     for path, errs in by_path.items():
         issues.append(PlanIssue(source.value(path), _message(path, errs)))

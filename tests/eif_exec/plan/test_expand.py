@@ -86,6 +86,8 @@ def test_include_shifts_prefixes_and_keeps_positions_in_the_included_file(
         ("right-b", 10, 4, 2, "blue", 90),
     ]
     assert rp.bricks[1].pos == SourcePos(str(main.parent / "parts" / "leg.yaml"), 5, 5)
+    leg = str(main.parent / "parts" / "leg.yaml")
+    assert rp.files == [str(main), leg, leg]  # every file read, an include once per use
 
 
 def test_include_cycles_missing_files_and_inner_errors_are_reported(write_plan: WritePlan) -> None:
