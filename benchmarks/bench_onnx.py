@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from timing import median_ms
 
+from perception.evaluate import evaluate_labelled, legoscope_config
 from perception.labels import list_labelled, load_yolo_polygons, split_by_source
 from perception.metrics import matched_centroid_errors, mean_matched_iou
 from perception.segment.base import Segmenter
@@ -76,6 +77,15 @@ def main() -> None:
     ):
         iou, error = accuracy(segmenter, images, truths)
         print(f"{name:9s} mean matched IoU {iou:.3f}  median centroid error {error:.2f} px")
+
+    config = legoscope_config()
+    for name, segmenter in (("onnx", onnx), ("classical", ClassicalSegmenter())):
+        report = evaluate_labelled(DATASET, segmenter, config, frames=val)
+        print(
+            f"{name:9s} whole pipeline: pair in {report.frames_with_pair}/{len(val)} frames, "
+            f"median pair midpoint error {report.median_midpoint_error_px or float('nan'):.2f} px "
+            f"(frames at {config.intrinsics.width}x{config.intrinsics.height})"
+        )
 
     camera = [
         np.asarray(cv2.resize(im, CAMERA_SIZE, interpolation=cv2.INTER_AREA), dtype=np.uint8)

@@ -55,7 +55,7 @@ import numpy as np
 from eif_exec.errors import PerceptionError
 from perception.camera import CameraConfig
 from perception.knobs import PairPose, fit_knobs, pair_pose
-from perception.labels import list_labelled, load_yolo_polygons
+from perception.labels import LabelledFrame, list_labelled, load_yolo_polygons
 from perception.metrics import mean_matched_iou
 from perception.pipeline import Perception, read_frame
 from perception.segment.base import Image, Mask, Segmenter
@@ -150,13 +150,17 @@ def _to_size(image: Image, size: tuple[int, int]) -> Image:
 
 
 def evaluate_labelled(
-    folder: str | Path, segmenter: Segmenter, config: CameraConfig
+    folder: str | Path,
+    segmenter: Segmenter,
+    config: CameraConfig,
+    frames: Sequence[LabelledFrame] | None = None,
 ) -> LabelledReport:
-    """Segmentation and pair accuracy of ``segmenter`` on a labelled folder (see the module).
+    """Segmentation and pair accuracy of ``segmenter`` on a labelled folder (see the module),
+    or on ``frames`` of it only (e.g. a held-out split).
 
     Raises ``PerceptionError`` when the folder has no labelled frame or a frame is unreadable.
     """
-    frames = list_labelled(folder)
+    frames = list(frames) if frames is not None else list_labelled(folder)
     if not frames:
         raise PerceptionError(f"{folder}: no labelled frames (images/ + labels/)")
     size = (config.intrinsics.width, config.intrinsics.height)

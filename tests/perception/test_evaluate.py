@@ -53,6 +53,9 @@ def test_labelled_evaluation_on_real_frames(few_frames: Path) -> None:
     if errors:
         assert report.median_midpoint_error_px is not None
     json.dumps(report.as_json())
+    # a held-out split of the folder: only those frames are measured
+    subset = list_labelled(few_frames)[:1]
+    assert evaluate_labelled(few_frames, make_segmenter(config), config, subset).n_frames == 1
 
 
 def test_labelled_evaluation_needs_frames(tmp_path: Path) -> None:
