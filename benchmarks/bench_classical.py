@@ -13,15 +13,19 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 from timing import median_ms
 
+from perception.camera import CameraConfig
 from perception.labels import list_labelled, load_yolo_polygons
 from perception.metrics import match_masks, mean_matched_iou
+from perception.pipeline import Perception
 from perception.segment.classical import ClassicalSegmenter
+from perception.tilt import find_reflection
 
 DATASET = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "legoscope-studs"
 DATASET_ASPECT = 1.2
@@ -67,6 +71,21 @@ def main() -> None:
     print(
         f"median latency 640x480: {median_ms(camera_segmenter, camera_frames, args.frames):.2f} ms"
     )
+    # the servo loop's work per frame: segment, fit (Algorithm 1 with sub-pixel lines), pair;
+    # the tilt is read only when inspecting
+    perception = Perception(CameraConfig(), camera_segmenter)
+    timings: dict[str, list[float]] = {"pose": [], "tilt": []}
+    for k in range(args.frames):
+        image = camera_frames[k % len(camera_frames)]
+        start = time.perf_counter()
+        m = perception.measure(image, tilt=False)
+        timings["pose"].append(time.perf_counter() - start)
+        start = time.perf_counter()
+        find_reflection(image, knob_masks=m.masks)
+        timings["tilt"].append(time.perf_counter() - start)
+    pose, tilt = (1000 * statistics.median(timings[k]) for k in ("pose", "tilt"))
+    print(f"whole classical pose pipeline 640x480 (segment + fit + pair): {pose:.2f} ms")
+    print(f"reflection search for the tilt (inspect only) 640x480: {tilt:.2f} ms")
 
 
 if __name__ == "__main__":

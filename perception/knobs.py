@@ -42,7 +42,7 @@ from perception.segment.base import Mask
 RADIUS_STEP_PX = 0.02
 """Radius resolution of the fast fit (0.0006 mm at the knob tops; the reference refines
 continuously)."""
-FIRST_WINDOW = 0.2
+FIRST_WINDOW = 0.1
 """The fast fit first searches radii within this fraction of the expected radius."""
 MIN_MASK_PX = 20
 """Masks smaller than this are noise, not knobs."""
@@ -51,6 +51,10 @@ REFINE_SPAN = 0.6
 REFINE_MIN_ROWS = 8
 PAIR_SPACING_TOLERANCE = 0.25
 """A pair's centres must be one stud apart, within this fraction."""
+
+
+Box = tuple[int, int, int, int]
+"""A mask's bounding box as ``cv2.boundingRect`` gives it: x, y, width, height (px)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,6 +116,7 @@ def fit_knob(
     *,
     alpha: float = 3.5e4,
     beta: float = 1.0,
+    box: Box | None = None,
 ) -> Knob:
     """Algorithm 1 for one mask: the global minimum of C(r) on a 0.02 px radius grid.
 
@@ -119,10 +124,11 @@ def fit_knob(
     is at least its area term, so if the best cost found is below the area term at the
     window's edges it is the global minimum; otherwise the window grows to every radius
     that could still beat it. The per-pixel work is two histograms over the mask's
-    bounding box; the depth grids for a box size are computed once and reused.
+    bounding box (``box``: its ``cv2.boundingRect``, when the caller has it); the depth
+    grids for a box size are computed once and reused.
     """
     m8 = mask.view(np.uint8)
-    x, y, w, h = cv2.boundingRect(m8)
+    x, y, w, h = box if box is not None else cv2.boundingRect(m8)
     if w * h < MIN_MASK_PX:
         raise PerceptionError(f"knob mask of {w * h} px is too small to fit")
     corner = _corner(x, y, w, h, tool_centre)
@@ -283,7 +289,9 @@ def pair_pose(
     return PairPose((a, b), mid, yaw, offset)
 
 
-def refine_lines(mask: Mask, knob: Knob, tool_centre: tuple[float, float]) -> Knob:
+def refine_lines(
+    mask: Mask, knob: Knob, tool_centre: tuple[float, float], box: Box | None = None
+) -> Knob:
     """``knob`` with its trusted bounding lines moved to sub-pixel positions.
 
     Algorithm 1 places each bounding line on the outer edge of the extreme pixel, so the
@@ -293,8 +301,7 @@ def refine_lines(mask: Mask, knob: Knob, tool_centre: tuple[float, float]) -> Kn
     estimate of the line as its boundary pixel's edge minus the circle's sagitta there, and
     their mean dithers the quantisation away. The radius is kept.
     """
-    m8 = mask.view(np.uint8)
-    x, y, w, h = cv2.boundingRect(m8)
+    x, y, w, h = box if box is not None else cv2.boundingRect(mask.view(np.uint8))
     corner = _corner(x, y, w, h, tool_centre)
     crop = mask[y : y + h, x : x + w]
     u_line = _subpixel_line(crop, x, knob.v - y, knob.r, corner.su, corner.u_line)
@@ -306,27 +313,35 @@ def _subpixel_line(
     crop: NDArray[np.bool_], offset: int, centre_row: float, r: float, side: int, line: float
 ) -> float:
     """The line's position from the boundary pixel of each row near the circle's centre
-    (``side`` +1: the line is the boundary at the rows' low end); ``line`` if too few rows."""
-    rows = np.arange(crop.shape[0], dtype=np.float64)
-    near = np.abs(rows - centre_row) <= REFINE_SPAN * r
-    filled = crop.any(axis=1) & near
+    (``side`` +1: the line is the boundary at the rows' low end); ``line`` if too few rows.
+
+    Only the rows within ``REFINE_SPAN * r`` of the centre, and only the columns within the
+    circle's sagitta there (plus a pixel) of the line, can hold such a boundary pixel.
+    """
+    span = REFINE_SPAN * r
+    first = max(0, math.ceil(centre_row - span))
+    last = max(first, min(crop.shape[0], math.floor(centre_row + span) + 1))
+    depth = min(crop.shape[1], math.ceil(r - math.sqrt(r * r - span * span)) + 2)
+    band = crop[first:last, :depth] if side > 0 else crop[first:last, crop.shape[1] - depth :]
+    if side < 0:
+        band = band[:, ::-1]
+    filled = band.any(axis=1)
     if np.count_nonzero(filled) < REFINE_MIN_ROWS:
         return line
-    picked = crop[filled]
-    if side > 0:
-        edge = offset + picked.argmax(axis=1) - 0.5
-    else:
-        edge = offset + picked.shape[1] - 1 - picked[:, ::-1].argmax(axis=1) + 0.5
-    sagitta = r - np.sqrt(np.maximum(r * r - (rows[filled] - centre_row) ** 2, 0.0))
-    estimates = edge - side * sagitta
+    inward = band.argmax(axis=1)[filled]  # px from the line to the boundary pixel's centre
+    rows = np.arange(first, last, dtype=np.float64)[filled]
+    sagitta = r - np.sqrt(np.maximum(r * r - (rows - centre_row) ** 2, 0.0))
+    # in line coordinates a row's boundary pixel edge is at inward px; the circle's there
+    # at sagitta px: each row says the line is (inward - sagitta) px further in
+    shift = inward - sagitta
     # the true line lies within half a pixel of the extreme pixel's edge: rows whose
     # boundary is far from the circle (occluded, noisy) say nothing about it
-    estimates = np.sort(estimates[np.abs(estimates - line) <= 1.0])
-    if estimates.size < REFINE_MIN_ROWS:
+    shift = np.sort(shift[np.abs(shift) <= 1.0])
+    if shift.size < REFINE_MIN_ROWS:
         return line
-    trim = estimates.size // 5
-    refined = float(estimates[trim : estimates.size - trim].mean())
-    return min(max(refined, line - 0.5), line + 0.5)
+    trim = shift.size // 5
+    refined = float(shift[trim : shift.size - trim].mean())
+    return line + side * min(max(refined, -0.5), 0.5)
 
 
 def fit_knobs(
@@ -339,7 +354,11 @@ def fit_knobs(
     fit = config.knob_fit
     out: list[Knob] = []
     for m in masks:
-        if np.count_nonzero(m) >= MIN_MASK_PX:
-            knob = fit_knob(m, centre, area, alpha=fit.alpha, beta=fit.beta)
-            out.append(refine_lines(m, knob, centre))
+        x, y, w, h = cv2.boundingRect(m.view(np.uint8))
+        box = (x, y, w, h)
+        try:
+            knob = fit_knob(m, centre, area, alpha=fit.alpha, beta=fit.beta, box=box)
+        except PerceptionError:
+            continue  # too small to be a knob
+        out.append(refine_lines(m, knob, centre, box))
     return out

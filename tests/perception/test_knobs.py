@@ -187,3 +187,12 @@ def test_subpixel_lines_ignore_an_occluded_boundary() -> None:
     knob = fit_knob(mask, (W / 2, H / 2), AREA)
     better = refine_lines(mask, knob, (W / 2, H / 2))
     assert abs(better.u - knob.u) <= 0.5
+
+
+def test_subpixel_lines_keep_the_line_when_the_circle_lies_off_the_mask() -> None:
+    # a centre far below the mask (a bad fit): no row of the mask is near it, so the
+    # vertical line stays on the extreme pixel's edge (right edge 330.5, the mask being
+    # left of the tool centre) and u = 330.5 - r
+    mask = disc(300.0, 200.0, 30.0)
+    refined = refine_lines(mask, Knob(300.0, 600.0, 30.0), (W / 2, H / 2))
+    assert refined.u == pytest.approx(330.5 - 30.0)
