@@ -172,13 +172,22 @@ def _costs(
     first = math.floor(lo / RADIUS_STEP_PX)
     n_bins = math.ceil(hi / RADIUS_STEP_PX) - first + 1
     grid = _depth_grid(crop.shape[0], crop.shape[1], first, n_bins)
+    radii, area_cost = _radius_grid(first, n_bins, area, beta)
     always = cv2.countNonZero(cv2.bitwise_and(crop, grid.always))
     chosen = crop.ravel()[grid.crossing].view(np.bool_)
-    starts = np.bincount(grid.enter[chosen], minlength=n_bins + 1)
-    ends = np.bincount(grid.leave[chosen], minlength=n_bins + 1)
-    inside = (always + np.cumsum(starts) - np.cumsum(ends))[:n_bins]
+    net = np.bincount(grid.enter[chosen], minlength=n_bins + 1)
+    net -= np.bincount(grid.leave[chosen], minlength=n_bins + 1)
+    inside = np.cumsum(net[:n_bins]) + always
+    return radii, (alpha - alpha / n * inside) + area_cost
+
+
+@functools.lru_cache(maxsize=64)
+def _radius_grid(
+    first: int, n_bins: int, area: float, beta: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The window's radii and their area term beta |E - pi r^2| (the same every frame)."""
     radii = (np.arange(n_bins, dtype=np.float64) + first) * RADIUS_STEP_PX
-    return radii, alpha * (1.0 - inside / n) + beta * np.abs(area - math.pi * radii**2)
+    return radii, beta * np.abs(area - math.pi * radii**2)
 
 
 @dataclass(frozen=True)
