@@ -76,4 +76,5 @@ class ConfigError(PlanError):
 
 
 class PerceptionError(EifError):
-    """A frame that cannot be measured: unreadable, or no knob pair in view."""
+    """Perception input that cannot be used: an unreadable frame, no knob pair in view, a
+    model or label file that is missing or malformed."""

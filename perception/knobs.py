@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -227,7 +227,6 @@ def fit_knob_reference(
     *,
     alpha: float = 3.5e4,
     beta: float = 1.0,
-    minimise: Callable[..., float] | None = None,
 ) -> Knob:
     """The same fit the straightforward way: a coarse scan, then scipy's bounded scalar
     minimiser around the best scan point, counting pixels directly at every evaluation."""

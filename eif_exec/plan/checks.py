@@ -277,7 +277,6 @@ def check_disassembly(
     world = _check_existing(c, existing)
     if c.issues:
         raise PlanError(c.issues)
-    c.ids = {}
     sites: list[Site] = []
     gone: set[str] = set()
     for b in removals:
