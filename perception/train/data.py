@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from perception.camera import CameraConfig
 from perception.labels import LabelledFrame, load_yolo_polygons
-from perception.segment.onnx_model import BOUNDARY_PX, INPUT_SIZE, preprocess
+from perception.segment.onnx_model import INPUT_SIZE, boundary_px, preprocess
 from sim.eif_render import render
 from sim.eif_scene import (
     BRICK_COLOURS,
@@ -264,10 +264,11 @@ def class_targets(masks: U8) -> NDArray[np.int64]:
     """Per-pixel classes (0 background, 1 knob top, 2 boundary) of (K, h, w) 0/1 masks.
 
     A knob pixel is boundary when the knob's mask eroded by a disc of radius
-    ``BOUNDARY_PX`` does not contain it, so where knobs touch both rims are boundary.
+    ``boundary_px(INPUT_SIZE)`` does not contain it, so where knobs touch both rims are
+    boundary.
     """
     h, w = masks.shape[1:]
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * BOUNDARY_PX + 1,) * 2)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * boundary_px(INPUT_SIZE) + 1,) * 2)
     foreground = np.zeros((h, w), dtype=bool)
     interior = np.zeros((h, w), dtype=bool)
     for m in masks:

@@ -18,7 +18,13 @@ from eif_exec.errors import PerceptionError
 from perception.camera import CameraConfig
 from perception.labels import list_labelled, load_yolo_polygons, split_by_source
 from perception.metrics import match_masks
-from perception.segment.onnx_model import INPUT_SIZE, OnnxKnobSegmenter, default_model_path
+from perception.segment.onnx_model import (
+    INPUT_SIZE,
+    OnnxKnobSegmenter,
+    boundary_px,
+    default_model_path,
+    min_core_px,
+)
 from sim.eif_render import render
 from sim.eif_scene import BRICK_COLOURS, EifScene, SceneBrick, ToolView
 
@@ -34,6 +40,14 @@ def segmenter() -> OnnxKnobSegmenter:
 def test_shipped_model_loads(segmenter: OnnxKnobSegmenter) -> None:
     assert segmenter.path == default_model_path()
     assert segmenter.path.stat().st_size < 3_000_000
+    assert segmenter.input_size == INPUT_SIZE
+
+
+def test_post_processing_scales_with_the_input_size() -> None:
+    assert boundary_px((160, 160)) == 2
+    assert boundary_px((320, 240)) == 4
+    assert min_core_px((160, 160)) == 25
+    assert min_core_px((320, 240)) == 75
 
 
 @pytest.mark.skipif(not STUDS.is_dir(), reason="shared datasets absent")
@@ -82,9 +96,12 @@ def test_wrong_frame_type(segmenter: OnnxKnobSegmenter) -> None:
         segmenter.segment(np.zeros((480, 640), dtype=np.uint8))
 
 
-def write_constant_model(path: Path, output: NDArray[np.float32]) -> Path:
-    """An ONNX model with input ``image`` (1, 3, 160, 160) whose output is ``output``
-    (added to 0 * mean(image), so the input stays part of the graph)."""
+def write_constant_model(
+    path: Path, output: NDArray[np.float32], input_shape: list[int | str] | None = None
+) -> Path:
+    """An ONNX model with input ``image`` (1, 3, h, w) of the output's h and w (or
+    ``input_shape``) whose output is ``output`` (added to 0 * mean(image), so the input
+    stays part of the graph)."""
     nodes = [
         helper.make_node("ReduceMean", ["image"], ["mean"], keepdims=0),
         helper.make_node(
@@ -94,11 +111,11 @@ def write_constant_model(path: Path, output: NDArray[np.float32]) -> Path:
         helper.make_node("Constant", [], ["value"], value=numpy_helper.from_array(output)),
         helper.make_node("Add", ["value", "nothing"], ["logits"]),
     ]
-    w, h = INPUT_SIZE
+    shape = input_shape or [1, 3, *output.shape[2:]]
     graph = helper.make_graph(
         nodes,
         "knobseg_stub",
-        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, h, w])],
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, shape)],
         [helper.make_tensor_value_info("logits", TensorProto.FLOAT, list(output.shape))],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
@@ -126,6 +143,7 @@ def test_the_edge_lies_where_the_log_odds_is_zero(tmp_path: Path, edge: float) -
     probability 0.5 would put every one of these edges at the middle, 322 px."""
     path = write_constant_model(tmp_path / "edge.onnx", straight_edge_logits(edge, 10.0))
     segmenter = OnnxKnobSegmenter(path, threads=1)
+    assert segmenter.input_size == (160, 160)  # another size than the shipped model's
     (mask,) = segmenter.segment(np.zeros((480, 640, 3), np.uint8))
     frame_edge = 4 * (edge + 0.5) - 0.5
     rows = mask[40:440]  # away from the top and bottom borders
@@ -138,4 +156,11 @@ def test_a_model_with_another_output_shape_is_refused(tmp_path: Path) -> None:
     logits = straight_edge_logits(80.3, 10.0)
     path = write_constant_model(tmp_path / "four.onnx", np.concatenate([logits, logits[:, :1]], 1))
     with pytest.raises(PerceptionError, match=r"expected a model mapping"):
+        OnnxKnobSegmenter(path, threads=1)
+
+
+def test_a_model_without_a_fixed_input_size_is_refused(tmp_path: Path) -> None:
+    logits = straight_edge_logits(80.3, 10.0)
+    path = write_constant_model(tmp_path / "dyn.onnx", logits, [1, 3, "height", "width"])
+    with pytest.raises(PerceptionError, match=r"with a fixed h and w"):
         OnnxKnobSegmenter(path, threads=1)
