@@ -7,14 +7,17 @@ validation split (``split_by_source(frames, 0.25, seed 0)``, never trained on): 
 matched IoU (``perception.metrics.mean_matched_iou``, mean over the frames) and the
 median centroid error in px (640 px wide frames) over all matched knobs, for
 ``OnnxKnobSegmenter`` and ``ClassicalSegmenter(aspect=1.2)``. Latency: median ms per
-``segment`` call over ``--frames`` calls of the whole ONNX pipeline (preprocess,
-inference, instances, upsampling) on the held-out frames resized to the camera's 640x480.
+``segment`` call over ``--frames`` calls of the whole ONNX segmentation (preprocess,
+inference, instances, upsampling) on the held-out frames resized to the camera's 640x480,
+and of the whole pose pipeline the servo runs per frame (``Perception.measure`` without the
+tilt: segment, Algorithm 1, pair).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -23,9 +26,11 @@ import numpy as np
 from numpy.typing import NDArray
 from timing import median_ms
 
+from perception.camera import CameraConfig
 from perception.evaluate import evaluate_labelled, legoscope_config
 from perception.labels import list_labelled, load_yolo_polygons, split_by_source
 from perception.metrics import matched_centroid_errors, mean_matched_iou
+from perception.pipeline import Perception
 from perception.segment.base import Segmenter
 from perception.segment.classical import ClassicalSegmenter
 from perception.segment.onnx_model import OnnxKnobSegmenter
@@ -92,6 +97,16 @@ def main() -> None:
         for im in images
     ]
     print(f"onnx median latency 640x480: {median_ms(onnx, camera, args.frames):.2f} ms")
+    perception = Perception(CameraConfig(), onnx)
+    times = []
+    for k in range(args.frames):
+        start = time.perf_counter()
+        perception.measure(camera[k % len(camera)], tilt=False)
+        times.append(time.perf_counter() - start)
+    print(
+        "onnx whole pose pipeline 640x480 (segment + fit + pair): "
+        f"{1000 * statistics.median(times):.2f} ms"
+    )
 
 
 if __name__ == "__main__":

@@ -59,11 +59,25 @@ Box = tuple[int, int, int, int]
 
 @dataclass(frozen=True, slots=True)
 class Knob:
-    """A fitted knob top: centre (u, v) and radius r, in px."""
+    """A fitted knob top: centre (u, v) and radius r, in px.
+
+    ``su``, ``sv``: which way the centre lies from the trusted bounding lines (+1: at larger
+    u / v), as Algorithm 1 placed it (``u = u_line + su r``); 0 when not known (a knob made
+    by hand). ``pair_pose`` uses them to give both knobs of a pair one radius.
+    """
 
     u: float
     v: float
     r: float
+    su: int = 0
+    sv: int = 0
+
+    def with_radius(self, r: float) -> Knob:
+        """The same trusted lines with radius ``r`` (unchanged when the sides are unknown)."""
+        if not (self.su and self.sv):
+            return self
+        return Knob(self.u + self.su * (r - self.r), self.v + self.sv * (r - self.r), r,
+                    self.su, self.sv)  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,7 +168,7 @@ def fit_knob(
         hi = math.sqrt((expected_area + bound) / math.pi)
     r = float(radii[best])
     u, v = corner.centre(r)
-    return Knob(u, v, r)
+    return Knob(u, v, r, corner.su, corner.sv)
 
 
 def _corner(x: int, y: int, w: int, h: int, tool_centre: tuple[float, float]) -> Corner:
@@ -244,7 +258,7 @@ def fit_knob_reference(
     result = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
     r = float(result.x)
     u, v = corner.centre(r)
-    return Knob(u, v, r)
+    return Knob(u, v, r, corner.su, corner.sv)
 
 
 @dataclass(frozen=True, slots=True)
@@ -278,7 +292,10 @@ def pair_pose(
     ``spacing_tolerance`` (a fraction of one stud at the height) bounds how far two knobs
     may be from one stud apart: a servo that knows its height can be strict, which keeps a
     knob of the brick and a lower knob beyond it (a stud short in perspective) from
-    passing for a pair. Raises ``PerceptionError`` when no pair qualifies.
+    passing for a pair. Both knobs of the pair are the same size: each keeps its trusted
+    bounding lines and takes their mean radius (``Knob.with_radius``), so a difference
+    between the two fitted radii neither moves the midpoint along the pair nor turns it.
+    Raises ``PerceptionError`` when no pair qualifies.
     """
     if len(knobs) < 2:
         raise PerceptionError(f"no knob pair in view: {len(knobs)} knob(s) found")
@@ -306,6 +323,8 @@ def pair_pose(
             f"({spacing_px:.0f} px) apart{within}"
         )
     _, a, b = best
+    shared = (a.r + b.r) / 2
+    a, b = a.with_radius(shared), b.with_radius(shared)
     mid = ((a.u + b.u) / 2, (a.v + b.v) / 2)
     angle = math.degrees(math.atan2(b.v - a.v, b.u - a.u))
     yaw = wrap_deg(angle - ref_yaw, 180.0)
@@ -331,7 +350,9 @@ def refine_lines(
     crop = mask[y : y + h, x : x + w]
     u_line = _subpixel_line(crop, x, knob.v - y, knob.r, corner.su, corner.u_line)
     v_line = _subpixel_line(crop.T, y, knob.u - x, knob.r, corner.sv, corner.v_line)
-    return Knob(u_line + corner.su * knob.r, v_line + corner.sv * knob.r, knob.r)
+    return Knob(
+        u_line + corner.su * knob.r, v_line + corner.sv * knob.r, knob.r, corner.su, corner.sv
+    )
 
 
 def _subpixel_line(

@@ -222,3 +222,31 @@ def test_a_strict_spacing_refuses_a_knob_paired_with_a_lower_one() -> None:
         pair_pose(mixed, CONFIG, spacing_tolerance=0.12)
     exact = [Knob(320.0, 240.0 - 0.5 * s, R), Knob(320.0, 240.0 + 0.5 * s, R)]
     assert pair_pose(exact, CONFIG, spacing_tolerance=0.12).offset_mm == pytest.approx((0, 0))
+
+
+def test_both_knobs_of_a_pair_take_one_radius() -> None:
+    """A vertical pair whose lower knob's mask spills over its far side (the side away from
+    the tool centre, which Algorithm 1 does not trust): the fit gives that knob a larger
+    radius, which alone would move its centre along the pair; with the mean radius the
+    trusted lines place both knobs."""
+    spacing = CONFIG.intrinsics.fx * 8.0 / CONFIG.peek_height_mm
+    cu, cv = CONFIG.pair_reference_px
+    top = (cu + 12.3, cv - spacing / 2 + 0.4)
+    low = (cu + 12.3, cv + spacing / 2 + 0.4)
+    spilt = disc(*low, R) | disc(low[0] + 3, low[1] + 3, R)
+    a, b = sorted(fit_knobs([disc(*top, R), spilt], CONFIG), key=lambda k: k.v)
+    assert b.r - a.r > 0.8  # the spill made the fitted radius larger
+    alone = ((a.v + b.v) / 2) - (top[1] + low[1]) / 2
+    pose = pair_pose([a, b], CONFIG)
+    pa, pb = sorted(pose.knobs, key=lambda k: k.v)
+    assert pa.r == pb.r == pytest.approx((a.r + b.r) / 2)
+    # each keeps its trusted lines (the sides facing the tool centre)
+    assert pa.u - pa.r == pytest.approx(a.u - a.r)
+    assert pa.v + pa.r == pytest.approx(a.v + a.r)  # the top knob's lower edge
+    assert pb.v - pb.r == pytest.approx(b.v - b.r)  # the lower knob's upper edge
+    error = pose.midpoint_px[1] - (top[1] + low[1]) / 2
+    assert abs(error) < 0.1 < abs(alone)
+
+
+def test_a_knob_made_by_hand_keeps_its_centre() -> None:
+    assert Knob(100.0, 200.0, 80.0).with_radius(70.0) == Knob(100.0, 200.0, 80.0)

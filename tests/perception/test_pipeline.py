@@ -12,7 +12,6 @@ import pytest
 from eif_exec.cli import main
 from eif_exec.errors import ConfigError, PerceptionError
 from perception.camera import CameraConfig, load_camera_config
-from perception.knobs import Knob
 from perception.pipeline import Perception, make_segmenter, read_frame
 from perception.segment.base import Image, Mask
 
@@ -54,7 +53,7 @@ def test_no_pair_is_reported_not_guessed() -> None:
     assert m.pair is None
     assert m.error is not None
     assert "no knob pair" in m.error
-    assert m.knobs == [Knob(m.knobs[0].u, m.knobs[0].v, m.knobs[0].r)]
+    assert len(m.knobs) == 1  # the knob is still reported
 
 
 def test_backends_are_chosen_by_config(tmp_path: Path) -> None:
