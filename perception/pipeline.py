@@ -103,6 +103,8 @@ class Perception:
 
 def read_frame(path: str | Path) -> Image:
     """A frame from an image file (``PerceptionError`` if it cannot be read as one)."""
+    if not Path(path).is_file():
+        raise PerceptionError(f"{path}: no such image file")
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise PerceptionError(f"{path}: not a readable image")

@@ -85,7 +85,7 @@ def test_read_frame_refuses_what_is_not_an_image(tmp_path: Path) -> None:
 
 
 def test_perceive_command_on_real_frames(
-    datasets: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    datasets: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
 ) -> None:
     sample = datasets / "legoscope-studs" / "sample.jpg"
     missing = tmp_path / "missing.png"
@@ -97,6 +97,8 @@ def test_perceive_command_on_real_frames(
     lines = [json.loads(line) for line in out.getvalue().splitlines()]
     assert status == 1  # the missing image
     assert set(lines[0]) >= KEYS
-    assert lines[1] == {"image": str(missing), "error": f"{missing}: not a readable image"}
+    assert lines[1] == {"image": str(missing), "error": f"{missing}: no such image file"}
     assert (tmp_path / "ann" / "sample.png").is_file()
-    assert "not a readable image" in capsys.readouterr().err
+    err = capfd.readouterr().err
+    assert "no such image file" in err
+    assert "WARN" not in err  # OpenCV is not asked to open a missing file
