@@ -138,7 +138,8 @@ def legoscope_config(base: CameraConfig | None = None) -> CameraConfig:
 
 def _pair_or_none(masks: Sequence[Mask], config: CameraConfig) -> PairPose | None:
     try:
-        return pair_pose(fit_knobs(masks, config), config)
+        same_side = masks if config.knob_fit.same_side_pairs else None
+        return pair_pose(fit_knobs(masks, config), config, masks=same_side)
     except PerceptionError:
         return None
 

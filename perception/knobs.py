@@ -63,7 +63,8 @@ class Knob:
 
     ``su``, ``sv``: which way the centre lies from the trusted bounding lines (+1: at larger
     u / v), as Algorithm 1 placed it (``u = u_line + su r``); 0 when not known (a knob made
-    by hand). ``pair_pose`` uses them to give both knobs of a pair one radius.
+    by hand). ``mask_index``: the mask it was fitted from (-1: not known). ``pair_pose``
+    uses them to fit both knobs of a pair from the same sides with one radius.
     """
 
     u: float
@@ -71,13 +72,14 @@ class Knob:
     r: float
     su: int = 0
     sv: int = 0
+    mask_index: int = -1
 
     def with_radius(self, r: float) -> Knob:
         """The same trusted lines with radius ``r`` (unchanged when the sides are unknown)."""
         if not (self.su and self.sv):
             return self
         return Knob(self.u + self.su * (r - self.r), self.v + self.sv * (r - self.r), r,
-                    self.su, self.sv)  # fmt: skip
+                    self.su, self.sv, self.mask_index)  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,8 +133,12 @@ def fit_knob(
     alpha: float = 3.5e4,
     beta: float = 1.0,
     box: Box | None = None,
+    sides: tuple[int, int] | None = None,
 ) -> Knob:
     """Algorithm 1 for one mask: the global minimum of C(r) on a 0.02 px radius grid.
+
+    ``sides`` (su, sv) forces the trusted bounding lines (see ``Knob``) instead of the ones
+    facing ``tool_centre``.
 
     C is first evaluated for radii within 20% of the expected one. Outside any window C(r)
     is at least its area term, so if the best cost found is below the area term at the
@@ -145,7 +151,7 @@ def fit_knob(
     x, y, w, h = box if box is not None else cv2.boundingRect(m8)
     if w * h < MIN_MASK_PX:
         raise PerceptionError(f"knob mask of {w * h} px is too small to fit")
-    corner = _corner(x, y, w, h, tool_centre)
+    corner = _corner(x, y, w, h, tool_centre, sides)
     # turn the box so the trusted corner is its top-left: depths are then the same for
     # every mask of this size
     crop = np.ascontiguousarray(m8[y : y + h, x : x + w][:: corner.sv, :: corner.su])
@@ -171,11 +177,17 @@ def fit_knob(
     return Knob(u, v, r, corner.su, corner.sv)
 
 
-def _corner(x: int, y: int, w: int, h: int, tool_centre: tuple[float, float]) -> Corner:
-    """The trusted corner of a mask's bounding box: the sides facing the tool centre."""
+def _corner(
+    x: int, y: int, w: int, h: int, tool_centre: tuple[float, float],
+    sides: tuple[int, int] | None = None,
+) -> Corner:  # fmt: skip
+    """The trusted corner of a mask's bounding box: the sides facing the tool centre (or
+    ``sides``, (su, sv) as in ``Corner``)."""
     cu, cv = tool_centre
     su = 1 if x + w / 2 >= cu else -1  # right of the centre: its left edge is trusted
     sv = 1 if y + h / 2 >= cv else -1
+    if sides is not None:
+        su, sv = sides
     return Corner(x - 0.5 if su > 0 else x + w - 0.5, y - 0.5 if sv > 0 else y + h - 0.5, su, sv)
 
 
@@ -281,6 +293,7 @@ def pair_pose(
     *,
     max_yaw_deg: float | None = None,
     spacing_tolerance: float = PAIR_SPACING_TOLERANCE,
+    masks: Sequence[Mask] | None = None,
 ) -> PairPose:
     """The knob pair nearest the tool centre, its midpoint, yaw and offset.
 
@@ -292,10 +305,9 @@ def pair_pose(
     ``spacing_tolerance`` (a fraction of one stud at the height) bounds how far two knobs
     may be from one stud apart: a servo that knows its height can be strict, which keeps a
     knob of the brick and a lower knob beyond it (a stud short in perspective) from
-    passing for a pair. Both knobs of the pair are the same size: each keeps its trusted
-    bounding lines and takes their mean radius (``Knob.with_radius``), so a difference
-    between the two fitted radii neither moves the midpoint along the pair nor turns it.
-    Raises ``PerceptionError`` when no pair qualifies.
+    passing for a pair. With ``masks`` (those ``fit_knobs`` fitted ``knobs`` from) both
+    knobs of the pair are fitted from the same side across it (``_same_sides``); then both
+    take one radius, their mean. Raises ``PerceptionError`` when no pair qualifies.
     """
     if len(knobs) < 2:
         raise PerceptionError(f"no knob pair in view: {len(knobs)} knob(s) found")
@@ -323,6 +335,10 @@ def pair_pose(
             f"({spacing_px:.0f} px) apart{within}"
         )
     _, a, b = best
+    if masks is not None:
+        a, b = _same_sides(a, b, masks, config, height_mm)
+    # the two knobs are the same size: one radius (their mean) for both, so a difference
+    # between their fitted radii does not move the midpoint or turn the pair
     shared = (a.r + b.r) / 2
     a, b = a.with_radius(shared), b.with_radius(shared)
     mid = ((a.u + b.u) / 2, (a.v + b.v) / 2)
@@ -346,13 +362,15 @@ def refine_lines(
     their mean dithers the quantisation away. The radius is kept.
     """
     x, y, w, h = box if box is not None else cv2.boundingRect(mask.view(np.uint8))
-    corner = _corner(x, y, w, h, tool_centre)
+    sides = (knob.su, knob.sv) if knob.su and knob.sv else None
+    corner = _corner(x, y, w, h, tool_centre, sides)
     crop = mask[y : y + h, x : x + w]
     u_line = _subpixel_line(crop, x, knob.v - y, knob.r, corner.su, corner.u_line)
     v_line = _subpixel_line(crop.T, y, knob.u - x, knob.r, corner.sv, corner.v_line)
     return Knob(
-        u_line + corner.su * knob.r, v_line + corner.sv * knob.r, knob.r, corner.su, corner.sv
-    )
+        u_line + corner.su * knob.r, v_line + corner.sv * knob.r, knob.r, corner.su,
+        corner.sv, knob.mask_index,
+    )  # fmt: skip
 
 
 def _subpixel_line(
@@ -394,17 +412,57 @@ def fit_knobs(
     masks: Sequence[Mask], config: CameraConfig, height_mm: float | None = None
 ) -> list[Knob]:
     """Algorithm 1 over every mask, with sub-pixel bounding lines (``refine_lines``); masks
-    too small to fit are skipped."""
+    too small to fit are skipped. Each knob's ``mask_index`` is its mask's place in
+    ``masks``."""
+    out: list[Knob] = []
+    for i, m in enumerate(masks):
+        try:
+            out.append(_fit_one(m, i, config, height_mm))
+        except PerceptionError:
+            continue  # too small to be a knob
+    return out
+
+
+def _fit_one(
+    mask: Mask, index: int, config: CameraConfig, height_mm: float | None,
+    sides: tuple[int, int] | None = None,
+) -> Knob:  # fmt: skip
     area = config.expected_knob_area_px(height_mm)
     centre = config.pair_reference_px
     fit = config.knob_fit
-    out: list[Knob] = []
-    for m in masks:
-        x, y, w, h = cv2.boundingRect(m.view(np.uint8))
-        box = (x, y, w, h)
-        try:
-            knob = fit_knob(m, centre, area, alpha=fit.alpha, beta=fit.beta, box=box)
-        except PerceptionError:
-            continue  # too small to be a knob
-        out.append(refine_lines(m, knob, centre, box))
-    return out
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    box = (x, y, w, h)
+    knob = fit_knob(mask, centre, area, alpha=fit.alpha, beta=fit.beta, box=box, sides=sides)
+    knob = Knob(knob.u, knob.v, knob.r, knob.su, knob.sv, index)
+    return refine_lines(mask, knob, centre, box)
+
+
+def _same_sides(
+    a: Knob, b: Knob, masks: Sequence[Mask], config: CameraConfig, height_mm: float | None
+) -> tuple[Knob, Knob]:
+    """The pair refitted so that both knobs use the same bounding line across the pair
+    (the masks are ``fit_knobs``'s, indexed by ``Knob.mask_index``).
+
+    Along the pair the trusted lines face each other; across it (u for a pair stacked in
+    v) the rule "the side nearer the tool centre" can pick the left edge of one knob and
+    the right edge of the other when the pair straddles the centre, and then the
+    difference of their centres holds twice the radius, whose error turns the pair. Both
+    then take the side facing the tool centre from the pair's midpoint. Knobs without a
+    known mask are returned as they are.
+    """
+    along_v = abs(b.v - a.v) >= abs(b.u - a.u)
+    if (a.su == b.su if along_v else a.sv == b.sv) or not (0 <= a.mask_index < len(masks)):
+        return a, b
+    if not (0 <= b.mask_index < len(masks)):
+        return a, b
+    cu, cv = config.pair_reference_px
+    if along_v:
+        su = 1 if (a.u + b.u) / 2 >= cu else -1
+        sides_a, sides_b = (su, a.sv), (su, b.sv)
+    else:
+        sv = 1 if (a.v + b.v) / 2 >= cv else -1
+        sides_a, sides_b = (a.su, sv), (b.su, sv)
+    return (
+        _fit_one(masks[a.mask_index], a.mask_index, config, height_mm, sides_a),
+        _fit_one(masks[b.mask_index], b.mask_index, config, height_mm, sides_b),
+    )

@@ -85,7 +85,8 @@ class Perception:
         m.knobs = fit_knobs(m.masks, self.config)
         t2 = time.perf_counter()
         try:
-            m.pair = pair_pose(m.knobs, self.config)
+            masks = m.masks if self.config.knob_fit.same_side_pairs else None
+            m.pair = pair_pose(m.knobs, self.config, masks=masks)
         except PerceptionError as exc:
             m.error = str(exc)
         t3 = time.perf_counter()

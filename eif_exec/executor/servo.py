@@ -95,6 +95,7 @@ class Servo:
                     perception.config,
                     max_yaw_deg=self.config.max_pair_yaw_deg,
                     spacing_tolerance=self.config.pair_spacing_tolerance,
+                    masks=m.masks if perception.config.knob_fit.same_side_pairs else None,
                 )
             except PerceptionError as exc:
                 m.error = str(exc)

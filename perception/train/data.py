@@ -59,6 +59,11 @@ PEEK_SEED_BASE = 1_000_000
 """Sensor-noise seeds of peek frames start here (apart from ``random_view``'s)."""
 EDGE_BAND_WEIGHT = 3.0
 """Loss weight (times the class weight) of the input pixels on a knob's edge band."""
+TRUSTED_EDGE_FACTOR = 1.0
+"""Further factor on the edge band where Algorithm 1 reads it: the quarter of each knob's
+rim around its bounding line facing the frame centre (the tool centre) in u, and in v.
+1 in the shipped recipe; ``--trusted-edge-factor 2`` trains the candidate model of
+docs/performance.md."""
 
 U8 = NDArray[np.uint8]
 
@@ -233,7 +238,9 @@ def render_samples(count: int, seed: int, workers: int = 2, *, peek: bool = Fals
         return list(pool.map(_render_one, jobs, chunksize=8))
 
 
-def soft_targets(coverage: NDArray[np.float32]) -> NDArray[np.float32]:
+def soft_targets(
+    coverage: NDArray[np.float32], trusted_factor: float = TRUSTED_EDGE_FACTOR
+) -> NDArray[np.float32]:
     """Per-pixel class probabilities ``(3, h, w)`` and edge-band weights from ``(K, h, w)``
     knob-top coverage fractions (area averages of the exact masks) at the input size.
 
@@ -241,7 +248,8 @@ def soft_targets(coverage: NDArray[np.float32]) -> NDArray[np.float32]:
     (the ``class_targets`` of the masks at coverage > 0.5, with the knob share of an edge
     pixel its coverage, the rest background, so the interpolated log-odds can place the
     edge inside a pixel), then ``EDGE_BAND_WEIGHT`` on the pixels whose 3x3 neighbourhood
-    holds both knob and background (1 elsewhere).
+    holds both knob and background (1 elsewhere), times ``trusted_factor`` on the band's
+    trusted quarters (``_trusted_band``).
     """
     h, w = coverage.shape[1:]
     binary = (coverage > 0.5).astype(np.uint8)
@@ -257,7 +265,33 @@ def soft_targets(coverage: NDArray[np.float32]) -> NDArray[np.float32]:
     square = np.ones((3, 3), np.uint8)
     band = cv2.dilate(foreground, square) != cv2.erode(foreground, square)
     out[3] = np.where(band, EDGE_BAND_WEIGHT, 1.0)
+    if trusted_factor != 1.0:
+        out[3][band & _trusted_band(coverage)] *= trusted_factor
     return out
+
+
+def _trusted_band(coverage: NDArray[np.float32]) -> NDArray[np.bool_]:
+    """Pixels near the rim quarters whose bounding lines Algorithm 1 trusts: for each knob
+    (its coverage centroid), those nearer its centroid's u than v offset on the side facing
+    the frame centre in u, and those nearer in v on the side facing it in v."""
+    h, w = coverage.shape[1:]
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
+    near = np.zeros((h, w), dtype=np.bool_)
+    square = np.ones((3, 3), np.uint8)
+    for c in coverage:
+        total = float(c.sum())
+        if total <= 0:
+            continue
+        cu, cv = float((c * uu).sum()) / total, float((c * vv).sum()) / total
+        du, dv = uu - cu, vv - cv
+        su = 1.0 if cu >= (w - 1) / 2 else -1.0  # right of the centre: its left rim
+        sv = 1.0 if cv >= (h - 1) / 2 else -1.0
+        facing = ((np.abs(du) >= np.abs(dv)) & (du * su < 0)) | (
+            (np.abs(dv) > np.abs(du)) & (dv * sv < 0)
+        )
+        own = cv2.dilate((c > 0).astype(np.uint8), square).astype(np.bool_)
+        near |= own & facing
+    return near
 
 
 def class_targets(masks: U8) -> NDArray[np.int64]:
@@ -297,7 +331,10 @@ def _photometric(image: U8, rng: np.random.Generator, hue_range: float) -> U8:
 
 
 def augment(
-    sample: Sample, rng: np.random.Generator, hue_range: float
+    sample: Sample,
+    rng: np.random.Generator,
+    hue_range: float,
+    trusted_factor: float = TRUSTED_EDGE_FACTOR,
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """A random variant: network input ``(3, h, w)`` and ``soft_targets`` ``(4, h, w)``.
 
@@ -332,4 +369,4 @@ def augment(
     stack = np.array([m for m in small if m.max() > 0.5], dtype=np.float32).reshape(-1, ih, iw)
     image = np.asarray(cv2.resize(warped, INPUT_SIZE, interpolation=cv2.INTER_AREA), np.uint8)
     x = preprocess(_photometric(image, rng, hue_range))[0]
-    return x, soft_targets(stack)
+    return x, soft_targets(stack, trusted_factor)

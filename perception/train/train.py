@@ -12,8 +12,9 @@ frames near the aligned peek (``perception.train.data.peek_view``) from
 ``REAL_FRACTION``, a peek frame with ``PEEK_FRACTION``, else a random render, freshly
 augmented. Loss (``soft_loss``): cross-entropy over the three classes with
 ``CLASS_WEIGHTS`` against soft targets (an edge pixel's knob share is its coverage, see
-``perception.train.data.soft_targets``), the edge band weighted ``EDGE_BAND_WEIGHT``;
-AdamW with a one-cycle learning rate over ``--steps`` steps.
+``perception.train.data.soft_targets``), the edge band weighted ``EDGE_BAND_WEIGHT`` (and
+its quarters that Algorithm 1 reads ``--trusted-edge-factor`` times more: 1 in the shipped
+recipe); AdamW with a one-cycle learning rate over ``--steps`` steps.
 
 Determinism: Python, NumPy and torch are seeded from ``--seed``, torch runs with
 ``use_deterministic_algorithms(True)`` and ``--threads`` intra-op threads (default 2),
@@ -77,6 +78,7 @@ def batch(
     peek: list[Sample],
     size: int,
     rng: np.random.Generator,
+    trusted_factor: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``size`` augmented samples: inputs ``(N, 3, h, w)`` and soft targets ``(N, 4, h, w)``
     (``perception.train.data.soft_targets``)."""
@@ -84,11 +86,14 @@ def batch(
     for _ in range(size):
         draw = rng.random()
         if draw < REAL_FRACTION:
-            x, y = augment(real[int(rng.integers(len(real)))], rng, REAL_HUE_RANGE)
+            x, y = augment(real[int(rng.integers(len(real)))], rng, REAL_HUE_RANGE, trusted_factor)
         elif draw < REAL_FRACTION + PEEK_FRACTION and peek:
-            x, y = augment(peek[int(rng.integers(len(peek)))], rng, RENDERED_HUE_RANGE)
+            x, y = augment(
+                peek[int(rng.integers(len(peek)))], rng, RENDERED_HUE_RANGE, trusted_factor
+            )
         else:
-            x, y = augment(rendered[int(rng.integers(len(rendered)))], rng, RENDERED_HUE_RANGE)
+            pick = rendered[int(rng.integers(len(rendered)))]
+            x, y = augment(pick, rng, RENDERED_HUE_RANGE, trusted_factor)
         xs.append(x)
         ys.append(y)
     return torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ys))
@@ -119,7 +124,7 @@ def train(
     start = time.perf_counter()
     running = 0.0
     for step in range(1, args.steps + 1):
-        x, y = batch(real, rendered, peek, args.batch, rng)
+        x, y = batch(real, rendered, peek, args.batch, rng, args.trusted_edge_factor)
         opt.zero_grad()
         loss = soft_loss(model(x), y)
         torch.autograd.backward(loss)
@@ -165,6 +170,12 @@ def main() -> None:
     ap.add_argument("--rendered", type=int, default=400, help="rendered frames to generate")
     ap.add_argument("--peek", type=int, default=800, help="rendered peek-position frames")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--trusted-edge-factor",
+        type=float,
+        default=1.0,
+        help="extra loss weight of the edges Algorithm 1 reads (1: the shipped recipe)",
+    )
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--workers", type=int, default=2, help="render processes")
     args = ap.parse_args()

@@ -250,3 +250,25 @@ def test_both_knobs_of_a_pair_take_one_radius() -> None:
 
 def test_a_knob_made_by_hand_keeps_its_centre() -> None:
     assert Knob(100.0, 200.0, 80.0).with_radius(70.0) == Knob(100.0, 200.0, 80.0)
+
+
+def test_a_pair_straddling_the_centre_is_fitted_from_one_side() -> None:
+    """A vertical pair across the tool centre's column: the paper's rule takes the upper
+    knob's left edge and the lower knob's right edge, so a spill on that right edge turns
+    the pair. Given the masks, both knobs are refitted from the side facing the centre
+    from the pair's midpoint (here both left edges), and the yaw is right."""
+    spacing = CONFIG.intrinsics.fx * 8.0 / CONFIG.peek_height_mm
+    cu, cv = CONFIG.pair_reference_px
+    top = (cu + 3.6, cv - spacing / 2)
+    low = (cu - 2.6, cv + spacing / 2)
+    spilt = disc(*low, R) | disc(low[0] + 3, low[1], R)  # its right edge spills 3 px
+    masks = [disc(*top, R), spilt]
+    knobs = fit_knobs(masks, CONFIG)
+    assert sorted(k.su for k in knobs) == [-1, 1]  # opposite sides across the pair
+    truth = math.degrees(math.atan2(low[1] - top[1], low[0] - top[0])) - 90.0
+    plain = pair_pose(knobs, CONFIG)
+    pose = pair_pose(knobs, CONFIG, masks=masks)
+    assert {k.su for k in pose.knobs} == {1}
+    assert abs(pose.yaw_deg - truth) < 0.05 < abs(plain.yaw_deg - truth)
+    # the spill still enlarges the shared radius a little (by half its own share)
+    assert pose.midpoint_px[0] == pytest.approx((top[0] + low[0]) / 2, abs=0.3)

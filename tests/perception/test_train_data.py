@@ -9,6 +9,7 @@ from perception.train.data import (
     PEEK_HEIGHT_MM,
     PEEK_OFFSET_MM,
     PEEK_YAW_DEG,
+    TRUSTED_EDGE_FACTOR,
     peek_view,
     soft_targets,
 )
@@ -53,3 +54,19 @@ def test_peek_views_are_seeded_and_near_a_pair() -> None:
         assert abs(view.yaw_deg) <= PEEK_YAW_DEG
         assert PEEK_HEIGHT_MM[0] <= view.height_mm <= PEEK_HEIGHT_MM[1]
         assert view.seed == i
+
+
+def test_the_trusted_rim_quarters_weigh_more() -> None:
+    """A knob right of and below the frame centre: Algorithm 1 reads its left and upper
+    bounding lines, so with a trusted factor the band there weighs that much more."""
+    coverage = np.zeros((1, 64, 64), dtype=np.float32)
+    vv, uu = np.mgrid[0:64, 0:64]
+    coverage[0][(uu - 44) ** 2 + (vv - 40) ** 2 <= 81] = 1.0
+    assert TRUSTED_EDGE_FACTOR == 1.0  # the shipped recipe leaves them alone
+    assert (soft_targets(coverage)[3] <= EDGE_BAND_WEIGHT).all()
+    out = soft_targets(coverage, trusted_factor=2.0)
+    assert out[3, 40, 35] == EDGE_BAND_WEIGHT * 2.0  # left rim
+    assert out[3, 31, 44] == EDGE_BAND_WEIGHT * 2.0  # upper rim
+    assert out[3, 40, 53] == EDGE_BAND_WEIGHT  # right rim
+    assert out[3, 49, 44] == EDGE_BAND_WEIGHT  # lower rim
+    assert out[3, 40, 44] == 1.0
