@@ -138,8 +138,7 @@ def legoscope_config(base: CameraConfig | None = None) -> CameraConfig:
 
 def _pair_or_none(masks: Sequence[Mask], config: CameraConfig) -> PairPose | None:
     try:
-        same_side = masks if config.knob_fit.same_side_pairs else None
-        return pair_pose(fit_knobs(masks, config), config, masks=same_side)
+        return pair_pose(fit_knobs(masks, config), config, masks=masks)
     except PerceptionError:
         return None
 
@@ -259,7 +258,8 @@ class SweepReport:
         return out
 
 
-def _axis(name: str, commanded: int, errors: Sequence[float]) -> AxisReport:
+def axis_report(name: str, commanded: int, errors: Sequence[float]) -> AxisReport:
+    """Statistics of one axis's errors (measured - commanded) over ``commanded`` frames."""
     n = len(errors)
     return AxisReport(
         axis=name,
@@ -375,7 +375,7 @@ def rendered_sweep(
         segmenter="oracle" if oracle is not None else type(segmenter).__name__,
         colours=tuple(colours),
         seed=seed,
-        axes={a: _axis(a, commanded[a], errors[a]) for a in AXES},
+        axes={a: axis_report(a, commanded[a], errors[a]) for a in AXES},
         calibration=calibrations,
         seconds=time.perf_counter() - start,
     )

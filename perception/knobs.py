@@ -28,7 +28,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -305,9 +305,10 @@ def pair_pose(
     ``spacing_tolerance`` (a fraction of one stud at the height) bounds how far two knobs
     may be from one stud apart: a servo that knows its height can be strict, which keeps a
     knob of the brick and a lower knob beyond it (a stud short in perspective) from
-    passing for a pair. With ``masks`` (those ``fit_knobs`` fitted ``knobs`` from) both
-    knobs of the pair are fitted from the same side across it (``_same_sides``); then both
-    take one radius, their mean. Raises ``PerceptionError`` when no pair qualifies.
+    passing for a pair. With ``masks`` (those ``fit_knobs`` fitted ``knobs`` from) and
+    ``config.knob_fit.same_side_pairs`` both knobs of the pair are refitted from the same
+    side across it (``_same_sides``); then both take one radius, their mean. Raises
+    ``PerceptionError`` when no pair qualifies.
     """
     if len(knobs) < 2:
         raise PerceptionError(f"no knob pair in view: {len(knobs)} knob(s) found")
@@ -335,7 +336,7 @@ def pair_pose(
             f"({spacing_px:.0f} px) apart{within}"
         )
     _, a, b = best
-    if masks is not None:
+    if masks is not None and config.knob_fit.same_side_pairs:
         a, b = _same_sides(a, b, masks, config, height_mm)
     # the two knobs are the same size: one radius (their mean) for both, so a difference
     # between their fitted radii does not move the midpoint or turn the pair
@@ -433,8 +434,7 @@ def _fit_one(
     x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
     box = (x, y, w, h)
     knob = fit_knob(mask, centre, area, alpha=fit.alpha, beta=fit.beta, box=box, sides=sides)
-    knob = Knob(knob.u, knob.v, knob.r, knob.su, knob.sv, index)
-    return refine_lines(mask, knob, centre, box)
+    return refine_lines(mask, replace(knob, mask_index=index), centre, box)
 
 
 def _same_sides(
@@ -451,9 +451,8 @@ def _same_sides(
     known mask are returned as they are.
     """
     along_v = abs(b.v - a.v) >= abs(b.u - a.u)
-    if (a.su == b.su if along_v else a.sv == b.sv) or not (0 <= a.mask_index < len(masks)):
-        return a, b
-    if not (0 <= b.mask_index < len(masks)):
+    agree = a.su == b.su if along_v else a.sv == b.sv
+    if agree or not all(0 <= k.mask_index < len(masks) for k in (a, b)):
         return a, b
     cu, cv = config.pair_reference_px
     if along_v:

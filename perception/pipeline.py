@@ -12,7 +12,7 @@ import numpy as np
 
 from eif_exec.errors import PerceptionError
 from perception.camera import CameraConfig
-from perception.knobs import Knob, PairPose, fit_knobs, pair_pose
+from perception.knobs import PAIR_SPACING_TOLERANCE, Knob, PairPose, fit_knobs, pair_pose
 from perception.segment.base import Image, Mask, Segmenter
 from perception.tilt import find_reflection, tilt_deg
 
@@ -76,8 +76,19 @@ class Perception:
         self.config = config
         self.segmenter = segmenter if segmenter is not None else make_segmenter(config)
 
-    def measure(self, image: Image, name: str = "frame", *, tilt: bool = True) -> Measurement:
-        """Measure one BGR frame; a frame without a knob pair gives ``error``, not a guess."""
+    def measure(
+        self,
+        image: Image,
+        name: str = "frame",
+        *,
+        tilt: bool = True,
+        max_yaw_deg: float | None = None,
+        spacing_tolerance: float = PAIR_SPACING_TOLERANCE,
+    ) -> Measurement:
+        """Measure one BGR frame; a frame without a knob pair gives ``error``, not a guess.
+
+        ``max_yaw_deg`` and ``spacing_tolerance``: which pairs qualify (``pair_pose``).
+        """
         m = Measurement(image=name)
         t0 = time.perf_counter()
         m.masks = self.segmenter.segment(image)
@@ -85,8 +96,13 @@ class Perception:
         m.knobs = fit_knobs(m.masks, self.config)
         t2 = time.perf_counter()
         try:
-            masks = m.masks if self.config.knob_fit.same_side_pairs else None
-            m.pair = pair_pose(m.knobs, self.config, masks=masks)
+            m.pair = pair_pose(
+                m.knobs,
+                self.config,
+                max_yaw_deg=max_yaw_deg,
+                spacing_tolerance=spacing_tolerance,
+                masks=m.masks,
+            )
         except PerceptionError as exc:
             m.error = str(exc)
         t3 = time.perf_counter()

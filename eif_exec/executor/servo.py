@@ -21,7 +21,7 @@ from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ServoConfig
 from eif_exec.executor.motion import Motion, image_to_robot
 from eif_exec.geometry import Pose, wrap_deg
-from perception.knobs import PairPose, pair_pose
+from perception.knobs import PairPose
 from perception.pipeline import Measurement
 
 JPEG_QUALITY = 85
@@ -86,20 +86,14 @@ class Servo:
         if blocked:
             m = Measurement(image=step_id or "frame", error=f"view blocked (mean grey {grey:.0f})")
         else:
-            m = perception.measure(frame.image, step_id or "frame", tilt=tilt)
-        pair = None
-        if m.knobs:
-            try:
-                pair = pair_pose(
-                    m.knobs,
-                    perception.config,
-                    max_yaw_deg=self.config.max_pair_yaw_deg,
-                    spacing_tolerance=self.config.pair_spacing_tolerance,
-                    masks=m.masks if perception.config.knob_fit.same_side_pairs else None,
-                )
-            except PerceptionError as exc:
-                m.error = str(exc)
-        m.pair = pair
+            m = perception.measure(
+                frame.image,
+                step_id or "frame",
+                tilt=tilt,
+                max_yaw_deg=self.config.max_pair_yaw_deg,
+                spacing_tolerance=self.config.pair_spacing_tolerance,
+            )
+        pair = m.pair
         if pair is None and m.error is None:
             m.error = "no knob pair in view"
         look = Look(frame, m, pair, blocked)

@@ -5,8 +5,8 @@ the place step's target). The tool is put exactly over the pair (the paper's man
 alignment: in the simulated cell the true pose is known) and one reading there calibrates
 the perception (``pair_midpoint_px``, ``yaw_deg``; at the reflection target,
 ``reflection_px``), as the paper does. Then, every frame captured through the HTTP camera
-driver and measured by ``Servo.look`` (the servo's own code: ``Perception.measure`` and
-``pair_pose`` with the servo's ``max_pair_yaw_deg``):
+driver and measured by ``Servo.look`` (the servo's own code: ``Perception.measure`` with
+the servo's pair constraints):
 
 * x, y: the arm jogs (``move_linear``) 0.5 mm steps, three each way on both axes (7 x 7 =
   49 positions); the measured pair offset in the robot frame (``image_to_robot``) is the
@@ -24,7 +24,6 @@ A frame that gives no pair (no reflection for pitch and roll) is counted as fail
 from __future__ import annotations
 
 import math
-import statistics
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -37,7 +36,7 @@ from eif_exec.executor.motion import Motion, image_to_robot, target_pose
 from eif_exec.executor.servo import Look, Servo
 from eif_exec.geometry import STUD_PITCH_MM, Pose, wrap_deg
 from eif_exec.program import Step
-from perception.evaluate import brick_tilt_deg
+from perception.evaluate import AXES, UNITS, axis_report, brick_tilt_deg
 from perception.pipeline import Perception
 from sim.experiments.common import (
     PAPER_STD,
@@ -58,8 +57,6 @@ TILT_STEP_DEG = 2.0
 TILT_STEPS = 3
 TILT_VIEW_YAW_DEG = 90.0
 """Tool yaw over the reflection target: the renderer's camera at yaw 0."""
-AXES = ("x", "y", "yaw", "pitch", "roll")
-UNITS = {"x": "mm", "y": "mm", "yaw": "deg", "pitch": "deg", "roll": "deg"}
 SAFE_Z_MM = 60.0
 
 ROW_COLUMNS = (
@@ -122,15 +119,16 @@ class AccuracyReport:
             rows = [s for s in self.samples if s.group == groups[axis]]
             attr = f"err_{axis}_{UNITS[axis]}"
             errors = [v for s in rows if (v := getattr(s, attr)) is not None]
+            r = axis_report(axis, len(rows), errors)
             out.append(
                 AxisStats(
                     axis=axis,
-                    unit=UNITS[axis],
-                    commanded=len(rows),
-                    failed=len(rows) - len(errors),
-                    std=statistics.stdev(errors) if len(errors) >= 2 else None,
-                    mean=statistics.fmean(errors) if errors else None,
-                    max_abs=max(abs(e) for e in errors) if errors else None,
+                    unit=r.unit,
+                    commanded=r.commanded,
+                    failed=r.failed,
+                    std=r.std,
+                    mean=r.mean,
+                    max_abs=r.max_abs,
                     paper=PAPER_STD[axis],
                     target=TARGET_STD[axis],
                 )

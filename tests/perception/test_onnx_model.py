@@ -125,11 +125,13 @@ def write_constant_model(
     return path
 
 
-def straight_edge_logits(edge: float, slope: float) -> NDArray[np.float32]:
-    """(1, 3, 160, 160) logits of a knob top covering the input columns left of ``edge``
-    (input px, pixel centres at integers): top logit ``slope * (edge - u)``, background 0,
-    boundary far below, so the log-odds is the top logit."""
-    u = np.broadcast_to(np.arange(160, dtype=np.float32), (160, 160))
+def straight_edge_logits(
+    edge: float, slope: float, width: int = 160, height: int = 160
+) -> NDArray[np.float32]:
+    """(1, 3, height, width) logits of a knob top covering the input columns left of
+    ``edge`` (input px, pixel centres at integers): top logit ``slope * (edge - u)``,
+    background 0, boundary far below, so the log-odds is the top logit."""
+    u = np.broadcast_to(np.arange(width, dtype=np.float32), (height, width))
     top = slope * (edge - u)
     return np.stack([np.zeros_like(top), top, np.full_like(top, -50.0)])[np.newaxis]
 
@@ -143,7 +145,7 @@ def test_the_edge_lies_where_the_log_odds_is_zero(tmp_path: Path, edge: float) -
     probability 0.5 would put every one of these edges at the middle, 322 px."""
     path = write_constant_model(tmp_path / "edge.onnx", straight_edge_logits(edge, 10.0))
     segmenter = OnnxKnobSegmenter(path, threads=1)
-    assert segmenter.input_size == (160, 160)  # another size than the shipped model's
+    assert segmenter.input_size == (160, 160)
     (mask,) = segmenter.segment(np.zeros((480, 640, 3), np.uint8))
     frame_edge = 4 * (edge + 0.5) - 0.5
     rows = mask[40:440]  # away from the top and bottom borders
@@ -164,3 +166,18 @@ def test_a_model_without_a_fixed_input_size_is_refused(tmp_path: Path) -> None:
     path = write_constant_model(tmp_path / "dyn.onnx", logits, [1, 3, "height", "width"])
     with pytest.raises(PerceptionError, match=r"with a fixed h and w"):
         OnnxKnobSegmenter(path, threads=1)
+
+
+def test_a_model_of_another_input_size_drops_in(tmp_path: Path) -> None:
+    """A 96x64 model (not the shipped 160x160): frames are resized to its input, and the
+    edge lands where its log-odds is zero, 640/96 frame px per input px."""
+    path = write_constant_model(tmp_path / "small.onnx", straight_edge_logits(48.3, 10.0, 96, 64))
+    segmenter = OnnxKnobSegmenter(path, threads=1)
+    assert segmenter.input_size == (96, 64) != INPUT_SIZE
+    (mask,) = segmenter.segment(np.zeros((480, 640, 3), np.uint8))
+    assert mask.shape == (480, 640)
+    frame_edge = 640 / 96 * (48.3 + 0.5) - 0.5
+    rows = mask[60:420]
+    last = np.flatnonzero(rows.all(axis=0))[-1]
+    assert not rows[:, last + 1 :].any()
+    assert abs((last + 0.5) - frame_edge) <= 0.5

@@ -11,6 +11,7 @@ import cv2
 import pytest
 
 from eif_exec.cli import main
+from perception.evaluate import AXES
 from sim.experiments import accuracy, calibration
 from sim.experiments.calibration import SweepConfig, run_sweep
 from sim.experiments.common import PAPER_CURVES, paper_rate, trial_plan
@@ -113,7 +114,7 @@ def test_accuracy_on_a_reduced_grid(tmp_path: Path) -> None:
     with open(rows, newline="", encoding="utf-8") as fh:
         assert tuple(next(csv.reader(fh))) == accuracy.ROW_COLUMNS
     with open(summary, newline="", encoding="utf-8") as fh:
-        assert [r["axis"] for r in csv.DictReader(fh)] == list(accuracy.AXES)
+        assert [r["axis"] for r in csv.DictReader(fh)] == list(AXES)
     assert cv2.imread(str(figure)) is not None
 
 
