@@ -56,13 +56,14 @@ def rig(
     seed: int = 0,
     physics: PhysicsConfig | None = None,
     listener: Callable[[Event | FrameEvent], None] | None = None,
+    time_scale: float = TIME_SCALE,
 ) -> Iterator[Rig]:
     rp = resolve(parse_plan(textwrap.dedent(text), "plan.yaml"))
     world = world_from_plan(rp, calibration_error_mm=error_mm, seed=seed, physics=physics)
     program = compile_plan(rp)
     bus = EventBus()
     with (
-        SimCell(SimConfig(time_scale=TIME_SCALE), world) as sim,
+        SimCell(SimConfig(time_scale=time_scale), world) as sim,
         Cell.from_config(sim.cell_config()) as cell,
     ):
         cell.tool.set_led(True)

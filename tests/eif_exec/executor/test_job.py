@@ -55,8 +55,11 @@ def test_builds_with_calibration_error_through_the_drivers() -> None:
 
 
 def test_open_loop_at_two_mm_fails_the_pick_and_pauses() -> None:
+    """A press onto misaligned knobs must end at the press force (15 N), not at the arm's
+    150 N protective stop, 3.4 mm further at 40 N/mm: at time scale 50 the force poll has
+    8 ms of wall time for that (a CI run once missed it), at 10 it has 42 ms."""
     config = ExecutorConfig(closed_loop=False)
-    with rig(error_mm=2.0, seed=1) as r:
+    with rig(error_mm=2.0, seed=1, time_scale=10.0) as r:
         result = Job("j", r.program, r.cell, r.bus, config, pause_on_pause_policy=False).run()
         assert result.state == "paused"
         defects = r.of(DefectFound)
