@@ -305,10 +305,13 @@ def pair_pose(
     ``spacing_tolerance`` (a fraction of one stud at the height) bounds how far two knobs
     may be from one stud apart: a servo that knows its height can be strict, which keeps a
     knob of the brick and a lower knob beyond it (a stud short in perspective) from
-    passing for a pair. With ``masks`` (those ``fit_knobs`` fitted ``knobs`` from) and
-    ``config.knob_fit.same_side_pairs`` both knobs of the pair are refitted from the same
-    side across it (``_same_sides``); then both take one radius, their mean. Raises
-    ``PerceptionError`` when no pair qualifies.
+    passing for a pair. A knob fitted smaller than a knob top at the height by more than
+    that fraction is not a partner either: a lower knob looks smaller as well, and a mask
+    fragment (a few dark pixels the segmenter took for a knob) gets a small circle, and
+    near the tool centre it would otherwise win. With ``masks`` (those ``fit_knobs`` fitted
+    ``knobs`` from) and ``config.knob_fit.same_side_pairs`` both knobs of the pair are
+    refitted from the same side across it (``_same_sides``); then both take one radius,
+    their mean. Raises ``PerceptionError`` when no pair qualifies.
     """
     if len(knobs) < 2:
         raise PerceptionError(f"no knob pair in view: {len(knobs)} knob(s) found")
@@ -316,9 +319,11 @@ def pair_pose(
     z = config.peek_height_mm if height_mm is None else height_mm
     spacing_px = config.intrinsics.fx * STUD_PITCH_MM / z
     ref_yaw = config.calibration.yaw_deg
+    min_r = (1 - spacing_tolerance) * config.knob_radius_px(height_mm)
+    whole = [k for k in knobs if k.r >= min_r]
     best: tuple[float, Knob, Knob] | None = None
-    for i, a in enumerate(knobs):
-        for b in knobs[i + 1 :]:
+    for i, a in enumerate(whole):
+        for b in whole[i + 1 :]:
             gap = math.hypot(a.u - b.u, a.v - b.v)
             if abs(gap - spacing_px) > spacing_tolerance * spacing_px:
                 continue
@@ -331,8 +336,10 @@ def pair_pose(
                 best = (score, a, b)
     if best is None:
         within = "" if max_yaw_deg is None else f" within {max_yaw_deg:g} deg of the reference"
+        small = len(knobs) - len(whole)
+        smaller = f" ({small} fitted smaller than {min_r:.0f} px)" if small else ""
         raise PerceptionError(
-            f"no knob pair in view: no two of the {len(knobs)} knobs are one stud "
+            f"no knob pair in view: no two of the {len(knobs)} knobs{smaller} are one stud "
             f"({spacing_px:.0f} px) apart{within}"
         )
     _, a, b = best

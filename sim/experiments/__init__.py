@@ -48,6 +48,7 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         help=f"simulated seconds per wall second (default {TIME_SCALE:g})",
     )
     cs.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help="output folder")
+    _camera_argument(cs)
     ac = sub.add_parser(
         "accuracy",
         help="the measurement-accuracy jog protocol through the camera driver",
@@ -65,11 +66,25 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         help=f"simulated seconds per wall second (default {TIME_SCALE:g})",
     )
     ac.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help="output folder")
+    _camera_argument(ac)
+
+
+def _camera_argument(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument(
+        "--camera",
+        metavar="camera.yaml",
+        help="camera/tool config of the simulated endoscope and its perception (segmenter, "
+        "model, knob fit; default: the defaults and the shipped model)",
+    )
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Exit 0 when the experiment ran, 2 on bad arguments."""
     import sys
+
+    from perception.camera import load_camera_config
+
+    camera = load_camera_config(args.camera) if args.camera is not None else None
 
     if args.experiment == "calibration-sweep":
         from sim.experiments.calibration import (
@@ -91,8 +106,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         except ValueError as exc:
             print(f"eif-exec experiment calibration-sweep: {exc}", file=sys.stderr)
             return 2
-        config = SweepConfig(magnitudes, args.trials, kinds, loops, args.seed, args.time_scale)
+        config = SweepConfig(
+            magnitudes, args.trials, kinds, loops, args.seed, args.time_scale, camera
+        )
         return main_sweep(config, Path(args.out), out)
     from sim.experiments.accuracy import main_accuracy
 
-    return main_accuracy(Path(args.out), out, seed=args.seed, time_scale=args.time_scale)
+    return main_accuracy(
+        Path(args.out), out, seed=args.seed, time_scale=args.time_scale, camera=camera
+    )

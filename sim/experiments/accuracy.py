@@ -36,6 +36,7 @@ from eif_exec.executor.motion import Motion, image_to_robot, target_pose
 from eif_exec.executor.servo import Look, Servo
 from eif_exec.geometry import STUD_PITCH_MM, Pose, wrap_deg
 from eif_exec.program import Step
+from perception.camera import CameraConfig
 from perception.evaluate import AXES, UNITS, axis_report, brick_tilt_deg
 from perception.pipeline import Perception
 from sim.experiments.common import (
@@ -273,11 +274,12 @@ def run_accuracy(
     xy_steps: int = XY_STEPS,
     yaw_steps: int = YAW_STEPS,
     tilt_steps: int = TILT_STEPS,
+    camera: CameraConfig | None = None,
 ) -> AccuracyReport:
     """The whole protocol on a simulated cell started and stopped here (steps per side can
-    be reduced for quick checks). ``RuntimeError`` if the aligned reading shows no pair or
-    no reflection (nothing to calibrate against)."""
-    with ExperimentCell(time_scale, seed) as ec:
+    be reduced for quick checks; ``camera``: see ``ExperimentCell``). ``RuntimeError`` if
+    the aligned reading shows no pair or no reflection (nothing to calibrate against)."""
+    with ExperimentCell(time_scale, seed, camera) as ec:
         return AccuracyRun(ec, seed).run(xy_steps, yaw_steps, tilt_steps)
 
 
@@ -345,9 +347,15 @@ def format_table(report: AccuracyReport) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main_accuracy(out_dir: Path, out: TextIO, *, seed: int = 0, time_scale: float = TIME_SCALE
-                  ) -> int:  # fmt: skip
-    report = run_accuracy(seed, time_scale)
+def main_accuracy(
+    out_dir: Path,
+    out: TextIO,
+    *,
+    seed: int = 0,
+    time_scale: float = TIME_SCALE,
+    camera: CameraConfig | None = None,
+) -> int:
+    report = run_accuracy(seed, time_scale, camera=camera)
     paths = write_report(report, out_dir)
     out.write(format_table(report))
     out.write(f"{len(report.samples)} frames in {report.seconds:.0f} s\n")

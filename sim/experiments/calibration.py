@@ -59,6 +59,7 @@ from eif_exec.events import (
 from eif_exec.executor.config import DefectConfig, ExecutorConfig
 from eif_exec.executor.runner import Job
 from eif_exec.program import Program
+from perception.camera import CameraConfig
 from sim.experiments.common import (
     PAPER_CURVES,
     PAPER_MAGNITUDES_MM,
@@ -111,6 +112,8 @@ class SweepConfig:
     loops: tuple[Loop, ...] = LOOPS
     seed: int = 0
     time_scale: float = TIME_SCALE
+    camera: CameraConfig | None = None
+    """The simulated camera and perception (``ExperimentCell``); None: the defaults."""
 
 
 @dataclass(frozen=True)
@@ -365,7 +368,7 @@ def run_sweep(config: SweepConfig, progress: Callable[[str], None] | None = None
     """Run every trial of ``config`` on one simulated cell (started and stopped here)."""
     report = SweepReport(config)
     t0 = time.monotonic()
-    with ExperimentCell(config.time_scale, config.seed) as ec:
+    with ExperimentCell(config.time_scale, config.seed, config.camera) as ec:
         sweep = CalibrationSweep(ec)
         for kind in config.kinds:
             for loop in config.loops:

@@ -20,6 +20,7 @@ from eif_exec.executor.cell import Cell
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import parse_plan
 from eif_exec.program import Program
+from perception.camera import CameraConfig
 from sim.cell import SimCell
 from sim.config import SimConfig
 from sim.physics import PAPER_PICK_CURVE, PAPER_PLACE_CURVE, Curve
@@ -84,13 +85,16 @@ def trial_plan() -> ResolvedPlan:
 
 class ExperimentCell:
     """A ``SimCell`` for ``trial_plan()`` (error free) with a connected ``Cell`` on it and
-    the compiled program; the context manager stops both whatever happens."""
+    the compiled program; the context manager stops both whatever happens. ``camera``: the
+    simulated endoscope and the perception the cell measures with (default: the default
+    camera config and the shipped model)."""
 
-    def __init__(self, time_scale: float = TIME_SCALE, seed: int = 0) -> None:
+    def __init__(
+        self, time_scale: float = TIME_SCALE, seed: int = 0, camera: CameraConfig | None = None
+    ) -> None:
         self.plan = trial_plan()
-        self.sim = SimCell(
-            SimConfig(time_scale=time_scale, seed=seed), world_from_plan(self.plan, seed=seed)
-        )
+        config = SimConfig(time_scale=time_scale, seed=seed, camera=camera or CameraConfig())
+        self.sim = SimCell(config, world_from_plan(self.plan, seed=seed))
         self.cell: Cell | None = None
         self.program: Program | None = None
 

@@ -224,6 +224,26 @@ def test_a_strict_spacing_refuses_a_knob_paired_with_a_lower_one() -> None:
     assert pair_pose(exact, CONFIG, spacing_tolerance=0.12).offset_mm == pytest.approx((0, 0))
 
 
+def test_a_mask_fragment_near_the_centre_is_not_a_partner() -> None:
+    """A few pixels the segmenter took for a knob, next to the tool centre and one stud from
+    a real knob, fit a small circle; the pair of whole knobs further out is the one."""
+    s = CONFIG.intrinsics.fx * 8.0 / CONFIG.peek_height_mm
+    real = pair((320.0 - 0.35 * s, 240.0), 90.0, s)
+    fragment = Knob(real[0].u + 0.6 * s, real[0].v + 0.8 * s, 0.4 * R)
+    # one stud from the upper knob and nearer the centre than the lower one: it would win
+    assert math.hypot(fragment.u - real[0].u, fragment.v - real[0].v) == pytest.approx(s)
+    assert math.hypot(fragment.u - 320.0, fragment.v - 240.0) < math.hypot(
+        real[1].u - 320.0, real[1].v - 240.0
+    )
+    pose = pair_pose([fragment, *real], CONFIG)
+    assert pose.midpoint_px == pytest.approx((320.0 - 0.35 * s, 240.0))
+    # a knob a little smaller than expected (within the spacing tolerance) still counts
+    smaller = [k.with_radius(0.9 * R) for k in real]
+    assert pair_pose(smaller, CONFIG, spacing_tolerance=0.12).yaw_deg == pytest.approx(0.0)
+    with pytest.raises(PerceptionError, match="1 fitted smaller than"):
+        pair_pose([fragment, real[0]], CONFIG)
+
+
 def test_both_knobs_of_a_pair_take_one_radius() -> None:
     """A vertical pair whose lower knob's mask spills over its far side (the side away from
     the tool centre, which Algorithm 1 does not trust): the fit gives that knob a larger

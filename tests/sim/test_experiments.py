@@ -11,10 +11,11 @@ import cv2
 import pytest
 
 from eif_exec.cli import main
+from perception.camera import CameraConfig, KnobFit
 from perception.evaluate import AXES
 from sim.experiments import accuracy, calibration
 from sim.experiments.calibration import SweepConfig, run_sweep
-from sim.experiments.common import PAPER_CURVES, paper_rate, trial_plan
+from sim.experiments.common import PAPER_CURVES, ExperimentCell, paper_rate, trial_plan
 from sim.populate import world_from_plan
 from sim.world import WorldEvent
 
@@ -144,3 +145,28 @@ def test_trials_csv_reads_back(sweep: calibration.SweepReport, tmp_path: Path) -
     assert [(t.kind, t.loop, t.trial, t.success, t.truth) for t in back] == [
         (t.kind, t.loop, t.trial, t.success, t.truth) for t in sweep.trials
     ]
+
+
+def test_the_camera_config_reaches_the_cell_perception() -> None:
+    camera = CameraConfig(peek_height_mm=25.0, knob_fit=KnobFit(same_side_pairs=True))
+    with ExperimentCell(camera=camera) as ec:
+        assert ec.cell is not None
+        assert ec.cell.perception.config == camera
+        assert ec.sim.config.camera == camera
+
+
+def test_cli_camera_config_errors_name_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "camera.yaml"
+    bad.write_text("knob_fit: {same_side: true}\n", encoding="utf-8")
+    status = main(["experiment", "accuracy", "--camera", str(bad), "--out", str(tmp_path)])
+    assert status == 1
+    err = capsys.readouterr().err
+    assert f"{bad}:1:" in err and "same_side" in err
+    missing = tmp_path / "model.yaml"
+    missing.write_text(f"segmentation: {{model: {tmp_path / 'none.onnx'}}}\n", encoding="utf-8")
+    status = main(["experiment", "accuracy", "--camera", str(missing), "--out", str(tmp_path)])
+    assert status == 1
+    assert "none.onnx" in capsys.readouterr().err
+    assert not (tmp_path / "accuracy.csv").exists()
