@@ -2,7 +2,7 @@
 the real legoscope-studs frames.
 
 .venv/bin/python benchmarks/bench_sweep.py [--colours red yellow blue green] [--seed 0]
-    [--model PATH] [--same-side]
+    [--model PATH] [--paper-sides]
 
 Sweep (``perception.evaluate.rendered_sweep``): x, y jogs of 0.5 mm (7 x 7), yaw steps of
 2 deg (9), pitch x roll steps of 2 deg (7 x 7), per brick colour, with the configured
@@ -64,13 +64,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--model", type=Path, default=None, help="ONNX file (default: shipped)")
     ap.add_argument(
-        "--same-side", action="store_true", help="knob_fit.same_side_pairs (default off)"
+        "--paper-sides",
+        action="store_true",
+        help="knob_fit.same_side_pairs off: each knob from the sides facing the tool centre",
     )
     args = ap.parse_args()
 
     camera = CameraConfig()
-    if args.same_side:
-        fit = camera.knob_fit.model_copy(update={"same_side_pairs": True})
+    if args.paper_sides:
+        fit = camera.knob_fit.model_copy(update={"same_side_pairs": False})
         camera = camera.model_copy(update={"knob_fit": fit})
     if args.model is not None:
         segmentation = camera.segmentation.model_copy(update={"model": str(args.model)})

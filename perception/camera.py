@@ -69,10 +69,10 @@ class KnobFit(_Model):
     alpha: Positive = 3.5e4
     beta: Positive = 1.0
     same_side_pairs: bool = Field(
-        default=False,
-        description="refit a pair whose knobs took opposite sides across it from one side "
-        "(pair_pose's masks; for models trained with --trusted-edge-factor, see "
-        "docs/performance.md)",
+        default=True,
+        description="refit a pair whose knobs took opposite sides across it from one side, "
+        "so the fitted radius drops out of their difference (pair_pose with masks; off: "
+        "the paper's rule, each knob from the sides facing the tool centre)",
     )
 
 

@@ -59,11 +59,10 @@ PEEK_SEED_BASE = 1_000_000
 """Sensor-noise seeds of peek frames start here (apart from ``random_view``'s)."""
 EDGE_BAND_WEIGHT = 3.0
 """Loss weight (times the class weight) of the input pixels on a knob's edge band."""
-TRUSTED_EDGE_FACTOR = 1.0
+TRUSTED_EDGE_FACTOR = 2.0
 """Further factor on the edge band where Algorithm 1 reads it: the quarter of each knob's
-rim around its bounding line facing the frame centre (the tool centre) in u, and in v.
-1 in the shipped recipe; ``--trusted-edge-factor 2`` trains the candidate model of
-docs/performance.md."""
+rim around its bounding line facing the frame centre (the tool centre) in u, and in v
+(the shipped recipe; 1: no extra weight, the recipe of the model before)."""
 
 U8 = NDArray[np.uint8]
 

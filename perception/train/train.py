@@ -13,8 +13,8 @@ frames near the aligned peek (``perception.train.data.peek_view``) from
 augmented. Loss (``soft_loss``): cross-entropy over the three classes with
 ``CLASS_WEIGHTS`` against soft targets (an edge pixel's knob share is its coverage, see
 ``perception.train.data.soft_targets``), the edge band weighted ``EDGE_BAND_WEIGHT`` (and
-its quarters that Algorithm 1 reads ``--trusted-edge-factor`` times more: 1 in the shipped
-recipe); AdamW with a one-cycle learning rate over ``--steps`` steps.
+its quarters that Algorithm 1 reads ``--trusted-edge-factor`` times more, default
+``TRUSTED_EDGE_FACTOR``); AdamW with a one-cycle learning rate over ``--steps`` steps.
 
 Determinism: Python, NumPy and torch are seeded from ``--seed``, torch runs with
 ``use_deterministic_algorithms(True)`` and ``--threads`` intra-op threads (default 2),
@@ -44,7 +44,13 @@ import torch
 from perception.labels import list_labelled, load_yolo_polygons, split_by_source
 from perception.metrics import matched_centroid_errors, mean_matched_iou
 from perception.segment.onnx_model import INPUT_SIZE, OnnxKnobSegmenter, preprocess
-from perception.train.data import Sample, augment, load_real, render_samples
+from perception.train.data import (
+    TRUSTED_EDGE_FACTOR,
+    Sample,
+    augment,
+    load_real,
+    render_samples,
+)
 from perception.train.model import KnobUNet
 
 DATASET = Path(__file__).resolve().parents[3] / "shared" / "datasets" / "legoscope-studs"
@@ -78,7 +84,7 @@ def batch(
     peek: list[Sample],
     size: int,
     rng: np.random.Generator,
-    trusted_factor: float = 1.0,
+    trusted_factor: float = TRUSTED_EDGE_FACTOR,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``size`` augmented samples: inputs ``(N, 3, h, w)`` and soft targets ``(N, 4, h, w)``
     (``perception.train.data.soft_targets``)."""
@@ -173,8 +179,9 @@ def main() -> None:
     ap.add_argument(
         "--trusted-edge-factor",
         type=float,
-        default=1.0,
-        help="extra loss weight of the edges Algorithm 1 reads (1: the shipped recipe)",
+        default=TRUSTED_EDGE_FACTOR,
+        help="extra loss weight of the edge quarters Algorithm 1 reads "
+        f"(default {TRUSTED_EDGE_FACTOR:g}; 1: no extra weight)",
     )
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--workers", type=int, default=2, help="render processes")

@@ -275,9 +275,9 @@ def test_a_knob_made_by_hand_keeps_its_centre() -> None:
 def test_a_pair_straddling_the_centre_is_fitted_from_one_side() -> None:
     """A vertical pair across the tool centre's column: the paper's rule takes the upper
     knob's left edge and the lower knob's right edge, so a spill on that right edge turns
-    the pair. With ``knob_fit.same_side_pairs`` and the masks, both knobs are refitted from
-    the side facing the centre from the pair's midpoint (here both left edges), and the yaw
-    is right."""
+    the pair. With ``knob_fit.same_side_pairs`` (the default) and the masks, both knobs are
+    refitted from the side facing the centre from the pair's midpoint (here both left
+    edges), and the yaw is right."""
     spacing = CONFIG.intrinsics.fx * 8.0 / CONFIG.peek_height_mm
     cu, cv = CONFIG.pair_reference_px
     top = (cu + 3.6, cv - spacing / 2)
@@ -287,10 +287,10 @@ def test_a_pair_straddling_the_centre_is_fitted_from_one_side() -> None:
     knobs = fit_knobs(masks, CONFIG)
     assert sorted(k.su for k in knobs) == [-1, 1]  # opposite sides across the pair
     truth = math.degrees(math.atan2(low[1] - top[1], low[0] - top[0])) - 90.0
-    plain = pair_pose(knobs, CONFIG)
-    assert pair_pose(knobs, CONFIG, masks=masks) == plain  # the option is off by default
-    same_side = CONFIG.knob_fit.model_copy(update={"same_side_pairs": True})
-    pose = pair_pose(knobs, CONFIG.model_copy(update={"knob_fit": same_side}), masks=masks)
+    plain = pair_pose(knobs, CONFIG)  # without the masks: the paper's rule
+    paper = CONFIG.knob_fit.model_copy(update={"same_side_pairs": False})
+    assert pair_pose(knobs, CONFIG.model_copy(update={"knob_fit": paper}), masks=masks) == plain
+    pose = pair_pose(knobs, CONFIG, masks=masks)
     assert {k.su for k in pose.knobs} == {1}
     assert abs(pose.yaw_deg - truth) < 0.05 < abs(plain.yaw_deg - truth)
     # the spill still enlarges the shared radius a little (by half its own share)

@@ -28,7 +28,9 @@ def test_soft_targets_keep_the_coverage_of_edge_pixels() -> None:
     np.testing.assert_allclose(out[0, 16, 20], 0.7)
     np.testing.assert_allclose(out[2, 16, 7], 0.8)
     assert out[0, 0, 0] == 1.0
-    assert out[3, 16, 20] == EDGE_BAND_WEIGHT
+    # the knob is left of the centre: its right rim is the one Algorithm 1 reads
+    assert out[3, 16, 20] == EDGE_BAND_WEIGHT * TRUSTED_EDGE_FACTOR
+    assert out[3, 16, 7] == EDGE_BAND_WEIGHT
     assert out[3, 16, 14] == 1.0
     assert out[3, 0, 0] == 1.0
 
@@ -62,9 +64,9 @@ def test_the_trusted_rim_quarters_weigh_more() -> None:
     coverage = np.zeros((1, 64, 64), dtype=np.float32)
     vv, uu = np.mgrid[0:64, 0:64]
     coverage[0][(uu - 44) ** 2 + (vv - 40) ** 2 <= 81] = 1.0
-    assert TRUSTED_EDGE_FACTOR == 1.0  # the shipped recipe leaves them alone
-    assert (soft_targets(coverage)[3] <= EDGE_BAND_WEIGHT).all()
-    out = soft_targets(coverage, trusted_factor=2.0)
+    assert TRUSTED_EDGE_FACTOR == 2.0  # the shipped recipe
+    assert (soft_targets(coverage, trusted_factor=1.0)[3] <= EDGE_BAND_WEIGHT).all()
+    out = soft_targets(coverage)
     assert out[3, 40, 35] == EDGE_BAND_WEIGHT * 2.0  # left rim
     assert out[3, 31, 44] == EDGE_BAND_WEIGHT * 2.0  # upper rim
     assert out[3, 40, 53] == EDGE_BAND_WEIGHT  # right rim

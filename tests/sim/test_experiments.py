@@ -163,7 +163,8 @@ def test_cli_camera_config_errors_name_the_file(
     status = main(["experiment", "accuracy", "--camera", str(bad), "--out", str(tmp_path)])
     assert status == 1
     err = capsys.readouterr().err
-    assert f"{bad}:1:" in err and "same_side" in err
+    assert f"{bad}:1:" in err
+    assert "same_side" in err
     missing = tmp_path / "model.yaml"
     missing.write_text(f"segmentation: {{model: {tmp_path / 'none.onnx'}}}\n", encoding="utf-8")
     status = main(["experiment", "accuracy", "--camera", str(missing), "--out", str(tmp_path)])
