@@ -231,19 +231,46 @@ class _DepthGrid:
 
 @functools.lru_cache(maxsize=64)
 def _depth_grid(h: int, w: int, first: int, n_bins: int) -> _DepthGrid:
+    """The grid of an h x w box, cut from the window's (``_window_grid``).
+
+    The masks' boxes change size from frame to frame, so this cache misses often; cutting
+    the window's grid costs a fraction of computing every box's depths."""
+    window = _window_grid(first, n_bins)
+    hh, ww = min(h, window.always.shape[0]), min(w, window.always.shape[1])
+    always = np.zeros((h, w), dtype=np.uint8)
+    always[:hh, :ww] = window.always[:hh, :ww]
+    keep = (window.rows < h) & (window.cols < w)
+    crossing = window.rows[keep] * w + window.cols[keep]
+    return _DepthGrid(always, crossing, window.enter[keep], window.leave[keep])
+
+
+@dataclass(frozen=True)
+class _WindowGrid:
+    """``_DepthGrid`` of a square box large enough for every box: ``always``, and the
+    crossing pixels by row and column (in row-major order) instead of flat indices."""
+
+    always: NDArray[np.uint8]
+    rows: NDArray[np.intp]
+    cols: NDArray[np.intp]
+    enter: NDArray[np.intp]
+    leave: NDArray[np.intp]
+
+
+@functools.lru_cache(maxsize=8)
+def _window_grid(first: int, n_bins: int) -> _WindowGrid:
     """A pixel at depth (dx, dy) is inside for r in [s - q, s + q], s = dx + dy,
-    q = sqrt(2 dx dy): inside at grid radius g exactly when enter <= g < leave."""
-    dx = np.arange(w, dtype=np.float64) + 0.5
-    dy = np.arange(h, dtype=np.float64) + 0.5
-    s = dy[:, None] + dx[None, :]
-    q = np.sqrt(2.0 * np.multiply.outer(dy, dx))
+    q = sqrt(2 dx dy): inside at grid radius g exactly when enter <= g < leave (clipped to
+    the window's bins). The square's side is twice the window's largest radius (a circle
+    tangent to both lines reaches no further), so beyond it no pixel is ever inside."""
+    side = math.ceil(2 * (first + n_bins) * RADIUS_STEP_PX) + 2
+    d = np.arange(side, dtype=np.float64) + 0.5
+    s = d[:, None] + d[None, :]
+    q = np.sqrt(2.0 * np.multiply.outer(d, d))
     enter = np.clip(np.ceil((s - q) / RADIUS_STEP_PX) - first, 0, n_bins).astype(np.intp)
     leave = np.clip(np.floor((s + q) / RADIUS_STEP_PX) + 1 - first, 0, n_bins).astype(np.intp)
     always = (enter == 0) & (leave == n_bins)
-    crossing = np.flatnonzero(~always & (enter < leave))
-    return _DepthGrid(
-        always.astype(np.uint8), crossing, enter.ravel()[crossing], leave.ravel()[crossing]
-    )
+    rows, cols = np.nonzero(~always & (enter < leave))
+    return _WindowGrid(always.astype(np.uint8), rows, cols, enter[rows, cols], leave[rows, cols])
 
 
 def fit_knob_reference(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 
@@ -95,6 +96,24 @@ def test_fast_fit_is_the_global_minimum_on_its_grid() -> None:
     grid = np.arange(0.5 * R, 1.5 * R, RADIUS_STEP_PX)
     costs = [knob_cost(float(r), dx, dy, AREA, 3.5e4, 1.0) for r in grid]
     assert knob_cost(fast.r, dx, dy, AREA, 3.5e4, 1.0) <= min(costs) + 1e-6
+
+
+@pytest.mark.parametrize("spur", [False, True])
+def test_the_cost_histogram_counts_exactly_like_the_direct_cost(spur: bool) -> None:
+    """C(r) from the cached depth grids equals counting the pixels for every radius of the
+    window, also for a box larger than the window's square (a spur far from the knob)."""
+    rng = np.random.default_rng(5)
+    mask = disc(300.3, 200.7, R) & (rng.random((H, W)) > 0.05)
+    if spur:
+        mask[150:160, 300:620] = True  # reaches 2.5 radii past the trusted corner
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    corner, dx, dy = trusted_corner(mask, (W / 2, H / 2))
+    crop = np.ascontiguousarray(
+        mask.view(np.uint8)[y : y + h, x : x + w][:: corner.sv, :: corner.su]
+    )
+    radii, cost = knobs._costs(crop, int(mask.sum()), AREA, 3.5e4, 1.0, 0.9 * R, 1.1 * R)
+    direct = [knob_cost(float(r), dx, dy, AREA, 3.5e4, 1.0) for r in radii[::7]]
+    np.testing.assert_allclose(cost[::7], direct, rtol=0, atol=1e-6)
 
 
 def test_tiny_masks_are_refused() -> None:
