@@ -79,7 +79,8 @@ def _camera_argument(sp: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
-    """Exit 0 when the experiment ran, 2 on bad arguments."""
+    """Exit 0 when the experiment ran, 2 on bad arguments (a bad ``--camera`` file raises
+    ``ConfigError``, which the command line reports with exit 1)."""
     import sys
 
     from perception.camera import load_camera_config
