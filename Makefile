@@ -32,6 +32,7 @@ bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_classical.py
 	$(PY) benchmarks/bench_onnx.py
 	$(PY) benchmarks/bench_sweep.py
+	$(PY) benchmarks/bench_far.py
 	$(PY) benchmarks/bench_arm.py
 	$(PY) benchmarks/bench_tool.py
 	$(PY) benchmarks/bench_store.py
