@@ -25,11 +25,9 @@ from api.plan_input import PlanLibrary
 from api.routers import cell, defects, jobs, plans, system
 from api.settings import Settings
 from api.state import ServiceState
-from drivers.config import load_cell_config
-from drivers.errors import DeviceError
 from eif_exec import __version__
-from eif_exec.cellservice import CellService
-from eif_exec.executor.cell import Cell
+from eif_exec.cell.open import LocalCell, open_cell
+from eif_exec.executor.cellservice import CellService
 from eif_exec.store.sqlite import SqliteStore
 
 log = logging.getLogger(__name__)
@@ -51,6 +49,7 @@ def build_state(settings: Settings) -> ServiceState:
         store = SqliteStore(settings.data_dir / STORE_FILE)
         undo.callback(store.close)
         sim = None
+        source: LocalCell | Path
         if settings.sim:
             from sim.cell import SimCell
             from sim.config import SimConfig
@@ -62,50 +61,35 @@ def build_state(settings: Settings) -> ServiceState:
                     calibration_error_mm=settings.sim_calibration_error_mm,
                 )
             )
-            sim.start()
-            undo.callback(sim.stop)
-            cell_config = sim.cell_config()
+            source = sim
         elif settings.cell_config is not None:
-            cell_config = load_cell_config(settings.cell_config)
+            source = settings.cell_config
         else:
             raise ValueError("no cell: give a cell config (--cell FILE) or --sim")
-        the_cell = Cell.from_config(cell_config)
-        last_fault = None
-        try:
-            the_cell.connect()
-        except DeviceError as exc:  # serve anyway: /cell shows what is not connected
-            log.warning("cell %s: %s", cell_config.name, exc)
-            last_fault = str(exc)
-        undo.callback(the_cell.disconnect)
+        # serve a cell that failed to connect anyway: /cell shows what is not connected
+        opened = undo.enter_context(open_cell(source, require_connected=False))
         library = PlanLibrary.from_folder(settings.plan_library)
         service = CellService(
-            store, the_cell, settings.data_dir, stage=sim.stage if sim is not None else None,
+            store, opened.cell, settings.data_dir, stage=sim.stage if sim is not None else None,
             record=settings.record, loader=library.load,
         )  # fmt: skip
         state = ServiceState(
             settings=settings, store=store, service=service, metrics=Metrics(store),
-            library=library, sim=sim, last_fault=last_fault,
+            library=library, sim=sim, last_fault=opened.fault,
         )  # fmt: skip
         service.subscribe(state.on_event)
         service.start()
-        undo.pop_all()
+        state.resources = undo.pop_all()
     return state
 
 
 def close_state(state: ServiceState) -> None:
-    """Stop the service (the running job at a safe point), the cell and the store."""
+    """Stop the service (the running job at a safe point), then the cell and the store."""
     state.closing.set()
     try:
         state.service.stop()
     finally:
-        try:
-            state.service.cell.disconnect()
-        finally:
-            try:
-                if state.sim is not None:
-                    state.sim.stop()
-            finally:
-                state.store.close()
+        state.resources.close()
 
 
 class RequestCounter:

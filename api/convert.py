@@ -14,8 +14,8 @@ from api.schemas import (
     StepOut,
     iso,
 )
+from eif_exec.core.geometry import Pose
 from eif_exec.events import TERMINAL_STATES
-from eif_exec.geometry import Pose
 from eif_exec.store.base import DEFECT_KINDS, DefectRecord, JobRecord, StepRecord
 
 API = "/api/v1"

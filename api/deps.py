@@ -9,7 +9,7 @@ from fastapi.security import APIKeyHeader
 
 from api._fastapi import Depends, HTTPException, Request
 from api.state import ServiceState
-from eif_exec.cellservice import CellService
+from eif_exec.executor.cellservice import CellService
 from eif_exec.store.base import JobStore
 
 API_KEY_HEADER = "X-API-Key"

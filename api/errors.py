@@ -20,8 +20,8 @@ from api._fastapi import FastAPI, JSONResponse, Request, RequestValidationError
 from api.plan_input import BodyTooLargeError, UnsupportedMediaTypeError
 from api.schemas import ErrorOut, InvalidOut, IssueOut, StateErrorOut
 from drivers.errors import DeviceError
-from eif_exec.cellservice import CellBusyError
-from eif_exec.errors import EifError, PerceptionError, PlanError
+from eif_exec.core.errors import EifError, PerceptionError, PlanError
+from eif_exec.executor.cellservice import CellBusyError
 from eif_exec.store.base import IllegalTransitionError, NotFoundError, NotQueuedError
 
 log = logging.getLogger(__name__)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, get_args
 
-from eif_exec.errors import EifError, PlanError, SourcePos
+from eif_exec.core.errors import EifError, PlanError, SourcePos
 from eif_exec.importers.lab import LabSource, load_lab
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.sources import FORMATS, Format, detect_format, load_source

@@ -20,7 +20,7 @@ import uvicorn
 
 from api.app import create_app
 from api.settings import Settings
-from eif_exec.errors import EifError
+from eif_exec.core.errors import EifError
 
 STARTUP_TIMEOUT_S = 30.0
 GRACEFUL_SHUTDOWN_S = 3

@@ -7,10 +7,11 @@ file (``--config FILE``: YAML with the same names, lower case), the defaults.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import (
     BaseSettings,
     InitSettingsSource,
@@ -19,9 +20,10 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
-from eif_exec.errors import PlanError, SourcePos
-from eif_exec.plan.loader import read_text
-from eif_exec.plan.yamlsrc import parse_yaml
+from eif_exec.core.errors import ConfigError, SourceIssue, SourcePos
+from eif_exec.core.loading import read_text, translate_errors
+from eif_exec.core.source import SourceMap
+from eif_exec.core.yamlsrc import parse_yaml
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
@@ -69,23 +71,26 @@ class Settings(BaseSettings):
         return value
 
 
-def read_config_file(path: str | Path) -> dict[str, Any]:
-    """The mapping a YAML config file holds (``PlanError`` with a position if it is not one)."""
+def read_config_file(path: str | Path) -> tuple[dict[str, Any], SourceMap]:
+    """The mapping a YAML settings file holds and where its parts are (``ConfigError`` with
+    a position if the file cannot be read or is not a mapping)."""
     name = str(path)
-    data, _ = parse_yaml(read_text(name, name, SourcePos(name, 1, 1)), name)
+    data, source = parse_yaml(read_text(name), name)
     if data is None:
-        return {}
+        return {}, source
     if not isinstance(data, dict):
-        raise PlanError.at(name, 1, 1, "a config file holds a mapping of settings")
-    return data
+        raise ConfigError.at(name, 1, 1, "a settings file holds a mapping of settings")
+    return data, source
 
 
 def load_settings(config_file: str | Path | None = None, **overrides: Any) -> Settings:
-    """Settings from ``overrides`` (``None`` values ignored), the environment and the file."""
+    """Settings from ``overrides`` (``None`` values ignored), the environment and the file.
+
+    A value that fails validation is a ``ConfigError`` at its place: the file's line and
+    column, or the environment variable or command-line option that gave it.
+    """
     given = {k: v for k, v in overrides.items() if v is not None}
-    if config_file is None:
-        return Settings(**given)
-    file_values = read_config_file(config_file)
+    file_values, source = ({}, None) if config_file is None else read_config_file(config_file)
 
     class _WithFile(Settings):
         @classmethod
@@ -99,4 +104,39 @@ def load_settings(config_file: str | Path | None = None, **overrides: Any) -> Se
         ) -> tuple[PydanticBaseSettingsSource, ...]:
             return init_settings, env_settings, InitSettingsSource(settings_cls, file_values)
 
-    return Settings.model_validate(_WithFile(**given).model_dump())
+    try:
+        if source is None:
+            return Settings(**given)
+        return Settings.model_validate(_WithFile(**given).model_dump())
+    except ValidationError as exc:
+        raise ConfigError(_issues(exc, given, file_values, source)) from None
+
+
+def _issues(
+    exc: ValidationError,
+    given: dict[str, Any],
+    file_values: dict[str, Any],
+    source: SourceMap | None,
+) -> list[SourceIssue]:
+    """Each error at the place its value came from (the highest-priority source giving it)."""
+    issues: list[SourceIssue] = []
+    from_file = []
+    for err in exc.errors():
+        name = str(err["loc"][0]) if err["loc"] else ""
+        env = f"{Settings.model_config.get('env_prefix', '')}{name}".upper()
+        if name in given:
+            where, label = "<command line>", f"--{name.replace('_', '-')}"
+        elif any(k.upper() == env for k in os.environ):
+            where, label = "<environment>", env
+        elif source is not None and (name in file_values or err["type"] == "extra_forbidden"):
+            from_file.append(err)
+            continue
+        else:
+            where, label = "<settings>", name
+        message = str(err["msg"])
+        issues.append(
+            SourceIssue(SourcePos(where, 1, 1), f"{label}: {message}, got {err.get('input')!r}")
+        )
+    if from_file and source is not None:
+        issues += translate_errors(from_file, file_values, source, Settings)
+    return issues

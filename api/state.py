@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -9,8 +10,8 @@ from typing import TYPE_CHECKING
 from api.metrics import Metrics
 from api.plan_input import PlanLibrary
 from api.settings import Settings
-from eif_exec.cellservice import CellService
 from eif_exec.events import DeviceFaulted, Event, FrameEvent
+from eif_exec.executor.cellservice import CellService
 from eif_exec.store.base import JobStore
 
 if TYPE_CHECKING:
@@ -29,6 +30,9 @@ class ServiceState:
     sim: SimCell | None = None
     closing: threading.Event = field(default_factory=threading.Event)
     last_fault: str | None = None
+    resources: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
+    """What ``close_state`` undoes after the service stops: the cell, the simulated cell,
+    the store (in reverse order of opening)."""
 
     def on_event(self, event: Event | FrameEvent) -> None:
         """The service listener: metrics and the last device fault (worker thread)."""

@@ -18,10 +18,10 @@ import statistics
 import time
 
 from drivers.asyncloop import LoopThread
-from drivers.config import UrArmConfig
 from drivers.ur.arm import UrArm
+from drivers.ur.config import UrArmConfig
 from drivers.ur.states import RobotMode
-from eif_exec.geometry import Pose
+from eif_exec.core.geometry import Pose
 from sim.ur_server import UrServer
 from sim.world import World
 

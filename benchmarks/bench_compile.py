@@ -16,8 +16,8 @@ import time
 from collections.abc import Callable
 from typing import TypeVar
 
-from eif_exec import gcpause
 from eif_exec.compiler import compile_plan
+from eif_exec.core import gcpause
 from eif_exec.plan.expand import resolve
 from eif_exec.plan.loader import parse_plan
 

@@ -17,9 +17,9 @@ import argparse
 import textwrap
 import time
 
+from eif_exec.cell.devices import build_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import DefectFound, Event, EventBus, FrameEvent, StepStarted
-from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import DefectConfig, ExecutorConfig
 from eif_exec.executor.runner import Job
 from eif_exec.plan.expand import resolve
@@ -79,7 +79,7 @@ def main() -> None:
         bus.subscribe(listen)
         with (
             SimCell(SimConfig(time_scale=50.0), world) as sim,
-            Cell.from_config(sim.cell_config()) as cell,
+            build_cell(sim.cell_config()) as cell,
         ):
             cell.tool.set_led(True)
             result = Job(f"j{job}", program, cell, bus, config).run()

@@ -15,9 +15,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from eif_exec.cell.devices import build_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import EventBus
-from eif_exec.executor.cell import Cell
 from eif_exec.executor.runner import Job
 from eif_exec.plan.expand import resolve
 from eif_exec.plan.loader import load_plan_file
@@ -36,7 +36,7 @@ def run(record: Path | None, seed: int) -> float:
     bus = EventBus()
     with (
         SimCell(SimConfig(time_scale=50.0), world) as sim,
-        Cell.from_config(sim.cell_config()) as cell,
+        build_cell(sim.cell_config()) as cell,
     ):
         cell.tool.set_led(True)
         recorder = McapRecorder(record, program, job_id="bench") if record else None

@@ -17,8 +17,8 @@ import time
 
 import httpx
 
-from drivers.config import UrArmConfig
 from drivers.ur.arm import UrArm
+from drivers.ur.config import UrArmConfig
 from sim.cell import SimCell
 from sim.config import SimConfig
 

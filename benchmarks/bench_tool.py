@@ -14,9 +14,9 @@ import uuid
 from collections.abc import Callable
 
 from drivers.asyncloop import LoopThread
-from drivers.config import CanopenToolConfig, ModbusToolConfig
 from drivers.tool import registers as reg
 from drivers.tool.canopen import CanopenTool
+from drivers.tool.config import CanopenToolConfig, ModbusToolConfig
 from drivers.tool.modbus import ModbusTool
 from sim.tool_canopen import CanopenToolNode
 from sim.tool_modbus import ModbusToolServer

@@ -1,1 +1,1 @@
-"""drivers: placeholder package; filled in by later issues."""
+"""Devices: the Arm, Tool and Camera interfaces and their backends (UR, Modbus, CANopen...)."""

@@ -6,7 +6,7 @@ context manager. Calls on a device that is not connected raise
 rather than block. The interfaces are synchronous (the executor runs in its own thread);
 a backend built on asyncio (pymodbus) keeps its event loop to itself.
 
-Poses are ``eif_exec.geometry.Pose`` in the robot base frame, mm and degrees: the tool
+Poses are ``eif_exec.core.geometry.Pose`` in the robot base frame, mm and degrees: the tool
 centre point (TCP) is the tool's knob interface on its axis; roll = pitch = 0 points the
 tool straight down (its camera looks along -z of the base) and yaw is the direction of
 the tool's knob-pair axis. Backends convert at their edge (UR: metres, rotation vectors).
@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.errors import DeviceNotConnectedError, DeviceTimeoutError, ToolFault
-from eif_exec.geometry import Pose
+from eif_exec.core.geometry import Pose
 
 
 class Device(abc.ABC):

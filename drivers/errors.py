@@ -7,7 +7,7 @@ reports itself.
 
 from __future__ import annotations
 
-from eif_exec.errors import EifError
+from eif_exec.core.errors import EifError
 
 
 class DeviceError(EifError):

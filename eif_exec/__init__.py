@@ -1,3 +1,3 @@
-"""eif-exec: an assembly executive for robotic LEGO assembly with an Eye-in-Finger tool."""
+"""eif-exec: kernel (core), plan domain, runtime (executor, store, recorder), cell, app."""
 
 __version__ = "0.1.0"

@@ -2,6 +2,6 @@
 
 import sys
 
-from eif_exec.cli import main
+from eif_exec.app.cli import main
 
 sys.exit(main())

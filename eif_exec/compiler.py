@@ -16,10 +16,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Literal
 
-from eif_exec.bricks import BrickType, Cell, brick_type, to_board
-from eif_exec.errors import PlanError, PlanIssue, SourcePos
-from eif_exec.gcpause import paused_gc
-from eif_exec.geometry import STUD_PITCH_MM, Pose, knob_top_mm, layer_top_mm, wrap_deg
+from eif_exec.core.bricks import BrickType, Cell, brick_type, to_board
+from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
+from eif_exec.core.gcpause import paused_gc
+from eif_exec.core.geometry import STUD_PITCH_MM, Pose, knob_top_mm, layer_top_mm, wrap_deg
 from eif_exec.plan.checks import Site, check_assembly, check_disassembly
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
 from eif_exec.plan.model import Stock
@@ -114,12 +114,12 @@ def _removals(rp: ResolvedPlan) -> list[PlacedBrick]:
 
     by_shape = {shape(b): b for b in rp.existing}
     out: list[PlacedBrick] = []
-    issues: list[PlanIssue] = []
+    issues: list[SourceIssue] = []
     for b in rp.bricks:
         match = by_shape.get(shape(b))
         if match is None:
             issues.append(
-                PlanIssue(b.pos, f"{b.describe()}: is not part of the existing structure")
+                SourceIssue(b.pos, f"{b.describe()}: is not part of the existing structure")
             )
         else:
             out.append(replace(match, grasp=b.grasp, inspect=b.inspect, pos=b.pos))
@@ -167,12 +167,12 @@ def assign_slots(
             return f"no usable stock slot left for a {b.type.name} (the stock has {total})"
         return found
 
-    issues: list[PlanIssue] = []
+    issues: list[SourceIssue] = []
     out: list[Slot] = []
     for b in bricks:
         choice = choose(b)
         if isinstance(choice, str):
-            issues.append(PlanIssue(b.pos, f"{b.describe()}: {choice}"))
+            issues.append(SourceIssue(b.pos, f"{b.describe()}: {choice}"))
             continue
         stack.toggle(choice)
         out.append(choice)

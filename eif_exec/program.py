@@ -14,7 +14,7 @@ from typing import Literal
 
 from pydantic import TypeAdapter
 
-from eif_exec.geometry import Pose
+from eif_exec.core.geometry import Pose
 
 StepKind = Literal["peek", "pick", "place", "inspect"]
 PROGRAM_VERSION: Literal[1] = 1

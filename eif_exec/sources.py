@@ -7,13 +7,12 @@ import re
 from collections.abc import Sequence
 from typing import Literal
 
-from eif_exec.errors import SourcePos
-from eif_exec.gcpause import paused_gc
+from eif_exec.core.gcpause import paused_gc
 from eif_exec.importers.brickgpt import load_brickgpt
 from eif_exec.importers.lab import LabSource, load_lab
 from eif_exec.importers.ldraw import load_ldraw
 from eif_exec.plan.expand import IncludeReader, ResolvedPlan, filesystem_reader, resolve
-from eif_exec.plan.loader import LoadedPlan, parse_plan, read_text
+from eif_exec.plan.loader import LoadedPlan, parse_plan, read_plan_text
 
 Format = Literal["yaml", "lab", "brickgpt", "ldraw"]
 FORMATS: tuple[Format, ...] = ("yaml", "lab", "brickgpt", "ldraw")
@@ -98,7 +97,7 @@ def load_file(
     reader: IncludeReader = filesystem_reader,
 ) -> ResolvedPlan:
     """Read, parse and flatten a plan file of any format (``PlanError`` on any problem)."""
-    text = read_text(path, path, SourcePos(path, 1, 1))
+    text = read_plan_text(path)
     loaded = load_source(
         text, path, fmt, env=env, library=library, existing=existing, ground=ground
     )

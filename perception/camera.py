@@ -16,21 +16,16 @@ import math
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from eif_exec.errors import SourcePos
-from eif_exec.geometry import KNOB_DIAMETER_MM
-from eif_exec.plan.loader import load_model, read_text
+from eif_exec.core.geometry import KNOB_DIAMETER_MM
+from eif_exec.core.loading import StrictModel, load_model_file
 
 Px = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Intrinsics(_Model):
+class Intrinsics(StrictModel):
     """Pinhole intrinsics of the endoscope camera (px)."""
 
     width: Annotated[int, Field(ge=16, le=8192)] = 640
@@ -49,7 +44,7 @@ class Intrinsics(_Model):
         )
 
 
-class ToolCalibration(_Model):
+class ToolCalibration(StrictModel):
     """References from one hand-aligned reading (defaults: the image centre, a vertical pair)."""
 
     pair_midpoint_px: tuple[Px, Px] | None = Field(
@@ -63,7 +58,7 @@ class ToolCalibration(_Model):
     )
 
 
-class KnobFit(_Model):
+class KnobFit(StrictModel):
     """Weights of the paper's cost C(r) = alpha (1 - |M n C| / |M|) + beta |E_area - pi r^2|."""
 
     alpha: Positive = 3.5e4
@@ -76,7 +71,7 @@ class KnobFit(_Model):
     )
 
 
-class Segmentation(_Model):
+class Segmentation(StrictModel):
     """Which knob segmenter to use and its settings."""
 
     backend: Literal["onnx", "yolo", "classical"] = "onnx"
@@ -87,7 +82,7 @@ class Segmentation(_Model):
     iou: Annotated[float, Field(gt=0, lt=1)] = 0.5
 
 
-class CameraConfig(_Model):
+class CameraConfig(StrictModel):
     """Everything perception needs to turn a frame into a measurement."""
 
     intrinsics: Intrinsics = Field(default_factory=Intrinsics)
@@ -121,5 +116,4 @@ class CameraConfig(_Model):
 
 def load_camera_config(path: str | Path) -> CameraConfig:
     """Read a camera/tool YAML config; ``ConfigError`` with file:line:col on bad input."""
-    name = str(path)
-    return load_model(read_text(name, name, SourcePos(name, 1, 1)), name, CameraConfig)
+    return load_model_file(path, CameraConfig)

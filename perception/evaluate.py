@@ -52,7 +52,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from eif_exec.errors import PerceptionError
+from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig
 from perception.knobs import PairPose, fit_knobs, pair_pose
 from perception.labels import LabelledFrame, list_labelled, load_yolo_polygons

@@ -34,8 +34,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from eif_exec.errors import PerceptionError
-from eif_exec.geometry import STUD_PITCH_MM, wrap_deg
+from eif_exec.core.errors import PerceptionError
+from eif_exec.core.geometry import STUD_PITCH_MM, wrap_deg
 from perception.camera import CameraConfig
 from perception.segment.base import Mask
 

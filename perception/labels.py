@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from eif_exec.errors import PerceptionError
+from eif_exec.core.errors import PerceptionError
 
 ROBOFLOW_SUFFIX = "_jpg.rf."
 """What Roboflow inserts between a source frame's name and an augmented copy's hash."""

@@ -10,7 +10,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from eif_exec.errors import PerceptionError
+from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig
 from perception.knobs import PAIR_SPACING_TOLERANCE, Knob, PairPose, fit_knobs, pair_pose
 from perception.segment.base import Image, Mask, Segmenter

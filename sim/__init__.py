@@ -1,1 +1,1 @@
-"""sim: placeholder package; filled in by later issues."""
+"""The simulated cell: one world behind the real protocols, its renderer, the experiments."""

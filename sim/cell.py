@@ -15,15 +15,11 @@ from types import TracebackType
 from typing import Self
 
 from drivers.asyncloop import LoopThread
-from drivers.config import (
-    CanopenToolConfig,
-    CellConfig,
-    HttpCameraConfig,
-    ModbusToolConfig,
-    PlateCalibration,
-    UrArmConfig,
-)
-from eif_exec.geometry import Pose
+from drivers.camera.config import HttpCameraConfig
+from drivers.tool.config import CanopenToolConfig, ModbusToolConfig
+from drivers.ur.config import UrArmConfig
+from eif_exec.cell.config import CellConfig, PlateCalibration
+from eif_exec.core.geometry import Pose
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import load_plan_file
 from sim.camera_server import CameraServer

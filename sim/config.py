@@ -9,21 +9,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from eif_exec.errors import SourcePos
-from eif_exec.plan.loader import load_model, read_text
+from eif_exec.core.loading import StrictModel, load_model_file
 from perception.camera import CameraConfig
 from sim.physics import PhysicsConfig
 
 Port = Annotated[int, Field(ge=0, le=65535)]
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class SimPorts(_Model):
+class SimPorts(StrictModel):
     dashboard: Port = 0
     secondary: Port = 0
     rtde: Port = 0
@@ -31,7 +26,7 @@ class SimPorts(_Model):
     camera_http: Port = 0
 
 
-class SimCanopen(_Model):
+class SimCanopen(StrictModel):
     """The tool's CANopen node on python-can's in-process virtual bus."""
 
     enabled: bool = False
@@ -39,7 +34,7 @@ class SimCanopen(_Model):
     node_id: Annotated[int, Field(ge=1, le=127)] = 9
 
 
-class SimConfig(_Model):
+class SimConfig(StrictModel):
     version: Literal[1] = 1
     host: str = Field(default="127.0.0.1", description="address every peer binds")
     ports: SimPorts = Field(default_factory=SimPorts)
@@ -71,5 +66,4 @@ class SimConfig(_Model):
 
 
 def load_sim_config(path: str | Path) -> SimConfig:
-    name = str(path)
-    return load_model(read_text(name, name, SourcePos(name, 1, 1)), name, SimConfig)
+    return load_model_file(path, SimConfig)

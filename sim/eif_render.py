@@ -32,8 +32,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from eif_exec.bricks import Cell
-from eif_exec.geometry import KNOB_DIAMETER_MM, KNOB_HEIGHT_MM, STUD_PITCH_MM
+from eif_exec.core.bricks import Cell
+from eif_exec.core.geometry import KNOB_DIAMETER_MM, KNOB_HEIGHT_MM, STUD_PITCH_MM
 from perception.camera import CameraConfig, Intrinsics
 from sim.eif_scene import (
     CameraPose,

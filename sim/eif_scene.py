@@ -2,7 +2,7 @@
 
 Units: mm and degrees; pixels only where a name says ``px``.
 
-Board frame (as ``eif_exec.geometry``): x along plate columns, y along rows, z up; stud
+Board frame (as ``eif_exec.core.geometry``): x along plate columns, y along rows, z up; stud
 ``(i, j)`` is centred at ``((i + 0.5) * 8, (j + 0.5) * 8)`` mm on the plate surface (z = 0).
 A brick on ``layer`` L has its top surface at ``L * 9.6`` mm and its knob tops 1.7 mm higher.
 
@@ -40,8 +40,8 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from eif_exec.bricks import BrickType, Cell, brick_type
-from eif_exec.geometry import (
+from eif_exec.core.bricks import BrickType, Cell, brick_type
+from eif_exec.core.geometry import (
     BRICK_HEIGHT_MM,
     STUD_PITCH_MM,
     knob_top_mm,

@@ -23,7 +23,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from eif_exec.geometry import STUD_PITCH_MM
+from eif_exec.core.geometry import STUD_PITCH_MM
 
 Curve = tuple[tuple[float, float], ...]
 

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from eif_exec.compiler import layout
-from eif_exec.geometry import STUD_PITCH_MM, Pose
+from eif_exec.core.geometry import STUD_PITCH_MM, Pose
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
 from eif_exec.plan.model import Color
 from sim.eif_scene import BRICK_COLOURS, Bgr

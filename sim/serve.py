@@ -16,7 +16,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TextIO
 
-from drivers.config import dump_cell_config
+from eif_exec.cell.config import dump_cell_config
 from sim.cell import SimCell
 from sim.config import SimConfig, load_sim_config
 

@@ -34,8 +34,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from eif_exec.bricks import BrickType, Cell
-from eif_exec.geometry import (
+from eif_exec.core.bricks import BrickType, Cell
+from eif_exec.core.geometry import (
     BRICK_HEIGHT_MM,
     KNOB_HEIGHT_MM,
     STUD_PITCH_MM,

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from eif_exec.geometry import STUD_PITCH_MM, knob_top_mm, wrap_deg
+from eif_exec.core.geometry import STUD_PITCH_MM, knob_top_mm, wrap_deg
 from perception.camera import CameraConfig
 from sim.eif_render import render
 from sim.eif_scene import EifScene, SceneBrick, ToolView

@@ -37,7 +37,6 @@ def _device(kind: str, connected: bool) -> DeviceOut:
 
 def _cell_status(state: ServiceState) -> CellOut:
     service, cell = state.service, state.service.cell
-    config = cell.config
     tcp_pose = tool_status = None
     fault = state.last_fault
     if cell.arm.is_connected:
@@ -51,12 +50,12 @@ def _cell_status(state: ServiceState) -> CellOut:
         except DeviceError as exc:
             fault = str(exc)
     return CellOut(
-        name=config.name,
+        name=cell.name,
         simulated=state.sim is not None,
         devices=DevicesOut(
-            arm=_device(config.arm.type, cell.arm.is_connected),
-            tool=_device(config.tool.type, cell.tool.is_connected),
-            camera=_device(config.camera.type, cell.camera.is_connected),
+            arm=_device(cell.device_types["arm"], cell.arm.is_connected),
+            tool=_device(cell.device_types["tool"], cell.tool.is_connected),
+            camera=_device(cell.device_types["camera"], cell.camera.is_connected),
         ),
         tcp_pose=tcp_pose,
         tool_status=tool_status,

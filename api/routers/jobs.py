@@ -17,7 +17,7 @@ from api.errors import AUTH, BODY, CONFLICT, INVALID, NOT_FOUND
 from api.plan_input import read_plan
 from api.routers._plan_body import PLAN_BODY, FormatQuery
 from api.schemas import JobListOut, JobPublic, QueueMoveIn, QueueOut, StepListOut
-from eif_exec.errors import PlanError
+from eif_exec.core.errors import PlanError
 from eif_exec.events import TERMINAL_STATES, Event, FrameEvent, JobState, JobStateChanged
 from eif_exec.executor.service import recording_path
 from eif_exec.program import program_json

@@ -25,7 +25,7 @@ import httpx
 import numpy as np
 
 from drivers.base import Camera, Frame, Image
-from drivers.config import HttpCameraConfig
+from drivers.camera.config import HttpCameraConfig
 from drivers.errors import DeviceError, DeviceNotConnectedError, DeviceTimeoutError, ProtocolError
 
 TIMESTAMP_HEADER = "x-timestamp-ns"

@@ -44,7 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.base import Camera, Frame, Image
-from drivers.config import OpenCvCameraConfig
+from drivers.camera.config import OpenCvCameraConfig
 from drivers.errors import DeviceError, DeviceNotConnectedError, DeviceTimeoutError
 
 log = logging.getLogger(__name__)

@@ -35,7 +35,6 @@ from canopen.pdo.base import PdoMap
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from drivers.base import Tool, ToolStatus
-from drivers.config import CanopenToolConfig
 from drivers.errors import (
     DeviceFault,
     DeviceNotConnectedError,
@@ -44,6 +43,7 @@ from drivers.errors import (
 )
 from drivers.tool import SHIPPED_EDS
 from drivers.tool import registers as reg
+from drivers.tool.config import CanopenToolConfig
 
 log = logging.getLogger(__name__)
 

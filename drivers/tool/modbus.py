@@ -33,7 +33,6 @@ from pymodbus.pdu import ModbusPDU
 
 from drivers.asyncloop import LoopThread
 from drivers.base import Tool, ToolStatus
-from drivers.config import ModbusToolConfig
 from drivers.errors import (
     DeviceError,
     DeviceFault,
@@ -42,6 +41,7 @@ from drivers.errors import (
     ProtocolError,
 )
 from drivers.tool import registers as reg
+from drivers.tool.config import ModbusToolConfig
 
 log = logging.getLogger(__name__)
 

@@ -31,7 +31,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from drivers.base import Arm
-from drivers.config import UrArmConfig
 from drivers.errors import (
     DeviceError,
     DeviceFault,
@@ -42,9 +41,10 @@ from drivers.errors import (
 )
 from drivers.ur import dashboard as dash
 from drivers.ur import primary, rtde
+from drivers.ur.config import UrArmConfig
 from drivers.ur.script import move_program, pose_from_ur, pose_to_ur, stop_program
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
-from eif_exec.geometry import Pose
+from eif_exec.core.geometry import Pose
 
 POLL_S = 0.05  # reader thread's select timeout and the waiters' longest sleep
 RETRY_S = 0.1  # pause between refused unlock attempts

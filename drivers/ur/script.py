@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from eif_exec.geometry import Pose, rotation_rpy
+from eif_exec.core.geometry import Pose, rotation_rpy
 
 Matrix = npt.NDArray[np.float64]
 UrPose = tuple[float, float, float, float, float, float]

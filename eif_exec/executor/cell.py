@@ -1,32 +1,39 @@
-"""A cell: the arm, the tool, the camera and the perception that reads it."""
+"""A cell as the executor sees it: three connected devices, the perception that reads the
+camera, where the plates are and how to move (assembled from a cell config by
+``eif_exec.cell``)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Self
 
 from drivers.base import Arm, Camera, Tool
-from drivers.config import CellConfig
-from drivers.registry import make_devices
+from eif_exec.core.geometry import Pose
+from eif_exec.executor.config import ExecutorConfig
 from perception.pipeline import Perception
 
 
 @dataclass
 class Cell:
-    """The devices of one cell with its config; ``connect`` opens all three (and closes
-    what it opened if one fails)."""
+    """The devices of one cell; ``connect`` opens all three (and closes what it opened if
+    one fails).
 
-    config: CellConfig
+    ``board`` and ``stock`` are the plates' calibrated poses in the robot frame (mm, deg),
+    which programs are compiled against; ``executor`` the cell's servo, motion and defect
+    settings; ``device_types`` the backend names (``arm: ur``...) for status reports.
+    """
+
+    name: str
     arm: Arm
     tool: Tool
     camera: Camera
     perception: Perception = field(repr=False)
-
-    @classmethod
-    def from_config(cls, config: CellConfig) -> Cell:
-        arm, tool, camera = make_devices(config)
-        return cls(config, arm, tool, camera, Perception(config.perception))
+    board: Pose = field(default_factory=Pose)
+    stock: Pose = field(default_factory=Pose)
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
+    device_types: Mapping[str, str] = field(default_factory=dict)
 
     def connect(self) -> None:
         opened: list[Arm | Tool | Camera] = []

@@ -8,17 +8,15 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from eif_exec.core.loading import StrictModel
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Policy = Literal["pause", "repress", "continue", "fail"]
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class ServoConfig(_Model):
+class ServoConfig(StrictModel):
     """The visual servo loop of peek, pick and inspect: measure, move by the offset, repeat."""
 
     # Done below these. The chamfer captures every misalignment up to 0.4 mm (the paper's
@@ -48,7 +46,7 @@ class ServoConfig(_Model):
     )
 
 
-class MotionConfig(_Model):
+class MotionConfig(StrictModel):
     speed_mm_s: Positive = 150.0
     accel_mm_s2: Positive = 800.0
     clearance_mm: Positive = Field(
@@ -63,7 +61,7 @@ class MotionConfig(_Model):
     force_poll_s: Positive = 0.002
 
 
-class DefectConfig(_Model):
+class DefectConfig(StrictModel):
     """Defect rules after a place, and what to do about each kind."""
 
     loose_tilt_deg: Positive = Field(default=1.0, description="tilt over this: a loose brick")
@@ -78,7 +76,7 @@ class DefectConfig(_Model):
     )
 
 
-class ExecutorConfig(_Model):
+class ExecutorConfig(StrictModel):
     servo: ServoConfig = Field(default_factory=ServoConfig)
     motion: MotionConfig = Field(default_factory=MotionConfig)
     defects: DefectConfig = Field(default_factory=DefectConfig)

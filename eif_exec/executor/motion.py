@@ -17,10 +17,10 @@ import time
 from dataclasses import dataclass
 
 from drivers.errors import DeviceTimeoutError
+from eif_exec.core.geometry import KNOB_HEIGHT_MM, Pose, tilted_about_tool_y, wrap_deg
 from eif_exec.events import Offset
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import MotionConfig
-from eif_exec.geometry import KNOB_HEIGHT_MM, Pose, tilted_about_tool_y, wrap_deg
 from eif_exec.program import RobotPose
 
 PRESS_START_MM = 3.0

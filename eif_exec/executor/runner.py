@@ -18,7 +18,8 @@ import time
 from dataclasses import dataclass, field
 
 from drivers.errors import DeviceError
-from eif_exec.errors import EifError
+from eif_exec.core.errors import EifError
+from eif_exec.core.geometry import BRICK_HEIGHT_MM
 from eif_exec.events import (
     DeviceFaulted,
     EventBus,
@@ -32,7 +33,6 @@ from eif_exec.events import (
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.steps import Outcome, StepRunner
-from eif_exec.geometry import BRICK_HEIGHT_MM
 from eif_exec.program import Program, Step
 
 log = logging.getLogger(__name__)
@@ -110,7 +110,7 @@ class Job:
         pause_on_pause_policy: bool = True,
     ) -> None:
         self.job_id, self.program, self.cell, self.bus = job_id, program, cell, bus
-        self.config = config or cell.config.executor
+        self.config = config or cell.executor
         self.cursor = start
         self.state: JobState = state
         self.control = control or JobControl()

@@ -15,12 +15,12 @@ from functools import cached_property
 import cv2
 
 from drivers.base import Frame
-from eif_exec.errors import PerceptionError
+from eif_exec.core.errors import PerceptionError
+from eif_exec.core.geometry import Pose, wrap_deg
 from eif_exec.events import EventBus, FrameEvent, ServoIteration
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ServoConfig
 from eif_exec.executor.motion import Motion, image_to_robot
-from eif_exec.geometry import Pose, wrap_deg
 from perception.knobs import PairPose
 from perception.pipeline import Measurement
 

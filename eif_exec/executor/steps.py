@@ -24,12 +24,12 @@ import math
 import uuid
 from dataclasses import dataclass, field
 
+from eif_exec.core.geometry import Pose
 from eif_exec.events import DefectFound, EventBus, Offset
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig, Policy
 from eif_exec.executor.motion import Motion, offset_between, target_pose
 from eif_exec.executor.servo import Look, Servo, ServoResult
-from eif_exec.geometry import Pose
 from eif_exec.program import Step, Target
 
 

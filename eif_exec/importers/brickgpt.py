@@ -15,8 +15,8 @@ from __future__ import annotations
 import re
 from pathlib import PurePath
 
-from eif_exec.bricks import by_size, known_types
-from eif_exec.errors import PlanError, PlanIssue, SourcePos
+from eif_exec.core.bricks import by_size, known_types
+from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
 from eif_exec.importers.common import ImportedBrick, loaded_plan
 from eif_exec.plan.loader import LoadedPlan
 
@@ -35,10 +35,10 @@ _BRICK = re.compile(
 def load_brickgpt(text: str, file: str) -> LoadedPlan:
     """The plan of a BrickGPT brick list, named after the file's stem."""
     bricks: list[ImportedBrick] = []
-    issues: list[PlanIssue] = []
+    issues: list[SourceIssue] = []
     for number, line in enumerate(text.split("\n"), start=1):
         parsed = _parse_line(line.rstrip("\r"), file, number)
-        if isinstance(parsed, PlanIssue):
+        if isinstance(parsed, SourceIssue):
             issues.append(parsed)
         elif parsed is not None:
             bricks.append(parsed)
@@ -47,7 +47,7 @@ def load_brickgpt(text: str, file: str) -> LoadedPlan:
     return loaded_plan(file, bricks, name=PurePath(file).stem)
 
 
-def _parse_line(line: str, file: str, number: int) -> ImportedBrick | PlanIssue | None:
+def _parse_line(line: str, file: str, number: int) -> ImportedBrick | SourceIssue | None:
     """The brick on one line, the issue with it, or None for a blank or comment line."""
     content = line.strip()
     if not content or content.startswith("#"):
@@ -56,13 +56,13 @@ def _parse_line(line: str, file: str, number: int) -> ImportedBrick | PlanIssue 
     match = _BRICK.fullmatch(content)
     if match is None:
         shown = content if len(content) <= SHOWN_CHARS else content[:SHOWN_CHARS] + "..."
-        return PlanIssue(at, f"expected {EXPECTED!r}, got {shown!r}")
+        return SourceIssue(at, f"expected {EXPECTED!r}, got {shown!r}")
     if any(len(group) > MAX_DIGITS for group in match.groups()):
-        return PlanIssue(at, f"number too large (at most {MAX_DIGITS} digits)")
+        return SourceIssue(at, f"number too large (at most {MAX_DIGITS} digits)")
     along_x, along_y, x, y, z = (int(group) for group in match.groups())
     fit = by_size(along_x, along_y)
     if fit is None:
-        return PlanIssue(
+        return SourceIssue(
             at, f"no library brick covers {along_x}x{along_y} studs; known types: {known_types()}"
         )
     brick_type, rot = fit

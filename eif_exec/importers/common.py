@@ -8,11 +8,11 @@ from typing import Any
 
 from pydantic import JsonValue
 
-from eif_exec.bricks import brick_type
-from eif_exec.errors import PlanError, SourcePos
+from eif_exec.core.bricks import brick_type
+from eif_exec.core.errors import PlanError, SourcePos
+from eif_exec.core.source import SourceMap
 from eif_exec.plan.loader import LoadedPlan, validate_data
 from eif_exec.plan.model import Color
-from eif_exec.plan.source import SourceMap
 
 STANDARD_PLATES = ((32, 32), (48, 48))
 

@@ -26,14 +26,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from eif_exec.bricks import BrickType, by_lab_id, by_size
-from eif_exec.errors import PlanError, PlanIssue, SourcePos
-from eif_exec.geometry import STUD_PITCH_MM, Pose
+from eif_exec.core.bricks import BrickType, by_lab_id, by_size
+from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
+from eif_exec.core.geometry import STUD_PITCH_MM, Pose
+from eif_exec.core.source import SourceMap
+from eif_exec.core.yamlsrc import parse_yaml
 from eif_exec.importers.common import ImportedBrick, loaded_plan
 from eif_exec.plan.expand import ResolvedPlan
-from eif_exec.plan.loader import LoadedPlan, read_text
-from eif_exec.plan.source import SourceMap
-from eif_exec.plan.yamlsrc import parse_yaml
+from eif_exec.plan.loader import LoadedPlan, read_plan_text
 
 CORE_FIELDS = ("x", "y", "z", "brick_id", "ori")
 LAYER_OFFSET_KEY = "lab_layer_offset"
@@ -49,7 +49,7 @@ class LabSource:
 
     @classmethod
     def read(cls, path: str) -> LabSource:
-        return cls(read_text(path, path, SourcePos(path, 1, 1)), path)
+        return cls(read_plan_text(path), path)
 
 
 def parse_json(src: LabSource) -> tuple[Any, SourceMap]:
@@ -74,16 +74,16 @@ def library_shapes(src: LabSource | None) -> SHAPES:
     if not isinstance(data, dict):
         raise PlanError.at(src.file, 1, 1, "a lego library maps brick ids to {height, width}")
     shapes: SHAPES = {}
-    issues: list[PlanIssue] = []
+    issues: list[SourceIssue] = []
     for key, entry in data.items():
         pos = smap.key((key,))
         h = entry.get("height") if isinstance(entry, dict) else None
         w = entry.get("width") if isinstance(entry, dict) else None
         found = by_size(h, w) if isinstance(h, int) and isinstance(w, int) else None
         if not key.isdigit():
-            issues.append(PlanIssue(pos, f"brick id {key!r} is not a number"))
+            issues.append(SourceIssue(pos, f"brick id {key!r} is not a number"))
         elif found is None:
-            issues.append(PlanIssue(pos, f"brick id {key}: no library brick is {h} x {w} studs"))
+            issues.append(SourceIssue(pos, f"brick id {key}: no library brick is {h} x {w} studs"))
         else:
             shapes[int(key)] = found
     if issues:
@@ -127,7 +127,7 @@ def _env_header(src: LabSource, shapes: SHAPES) -> dict[str, Any]:
             pose, studs = _plate_pose(data[plate], smap.key((plate,)))
             header[key] = {"studs": list(studs), "pose": pose.model_dump()}
     slots: list[dict[str, Any]] = []
-    issues: list[PlanIssue] = []
+    issues: list[SourceIssue] = []
     for name, entry in data.items():
         if not name.startswith("b"):
             continue
@@ -139,7 +139,7 @@ def _env_header(src: LabSource, shapes: SHAPES) -> dict[str, Any]:
             rot = (base + 90 * int(entry.get("ori", 0))) % 180
         except (KeyError, TypeError, ValueError, IndexError):
             issues.append(
-                PlanIssue(
+                SourceIssue(
                     pos, f"stock brick {name!r}: expected b<brick_id>_<seq> with x, y, z, ori"
                 )
             )
@@ -156,11 +156,11 @@ def _task_bricks(src: LabSource, shapes: SHAPES) -> list[tuple[ImportedBrick, in
     data, smap = parse_json(src)
     if not isinstance(data, dict) or not data:
         raise PlanError.at(src.file, 1, 1, 'a lab task maps step numbers to bricks: {"1": {...}}')
-    issues: list[PlanIssue] = []
+    issues: list[SourceIssue] = []
     steps: list[tuple[int, str]] = []
     for key in data:
         if not (isinstance(key, str) and key.isdigit()):
-            issues.append(PlanIssue(smap.key((key,)), f"step key {key!r} is not a number"))
+            issues.append(SourceIssue(smap.key((key,)), f"step key {key!r} is not a number"))
         else:
             steps.append((int(key), key))
     out: list[tuple[ImportedBrick, int]] = []
@@ -169,27 +169,27 @@ def _task_bricks(src: LabSource, shapes: SHAPES) -> list[tuple[ImportedBrick, in
         pos = smap.key((key,))
         if not isinstance(entry, dict):
             issues.append(
-                PlanIssue(pos, f"step {key}: expected an object with x, y, z, brick_id, ori")
+                SourceIssue(pos, f"step {key}: expected an object with x, y, z, brick_id, ori")
             )
             continue
         missing = [f for f in CORE_FIELDS if f not in entry]
         bad = [f for f in CORE_FIELDS if f in entry and not _is_int(entry[f])]
         if missing or bad:
             what = "missing " + ", ".join(missing) if missing else "non-integer " + ", ".join(bad)
-            issues.append(PlanIssue(pos, f"step {key}: {what}"))
+            issues.append(SourceIssue(pos, f"step {key}: {what}"))
             continue
         lab_id = entry["brick_id"]
         if lab_id not in shapes:
             known = ", ".join(str(i) for i in sorted(shapes))
             issues.append(
-                PlanIssue(
+                SourceIssue(
                     smap.value((key, "brick_id")),
                     f"step {key}: unknown brick_id {lab_id}; known: {known}",
                 )
             )
             continue
         if entry["ori"] not in (0, 1):
-            issues.append(PlanIssue(smap.value((key, "ori")), f"step {key}: ori must be 0 or 1"))
+            issues.append(SourceIssue(smap.value((key, "ori")), f"step {key}: ori must be 0 or 1"))
             continue
         t, base = shapes[lab_id]
         meta: dict[str, Any] = {k: v for k, v in entry.items() if k not in CORE_FIELDS}
@@ -273,14 +273,14 @@ def export_lab(rp: ResolvedPlan) -> dict[str, dict[str, Any]]:
     raw_offset = (rp.plan.meta or {}).get(LAYER_OFFSET_KEY, 0)
     offset = raw_offset if isinstance(raw_offset, int) else 0
     out: dict[str, dict[str, Any]] = {}
-    issues: list[PlanIssue] = []
+    issues: list[SourceIssue] = []
     for i, b in enumerate(rp.bricks, start=1):
         meta = dict(b.meta or {})
         lab_id = meta.pop("brick_id", None)
         if lab_id is None:
             if not b.type.lab_ids:
                 issues.append(
-                    PlanIssue(b.pos, f"{b.describe()}: a {b.type.name} has no lab brick_id")
+                    SourceIssue(b.pos, f"{b.describe()}: a {b.type.name} has no lab brick_id")
                 )
                 continue
             lab_id = b.type.lab_ids[0]

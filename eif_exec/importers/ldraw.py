@@ -33,8 +33,8 @@ from dataclasses import dataclass
 from pathlib import PurePath
 from typing import NamedTuple
 
-from eif_exec.bricks import BrickType, by_ldraw, library
-from eif_exec.errors import PlanError, PlanIssue, SourcePos
+from eif_exec.core.bricks import BrickType, by_ldraw, library
+from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
 from eif_exec.importers.common import ImportedBrick, loaded_plan
 from eif_exec.plan.loader import LoadedPlan
 
@@ -143,19 +143,19 @@ class _Line:
         """Where the line's first field is."""
         return SourcePos(self.file, self.number, len(self.text) - len(self.text.lstrip()) + 1)
 
-    def issue(self, index: int, message: str) -> PlanIssue:
+    def issue(self, index: int, message: str) -> SourceIssue:
         """An issue at field ``index`` (columns are only worked out for errors)."""
         starts = [m.start() for m in _TOKEN.finditer(self.text)]
-        return PlanIssue(SourcePos(self.file, self.number, starts[index] + 1), message)
+        return SourceIssue(SourcePos(self.file, self.number, starts[index] + 1), message)
 
 
-def _read_models(text: str, file: str) -> tuple[Models, list[PlanIssue]]:
+def _read_models(text: str, file: str) -> tuple[Models, list[SourceIssue]]:
     """Every model's references and the issues of lines that cannot be read."""
     main: list[Reference] = []
     models: Models = {}
     defined_at: dict[str, int] = {}
     current = main
-    issues: list[PlanIssue] = []
+    issues: list[SourceIssue] = []
     for number, raw in enumerate(text.split("\n"), start=1):
         fields = raw.split(maxsplit=TYPE1_FIELDS - 1)
         if not fields:
@@ -164,7 +164,7 @@ def _read_models(text: str, file: str) -> tuple[Models, list[PlanIssue]]:
         if fields[0] == "0":
             if fields[1:2] == ["FILE"]:
                 started = _start_model(line, main, models, defined_at)
-                if isinstance(started, PlanIssue):
+                if isinstance(started, SourceIssue):
                     issues.append(started)
                     started = []
                 current = started
@@ -181,7 +181,7 @@ def _read_models(text: str, file: str) -> tuple[Models, list[PlanIssue]]:
 
 def _start_model(
     line: _Line, main: list[Reference], models: Models, defined_at: dict[str, int]
-) -> list[Reference] | PlanIssue:
+) -> list[Reference] | SourceIssue:
     """The reference list a ``0 FILE`` line starts (the main one for the first FILE)."""
     rest = line.text.split(maxsplit=2)
     if len(rest) < 3:
@@ -197,7 +197,7 @@ def _start_model(
     return models[key]
 
 
-def _parse_command(line: _Line) -> Reference | PlanIssue | None:
+def _parse_command(line: _Line) -> Reference | SourceIssue | None:
     """A type-1 line's reference, the issue with a line, or None for ignored geometry."""
     kind = line.fields[0]
     if kind == "1":
@@ -207,27 +207,27 @@ def _parse_command(line: _Line) -> Reference | PlanIssue | None:
     return line.issue(0, f"unknown line type {kind!r}: LDraw lines start with 0 to 5")
 
 
-def _check_geometry(line: _Line, expected: int) -> PlanIssue | None:
+def _check_geometry(line: _Line, expected: int) -> SourceIssue | None:
     """None for a well-formed line, triangle, quad or optional line, else its issue."""
     fields = line.text.split()
     if len(fields) != expected:
         return line.issue(0, f"a type {fields[0]} line has {expected} fields, not {len(fields)}")
     colour = _parse_colour(line, fields[1])
-    if isinstance(colour, PlanIssue):
+    if isinstance(colour, SourceIssue):
         return colour
     numbers = _parse_numbers(line, fields, 2)
-    return numbers if isinstance(numbers, PlanIssue) else None
+    return numbers if isinstance(numbers, SourceIssue) else None
 
 
-def _parse_reference(line: _Line) -> Reference | PlanIssue:
+def _parse_reference(line: _Line) -> Reference | SourceIssue:
     fields = line.fields
     if len(fields) < TYPE1_FIELDS:
         return line.issue(0, f"expected {TYPE1_SYNTAX!r}, got {len(fields)} fields")
     colour = _parse_colour(line, fields[1])
-    if isinstance(colour, PlanIssue):
+    if isinstance(colour, SourceIssue):
         return colour
     numbers = _parse_numbers(line, fields[: TYPE1_FIELDS - 1], 2)
-    if isinstance(numbers, PlanIssue):
+    if isinstance(numbers, SourceIssue):
         return numbers
     x, y, z, *matrix = numbers
     turns = _quarter_turns(matrix)
@@ -242,7 +242,7 @@ def _parse_reference(line: _Line) -> Reference | PlanIssue:
     return Reference(line.start, colour, Placement(turns, x, y, z), name)
 
 
-def _parse_colour(line: _Line, field: str) -> LdrawColour | PlanIssue:
+def _parse_colour(line: _Line, field: str) -> LdrawColour | SourceIssue:
     match = _COLOUR.fullmatch(field)
     if match is None:
         return line.issue(1, f"expected an LDraw colour code, got {field!r}")
@@ -250,7 +250,7 @@ def _parse_colour(line: _Line, field: str) -> LdrawColour | PlanIssue:
     return int(code) if code is not None else f"#{direct.lower()}"
 
 
-def _parse_numbers(line: _Line, fields: list[str], first: int) -> list[float] | PlanIssue:
+def _parse_numbers(line: _Line, fields: list[str], first: int) -> list[float] | SourceIssue:
     """The numbers ``fields[first:]``, or the issue at the first that is not one."""
     values: list[float] = []
     for index in range(first, len(fields)):
@@ -306,7 +306,9 @@ def _target(name: str, models: Models, parts: dict[str, BrickType]) -> Target | 
     return parts.get(_part_number(name))
 
 
-def _resolve(models: Models, issues: list[PlanIssue]) -> dict[str, list[tuple[Reference, Target]]]:
+def _resolve(
+    models: Models, issues: list[SourceIssue]
+) -> dict[str, list[tuple[Reference, Target]]]:
     """What each reference inserts; references to unsupported parts become issues."""
     parts = {number.lower(): t for number, t in by_ldraw().items()}
     resolved: dict[str, list[tuple[Reference, Target]]] = {}
@@ -316,7 +318,7 @@ def _resolve(models: Models, issues: list[PlanIssue]) -> dict[str, list[tuple[Re
             target = _target(ref.name, models, parts)
             if target is None:
                 issues.append(
-                    PlanIssue(
+                    SourceIssue(
                         ref.pos,
                         f"unsupported part {ref.name} (not a basic brick; supported: "
                         f"{_supported_parts()})",
@@ -331,7 +333,7 @@ class _Flattener:
     """Expands submodels into bricks, each submodel once (then reused at every placement)."""
 
     def __init__(
-        self, models: dict[str, list[tuple[Reference, Target]]], issues: list[PlanIssue]
+        self, models: dict[str, list[tuple[Reference, Target]]], issues: list[SourceIssue]
     ) -> None:
         self.models = models
         self.issues = issues
@@ -348,17 +350,19 @@ class _Flattener:
             elif self._can_enter(ref, target, path):
                 bricks.extend(b.under(ref) for b in self.flatten(target, (*path, target)))
             if len(bricks) > MAX_BRICKS:
-                raise PlanError([PlanIssue(ref.pos, f"model has more than {MAX_BRICKS} bricks")])
+                raise PlanError([SourceIssue(ref.pos, f"model has more than {MAX_BRICKS} bricks")])
         self.done[key] = bricks
         return bricks
 
     def _can_enter(self, ref: Reference, target: str, path: tuple[str, ...]) -> bool:
         if target in path:
             cycle = " -> ".join([*path[path.index(target) :], target])
-            self.issues.append(PlanIssue(ref.pos, f"submodel cycle: {cycle}"))
+            self.issues.append(SourceIssue(ref.pos, f"submodel cycle: {cycle}"))
             return False
         if len(path) >= MAX_NESTING:
-            self.issues.append(PlanIssue(ref.pos, f"submodels nested more than {MAX_NESTING} deep"))
+            self.issues.append(
+                SourceIssue(ref.pos, f"submodels nested more than {MAX_NESTING} deep")
+            )
             return False
         return True
 
@@ -373,7 +377,7 @@ class _OnGrid(NamedTuple):
     rot: int
 
 
-def _on_grid(placed: Placed, issues: list[PlanIssue]) -> _OnGrid | None:
+def _on_grid(placed: Placed, issues: list[SourceIssue]) -> _OnGrid | None:
     """Where a placed brick is on the board grid, or None and an issue saying why not."""
     p, part = placed.placement, placed.part
     along_x = part.length if p.turns % 2 == 0 else part.width
@@ -383,7 +387,7 @@ def _on_grid(placed: Placed, issues: list[PlanIssue]) -> _OnGrid | None:
     level = _whole(-p.y / LDU_PER_LAYER)
     if x is None or y is None:
         issues.append(
-            PlanIssue(
+            SourceIssue(
                 placed.pos,
                 f"{part.ldraw} ({part.name}) is not on the stud grid: centre at "
                 f"X={p.x:g}, Z={p.z:g} LDU",
@@ -391,7 +395,7 @@ def _on_grid(placed: Placed, issues: list[PlanIssue]) -> _OnGrid | None:
         )
     if level is None:
         issues.append(
-            PlanIssue(
+            SourceIssue(
                 placed.pos,
                 f"{part.ldraw} ({part.name}) is not on a brick layer: Y={p.y:g} LDU is not "
                 f"a multiple of {LDU_PER_LAYER}",

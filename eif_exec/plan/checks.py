@@ -12,8 +12,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
-from eif_exec.bricks import Cell
-from eif_exec.errors import PlanError, PlanIssue
+from eif_exec.core.bricks import Cell
+from eif_exec.core.errors import PlanError, SourceIssue
 from eif_exec.plan.expand import PlacedBrick
 
 Cell3 = tuple[int, int, int]
@@ -103,11 +103,11 @@ def _names(bricks: Sequence[PlacedBrick]) -> str:
 class _Checker:
     def __init__(self, board_studs: tuple[int, int]) -> None:
         self.w, self.h = board_studs
-        self.issues: list[PlanIssue] = []
+        self.issues: list[SourceIssue] = []
         self.ids: dict[str, PlacedBrick] = {}
 
     def fail(self, b: PlacedBrick, why: str) -> None:
-        self.issues.append(PlanIssue(b.pos, f"{b.describe()}: {why}"))
+        self.issues.append(SourceIssue(b.pos, f"{b.describe()}: {why}"))
 
     def basic(self, b: PlacedBrick) -> bool:
         """Id, plate bounds, layer and grasp: the checks that need no neighbours."""

@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 
 from pydantic import JsonValue
 
-from eif_exec.bricks import BrickType, brick_type
-from eif_exec.errors import PlanError, PlanIssue, SourcePos
-from eif_exec.gcpause import paused_gc
-from eif_exec.plan.loader import LoadedPlan, parse_plan, read_text
+from eif_exec.core.bricks import BrickType, brick_type
+from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
+from eif_exec.core.gcpause import paused_gc
+from eif_exec.core.source import Path, SourceMap
+from eif_exec.plan.loader import LoadedPlan, parse_plan, read_plan_text
 from eif_exec.plan.model import Board, Brick, Color, Defaults, Include, Item, Plan, Repeat, Stock
-from eif_exec.plan.source import Path, SourceMap
 
 IncludeReader = Callable[[str, SourcePos], tuple[str, str]]
 """Reads an included plan: (reference as written, position of the include) -> (text, name)."""
@@ -73,7 +73,7 @@ def filesystem_reader(ref: str, at: SourcePos) -> tuple[str, str]:
     """Read ``ref`` relative to the folder of the file that includes it."""
     base = os.path.dirname(at.file)
     path = os.path.normpath(os.path.join(base, ref))
-    return read_text(path, path, at), path
+    return read_plan_text(path, path, at), path
 
 
 def no_includes(ref: str, at: SourcePos) -> tuple[str, str]:
@@ -123,7 +123,7 @@ class _Ctx:
 class _Expander:
     def __init__(self, reader: IncludeReader, root_file: str) -> None:
         self.reader = reader
-        self.issues: list[PlanIssue] = []
+        self.issues: list[SourceIssue] = []
         self.files = [root_file]
         self.count = 0
         self.root = root_file
@@ -157,13 +157,13 @@ class _Expander:
     ) -> list[PlacedBrick]:
         stack = ctx.stack or (self.root,)
         if len(stack) > MAX_INCLUDE_DEPTH:
-            self.issues.append(PlanIssue(at, f"includes nest deeper than {MAX_INCLUDE_DEPTH}"))
+            self.issues.append(SourceIssue(at, f"includes nest deeper than {MAX_INCLUDE_DEPTH}"))
             return []
         try:
             text, name = self.reader(item.include, at)
             if os.path.abspath(name) in {os.path.abspath(s) for s in stack}:
                 chain = " -> ".join([*stack, name])
-                self.issues.append(PlanIssue(at, f"include cycle: {chain}"))
+                self.issues.append(SourceIssue(at, f"include cycle: {chain}"))
                 return []
             loaded = parse_plan(text, name)
         except PlanError as exc:

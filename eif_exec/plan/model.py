@@ -10,8 +10,6 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Discriminator,
     Field,
     JsonValue,
@@ -20,8 +18,9 @@ from pydantic import (
     field_validator,
 )
 
-from eif_exec.bricks import known_types, library
-from eif_exec.geometry import Pose
+from eif_exec.core.bricks import known_types, library
+from eif_exec.core.geometry import Pose
+from eif_exec.core.loading import StrictModel
 
 GRID_LIMIT = 100_000
 
@@ -39,11 +38,7 @@ Id = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.:
 Meta = dict[Annotated[str, Field(max_length=64)], JsonValue]
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Board(_Model):
+class Board(StrictModel):
     """The assembly plate."""
 
     studs: tuple[Studs, Studs] = Field(
@@ -56,7 +51,7 @@ class Board(_Model):
     )
 
 
-class StockSlot(_Model):
+class StockSlot(StrictModel):
     """A brick waiting on the storage plate (or, in a disassembly, a free place for one)."""
 
     id: Id | None = None
@@ -70,7 +65,7 @@ class StockSlot(_Model):
         return _check_type(v)
 
 
-class Stock(_Model):
+class Stock(StrictModel):
     """Where bricks are picked from (assembly) or put down (disassembly).
 
     Without ``slots`` the compiler lays the plan's bricks out on the storage plate itself,
@@ -86,7 +81,7 @@ class Stock(_Model):
     slots: list[StockSlot] | None = None
 
 
-class Defaults(_Model):
+class Defaults(StrictModel):
     """Values for brick fields a brick leaves out."""
 
     rot: Rot = 0
@@ -101,7 +96,7 @@ def _check_type(v: str) -> str:
     return v
 
 
-class Brick(_Model):
+class Brick(StrictModel):
     """One brick: its type, the stud of its minimum corner and its layer."""
 
     type: str = Field(description="brick type, e.g. 2x4 (2 studs along x, 4 along y at rot 0)")
@@ -126,7 +121,7 @@ class Brick(_Model):
         return _check_type(v)
 
 
-class Repeat(_Model):
+class Repeat(StrictModel):
     """``count`` copies of ``items``, copy k shifted by k times ``offset``."""
 
     repeat: Annotated[int, Field(ge=1, le=10_000, description="number of copies")]
@@ -134,7 +129,7 @@ class Repeat(_Model):
     items: list[Item] = Field(min_length=1)
 
 
-class Include(_Model):
+class Include(StrictModel):
     """The bricks of another plan file, shifted by ``offset``."""
 
     include: Annotated[str, Field(min_length=1, max_length=1024, description="plan file path")]
@@ -167,7 +162,7 @@ Item = Annotated[
 ]
 
 
-class Plan(_Model):
+class Plan(StrictModel):
     """A build plan. Of a file that is included, only ``bricks`` and ``defaults`` count."""
 
     version: Literal[1] = Field(description="plan language version")

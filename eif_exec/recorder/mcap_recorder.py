@@ -74,7 +74,8 @@ from typing import Any, BinaryIO, Literal
 from mcap.writer import CompressionType, Writer
 
 from eif_exec import __version__
-from eif_exec.bricks import brick_type
+from eif_exec.core.bricks import brick_type
+from eif_exec.core.geometry import BRICK_HEIGHT_MM, PLATE_HEIGHT_MM, STUD_PITCH_MM, Pose
 from eif_exec.events import (
     DefectFound,
     DeviceFaulted,
@@ -86,7 +87,6 @@ from eif_exec.events import (
     StepFinished,
     StepStarted,
 )
-from eif_exec.geometry import BRICK_HEIGHT_MM, PLATE_HEIGHT_MM, STUD_PITCH_MM, Pose
 from eif_exec.program import Program, RobotPose, Step, program_json
 from eif_exec.recorder import schemas
 from eif_exec.recorder.read import Recording

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Literal, NamedTuple, Self, get_args
 
-from eif_exec.errors import EifError
+from eif_exec.core.errors import EifError
 from eif_exec.events import DefectKind, Event, JobState, JobStateChanged, Offset, StepKind
 from eif_exec.program import Program
 

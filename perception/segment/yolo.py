@@ -51,7 +51,7 @@ import numpy as np
 import onnxruntime as ort
 from numpy.typing import NDArray
 
-from eif_exec.errors import PerceptionError
+from eif_exec.core.errors import PerceptionError
 from perception.segment.base import Image, Mask
 
 PAD_VALUE = 114

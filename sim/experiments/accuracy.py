@@ -30,11 +30,11 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TextIO
 
+from eif_exec.core.geometry import STUD_PITCH_MM, Pose, wrap_deg
 from eif_exec.events import EventBus
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.motion import Motion, image_to_robot, target_pose
 from eif_exec.executor.servo import Look, Servo
-from eif_exec.geometry import STUD_PITCH_MM, Pose, wrap_deg
 from eif_exec.program import Step
 from perception.camera import CameraConfig
 from perception.evaluate import AXES, UNITS, axis_report, brick_tilt_deg

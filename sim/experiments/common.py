@@ -7,6 +7,7 @@ against one in-process ``SimCell``; the ground truth is the cell's ``World``.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import statistics
 import textwrap
@@ -15,6 +16,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Self
 
+from eif_exec.cell.open import open_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.executor.cell import Cell
 from eif_exec.plan.expand import ResolvedPlan, resolve
@@ -97,27 +99,20 @@ class ExperimentCell:
         self.sim = SimCell(config, world_from_plan(self.plan, seed=seed))
         self.cell: Cell | None = None
         self.program: Program | None = None
+        self._open = contextlib.ExitStack()
 
     def __enter__(self) -> Self:
-        self.sim.start()
-        try:
-            config = self.sim.cell_config()
-            self.program = compile_plan(self.plan, config.board.pose, config.stock.pose)
-            self.cell = Cell.from_config(config)
-            self.cell.connect()
+        with self._open as undo:
+            opened = undo.enter_context(open_cell(self.sim))
+            self.program = compile_plan(self.plan, opened.cell.board, opened.cell.stock)
+            self.cell = opened.cell
             self.cell.tool.set_led(True, 100)
-        except BaseException:
-            self.close()
-            raise
+            self._open = undo.pop_all()
         return self
 
     def close(self) -> None:
-        cell, self.cell = self.cell, None
-        try:
-            if cell is not None and cell.is_connected:
-                cell.disconnect()
-        finally:
-            self.sim.stop()
+        self.cell = None
+        self._open.close()
 
     def __exit__(
         self,

@@ -10,7 +10,7 @@ import pytest
 
 from api.server import BindRefusedError, check_bind, is_loopback
 from api.settings import Settings, load_settings
-from eif_exec.cli import main
+from eif_exec.app.cli import main
 
 from .support import TWO_BRICKS, YAML, Running
 

@@ -10,8 +10,8 @@ import textwrap
 import pytest
 
 from eif_exec.compiler import compile_plan
-from eif_exec.errors import PlanError
-from eif_exec.geometry import Pose
+from eif_exec.core.errors import PlanError
+from eif_exec.core.geometry import Pose
 from eif_exec.program import Program, program_from_json, program_json
 
 from ..conftest import compile_text, resolve_text

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from eif_exec.errors import PerceptionError
-from eif_exec.perceive_cli import evaluate
+from eif_exec.app.perceive_cli import evaluate
+from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig
 from perception.evaluate import (
     AXES,
@@ -120,7 +120,7 @@ def test_cli_labelled_table_and_json(few_frames: Path) -> None:
 
 
 def test_cli_sweep_runs_both_segmenters(monkeypatch: pytest.MonkeyPatch) -> None:
-    import eif_exec.perceive_cli as cli
+    import eif_exec.app.perceive_cli as cli
 
     def reduced(segmenter: Segmenter, config: CameraConfig, seed: int) -> SweepReport:
         return rendered_sweep(segmenter, config, seed, xy_steps=0, yaw_steps=1, tilt_steps=0)

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from eif_exec.errors import PerceptionError
+from eif_exec.core.errors import PerceptionError
 from perception import knobs
 from perception.camera import CameraConfig, ToolCalibration
 from perception.knobs import (

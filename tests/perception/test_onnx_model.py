@@ -14,7 +14,7 @@ import pytest
 from numpy.typing import NDArray
 from onnx import TensorProto, helper, numpy_helper
 
-from eif_exec.errors import PerceptionError
+from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig
 from perception.labels import list_labelled, load_yolo_polygons, split_by_source
 from perception.metrics import match_masks

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eif_exec.cli import main
-from eif_exec.errors import ConfigError, PerceptionError
+from eif_exec.app.cli import main
+from eif_exec.core.errors import ConfigError, PerceptionError
 from perception.camera import CameraConfig, load_camera_config
 from perception.pipeline import Perception, make_segmenter, read_frame
 from perception.segment.base import Image, Mask

@@ -19,7 +19,7 @@ import pytest
 from numpy.typing import NDArray
 from onnx import TensorProto, helper, numpy_helper
 
-from eif_exec.errors import PerceptionError
+from eif_exec.core.errors import PerceptionError
 from perception.segment.base import Segmenter
 from perception.segment.yolo import Detection, YoloSegmenter, letterbox
 

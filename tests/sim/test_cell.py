@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from drivers.config import dump_cell_config, load_cell_config
-from eif_exec.executor.cell import Cell
-from eif_exec.geometry import Pose
+from eif_exec.cell.config import dump_cell_config, load_cell_config
+from eif_exec.cell.devices import build_cell
+from eif_exec.core.geometry import Pose
 from sim.cell import SimCell
 from sim.config import SimCanopen, SimConfig, load_sim_config
 from tests.conftest import REPO
@@ -23,7 +23,7 @@ FAST = SimConfig(time_scale=50.0)
 
 
 def test_the_drivers_see_one_world() -> None:
-    with SimCell(FAST) as sim, Cell.from_config(sim.cell_config()) as cell:
+    with SimCell(FAST) as sim, build_cell(sim.cell_config()) as cell:
         cell.tool.set_led(True, 80)
         assert sim.world.tool.led_on
         assert sim.world.tool.led_brightness_pct == 80
@@ -42,7 +42,7 @@ def test_the_drivers_see_one_world() -> None:
 
 def test_canopen_tool_on_the_virtual_bus() -> None:
     config = SimConfig(time_scale=50.0, tool="canopen", canopen=SimCanopen(enabled=True))
-    with SimCell(config) as sim, Cell.from_config(sim.cell_config()) as cell:
+    with SimCell(config) as sim, build_cell(sim.cell_config()) as cell:
         assert sim.cell_config().tool.type == "canopen"
         cell.tool.set_camera_power(False)
         assert not sim.world.tool.camera_on
@@ -90,7 +90,7 @@ def test_sim_serve_prints_its_ports_writes_a_cell_config_and_stops_on_sigterm(
         config = load_cell_config(cell_file)
         assert config.arm.type == "ur"
         assert config.arm.rtde_port == first["rtde"]
-        with Cell.from_config(config) as cell:
+        with build_cell(config) as cell:
             cell.arm.move_linear(Pose(x_mm=300.0, y_mm=10.0, z_mm=60.0))
             assert cell.camera.capture().image.size > 0
         proc.send_signal(signal.SIGTERM)

@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import pytest
 
-from eif_exec.cli import main
+from eif_exec.app.cli import main
 from perception.camera import CameraConfig, KnobFit
 from perception.evaluate import AXES
 from sim.experiments import accuracy, calibration

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from eif_exec.bricks import brick_type
-from eif_exec.geometry import (
+from eif_exec.core.bricks import brick_type
+from eif_exec.core.geometry import (
     BRICK_HEIGHT_MM,
     KNOB_HEIGHT_MM,
     STUD_PITCH_MM,

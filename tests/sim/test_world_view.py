@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from eif_exec.compiler import compile_plan
-from eif_exec.geometry import Pose
+from eif_exec.core.geometry import Pose
 from eif_exec.plan.expand import resolve
 from eif_exec.plan.loader import load_plan_file
 from perception.camera import CameraConfig

@@ -17,8 +17,8 @@ from starlette.routing import Route
 
 from drivers.asyncloop import LoopThread
 from drivers.base import Image
+from drivers.camera.config import HttpCameraConfig
 from drivers.camera.http import HttpCamera
-from drivers.config import HttpCameraConfig
 from drivers.errors import DeviceNotConnectedError, DeviceTimeoutError, ProtocolError
 from sim.camera_server import AppServer, CameraServer
 

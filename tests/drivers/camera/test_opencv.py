@@ -16,8 +16,8 @@ import pytest
 
 from drivers.asyncloop import LoopThread
 from drivers.base import Image
+from drivers.camera.config import OpenCvCameraConfig
 from drivers.camera.opencv import MAX_READ_FAILURES, OpenCvCamera
-from drivers.config import OpenCvCameraConfig
 from drivers.errors import DeviceError, DeviceNotConnectedError, DeviceTimeoutError
 from sim.camera_server import CameraServer
 

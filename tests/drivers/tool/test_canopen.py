@@ -10,10 +10,10 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 
-from drivers.config import CanopenToolConfig
 from drivers.errors import DeviceNotConnectedError, DeviceTimeoutError, ProtocolError, ToolFault
 from drivers.tool import registers as reg
 from drivers.tool.canopen import CanopenTool, SdoAbortError
+from drivers.tool.config import CanopenToolConfig
 from sim.tool_canopen import CanopenToolNode
 from tests.conftest import ForceWorld
 

@@ -11,7 +11,6 @@ import pytest
 
 from drivers.asyncloop import LoopThread
 from drivers.base import ToolStatus
-from drivers.config import ModbusToolConfig
 from drivers.errors import (
     DeviceError,
     DeviceNotConnectedError,
@@ -20,6 +19,7 @@ from drivers.errors import (
     ToolFault,
 )
 from drivers.tool import registers as reg
+from drivers.tool.config import ModbusToolConfig
 from drivers.tool.modbus import ModbusExceptionError, ModbusTool
 from sim.tool_modbus import ModbusToolServer
 from tests.conftest import ForceWorld

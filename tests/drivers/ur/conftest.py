@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import pytest
 
 from drivers.asyncloop import LoopThread
-from drivers.config import UrArmConfig
 from drivers.ur.arm import UrArm
+from drivers.ur.config import UrArmConfig
 from sim.ur_server import UrServer
 from tests.conftest import ForceWorld
 

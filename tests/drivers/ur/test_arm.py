@@ -16,7 +16,7 @@ from drivers.errors import (
 )
 from drivers.ur.arm import UrArm
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
-from eif_exec.geometry import Pose
+from eif_exec.core.geometry import Pose
 
 from .conftest import Cell
 

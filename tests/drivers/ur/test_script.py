@@ -23,7 +23,7 @@ from drivers.ur.script import (
     rotvec_to_matrix,
     stop_program,
 )
-from eif_exec.geometry import Pose, wrap_deg
+from eif_exec.core.geometry import Pose, wrap_deg
 
 coords = st.floats(-1000, 1000, allow_nan=False)
 angles = st.floats(-179.999, 179.999, allow_nan=False)

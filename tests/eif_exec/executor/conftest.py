@@ -8,6 +8,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TypeVar
 
+from eif_exec.cell.devices import build_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import Event, EventBus, FrameEvent
 from eif_exec.executor.cell import Cell
@@ -64,7 +65,7 @@ def rig(
     bus = EventBus()
     with (
         SimCell(SimConfig(time_scale=time_scale), world) as sim,
-        Cell.from_config(sim.cell_config()) as cell,
+        build_cell(sim.cell_config()) as cell,
     ):
         cell.tool.set_led(True)
         r = Rig(sim, cell, world, program, rp, bus)

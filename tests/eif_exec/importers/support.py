@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from eif_exec.errors import PlanError
+from eif_exec.core.errors import PlanError
 from eif_exec.plan.loader import LoadedPlan
 from eif_exec.plan.model import Brick
 

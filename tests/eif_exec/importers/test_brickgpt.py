@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from eif_exec.bricks import known_types
-from eif_exec.errors import PlanError, SourcePos
+from eif_exec.core.bricks import known_types
+from eif_exec.core.errors import PlanError, SourcePos
 from eif_exec.importers.brickgpt import load_brickgpt
 
 from .support import BrickKey, assert_positions, dataset, keys, plan_bricks

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from eif_exec.compiler import compile_plan
-from eif_exec.errors import PlanError
+from eif_exec.core.errors import PlanError
 from eif_exec.importers.lab import LabSource, dump_lab, export_lab, load_lab
 from eif_exec.plan.dump import dump_plan
 from eif_exec.plan.expand import resolve

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from eif_exec.errors import PlanError, SourcePos
+from eif_exec.core.errors import PlanError, SourcePos
 from eif_exec.importers import ldraw
 from eif_exec.importers.brickgpt import load_brickgpt
 from eif_exec.importers.ldraw import LDU_PER_LAYER, LDU_PER_STUD, load_ldraw

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from eif_exec.errors import PlanError
+from eif_exec.core.errors import PlanError
 
 from ...conftest import compile_text
 

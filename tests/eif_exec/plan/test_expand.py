@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from eif_exec.errors import PlanError, SourcePos
+from eif_exec.core.errors import PlanError, SourcePos
 from eif_exec.plan.expand import no_includes, resolve
 from eif_exec.plan.loader import load_plan_file, parse_plan
 

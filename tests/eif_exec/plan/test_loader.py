@@ -6,7 +6,7 @@ import textwrap
 
 import pytest
 
-from eif_exec.errors import PlanError
+from eif_exec.core.errors import PlanError
 from eif_exec.plan.loader import parse_plan
 
 

@@ -8,9 +8,9 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from eif_exec.bricks import brick_type
 from eif_exec.compiler import compile_plan
-from eif_exec.errors import PlanError
+from eif_exec.core.bricks import brick_type
+from eif_exec.core.errors import PlanError
 from eif_exec.plan.expand import no_includes, resolve
 from eif_exec.plan.loader import parse_plan
 from eif_exec.program import Program

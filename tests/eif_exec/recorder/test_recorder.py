@@ -19,6 +19,7 @@ import jsonschema
 import numpy as np
 import pytest
 
+from eif_exec.core.geometry import BRICK_HEIGHT_MM, STUD_PITCH_MM
 from eif_exec.events import (
     DefectFound,
     DeviceFaulted,
@@ -32,7 +33,6 @@ from eif_exec.events import (
     StepFinished,
     StepStarted,
 )
-from eif_exec.geometry import BRICK_HEIGHT_MM, STUD_PITCH_MM
 from eif_exec.program import Program
 from eif_exec.recorder import (
     TOPIC_SCHEMAS,
@@ -369,7 +369,7 @@ def test_transforms_give_the_board_stock_and_tool_poses(recording: Recording) ->
 
 
 def test_quaternion_matches_the_pose_rotation() -> None:
-    from eif_exec.geometry import rotation_rpy
+    from eif_exec.core.geometry import rotation_rpy
 
     for rpy in [(0, 0, 90), (10, -20, 30), (180, 0, 0), (-45, 60, -120)]:
         q = quaternion_rpy(*rpy)

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from eif_exec.compiler import compile_plan
-from eif_exec.errors import EifError
+from eif_exec.core.errors import EifError
 from eif_exec.events import (
     DefectFound,
     DefectKind,

@@ -1,10 +1,15 @@
-"""The error family of eif-exec: one root, one subclass per kind of failure."""
+"""The error family of eif-exec: one root, one subclass per kind of failure.
+
+Everything read from a file a person writes (a plan, a cell, camera, simulator or service
+config, an imported model) fails the same way: a ``SourceError`` carrying every issue at
+``FILE:LINE:COL``, the format editors and CI logs understand.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Self
 
 
 class EifError(Exception):
@@ -23,8 +28,8 @@ class SourcePos(NamedTuple):
 
 
 @dataclass(frozen=True)
-class PlanIssue:
-    """One thing wrong with a plan, at one place."""
+class SourceIssue:
+    """One thing wrong with a source file, at one place."""
 
     pos: SourcePos
     message: str
@@ -33,23 +38,22 @@ class PlanIssue:
         return f"{self.pos}: {self.message}"
 
 
-class PlanError(EifError):
-    """A plan (or an imported model) that cannot run.
+class SourceError(EifError):
+    """A file (or text) that cannot be used as written, with every issue found.
 
-    Carries every issue found, each with file, line and column; ``file``, ``line`` and
-    ``column`` are those of the first. ``str()`` gives one ``FILE:LINE:COL: message`` line
-    per issue, the format editors and CI logs understand.
+    Each issue has a file, line and column; ``file``, ``line`` and ``column`` are those of
+    the first. ``str()`` gives one ``FILE:LINE:COL: message`` line per issue, sorted.
     """
 
-    def __init__(self, issues: Iterable[PlanIssue]) -> None:
-        self.issues: list[PlanIssue] = sorted(issues, key=lambda i: (i.pos, i.message))
+    def __init__(self, issues: Iterable[SourceIssue]) -> None:
+        self.issues: list[SourceIssue] = sorted(issues, key=lambda i: (i.pos, i.message))
         if not self.issues:
-            raise ValueError("PlanError needs at least one issue")
+            raise ValueError(f"{type(self).__name__} needs at least one issue")
         super().__init__("\n".join(str(i) for i in self.issues))
 
     @classmethod
-    def at(cls, file: str, line: int, column: int, message: str) -> PlanError:
-        return cls([PlanIssue(SourcePos(file, line, column), message)])
+    def at(cls, file: str, line: int, column: int, message: str) -> Self:
+        return cls([SourceIssue(SourcePos(file, line, column), message)])
 
     @property
     def file(self) -> str:
@@ -71,8 +75,13 @@ class PlanError(EifError):
         ]
 
 
-class ConfigError(PlanError):
-    """A configuration file (camera, cell) that fails validation, with positions."""
+class PlanError(SourceError):
+    """A plan (or an imported model) that cannot run."""
+
+
+class ConfigError(SourceError):
+    """A configuration file (cell, camera, simulator, service settings) that fails
+    validation."""
 
 
 class PerceptionError(EifError):

@@ -12,10 +12,9 @@ import jsonschema
 import pytest
 import yaml
 
-from eif_exec.cli import main
+from eif_exec.app.cli import main
 from eif_exec.plan.model import Plan
-
-from ..conftest import PLANS, REPO
+from tests.conftest import PLANS, REPO
 
 
 def run(*argv: str) -> tuple[int, str]:
@@ -122,7 +121,7 @@ def test_the_readme_shows_what_validate_really_says(capsys: pytest.CaptureFixtur
 
 
 def test_the_readme_cell_config_is_valid() -> None:
-    from drivers.config import parse_cell_config
+    from eif_exec.cell.config import parse_cell_config
 
     text = (REPO / "README.md").read_text(encoding="utf-8")
     block = text.split("## A cell", 1)[1].split("```yaml", 1)[1].split("```", 1)[0]

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from eif_exec.bricks import brick_type, by_lab_id, by_ldraw, by_size, library, to_board
+from eif_exec.core.bricks import brick_type, by_lab_id, by_ldraw, by_size, library, to_board
 
 REQUIRED = ["1x1", "1x2", "1x3", "1x4", "1x6", "1x8", "2x2", "2x3", "2x4", "2x6", "2x8", "2x10"]
 

@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from eif_exec.cli import main
+from eif_exec.app.cli import main
 from eif_exec.recorder import read_recording
 from eif_exec.store.sqlite import SqliteStore
 from tests.conftest import PLANS, REPO

@@ -18,15 +18,14 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, TextIO
 
-from drivers.config import CellConfig, load_cell_config
+from eif_exec.cell.config import CellConfig
+from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.compiler import compile_plan
-from eif_exec.errors import SourcePos
 from eif_exec.events import Event, FrameEvent, StepFinished
-from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.service import recording_path, run_stored_job
 from eif_exec.plan.expand import ResolvedPlan, resolve
-from eif_exec.plan.loader import read_text
+from eif_exec.plan.loader import read_plan_text
 from eif_exec.sources import detect_format, load_source
 from eif_exec.store.base import JobRecord
 from eif_exec.store.sqlite import SqliteStore
@@ -99,7 +98,7 @@ class Progress:
 
 
 def _plan(path: str) -> tuple[ResolvedPlan, str, str]:
-    text = read_text(path, path, SourcePos(path, 1, 1))
+    text = read_plan_text(path)
     fmt = detect_format(path, text)
     return resolve(load_source(text, path, fmt)), text, fmt
 
@@ -180,7 +179,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             rp = resolve(load_source(source.text, record.plan or "plan", source.format))  # type: ignore[arg-type]
         else:
             rp, text, fmt = _plan(args.plan)
-        cell_config = _cell_config(args, rp, stack, store if args.resume else None)
+        opened = stack.enter_context(open_cell(_cell_source(args, rp, store)))
+        cell_config = opened.config
         if not args.resume:
             program = compile_plan(rp, cell_config.board.pose, cell_config.stock.pose)
             options = {
@@ -204,12 +204,11 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             else (Path(args.record) if args.record else recording_path(data / "recordings", job_id))
         )
         progress = Progress(sys.stderr, record.bricks_total, record.steps_total)
-        cell = stack.enter_context(Cell.from_config(cell_config))
         t0 = time.monotonic()
         record = run_stored_job(
             store,
             job_id,
-            cell,
+            opened.cell,
             recording=recording,
             config=_executor(cell_config, args.open_loop),
             listeners=(progress,),
@@ -227,18 +226,17 @@ def _executor(cell: CellConfig, open_loop: bool) -> ExecutorConfig:
     return config.model_copy(update={"closed_loop": False}) if open_loop else config
 
 
-def _cell_config(
-    args: argparse.Namespace, rp: ResolvedPlan, stack: ExitStack, store: SqliteStore | None
-) -> CellConfig:
+def _cell_source(args: argparse.Namespace, rp: ResolvedPlan, store: SqliteStore) -> str | LocalCell:
+    """The cell file of ``--cell``, or for ``--sim`` a simulated cell staged for ``rp`` (a
+    resumed job's world moved on to its finished steps)."""
     if not args.sim:
-        return load_cell_config(args.cell)
+        return str(args.cell)
     from sim.cell import SimCell
     from sim.config import SimConfig
     from sim.populate import apply_progress, world_from_plan
 
     world = world_from_plan(rp, calibration_error_mm=args.calibration_error, seed=args.seed)
-    if store is not None:
+    if args.resume:
         done = {s.step_id for s in store.steps(args.resume) if s.ok}
         apply_progress(world, rp, done)
-    sim = stack.enter_context(SimCell(SimConfig(time_scale=args.time_scale, seed=args.seed), world))
-    return sim.cell_config()
+    return SimCell(SimConfig(time_scale=args.time_scale, seed=args.seed), world)

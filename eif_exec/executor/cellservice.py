@@ -21,14 +21,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from eif_exec.compiler import compile_plan
-from eif_exec.errors import EifError
+from eif_exec.core.errors import EifError
+from eif_exec.core.geometry import Pose, wrap_deg
 from eif_exec.events import TRANSITIONS, Event, FrameEvent, JobState
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.motion import target_pose
 from eif_exec.executor.runner import JobControl
 from eif_exec.executor.service import recording_path, run_stored_job
-from eif_exec.geometry import Pose, wrap_deg
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.program import Program, RobotPose
 from eif_exec.sources import Format, load_source
@@ -79,7 +79,7 @@ class CellService:
         loader: PlanLoader = default_loader,
     ) -> None:
         self.store, self.cell, self.data_dir = store, cell, data_dir
-        self.executor = executor or cell.config.executor
+        self.executor = executor or cell.executor
         self.stage = stage
         self.record = record
         self.loader = loader
@@ -145,8 +145,7 @@ class CellService:
     ) -> tuple[ResolvedPlan, Program]:
         """Load, validate and compile a plan for this cell (``PlanError`` with positions)."""
         rp = self.loader(text, name, fmt)
-        config = self.cell.config
-        return rp, compile_plan(rp, config.board.pose, config.stock.pose)
+        return rp, compile_plan(rp, self.cell.board, self.cell.stock)
 
     def submit(
         self, text: str, name: str, fmt: Format, options: dict[str, object] | None = None
@@ -156,7 +155,7 @@ class CellService:
         with self._lock:
             record = self.store.create_job(
                 program=program, source_text=text, source_format=fmt, options=options or {},
-                cell=self.cell.config.name, plan_name=rp.name,
+                cell=self.cell.name, plan_name=rp.name,
             )  # fmt: skip
             self._wake.notify_all()
         return record

@@ -12,7 +12,7 @@ from typing import TextIO
 
 import cv2
 
-from eif_exec.errors import PerceptionError
+from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig, load_camera_config
 from perception.evaluate import (
     LabelledReport,

@@ -14,7 +14,9 @@ from __future__ import annotations
 import math
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from eif_exec.core.loading import StrictModel
 
 STUD_PITCH_MM = 8.0
 BRICK_HEIGHT_MM = 9.6
@@ -28,14 +30,12 @@ Matrix3 = tuple[Vec3, Vec3, Vec3]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class Pose(BaseModel):
+class Pose(StrictModel):
     """A rigid pose: position in mm, orientation as roll/pitch/yaw in degrees.
 
     The rotation is R = Rz(yaw) @ Ry(pitch) @ Rx(roll) (extrinsic x-y-z), the convention of
     URDF, ROS and the lab's env_setup files.
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
     x_mm: FiniteFloat = 0.0
     y_mm: FiniteFloat = 0.0

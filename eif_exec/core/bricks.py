@@ -95,7 +95,7 @@ def to_board(local: Cell, x: int, y: int, rot: int) -> Cell:
 @cache
 def library() -> dict[str, BrickType]:
     """All brick types by name, in library order."""
-    text = resources.files("eif_exec").joinpath("data/bricks.json").read_text(encoding="utf-8")
+    text = resources.files("eif_exec.core").joinpath("data/bricks.json").read_text(encoding="utf-8")
     raw = json.loads(text)["bricks"]
     types = {
         b["type"]: BrickType(

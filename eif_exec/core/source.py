@@ -6,7 +6,7 @@ from collections.abc import Hashable
 
 from yaml.nodes import MappingNode, Node, SequenceNode
 
-from eif_exec.errors import SourcePos
+from eif_exec.core.errors import SourcePos
 
 Path = tuple[Hashable, ...]
 

@@ -14,9 +14,9 @@ from typing import Any
 import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
-from eif_exec.errors import PlanError, SourcePos
-from eif_exec.gcpause import paused_gc
-from eif_exec.plan.source import SourceMap
+from eif_exec.core.errors import PlanError, SourcePos
+from eif_exec.core.gcpause import paused_gc
+from eif_exec.core.source import SourceMap
 
 MAX_BYTES = 16 * 1024 * 1024
 MAX_DEPTH = 64

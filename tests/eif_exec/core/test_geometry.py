@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from eif_exec.geometry import (
+from eif_exec.core.geometry import (
     BRICK_HEIGHT_MM,
     KNOB_HEIGHT_MM,
     STUD_PITCH_MM,

@@ -11,11 +11,11 @@ from typing import TextIO
 
 from eif_exec import __version__
 from eif_exec.compiler import compile_plan
-from eif_exec.errors import EifError, PlanError, SourcePos
+from eif_exec.core.errors import EifError, PlanError
 from eif_exec.importers.lab import dump_lab, export_lab
 from eif_exec.plan.dump import dump_plan
 from eif_exec.plan.expand import ResolvedPlan, resolve
-from eif_exec.plan.loader import LoadedPlan, read_text
+from eif_exec.plan.loader import LoadedPlan, read_plan_text
 from eif_exec.plan.model import Plan
 from eif_exec.program import Program, program_json
 from eif_exec.sources import FORMATS, load_source
@@ -132,7 +132,7 @@ def _parser() -> argparse.ArgumentParser:
         "with --resume JOB) and recorded as MCAP. A progress line, then a summary (--json: "
         "one JSON object on the last line). Exit 0 completed, 3 paused, 1 failed.",
     )
-    from eif_exec.run_cli import add_arguments as run_arguments
+    from eif_exec.app.run_cli import add_arguments as run_arguments
 
     run_arguments(rn)
 
@@ -238,7 +238,7 @@ def format_program(program: Program) -> str:
 
 
 def _loaded(args: argparse.Namespace, path: str) -> LoadedPlan:
-    text = read_text(path, path, SourcePos(path, 1, 1))
+    text = read_plan_text(path)
     return load_source(
         text,
         path,
@@ -299,15 +299,15 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         _emit(dump_lab(export_lab(_resolved(args, args.plan))), args.output, out)
         return 0
     if args.command == "eval":
-        from eif_exec.perceive_cli import evaluate
+        from eif_exec.app.perceive_cli import evaluate
 
         return evaluate(args, out)
     if args.command == "perceive":
-        from eif_exec.perceive_cli import perceive
+        from eif_exec.app.perceive_cli import perceive
 
         return perceive(args, out)
     if args.command == "run":
-        from eif_exec.run_cli import run
+        from eif_exec.app.run_cli import run
 
         return run(args, out)
     if args.command == "experiment":

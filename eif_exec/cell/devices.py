@@ -1,4 +1,5 @@
-"""Backends by ``type``: the cell config's ``type`` key names the class that plays a role.
+"""Backends by ``type``: the cell config's ``type`` key names the class that plays a role,
+and ``build_cell`` assembles the executor's ``Cell`` from a config.
 
 Modules are imported only when their type is used, so a cell without CANopen never
 imports ``canopen``. Simulated devices are not special: the simulated cell serves the real
@@ -11,7 +12,9 @@ import importlib
 from typing import Any
 
 from drivers.base import Arm, Camera, Tool
-from drivers.config import ArmConfig, CameraSourceConfig, CellConfig, ToolConfig
+from eif_exec.cell.config import ArmConfig, CameraSourceConfig, CellConfig, ToolConfig
+from eif_exec.executor.cell import Cell
+from perception.pipeline import Perception
 
 ARMS = {"ur": "drivers.ur.arm:UrArm"}
 TOOLS = {"modbus": "drivers.tool.modbus:ModbusTool", "canopen": "drivers.tool.canopen:CanopenTool"}
@@ -44,3 +47,24 @@ def make_camera(config: CameraSourceConfig) -> Camera:
 def make_devices(cell: CellConfig) -> tuple[Arm, Tool, Camera]:
     """The three devices of ``cell``, not yet connected."""
     return make_arm(cell.arm), make_tool(cell.tool), make_camera(cell.camera)
+
+
+def build_cell(config: CellConfig) -> Cell:
+    """The executor's cell for ``config``: its devices (not yet connected), a perception
+    for its camera, its plates' calibration and executor settings."""
+    arm, tool, camera = make_devices(config)
+    return Cell(
+        name=config.name,
+        arm=arm,
+        tool=tool,
+        camera=camera,
+        perception=Perception(config.perception),
+        board=config.board.pose,
+        stock=config.stock.pose,
+        executor=config.executor,
+        device_types={
+            "arm": config.arm.type,
+            "tool": config.tool.type,
+            "camera": config.camera.type,
+        },
+    )

@@ -1,0 +1,74 @@
+"""The cell config: which backend plays each role, where it is, and the cell's calibration.
+
+Written by a person (or by ``eif-exec sim serve`` for the simulated cell) as YAML and
+validated strictly: an unknown key or a value out of range is a ``ConfigError`` naming its
+file, line and column and, for a key, the keys that section takes. ``type`` chooses each
+device's backend (``eif_exec.cell.devices``); every backend's own section is defined beside
+the backend (``drivers/ur/config.py``, ``drivers/tool/config.py``,
+``drivers/camera/config.py``). This module is the composition tier: it puts the devices'
+sections, the perception's camera config and the executor's settings into one file.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from pydantic import Field
+
+from drivers.camera.config import HttpCameraConfig, OpenCvCameraConfig
+from drivers.tool.config import CanopenToolConfig, ModbusToolConfig
+from drivers.ur.config import UrArmConfig
+from eif_exec.core.geometry import Pose
+from eif_exec.core.loading import StrictModel, load_model, load_model_file
+from eif_exec.executor.config import ExecutorConfig
+from perception.camera import CameraConfig
+
+ArmConfig = Annotated[UrArmConfig, Field(discriminator="type")]
+ToolConfig = Annotated[ModbusToolConfig | CanopenToolConfig, Field(discriminator="type")]
+CameraSourceConfig = Annotated[OpenCvCameraConfig | HttpCameraConfig, Field(discriminator="type")]
+
+
+class PlateCalibration(StrictModel):
+    pose: Pose = Field(
+        default_factory=Pose, description="the plate's board frame in the robot frame (mm, deg)"
+    )
+
+
+class CellConfig(StrictModel):
+    """One cell: its devices, its plates' calibration and the camera/tool calibration."""
+
+    version: Literal[1] = 1
+    name: str = "cell"
+    arm: ArmConfig
+    tool: ToolConfig
+    camera: CameraSourceConfig
+    board: PlateCalibration = Field(default_factory=PlateCalibration)
+    stock: PlateCalibration = Field(default_factory=PlateCalibration)
+    perception: CameraConfig = Field(default_factory=CameraConfig)
+    executor: ExecutorConfig = Field(
+        default_factory=ExecutorConfig,
+        description="servo thresholds, moves, presses, defect rules and their policies",
+    )
+
+
+def load_cell_config(path: str | Path) -> CellConfig:
+    """Read a cell config file; ``ConfigError`` with file:line:col on bad input."""
+    return load_model_file(path, CellConfig)
+
+
+def parse_cell_config(text: str, file: str = "<cell>") -> CellConfig:
+    return load_model(text, file, CellConfig)
+
+
+def dump_cell_config(config: CellConfig, path: str | Path) -> None:
+    """Write ``config`` as YAML, atomically (a reader never sees half a file)."""
+    target = Path(path)
+    tmp = target.with_name(f".{target.name}.tmp")
+    text = "# eif-exec cell config\n" + yaml.safe_dump(
+        config.model_dump(mode="json"), sort_keys=False
+    )
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, target)
