@@ -1,5 +1,9 @@
 """The job recorder: one MCAP file per job, which Foxglove opens and renders as is.
 
+``McapRecorder`` subscribes to the job's events, turns each into its messages (built by
+``eif_exec.recorder.foxglove``) and writes them: channels, chunks, flushes, metadata and
+the program attachment.
+
 Encoding: JSON messages with ``jsonschema`` schemas, written with the pure-Python ``mcap``
 package, rather than the official ``foxglove-sdk`` (protobuf):
 
@@ -55,17 +59,14 @@ also syncs it to the disk (power loss), at a few ms per chunk.
 
 from __future__ import annotations
 
-import base64
 import json
 import logging
-import math
 import os
 import platform
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from collections.abc import Callable
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from types import TracebackType
@@ -74,7 +75,6 @@ from typing import Any, BinaryIO, Literal
 from mcap.writer import CompressionType, Writer
 
 from eif_exec import __version__
-from eif_exec.bricks import brick_type
 from eif_exec.events import (
     DefectFound,
     DeviceFaulted,
@@ -86,21 +86,27 @@ from eif_exec.events import (
     StepFinished,
     StepStarted,
 )
-from eif_exec.geometry import BRICK_HEIGHT_MM, PLATE_HEIGHT_MM, STUD_PITCH_MM, Pose
 from eif_exec.program import Program, RobotPose, Step, program_json
 from eif_exec.recorder import schemas
+from eif_exec.recorder.foxglove import (
+    CAMERA_FRAME,
+    TOOL_FRAME,
+    BrickState,
+    SceneBrick,
+    compressed_image,
+    dumps,
+    image_annotations,
+    log_message,
+    pose_transform,
+    scene_update,
+    static_transforms,
+)
 from eif_exec.recorder.read import Recording
 
 log = logging.getLogger(__name__)
 
 RECORDING_FORMAT = "1"
 """Bumped when channels or schemas change incompatibly (metadata ``recording_format``)."""
-
-ROOT_FRAME = "robot_base"
-BOARD_FRAME = "board"
-STOCK_FRAME = "stock"
-TOOL_FRAME = "eif_tool"
-CAMERA_FRAME = "eif_camera"
 
 TOPIC_SCHEMAS: dict[str, str] = {
     "/eif/camera": "foxglove.CompressedImage",
@@ -116,213 +122,8 @@ TOPIC_SCHEMAS: dict[str, str] = {
 }
 """Every channel of a recording and its schema name (all JSON)."""
 
-BrickState = Literal["pending", "placed", "defective", "removed"]
-
-Color = tuple[float, float, float, float]
-STATE_COLORS: dict[str, Color] = {
-    "pending": (0.62, 0.62, 0.62, 0.25),
-    "placed": (0.18, 0.72, 0.30, 1.0),
-    "defective": (0.90, 0.15, 0.15, 1.0),
-}
-"""Scene colours (r, g, b, a in 0..1) per brick state; a removed brick is deleted."""
-PLATE_COLOR: Color = (0.22, 0.27, 0.33, 1.0)
-BRICK_GAP_MM = 0.2
-"""Drawn bricks are this much smaller than their footprint, so neighbours stay distinct."""
-
 _LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4}
 _JOB_STATE_LEVELS = {"failed": 4, "interrupted": 3, "cancelled": 3}
-
-_KNOB = (0.10, 0.95, 0.25, 1.0)
-_PAIR = (1.0, 0.85, 0.10, 1.0)
-_REFERENCE = (0.10, 0.85, 1.0, 1.0)
-_REFLECTION = (1.0, 0.25, 0.95, 1.0)
-_ERROR = (1.0, 0.25, 0.25, 1.0)
-_WHITE = (1.0, 1.0, 1.0, 1.0)
-_NONE = (0.0, 0.0, 0.0, 0.0)
-_LABEL_BG = (0.0, 0.0, 0.0, 0.55)
-
-
-def _time(t_ns: int) -> dict[str, int]:
-    t_ns = max(t_ns, 0)
-    return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
-
-
-def _color(c: Color) -> dict[str, float]:
-    return {"r": c[0], "g": c[1], "b": c[2], "a": c[3]}
-
-
-def _vec(x: float, y: float, z: float) -> dict[str, float]:
-    return {"x": x, "y": y, "z": z}
-
-
-def quaternion_rpy(roll_deg: float, pitch_deg: float, yaw_deg: float) -> dict[str, float]:
-    """The unit quaternion (x, y, z, w) of ``Pose``'s rotation Rz(yaw) Ry(pitch) Rx(roll)."""
-    hr, hp, hy = (math.radians(a) / 2 for a in (roll_deg, pitch_deg, yaw_deg))
-    cr, sr = math.cos(hr), math.sin(hr)
-    cp, sp = math.cos(hp), math.sin(hp)
-    cy, sy = math.cos(hy), math.sin(hy)
-    return {
-        "x": sr * cp * cy - cr * sp * sy,
-        "y": cr * sp * cy + sr * cp * sy,
-        "z": cr * cp * sy - sr * sp * cy,
-        "w": cr * cp * cy + sr * sp * sy,
-    }
-
-
-_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-_CAMERA_IN_TOOL = {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
-"""Nominal camera orientation in the tool: looking down the tool's -z (180 deg about x), so
-the optical frame's +z points into the image; not a calibration."""
-
-
-def _pose(x_mm: float, y_mm: float, z_mm: float, orientation: dict[str, float]) -> dict[str, Any]:
-    return {"position": _vec(x_mm / 1e3, y_mm / 1e3, z_mm / 1e3), "orientation": orientation}
-
-
-@dataclass(slots=True)
-class _Brick:
-    id: str
-    type: str
-    at: tuple[int, int, int]
-    rot: int
-    state: BrickState
-
-
-def _finite(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _point(value: Any) -> tuple[float, float] | None:
-    """``[u, v]`` from a measurement value, or None when absent or malformed."""
-    if isinstance(value, list | tuple) and len(value) >= 2:
-        u, v = value[0], value[1]
-        if _finite(u) and _finite(v):
-            return float(u), float(v)
-    return None
-
-
-def _points_annotation(
-    stamp: dict[str, int],
-    kind: str,
-    points: Iterable[tuple[float, float]],
-    color: Color,
-    size: float,
-) -> dict[str, Any]:
-    return {
-        "timestamp": stamp,
-        "type": schemas.POINTS_TYPE[kind],
-        "points": [{"x": u, "y": v} for u, v in points],
-        "outline_color": _color(color),
-        "outline_colors": [],
-        "fill_color": _color(color if kind == "POINTS" else _NONE),
-        "thickness": size,
-    }
-
-
-def _crosshair(
-    stamp: dict[str, int], centre: tuple[float, float], half_px: float, color: Color
-) -> dict[str, Any]:
-    u, v = centre
-    segments = [(u - half_px, v), (u + half_px, v), (u, v - half_px), (u, v + half_px)]
-    return _points_annotation(stamp, "LINE_LIST", segments, color, 2.0)
-
-
-def image_annotations(t_ns: int, measurement: dict[str, Any]) -> dict[str, Any]:
-    """A ``foxglove.ImageAnnotations`` message for one frame's measurement (image pixels).
-
-    Draws the fitted knob circles (``knobs`` [{u, v, r}]), the knob pair midpoint
-    (``pair_midpoint``), the tool centre (``reference_px``, a cyan crosshair), the LED
-    reflection (``reflection``) and its reference (``reflection_reference_px``), and a label
-    with the offset and yaw, or the error. Missing or malformed keys are skipped, never
-    raised on: a frame must not be lost over its annotations.
-    """
-    stamp = _time(t_ns)
-    circles: list[dict[str, Any]] = []
-    points: list[dict[str, Any]] = []
-    labels: list[dict[str, Any]] = []
-    knobs = measurement.get("knobs")
-    for k in knobs if isinstance(knobs, list) else ():
-        if not isinstance(k, dict):
-            continue
-        centre = _point([k.get("u"), k.get("v")])
-        r: Any = k.get("r")
-        if centre is None or not _finite(r):
-            continue
-        circles.append(
-            {
-                "timestamp": stamp,
-                "position": {"x": centre[0], "y": centre[1]},
-                "diameter": 2.0 * float(r),
-                "thickness": 2.0,
-                "fill_color": _color(_NONE),
-                "outline_color": _color(_KNOB),
-            }
-        )
-    mid = _point(measurement.get("pair_midpoint"))
-    if mid is not None:
-        points.append(_points_annotation(stamp, "POINTS", [mid], _PAIR, 8.0))
-    ref = _point(measurement.get("reference_px"))
-    if ref is not None:
-        points.append(_crosshair(stamp, ref, 12.0, _REFERENCE))
-        if mid is not None:
-            points.append(_points_annotation(stamp, "LINE_STRIP", [ref, mid], _PAIR, 1.0))
-    reflection = _point(measurement.get("reflection"))
-    if reflection is not None:
-        circles.append(
-            {
-                "timestamp": stamp,
-                "position": {"x": reflection[0], "y": reflection[1]},
-                "diameter": 10.0,
-                "thickness": 2.0,
-                "fill_color": _color((*_REFLECTION[:3], 0.3)),
-                "outline_color": _color(_REFLECTION),
-            }
-        )
-    reflection_ref = _point(measurement.get("reflection_reference_px"))
-    if reflection_ref is not None:
-        points.append(_crosshair(stamp, reflection_ref, 6.0, _REFLECTION))
-    error = measurement.get("error")
-    text = None
-    color = _WHITE
-    if isinstance(error, str) and error:
-        text, color = error, _ERROR
-    else:
-        offset = _point(measurement.get("offset_mm"))
-        yaw = measurement.get("yaw_deg")
-        if offset is not None:
-            text = f"dx {offset[0]:+.3f} mm  dy {offset[1]:+.3f} mm"
-            if isinstance(yaw, int | float):
-                text += f"  yaw {yaw:+.2f} deg"
-    if text is not None:
-        labels.append(
-            {
-                "timestamp": stamp,
-                "position": {"x": 8.0, "y": 24.0},
-                "text": text,
-                "font_size": 16.0,
-                "text_color": _color(color),
-                "background_color": _color(_LABEL_BG),
-            }
-        )
-    return {"circles": circles, "points": points, "labels": labels}
-
-
-def _dumps(message: dict[str, Any]) -> bytes:
-    return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
-
-
-def _compressed_image(t_ns: int, jpeg: bytes, frame_id: str) -> bytes:
-    # Built by hand: base64 needs no JSON escaping, and json.dumps would scan ~70 kB.
-    stamp = _time(t_ns)
-    return b"".join(
-        (
-            b'{"timestamp":{"sec":%d,"nsec":%d},"frame_id":' % (stamp["sec"], stamp["nsec"]),
-            json.dumps(frame_id).encode(),
-            b',"data":"',
-            base64.b64encode(jpeg),
-            b'","format":"jpeg"}',
-        )
-    )
 
 
 def _version(dist: str) -> str:
@@ -391,10 +192,10 @@ class McapRecorder:
         self._last_t_ns = 0
         self._steps: dict[str, Step] = {s.id: s for s in program.steps}
         initial: BrickState = "placed" if program.mode == "disassemble" else "pending"
-        self._bricks: dict[str, _Brick] = {}
+        self._bricks: dict[str, SceneBrick] = {}
         for s in program.steps:
             if s.brick not in self._bricks:
-                self._bricks[s.brick] = _Brick(s.brick, s.brick_type, s.at, s.rot, initial)
+                self._bricks[s.brick] = SceneBrick(s.brick, s.brick_type, s.at, s.rot, initial)
         self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         try:
             self._writer = Writer(
@@ -571,10 +372,10 @@ class McapRecorder:
     def _record(self, event: Event | FrameEvent) -> None:
         if isinstance(event, FrameEvent):
             self._write(
-                "/eif/camera", event.t_ns, _compressed_image(event.t_ns, event.jpeg, CAMERA_FRAME)
+                "/eif/camera", event.t_ns, compressed_image(event.t_ns, event.jpeg, CAMERA_FRAME)
             )
             annotations = image_annotations(event.t_ns, event.measurement)
-            self._write("/eif/annotations", event.t_ns, _dumps(annotations))
+            self._write("/eif/annotations", event.t_ns, dumps(annotations))
             self._maybe_flush(event.t_ns)
             return
         t = event.t_ns
@@ -608,7 +409,7 @@ class McapRecorder:
                 self._write(
                     "/eif/defect/frame",
                     t,
-                    _compressed_image(t, event.frame_jpeg, CAMERA_FRAME),
+                    compressed_image(t, event.frame_jpeg, CAMERA_FRAME),
                     event.seq,
                 )
             self._log(
@@ -638,15 +439,7 @@ class McapRecorder:
             self._maybe_flush(t)
 
     def _log(self, t_ns: int, level: int, name: str, message: str) -> None:
-        msg = {
-            "timestamp": _time(t_ns),
-            "level": level,
-            "message": message,
-            "name": name,
-            "file": "",
-            "line": 0,
-        }
-        self._write("/eif/log", t_ns, _dumps(msg))
+        self._write("/eif/log", t_ns, dumps(log_message(t_ns, level, name, message)))
 
     # --- scene and frames ----------------------------------------------------------------
 
@@ -666,94 +459,16 @@ class McapRecorder:
         self._write_static_tf(t_ns)
         self._write_scene(t_ns, brick)
 
-    def _write_scene(self, t_ns: int, changed: _Brick | None) -> None:
-        stamp = _time(t_ns)
+    def _write_scene(self, t_ns: int, changed: SceneBrick | None) -> None:
         if changed is not None and len(self._bricks) > self._full_scene_max:
-            bricks = [changed]
-            entities = []
+            update = scene_update(t_ns, [changed], None)
         else:
-            bricks = list(self._bricks.values())
-            entities = [self._plate_entity(stamp)]
-        deletions = []
-        for b in bricks:
-            if b.state == "removed":
-                deletions.append({"timestamp": stamp, "type": 0, "id": b.id})
-            else:
-                entities.append(self._brick_entity(stamp, b))
-        self._write("/eif/scene", t_ns, _dumps({"deletions": deletions, "entities": entities}))
-
-    @staticmethod
-    def _entity(
-        stamp: dict[str, int], entity_id: str, cube: dict[str, Any], meta: dict[str, str]
-    ) -> dict[str, Any]:
-        entity: dict[str, Any] = {
-            "timestamp": stamp,
-            "frame_id": BOARD_FRAME,
-            "id": entity_id,
-            "lifetime": {"sec": 0, "nsec": 0},
-            "frame_locked": True,
-            "metadata": [{"key": k, "value": v} for k, v in meta.items()],
-        }
-        for name in schemas.SCENE_ENTITY_PRIMITIVES:
-            entity[name] = []
-        entity["cubes"] = [cube]
-        return entity
-
-    def _plate_entity(self, stamp: dict[str, int]) -> dict[str, Any]:
-        nx, ny = self.program.board_studs
-        sx, sy = nx * STUD_PITCH_MM, ny * STUD_PITCH_MM
-        cube = {
-            "pose": _pose(sx / 2, sy / 2, -PLATE_HEIGHT_MM / 2, _IDENTITY),
-            "size": _vec(sx / 1e3, sy / 1e3, PLATE_HEIGHT_MM / 1e3),
-            "color": _color(PLATE_COLOR),
-        }
-        return self._entity(stamp, "plate", cube, {"studs": f"{nx}x{ny}"})
-
-    def _brick_entity(self, stamp: dict[str, int], b: _Brick) -> dict[str, Any]:
-        nx, ny = brick_type(b.type).size(b.rot)
-        x, y, layer = b.at
-        cube = {
-            "pose": _pose(
-                (x + nx / 2) * STUD_PITCH_MM,
-                (y + ny / 2) * STUD_PITCH_MM,
-                (layer - 0.5) * BRICK_HEIGHT_MM,
-                _IDENTITY,
-            ),
-            "size": _vec(
-                (nx * STUD_PITCH_MM - BRICK_GAP_MM) / 1e3,
-                (ny * STUD_PITCH_MM - BRICK_GAP_MM) / 1e3,
-                (BRICK_HEIGHT_MM - BRICK_GAP_MM) / 1e3,
-            ),
-            "color": _color(STATE_COLORS[b.state]),
-        }
-        meta = {"type": b.type, "at": f"{x},{y},{layer}", "rot": str(b.rot), "state": b.state}
-        return self._entity(stamp, b.id, cube, meta)
-
-    def _transform(
-        self,
-        t_ns: int,
-        parent: str,
-        child: str,
-        xyz_mm: tuple[float, float, float],
-        q: dict[str, float],
-    ) -> None:
-        msg = {
-            "timestamp": _time(t_ns),
-            "parent_frame_id": parent,
-            "child_frame_id": child,
-            "translation": _vec(xyz_mm[0] / 1e3, xyz_mm[1] / 1e3, xyz_mm[2] / 1e3),
-            "rotation": q,
-        }
-        self._write("/eif/tf", t_ns, _dumps(msg))
-
-    def _pose_tf(self, t_ns: int, child: str, pose: Pose | RobotPose) -> None:
-        q = quaternion_rpy(pose.roll_deg, pose.pitch_deg, pose.yaw_deg)
-        self._transform(t_ns, ROOT_FRAME, child, (pose.x_mm, pose.y_mm, pose.z_mm), q)
+            update = scene_update(t_ns, self._bricks.values(), self.program.board_studs)
+        self._write("/eif/scene", t_ns, dumps(update))
 
     def _write_static_tf(self, t_ns: int) -> None:
-        self._pose_tf(t_ns, BOARD_FRAME, self.program.board_pose)
-        self._pose_tf(t_ns, STOCK_FRAME, self.program.stock_pose)
-        self._transform(t_ns, TOOL_FRAME, CAMERA_FRAME, (0.0, 0.0, 0.0), _CAMERA_IN_TOOL)
+        for msg in static_transforms(t_ns, self.program.board_pose, self.program.stock_pose):
+            self._write("/eif/tf", t_ns, dumps(msg))
 
     def _write_tool_tf(self, t_ns: int, target: RobotPose) -> None:
-        self._pose_tf(t_ns, TOOL_FRAME, target)
+        self._write("/eif/tf", t_ns, dumps(pose_transform(t_ns, TOOL_FRAME, target)))

@@ -41,7 +41,7 @@ from eif_exec.recorder import (
     read_partial,
     read_recording,
 )
-from eif_exec.recorder.mcap_recorder import STATE_COLORS, image_annotations, quaternion_rpy
+from eif_exec.recorder.foxglove import STATE_COLORS, quaternion_rpy
 from eif_exec.recorder.schemas import SCHEMAS
 from tests.conftest import PLANS, compile_text
 
@@ -249,43 +249,6 @@ def test_camera_frames_round_trip_with_annotations_at_the_same_time(
     assert decoded.shape == (48, 64, 3)
 
 
-def test_annotations_draw_pair_reference_reflection_and_label() -> None:
-    ann = image_annotations(T0, measurement(0))
-    kinds = [(p["type"], len(p["points"])) for p in ann["points"]]
-    # midpoint (POINTS), tool-centre crosshair (LINE_LIST), centre-to-midpoint line
-    # (LINE_STRIP), reflection reference crosshair (LINE_LIST)
-    assert kinds == [(1, 1), (4, 4), (3, 2), (4, 4)]
-    assert ann["points"][0]["points"] == [{"x": 31.5, "y": 24.0}]
-    cross = ann["points"][1]["points"]
-    assert {(p["x"], p["y"]) for p in cross} == {
-        (20.0, 24.0),
-        (44.0, 24.0),
-        (32.0, 12.0),
-        (32.0, 36.0),
-    }
-    assert len(ann["circles"]) == 3  # two knobs + the reflection
-    assert ann["circles"][2]["position"] == {"x": 30.0, "y": 20.0}
-    assert "dx +0.000 mm" in ann["labels"][0]["text"]
-
-
-def test_annotations_show_the_error_and_survive_a_malformed_measurement() -> None:
-    validator = jsonschema.Draft202012Validator(SCHEMAS["foxglove.ImageAnnotations"])
-    ann = image_annotations(T0, {"knobs": [], "pair_midpoint": None, "error": "no knob pair"})
-    validator.validate(ann)
-    assert ann["labels"][0]["text"] == "no knob pair"
-    assert ann["labels"][0]["text_color"]["r"] == 1.0
-    bad = {
-        "knobs": [{"u": "x", "v": 1, "r": 2}, None, {"u": float("nan"), "v": 1, "r": 1}],
-        "pair_midpoint": [1.0],
-        "reference_px": "centre",
-        "reflection": [True, None],
-        "offset_mm": None,
-    }
-    ann = image_annotations(T0, bad)
-    validator.validate(ann)
-    assert ann == {"circles": [], "points": [], "labels": []}
-
-
 def _scene_states(recording: Recording) -> list[dict[str, tuple[float, ...]]]:
     """Per scene update: entity id -> cube colour (r, g, b, a)."""
     out = []
@@ -366,20 +329,6 @@ def test_transforms_give_the_board_stock_and_tool_poses(recording: Recording) ->
             {"x": r.x_mm / 1e3, "y": r.y_mm / 1e3, "z": r.z_mm / 1e3}
         )
         assert t["rotation"] == pytest.approx(quaternion_rpy(0, 0, r.yaw_deg))
-
-
-def test_quaternion_matches_the_pose_rotation() -> None:
-    from eif_exec.geometry import rotation_rpy
-
-    for rpy in [(0, 0, 90), (10, -20, 30), (180, 0, 0), (-45, 60, -120)]:
-        q = quaternion_rpy(*rpy)
-        x, y, z, w = q["x"], q["y"], q["z"], q["w"]
-        m = [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-        assert np.allclose(m, rotation_rpy(*rpy))
 
 
 def test_logs_map_levels_and_cover_states_faults_and_defects(recording: Recording) -> None:

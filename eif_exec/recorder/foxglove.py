@@ -1,0 +1,363 @@
+"""The Foxglove messages of a recording, built from our data: camera images, image
+annotations, the scene of plate and bricks, frame transforms and log lines.
+
+Pure functions to the message dicts (or, for images, the JSON bytes) that the schemas in
+``schemas`` describe; no file I/O. ``mcap_recorder.McapRecorder`` decides what to write
+when and writes it. Units: the messages are in metres and seconds as Foxglove expects;
+the arguments are in mm, degrees and ns since the epoch, as everywhere in eif-exec.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from eif_exec.bricks import brick_type
+from eif_exec.geometry import BRICK_HEIGHT_MM, PLATE_HEIGHT_MM, STUD_PITCH_MM, Pose
+from eif_exec.program import RobotPose
+from eif_exec.recorder import schemas
+
+ROOT_FRAME = "robot_base"
+BOARD_FRAME = "board"
+STOCK_FRAME = "stock"
+TOOL_FRAME = "eif_tool"
+CAMERA_FRAME = "eif_camera"
+
+BrickState = Literal["pending", "placed", "defective", "removed"]
+
+Color = tuple[float, float, float, float]
+STATE_COLORS: dict[str, Color] = {
+    "pending": (0.62, 0.62, 0.62, 0.25),
+    "placed": (0.18, 0.72, 0.30, 1.0),
+    "defective": (0.90, 0.15, 0.15, 1.0),
+}
+"""Scene colours (r, g, b, a in 0..1) per brick state; a removed brick is deleted."""
+PLATE_COLOR: Color = (0.22, 0.27, 0.33, 1.0)
+BRICK_GAP_MM = 0.2
+"""Drawn bricks are this much smaller than their footprint, so neighbours stay distinct."""
+
+_KNOB = (0.10, 0.95, 0.25, 1.0)
+_PAIR = (1.0, 0.85, 0.10, 1.0)
+_REFERENCE = (0.10, 0.85, 1.0, 1.0)
+_REFLECTION = (1.0, 0.25, 0.95, 1.0)
+_ERROR = (1.0, 0.25, 0.25, 1.0)
+_WHITE = (1.0, 1.0, 1.0, 1.0)
+_NONE = (0.0, 0.0, 0.0, 0.0)
+_LABEL_BG = (0.0, 0.0, 0.0, 0.55)
+
+
+def dumps(message: dict[str, Any]) -> bytes:
+    """A message as compact JSON; ``ValueError`` on a NaN or infinity (not JSON)."""
+    return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _time(t_ns: int) -> dict[str, int]:
+    t_ns = max(t_ns, 0)
+    return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+
+
+def _color(c: Color) -> dict[str, float]:
+    return {"r": c[0], "g": c[1], "b": c[2], "a": c[3]}
+
+
+def _vec(x: float, y: float, z: float) -> dict[str, float]:
+    return {"x": x, "y": y, "z": z}
+
+
+def quaternion_rpy(roll_deg: float, pitch_deg: float, yaw_deg: float) -> dict[str, float]:
+    """The unit quaternion (x, y, z, w) of ``Pose``'s rotation Rz(yaw) Ry(pitch) Rx(roll)."""
+    hr, hp, hy = (math.radians(a) / 2 for a in (roll_deg, pitch_deg, yaw_deg))
+    cr, sr = math.cos(hr), math.sin(hr)
+    cp, sp = math.cos(hp), math.sin(hp)
+    cy, sy = math.cos(hy), math.sin(hy)
+    return {
+        "x": sr * cp * cy - cr * sp * sy,
+        "y": cr * sp * cy + sr * cp * sy,
+        "z": cr * cp * sy - sr * sp * cy,
+        "w": cr * cp * cy + sr * sp * sy,
+    }
+
+
+_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_CAMERA_IN_TOOL = {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
+"""Nominal camera orientation in the tool: looking down the tool's -z (180 deg about x), so
+the optical frame's +z points into the image; not a calibration."""
+
+
+def _pose(x_mm: float, y_mm: float, z_mm: float, orientation: dict[str, float]) -> dict[str, Any]:
+    return {"position": _vec(x_mm / 1e3, y_mm / 1e3, z_mm / 1e3), "orientation": orientation}
+
+
+# --- camera ------------------------------------------------------------------------------
+
+
+def compressed_image(t_ns: int, jpeg: bytes, frame_id: str) -> bytes:
+    """A ``foxglove.CompressedImage`` of a JPEG, already as JSON bytes (``data`` base64)."""
+    # Built by hand: base64 needs no JSON escaping, and json.dumps would scan ~70 kB.
+    stamp = _time(t_ns)
+    return b"".join(
+        (
+            b'{"timestamp":{"sec":%d,"nsec":%d},"frame_id":' % (stamp["sec"], stamp["nsec"]),
+            json.dumps(frame_id).encode(),
+            b',"data":"',
+            base64.b64encode(jpeg),
+            b'","format":"jpeg"}',
+        )
+    )
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _point(value: Any) -> tuple[float, float] | None:
+    """``[u, v]`` from a measurement value, or None when absent or malformed."""
+    if isinstance(value, list | tuple) and len(value) >= 2:
+        u, v = value[0], value[1]
+        if _finite(u) and _finite(v):
+            return float(u), float(v)
+    return None
+
+
+def _points_annotation(
+    stamp: dict[str, int],
+    kind: str,
+    points: Iterable[tuple[float, float]],
+    color: Color,
+    size: float,
+) -> dict[str, Any]:
+    return {
+        "timestamp": stamp,
+        "type": schemas.POINTS_TYPE[kind],
+        "points": [{"x": u, "y": v} for u, v in points],
+        "outline_color": _color(color),
+        "outline_colors": [],
+        "fill_color": _color(color if kind == "POINTS" else _NONE),
+        "thickness": size,
+    }
+
+
+def _crosshair(
+    stamp: dict[str, int], centre: tuple[float, float], half_px: float, color: Color
+) -> dict[str, Any]:
+    u, v = centre
+    segments = [(u - half_px, v), (u + half_px, v), (u, v - half_px), (u, v + half_px)]
+    return _points_annotation(stamp, "LINE_LIST", segments, color, 2.0)
+
+
+def image_annotations(t_ns: int, measurement: dict[str, Any]) -> dict[str, Any]:
+    """A ``foxglove.ImageAnnotations`` message for one frame's measurement (image pixels).
+
+    Draws the fitted knob circles (``knobs`` [{u, v, r}]), the knob pair midpoint
+    (``pair_midpoint``), the tool centre (``reference_px``, a cyan crosshair), the LED
+    reflection (``reflection``) and its reference (``reflection_reference_px``), and a label
+    with the offset and yaw, or the error. Missing or malformed keys are skipped, never
+    raised on: a frame must not be lost over its annotations.
+    """
+    stamp = _time(t_ns)
+    circles: list[dict[str, Any]] = []
+    points: list[dict[str, Any]] = []
+    labels: list[dict[str, Any]] = []
+    knobs = measurement.get("knobs")
+    for k in knobs if isinstance(knobs, list) else ():
+        if not isinstance(k, dict):
+            continue
+        centre = _point([k.get("u"), k.get("v")])
+        r: Any = k.get("r")
+        if centre is None or not _finite(r):
+            continue
+        circles.append(
+            {
+                "timestamp": stamp,
+                "position": {"x": centre[0], "y": centre[1]},
+                "diameter": 2.0 * float(r),
+                "thickness": 2.0,
+                "fill_color": _color(_NONE),
+                "outline_color": _color(_KNOB),
+            }
+        )
+    mid = _point(measurement.get("pair_midpoint"))
+    if mid is not None:
+        points.append(_points_annotation(stamp, "POINTS", [mid], _PAIR, 8.0))
+    ref = _point(measurement.get("reference_px"))
+    if ref is not None:
+        points.append(_crosshair(stamp, ref, 12.0, _REFERENCE))
+        if mid is not None:
+            points.append(_points_annotation(stamp, "LINE_STRIP", [ref, mid], _PAIR, 1.0))
+    reflection = _point(measurement.get("reflection"))
+    if reflection is not None:
+        circles.append(
+            {
+                "timestamp": stamp,
+                "position": {"x": reflection[0], "y": reflection[1]},
+                "diameter": 10.0,
+                "thickness": 2.0,
+                "fill_color": _color((*_REFLECTION[:3], 0.3)),
+                "outline_color": _color(_REFLECTION),
+            }
+        )
+    reflection_ref = _point(measurement.get("reflection_reference_px"))
+    if reflection_ref is not None:
+        points.append(_crosshair(stamp, reflection_ref, 6.0, _REFLECTION))
+    error = measurement.get("error")
+    text = None
+    color = _WHITE
+    if isinstance(error, str) and error:
+        text, color = error, _ERROR
+    else:
+        offset = _point(measurement.get("offset_mm"))
+        yaw = measurement.get("yaw_deg")
+        if offset is not None:
+            text = f"dx {offset[0]:+.3f} mm  dy {offset[1]:+.3f} mm"
+            if isinstance(yaw, int | float):
+                text += f"  yaw {yaw:+.2f} deg"
+    if text is not None:
+        labels.append(
+            {
+                "timestamp": stamp,
+                "position": {"x": 8.0, "y": 24.0},
+                "text": text,
+                "font_size": 16.0,
+                "text_color": _color(color),
+                "background_color": _color(_LABEL_BG),
+            }
+        )
+    return {"circles": circles, "points": points, "labels": labels}
+
+
+# --- scene -------------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class SceneBrick:
+    """A brick as the scene draws it: ``at`` (x, y, layer) in studs and layers of the
+    board, ``rot`` 0 or 90, and its ``state`` (which the recorder updates)."""
+
+    id: str
+    type: str
+    at: tuple[int, int, int]
+    rot: int
+    state: BrickState
+
+
+def _entity(
+    stamp: dict[str, int], entity_id: str, cube: dict[str, Any], meta: dict[str, str]
+) -> dict[str, Any]:
+    entity: dict[str, Any] = {
+        "timestamp": stamp,
+        "frame_id": BOARD_FRAME,
+        "id": entity_id,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": True,
+        "metadata": [{"key": k, "value": v} for k, v in meta.items()],
+    }
+    for name in schemas.SCENE_ENTITY_PRIMITIVES:
+        entity[name] = []
+    entity["cubes"] = [cube]
+    return entity
+
+
+def plate_entity(t_ns: int, board_studs: tuple[int, int]) -> dict[str, Any]:
+    """The ``foxglove.SceneEntity`` ``plate``: the assembly plate of ``board_studs`` (x, y)
+    studs, its top at z = 0 of the board frame."""
+    nx, ny = board_studs
+    sx, sy = nx * STUD_PITCH_MM, ny * STUD_PITCH_MM
+    cube = {
+        "pose": _pose(sx / 2, sy / 2, -PLATE_HEIGHT_MM / 2, _IDENTITY),
+        "size": _vec(sx / 1e3, sy / 1e3, PLATE_HEIGHT_MM / 1e3),
+        "color": _color(PLATE_COLOR),
+    }
+    return _entity(_time(t_ns), "plate", cube, {"studs": f"{nx}x{ny}"})
+
+
+def brick_entity(t_ns: int, b: SceneBrick) -> dict[str, Any]:
+    """The ``foxglove.SceneEntity`` of a brick (id = the brick's id) in the board frame,
+    coloured by its state (``STATE_COLORS``); ``KeyError`` for a ``removed`` brick, which
+    is deleted rather than drawn."""
+    nx, ny = brick_type(b.type).size(b.rot)
+    x, y, layer = b.at
+    cube = {
+        "pose": _pose(
+            (x + nx / 2) * STUD_PITCH_MM,
+            (y + ny / 2) * STUD_PITCH_MM,
+            (layer - 0.5) * BRICK_HEIGHT_MM,
+            _IDENTITY,
+        ),
+        "size": _vec(
+            (nx * STUD_PITCH_MM - BRICK_GAP_MM) / 1e3,
+            (ny * STUD_PITCH_MM - BRICK_GAP_MM) / 1e3,
+            (BRICK_HEIGHT_MM - BRICK_GAP_MM) / 1e3,
+        ),
+        "color": _color(STATE_COLORS[b.state]),
+    }
+    meta = {"type": b.type, "at": f"{x},{y},{layer}", "rot": str(b.rot), "state": b.state}
+    return _entity(_time(t_ns), b.id, cube, meta)
+
+
+def scene_update(
+    t_ns: int, bricks: Iterable[SceneBrick], board_studs: tuple[int, int] | None
+) -> dict[str, Any]:
+    """A ``foxglove.SceneUpdate`` of ``bricks`` (a ``removed`` one as a deletion), preceded
+    by the plate when ``board_studs`` is given (a whole scene rather than a change)."""
+    entities = [] if board_studs is None else [plate_entity(t_ns, board_studs)]
+    deletions = []
+    for b in bricks:
+        if b.state == "removed":
+            deletions.append({"timestamp": _time(t_ns), "type": 0, "id": b.id})
+        else:
+            entities.append(brick_entity(t_ns, b))
+    return {"deletions": deletions, "entities": entities}
+
+
+# --- transforms and logs -----------------------------------------------------------------
+
+
+def frame_transform(
+    t_ns: int,
+    parent: str,
+    child: str,
+    xyz_mm: tuple[float, float, float],
+    rotation: dict[str, float],
+) -> dict[str, Any]:
+    """A ``foxglove.FrameTransform``: ``child``'s pose in ``parent``, the translation in mm
+    (written in metres), ``rotation`` a unit quaternion (x, y, z, w)."""
+    return {
+        "timestamp": _time(t_ns),
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": _vec(xyz_mm[0] / 1e3, xyz_mm[1] / 1e3, xyz_mm[2] / 1e3),
+        "rotation": rotation,
+    }
+
+
+def pose_transform(t_ns: int, child: str, pose: Pose | RobotPose) -> dict[str, Any]:
+    """The ``foxglove.FrameTransform`` ``robot_base -> child`` of a pose in the robot frame."""
+    q = quaternion_rpy(pose.roll_deg, pose.pitch_deg, pose.yaw_deg)
+    return frame_transform(t_ns, ROOT_FRAME, child, (pose.x_mm, pose.y_mm, pose.z_mm), q)
+
+
+def static_transforms(t_ns: int, board_pose: Pose, stock_pose: Pose) -> list[dict[str, Any]]:
+    """The transforms that do not move during a job: ``robot_base -> board``, ``robot_base
+    -> stock`` and the nominal ``eif_tool -> eif_camera``, in that order."""
+    return [
+        pose_transform(t_ns, BOARD_FRAME, board_pose),
+        pose_transform(t_ns, STOCK_FRAME, stock_pose),
+        frame_transform(t_ns, TOOL_FRAME, CAMERA_FRAME, (0.0, 0.0, 0.0), _CAMERA_IN_TOOL),
+    ]
+
+
+def log_message(t_ns: int, level: int, name: str, message: str) -> dict[str, Any]:
+    """A ``foxglove.Log`` line; ``level`` is Foxglove's (1 debug, 2 info, 3 warning,
+    4 error, 5 fatal, 0 unknown), ``name`` the source (``job``, ``step``, a device, ...)."""
+    return {
+        "timestamp": _time(t_ns),
+        "level": level,
+        "message": message,
+        "name": name,
+        "file": "",
+        "line": 0,
+    }
