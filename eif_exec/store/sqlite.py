@@ -11,6 +11,8 @@ Threads: one connection per thread (``threading.local``), so API readers run bes
 executor's writes on WAL snapshots; writes take an in-process lock and ``BEGIN
 IMMEDIATE`` (with a busy timeout for other processes). Every public call that writes is
 one transaction: it commits whole or not at all.
+
+Tables: ``schema.sql`` beside this module (``docs/store.md`` describes them).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import sqlite3
 import threading
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from functools import cache
+from importlib import resources
 from pathlib import Path
 from typing import Any, Literal, cast
 
@@ -60,114 +64,17 @@ from eif_exec.store.base import (
 )
 
 SCHEMA_VERSION = 1
-"""``PRAGMA user_version`` of the schema below; bump it with a migration."""
+"""``PRAGMA user_version`` of ``schema.sql``; bump it with a migration."""
 APPLICATION_ID = 0x45494645  # "EIFE": marks the file as an eif-exec store
 
-_STATES_SQL = ", ".join(f"'{s}'" for s in JOB_STATES)
 
-SCHEMA = f"""
-CREATE TABLE IF NOT EXISTS jobs (
-    id              TEXT PRIMARY KEY,
-    state           TEXT NOT NULL CHECK (state IN ({_STATES_SQL})),
-    plan            TEXT NOT NULL,
-    source_format   TEXT NOT NULL,
-    options_json    TEXT NOT NULL,
-    cell            TEXT,
-    created_ns      INTEGER NOT NULL,
-    updated_ns      INTEGER NOT NULL,
-    started_ns      INTEGER,
-    finished_ns     INTEGER,
-    queue_pos       INTEGER,
-    steps_total     INTEGER NOT NULL CHECK (steps_total >= 0),
-    bricks_total    INTEGER NOT NULL CHECK (bricks_total >= 0),
-    bricks_done     INTEGER NOT NULL DEFAULT 0,
-    cursor          INTEGER NOT NULL DEFAULT 0 CHECK (cursor >= 0),
-    current_step    TEXT,
-    current_step_ns INTEGER,
-    reason          TEXT,
-    error           TEXT,
-    servo_iterations INTEGER NOT NULL DEFAULT 0,
-    defects_json    TEXT NOT NULL DEFAULT '{{}}',
-    CHECK ((state = 'queued') = (queue_pos IS NOT NULL))
-);
-CREATE INDEX IF NOT EXISTS jobs_by_created ON jobs (created_ns);
-CREATE INDEX IF NOT EXISTS jobs_by_state ON jobs (state);
-CREATE INDEX IF NOT EXISTS jobs_in_queue ON jobs (queue_pos) WHERE queue_pos IS NOT NULL;
+@cache
+def schema_statements() -> tuple[str, ...]:
+    """The statements of ``schema.sql`` (package data, beside this module), which create
+    the tables and indexes of a new store at ``SCHEMA_VERSION``."""
+    text = resources.files("eif_exec.store").joinpath("schema.sql").read_text(encoding="utf-8")
+    return tuple(s for s in text.split(";") if s.strip())
 
--- apart from jobs: SQLite rewrites a whole row (overflow pages too) on every UPDATE, and
--- the job row is updated by every event
-CREATE TABLE IF NOT EXISTS job_texts (
-    job_id       TEXT PRIMARY KEY REFERENCES jobs (id) ON DELETE CASCADE,
-    source_text  TEXT NOT NULL,
-    program_json TEXT NOT NULL
-);
-
-CREATE TABLE IF NOT EXISTS events (
-    job_id  TEXT NOT NULL REFERENCES jobs (id) ON DELETE CASCADE,
-    seq     INTEGER NOT NULL CHECK (seq >= 1),
-    t_ns    INTEGER NOT NULL,
-    kind    TEXT NOT NULL,
-    json    TEXT NOT NULL,
-    PRIMARY KEY (job_id, seq)
-) WITHOUT ROWID;  -- one b-tree, not a table and an index: fewer pages written per event
-
-CREATE TABLE IF NOT EXISTS steps (
-    job_id      TEXT NOT NULL REFERENCES jobs (id) ON DELETE CASCADE,
-    seq         INTEGER NOT NULL,
-    step_id     TEXT NOT NULL,
-    step_index  INTEGER NOT NULL CHECK (step_index >= 0),
-    kind        TEXT NOT NULL CHECK (kind IN ('peek', 'pick', 'place', 'inspect')),
-    brick       TEXT NOT NULL,
-    ok          INTEGER NOT NULL CHECK (ok IN (0, 1)),
-    iterations  INTEGER NOT NULL CHECK (iterations >= 0),
-    duration_s  REAL NOT NULL CHECK (duration_s >= 0),
-    offset_json TEXT,
-    site        TEXT,
-    site_offset_json TEXT,
-    measured_json TEXT NOT NULL,
-    error       TEXT,
-    started_ns  INTEGER,
-    finished_ns INTEGER NOT NULL,
-    PRIMARY KEY (job_id, seq)
-) WITHOUT ROWID;
-CREATE INDEX IF NOT EXISTS steps_placed ON steps (job_id, brick) WHERE kind = 'place' AND ok = 1;
-
-CREATE TABLE IF NOT EXISTS offsets (
-    job_id  TEXT NOT NULL REFERENCES jobs (id) ON DELETE CASCADE,
-    site    TEXT NOT NULL,
-    x_mm    REAL NOT NULL,
-    y_mm    REAL NOT NULL,
-    yaw_deg REAL NOT NULL,
-    step_id TEXT NOT NULL,
-    seq     INTEGER NOT NULL,
-    t_ns    INTEGER NOT NULL,
-    PRIMARY KEY (job_id, site)
-) WITHOUT ROWID;
-
-CREATE TABLE IF NOT EXISTS defects (
-    id          TEXT PRIMARY KEY,
-    job_id      TEXT NOT NULL REFERENCES jobs (id) ON DELETE CASCADE,
-    seq         INTEGER NOT NULL,
-    t_ns        INTEGER NOT NULL,
-    kind        TEXT NOT NULL CHECK (kind IN ('loose', 'misplaced', 'pick_failed', 'place_failed')),
-    brick       TEXT NOT NULL,
-    step_id     TEXT NOT NULL,
-    values_json TEXT NOT NULL,
-    action      TEXT NOT NULL,
-    message     TEXT NOT NULL,
-    plan        TEXT NOT NULL,
-    has_frame   INTEGER NOT NULL CHECK (has_frame IN (0, 1))
-);
-CREATE INDEX IF NOT EXISTS defects_by_time ON defects (t_ns);
-CREATE INDEX IF NOT EXISTS defects_by_job ON defects (job_id, t_ns);
-CREATE INDEX IF NOT EXISTS defects_by_kind ON defects (kind, t_ns);
-CREATE INDEX IF NOT EXISTS defects_by_plan ON defects (plan, t_ns);
-
-CREATE TABLE IF NOT EXISTS defect_frames (
-    defect_id TEXT PRIMARY KEY REFERENCES defects (id) ON DELETE CASCADE,
-    jpeg      BLOB NOT NULL
-);
-"""
 
 _JOB_COLUMNS = (
     "id, state, plan, source_format, cell, options_json, created_ns, updated_ns, started_ns,"
@@ -348,9 +255,11 @@ class SqliteStore(JobStore):
                         raise SchemaVersionError(
                             f"{self.path}: not an eif-exec store (a database with other tables)"
                         )
-                    for statement in SCHEMA.split(";"):
-                        if statement.strip():
-                            conn.execute(statement)
+                    # one statement at a time: executescript would COMMIT the BEGIN
+                    # IMMEDIATE first, and a second process opening the file could then
+                    # see tables without a version
+                    for statement in schema_statements():
+                        conn.execute(statement)
                     conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
                     conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
                 elif app_id != APPLICATION_ID:

@@ -4,6 +4,7 @@ atomicity, restarts, SIGKILL, defects, threads and the schema version."""
 from __future__ import annotations
 
 import contextlib
+import re
 import signal
 import sqlite3
 import subprocess
@@ -12,6 +13,7 @@ import textwrap
 import threading
 from collections.abc import Iterator
 from pathlib import Path
+from typing import get_args
 
 import pytest
 
@@ -28,6 +30,7 @@ from eif_exec.events import (
     Offset,
     ServoIteration,
     StepFinished,
+    StepKind,
     StepStarted,
 )
 from eif_exec.program import Program, program_json
@@ -41,7 +44,7 @@ from eif_exec.store import (
     SqliteStore,
     StoreError,
 )
-from eif_exec.store.sqlite import SCHEMA_VERSION
+from eif_exec.store.sqlite import SCHEMA_VERSION, schema_statements
 
 from ...conftest import PLANS, REPO, resolve_text
 
@@ -585,6 +588,24 @@ def test_file_settings_and_schema_version(tmp_path: Path) -> None:
     garbage.write_bytes(b"not a database at all" * 100)
     with pytest.raises(StoreError, match="cannot open"):
         SqliteStore(garbage)
+
+
+def test_the_schema_file_lists_the_states_and_kinds_of_the_events() -> None:
+    statements = schema_statements()
+    # every piece between semicolons is one CREATE (a semicolon in a comment would show)
+    assert all(
+        re.fullmatch(r"(\s*--[^\n]*\n)*\s*CREATE (TABLE|INDEX) IF NOT EXISTS .*", s, re.S)
+        for s in statements
+    )
+    assert len([s for s in statements if "CREATE TABLE" in s]) == 7
+
+    def allowed(column: str) -> list[tuple[str, ...]]:
+        """The value lists of every ``CHECK (column IN (...))``, in file order."""
+        found = re.findall(rf"CHECK \({column} IN \(([^)]*)\)\)", ";".join(statements))
+        return [tuple(v.strip().strip("'") for v in values.split(",")) for values in found]
+
+    assert allowed("state") == [get_args(JobState)]
+    assert allowed("kind") == [get_args(StepKind), get_args(DefectKind)]  # steps, defects
 
 
 CHILD = textwrap.dedent(
