@@ -33,8 +33,8 @@ class _Leash(StrictModel):
 class _Home(StrictModel):
     pet: Annotated[_Dog | _Cat, Field(discriminator="kind")]
     only: Annotated[_Dog, Field(discriminator="kind")] | None = None
-    leashes: list[_Leash] = []
-    named: dict[str, _Leash] = {}
+    leashes: list[_Leash] = Field(default_factory=list)
+    named: dict[str, _Leash] = Field(default_factory=dict)
     either: _Dog | _Leash | None = None
 
 
@@ -114,10 +114,10 @@ def test_settings_errors_name_the_variable_or_option_that_gave_the_value(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setenv("EIF_SSE_HEARTBEAT_S", "-1")
-    with pytest.raises(ConfigError, match="^<environment>:1:1: EIF_SSE_HEARTBEAT_S: Input should"):
+    with pytest.raises(ConfigError, match=r"^<environment>:1:1: EIF_SSE_HEARTBEAT_S: Input should"):
         load_settings()
     monkeypatch.delenv("EIF_SSE_HEARTBEAT_S")
-    with pytest.raises(ConfigError, match="^<command line>:1:1: --port: Input should be"):
+    with pytest.raises(ConfigError, match=r"^<command line>:1:1: --port: Input should be"):
         load_settings(port=-1)
 
 
