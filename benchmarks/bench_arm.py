@@ -22,7 +22,7 @@ from drivers.config import UrArmConfig
 from drivers.ur.arm import UrArm
 from drivers.ur.states import RobotMode
 from eif_exec.geometry import Pose
-from sim.ur_server import UrServer
+from sim.ur import UrServer
 from sim.world import World
 
 POLL_S = 0.0002

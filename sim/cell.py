@@ -31,7 +31,7 @@ from sim.config import SimConfig
 from sim.physics import PhysicsConfig
 from sim.populate import apply_progress, world_from_plan
 from sim.tool_modbus import ModbusToolServer
-from sim.ur_server import UrServer
+from sim.ur import UrServer
 from sim.world import Plate, World
 from sim.world_view import Image, render_world
 

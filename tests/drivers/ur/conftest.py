@@ -10,7 +10,7 @@ import pytest
 from drivers.asyncloop import LoopThread
 from drivers.config import UrArmConfig
 from drivers.ur.arm import UrArm
-from sim.ur_server import UrServer
+from sim.ur import UrServer
 from tests.conftest import ForceWorld
 
 TIME_SCALE = 20.0  # a 1 s move takes 50 ms

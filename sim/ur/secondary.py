@@ -1,0 +1,50 @@
+"""The simulated controller's secondary interface (port 30002): URScript in, as text; a
+program the controller refuses is answered with a primary-protocol runtime exception to
+every secondary client (``docs/protocols/ur.md``, "Secondary interface")."""
+
+from __future__ import annotations
+
+import asyncio
+
+from drivers.ur import primary
+from sim.ur.controller import Controller
+
+MAX_PROGRAM_LINES = 1000  # a ``def`` block is cut here and submitted as it stands
+
+
+class SecondaryServer:
+    """Secondary-interface connections to ``controller``. ``rejected``: why each refused
+    program was refused, in order."""
+
+    def __init__(self, controller: Controller) -> None:
+        self.controller = controller
+        self.rejected: list[str] = []
+        self._clients: set[asyncio.StreamWriter] = set()
+
+    async def handle(self, reader: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
+        """Serve one connection: a ``def ... end`` block is one program, any other
+        non-blank line a program of its own."""
+        self._clients.add(w)
+        try:
+            block: list[str] = []
+            while raw := await reader.readline():
+                line = raw.decode(errors="replace").rstrip("\r\n")
+                if not block and not line.strip():
+                    continue
+                block.append(line)
+                in_def = block[0].lstrip().startswith("def ") and line.strip() != "end"
+                if in_def and len(block) < MAX_PROGRAM_LINES:
+                    continue
+                text, block = "\n".join(block) + "\n", []
+                if (refused := self.controller.accept_program(text)) is not None:
+                    self._reject(*refused)
+        finally:
+            self._clients.discard(w)
+
+    def _reject(self, line: int, column: int, why: str) -> None:
+        """Tell every secondary client that a program was refused (runtime exception)."""
+        self.rejected.append(why)
+        exc = primary.RuntimeException(line, column, why, int(self.controller.sim_time() * 1e6))
+        packet = primary.encode_runtime_exception(exc)
+        for writer in list(self._clients):
+            writer.write(packet)

@@ -1,0 +1,87 @@
+"""The simulated RTDE server: handshake, recipes, the streaming rate, inputs, text messages."""
+
+from __future__ import annotations
+
+import struct
+import time
+
+import pytest
+
+from .support import (
+    CONTROLLER,
+    DATA,
+    INPUTS,
+    OUTPUTS,
+    PAUSE,
+    START,
+    TEXT,
+    TIME_SCALE,
+    VERSION,
+    Rtde,
+    Sim,
+)
+
+
+def test_rtde_handshake_recipes_and_rate(running: Sim) -> None:
+    r = Rtde(running.ports["rtde"])
+    try:
+        r.send(OUTPUTS, struct.pack(">d", 125.0) + b"timestamp")  # before V: a text message
+        assert r.recv()[0] == TEXT
+        assert r.ask(VERSION, struct.pack(">H", 1)) == b"\x00"
+        assert r.ask(VERSION, struct.pack(">H", 2)) == b"\x01"
+        assert struct.unpack(">IIII", r.ask(CONTROLLER)) == (5, 11, 0, 108249)
+        reply = r.ask(OUTPUTS, struct.pack(">d", 125.0) + b"timestamp,no_such_variable,robot_mode")
+        assert reply[0] == 0
+        assert reply[1:].decode().split(",") == ["DOUBLE", "NOT_FOUND", "INT32"]
+        assert r.ask(OUTPUTS, struct.pack(">d", 500.0) + b"timestamp")[0] == 0  # above 125 Hz
+        assert r.ask(START) == b"\x00"  # no recipe yet
+        names = b"timestamp,actual_TCP_pose,robot_mode,safety_status,output_int_register_0"
+        reply = r.ask(OUTPUTS, struct.pack(">d", 125.0) + names)
+        assert reply[0] == 1
+        assert reply[1:] == b"DOUBLE,VECTOR6D,INT32,INT32,INT32"
+        assert r.ask(START) == b"\x01"
+        count, stamps = 0, []
+        t0 = time.monotonic()
+        while (elapsed := time.monotonic() - t0) < 0.5:
+            ptype, payload = r.recv()
+            assert ptype == DATA
+            values = struct.unpack(">Bd6diii", payload)
+            assert values[0] == 1
+            assert values[8:11] == (7, 1, 0)  # RUNNING, NORMAL, register 0
+            assert values[4] == pytest.approx(0.2)  # z of the world's TCP, metres
+            count += 1
+            stamps.append((time.monotonic(), values[1]))
+        assert 0.6 < count / (125.0 * elapsed) < 1.4
+        (w0, s0), (w1, s1) = stamps[0], stamps[-1]
+        assert 0.5 < (s1 - s0) / (TIME_SCALE * (w1 - w0)) < 2.0  # timestamp is sim time
+        r.send(PAUSE)
+        while r.recv() != (PAUSE, b"\x01"):
+            pass
+        r.sock.settimeout(0.1)
+        with pytest.raises(TimeoutError):
+            r.recv()  # paused: nothing more
+    finally:
+        r.close()
+
+
+def test_rtde_inputs_and_text_messages(running: Sim) -> None:
+    r = Rtde(running.ports["rtde"])
+    try:
+        assert r.ask(VERSION, struct.pack(">H", 2)) == b"\x01"
+        reply = r.ask(INPUTS, b"input_int_register_0,input_double_register_1")
+        recipe = reply[0]
+        assert recipe >= 1
+        assert reply[1:] == b"INT32,DOUBLE"
+        r.send(DATA, struct.pack(">Bid", recipe, -5, 2.5))
+        r.send(TEXT, b"\x02hi\x06client\x03")
+        r.send(ord("X"))  # unknown type: a text message back
+        ptype, payload = r.recv()
+        assert ptype == TEXT
+        n = payload[0]
+        source = payload[2 + n : 2 + n + payload[1 + n]]
+        assert source == b"RTDE"
+        assert payload[-1] == 1  # ERROR
+        assert running.server.inputs == {"input_int_register_0": -5, "input_double_register_1": 2.5}
+        assert running.server.messages[0].message == "hi"
+    finally:
+        r.close()
