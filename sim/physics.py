@@ -11,7 +11,8 @@ removes the misalignment succeeds. Between the measured points the probability i
 Misalignment is lateral (mm, between the tool's axis and the knob pair's midpoint) plus
 the yaw error's displacement of the pair's knobs (``YAW_LEVER_MM`` from the midpoint).
 A placed brick is sometimes left loose, more often near the edge of the capture range;
-pressing it again can seat it.
+pressing it again can seat it. ``sim.contact`` applies all this to the tool's contact with
+the bricks.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ uvicorn on an ephemeral port; the test pastes a three-brick plan into the dashbo
 submits it and follows the job on the page only (the page follows the SSE stream).
 
 The defect is deterministic: the simulator's chance that a placed brick is left loose
-(``sim.world.loose_probability``) is replaced by 1 for the *first* placement and 0 for every
+(``sim.contact.loose_probability``) is replaced by 1 for the *first* placement and 0 for every
 later one, and the world's physics tilts a loose brick by 3 to 3.5 deg (well over the
 executor's 1 deg loose threshold) and never seats it when pressed again (``reseat = 0``).
 The executor's default policy presses a loose brick twice more and then pauses the job; the
@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Page, expect, sync_playwright
 
-import sim.world as sim_world
+import sim.contact as sim_contact
 from sim.physics import PhysicsConfig
 
 from .support import Running
@@ -74,7 +74,7 @@ def loose_first_brick(server: Running, monkeypatch: pytest.MonkeyPatch) -> Runni
     def loose_probability(config: PhysicsConfig, misalignment_mm: float) -> float:
         return 1.0 if next(placements) == 0 else 0.0
 
-    monkeypatch.setattr(sim_world, "loose_probability", loose_probability)
+    monkeypatch.setattr(sim_contact, "loose_probability", loose_probability)
     return server
 
 

@@ -13,11 +13,11 @@ import pytest
 from eif_exec.cli import main
 from perception.camera import CameraConfig, KnobFit
 from perception.evaluate import AXES
+from sim.contact import WorldEvent
 from sim.experiments import accuracy, calibration
 from sim.experiments.calibration import SweepConfig, run_sweep
 from sim.experiments.common import PAPER_CURVES, ExperimentCell, paper_rate, trial_plan
 from sim.populate import world_from_plan
-from sim.world import WorldEvent
 
 
 @pytest.fixture(scope="module")

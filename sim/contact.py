@@ -1,0 +1,315 @@
+"""The tool's contact with the bricks: the state machine that ``sim.world.World`` runs on
+every TCP move, deciding with ``sim.physics``' capture curves what first contact, pressing,
+twisting and lifting do to the bricks.
+
+Frames and units: the plate's true board frame, mm and degrees; forces in newtons.
+
+* Pressing down, the tool meets the knobs under it. At first contact the chamfer either
+  captures them (the probability of the paper's curve at the misalignment) and the tool
+  slides on to seat on the brick's top, or it does not and the tool stands on the knobs.
+  The load cell reads ``insertion_force_n`` while sliding on, then rises with
+  ``stiffness_n_per_mm`` once seated (or at once, on the knobs).
+* Tilting the pressed tool by ``twist_deg`` or more twists a captured brick free (pick),
+  or releases the held brick onto the knobs under it (place: snapped onto the grid if
+  captured, possibly loose; left misplaced and tilted if not). After a twist the tool must
+  lift clear of the knobs before it can engage again.
+* Pressing a loose brick again seats it with probability ``reseat``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from eif_exec.geometry import (
+    BRICK_HEIGHT_MM,
+    KNOB_HEIGHT_MM,
+    STUD_PITCH_MM,
+    Pose,
+    layer_top_mm,
+    wrap_deg,
+)
+from sim.physics import (
+    PhysicsConfig,
+    capture_probability,
+    effective_misalignment_mm,
+    loose_probability,
+)
+
+if TYPE_CHECKING:  # the world calls the contact: its types only, not a runtime import
+    from sim.world import Held, Plate, World, WorldBrick
+
+SEATED_MARGIN_MM = 0.3
+"""How close to seated the tool must be pressed for a twist to pick or release."""
+
+
+@dataclass(frozen=True)
+class WorldEvent:
+    """Something the physics decided: ``kind`` is picked, pick_failed, placed, loose,
+    place_failed or reseated; ``misalignment_mm`` is what decided it."""
+
+    kind: str
+    brick: str
+    misalignment_mm: float
+
+
+@dataclass
+class _Engagement:
+    kind: str  # "pick" or "place"
+    brick: WorldBrick | None
+    captured: bool
+    misalignment_mm: float
+    contact_z: float
+    seat_z: float
+    target: tuple[float, float, float] | None = None  # place: snapped centre x, y and yaw
+    below: int = 0
+    twisted: bool = False
+    reseat_tried: bool = False
+
+
+class Contact:
+    """The tool against the bricks (the module docstring's rules): the engagement in
+    progress, whether the tool must lift before the next one, the load cell's reading
+    (``force_n``, newtons) and the physics' random stream (seeded, so a world replays).
+
+    The world owns one and calls it with its lock held; the contact moves the world's
+    bricks, its held brick and its events, and reads ``world.physics`` on every call (a
+    test may swap the config)."""
+
+    def __init__(self, seed: int) -> None:
+        self.force_n = 0.0
+        self._engagement: _Engagement | None = None
+        self._await_lift = False
+        self._twisted: _Engagement | None = None  # the engagement that twisted, until a lift
+        self._rng = np.random.default_rng(seed)
+
+    def reset(self, seed: int) -> None:
+        """No contact in progress, and the random stream started over from ``seed``."""
+        self.release(lifted=True)
+        self._rng = np.random.default_rng(seed)
+
+    def release(self, *, lifted: bool) -> None:
+        """The tool is off the knobs (``lifted``: clear of them, so it may engage again)."""
+        self._engagement = None
+        self.force_n = 0.0
+        if lifted:
+            self._await_lift, self._twisted = False, None
+
+    def move(self, world: World, pose: Pose) -> None:
+        """React to the TCP now at ``pose`` (robot frame): engage, press, twist or lift."""
+        found = world.plate_under(pose)
+        if found is None:
+            self.release(lifted=True)
+            return
+        plate, (x, y, z, yaw) = found
+        tilt = math.hypot(pose.roll_deg, pose.pitch_deg)
+        if world.held is None:
+            self._contact_free(world, plate, x, y, z, yaw, tilt)
+        else:
+            self._contact_held(world, plate, x, y, z, yaw, tilt, world.held)
+
+    def hold(self, world: World, brick: WorldBrick) -> None:
+        """Put ``brick`` in the tool as if picked by its first pair, lifted clear."""
+        mid, direction = knob_pairs(brick)[0]
+        self._pick(world, brick, mid[0], mid[1], direction)
+        if world.held is not None:
+            world.held.armed = True
+
+    def _noise_mm(self, physics: PhysicsConfig) -> tuple[float, float]:
+        sigma = physics.repeatability_mm
+        if sigma == 0:
+            return (0.0, 0.0)
+        dx, dy = self._rng.normal(0.0, sigma, 2)
+        return (float(dx), float(dy))
+
+    def _press_force(self, physics: PhysicsConfig, e: _Engagement, z: float) -> float:
+        k = physics.stiffness_n_per_mm
+        if not e.captured:
+            return k * max(0.0, e.contact_z - z)
+        return physics.insertion_force_n + k * max(0.0, e.seat_z - z)
+
+    def _contact_free(
+        self, world: World, plate: Plate, x: float, y: float, z: float, yaw: float, tilt: float
+    ) -> None:
+        physics = world.physics
+        cell = (math.floor(x / STUD_PITCH_MM), math.floor(y / STUD_PITCH_MM))
+        brick = world.top_at(plate.name, cell)
+        surface = layer_top_mm(brick.layer) if brick is not None else 0.0
+        contact = surface + KNOB_HEIGHT_MM
+        if z >= contact:
+            self.release(lifted=True)
+            return
+        if self._await_lift:
+            # still on what it twisted: seated on the brick it just placed (its knobs in the
+            # tool), or standing on the knobs it failed to take
+            t = self._twisted
+            self.force_n = (
+                self._press_force(physics, t, z)
+                if t is not None
+                else physics.stiffness_n_per_mm * (contact - z)
+            )
+            return
+        e = self._engagement
+        if e is None or e.kind != "pick" or e.brick is not brick:
+            captured, d = False, math.inf
+            if brick is not None:
+                d = self._pick_misalignment(physics, brick, x, y, yaw)
+                captured = bool(self._rng.random() < capture_probability(physics.pick_curve, d))
+            e = _Engagement("pick", brick, captured, d, contact, surface)
+            self._engagement = e
+        self.force_n = self._press_force(physics, e, z)
+        if brick is None:
+            return
+        if (
+            e.captured
+            and brick.loose
+            and not e.reseat_tried
+            and self.force_n >= physics.reseat_force_n
+        ):
+            e.reseat_tried = True
+            if self._rng.random() < physics.reseat:
+                brick.loose, brick.roll_deg, brick.pitch_deg = False, 0.0, 0.0
+                world.events.append(WorldEvent("reseated", brick.id, e.misalignment_mm))
+        if tilt < physics.twist_deg or e.twisted:
+            return
+        if e.captured and z <= e.seat_z + SEATED_MARGIN_MM:
+            e.twisted = True
+            self._pick(world, brick, x, y, yaw)
+            world.events.append(WorldEvent("picked", brick.id, e.misalignment_mm))
+            self._await_lift = True
+        elif not e.captured:
+            e.twisted = True
+            world.events.append(WorldEvent("pick_failed", brick.id, e.misalignment_mm))
+            self._await_lift, self._twisted = True, e
+
+    def _pick_misalignment(
+        self, physics: PhysicsConfig, brick: WorldBrick, x: float, y: float, yaw: float
+    ) -> float:
+        """Misalignment between the tool (axis at x, y; pair axis at ``yaw``) and the
+        brick's nearest knob pair (adjacent studs along the tool's pair axis)."""
+        best = math.inf
+        nx, ny = self._noise_mm(physics)
+        for mid, direction in knob_pairs(brick):
+            lateral = math.hypot(mid[0] - x - nx, mid[1] - y - ny)
+            yaw_err = wrap_deg(direction - yaw, 180.0)
+            best = min(best, effective_misalignment_mm(lateral, yaw_err))
+        return best
+
+    def _pick(self, world: World, brick: WorldBrick, x: float, y: float, yaw: float) -> None:
+        """Take ``brick`` into the tool: the chamfer has centred its nearest pair on the axis."""
+        mid, _ = min(
+            knob_pairs(brick),
+            key=lambda p: effective_misalignment_mm(
+                math.hypot(p[0][0] - x, p[0][1] - y), wrap_deg(p[1] - yaw, 180.0)
+            ),
+        )
+        # The pair's midpoint in the brick's own frame, and the brick's yaw relative to the
+        # tool's: a multiple of 90 degrees once the chamfer has aligned the pair with the tool.
+        c, s = math.cos(math.radians(brick.yaw_deg)), math.sin(math.radians(brick.yaw_deg))
+        dx, dy = mid[0] - brick.cx_mm, mid[1] - brick.cy_mm
+        local = (c * dx + s * dy, -s * dx + c * dy)
+        rel_yaw = round(wrap_deg(brick.yaw_deg - yaw) / 90.0) * 90.0
+        world.take_into_tool(brick, local, rel_yaw)
+
+    def _contact_held(
+        self,
+        world: World,
+        plate: Plate,
+        x: float,
+        y: float,
+        z: float,
+        yaw: float,
+        tilt: float,
+        held: Held,
+    ) -> None:
+        physics = world.physics
+        brick = held.brick
+        cx, cy, byaw = world.held_centre(held, x, y, yaw)
+        rot = 0 if abs(wrap_deg(byaw, 180.0)) < 45 else 90
+        sx, sy = brick.type.size(rot)
+        gx, gy = round(cx / STUD_PITCH_MM - sx / 2), round(cy / STUD_PITCH_MM - sy / 2)
+        snapped = ((gx + sx / 2) * STUD_PITCH_MM, (gy + sy / 2) * STUD_PITCH_MM)
+        below = max(
+            (
+                t.layer
+                for c in brick.type.footprint(gx, gy, rot)
+                if (t := world.top_at(plate.name, c))
+            ),
+            default=0,
+        )
+        seat = layer_top_mm(below) + BRICK_HEIGHT_MM
+        contact = seat + KNOB_HEIGHT_MM
+        if z >= contact:
+            held.armed = True
+            self.release(lifted=True)
+            return
+        if not held.armed or self._await_lift:
+            self.force_n = 0.0 if not held.armed else physics.stiffness_n_per_mm * (contact - z)
+            return
+        e = self._engagement
+        if e is None or e.kind != "place":
+            nx, ny = self._noise_mm(physics)
+            lateral = math.hypot(cx + nx - snapped[0], cy + ny - snapped[1])
+            yaw_err = wrap_deg(byaw - rot, 180.0)
+            d = effective_misalignment_mm(lateral, yaw_err)
+            captured = bool(self._rng.random() < capture_probability(physics.place_curve, d))
+            e = _Engagement(
+                "place", brick, captured, d, contact, seat, (*snapped, float(rot)), below
+            )
+            self._engagement = e
+        self.force_n = self._press_force(physics, e, z)
+        if tilt < physics.twist_deg or e.twisted:
+            return
+        if e.captured and z > e.seat_z + SEATED_MARGIN_MM:
+            return  # not pressed home yet: the tool cannot release it
+        e.twisted = True
+        self._place(world, held, e, cx, cy, byaw, plate.name)
+        self._await_lift, self._twisted = True, e
+
+    def _place(
+        self,
+        world: World,
+        held: Held,
+        e: _Engagement,
+        cx: float,
+        cy: float,
+        byaw: float,
+        plate: str,
+    ) -> None:
+        physics = world.physics
+        brick = held.brick
+        assert e.target is not None
+        if e.captured:
+            brick.cx_mm, brick.cy_mm = e.target[0], e.target[1]
+            brick.yaw_deg = round(byaw / 90.0) * 90.0
+            brick.seated = True
+            loose = self._rng.random() < loose_probability(physics, e.misalignment_mm)
+            brick.loose = bool(loose)
+            tilt = self._rng.uniform(*physics.loose_tilt_deg) if loose else 0.0
+            kind = "loose" if loose else "placed"
+        else:
+            brick.cx_mm, brick.cy_mm, brick.yaw_deg = cx, cy, byaw
+            brick.seated, brick.loose = False, True
+            tilt = self._rng.uniform(*physics.misplaced_tilt_deg)
+            kind = "place_failed"
+        direction = self._rng.uniform(0.0, 2 * math.pi)
+        brick.roll_deg, brick.pitch_deg = tilt * math.cos(direction), tilt * math.sin(direction)
+        world.set_down(brick, plate, e.below + 1)
+        world.events.append(WorldEvent(kind, brick.id, e.misalignment_mm))
+
+
+def knob_pairs(brick: WorldBrick) -> list[tuple[tuple[float, float], float]]:
+    """Every pair of adjacent studs of ``brick``: true midpoint (plate frame, mm) and
+    direction (degrees, an axis: folded into (-90, 90])."""
+    studs = dict(brick.studs_mm())
+    out = []
+    for (i, j), (x, y) in studs.items():
+        for di, dj, extra in ((1, 0, 0.0), (0, 1, 90.0)):
+            other = studs.get((i + di, j + dj))
+            if other is not None:
+                mid = ((x + other[0]) / 2, (y + other[1]) / 2)
+                out.append((mid, wrap_deg(brick.yaw_deg + extra, 180.0)))
+    return out
