@@ -1,0 +1,38 @@
+// The header's cell status (GET /cell): its name, simulated or not, each device connected or
+// not, idle or running. Other panels follow the same reading through onCell.
+
+import { api } from "./api.js";
+import { $, el } from "./dom.js";
+import { shortId } from "./format.js";
+
+const listeners = [];
+
+// fn(cell) after each successful reading of GET /cell, right after the header is drawn.
+export function onCell(fn) {
+  listeners.push(fn);
+}
+
+export function setCellOffline(message) {
+  $("#cell").replaceChildren(el("span", { class: "dot off" }), el("span", { text: message }));
+}
+
+export async function refreshCell() {
+  try {
+    const cell = await api("/cell");
+    const devices = Object.entries(cell.devices || {}).map(([name, dev]) =>
+      el("span", { class: "dev", title: dev.type || "" },
+        el("span", { class: `dot ${dev.connected ? "on" : "off"}`, "aria-hidden": "true" }),
+        `${name} ${dev.connected ? "" : "(disconnected)"}`));
+    $("#cell").replaceChildren(...[
+      el("strong", { text: cell.name || "cell" }),
+      cell.simulated ? el("span", { class: "tag", text: "simulated" }) : null,
+      ...devices,
+      cell.running_job ? el("span", { class: "tag run", text: `running ${shortId(cell.running_job)}` })
+        : el("span", { class: "tag", text: "idle" }),
+      cell.last_fault ? el("span", { class: "tag bad", title: String(cell.last_fault), text: "fault" }) : null,
+    ].filter(Boolean));
+    for (const fn of listeners) fn(cell);
+  } catch (err) {
+    setCellOffline(err.message);
+  }
+}

@@ -1,0 +1,88 @@
+// The selected job's panel head: state badge, Pause / Resume / Cancel (each enabled only in
+// the states it applies to), progress bars for bricks and steps, times and defect counts.
+
+import { api, postJson } from "./api.js";
+import { $, debounce, toast } from "./dom.js";
+import { fmtDuration, fmtTime, shortId } from "./format.js";
+import { refreshLists } from "./queue.js";
+import { state, TERMINAL } from "./state.js";
+
+// Reloads state.job from GET /jobs/{id} and redraws; a 404 (the job deleted) is a toast.
+export async function refreshJob() {
+  const id = state.selected;
+  if (!id) return;
+  try {
+    const job = await api(`/jobs/${id}`);
+    if (state.selected !== id) return;
+    state.job = job;
+    renderJob();
+  } catch (err) {
+    if (err.status === 404) toast(`Job ${shortId(id)} no longer exists`);
+  }
+}
+export const refreshJobSoon = debounce(refreshJob, 150);
+
+function setBar(bar, done, total) {
+  const pct = total ? Math.min(100, Math.round((100 * done) / total)) : 0;
+  bar.style.width = `${pct}%`;
+  bar.setAttribute("aria-valuenow", String(pct));
+  bar.setAttribute("aria-valuetext", `${done} of ${total}`);
+}
+
+// Draws state.job (nothing until it is loaded).
+export function renderJob() {
+  const job = state.job;
+  if (!job) return;
+  const p = job.progress || {};
+  const st = $("#job-state");
+  st.hidden = false;
+  st.textContent = job.state;
+  st.className = `badge s-${job.state}`;
+  $("#job-title").textContent = `${job.plan || ""} · ${shortId(job.id)}`;
+  $("#job-title").title = job.id;
+  const when = [`created ${fmtTime(job.created_at)}`];
+  if (job.started_at) when.push(`started ${fmtTime(job.started_at)}`);
+  if (job.finished_at) when.push(`finished ${fmtTime(job.finished_at)}`);
+  if (job.queue_position) when.push(`queue position ${job.queue_position}`);
+  $("#job-reason").textContent = (job.reason ? `${job.reason} · ` : "") + when.join(" · ");
+  $("#bricks-text").textContent = `${p.bricks_done ?? 0} / ${p.bricks_total ?? 0}`;
+  $("#steps-text").textContent = `${p.steps_done ?? 0} / ${p.steps_total ?? 0}`;
+  setBar($("#bricks-bar"), p.bricks_done ?? 0, p.bricks_total ?? 0);
+  setBar($("#steps-bar"), p.steps_done ?? 0, p.steps_total ?? 0);
+  $("#bricks-bar").parentElement.dataset.state = job.state;
+  const cur = p.current_step;
+  $("#current-step").textContent = cur === null || cur === undefined ? "–"
+    : typeof cur === "object" ? (cur.id || cur.step_id || JSON.stringify(cur)) : String(cur);
+  $("#elapsed").textContent = fmtDuration(p.elapsed_s);
+  $("#remaining").textContent = TERMINAL.has(job.state) ? "–" : fmtDuration(p.remaining_s);
+  const d = job.defects || {};
+  const counts = ["loose", "misplaced", "pick_failed", "place_failed"]
+    .filter((k) => d[k]).map((k) => `${d[k]} ${k.replace("_", " ")}`);
+  $("#defect-counts").textContent = counts.length ? counts.join(", ") : "none";
+  $("#pause").disabled = job.state !== "running";
+  $("#resume").disabled = !["paused", "interrupted"].includes(job.state);
+  $("#cancel").disabled = !["queued", "running", "paused", "interrupted"].includes(job.state);
+}
+
+// POST /jobs/{id}/pause|resume|cancel (cancel asks first); a refusal is a toast.
+async function control(action) {
+  const id = state.selected;
+  if (!id) return;
+  if (action === "cancel" && !window.confirm(`Cancel job ${shortId(id)}?`)) return;
+  for (const b of ["#pause", "#resume", "#cancel"]) $(b).disabled = true;
+  try {
+    state.job = await postJson(`/jobs/${id}/${action}`, {});
+    toast(`${action} requested for job ${shortId(id)}`, "info");
+  } catch (err) {
+    toast(err.message);
+  }
+  renderJob();
+  refreshJobSoon();
+  refreshLists();
+}
+
+export function initJobControls() {
+  $("#pause").addEventListener("click", () => control("pause"));
+  $("#resume").addEventListener("click", () => control("resume"));
+  $("#cancel").addEventListener("click", () => control("cancel"));
+}
