@@ -69,10 +69,9 @@ class Metrics:
 
     def on_event(self, event: Event | FrameEvent) -> None:
         if isinstance(event, FrameEvent):
-            timings = event.measurement.get("timings_ms")
-            total = timings.get("total") if isinstance(timings, dict) else None
-            if isinstance(total, int | float):
-                self.perception.observe(float(total) / 1000.0)
+            total = event.measurement.timings_ms.get("total") if event.measurement else None
+            if total is not None:
+                self.perception.observe(total / 1000.0)
         elif isinstance(event, DefectFound):
             self.defects.labels(event.defect_kind).inc()
 

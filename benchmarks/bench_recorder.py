@@ -28,6 +28,7 @@ from eif_exec.events import FrameEvent, StepFinished
 from eif_exec.plan.expand import resolve
 from eif_exec.plan.loader import parse_plan
 from eif_exec.recorder import McapRecorder, read_recording
+from perception.report import MeasurementReport
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -48,23 +49,26 @@ def frames(n: int, quality: int) -> list[bytes]:
     return out
 
 
-def measurement(i: int) -> dict[str, object]:
-    return {
-        "knobs": [
-            {"u": 220.0 + i % 9, "v": 240.0, "r": 70.0},
-            {"u": 420.0 + i % 9, "v": 241.0, "r": 70.2},
-            {"u": 220.0, "v": 62.0, "r": 69.5},
-            {"u": 420.0, "v": 423.0, "r": 70.1},
-        ],
-        "pair_midpoint": [320.0 + i % 9, 240.5],
-        "yaw_deg": 0.3,
-        "offset_mm": [0.012, -0.03],
-        "reflection": [300.0, 200.0],
-        "tilt_deg": [0.1, 0.05],
-        "error": None,
-        "reference_px": [320.0, 240.0],
-        "reflection_reference_px": [318.0, 205.0],
-    }
+def measurement(i: int) -> MeasurementReport:
+    return MeasurementReport.model_validate(
+        {
+            "image": f"frame{i}",
+            "knobs": [
+                {"u": 220.0 + i % 9, "v": 240.0, "r": 70.0},
+                {"u": 420.0 + i % 9, "v": 241.0, "r": 70.2},
+                {"u": 220.0, "v": 62.0, "r": 69.5},
+                {"u": 420.0, "v": 423.0, "r": 70.1},
+            ],
+            "pair_midpoint": [320.0 + i % 9, 240.5],
+            "yaw_deg": 0.3,
+            "offset_mm": [0.012, -0.03],
+            "reflection": [300.0, 200.0],
+            "tilt_deg": [0.1, 0.05],
+            "error": None,
+            "reference_px": [320.0, 240.0],
+            "reflection_reference_px": [318.0, 205.0],
+        }
+    )
 
 
 Compression = Literal["zstd", "lz4", "none"]

@@ -18,9 +18,11 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+from perception.report import MeasurementReport
 
 log = logging.getLogger(__name__)
 
@@ -155,7 +157,8 @@ EVENT_ADAPTER: TypeAdapter[Event] = TypeAdapter(Event)
 
 
 class FrameEvent(BaseModel):
-    """A camera frame and what was measured in it (image pixels; see ``perception``)."""
+    """A camera frame and what was measured in it (``perception.report``; None: nothing
+    was measured)."""
 
     model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
 
@@ -165,7 +168,7 @@ class FrameEvent(BaseModel):
     jpeg: bytes = Field(repr=False)
     width: int
     height: int
-    measurement: dict[str, Any] = Field(default_factory=dict)
+    measurement: MeasurementReport | None = None
 
 
 Subscriber = Callable[[Event | FrameEvent], None]

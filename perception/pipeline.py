@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -13,6 +13,8 @@ import numpy as np
 from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig
 from perception.knobs import PAIR_SPACING_TOLERANCE, Knob, PairPose, fit_knobs, pair_pose
+from perception.overlay import draw, overlay
+from perception.report import KnobCircle, MeasurementReport
 from perception.segment.base import Image, Mask, Segmenter
 from perception.tilt import find_reflection, tilt_deg
 
@@ -49,24 +51,43 @@ class Measurement:
     error: str | None = None
     masks: list[Mask] = field(default_factory=list, repr=False)
 
-    def as_json(self) -> dict[str, Any]:
-        """The CLI's JSON object for this frame."""
+    def report(self, config: CameraConfig | None = None) -> MeasurementReport:
+        """This measurement as it travels (events, live view, recording, CLI); with
+        ``config``, the references it was measured against. A non-finite value (which no
+        fit should give) is left out rather than passed on."""
         p = self.pair
-        return {
-            "image": self.image,
-            "knobs": [
-                {"u": round(k.u, 3), "v": round(k.v, 3), "r": round(k.r, 3)} for k in self.knobs
-            ],
-            "pair_midpoint": None if p is None else [round(c, 3) for c in p.midpoint_px],
-            "yaw_deg": None if p is None else round(p.yaw_deg, 4),
-            "offset_mm": None if p is None else [round(c, 5) for c in p.offset_mm],
-            "reflection": None
-            if self.reflection is None
-            else [round(c, 3) for c in self.reflection],
-            "tilt_deg": None if self.tilt_deg is None else [round(c, 4) for c in self.tilt_deg],
-            "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
-            "error": self.error,
-        }
+        pair_ok = p is not None and all(
+            math.isfinite(c) for c in (*p.midpoint_px, *p.offset_mm, p.yaw_deg)
+        )
+        return MeasurementReport(
+            image=self.image,
+            knobs=tuple(
+                KnobCircle(u=round(k.u, 3), v=round(k.v, 3), r=round(k.r, 3))
+                for k in self.knobs
+                if math.isfinite(k.u) and math.isfinite(k.v) and math.isfinite(k.r) and k.r > 0
+            ),
+            pair_midpoint=_rounded(p.midpoint_px, 3) if p is not None and pair_ok else None,
+            yaw_deg=round(p.yaw_deg, 4) if p is not None and pair_ok else None,
+            offset_mm=_rounded(p.offset_mm, 5) if p is not None and pair_ok else None,
+            reflection=_finite_point(self.reflection, 3),
+            tilt_deg=_finite_point(self.tilt_deg, 4),
+            timings_ms={k: round(v, 3) for k, v in self.timings_ms.items()},
+            error=self.error,
+            reference_px=None if config is None else _finite_point(config.pair_reference_px, 3),
+            reflection_reference_px=None
+            if config is None
+            else _finite_point(config.reflection_reference_px, 3),
+        )
+
+
+def _rounded(p: tuple[float, float], digits: int) -> tuple[float, float]:
+    return (round(p[0], digits), round(p[1], digits))
+
+
+def _finite_point(p: tuple[float, float] | None, digits: int) -> tuple[float, float] | None:
+    if p is None or not (math.isfinite(p[0]) and math.isfinite(p[1])):
+        return None
+    return _rounded(p, digits)
 
 
 class Perception:
@@ -129,28 +150,13 @@ def read_frame(path: str | Path) -> Image:
 
 
 MASK_TINT = (255, 160, 0)
-CIRCLE = (0, 255, 0)
-MIDPOINT = (0, 0, 255)
-CENTRE = (255, 255, 255)
-REFLECTION = (255, 0, 255)
+"""BGR tint of the segmented knob masks in ``annotate``."""
 
 
 def annotate(image: Image, m: Measurement, config: CameraConfig) -> Image:
-    """The frame with masks, fitted circles, pair midpoint, tool centre and reflection."""
+    """The frame with its knob masks tinted and the measurement's drawing
+    (``perception.overlay``) over them."""
     out = image.copy()
     for mask in m.masks:
         out[mask] = (0.6 * out[mask] + 0.4 * np.array(MASK_TINT)).astype(np.uint8)
-    for k in m.knobs:
-        cv2.circle(out, (round(k.u), round(k.v)), round(k.r), CIRCLE, 2, cv2.LINE_AA)
-        cv2.drawMarker(out, (round(k.u), round(k.v)), CIRCLE, cv2.MARKER_CROSS, 12, 2)
-    cu, cv = config.pair_reference_px
-    cv2.drawMarker(out, (round(cu), round(cv)), CENTRE, cv2.MARKER_CROSS, 40, 1)
-    if m.pair is not None:
-        a, b = m.pair.knobs
-        cv2.line(out, (round(a.u), round(a.v)), (round(b.u), round(b.v)), MIDPOINT, 1, cv2.LINE_AA)
-        mu, mv = m.pair.midpoint_px
-        cv2.circle(out, (round(mu), round(mv)), 5, MIDPOINT, -1)
-    if m.reflection is not None:
-        ru, rv = m.reflection
-        cv2.drawMarker(out, (round(ru), round(rv)), REFLECTION, cv2.MARKER_DIAMOND, 16, 2)
-    return out
+    return draw(out, overlay(m.report(config)))

@@ -12,7 +12,7 @@ from api._fastapi import APIRouter, Response, StreamingResponse
 from api.convert import API, pose_out
 from api.deps import Guarded, ServiceDep, StateDep
 from api.errors import AUTH, CONFLICT, INVALID, UNAVAILABLE
-from api.overlay import annotate_jpeg, offset_of, yaw_of
+from api.overlay import annotate_jpeg
 from api.schemas import CellOut, DeviceOut, DevicesOut, JogIn, JogOut
 from api.state import ServiceState
 from drivers.errors import DeviceError
@@ -73,7 +73,8 @@ def _frame(service: ServiceDep) -> tuple[bytes, dict[str, str]]:
     """The live frame with the overlay, and the offset headers."""
     live = service.capture()
     headers = {"Cache-Control": "no-store"}
-    offset, yaw = offset_of(live.measurement), yaw_of(live.measurement)
+    m = live.measurement
+    offset, yaw = (None, None) if m is None else (m.offset_mm, m.yaw_deg)
     if offset is not None:
         headers[OFFSET_HEADER] = f"{offset[0]:.3f},{offset[1]:.3f}"
     if yaw is not None:

@@ -62,7 +62,7 @@ def perceive(args: argparse.Namespace, out: TextIO) -> int:
         if m.error is not None:
             print(f"{path}: {m.error}", file=sys.stderr)
             status = 1
-        result = m.as_json()
+        result = m.report(config).cli_json()
         out.write(json.dumps(result) + "\n" if args.json else json.dumps(result, indent=2) + "\n")
         if args.annotate:
             name = os.path.splitext(os.path.basename(path))[0] + ".png"

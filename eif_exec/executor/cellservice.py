@@ -17,7 +17,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from eif_exec.compiler import compile_plan
@@ -33,6 +33,7 @@ from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.program import Program, RobotPose
 from eif_exec.sources import Format, load_source
 from eif_exec.store.base import IllegalTransitionError, JobRecord, JobStore, NotQueuedError
+from perception.report import MeasurementReport
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +61,7 @@ class LiveFrame:
 
     jpeg: bytes
     t_ns: int
-    measurement: dict[str, object] = field(default_factory=dict)
+    measurement: MeasurementReport | None = None
     job_id: str | None = None
 
 
@@ -129,7 +130,7 @@ class CellService:
 
     def _fan_out(self, event: Event | FrameEvent) -> None:
         if isinstance(event, FrameEvent):
-            self.live = LiveFrame(event.jpeg, event.t_ns, dict(event.measurement), event.job_id)
+            self.live = LiveFrame(event.jpeg, event.t_ns, event.measurement, event.job_id)
         with self._lock:
             listeners = list(self._listeners)
         for fn in listeners:
@@ -251,9 +252,8 @@ class CellService:
             frame = self.cell.camera.capture()
             m = self.cell.perception.measure(frame.image, "live", tilt=True)
             ok, buf = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 85])
-            data: dict[str, object] = dict(m.as_json())
-            data["reference_px"] = list(self.cell.perception.config.pair_reference_px)
-            self.live = LiveFrame(buf.tobytes() if ok else b"", frame.t_ns, data, None)
+            report = m.report(self.cell.perception.config)
+            self.live = LiveFrame(buf.tobytes() if ok else b"", frame.t_ns, report, None)
             return self.live
 
     # -- the worker ------------------------------------------------------------------------------

@@ -98,13 +98,10 @@ class Servo:
             m.error = "no knob pair in view"
         look = Look(frame, m, pair, blocked)
         if self.publish_frames:
-            data = m.as_json()
-            data["reference_px"] = list(perception.config.pair_reference_px)
-            data["reflection_reference_px"] = list(perception.config.reflection_reference_px)
             h, w = frame.image.shape[:2]
             self.bus.publish(FrameEvent(
                 job_id=self.job_id, step_id=step_id, t_ns=frame.t_ns, jpeg=look.jpeg, width=w,
-                height=h, measurement=data,
+                height=h, measurement=m.report(perception.config),
             ))  # fmt: skip
         return look
 

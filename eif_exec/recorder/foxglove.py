@@ -20,6 +20,8 @@ from eif_exec.core.bricks import brick_type
 from eif_exec.core.geometry import BRICK_HEIGHT_MM, PLATE_HEIGHT_MM, STUD_PITCH_MM, Pose
 from eif_exec.program import RobotPose
 from eif_exec.recorder import schemas
+from perception.overlay import Circle, Cross, Dot, Polyline, overlay
+from perception.report import MeasurementReport
 
 ROOT_FRAME = "robot_base"
 BOARD_FRAME = "board"
@@ -40,14 +42,7 @@ PLATE_COLOR: Color = (0.22, 0.27, 0.33, 1.0)
 BRICK_GAP_MM = 0.2
 """Drawn bricks are this much smaller than their footprint, so neighbours stay distinct."""
 
-_KNOB = (0.10, 0.95, 0.25, 1.0)
-_PAIR = (1.0, 0.85, 0.10, 1.0)
-_REFERENCE = (0.10, 0.85, 1.0, 1.0)
-_REFLECTION = (1.0, 0.25, 0.95, 1.0)
-_ERROR = (1.0, 0.25, 0.25, 1.0)
-_WHITE = (1.0, 1.0, 1.0, 1.0)
 _NONE = (0.0, 0.0, 0.0, 0.0)
-_LABEL_BG = (0.0, 0.0, 0.0, 0.55)
 
 
 def dumps(message: dict[str, Any]) -> bytes:
@@ -110,19 +105,6 @@ def compressed_image(t_ns: int, jpeg: bytes, frame_id: str) -> bytes:
     )
 
 
-def _finite(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _point(value: Any) -> tuple[float, float] | None:
-    """``[u, v]`` from a measurement value, or None when absent or malformed."""
-    if isinstance(value, list | tuple) and len(value) >= 2:
-        u, v = value[0], value[1]
-        if _finite(u) and _finite(v):
-            return float(u), float(v)
-    return None
-
-
 def _points_annotation(
     stamp: dict[str, int],
     kind: str,
@@ -141,91 +123,46 @@ def _points_annotation(
     }
 
 
-def _crosshair(
-    stamp: dict[str, int], centre: tuple[float, float], half_px: float, color: Color
-) -> dict[str, Any]:
-    u, v = centre
-    segments = [(u - half_px, v), (u + half_px, v), (u, v - half_px), (u, v + half_px)]
-    return _points_annotation(stamp, "LINE_LIST", segments, color, 2.0)
-
-
-def image_annotations(t_ns: int, measurement: dict[str, Any]) -> dict[str, Any]:
-    """A ``foxglove.ImageAnnotations`` message for one frame's measurement (image pixels).
-
-    Draws the fitted knob circles (``knobs`` [{u, v, r}]), the knob pair midpoint
-    (``pair_midpoint``), the tool centre (``reference_px``, a cyan crosshair), the LED
-    reflection (``reflection``) and its reference (``reflection_reference_px``), and a label
-    with the offset and yaw, or the error. Missing or malformed keys are skipped, never
-    raised on: a frame must not be lost over its annotations.
-    """
+def image_annotations(t_ns: int, report: MeasurementReport | None) -> dict[str, Any]:
+    """A ``foxglove.ImageAnnotations`` message for one frame's measurement: the one drawing
+    of a measurement (``perception.overlay``) as Foxglove's circles, points and texts, in
+    image pixels. No measurement: an empty message."""
     stamp = _time(t_ns)
     circles: list[dict[str, Any]] = []
     points: list[dict[str, Any]] = []
     labels: list[dict[str, Any]] = []
-    knobs = measurement.get("knobs")
-    for k in knobs if isinstance(knobs, list) else ():
-        if not isinstance(k, dict):
-            continue
-        centre = _point([k.get("u"), k.get("v")])
-        r: Any = k.get("r")
-        if centre is None or not _finite(r):
-            continue
-        circles.append(
-            {
-                "timestamp": stamp,
-                "position": {"x": centre[0], "y": centre[1]},
-                "diameter": 2.0 * float(r),
-                "thickness": 2.0,
-                "fill_color": _color(_NONE),
-                "outline_color": _color(_KNOB),
-            }
-        )
-    mid = _point(measurement.get("pair_midpoint"))
-    if mid is not None:
-        points.append(_points_annotation(stamp, "POINTS", [mid], _PAIR, 8.0))
-    ref = _point(measurement.get("reference_px"))
-    if ref is not None:
-        points.append(_crosshair(stamp, ref, 12.0, _REFERENCE))
-        if mid is not None:
-            points.append(_points_annotation(stamp, "LINE_STRIP", [ref, mid], _PAIR, 1.0))
-    reflection = _point(measurement.get("reflection"))
-    if reflection is not None:
-        circles.append(
-            {
-                "timestamp": stamp,
-                "position": {"x": reflection[0], "y": reflection[1]},
-                "diameter": 10.0,
-                "thickness": 2.0,
-                "fill_color": _color((*_REFLECTION[:3], 0.3)),
-                "outline_color": _color(_REFLECTION),
-            }
-        )
-    reflection_ref = _point(measurement.get("reflection_reference_px"))
-    if reflection_ref is not None:
-        points.append(_crosshair(stamp, reflection_ref, 6.0, _REFLECTION))
-    error = measurement.get("error")
-    text = None
-    color = _WHITE
-    if isinstance(error, str) and error:
-        text, color = error, _ERROR
-    else:
-        offset = _point(measurement.get("offset_mm"))
-        yaw = measurement.get("yaw_deg")
-        if offset is not None:
-            text = f"dx {offset[0]:+.3f} mm  dy {offset[1]:+.3f} mm"
-            if isinstance(yaw, int | float):
-                text += f"  yaw {yaw:+.2f} deg"
-    if text is not None:
-        labels.append(
-            {
-                "timestamp": stamp,
-                "position": {"x": 8.0, "y": 24.0},
-                "text": text,
-                "font_size": 16.0,
-                "text_color": _color(color),
-                "background_color": _color(_LABEL_BG),
-            }
-        )
+    for s in overlay(report) if report is not None else ():
+        if isinstance(s, Circle):
+            circles.append(
+                {
+                    "timestamp": stamp,
+                    "position": {"x": s.centre[0], "y": s.centre[1]},
+                    "diameter": 2.0 * s.radius,
+                    "thickness": s.thickness,
+                    "fill_color": _color(s.fill or _NONE),
+                    "outline_color": _color(s.colour),
+                }
+            )
+        elif isinstance(s, Dot):
+            points.append(_points_annotation(stamp, "POINTS", [s.centre], s.colour, s.diameter))
+        elif isinstance(s, Cross):
+            u, v = s.centre
+            h = s.half
+            cross = [(u - h, v), (u + h, v), (u, v - h), (u, v + h)]
+            points.append(_points_annotation(stamp, "LINE_LIST", cross, s.colour, 2.0))
+        elif isinstance(s, Polyline):
+            points.append(_points_annotation(stamp, "LINE_STRIP", s.points, s.colour, s.thickness))
+        else:
+            labels.append(
+                {
+                    "timestamp": stamp,
+                    "position": {"x": s.at[0], "y": s.at[1]},
+                    "text": s.text,
+                    "font_size": s.size_px,
+                    "text_color": _color(s.colour),
+                    "background_color": _color(s.background),
+                }
+            )
     return {"circles": circles, "points": points, "labels": labels}
 
 

@@ -43,7 +43,7 @@ def test_a_pair_one_stud_apart_is_measured_in_mm() -> None:
     assert m.pair.offset_mm[0] == pytest.approx(15 * 25 / 830, abs=0.02)
     assert m.pair.offset_mm[1] == pytest.approx(0.0, abs=0.02)
     assert m.pair.yaw_deg == pytest.approx(0.0, abs=0.2)
-    assert set(m.as_json()) >= KEYS | {"timings_ms", "error"}
+    assert set(m.report(config).cli_json()) >= KEYS | {"timings_ms", "error"}
 
 
 def test_no_pair_is_reported_not_guessed() -> None:

@@ -11,6 +11,7 @@ from typing import Any
 import jsonschema
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from eif_exec.core.geometry import Pose
 from eif_exec.recorder.foxglove import (
@@ -29,6 +30,7 @@ from eif_exec.recorder.foxglove import (
     static_transforms,
 )
 from eif_exec.recorder.schemas import SCHEMAS
+from perception.report import MeasurementReport
 from tests.eif_exec.recorder.test_recorder import T0, measurement
 
 
@@ -57,20 +59,24 @@ def test_annotations_draw_pair_reference_reflection_and_label() -> None:
 
 def test_annotations_show_the_error_and_survive_a_malformed_measurement() -> None:
     validator = jsonschema.Draft202012Validator(SCHEMAS["foxglove.ImageAnnotations"])
-    ann = image_annotations(T0, {"knobs": [], "pair_midpoint": None, "error": "no knob pair"})
+    ann = image_annotations(T0, MeasurementReport(image="f", error="no knob pair"))
     validator.validate(ann)
     assert ann["labels"][0]["text"] == "no knob pair"
     assert ann["labels"][0]["text_color"]["r"] == 1.0
+    # a malformed measurement cannot travel: the report refuses it where it is built
     bad = {
         "knobs": [{"u": "x", "v": 1, "r": 2}, None, {"u": float("nan"), "v": 1, "r": 1}],
         "pair_midpoint": [1.0],
         "reference_px": "centre",
         "reflection": [True, None],
-        "offset_mm": None,
     }
-    ann = image_annotations(T0, bad)
-    validator.validate(ann)
-    assert ann == {"circles": [], "points": [], "labels": []}
+    with pytest.raises(ValidationError) as info:
+        MeasurementReport.model_validate({"image": "f", **bad})
+    assert {e["loc"][0] for e in info.value.errors()} == set(bad)
+    for nothing in (None, MeasurementReport(image="f")):
+        ann = image_annotations(T0, nothing)
+        validator.validate(ann)
+        assert ann == {"circles": [], "points": [], "labels": []}
 
 
 def test_quaternion_matches_the_pose_rotation() -> None:

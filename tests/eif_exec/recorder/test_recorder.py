@@ -43,6 +43,7 @@ from eif_exec.recorder import (
 )
 from eif_exec.recorder.foxglove import STATE_COLORS, quaternion_rpy
 from eif_exec.recorder.schemas import SCHEMAS
+from perception.report import MeasurementReport
 from tests.conftest import PLANS, compile_text
 
 JOB = "job-1"
@@ -66,21 +67,23 @@ def jpeg(i: int, size: tuple[int, int] = (64, 48)) -> bytes:
     return bytes(buf)
 
 
-def measurement(i: int) -> dict[str, Any]:
-    """A ``Measurement.as_json()`` of a frame with a knob pair, plus the tool centre."""
-    return {
-        "image": f"frame{i}",
-        "knobs": [{"u": 21.0 + i, "v": 24.0, "r": 8.0}, {"u": 42.0 + i, "v": 24.0, "r": 8.1}],
-        "pair_midpoint": [31.5 + i, 24.0],
-        "yaw_deg": 0.5,
-        "offset_mm": [0.01 * i, -0.02],
-        "reflection": [30.0, 20.0],
-        "tilt_deg": [0.1, 0.2],
-        "timings_ms": {"segment": 1.0},
-        "error": None,
-        "reference_px": [32.0, 24.0],
-        "reflection_reference_px": [31.0, 21.0],
-    }
+def measurement(i: int) -> MeasurementReport:
+    """The report of a frame with a knob pair, with the tool centre."""
+    return MeasurementReport.model_validate(
+        {
+            "image": f"frame{i}",
+            "knobs": [{"u": 21.0 + i, "v": 24.0, "r": 8.0}, {"u": 42.0 + i, "v": 24.0, "r": 8.1}],
+            "pair_midpoint": [31.5 + i, 24.0],
+            "yaw_deg": 0.5,
+            "offset_mm": [0.01 * i, -0.02],
+            "reflection": [30.0, 20.0],
+            "tilt_deg": [0.1, 0.2],
+            "timings_ms": {"segment": 1.0},
+            "error": None,
+            "reference_px": [32.0, 24.0],
+            "reflection_reference_px": [31.0, 21.0],
+        }
+    )
 
 
 DEFECT_BRICK = "b3"
@@ -237,10 +240,11 @@ def test_camera_frames_round_trip_with_annotations_at_the_same_time(
         assert msg["timestamp"] == stamp
         assert image.log_time_ns == ann.log_time_ns == frame.t_ns
         a = ann.json()
-        knobs = frame.measurement["knobs"]
+        assert frame.measurement is not None
+        knobs = frame.measurement.knobs
         assert [(c["position"]["x"], c["position"]["y"], c["diameter"]) for c in a["circles"]][
             :2
-        ] == [(k["u"], k["v"], 2 * k["r"]) for k in knobs]
+        ] == [(k.u, k.v, 2 * k.r) for k in knobs]
         assert all(c["timestamp"] == stamp for c in a["circles"])
     decoded = cv2.imdecode(
         np.frombuffer(base64.b64decode(images[0].json()["data"]), np.uint8), cv2.IMREAD_COLOR
