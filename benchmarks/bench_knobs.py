@@ -2,7 +2,8 @@
 
 Masks are knob discs of the default camera (radius ~80 px in a 640x480 frame) with the far
 side occluded and segmentation noise, two per frame (a knob pair). Prints the median time
-per frame of each fit over the frames and their ratio, measured in one run.
+per frame of each fit over the frames and their ratio, measured in one run. The reference
+(scipy's bounded minimiser) is the tests' ``tests/perception/knob_reference.py``.
 
     .venv/bin/python benchmarks/bench_knobs.py [--frames 200]
 """
@@ -11,13 +12,19 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
+# the reference fit lives with the tests (scipy is a development dependency only)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 from perception.camera import CameraConfig
-from perception.knobs import fit_knob, fit_knob_reference
+from perception.knob_fit import fit_knob
 from perception.segment.base import Mask
+from tests.perception.knob_reference import fit_knob_reference
 
 H, W = 480, 640
 

@@ -54,9 +54,10 @@ import numpy as np
 
 from eif_exec.errors import PerceptionError
 from perception.camera import CameraConfig
-from perception.knobs import PairPose, fit_knobs, pair_pose
+from perception.knob_fit import fit_knobs
 from perception.labels import LabelledFrame, list_labelled, load_yolo_polygons
 from perception.metrics import mean_matched_iou
+from perception.pair import PairPose, pair_pose
 from perception.pipeline import Perception, read_frame
 from perception.segment.base import Image, Mask, Segmenter
 

@@ -12,7 +12,8 @@ import numpy as np
 
 from eif_exec.errors import PerceptionError
 from perception.camera import CameraConfig
-from perception.knobs import PAIR_SPACING_TOLERANCE, Knob, PairPose, fit_knobs, pair_pose
+from perception.knob_fit import Knob, fit_knobs
+from perception.pair import PAIR_SPACING_TOLERANCE, PairPose, pair_pose
 from perception.segment.base import Image, Mask, Segmenter
 from perception.tilt import find_reflection, tilt_deg
 

@@ -21,7 +21,7 @@ from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ServoConfig
 from eif_exec.executor.motion import Motion, image_to_robot
 from eif_exec.geometry import Pose, wrap_deg
-from perception.knobs import PairPose
+from perception.pair import PairPose
 from perception.pipeline import Measurement
 
 JPEG_QUALITY = 85
