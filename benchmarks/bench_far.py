@@ -3,7 +3,7 @@
 .venv/bin/python benchmarks/bench_far.py [--magnitudes 1.6 2.4 3.2] [--colours red blue]
     [--model PATH]
 
-The sweep brick of ``perception.evaluate.rendered_sweep`` (a 2x4 at rot 90), the reference
+The sweep brick of ``sim.experiments.sweep.rendered_sweep`` (a 2x4 at rot 90), the reference
 calibrated from one aligned reading, then one frame per direction (every 15 deg) on a
 circle of each magnitude (mm) around the aligned view, measured with the servo's pair
 constraints (40 deg, 12 % of one stud). Printed per segmenter (the configured one, and the
@@ -23,11 +23,11 @@ import statistics
 from pathlib import Path
 
 from perception.camera import CameraConfig
-from perception.evaluate import PEEK_PAIR, SWEEP_BRICK, SWEEP_BRICK_AT, OracleSegmenter
 from perception.pipeline import Perception, make_segmenter
 from perception.segment.base import Segmenter
 from sim.eif_render import RenderedFrame, render
 from sim.eif_scene import BRICK_COLOURS, EifScene, SceneBrick, ToolView
+from sim.experiments.sweep import PEEK_PAIR, SWEEP_BRICK, SWEEP_BRICK_AT, OracleSegmenter
 
 DIRECTIONS_DEG = range(0, 360, 15)
 SERVO_MAX_YAW_DEG = 40.0

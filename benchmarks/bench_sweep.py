@@ -4,7 +4,7 @@ the real legoscope-studs frames.
 .venv/bin/python benchmarks/bench_sweep.py [--colours red yellow blue green] [--seed 0]
     [--model PATH] [--paper-sides]
 
-Sweep (``perception.evaluate.rendered_sweep``): x, y jogs of 0.5 mm (7 x 7), yaw steps of
+Sweep (``sim.experiments.sweep.rendered_sweep``): x, y jogs of 0.5 mm (7 x 7), yaw steps of
 2 deg (9), pitch x roll steps of 2 deg (7 x 7), per brick colour, with the configured
 segmenter (the shipped ONNX model, or the ONNX file ``--model``, which the labelled
 evaluation uses too) and with the oracle (the renderer's ground-truth masks: the fitting
@@ -24,15 +24,9 @@ import argparse
 from pathlib import Path
 
 from perception.camera import CameraConfig
-from perception.evaluate import (
-    AXES,
-    OracleSegmenter,
-    SweepReport,
-    evaluate_labelled,
-    legoscope_config,
-    rendered_sweep,
-)
+from perception.evaluate import AXES, evaluate_labelled, legoscope_config
 from perception.pipeline import make_segmenter
+from sim.experiments.sweep import OracleSegmenter, SweepReport, rendered_sweep
 
 DATASET = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "legoscope-studs"
 TARGET = {"x": 0.012, "y": 0.012, "yaw": 0.08, "pitch": 0.07, "roll": 0.07}

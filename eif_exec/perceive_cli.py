@@ -14,15 +14,9 @@ import cv2
 
 from eif_exec.errors import PerceptionError
 from perception.camera import CameraConfig, load_camera_config
-from perception.evaluate import (
-    LabelledReport,
-    OracleSegmenter,
-    SweepReport,
-    evaluate_labelled,
-    legoscope_config,
-    rendered_sweep,
-)
+from perception.evaluate import LabelledReport, evaluate_labelled, legoscope_config
 from perception.pipeline import Perception, annotate, make_segmenter, read_frame
+from sim.experiments.sweep import OracleSegmenter, SweepReport, rendered_sweep
 
 
 def _config(args: argparse.Namespace) -> CameraConfig:

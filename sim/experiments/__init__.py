@@ -4,6 +4,9 @@ simulated cell, each writing CSV files and a PNG figure.
 * ``calibration-sweep``: pick and place success rate against calibration error, open loop
   and EiF closed loop (``sim.experiments.calibration``);
 * ``accuracy``: the measurement-accuracy jog protocol (``sim.experiments.accuracy``).
+
+``sim.experiments.sweep`` runs the same protocol on rendered frames without the drivers
+(``eif-exec eval perception --sweep``).
 """
 
 from __future__ import annotations

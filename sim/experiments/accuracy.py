@@ -16,7 +16,7 @@ the servo's pair constraints):
 * pitch, roll: the brick is tilted in the world (``WorldBrick.pitch_deg``/``roll_deg``) by
   2 degree steps, three each way on both (49), the tool over the reflection target (the
   brick's top centre) at yaw 90 (the camera at the renderer's yaw 0, whose axes
-  ``perception.evaluate.brick_tilt_deg`` converts); the error is measured - commanded.
+  ``sim.experiments.sweep.brick_tilt_deg`` converts); the error is measured - commanded.
 
 A frame that gives no pair (no reflection for pitch and roll) is counted as failed.
 """
@@ -37,7 +37,7 @@ from eif_exec.executor.servo import Look, Servo
 from eif_exec.geometry import STUD_PITCH_MM, Pose, wrap_deg
 from eif_exec.program import Step
 from perception.camera import CameraConfig
-from perception.evaluate import AXES, UNITS, axis_report, brick_tilt_deg
+from perception.evaluate import AXES, UNITS, axis_report
 from perception.pipeline import Perception
 from sim.experiments.common import (
     PAPER_STD,
@@ -47,6 +47,7 @@ from sim.experiments.common import (
     ExperimentCell,
     write_csv,
 )
+from sim.experiments.sweep import brick_tilt_deg
 from sim.populate import world_from_plan
 from sim.world import WorldBrick
 

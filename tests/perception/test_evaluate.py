@@ -1,4 +1,5 @@
-"""The labelled evaluation on a few real frames, a reduced rendered sweep, and the CLI."""
+"""The labelled evaluation on a few real frames, and the CLI (``eval perception``, labelled
+and sweep)."""
 
 from __future__ import annotations
 
@@ -13,18 +14,11 @@ import pytest
 from eif_exec.errors import PerceptionError
 from eif_exec.perceive_cli import evaluate
 from perception.camera import CameraConfig
-from perception.evaluate import (
-    AXES,
-    OracleSegmenter,
-    SweepReport,
-    brick_tilt_deg,
-    evaluate_labelled,
-    legoscope_config,
-    rendered_sweep,
-)
+from perception.evaluate import evaluate_labelled, legoscope_config
 from perception.labels import list_labelled
 from perception.pipeline import make_segmenter
 from perception.segment.base import Segmenter
+from sim.experiments.sweep import OracleSegmenter, SweepReport, rendered_sweep
 
 FRAMES = 3
 
@@ -69,31 +63,6 @@ def test_legoscope_config_has_square_pixels_at_the_frames_aspect() -> None:
     assert (intr.width, intr.height) == (640, 542)
     assert intr.fx == intr.fy
     assert intr.centre == (320.0, 271.0)
-
-
-def testbrick_tilt_deg_signs() -> None:
-    # A brick pitched by +p puts the reflection at -u (theta_u < 0); rolled by +r at -v.
-    assert brick_tilt_deg((-2.0, 0.0)) == pytest.approx((2.0, 0.0))
-    assert brick_tilt_deg((0.0, 3.0)) == pytest.approx((0.0, -3.0))
-
-
-def test_reduced_oracle_sweep_is_accurate() -> None:
-    report = rendered_sweep(
-        OracleSegmenter(), CameraConfig(), seed=7, xy_steps=1, yaw_steps=1, tilt_steps=1
-    )
-    assert report.segmenter == "oracle"
-    assert tuple(report.axes) == AXES
-    counts = {a: r.commanded for a, r in report.axes.items()}
-    assert counts == {"x": 9, "y": 9, "yaw": 3, "pitch": 9, "roll": 9}
-    assert all(r.failed == 0 for r in report.axes.values())
-    limits = {"x": 0.05, "y": 0.05, "yaw": 0.2, "pitch": 0.15, "roll": 0.15}
-    for axis, limit in limits.items():
-        r = report.axes[axis]
-        assert r.std is not None
-        assert r.max_abs is not None
-        assert r.max_abs < limit, axis
-    assert "errors" not in report.as_json()["axes"]["x"]
-    assert len(report.as_json(errors=True)["axes"]["x"]["errors"]) == 9
 
 
 def _args(**kw: object) -> argparse.Namespace:
