@@ -30,12 +30,11 @@ from eif_exec.events import (
     Offset,
     ServoIteration,
     StepFinished,
-    StepKind,
     StepStarted,
 )
 from eif_exec.plan.expand import resolve
 from eif_exec.plan.loader import load_plan_file
-from eif_exec.program import Program
+from eif_exec.program import Program, StepKind
 from eif_exec.store import SqliteStore
 from eif_exec.store.sqlite import Durability
 

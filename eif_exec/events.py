@@ -22,6 +22,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
+from eif_exec.program import StepKind
 from perception.report import MeasurementReport
 
 log = logging.getLogger(__name__)
@@ -41,7 +42,6 @@ TRANSITIONS: dict[str, frozenset[str]] = {
 whose service stopped mid-run (resumable)."""
 
 DefectKind = Literal["loose", "misplaced", "pick_failed", "place_failed"]
-StepKind = Literal["peek", "pick", "place", "inspect"]
 
 
 def now_ns() -> int:

@@ -26,7 +26,7 @@ from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.service import recording_path, run_stored_job
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import read_plan_text
-from eif_exec.sources import detect_format, load_source
+from eif_exec.sources import Format, detect_format, load_source
 from eif_exec.store.base import JobRecord
 from eif_exec.store.sqlite import SqliteStore
 
@@ -97,7 +97,7 @@ class Progress:
             self.out.write("\n")
 
 
-def _plan(path: str) -> tuple[ResolvedPlan, str, str]:
+def _plan(path: str) -> tuple[ResolvedPlan, str, Format]:
     text = read_plan_text(path)
     fmt = detect_format(path, text)
     return resolve(load_source(text, path, fmt)), text, fmt
@@ -176,7 +176,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     record.options.get("calibration_error_mm", args.calibration_error)
                 )
                 args.seed = int(record.options.get("seed", args.seed))
-            rp = resolve(load_source(source.text, record.plan or "plan", source.format))  # type: ignore[arg-type]
+            rp = resolve(load_source(source.text, record.plan or "plan", source.format))
         else:
             rp, text, fmt = _plan(args.plan)
         opened = stack.enter_context(open_cell(_cell_source(args, rp, store)))
@@ -192,7 +192,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             record = store.create_job(
                 program=program,
                 source_text=text,
-                source_format=fmt,  # type: ignore[arg-type]
+                source_format=fmt,
                 options=options,
                 cell=cell_config.name,
                 plan_name=rp.name,

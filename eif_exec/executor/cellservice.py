@@ -3,8 +3,9 @@
 ``CellService`` owns the store, the connected cell and one worker thread that runs the
 queued jobs FIFO, one at a time. Every request (submit, pause, resume, cancel, jog) goes
 through its lock, so the queue has one owner. Events reach listeners through
-``subscribe`` (the SSE streams, metrics), numbered as the store numbers them; the latest
-camera frame with its measurement is kept for the live view.
+``subscribe`` (the SSE streams, metrics) from the service's one ``EventBus``, which
+persists every event (the jobs' and the service's own state changes) before it fans them
+out; the latest camera frame with its measurement is kept for the live view.
 
 With a simulated cell, ``stage`` (a callable given by the caller) sets the simulated world
 up for each job before it runs (a fresh board, the plan's stock): the stand-in for the
@@ -23,7 +24,7 @@ from pathlib import Path
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import EifError
 from eif_exec.core.geometry import Pose, wrap_deg
-from eif_exec.events import TRANSITIONS, Event, FrameEvent, JobState
+from eif_exec.events import TRANSITIONS, Event, EventBus, FrameEvent, JobState, JobStateChanged
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.motion import target_pose
@@ -93,6 +94,10 @@ class CellService:
         self.live: LiveFrame | None = None
         self._stopping = False
         self._thread: threading.Thread | None = None
+        self.bus = EventBus()
+        """The one bus of this cell's jobs: persisted to the store, then fanned out."""
+        self.bus.persist = store.persist
+        self.bus.subscribe(self._fan_out)
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -127,6 +132,14 @@ class CellService:
                     self._listeners.remove(fn)
 
         return unsubscribe
+
+    def _set_state(self, job_id: str, state: JobState, reason: str) -> None:
+        """A state change the service makes itself (not a job's step), through the bus."""
+        current = self.store.get_job(job_id).state
+        self.bus.resume_numbering(job_id, self.store.last_seq(job_id))
+        self.bus.publish(
+            JobStateChanged(job_id=job_id, state=state, previous=current, reason=reason)
+        )
 
     def _fan_out(self, event: Event | FrameEvent) -> None:
         if isinstance(event, FrameEvent):
@@ -198,8 +211,7 @@ class CellService:
                 return record
             if "cancelled" not in TRANSITIONS[record.state]:
                 raise IllegalTransitionError(job_id, record.state, "cancelled")
-            event = self.store.set_state(job_id, "cancelled", "cancelled by request")
-            self._fan_out(event)
+            self._set_state(job_id, "cancelled", "cancelled by request")
             if job_id in self._resume:
                 self._resume.remove(job_id)
             return self.store.get_job(job_id)
@@ -304,10 +316,10 @@ class CellService:
         try:
             state = self.store.get_job(job_id).state
             if state == "queued":
-                self._fan_out(self.store.set_state(job_id, "running", "starting"))
+                self._set_state(job_id, "running", "starting")
                 state = "running"
             if state == "running":
-                self._fan_out(self.store.set_state(job_id, "failed", reason))
+                self._set_state(job_id, "failed", reason)
         except EifError:
             log.exception("job %s: could not record its failure", job_id)
 
@@ -317,14 +329,14 @@ class CellService:
             # world started over) the stage with the job's finished steps done
             source = self.store.job_source(job_id)
             record = self.store.get_job(job_id)
-            fmt = "yaml" if source.format == "json" else source.format
+            fmt = source.format
             done = {s.step_id for s in self.store.steps(job_id) if s.ok} if resumed else set()
             self.stage(self.loader(source.text, record.plan, fmt), done)
         recording = recording_path(self.data_dir / "recordings", job_id) if self.record else None
         t0 = time.monotonic()
         final = run_stored_job(
             self.store, job_id, self.cell, recording=recording, config=self.executor,
-            listeners=(self._fan_out,), control=control, stop_on_pause=False,
+            control=control, stop_on_pause=False, bus=self.bus,
         )  # fmt: skip
         log.info("job %s %s after %.1f s", job_id, final.state, time.monotonic() - t0)
 

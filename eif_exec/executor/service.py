@@ -42,20 +42,24 @@ def run_stored_job(
     control: JobControl | None = None,
     stop_on_pause: bool = True,
     metadata: dict[str, str | dict[str, object]] | None = None,
+    bus: EventBus | None = None,
 ) -> JobRecord:
     """Run (or resume) ``job_id`` on the connected ``cell``; its record at the end.
 
     With ``stop_on_pause`` a pause (requested, or a defect's policy) ends the call with
     the job paused (resumable later); otherwise the job waits for ``control.resume()``.
+    ``bus``: the cell service's one bus (persisting to ``store``); default: a bus for this
+    job alone. ``listeners`` and the recorder are subscribed for this job only.
     """
     record = store.get_job(job_id)
     if record.state not in RESUMABLE:
         raise ValueError(f"job {job_id} is {record.state}: only {', '.join(RESUMABLE)} jobs run")
     program = store.job_program(job_id)
     cursor, offsets = store.resume_point(job_id)
-    bus = EventBus()
+    if bus is None:
+        bus = EventBus()
+        bus.persist = store.persist
     bus.resume_numbering(job_id, store.last_seq(job_id))
-    bus.persist = store.persist
     recorder = _recorder(recording, program, job_id, metadata) if recording else None
     unsubscribe = [bus.subscribe(fn) for fn in ((recorder,) if recorder else ()) + listeners]
     try:

@@ -27,14 +27,16 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, Literal, NamedTuple, Self, get_args
+from typing import Any, NamedTuple, Self, get_args
 
 from eif_exec.core.errors import EifError
-from eif_exec.events import DefectKind, Event, JobState, JobStateChanged, Offset, StepKind
-from eif_exec.program import Program
+from eif_exec.events import DefectKind, Event, JobState, JobStateChanged, Offset
+from eif_exec.program import Program, StepKind
+from eif_exec.sources import FORMATS, Format
 
-SourceFormat = Literal["yaml", "json", "lab", "brickgpt", "ldraw"]
-SOURCE_FORMATS: tuple[SourceFormat, ...] = get_args(SourceFormat)
+SourceFormat = Format
+"""A stored plan source's format: the plan languages' one vocabulary (``eif_exec.sources``)."""
+SOURCE_FORMATS: tuple[SourceFormat, ...] = FORMATS
 JOB_STATES: tuple[JobState, ...] = get_args(JobState)
 DEFECT_KINDS: tuple[DefectKind, ...] = get_args(DefectKind)
 

@@ -39,11 +39,10 @@ from eif_exec.events import (
     JobStateChanged,
     Offset,
     StepFinished,
-    StepKind,
     StepStarted,
     now_ns,
 )
-from eif_exec.program import Program, program_from_json, program_json
+from eif_exec.program import Program, StepKind, program_from_json, program_json
 from eif_exec.store.base import (
     JOB_STATES,
     DefectNotFoundError,

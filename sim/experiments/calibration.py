@@ -48,14 +48,7 @@ from typing import Literal, TextIO, cast
 import numpy as np
 
 from drivers.ur.arm import UrArm
-from eif_exec.events import (
-    DefectFound,
-    DeviceFaulted,
-    Event,
-    EventBus,
-    FrameEvent,
-    StepFinished,
-)
+from eif_exec.events import DefectFound, DeviceFaulted, Event, EventBus, FrameEvent, StepFinished
 from eif_exec.executor.config import DefectConfig, ExecutorConfig
 from eif_exec.executor.runner import Job
 from eif_exec.program import Program

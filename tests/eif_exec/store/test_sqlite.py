@@ -30,10 +30,9 @@ from eif_exec.events import (
     Offset,
     ServoIteration,
     StepFinished,
-    StepKind,
     StepStarted,
 )
-from eif_exec.program import Program, program_json
+from eif_exec.program import Program, StepKind, program_json
 from eif_exec.store import (
     DefectNotFoundError,
     IllegalTransitionError,
