@@ -1,4 +1,5 @@
-"""A simulated cell staged with a plan, and a cell connected to it through the drivers."""
+"""A simulated cell staged with a plan, a cell connected to it through the drivers, and the
+world-truth check that the socket and the fake-device tests share."""
 
 from __future__ import annotations
 
@@ -73,3 +74,18 @@ def rig(
         if listener is not None:
             bus.subscribe(listener)
         yield r
+
+
+def misplaced_bricks(plan: ResolvedPlan, world: World) -> list[str]:
+    """Bricks not where ``plan`` puts them (seated, level) in the true ``world``."""
+    wrong = []
+    for b in plan.bricks:
+        wb = world.brick(b.id)
+        cells = sorted(b.type.footprint(b.x, b.y, b.rot))
+        ok = (
+            wb.plate == "board" and wb.seated and not wb.loose and wb.layer == b.layer
+            and sorted(wb.cells()) == cells
+        )  # fmt: skip
+        if not ok:
+            wrong.append(b.id)
+    return wrong

@@ -17,22 +17,12 @@ from eif_exec.events import (
 from eif_exec.executor.config import DefectConfig, ExecutorConfig
 from eif_exec.executor.runner import Job, JobControl, safe_height_mm
 from sim.physics import PhysicsConfig
-from tests.eif_exec.executor.conftest import Rig, rig
+from tests.eif_exec.executor.conftest import Rig, misplaced_bricks, rig
 
 
 def seated_as_planned(r: Rig) -> list[str]:
     """Bricks not where the plan puts them (seated, level) in the true world."""
-    wrong = []
-    for b in r.plan.bricks:
-        wb = r.world.brick(b.id)
-        cells = sorted(b.type.footprint(b.x, b.y, b.rot))
-        ok = (
-            wb.plate == "board" and wb.seated and not wb.loose and wb.layer == b.layer
-            and sorted(wb.cells()) == cells
-        )  # fmt: skip
-        if not ok:
-            wrong.append(b.id)
-    return wrong
+    return misplaced_bricks(r.plan, r.world)
 
 
 def test_builds_with_calibration_error_through_the_drivers() -> None:
