@@ -220,6 +220,10 @@ class CellOut(_Out):
     tool_status: dict[str, Any] | None
     last_fault: str | None
     running_job: str | None
+    connection: Literal["connected", "reconnecting"] = Field(
+        description="reconnecting: a device was lost; the queue waits until the cell is back"
+    )
+    reconnect_attempts: int = Field(description="failed reconnect attempts since it was lost")
 
 
 class JogIn(_In):

@@ -59,8 +59,10 @@ def _cell_status(state: ServiceState) -> CellOut:
         ),
         tcp_pose=tcp_pose,
         tool_status=tool_status,
-        last_fault=fault,
+        last_fault=fault if service.connection_error is None else service.connection_error,
         running_job=service.running,
+        connection=service.connection,
+        reconnect_attempts=service.reconnect_attempts,
     )
 
 

@@ -127,8 +127,11 @@ def summary(
         "cycle_time_s_per_brick": round(elapsed_s / bricks, 3),
         "elapsed_s": round(elapsed_s, 3),
         "recording": str(recording) if recording else None,
-        "error": record.reason,
-    }
+        "recording_error": record.options.get("recording_error"),
+        "error": record.reason
+        or (f"recording lost: {record.options['recording_error']}"
+            if record.options.get("recording_error") else None),
+    }  # fmt: skip
 
 
 def format_summary(s: dict[str, Any]) -> str:
@@ -148,7 +151,9 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"defect {d['kind']} on {d['brick']} at {d['step']} ({d['action']})")
     if s["error"] and s["state"] != "completed":
         lines.append(f"stopped: {s['error']}")
-    if s["recording"]:
+    if s["recording_error"]:
+        lines.append(f"RECORDING LOST: {s['recording_error']} (the store has the whole job)")
+    elif s["recording"]:
         lines.append(f"recording {s['recording']}")
     if s["state"] in ("paused", "interrupted"):
         lines.append(f"resume with: eif-exec run --resume {s['job_id']} ...")
@@ -156,7 +161,9 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace, out: TextIO) -> int:
-    """Exit 0 when the job completed, 3 when it paused, 1 when it failed or was cancelled."""
+    """Exit 0 when the job completed, 3 when it stopped resumable (paused, or interrupted
+    by a lost device or store), 4 when it completed but its recording was lost, 1 when it
+    failed or was cancelled."""
     if (args.plan is None) == (args.resume is None):
         print("eif-exec run: give a PLAN or --resume JOB", file=sys.stderr)
         return 2
@@ -217,7 +224,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         progress.end()
         s = summary(store, record, recording, time.monotonic() - t0)
         out.write(json.dumps(s) + "\n" if args.json else format_summary(s))
-    return {"completed": 0, "paused": 3}.get(record.state, 1)
+    if record.state == "completed" and record.options.get("recording_error"):
+        return 4
+    return {"completed": 0, "paused": 3, "interrupted": 3}.get(record.state, 1)
 
 
 def _executor(cell: CellConfig, open_loop: bool) -> ExecutorConfig:

@@ -50,6 +50,17 @@ class Cell:
         for device in (self.camera, self.tool, self.arm):
             device.disconnect()
 
+    def reconnect(self, role: str | None = None) -> None:
+        """Close and open the device a ``DeviceError.device`` names (``arm``, ``tool``,
+        ``camera``) or, for None or another name, every device of the cell; a device that
+        still cannot connect raises its ``DeviceError``."""
+        devices: dict[str, Arm | Tool | Camera] = {
+            "arm": self.arm, "tool": self.tool, "camera": self.camera,
+        }  # fmt: skip
+        for device in [devices[role]] if role in devices else list(devices.values()):
+            device.disconnect()
+            device.connect()
+
     @property
     def is_connected(self) -> bool:
         return all(d.is_connected for d in (self.arm, self.tool, self.camera))

@@ -20,7 +20,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
+from drivers.errors import DeviceError
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import EifError
 from eif_exec.core.geometry import Pose, wrap_deg
@@ -44,6 +46,9 @@ PlanLoader = Callable[[str, str, Format | None], ResolvedPlan]
 
 #: seconds the worker waits before the next job after one stopped on an unexpected error
 ERROR_BACKOFF_S = 1.0
+RECONNECT_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0, 15.0, 30.0)
+"""Waits between attempts to reconnect a lost cell: growing, then every 30 s until it is
+back (the queue holds meanwhile: jobs wait for the cell, they do not fail)."""
 
 
 def default_loader(text: str, name: str, fmt: Format | None = None) -> ResolvedPlan:
@@ -94,6 +99,14 @@ class CellService:
         self.live: LiveFrame | None = None
         self._stopping = False
         self._thread: threading.Thread | None = None
+        self.connection: Literal["connected", "reconnecting"] = (
+            "connected" if cell.is_connected else "reconnecting"
+        )
+        """The cell's connection as the worker last found it (``GET /cell`` shows it)."""
+        self.connection_error: str | None = None
+        self.reconnect_attempts = 0
+        """Failed attempts since the cell was last connected."""
+        self._lost = not cell.is_connected
         self.bus = EventBus()
         """The one bus of this cell's jobs: persisted to the store, then fanned out."""
         self.bus.persist = store.persist
@@ -291,14 +304,56 @@ class CellService:
                 self._wake.wait(1.0)
             return None
 
+    def _wait_for_cell(self) -> bool:
+        """Reconnect a lost cell, with growing waits, until it is back (True) or the service
+        stops (False). Each failed attempt is logged and counted in ``reconnect_attempts``."""
+        while self._lost:
+            with self._lock:
+                if self._stopping:
+                    return False
+            try:
+                self.cell.reconnect()
+            except DeviceError as exc:
+                self.reconnect_attempts += 1
+                self.connection, self.connection_error = "reconnecting", str(exc)
+                delay = RECONNECT_BACKOFF_S[
+                    min(self.reconnect_attempts, len(RECONNECT_BACKOFF_S)) - 1
+                ]
+                log.warning(
+                    "cell %s: reconnect attempt %d failed (%s); next in %g s",
+                    self.cell.name,
+                    self.reconnect_attempts,
+                    exc,
+                    delay,
+                )
+                with self._lock:
+                    if not self._stopping:
+                        self._wake.wait(delay)
+                continue
+            log.info("cell %s: connected again after %d failed attempts",
+                     self.cell.name, self.reconnect_attempts)  # fmt: skip
+            self._lost = False
+            self.connection, self.connection_error, self.reconnect_attempts = "connected", None, 0
+        return True
+
     def _work(self) -> None:
         while True:
+            if not self._wait_for_cell():
+                return
             nxt = self._next()
             if nxt is None:
                 return
             job_id, resumed, control = nxt
             try:
                 self._run(job_id, control, resumed)
+            except DeviceError as exc:
+                # outside the job's steps (before it started): the job stays where it is
+                # (queued, or interrupted for a resume) and waits for the cell
+                log.warning("job %s: the cell was lost before it started: %s", job_id, exc)
+                self._cell_lost(exc)
+                if resumed:
+                    with self._lock:
+                        self._resume.insert(0, job_id)
             except Exception as exc:
                 log.exception("job %s stopped on an unexpected error", job_id)
                 self._fail(job_id, f"{type(exc).__name__}: {exc}")
@@ -309,6 +364,14 @@ class CellService:
                 with self._lock:
                     self.running = None
                     self._controls.pop(job_id, None)
+
+    def _cell_lost(self, exc: DeviceError | None) -> None:
+        """A device failed: reconnect the whole cell before the next job (a device may still
+        say it is connected to a peer that restarted)."""
+        self._lost = True
+        self.connection = "reconnecting"
+        if exc is not None:
+            self.connection_error = str(exc)
 
     def _fail(self, job_id: str, reason: str) -> None:
         """A job the executor left queued or running after an error outside its steps
@@ -338,6 +401,8 @@ class CellService:
             self.store, job_id, self.cell, recording=recording, config=self.executor,
             control=control, stop_on_pause=False, bus=self.bus,
         )  # fmt: skip
+        if final.state == "interrupted" and (final.reason or "").startswith("device lost"):
+            self._cell_lost(None)
         log.info("job %s %s after %.1f s", job_id, final.state, time.monotonic() - t0)
 
     def state_of(self, job_id: str) -> JobState:

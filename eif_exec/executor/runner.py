@@ -17,7 +17,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from drivers.errors import DeviceError
+from drivers.errors import (
+    DeviceError,
+    DeviceNotConnectedError,
+    DeviceTimeoutError,
+    ProtocolError,
+)
 from eif_exec.core.errors import EifError
 from eif_exec.core.geometry import BRICK_HEIGHT_MM
 from eif_exec.events import (
@@ -34,8 +39,14 @@ from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.steps import Outcome, StepRunner
 from eif_exec.program import Program, Step
+from eif_exec.store.base import StoreError
 
 log = logging.getLogger(__name__)
+
+TRANSIENT = (DeviceNotConnectedError, DeviceTimeoutError, ProtocolError)
+"""Device errors a reconnect may cure (a dropped connection, a stall, a garbled frame):
+retried once per step before they end the run. A fault the device reports itself (a
+protective stop, a tool fault) is not retried."""
 
 
 class JobControl:
@@ -153,6 +164,7 @@ class Job:
                 step = self.program.steps[self.cursor]
                 outcome = self._run_step(step)
                 if outcome.then == "fail":
+                    self._try_clear()
                     return self._stop("failed", outcome.error)
                 if outcome.then == "pause":
                     self.steps.motion.clear()
@@ -168,13 +180,23 @@ class Job:
                     self._set_state("running", "resumed")
             self.steps.motion.clear()
             return self._stop("completed", None)
-        except DeviceError as exc:
-            self.bus.publish(DeviceFaulted(
-                job_id=self.job_id, device=exc.device, error=type(exc).__name__, message=str(exc),
-                step_id=self._current_id(),
-            ))  # fmt: skip
+        except StoreError as exc:
+            # the store cannot write (a full or failing disk): nothing more can be recorded,
+            # so no more is done. Lift clear, try to leave the job interrupted (resumable),
+            # and let the store's own error out: it says what the operator must fix.
+            log.error("job %s: the store failed: %s", self.job_id, exc)
             self._try_clear()
-            return self._stop("failed", str(exc))
+            try:
+                self._set_state("interrupted", f"store failed: {exc}")
+            except EifError:
+                log.warning("job %s: could not record the interruption", self.job_id)
+            raise
+        except DeviceError as exc:
+            # a lost or faulted device interrupts the job (resumable once the cell is back);
+            # the structure stays as it is, the cursor on the step that did not finish
+            self._device_faulted(exc)
+            self._try_clear()
+            return self._stop("interrupted", f"device lost: {exc}")
         except EifError as exc:
             self._log(str(exc), "error")
             self._try_clear()
@@ -183,6 +205,13 @@ class Job:
     def _stop(self, state: JobState, reason: str | None) -> JobResult:
         self._set_state(state, reason)
         return JobResult(state, self.cursor, reason, self.steps.offsets)
+
+    def _device_faulted(self, exc: DeviceError, retrying: bool = False) -> None:
+        message = f"{exc} (reconnecting, the step is retried once)" if retrying else str(exc)
+        self.bus.publish(DeviceFaulted(
+            job_id=self.job_id, device=exc.device, error=type(exc).__name__, message=message,
+            step_id=self._current_id(),
+        ))  # fmt: skip
 
     def _current_id(self) -> str | None:
         steps = self.program.steps
@@ -201,8 +230,8 @@ class Job:
         ))  # fmt: skip
         t0 = time.monotonic()
         try:
-            outcome = self.steps.run(step)
-        except DeviceError:
+            outcome = self._run_retrying(step)
+        except (DeviceError, StoreError):
             raise
         except EifError as exc:
             outcome = Outcome(ok=False, error=str(exc), then="fail")
@@ -217,6 +246,31 @@ class Job:
         ))  # fmt: skip
         return outcome
 
+    def _run_retrying(self, step: Step) -> Outcome:
+        """Run ``step``; on a transient device error, reconnect that device and run it again
+        once, from where the cell is (a pick or place that already happened is not done
+        twice: the same check as a resume's)."""
+        try:
+            return self.steps.run(step)
+        except TRANSIENT as exc:
+            self._device_faulted(exc, retrying=True)
+            self.cell.reconnect(exc.device)
+            self.steps.motion.clear()
+            done = self._already_done(step)
+            if done is not None:
+                return Outcome(ok=True, measured={done: 1.0})
+            return self.steps.run(step)
+
+    def _already_done(self, step: Step) -> str | None:
+        """For a pick or place: has it happened? (A held brick means the pick did; an empty
+        tool at a place means the release did.) The note to record, or None: run it."""
+        if step.kind not in ("pick", "place"):
+            return None
+        holding = self.steps.servo.look(step.id).blocked
+        if (step.kind == "pick") != holding:
+            return None
+        return "resumed_holding" if holding else "resumed_released"
+
     def _reconcile(self) -> None:
         """Resuming at a pick or place: does the tool hold a brick? A held brick means the
         pick happened; an empty tool at a place means the release happened (the pick that
@@ -225,10 +279,10 @@ class Job:
         if step.kind not in ("pick", "place"):
             return
         self.steps.motion.clear()
-        holding = self.steps.servo.look(step.id).blocked
-        if (step.kind == "pick") != holding:
+        note = self._already_done(step)
+        if note is None:
             return  # the step has not happened: run it
-        note = "resumed_holding" if holding else "resumed_released"
+        holding = note == "resumed_holding"
         self._log(f"resumed after {step.id}: {'holding' if holding else 'released'} {step.brick}")
         self.cursor += 1
         self.bus.publish(StepFinished(

@@ -14,13 +14,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 from drivers.errors import DeviceError
-from eif_exec.events import Event, EventBus, FrameEvent, JobStateChanged
+from eif_exec.events import Event, EventBus, FrameEvent, JobStateChanged, LogLine
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.runner import Job, JobControl
 from eif_exec.program import Program
 from eif_exec.recorder import McapRecorder, read_any
-from eif_exec.store.base import JobRecord, JobStore
+from eif_exec.store.base import IllegalTransitionError, JobRecord, JobStore
 
 log = logging.getLogger(__name__)
 
@@ -53,15 +53,19 @@ def run_stored_job(
     """
     record = store.get_job(job_id)
     if record.state not in RESUMABLE:
-        raise ValueError(f"job {job_id} is {record.state}: only {', '.join(RESUMABLE)} jobs run")
+        raise IllegalTransitionError(
+            job_id, record.state, "running", f"only {', '.join(RESUMABLE)} jobs run"
+        )
     program = store.job_program(job_id)
     cursor, offsets = store.resume_point(job_id)
     if bus is None:
         bus = EventBus()
         bus.persist = store.persist
     bus.resume_numbering(job_id, store.last_seq(job_id))
-    recorder = _recorder(recording, program, job_id, metadata) if recording else None
-    unsubscribe = [bus.subscribe(fn) for fn in ((recorder,) if recorder else ()) + listeners]
+    recorder = _recorder(recording, program, job_id, metadata, store) if recording else None
+    guard = _RecordingGuard(recorder, bus, store, job_id) if recorder is not None else None
+    unsubscribe = [bus.subscribe(fn) for fn in ((guard,) if guard else ()) + listeners]
+    failed = False
     try:
         if record.state == "paused":  # paused by a run that stopped on it: resume it
             bus.publish(JobStateChanged(job_id=job_id, state="interrupted", previous="paused",
@@ -74,18 +78,70 @@ def run_stored_job(
         )  # fmt: skip
         job.run()
     except DeviceError:
+        failed = True
         log.exception("job %s: a device failed outside a step", job_id)
+        raise
+    except BaseException:
+        failed = True
         raise
     finally:
         for fn in unsubscribe:
             fn()
-        if recorder is not None:
-            recorder.close()
+        if guard is not None:
+            guard.close(failed)
     return store.get_job(job_id)
 
 
+class _RecordingGuard:
+    """The recorder as a bus subscriber that cannot fail silently: the first write error
+    (a full disk) is published as an error ``LogLine``, flagged in the job's options
+    (``recording_error``, which the summary reports) and ends the recording; the job goes on
+    (its store holds everything). A failing close (no footer) is flagged the same way, and
+    never hides an error the run is already raising."""
+
+    def __init__(self, recorder: McapRecorder, bus: EventBus, store: JobStore, job_id: str) -> None:
+        self.recorder, self.bus, self.store, self.job_id = recorder, bus, store, job_id
+        self.lost: str | None = None
+
+    def __call__(self, event: Event | FrameEvent) -> None:
+        if self.lost is not None:
+            return
+        try:
+            self.recorder(event)
+        except Exception as exc:
+            self._lose(f"{type(exc).__name__}: {exc}", publish=True)
+
+    def _lose(self, why: str, *, publish: bool) -> None:
+        self.lost = why
+        log.error("job %s: recording %s lost: %s", self.job_id, self.recorder.path, why)
+        try:
+            self.store.set_option(self.job_id, "recording_error", why)
+            if publish:
+                self.bus.publish(LogLine(
+                    job_id=self.job_id, level="error",
+                    message=f"recording {self.recorder.path} lost: {why}; the job goes on",
+                ))  # fmt: skip
+        except Exception:  # the store may be failing too: the run reports that instead
+            log.exception("job %s: could not flag the lost recording", self.job_id)
+
+    def close(self, failing: bool) -> None:
+        """Close the file; with ``failing`` (an error is on its way out) a close error is
+        only logged, so it cannot mask that error."""
+        try:
+            self.recorder.close()
+        except Exception as exc:
+            if self.lost is None:
+                self._lose(f"closing: {type(exc).__name__}: {exc}", publish=False)
+            if not failing:
+                log.error("job %s: recording close failed: %s", self.job_id, exc)
+
+
 def _recorder(
-    path: Path, program: Program, job_id: str, metadata: dict[str, str | dict[str, object]] | None
+    path: Path,
+    program: Program,
+    job_id: str,
+    metadata: dict[str, str | dict[str, object]] | None,
+    store: JobStore,
 ) -> McapRecorder:
     """A recorder for the job's file; an interrupted run's file is carried over into it.
 
@@ -101,5 +157,10 @@ def _recorder(
     recorder = McapRecorder(path, program, {**(metadata or {})}, job_id=job_id)
     if earlier is not None:
         recorder.carry_over(earlier)
+        # what was written to the store around any bus since (a restarted service marking
+        # the job interrupted): into the recording too, so it tells the whole story
+        recorded = max((e.seq for e in earlier.events() if e.job_id == job_id), default=0)
+        for event in store.events(job_id, after_seq=recorded):
+            recorder(event)
         os.remove(aside)
     return recorder

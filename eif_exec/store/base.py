@@ -255,6 +255,11 @@ class JobStore(ABC):
         behind it move up. ``NotQueuedError`` in any other state: cancel those instead."""
 
     @abstractmethod
+    def set_option(self, job_id: str, key: str, value: str | float | bool | None) -> None:
+        """Set one key of a job's ``options`` (a flag a run adds, e.g. ``recording_error``);
+        ``JobNotFoundError`` for an unknown job."""
+
+    @abstractmethod
     def set_state(self, job_id: str, state: JobState, reason: str | None = None) -> JobStateChanged:
         """Change the state of a job no executor is publishing for (see the module
         docstring), appending the ``JobStateChanged`` event, which is returned (already

@@ -413,6 +413,14 @@ class SqliteStore(JobStore):
             c.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
             c.execute("UPDATE jobs SET queue_pos = queue_pos - 1 WHERE queue_pos > ?", (pos,))
 
+    def set_option(self, job_id: str, key: str, value: str | float | bool | None) -> None:
+        with self._write() as c:
+            row = c.execute("SELECT options_json FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            if row is None:
+                raise JobNotFoundError(job_id)
+            options = {**json.loads(row[0]), key: value}
+            c.execute("UPDATE jobs SET options_json = ? WHERE id = ?", (_dumps(options), job_id))
+
     def set_state(self, job_id: str, state: JobState, reason: str | None = None) -> JobStateChanged:
         with self._write() as c:
             current, pos = self._state(c, job_id)

@@ -10,10 +10,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from eif_exec.app.cli import main
 from eif_exec.recorder import read_recording
 from eif_exec.store.sqlite import SqliteStore
-from tests.conftest import PLANS, REPO
+from tests.conftest import PLANS, REPO, compile_text
 from tests.eif_exec.executor.conftest import TWO
 
 
@@ -88,3 +90,20 @@ def test_a_job_killed_mid_build_resumes_and_completes(tmp_path: Path) -> None:
     assert recorded == sorted(set(recorded))
     finished = [e for e in recording.events() if e.kind == "step_finished"]
     assert len(finished) == 24
+
+
+def test_resuming_a_failed_job_says_why_without_a_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = tmp_path / "data"
+    data.mkdir()
+    with SqliteStore(data / "eif.sqlite") as store:
+        program = compile_text(TWO)
+        job = store.create_job(program=program, source_text=TWO, source_format="yaml")
+        store.set_state(job.id, "running")
+        store.set_state(job.id, "failed", "a failure")
+    status = main(["run", "--resume", job.id, "--sim", "--data", str(data)], io.StringIO())
+    err = capsys.readouterr().err
+    assert status == 1
+    assert f"job {job.id}: cannot go from 'failed' to 'running'" in err
+    assert "Traceback" not in err

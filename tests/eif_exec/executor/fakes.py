@@ -72,8 +72,14 @@ class FakeDevice(Device):
         self.calls: Counter[str] = Counter()
         self.failures: list[Failure] = []
         self.silent = False
+        self.unreachable = False
+        """Set by a test: ``connect`` is refused (a device that is gone, not just dropped)."""
+        self.connects = 0
 
     def connect(self) -> None:
+        self.connects += 1
+        if self.unreachable:
+            raise DeviceNotConnectedError(self.name, "connect refused (unreachable)")
         self.connected = True
         self.silent = False
 
@@ -317,6 +323,10 @@ class FakeCamera(FakeDevice, Camera):
             self._stale = True
             return
         super()._trigger(f, method)
+
+    def connect(self) -> None:
+        super().connect()
+        self._stale = False  # a new connection streams fresh frames again
 
     def capture(self, *, timeout_s: float | None = None) -> Frame:
         self._call("capture")

@@ -143,13 +143,8 @@ def test_a_failed_pick_becomes_the_configured_policy(policy: Policy, state: JobS
     assert defect.values["attempts"] == 2
     assert [e.kind for e in b.world.events] == ["pick_failed", "pick_failed"]
     assert b.world.held is None
-    if policy == "pause":
-        assert at_safe_height(b)  # a pause lifts clear: a safe point
-    else:
-        # today a "fail" policy ends the job where the last pick attempt left the tool (its
-        # view pose over the stock): unlike a pause or a device error, it does not lift clear
-        assert b.world.tcp() == b.arm.moves[-1]
-        assert not at_safe_height(b)
+    # a pause and a failure both lift clear first: no job ends with the tool in the stock
+    assert at_safe_height(b)
 
 
 def test_a_failed_pick_pauses_a_stored_job(tmp_path: Path) -> None:
@@ -175,12 +170,10 @@ def fail_during(
     b.listen(listener)
 
 
-# What today's executor makes of a device error in a step: the job fails at that step (its
-# cursor on it, so a resume would run it again) with a DeviceFaulted event, after lifting
-# the arm clear if the arm still moves.
-DEVICE_ERRORS = [
+# A transient device error in a step (a timeout, a dropped connection, a frozen stream) is
+# retried once: the device is reconnected and the step runs again from where the cell is.
+TRANSIENT_ERRORS = [
     # device, kind, method, nth, step, error class
-    ("arm", "protective_stop", "move_linear", 3, "base/place", "ProtectiveStopError"),
     ("arm", "timeout", "move_linear", 1, "base/inspect", "DeviceTimeoutError"),
     ("tool", "timeout", "force_n", 5, "base/pick", "DeviceTimeoutError"),
     ("tool", "silent", "force_n", 1, "base/place", "DeviceTimeoutError"),
@@ -190,31 +183,79 @@ DEVICE_ERRORS = [
 ]
 
 
+def _fake(b: Bench, device: str) -> FakeDevice:
+    devices: dict[str, FakeDevice] = {"arm": b.arm, "tool": b.tool, "camera": b.camera}
+    return devices[device]
+
+
 @pytest.mark.parametrize(
     ("device", "kind", "method", "nth", "step_id", "error"),
-    DEVICE_ERRORS,
-    ids=[f"{d}-{k}-{s}" for d, k, _, _, s, _ in DEVICE_ERRORS],
+    TRANSIENT_ERRORS,
+    ids=[f"{d}-{k}-{s}" for d, k, _, _, s, _ in TRANSIENT_ERRORS],
 )
-def test_a_device_error_mid_job_fails_the_job_at_its_step(
+def test_a_transient_device_error_is_retried_once_after_a_reconnect(
     device: str, kind: FailureKind, method: str, nth: int, step_id: str, error: str
 ) -> None:
     b = bench()
-    fake: FakeDevice = {"arm": b.arm, "tool": b.tool, "camera": b.camera}[device]
+    fake = _fake(b, device)
     fail_during(b, step_id, fake, kind, method, nth)
+    connects = fake.connects
     result = b.job().run()
-    index = [s.id for s in b.program.steps].index(step_id)
-    assert result.state == "failed"
-    assert result.cursor == index
-    assert result.error is not None
-    assert result.error.startswith(f"{device}: ")
+    assert result.state == "completed", result.error
+    assert fake.connects == connects + 1
     (faulted,) = b.of(DeviceFaulted)
     assert (faulted.device, faulted.error, faulted.step_id) == (device, error, step_id)
+    assert "retried once" in faulted.message
+    finished = [e.step_id for e in b.of(StepFinished)]
+    assert finished == [s.id for s in b.program.steps]  # no finished step repeated
+    assert misplaced_bricks(b.plan, b.world) == []
+    assert [e.state for e in b.of(JobStateChanged)] == ["running", "completed"]
+
+
+@pytest.mark.parametrize(
+    ("device", "kind", "method", "nth", "step_id", "error"),
+    TRANSIENT_ERRORS,
+    ids=[f"{d}-{k}-{s}" for d, k, _, _, s, _ in TRANSIENT_ERRORS],
+)
+def test_a_device_that_stays_lost_interrupts_the_job_at_its_step(
+    device: str, kind: FailureKind, method: str, nth: int, step_id: str, error: str
+) -> None:
+    """Lost, and not back on the reconnect: the job is interrupted (resumable), its cursor on
+    the step, the arm lifted clear if the arm still answers."""
+    b = bench()
+    fake = _fake(b, device)
+    fail_during(b, step_id, fake, kind, method, nth)
+
+    def gone(e: Event | FrameEvent) -> None:
+        if isinstance(e, DeviceFaulted):
+            fake.unreachable = True
+
+    b.listen(gone)
+    result = b.job().run()
+    index = [s.id for s in b.program.steps].index(step_id)
+    assert result.state == "interrupted"
+    assert result.cursor == index
+    assert result.error is not None
+    assert result.error.startswith(f"device lost: {device}: ")
+    faults = b.of(DeviceFaulted)
+    assert [(f.device, f.step_id) for f in faults] == [(device, step_id)] * 2
+    assert faults[0].error == error
+    assert faults[1].error == "DeviceNotConnectedError"  # the reconnect was refused
     assert [e.step_id for e in b.of(StepFinished)] == [s.id for s in b.program.steps[:index]]
-    assert [e.state for e in b.of(JobStateChanged)] == ["running", "failed"]
-    if kind == "protective_stop":
-        assert b.arm.protective_stopped  # the lift clear failed too: the arm stays put
-    else:
+    assert [e.state for e in b.of(JobStateChanged)] == ["running", "interrupted"]
+    if device != "arm":
         assert at_safe_height(b)
+
+
+def test_a_protective_stop_is_not_retried_and_interrupts_the_job() -> None:
+    b = bench()
+    fail_during(b, "base/place", b.arm, "protective_stop", "move_linear", 3)
+    result = b.job().run()
+    assert result.state == "interrupted"
+    assert result.cursor == [s.id for s in b.program.steps].index("base/place")
+    (faulted,) = b.of(DeviceFaulted)
+    assert (faulted.device, faulted.error) == ("arm", "ProtectiveStopError")
+    assert b.arm.protective_stopped  # the lift clear failed too: the arm stays put
 
 
 def test_a_protective_stop_during_a_press_leaves_the_arm_where_it_stopped() -> None:
@@ -228,7 +269,7 @@ def test_a_protective_stop_during_a_press_leaves_the_arm_where_it_stopped() -> N
 
     b.listen(listener)
     result = b.job().run()
-    assert result.state == "failed"
+    assert result.state == "interrupted"
     assert result.cursor == 1
     (faulted,) = b.of(DeviceFaulted)
     assert (faulted.device, faulted.error, faulted.step_id) == (
