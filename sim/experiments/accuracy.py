@@ -47,16 +47,19 @@ from sim.experiments.common import (
     ExperimentCell,
     write_csv,
 )
-from sim.experiments.sweep import brick_tilt_deg
+from sim.experiments.sweep import (
+    TILT_STEP_DEG,
+    TILT_STEPS,
+    XY_STEP_MM,
+    XY_STEPS,
+    YAW_STEP_DEG,
+    YAW_STEPS,
+    brick_tilt_deg,
+    protocol_steps,
+)
 from sim.populate import world_from_plan
 from sim.world import WorldBrick
 
-XY_STEP_MM = 0.5
-XY_STEPS = 3
-YAW_STEP_DEG = 2.0
-YAW_STEPS = 4
-TILT_STEP_DEG = 2.0
-TILT_STEPS = 3
 TILT_VIEW_YAW_DEG = 90.0
 """Tool yaw over the reflection target: the renderer's camera at yaw 0."""
 SAFE_Z_MM = 60.0
@@ -136,10 +139,6 @@ class AccuracyReport:
                 )
             )
         return out
-
-
-def _steps(step: float, count: int) -> list[float]:
-    return [k * step for k in range(-count, count + 1)]
 
 
 def _serpentine(values: Sequence[float]) -> list[tuple[float, float]]:
@@ -223,11 +222,11 @@ class AccuracyRun:
         )
         servo = self._servo(calibrated)
         self.motion.move(aligned)
-        for dx, dy in _serpentine(_steps(XY_STEP_MM, xy_steps)):
+        for dx, dy in _serpentine(protocol_steps(XY_STEP_MM, xy_steps)):
             pose = aligned.model_copy(update={"x_mm": aligned.x_mm + dx, "y_mm": aligned.y_mm + dy})
             look = self._look(servo, pose)
             report.samples.append(self._xy_sample(look, pose, dx, dy))
-        for a in _steps(YAW_STEP_DEG, yaw_steps):
+        for a in protocol_steps(YAW_STEP_DEG, yaw_steps):
             pose = aligned.model_copy(update={"yaw_deg": wrap_deg(aligned.yaw_deg + a)})
             look = self._look(servo, pose)
             s = Sample("yaw", jog_yaw_deg=a, error=look.measurement.error)
@@ -238,8 +237,8 @@ class AccuracyRun:
         self.motion.move(tilt_view)
         world = self.ec.sim.world
         try:
-            for pitch in _steps(TILT_STEP_DEG, tilt_steps):
-                for roll in _steps(TILT_STEP_DEG, tilt_steps):
+            for pitch in protocol_steps(TILT_STEP_DEG, tilt_steps):
+                for roll in protocol_steps(TILT_STEP_DEG, tilt_steps):
                     with world.lock:
                         self.brick.pitch_deg, self.brick.roll_deg = pitch, roll
                     look = servo.look("accuracy", tilt=True)

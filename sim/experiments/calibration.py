@@ -328,7 +328,11 @@ def judge(
     if kind == "place":
         inspect = finished.get("inspect")
         executor_ok = executor_ok and inspect is not None and inspect.ok and not defects
-    flagged = bool(defects) or any(not e.ok for e in finished.values()) or job_state == "failed"
+    flagged = (
+        bool(defects)
+        or any(not e.ok for e in finished.values())
+        or job_state in ("failed", "interrupted")
+    )
     peek, pick = finished.get("peek"), finished.get("pick")
     return TrialResult(
         kind=kind,

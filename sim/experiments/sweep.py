@@ -94,7 +94,8 @@ class SweepReport:
         return out
 
 
-def _steps(step: float, count: int) -> list[float]:
+def protocol_steps(step: float, count: int) -> list[float]:
+    """The jogs of one axis of the paper's protocol: ``count`` steps each side of 0."""
     return [k * step for k in range(-count, count + 1)]
 
 
@@ -167,22 +168,22 @@ def rendered_sweep(
         calibrations[colour] = calibration.model_dump()
         perception = Perception(config.model_copy(update={"calibration": calibration}), segmenter)
 
-        for dx in _steps(XY_STEP_MM, xy_steps):
-            for dy in _steps(XY_STEP_MM, xy_steps):
+        for dx in protocol_steps(XY_STEP_MM, xy_steps):
+            for dy in protocol_steps(XY_STEP_MM, xy_steps):
                 m = perception.measure(shoot(flat, px + dx, py + dy, 0.0).image, tilt=False)
                 commanded["x"] += 1
                 commanded["y"] += 1
                 if m.pair is not None:
                     errors["x"].append(-m.pair.offset_mm[0] - dx)
                     errors["y"].append(m.pair.offset_mm[1] - dy)
-        for yaw in _steps(YAW_STEP_DEG, yaw_steps):
+        for yaw in protocol_steps(YAW_STEP_DEG, yaw_steps):
             m = perception.measure(shoot(flat, px, py, yaw).image, tilt=False)
             commanded["yaw"] += 1
             if m.pair is not None:
                 errors["yaw"].append(m.pair.yaw_deg - yaw)
         cx, cy = flat.pivot_mm()[:2]
-        for pitch in _steps(TILT_STEP_DEG, tilt_steps):
-            for roll in _steps(TILT_STEP_DEG, tilt_steps):
+        for pitch in protocol_steps(TILT_STEP_DEG, tilt_steps):
+            for roll in protocol_steps(TILT_STEP_DEG, tilt_steps):
                 tilted = SceneBrick(
                     SWEEP_BRICK, *SWEEP_BRICK_AT, rot=90, colour=BRICK_COLOURS[colour],
                     pitch_deg=pitch, roll_deg=roll,
