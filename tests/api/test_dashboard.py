@@ -20,25 +20,20 @@ from __future__ import annotations
 import itertools
 import re
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from playwright.sync_api import Page, expect, sync_playwright
+from playwright.sync_api import expect
 
 import sim.contact as sim_contact
 from sim.physics import PhysicsConfig
 
+from .browser import Dashboard, needs_chromium, open_dashboard
 from .support import Running
 
-CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 
-pytestmark = [
-    pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is absent"),
-    pytest.mark.timeout(240),
-]
+pytestmark = [needs_chromium, pytest.mark.timeout(240)]
 
 PLAN = """\
 version: 1
@@ -50,15 +45,8 @@ bricks:
   - {id: top, type: 2x2, at: [2, 4, 2]}
 """
 LOOSE_BRICK = "base"
-# UI waits: generous, they are upper bounds (the test proceeds as soon as the page shows it)
+# a job's wait: generous, an upper bound (the test proceeds as soon as the page shows it)
 JOB_TIMEOUT_MS = 180_000
-UI_TIMEOUT_MS = 15_000
-
-
-@dataclass
-class Dashboard:
-    page: Page
-    errors: list[str]  # uncaught exceptions on the page
 
 
 @pytest.fixture
@@ -76,24 +64,6 @@ def loose_first_brick(server: Running, monkeypatch: pytest.MonkeyPatch) -> Runni
 
     monkeypatch.setattr(sim_contact, "loose_probability", loose_probability)
     return server
-
-
-@contextmanager
-def open_dashboard(url: str) -> Iterator[Dashboard]:
-    """Chromium (headless) on the dashboard at ``url``; closed on leaving."""
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True)
-        try:
-            context = browser.new_context(viewport={"width": 1600, "height": 1100})
-            page = context.new_page()
-            page.set_default_timeout(UI_TIMEOUT_MS)
-            errors: list[str] = []
-            page.on("pageerror", lambda exc: errors.append(str(exc)))
-            page.goto(url + "/")
-            yield Dashboard(page, errors)
-            context.close()
-        finally:
-            browser.close()
 
 
 @pytest.fixture

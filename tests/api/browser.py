@@ -1,0 +1,47 @@
+"""Chromium from Debian (``/usr/bin/chromium``) driven by Playwright, for the browser tests."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import AbstractContextManager, contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import Page, sync_playwright
+
+CHROMIUM = Path("/usr/bin/chromium")
+UI_TIMEOUT_MS = 15_000
+"""The default wait of a page's actions: an upper bound (they proceed once the page shows it)."""
+
+needs_chromium = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is absent")
+
+
+@dataclass
+class Dashboard:
+    page: Page
+    errors: list[str]  # uncaught exceptions on the page
+
+
+@contextmanager
+def open_page(url: str) -> Iterator[Dashboard]:
+    """Chromium (headless) on ``url``; closed on leaving (``page.context.new_page()`` opens
+    another tab of the same browser)."""
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True)
+        try:
+            context = browser.new_context(viewport={"width": 1600, "height": 1100})
+            page = context.new_page()
+            page.set_default_timeout(UI_TIMEOUT_MS)
+            errors: list[str] = []
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.goto(url)
+            yield Dashboard(page, errors)
+            context.close()
+        finally:
+            browser.close()
+
+
+def open_dashboard(url: str) -> AbstractContextManager[Dashboard]:
+    """The dashboard of the service at ``url``."""
+    return open_page(url + "/")
