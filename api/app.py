@@ -19,14 +19,16 @@ from typing import Any
 from starlette.concurrency import run_in_threadpool
 
 from api import errors
-from api._fastapi import FastAPI, StaticFiles
+from api._fastapi import FastAPI, JSONResponse, StaticFiles
 from api.metrics import Metrics
+from api.origin import SameOriginPolicy
 from api.plan_input import PlanLibrary
 from api.routers import cell, defects, jobs, plans, system
 from api.settings import Settings
 from api.state import ServiceState
 from eif_exec import __version__
 from eif_exec.cell.open import LocalCell, open_cell
+from eif_exec.core.errors import EifError
 from eif_exec.executor.cellservice import CellService
 from eif_exec.store.sqlite import SqliteStore
 
@@ -119,6 +121,34 @@ class RequestCounter:
                 state.metrics.http.labels(scope["method"], route, str(status)).inc()
 
 
+class SameOriginGuard:
+    """ASGI middleware refusing a wrong ``Host`` (400) and a state change from another
+    origin (403) before routing (``api.origin``; the body is the error handlers')."""
+
+    def __init__(self, app: ASGIApp, policy: SameOriginPolicy) -> None:
+        self.app = app
+        self.policy = policy
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers: dict[str, str] = {}
+        for name, value in scope["headers"]:  # the first of a repeated header counts
+            headers.setdefault(name.decode("latin-1").lower(), value.decode("latin-1"))
+        server = scope.get("server")
+        local = (str(server[0]), int(server[1])) if server and server[1] is not None else None
+        try:
+            host = self.policy.check_host(headers.get("host"), local)
+            self.policy.check_origin(scope["method"], scope["scheme"], host, headers)
+        except EifError as exc:
+            log.warning("%s %s: %s", scope["method"], scope["path"], exc)
+            response = JSONResponse(errors.error_body(exc), status_code=errors.status_of(exc))
+            await response(scope, receive, send)
+            return
+        await self.app(scope, receive, send)
+
+
 def create_app(settings: Settings) -> FastAPI:
     """The service's app for ``settings`` (served with lifespan events on)."""
 
@@ -138,15 +168,18 @@ def create_app(settings: Settings) -> FastAPI:
         version=__version__,
         summary="Assembly executive for robotic LEGO assembly with an Eye-in-Finger tool",
         description="Submit build plans, follow and control jobs, audit defects, watch the "
-        "cell. Every POST, PUT and DELETE needs `X-API-Key` when the service has API keys. "
-        "See docs/api.md.",
+        "cell. Every POST, PUT and DELETE needs `X-API-Key` when the service has API keys, "
+        "and is refused (403) when a page of another origin sends it; a `Host` the service "
+        "does not answer to is a 400. See docs/api.md.",
         lifespan=lifespan,
     )
     app.state.eif = None
     errors.install(app)
     for module in (jobs, defects, cell, plans, system):
         app.include_router(module.router)
-    app.add_middleware(RequestCounter)
+    policy = SameOriginPolicy.build(settings.host, settings.allowed_hosts, settings.allowed_origins)
+    app.add_middleware(SameOriginGuard, policy=policy)
+    app.add_middleware(RequestCounter)  # outermost: refused requests are counted too
     if STATIC_DIR.is_dir() and (STATIC_DIR / "index.html").is_file():
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="dashboard")
     return app

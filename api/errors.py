@@ -1,6 +1,8 @@
 """One mapping from the error family of eif-exec to HTTP statuses, and the handlers.
 
 =========================================================== ======
+``HostNotAllowedError`` (the ``Host`` header)                 400
+``CrossOriginError`` (a state change from another origin)     403
 ``PlanError`` (plans, request parameters)                    422
 ``NotFoundError`` (``JobNotFoundError``, ``DefectNotFoundError``) 404
 ``IllegalTransitionError``, ``NotQueuedError``, ``CellBusyError`` 409
@@ -17,6 +19,7 @@ import logging
 from typing import Any
 
 from api._fastapi import FastAPI, JSONResponse, Request, RequestValidationError
+from api.origin import CrossOriginError, HostNotAllowedError
 from api.plan_input import BodyTooLargeError, UnsupportedMediaTypeError
 from api.schemas import ErrorOut, InvalidOut, IssueOut, StateErrorOut
 from drivers.errors import DeviceError
@@ -27,6 +30,8 @@ from eif_exec.store.base import IllegalTransitionError, NotFoundError, NotQueued
 log = logging.getLogger(__name__)
 
 STATUS: tuple[tuple[type[EifError], int], ...] = (
+    (HostNotAllowedError, 400),
+    (CrossOriginError, 403),
     (PlanError, 422),
     (NotFoundError, 404),
     (IllegalTransitionError, 409),
@@ -100,7 +105,10 @@ UNAVAILABLE: dict[int | str, dict[str, Any]] = {
 }
 AUTH: dict[int | str, dict[str, Any]] = {
     401: {"model": ErrorOut, "description": "No X-API-Key (the service has keys)"},
-    403: {"model": ErrorOut, "description": "Wrong X-API-Key"},
+    403: {
+        "model": ErrorOut,
+        "description": "Wrong X-API-Key, or sent by a page of another origin",
+    },
 }
 BODY: dict[int | str, dict[str, Any]] = {
     413: {"model": ErrorOut, "description": "Request body over the size limit"},

@@ -20,6 +20,7 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
+from api.origin import ANY_HOST, parse_origin, split_host
 from eif_exec.core.errors import ConfigError, SourceIssue, SourcePos
 from eif_exec.core.loading import read_text, translate_errors
 from eif_exec.core.source import SourceMap
@@ -43,6 +44,16 @@ class Settings(BaseSettings):
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="keys accepted in X-API-Key for mutating calls"
     )
+    allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="Host values served besides the bind address and the loopback names "
+        "(`name`: without a port or with the bound one; `name:port`; `*`: any host)",
+    )
+    allowed_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="origins (`http(s)://host[:port]`) besides the service's own that may "
+        "send POST, PUT, PATCH and DELETE from a browser",
+    )
     max_body_bytes: Annotated[int, Field(ge=1024, le=256 * 1024 * 1024)] = DEFAULT_MAX_BODY
     plan_library: Path | None = Field(
         default=None,
@@ -56,9 +67,10 @@ class Settings(BaseSettings):
     mjpeg_fps: Annotated[float, Field(gt=0, le=30)] = 4.0
     record: bool = Field(default=True, description="record every job as MCAP")
 
-    @field_validator("api_keys", mode="before")
+    @field_validator("api_keys", "allowed_hosts", "allowed_origins", mode="before")
     @classmethod
-    def _split_keys(cls, value: Any) -> Any:
+    def _split_list(cls, value: Any) -> Any:
+        """A comma-separated string (an environment variable) as a list."""
         if isinstance(value, str):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
@@ -68,6 +80,21 @@ class Settings(BaseSettings):
     def _keys_not_blank(cls, value: list[str]) -> list[str]:
         if any(not k.strip() for k in value):
             raise ValueError("an API key may not be blank")
+        return value
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _hosts(cls, value: list[str]) -> list[str]:
+        for entry in value:
+            if entry.strip() != ANY_HOST:
+                split_host(entry)  # ValueError: pydantic's error at the setting
+        return value
+
+    @field_validator("allowed_origins")
+    @classmethod
+    def _origins(cls, value: list[str]) -> list[str]:
+        for entry in value:
+            parse_origin(entry)
         return value
 
 
