@@ -6,11 +6,15 @@ before reading, a body that streams past the limit when it does): ``BodyTooLarge
 the 413. Its content type chooses how it is read:
 
 - ``application/yaml``, ``application/x-yaml``, ``text/yaml``: a YAML plan;
-- ``text/plain``: any text format, detected from the content (YAML, BrickGPT, LDraw);
 - ``application/json``: a plan as JSON (an object with ``bricks``, ``version`` or
   ``name``: the YAML plan's data) or a lab task (detected);
 - ``multipart/form-data``: the field ``file`` (any importable format, detected by the
-  uploaded file's name and content) and an optional ``format`` field.
+  uploaded file's name and content: the way BrickGPT and LDraw text come) and an optional
+  ``format`` field.
+
+Any other type is a 415, ``text/plain`` included: it is one of the types a page of any
+origin may send without a CORS preflight, so a plan body never takes it (multipart, also
+such a type, is left to ``api.origin``'s check of the sender's origin).
 
 ``?format=`` overrides the detection. The uploaded file's name only chooses the format and
 the name errors show: it is reduced to its last component and never opened. Includes in a
@@ -33,7 +37,6 @@ from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.sources import FORMATS, Format, detect_format, load_source
 
 YAML_TYPES = frozenset({"application/yaml", "application/x-yaml", "text/yaml", "text/x-yaml"})
-TEXT_TYPES = frozenset({"text/plain"})
 JSON_TYPES = frozenset({"application/json"})
 MULTIPART = "multipart/form-data"
 BODY_NAME = "request"
@@ -99,12 +102,9 @@ def json_format(text: str, name: str) -> Format:
     return "lab"
 
 
-def choose_format(text: str, name: str, override: Format | None, hint: Format | None) -> Format:
-    if override is not None:
-        return override
-    if hint is not None:
-        return hint
-    return detect_format(name, text)
+def choose_format(text: str, name: str, override: Format | None) -> Format:
+    """``override``, else the format ``name``'s extension or the content says."""
+    return override if override is not None else detect_format(name, text)
 
 
 def parse_format(value: Any) -> Format | None:
@@ -174,10 +174,10 @@ async def read_plan(request: Any, limit: int, override: Format | None) -> PlanTe
     """The plan a request carries (see the module docstring); ``PlanError`` (422),
     ``BodyTooLargeError`` (413), ``UnsupportedMediaTypeError`` (415)."""
     kind = media_type(request.headers.get("content-type"))
-    if kind not in YAML_TYPES | TEXT_TYPES | JSON_TYPES | {MULTIPART}:
+    if kind not in YAML_TYPES | JSON_TYPES | {MULTIPART}:
         raise UnsupportedMediaTypeError(
             f"content type {kind or '(none)'!r} is not a plan: send application/yaml, "
-            "application/json, text/plain or multipart/form-data"
+            "application/json or multipart/form-data (a file upload: any importable format)"
         )
     body = await read_body(request, limit)
     if kind == MULTIPART:
@@ -186,11 +186,8 @@ async def read_plan(request: Any, limit: int, override: Format | None) -> PlanTe
         name = f"{BODY_NAME}.json"
         text = decode(body, name)
         return PlanText(text, name, override or json_format(text, name))
-    if kind in YAML_TYPES:
-        name = f"{BODY_NAME}.yaml"
-        return PlanText(decode(body, name), name, override or "yaml")
-    text = decode(body, BODY_NAME)
-    return PlanText(text, BODY_NAME, choose_format(text, BODY_NAME, override, None))
+    name = f"{BODY_NAME}.yaml"
+    return PlanText(decode(body, name), name, override or "yaml")
 
 
 async def _multipart(request: Any, body: bytes, limit: int, override: Format | None) -> PlanText:
@@ -228,4 +225,4 @@ async def _multipart(request: Any, body: bytes, limit: int, override: Format | N
     chosen = override or field_format
     if chosen is None and name.lower().endswith(".json"):
         chosen = json_format(text, name)
-    return PlanText(text, name, choose_format(text, name, chosen, None))
+    return PlanText(text, name, choose_format(text, name, chosen))

@@ -19,10 +19,10 @@ PLAN_BODY: dict[str, Any] = {
     "requestBody": {
         "required": True,
         "description": "A plan: YAML, JSON (the YAML plan's data, or a lab task: detected), "
-        "text in any text format (detected), or an uploaded file of any importable format.",
+        "or an uploaded file of any importable format (BrickGPT and LDraw text come this "
+        "way). Any other content type, text/plain included, is a 415.",
         "content": {
             "application/yaml": {"schema": {"type": "string"}, "example": EXAMPLE},
-            "text/plain": {"schema": {"type": "string"}},
             "application/json": {"schema": {"type": "object"}},
             "multipart/form-data": {
                 "schema": {

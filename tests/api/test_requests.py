@@ -1,11 +1,12 @@
-"""What the API refuses: bodies too large (413), unknown content types (415), invalid plans
-(422 with file, line and column), unknown ids (404); and every body format it reads."""
+"""What the API refuses: bodies too large (413), other content types (415, text/plain
+too), invalid plans (422 with file, line and column), unknown ids (404); and every body
+format it reads."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 
-from .support import Running
+from .support import TWO_BRICKS, Running
 
 VALIDATE = "/api/v1/plans/validate"
 LAB = '{"1": {"x": 5, "y": 5, "z": 1, "brick_id": 2, "ori": 0}}'
@@ -25,15 +26,16 @@ def test_body_formats(server: Running) -> None:
     c = server.client
     cases = [
         ({"content-type": "application/json"}, LAB, 1),
-        ({"content-type": "text/plain"}, BRICKGPT, 2),
-        ({"content-type": "text/plain; charset=utf-8"}, LDRAW, 1),
+        ({"content-type": "text/yaml"}, TWO_BRICKS, 2),
+        ({"content-type": "application/x-yaml; charset=utf-8"}, TWO_BRICKS, 2),
         ({"content-type": "application/json"}, JSON_PLAN, 1),  # a plan, not a lab task
     ]
     for headers, text, bricks in cases:
         r = c.post(VALIDATE, content=text.encode(), headers=headers)
         assert r.status_code == 200, (text, r.text)
         assert r.json()["bricks"] == bricks
-    for name, text, bricks in [("chair.txt", BRICKGPT, 2), ("task.json", LAB, 1), ("m", LDRAW, 1)]:
+    uploads = [("chair.txt", BRICKGPT, 2), ("chair", BRICKGPT, 2), ("task.json", LAB, 1)]
+    for name, text, bricks in [*uploads, ("m", LDRAW, 1)]:  # by extension, else content
         r = c.post(VALIDATE, files={"file": (name, text.encode())})
         assert r.status_code == 200, (name, r.text)
         assert r.json()["bricks"] == bricks
@@ -63,7 +65,7 @@ def test_invalid_plans_give_positions(server: Running) -> None:
     )
     assert r.status_code == 422
     assert r.json()["errors"][0]["line"] == 1
-    r = c.post(VALIDATE, content=b"\xff\xfe", headers={"content-type": "text/plain"})
+    r = c.post(VALIDATE, content=b"\xff\xfe", headers={"content-type": "application/yaml"})
     assert r.status_code == 422
     include = "version: 1\nbricks:\n  - include: /etc/hosts\n"
     r = c.post(VALIDATE, content=include.encode(), headers={"content-type": "application/yaml"})
@@ -95,7 +97,10 @@ def test_limits_and_content_types(server: Running) -> None:
     assert r.status_code == 413
     r = c.post(VALIDATE, files={"file": ("big.yaml", big)})
     assert r.status_code == 413
-    for kind in ("image/png", "application/xml", ""):
-        r = c.post(VALIDATE, content=b"x", headers={"content-type": kind})
-        assert r.status_code == 415, kind
+    # text/plain is what any page may send without a preflight: never a plan
+    for kind in ("image/png", "application/xml", "", "text/plain", "text/plain; charset=utf-8"):
+        for path in (VALIDATE, "/api/v1/jobs"):
+            r = c.post(path, content=TWO_BRICKS.encode(), headers={"content-type": kind})
+            assert r.status_code == 415, (kind, path)
+    assert "application/yaml" in r.json()["detail"]
     assert c.get("/api/v1/jobs").json()["total"] == 0
