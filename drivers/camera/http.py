@@ -9,10 +9,19 @@ a server that renders on request cannot show anything older than the request, wh
 receive time would stamp the frame later than it was taken, which is the unsafe direction
 for ``capture_after`` (a frame taken before a move ended must never pass for a later one).
 
+Deadline: one per capture, ``timeout_s`` seconds for the connect, the request, the
+headers and the body together, however the server paces its bytes (``DeadlineTransport``:
+every socket operation gets the time left; httpx's own timeouts are per operation). A
+capture that misses it raises ``DeviceTimeoutError`` within a scheduling slice of
+``timeout_s``, on the caller's thread, and its connection is closed; the next capture
+opens a new one. Environment proxies are not used (``trust_env=False``): the camera is on
+the cell's own network, and a proxy would bypass the deadline.
+
 Failures, each naming the URL: connection refused or lost -> ``DeviceNotConnectedError``; no
 connection or complete answer within the timeout -> ``DeviceTimeoutError``; a status other
-than 200, a body that is not a whole JPEG (or cannot be decoded), a malformed timestamp
-header -> ``ProtocolError``.
+than 200, a body that is not a whole JPEG (or cannot be decoded), an answer that is not
+HTTP or is cut off (the server closed mid-reply), a malformed timestamp header ->
+``ProtocolError``.
 """
 
 from __future__ import annotations
@@ -21,11 +30,14 @@ import threading
 import time
 
 import cv2
+import httpcore
 import httpx
 import numpy as np
 
 from drivers.base import Camera, Frame, Image
 from drivers.camera.config import HttpCameraConfig
+from drivers.camera.transport import DeadlineTransport
+from drivers.deadline import Deadline
 from drivers.errors import DeviceError, DeviceNotConnectedError, DeviceTimeoutError, ProtocolError
 
 TIMESTAMP_HEADER = "x-timestamp-ns"
@@ -44,7 +56,8 @@ class HttpCamera(Camera):
     """A snapshot camera over HTTP (``HttpCameraConfig``): ``capture`` is one GET.
 
     ``capture(timeout_s=...)`` bounds the whole request, seconds (default: the config's
-    ``timeout_s``); opening a connection is bounded by ``connect_timeout_s`` too. ``connect``
+    ``timeout_s``), as one deadline; opening a connection is bounded by
+    ``connect_timeout_s`` too. ``connect``
     takes one snapshot to check that the URL is a camera. Frames: ``seq`` counts this
     camera's frames from 1; ``meta`` has ``url``, ``t_source`` (``server`` or ``request``)
     and, if the server sends it, ``server_seq``. Thread-safe (captures are serialised).
@@ -55,6 +68,7 @@ class HttpCamera(Camera):
         self.url = config.url
         self.default_timeout_s = config.timeout_s
         self._client: httpx.Client | None = None
+        self._transport: DeadlineTransport | None = None
         self._lock = threading.Lock()
         self._seq = 0
 
@@ -66,13 +80,17 @@ class HttpCamera(Camera):
         with self._lock:
             if self._client is not None:
                 return
+            self._transport = DeadlineTransport()
             self._client = httpx.Client(
-                timeout=self._timeout(self.config.timeout_s), follow_redirects=False
+                transport=self._transport,
+                timeout=self._timeout(self.config.timeout_s),
+                follow_redirects=False,
+                trust_env=False,
             )
             try:
                 self._fetch(self.config.timeout_s)
             except DeviceError:
-                client, self._client = self._client, None
+                client, self._client, self._transport = self._client, None, None
                 client.close()
                 raise
             self._seq = 0
@@ -80,7 +98,7 @@ class HttpCamera(Camera):
     def disconnect(self) -> None:
         """Close the client and its connections. Idempotent."""
         with self._lock:
-            client, self._client = self._client, None
+            client, self._client, self._transport = self._client, None, None
         if client is not None:
             client.close()
 
@@ -101,11 +119,15 @@ class HttpCamera(Camera):
     def _fetch(self, timeout_s: float | None) -> tuple[Image, int, dict[str, str]]:
         """One GET, decoded: (image, t_ns, meta). The caller holds the lock."""
         limit = max(timeout_s if timeout_s is not None else self.default_timeout_s, MIN_TIMEOUT_S)
-        client = self._client
-        if client is None:
+        client, transport = self._client, self._transport
+        if client is None or transport is None:
             raise DeviceNotConnectedError(self.name, f"{self.url}: not connected")
         sent_ns = time.time_ns()
-        body, headers = self._get(client, limit)
+        transport.deadline = Deadline(limit)
+        try:
+            body, headers = self._get(client, limit)
+        finally:
+            transport.deadline = None
         image = self._decode(body, headers.get("content-type"))
         t_ns, t_source = self._timestamp(headers, sent_ns)
         meta = {"url": self.url, "t_source": t_source}
@@ -118,8 +140,7 @@ class HttpCamera(Camera):
 
     def _get(self, client: httpx.Client, limit_s: float) -> tuple[bytes, httpx.Headers]:
         """The body and headers of a 200 answer, read within ``limit_s`` seconds in all
-        (httpx's own timeouts bound each socket operation; the deadline bounds their sum)."""
-        deadline = time.monotonic() + limit_s
+        (the transport's deadline; httpx's own timeouts only bound each socket operation)."""
         try:
             with client.stream("GET", self.url, timeout=self._timeout(limit_s)) as response:
                 if response.status_code != HTTP_OK:
@@ -138,18 +159,16 @@ class HttpCamera(Camera):
                         raise ProtocolError(
                             self.name, f"GET {self.url}: body over {MAX_BODY_BYTES} bytes"
                         )
-                    if time.monotonic() > deadline:
-                        raise DeviceTimeoutError(
-                            self.name, f"GET {self.url}: no complete answer within {limit_s:g} s"
-                        )
                 return b"".join(chunks), response.headers
-        except httpx.TimeoutException as exc:
+        except (httpx.TimeoutException, httpcore.TimeoutException) as exc:
             raise DeviceTimeoutError(
-                self.name, f"GET {self.url}: no answer within {limit_s:g} s ({_describe(exc)})"
+                self.name,
+                f"GET {self.url}: no complete answer within {limit_s:g} s ({_describe(exc)})",
             ) from exc
-        except httpx.NetworkError as exc:  # refused, reset, unreachable
+        except (httpx.NetworkError, httpcore.NetworkError) as exc:  # refused, reset, unreachable
             raise DeviceNotConnectedError(self.name, f"GET {self.url}: {_describe(exc)}") from exc
-        except httpx.HTTPError as exc:  # malformed or truncated answer, bad URL, ...
+        except (httpx.HTTPError, httpcore.ProtocolError, httpcore.UnsupportedProtocol) as exc:
+            # not HTTP, cut off mid-reply, a bad URL, ...
             raise ProtocolError(self.name, f"GET {self.url}: {_describe(exc)}") from exc
 
     def _decode(self, body: bytes, content_type: str | None) -> Image:
