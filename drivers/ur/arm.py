@@ -6,6 +6,14 @@ the secondary interface (URScript programs out, runtime-exception messages in). 
 thread ("ur-reader") keeps the latest RTDE state and collects runtime exceptions; callers
 wait on a condition with a deadline, so no call blocks past its timeout.
 
+Deadlines: ``connect`` opens the three connections, runs the RTDE handshake and waits for
+the first data package within one ``timeout_s`` (``ensure_ready`` then has its own
+``recovery_timeout_s``); a Dashboard command and its reply line share one ``timeout_s``;
+a program's start (the done register showing its id) is awaited ``timeout_s``; a move
+``motion_timeout_s`` (or the call's); RTDE quiet for ``timeout_s`` fails any wait. Reads
+are given the time left, never a fresh socket timeout, so a peer that trickles bytes
+cannot stretch any of them.
+
 Motion handshake: each move is a program with a fresh id N that writes
 ``output_int_register[done_register]`` = -N before its ``movel`` and N after it. The
 controller "took" the move once RTDE shows -N or N; the move is complete once it shows N
@@ -31,6 +39,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from drivers.base import Arm
+from drivers.deadline import Deadline
 from drivers.errors import (
     DeviceError,
     DeviceFault,
@@ -144,23 +153,25 @@ class UrArm(Arm):
 
     def connect(self) -> None:
         """Open Dashboard, RTDE (handshake and start) and secondary; wait for the first
-        RTDE package; then ``ensure_ready`` if configured. Refused: ``DeviceNotConnectedError``;
-        a controller that breaks the protocol: ``ProtocolError``."""
+        RTDE package, all within ``timeout_s``; then ``ensure_ready`` if configured.
+        Refused: ``DeviceNotConnectedError``; a controller that breaks the protocol:
+        ``ProtocolError``; one that does not finish in time: ``DeviceTimeoutError``."""
         if self._connected:
             return
         cfg = self.config
+        deadline = Deadline(cfg.timeout_s)
         try:
-            self._dashboard.connect(cfg.host, cfg.dashboard_port, cfg.timeout_s)
-            self._rtde = self._open(cfg.rtde_port, "RTDE")
-            self._handshake(self._rtde, time.monotonic() + cfg.timeout_s)
-            self._secondary = self._open(cfg.secondary_port, "secondary")
+            self._dashboard.connect(cfg.host, cfg.dashboard_port, deadline.left())
+            self._rtde = self._open(cfg.rtde_port, "RTDE", deadline)
+            self._handshake(self._rtde, deadline.at)
+            self._secondary = self._open(cfg.secondary_port, "secondary", deadline)
             self._stopping.clear()
             self._failure = None
             self.packages_received = 0
             self._connected = True
             self._thread = threading.Thread(target=self._read_loop, name="ur-reader", daemon=True)
             self._thread.start()
-            first = self._wait(lambda s: True, cfg.timeout_s, "no RTDE data package")
+            first = self._wait(lambda s: True, deadline.left(), "no RTDE data package")
             self._next_id = abs(first.done_register) % MAX_PROGRAM_ID + 1
             if cfg.power_on_on_connect:
                 self.ensure_ready()
@@ -187,8 +198,11 @@ class UrArm(Arm):
         self._decoder = rtde.PacketDecoder()
         self._backlog.clear()
 
-    def _open(self, port: int, what: str) -> socket.socket:
-        host, timeout = self.config.host, self.config.timeout_s
+    def _open(self, port: int, what: str, deadline: Deadline) -> socket.socket:
+        host, timeout = self.config.host, deadline.left()
+        if timeout <= 0:  # (a zero socket timeout would mean non-blocking)
+            late = f"connect: {what} {host}:{port} not reached within {deadline.limit_s:g} s"
+            raise DeviceTimeoutError(self.name, late)
         try:
             sock = socket.create_connection((host, port), timeout=timeout)
         except TimeoutError:

@@ -2,7 +2,10 @@
 
 On connect the server greets with ``GREETING``. The command and reply strings below are
 the controller's own; ``docs/protocols/ur.md`` lists the subset with every reply.
-``DashboardClient`` is a blocking client with a timeout on every call.
+``DashboardClient`` is a blocking client with one deadline per call: the connect and its
+greeting, or a command and its reply line, end within their ``timeout_s`` however the
+server paces its bytes (a socket timeout alone bounds one read, and a server sending a byte
+at a time would hold a reply line for as long as it likes).
 """
 
 from __future__ import annotations
@@ -10,7 +13,8 @@ from __future__ import annotations
 import socket
 import threading
 
-from drivers.errors import DeviceNotConnectedError, DeviceTimeoutError, ProtocolError
+from drivers.deadline import Deadline
+from drivers.errors import DeviceError, DeviceNotConnectedError, DeviceTimeoutError, ProtocolError
 
 DEFAULT_PORT = 29999
 ENCODING = "utf-8"
@@ -63,8 +67,11 @@ class DashboardClient:
     """A blocking Dashboard connection; ``command`` is thread-safe.
 
     Failures: ``DeviceNotConnectedError`` (refused, closed, not connected),
-    ``DeviceTimeoutError`` (no reply in time), ``ProtocolError`` (wrong greeting, a line
-    over ``MAX_LINE_BYTES``)."""
+    ``DeviceTimeoutError`` (no whole reply line in time, or another command's still
+    pending), ``ProtocolError`` (wrong greeting, a line over ``MAX_LINE_BYTES``, the server
+    closing in the middle of a line). After a timeout or a protocol error the connection is
+    closed (a late reply would otherwise pass for the next command's), so later commands
+    raise ``DeviceNotConnectedError`` until ``connect`` again."""
 
     def __init__(self, device: str = "arm") -> None:
         self._device = device
@@ -73,59 +80,94 @@ class DashboardClient:
         self._lock = threading.Lock()
 
     def connect(self, host: str, port: int, timeout_s: float) -> None:
+        """Connect and read the greeting, both within ``timeout_s`` seconds."""
+        deadline = Deadline(timeout_s)
         try:
-            self._sock = socket.create_connection((host, port), timeout=timeout_s)
+            sock = socket.create_connection((host, port), timeout=timeout_s)
         except TimeoutError:
             raise DeviceTimeoutError(self._device, f"dashboard {host}:{port}: timeout") from None
         except OSError as e:
             raise DeviceNotConnectedError(self._device, f"dashboard {host}:{port}: {e}") from e
-        try:
-            greeting = self._read_line(timeout_s)
-        except Exception:
-            self.close()
-            raise
-        if greeting != GREETING:
-            self.close()
-            raise ProtocolError(self._device, f"dashboard greeting {greeting!r}")
+        with self._lock:
+            self._sock, self._buf = sock, bytearray()
+            greeting = self._read_line(deadline, "greeting")
+            if greeting != GREETING:
+                self._close()
+                raise ProtocolError(self._device, f"dashboard greeting {greeting!r}")
 
     def close(self) -> None:
         with self._lock:
-            if self._sock is not None:
-                self._sock.close()
-                self._sock = None
+            self._close()
+
+    def _close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        self._buf.clear()
 
     def command(self, text: str, timeout_s: float) -> str:
-        """Send one command line and return the reply line (without the newline)."""
-        with self._lock:
+        """Send one command line and return the reply line (without the newline), all
+        within ``timeout_s`` seconds (waiting for another thread's command included)."""
+        deadline = Deadline(timeout_s)
+        if not self._lock.acquire(timeout=timeout_s):
+            raise DeviceTimeoutError(
+                self._device, f"dashboard {text!r}: another command still waits for its reply"
+            )
+        try:
             if self._sock is None:
                 raise DeviceNotConnectedError(self._device, "dashboard not connected")
             try:
-                self._sock.settimeout(timeout_s)
+                self._sock.settimeout(self._left(deadline, text))
                 self._sock.sendall((text + NEWLINE).encode(ENCODING))
             except TimeoutError:
+                self._close()
                 raise DeviceTimeoutError(
                     self._device, f"dashboard {text!r}: send timeout"
                 ) from None
             except OSError as e:
+                self._close()
                 raise DeviceNotConnectedError(self._device, f"dashboard: {e}") from e
-            return self._read_line(timeout_s)
+            return self._read_line(deadline, text)
+        finally:
+            self._lock.release()
 
-    def _read_line(self, timeout_s: float) -> str:
+    def _left(self, deadline: Deadline, what: str) -> float:
+        left = deadline.left()
+        if left <= 0:
+            self._close()
+            raise DeviceTimeoutError(
+                self._device, f"dashboard {what!r}: no reply line within {deadline.limit_s:g} s"
+            )
+        return left
+
+    def _read_line(self, deadline: Deadline, what: str) -> str:
+        """One line by ``deadline``; the caller holds the lock. Any failure closes."""
         sock = self._sock
         assert sock is not None
-        sock.settimeout(timeout_s)
-        while (end := self._buf.find(b"\n")) < 0:
-            if len(self._buf) > MAX_LINE_BYTES:
-                raise ProtocolError(self._device, "dashboard reply line too long")
-            try:
-                chunk = sock.recv(MAX_LINE_BYTES)
-            except TimeoutError:
-                raise DeviceTimeoutError(self._device, "dashboard: no reply in time") from None
-            except OSError as e:
-                raise DeviceNotConnectedError(self._device, f"dashboard: {e}") from e
-            if not chunk:
-                raise DeviceNotConnectedError(self._device, "dashboard closed the connection")
-            self._buf += chunk
+        try:
+            while (end := self._buf.find(b"\n")) < 0:
+                if len(self._buf) > MAX_LINE_BYTES:
+                    raise ProtocolError(self._device, f"dashboard {what!r}: reply line too long")
+                try:
+                    sock.settimeout(self._left(deadline, what))
+                    chunk = sock.recv(MAX_LINE_BYTES)
+                except TimeoutError:
+                    raise DeviceTimeoutError(
+                        self._device,
+                        f"dashboard {what!r}: no reply line within {deadline.limit_s:g} s",
+                    ) from None
+                except OSError as e:
+                    raise DeviceNotConnectedError(self._device, f"dashboard: {e}") from e
+                if not chunk and self._buf:
+                    raise ProtocolError(
+                        self._device, f"dashboard {what!r}: closed in the middle of a line"
+                    )
+                if not chunk:
+                    raise DeviceNotConnectedError(self._device, "dashboard closed the connection")
+                self._buf += chunk
+        except DeviceError:
+            self._close()
+            raise
         line = bytes(self._buf[:end])
         del self._buf[: end + 1]
         return line.decode(ENCODING, errors="replace").rstrip("\r")
