@@ -3,8 +3,10 @@
 The register map is ``drivers.tool.registers`` (``docs/protocols/tool-modbus.md``). The
 synchronous ``Tool`` face runs pymodbus's async client on a private ``LoopThread``, one
 request at a time. Every call finishes within ``config.timeout_s`` (plus a small grace):
-pymodbus gets ``timeout_s / (retries + 1)`` per attempt, and the whole call is bounded
-again around it. Failures are the ``DeviceError`` family, never a pymodbus exception:
+pymodbus gets ``timeout_s / (retries + 1)`` per attempt (its wait is for the whole answer,
+however slowly it trickles), and the whole call, the wait for another thread's request
+included, is one deadline around it. Failures are the ``DeviceError`` family, never a
+pymodbus exception:
 
 * an exception response -> ``ModbusExceptionError`` (a ``DeviceFault``; ``code`` is the
   Modbus exception code, e.g. 2 illegal data address, 3 illegal data value);
@@ -33,6 +35,7 @@ from pymodbus.pdu import ModbusPDU
 
 from drivers.asyncloop import LoopThread
 from drivers.base import Tool, ToolStatus
+from drivers.deadline import Deadline
 from drivers.errors import (
     DeviceError,
     DeviceFault,
@@ -209,19 +212,28 @@ class ModbusTool(Tool):
     # -- one request ------------------------------------------------------------------------
 
     def _call(self, request: Request, what: str) -> ModbusPDU:
+        """One request, within one deadline of ``timeout_s`` plus grace, waiting for
+        another thread's request (they are serialised) included."""
         self.require_connected()
-        with self._lock:
+        deadline = Deadline(self.config.timeout_s + 2 * GRACE_S)
+        if not self._lock.acquire(timeout=deadline.left()):
+            raise DeviceTimeoutError(
+                self.name, f"{what}: another request still waits for its answer"
+            )
+        try:
             loop = self._loop
             if loop is None:
                 raise DeviceNotConnectedError(self.name, "not connected")
             future = loop.submit(self._execute(request, what))
             try:
-                return future.result(self.config.timeout_s + 2 * GRACE_S)
+                return future.result(deadline.left())
             except concurrent.futures.TimeoutError:
                 future.cancel()
                 raise DeviceTimeoutError(
                     self.name, f"{what}: no answer within {self.config.timeout_s:g} s"
                 ) from None
+        finally:
+            self._lock.release()
 
     async def _execute(self, request: Request, what: str) -> ModbusPDU:
         client, lost = self._client, self._lost

@@ -4,7 +4,9 @@ peers that misbehave: every fault is a ``DeviceError`` within the configured tim
 from __future__ import annotations
 
 import asyncio
+import random
 import socket
+import time
 from collections.abc import Callable, Iterator
 
 import pytest
@@ -218,11 +220,19 @@ Reply = Callable[[bytes], tuple[bytes, bool]]
 """A fake peer's answer to one request: bytes to send (maybe none) and whether to close."""
 
 
-class FakePeer:
-    """A TCP peer that answers each request with ``reply`` (on the test's loop thread)."""
+TRICKLE_S = 0.05
+"""A slow peer's pause between the bytes of an answer (the whole answer outlasts the call)."""
 
-    def __init__(self, reply: Reply) -> None:
+
+class FakePeer:
+    """A TCP peer that answers each request with ``reply`` (on the test's loop thread),
+    a byte every ``trickle_s`` if set; ``half_close``: after the answer, close only its
+    write side (the driver can still send, nothing more comes back)."""
+
+    def __init__(self, reply: Reply, *, trickle_s: float | None = None, half_close: bool = False):
         self.reply = reply
+        self.trickle_s = trickle_s
+        self.half_close = half_close
         self._server: asyncio.Server | None = None
         self._writers: list[asyncio.StreamWriter] = []
 
@@ -235,9 +245,14 @@ class FakePeer:
         try:
             while request := await reader.read(512):
                 data, close = self.reply(request)
-                if data:
-                    writer.write(data)
+                for part in [data] if self.trickle_s is None else [bytes([b]) for b in data]:
+                    writer.write(part)
                     await writer.drain()
+                    if self.trickle_s is not None:
+                        await asyncio.sleep(self.trickle_s)
+                if self.half_close and writer.can_write_eof():
+                    writer.write_eof()
+                    continue  # keep reading what the driver sends, answer nothing
                 if close:
                     break
         except ConnectionError:
@@ -293,20 +308,37 @@ REPLIES: dict[str, tuple[Reply, type[DeviceError]]] = {
     ),
     "truncated, then silent": (lambda r: (good_status(r)[:11], False), DeviceTimeoutError),
     "truncated, then closed": (lambda r: (good_status(r)[:11], True), ProtocolError),
+    "trickled answer": (lambda r: (good_status(r), False), DeviceTimeoutError),
+    "random bytes": (lambda r: (random.Random(13).randbytes(64), False), DeviceTimeoutError),
+    # pymodbus skips what is not a Modbus frame: the call ends at its deadline
+    "wrong protocol": (lambda r: (b"HTTP/1.1 400 Bad Request\r\n\r\n", False), DeviceTimeoutError),
+    "half-closed mid-frame": (lambda r: (good_status(r)[:11], False), ProtocolError),
 }
+PEER_OPTIONS: dict[str, dict[str, float | bool]] = {
+    "trickled answer": {"trickle_s": TRICKLE_S},
+    "half-closed mid-frame": {"half_close": True},
+}
+
+
+def returned_in_time(elapsed_s: float, timeout_s: float) -> bool:
+    """Generous for a loaded machine: the point is that the call returns at all."""
+    return elapsed_s <= 3 * timeout_s + 1.0
 
 
 @pytest.mark.parametrize("case", list(REPLIES))
 @pytest.mark.parametrize("retries", [0, 1])
 def test_misbehaving_peer(loop: LoopThread, case: str, retries: int) -> None:
     reply, error = REPLIES[case]
-    peer = FakePeer(reply)
+    peer = FakePeer(reply, **PEER_OPTIONS.get(case, {}))  # type: ignore[arg-type]
     port = loop.run(peer.start())
     tl = ModbusTool(config(port, timeout_s=FAST_TIMEOUT_S, retries=retries))
     try:
         tl.connect()
+        started = time.monotonic()
         with pytest.raises(error):
             tl.status()
+        elapsed = time.monotonic() - started
+        assert returned_in_time(elapsed, FAST_TIMEOUT_S), f"status took {elapsed:.1f} s"
         # whatever happened, the next call fails cleanly too (or works if still connected)
         with pytest.raises(DeviceError):
             tl.status()
