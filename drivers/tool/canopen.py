@@ -14,7 +14,10 @@ a status read after ``set_led`` sees the change. Failures are the ``DeviceError`
 * SDO abort -> ``SdoAbortError`` (a ``DeviceFault``; ``code`` is the 32-bit abort code,
   e.g. 0x06090031 value too high, 0x06020000 no such object);
 * no SDO answer within ``config.timeout_s``, or no TPDO within it (a silent node)
-  -> ``DeviceTimeoutError``;
+  -> ``DeviceTimeoutError``; one SDO transfer (expedited or segmented, the wait for
+  another thread's transfer included) has one deadline of ``timeout_s``: canopen's own
+  response timeout is per response, and a segmented upload is one response per 7 bytes,
+  so a node trickling segments would otherwise hold the call for as long as it likes;
 * the bus cannot be opened or a send fails -> ``DeviceNotConnectedError``;
 * an unexpected SDO answer, a short TPDO or a foreign identity -> ``ProtocolError``.
 """
@@ -30,11 +33,13 @@ from typing import TypeVar
 
 import can
 import canopen
-from canopen.objectdictionary import ODRecord, ODVariable
+from canopen.objectdictionary import ObjectDictionary, ODRecord, ODVariable
 from canopen.pdo.base import PdoMap
+from canopen.sdo.client import SdoClient
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from drivers.base import Tool, ToolStatus
+from drivers.deadline import Deadline
 from drivers.errors import (
     DeviceFault,
     DeviceNotConnectedError,
@@ -62,6 +67,29 @@ class SdoAbortError(DeviceFault):
     def __init__(self, device: str, what: str, code: int) -> None:
         text = SdoAbortedError.CODES.get(code, "unknown abort code")
         super().__init__(device, f"{what}: SDO abort 0x{code:08X} ({text})", code)
+
+
+class _DeadlineSdoClient(SdoClient):
+    """canopen's SDO client, each wait for a response capped at the time left before
+    ``deadline`` (the whole transfer's; ``None``: only the per-response timeout)."""
+
+    def __init__(self, rx_cobid: int, tx_cobid: int, od: ObjectDictionary) -> None:
+        super().__init__(rx_cobid, tx_cobid, od)  # type: ignore[no-untyped-call]
+        self.deadline: Deadline | None = None
+
+    def read_response(self) -> bytes:
+        deadline = self.deadline
+        if deadline is None:
+            return bytes(super().read_response())  # type: ignore[no-untyped-call]
+        left = deadline.left()
+        if left <= 0:
+            raise SdoCommunicationError("No SDO response received (transfer deadline passed)")
+        per_response = self.RESPONSE_TIMEOUT
+        self.RESPONSE_TIMEOUT = min(per_response, left)
+        try:
+            return bytes(super().read_response())  # type: ignore[no-untyped-call]
+        finally:
+            self.RESPONSE_TIMEOUT = per_response
 
 
 @dataclass(frozen=True)
@@ -110,8 +138,13 @@ class CanopenTool(Tool):
             node = canopen.RemoteNode(self.config.node_id, eds)
         except (OSError, ValueError, KeyError) as exc:
             raise DeviceNotConnectedError(self.name, f"cannot load EDS {eds}: {exc}") from exc
-        node.sdo.RESPONSE_TIMEOUT = self.config.timeout_s
-        node.sdo.MAX_RETRIES = 1
+        # the node's SDO channel, replaced (before it joins the network, which subscribes
+        # the channel) by one that keeps a transfer's deadline
+        sdo = _DeadlineSdoClient(node.sdo.rx_cobid, node.sdo.tx_cobid, node.object_dictionary)
+        node.sdo_channels[node.sdo_channels.index(node.sdo)] = sdo
+        node.sdo = sdo
+        sdo.RESPONSE_TIMEOUT = self.config.timeout_s
+        sdo.MAX_RETRIES = 1
         network = canopen.Network()
         network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
         network.add_node(node)
@@ -169,22 +202,33 @@ class CanopenTool(Tool):
     # -- SDO --------------------------------------------------------------------------------
 
     def _guard(self, what: str, fn: Callable[[], T]) -> T:
+        """``fn``, one SDO transfer, within one deadline of ``timeout_s``."""
         self.require_connected()
-        with self._sdo_lock:
-            try:
-                return fn()
-            except SdoAbortedError as exc:
-                raise SdoAbortError(self.name, what, exc.code) from exc
-            except SdoCommunicationError as exc:
-                if "No SDO response" in str(exc):
-                    raise DeviceTimeoutError(
-                        self.name,
-                        f"{what}: node {self.config.node_id} did not answer within "
-                        f"{self.config.timeout_s:g} s",
-                    ) from exc
-                raise ProtocolError(self.name, f"{what}: {exc}") from exc
-            except can.CanError as exc:
-                raise DeviceNotConnectedError(self.name, f"{what}: {exc}") from exc
+        deadline = Deadline(self.config.timeout_s)
+        if not self._sdo_lock.acquire(timeout=self.config.timeout_s):
+            raise DeviceTimeoutError(self.name, f"{what}: another SDO transfer is still running")
+        node = self._node
+        sdo = node.sdo if node is not None else None
+        try:
+            if isinstance(sdo, _DeadlineSdoClient):
+                sdo.deadline = deadline
+            return fn()
+        except SdoAbortedError as exc:
+            raise SdoAbortError(self.name, what, exc.code) from exc
+        except SdoCommunicationError as exc:
+            if "No SDO response" in str(exc):
+                raise DeviceTimeoutError(
+                    self.name,
+                    f"{what}: node {self.config.node_id} did not answer within "
+                    f"{self.config.timeout_s:g} s",
+                ) from exc
+            raise ProtocolError(self.name, f"{what}: {exc}") from exc
+        except can.CanError as exc:
+            raise DeviceNotConnectedError(self.name, f"{what}: {exc}") from exc
+        finally:
+            if isinstance(sdo, _DeadlineSdoClient):
+                sdo.deadline = None
+            self._sdo_lock.release()
 
     def _variable(self, index: int, subindex: int) -> ODVariable:
         node = self._node

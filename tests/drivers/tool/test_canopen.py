@@ -1,8 +1,11 @@
 """``CanopenTool`` against the simulated CANopen node on python-can's in-process virtual
-bus: SDO configuration, the TPDO's live values, SDO aborts and silent nodes."""
+bus: SDO configuration, the TPDO's live values, SDO aborts and silent nodes; and a rogue
+SDO server that trickles, garbles or abandons a transfer."""
 
 from __future__ import annotations
 
+import random
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -10,7 +13,13 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 
-from drivers.errors import DeviceNotConnectedError, DeviceTimeoutError, ProtocolError, ToolFault
+from drivers.errors import (
+    DeviceError,
+    DeviceNotConnectedError,
+    DeviceTimeoutError,
+    ProtocolError,
+    ToolFault,
+)
 from drivers.tool import registers as reg
 from drivers.tool.canopen import CanopenTool, SdoAbortError
 from drivers.tool.config import CanopenToolConfig
@@ -193,3 +202,90 @@ def test_missing_eds(channel: str) -> None:
     tl = CanopenTool(config(channel, eds="/nonexistent/tool.eds"))
     with pytest.raises(DeviceNotConnectedError, match="EDS"):
         tl.connect()
+
+
+# -- a rogue SDO server: one deadline per transfer ---------------------------------------------
+
+NODE_ID = 9
+SDO_REQUEST, SDO_RESPONSE = 0x600 + NODE_ID, 0x580 + NODE_ID
+CCS_INITIATE_UPLOAD, CCS_UPLOAD_SEGMENT = 2, 3
+SEGMENTED_UPLOAD_OF_SIZE = 0x41  # scs 2, size indicated, not expedited
+PEER_TIMEOUT_S = 1.0
+TRICKLE_S = 0.25
+"""The rogue's pause before each segment: inside canopen's per-response timeout."""
+PEER_LIFETIME_S = 30.0
+"""The rogue stops by itself after this long (the test has failed by then)."""
+
+
+class RogueSdoServer:
+    """Answers node 9's SDO uploads on the virtual bus, misbehaving as ``mode`` says:
+    ``trickled`` (a 4000-byte segmented upload, a segment every ``TRICKLE_S``),
+    ``abandoned`` (the upload starts, no segment ever comes), ``garbage`` (an answer
+    with no valid command specifier), ``silent``."""
+
+    def __init__(self, channel: str, mode: str) -> None:
+        self.mode = mode
+        self._bus = can.Bus(interface="virtual", channel=channel)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rogue-sdo", daemon=True)
+
+    def __enter__(self) -> RogueSdoServer:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._bus.shutdown()
+
+    def _answer(self, data: bytes) -> None:
+        self._bus.send(can.Message(arbitration_id=SDO_RESPONSE, data=data, is_extended_id=False))
+
+    def _run(self) -> None:
+        end = time.monotonic() + PEER_LIFETIME_S
+        while not self._stop.is_set() and time.monotonic() < end:
+            msg = self._bus.recv(0.05)
+            if msg is None or msg.arbitration_id != SDO_REQUEST or self.mode == "silent":
+                continue
+            request = bytes(msg.data)
+            if request[0] >> 5 == CCS_INITIATE_UPLOAD:
+                if self.mode == "garbage":
+                    self._answer(b"\xff" + random.Random(13).randbytes(7))
+                else:
+                    size = (4000).to_bytes(4, "little")
+                    self._answer(bytes([SEGMENTED_UPLOAD_OF_SIZE]) + request[1:4] + size)
+            elif (
+                request[0] >> 5 == CCS_UPLOAD_SEGMENT
+                and self.mode == "trickled"
+                and not self._stop.wait(TRICKLE_S)
+            ):
+                self._answer(bytes([request[0] & 0x10]) + bytes(7))  # 7 bytes, more to come
+
+
+@pytest.mark.parametrize(
+    ("mode", "error"),
+    [
+        ("trickled", DeviceTimeoutError),
+        ("abandoned", DeviceTimeoutError),
+        ("garbage", ProtocolError),
+        ("silent", DeviceTimeoutError),
+    ],
+)
+def test_rogue_sdo_server_ends_the_read_in_time(
+    world: ForceWorld, channel: str, mode: str, error: type[DeviceError]
+) -> None:
+    node = CanopenToolNode(world, channel=channel)
+    node.start()
+    tl = CanopenTool(config(channel, timeout_s=PEER_TIMEOUT_S))
+    try:
+        tl.connect()  # the simulated node answers connect's SDO; then the rogue takes over
+        node.stop()
+        with RogueSdoServer(channel, mode):
+            started = time.monotonic()
+            with pytest.raises(error, match="read 0x2102"):
+                tl.read_object(reg.OD_FORCE)
+            elapsed = time.monotonic() - started
+        assert elapsed <= 3 * PEER_TIMEOUT_S + 1.0, f"the SDO read took {elapsed:.1f} s"
+    finally:
+        tl.disconnect()
+        node.stop()
