@@ -15,6 +15,7 @@ from eif_exec.store.base import (
     SchemaVersionError,
     SourceFormat,
     StepRecord,
+    StoreBusyError,
     StoreError,
     StoreTotals,
 )
@@ -35,6 +36,7 @@ __all__ = [
     "SourceFormat",
     "SqliteStore",
     "StepRecord",
+    "StoreBusyError",
     "StoreError",
     "StoreTotals",
 ]

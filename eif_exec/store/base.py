@@ -55,6 +55,11 @@ class StoreError(EifError):
     """The store could not do what was asked; nothing of that call was written."""
 
 
+class StoreBusyError(StoreError):
+    """A write could not start within the store's busy timeout: another writer (a thread
+    of this process, or another process) held the write lock all along."""
+
+
 class NotFoundError(StoreError):
     """No record with that id."""
 

@@ -9,8 +9,10 @@ one fsync per event.
 
 Threads: one connection per thread (``threading.local``), so API readers run beside the
 executor's writes on WAL snapshots; writes take an in-process lock and ``BEGIN
-IMMEDIATE`` (with a busy timeout for other processes). Every public call that writes is
-one transaction: it commits whole or not at all.
+IMMEDIATE``. One deadline per write, ``busy_timeout_s``, covers both waits: the lock (a
+thread of this process writing) and SQLite's busy handler (another process writing); a
+write that cannot start by then raises ``StoreBusyError`` and writes nothing. Every public
+call that writes is one transaction: it commits whole or not at all.
 
 Tables: ``schema.sql`` beside this module (``docs/store.md`` describes them).
 """
@@ -21,6 +23,7 @@ import json
 import os
 import sqlite3
 import threading
+import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from functools import cache
@@ -57,6 +60,7 @@ from eif_exec.store.base import (
     SchemaVersionError,
     SourceFormat,
     StepRecord,
+    StoreBusyError,
     StoreError,
     StoreTotals,
     new_job_id,
@@ -65,6 +69,9 @@ from eif_exec.store.base import (
 SCHEMA_VERSION = 1
 """``PRAGMA user_version`` of ``schema.sql``; bump it with a migration."""
 APPLICATION_ID = 0x45494645  # "EIFE": marks the file as an eif-exec store
+BUSY_SLACK_S = 0.01
+"""A wait for this process's write lock longer than this shortens SQLite's busy timeout."""
+MS_PER_S = 1000
 
 
 @cache
@@ -127,8 +134,8 @@ class SqliteStore(JobStore):
     the schema on first open). ``SchemaVersionError`` if the file holds a newer schema or
     is not an eif-exec store; ``StoreError`` if it is not a database at all.
 
-    ``busy_timeout_s`` bounds how long a write waits for another *process* holding the
-    write lock (threads of this process queue on a lock instead).
+    ``busy_timeout_s`` bounds how long a write waits to start, for this process's other
+    writers and another process's together (``StoreBusyError`` after it).
     """
 
     def __init__(
@@ -201,9 +208,9 @@ class SqliteStore(JobStore):
     @contextmanager
     def _write(self) -> Iterator[sqlite3.Connection]:
         """One write transaction; rolled back if the body raises. sqlite errors come out
-        as ``StoreError``."""
+        as ``StoreError`` (``StoreBusyError``: not started within ``busy_timeout_s``)."""
         conn = self._conn()
-        with self._write_lock:
+        with self._write_lock_within(conn):
             try:
                 conn.execute("BEGIN IMMEDIATE")
                 try:
@@ -214,7 +221,36 @@ class SqliteStore(JobStore):
                         conn.execute("ROLLBACK")
                     raise
             except sqlite3.Error as e:
+                if getattr(e, "sqlite_errorcode", None) == sqlite3.SQLITE_BUSY:
+                    raise StoreBusyError(
+                        f"{self.path}: another process held the write lock for"
+                        f" {self._busy_timeout_s:g} s"
+                    ) from e
                 raise StoreError(f"{self.path}: {e}") from e
+
+    @contextmanager
+    def _write_lock_within(self, conn: sqlite3.Connection) -> Iterator[None]:
+        """This process's write lock, then ``conn``'s busy timeout shortened to what is
+        left of ``busy_timeout_s`` (restored after), so the two waits share one deadline."""
+        started = time.monotonic()
+        if not self._write_lock.acquire(timeout=self._busy_timeout_s):
+            raise StoreBusyError(
+                f"{self.path}: another write of this process held the lock for"
+                f" {self._busy_timeout_s:g} s"
+            )
+        try:
+            waited = time.monotonic() - started
+            shortened = waited > BUSY_SLACK_S
+            if shortened:
+                left_ms = max(1, round((self._busy_timeout_s - waited) * MS_PER_S))
+                conn.execute(f"PRAGMA busy_timeout = {left_ms}")
+            try:
+                yield
+            finally:
+                if shortened:
+                    conn.execute(f"PRAGMA busy_timeout = {round(self._busy_timeout_s * MS_PER_S)}")
+        finally:
+            self._write_lock.release()
 
     @contextmanager
     def _read(self, snapshot: bool = False) -> Iterator[sqlite3.Connection]:
@@ -243,7 +279,7 @@ class SqliteStore(JobStore):
             raise StoreError(f"{self.path}: cannot open the store: {e}") from e
 
     def _check_or_create(self, conn: sqlite3.Connection) -> None:
-        with self._write_lock:
+        with self._write_lock_within(conn):
             conn.execute("BEGIN IMMEDIATE")  # two processes opening a new file: one creates
             try:
                 version = conn.execute("PRAGMA user_version").fetchone()[0]

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import textwrap
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import get_args
@@ -41,6 +42,7 @@ from eif_exec.store import (
     NotQueuedError,
     SchemaVersionError,
     SqliteStore,
+    StoreBusyError,
     StoreError,
 )
 from eif_exec.store.sqlite import SCHEMA_VERSION, schema_statements
@@ -684,3 +686,66 @@ def test_sigkill_mid_run_loses_no_committed_step_and_leaves_nothing_half_written
             if events and isinstance(events[-1], StepStarted):
                 assert job.current_step == events[-1].step_id
         assert store.mark_interrupted() == [j.id for j in jobs if j.state == "running"][::-1]
+
+
+# -- the busy timeout: one deadline per write ----------------------------------------------
+
+BUSY_TIMEOUT_S = 0.3
+
+
+def returned_in_time(elapsed_s: float, timeout_s: float) -> bool:
+    """Generous for a loaded machine: the point is that the write returns at all."""
+    return elapsed_s <= 3 * timeout_s + 1.0
+
+
+def test_a_write_stuck_in_this_process_bounds_the_next(tmp_path: Path, program: Program) -> None:
+    with SqliteStore(tmp_path / "eif.sqlite", busy_timeout_s=BUSY_TIMEOUT_S) as store:
+        job = new_job(store, program)
+        outcome: list[BaseException | None] = []
+
+        def write() -> None:
+            try:
+                store.set_state(job.id, "running")
+                outcome.append(None)
+            except BaseException as e:
+                outcome.append(e)
+
+        # a writer of this process stuck inside its transaction (an I/O stall) holds the
+        # process's write lock; the next write gives up at its deadline instead of queueing
+        stuck = store._write_lock
+        stuck.acquire()
+        writer = threading.Thread(target=write, name="store-writer")
+        try:
+            started = time.monotonic()
+            writer.start()
+            writer.join(3 * BUSY_TIMEOUT_S + 1.0)
+            elapsed = time.monotonic() - started
+            assert not writer.is_alive(), "the write waited past its busy timeout"
+        finally:
+            stuck.release()
+            writer.join()
+        assert returned_in_time(elapsed, BUSY_TIMEOUT_S)
+        assert len(outcome) == 1
+        assert isinstance(outcome[0], StoreBusyError)
+        assert "another write of this process" in str(outcome[0])
+        assert store.get_job(job.id).state == "queued"  # nothing written
+        store.set_state(job.id, "running")  # and the next write, unblocked, works
+        assert store.get_job(job.id).state == "running"
+
+
+def test_another_process_holding_the_lock_is_store_busy(tmp_path: Path, program: Program) -> None:
+    path = tmp_path / "eif.sqlite"
+    with SqliteStore(path, busy_timeout_s=BUSY_TIMEOUT_S) as store:
+        job = new_job(store, program)
+        other = sqlite3.connect(path, isolation_level=None)  # as another process would
+        try:
+            other.execute("BEGIN IMMEDIATE")
+            started = time.monotonic()
+            with pytest.raises(StoreBusyError, match="another process held the write lock"):
+                store.set_state(job.id, "running")
+            assert returned_in_time(time.monotonic() - started, BUSY_TIMEOUT_S)
+            other.execute("ROLLBACK")
+        finally:
+            other.close()
+        store.set_state(job.id, "running")
+        assert store.get_job(job.id).state == "running"
