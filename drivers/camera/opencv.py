@@ -24,10 +24,18 @@ Timestamps are ``time.time_ns()``: for live sources when the grab returned (the 
 handed the frame over), minus the config's ``latency_s`` (the exposure-to-handover delay, 0
 unless measured); for files and stills when ``capture`` read it.
 
+Deadlines: ``connect`` opens the source and waits for a live source's first frame within
+one ``timeout_s``; FFmpeg's open and read timeouts (``CAP_PROP_OPEN_TIMEOUT_MSEC``,
+``CAP_PROP_READ_TIMEOUT_MSEC``, both ``timeout_s``) bound a stream URL's open (the whole
+HTTP exchange, however slowly the server answers) and each grab, so the grabber thread
+also stops within ``timeout_s`` of ``disconnect``; ``capture`` waits ``timeout_s`` for the
+grabber's next frame.
+
 Failures: a source that cannot be opened (no such file, device or stream) ->
-``DeviceNotConnectedError`` naming it; frames that stop coming within the timeout ->
-``DeviceTimeoutError``; a failed read -> ``DeviceError`` (for a live source after
-``MAX_READ_FAILURES`` in a row; the camera then needs ``disconnect``/``connect``).
+``DeviceNotConnectedError`` naming it (``DeviceTimeoutError`` if a stream's open ran out
+of time); frames that stop coming within the timeout -> ``DeviceTimeoutError``; a failed
+read -> ``DeviceError`` (for a live source after ``MAX_READ_FAILURES`` in a row; the
+camera then needs ``disconnect``/``connect``).
 """
 
 from __future__ import annotations
@@ -45,6 +53,7 @@ import numpy.typing as npt
 
 from drivers.base import Camera, Frame, Image
 from drivers.camera.config import OpenCvCameraConfig
+from drivers.deadline import Deadline
 from drivers.errors import DeviceError, DeviceNotConnectedError, DeviceTimeoutError
 
 log = logging.getLogger(__name__)
@@ -265,16 +274,17 @@ class OpenCvCamera(Camera):
     # -- lifecycle --------------------------------------------------------------------------
 
     def connect(self) -> None:
-        """Open the source (for a live one, wait up to ``timeout_s`` for its first frame).
-        ``DeviceNotConnectedError`` if it cannot be opened, ``DeviceTimeoutError`` if a live
-        source gives no frame in time."""
+        """Open the source and, for a live one, wait for its first frame, both within
+        ``timeout_s``. ``DeviceNotConnectedError`` if it cannot be opened,
+        ``DeviceTimeoutError`` if a stream's open or a live source's first frame is late."""
         with self._lock:
             if self._source is not None:
                 return
+            deadline = Deadline(self.config.timeout_s)
             source = self._open()
             if isinstance(source, _LiveSource):
                 try:
-                    source.wait_first(self.config.timeout_s)
+                    source.wait_first(deadline.left())
                 except DeviceError:
                     source.close()
                     raise
@@ -314,6 +324,7 @@ class OpenCvCamera(Camera):
         raise DeviceNotConnectedError(self.name, f"cannot open {self.label}: no such file")
 
     def _open_capture(self, source: int | str, params: list[int] | None = None) -> cv2.VideoCapture:
+        started = time.monotonic()
         try:
             if params:
                 cap = cv2.VideoCapture(source, cv2.CAP_ANY, params)
@@ -323,6 +334,10 @@ class OpenCvCamera(Camera):
             raise DeviceNotConnectedError(self.name, f"cannot open {self.label}: {exc}") from exc
         if not cap.isOpened():
             cap.release()
+            if params and time.monotonic() - started >= self.config.timeout_s:
+                raise DeviceTimeoutError(
+                    self.name, f"cannot open {self.label} within {self.config.timeout_s:g} s"
+                )
             raise DeviceNotConnectedError(self.name, f"cannot open {self.label}")
         return cap
 

@@ -22,6 +22,7 @@ from drivers.errors import DeviceError, DeviceNotConnectedError, DeviceTimeoutEr
 from sim.camera_server import CameraServer
 
 from . import HEIGHT_PX, WIDTH_PX, CounterRender, counter_image, read_counter
+from .peers import PEER_TIMEOUT_S, MisbehavingCamera, returned_in_time
 
 TIMEOUT_S = 5.0
 SHORT_TIMEOUT_S = 0.1
@@ -328,3 +329,63 @@ def test_refused_stream_url() -> None:
         url = f"http://127.0.0.1:{s.getsockname()[1]}/stream.mjpg"
         with pytest.raises(DeviceNotConnectedError, match=f"cannot open '{url}'"):
             camera(url, timeout_s=1.0).connect()
+
+
+# -- live sources: stream servers that misbehave ----------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("mode", "error"),
+    [
+        ("slow headers", DeviceTimeoutError),
+        ("silent", DeviceTimeoutError),
+        ("garbage", DeviceTimeoutError),  # FFmpeg reads on, for an end of the headers
+        ("half-closed mid-headers", DeviceNotConnectedError),
+    ],
+)
+def test_misbehaving_stream_server_ends_connect_in_time(
+    loop: LoopThread, mode: str, error: type[DeviceError]
+) -> None:
+    peer = MisbehavingCamera([mode])
+    peer.url = loop.run(peer.start())
+    try:
+        cam = camera(peer.url, timeout_s=PEER_TIMEOUT_S)
+        started = time.monotonic()
+        with pytest.raises(error, match="cannot open"):
+            cam.connect()
+        elapsed = time.monotonic() - started
+        assert returned_in_time(elapsed, PEER_TIMEOUT_S), f"connect took {elapsed:.1f} s"
+        assert not cam.is_connected
+    finally:
+        loop.run(peer.stop())
+
+
+def capture_until_it_fails(cam: OpenCvCamera, started: float) -> None:
+    """Capture the frames still in flight; the first capture to fail raises."""
+    while True:
+        cam.capture()
+        assert returned_in_time(time.monotonic() - started, PEER_TIMEOUT_S)
+
+
+def test_stalled_stream_times_out_and_the_grabber_stops(loop: LoopThread) -> None:
+    counter = CounterRender()
+    stalled, stall_over = threading.Event(), threading.Event()
+
+    def render() -> Image:
+        if stalled.is_set():
+            stall_over.wait(PEER_TIMEOUT_S * 10)  # the stream stops sending frames
+        return counter()
+
+    srv = CameraServer(render, mjpeg_fps=50.0)
+    loop.run(srv.start())
+    try:
+        with camera(srv.stream_url, timeout_s=PEER_TIMEOUT_S) as cam:
+            cam.capture()
+            stalled.set()
+            started = time.monotonic()
+            with pytest.raises(DeviceTimeoutError, match="no frame within"):
+                capture_until_it_fails(cam, started)
+        # disconnect joined the grabber: FFmpeg's read timeout ended its stuck grab
+    finally:
+        stall_over.set()
+        loop.run(srv.stop())
