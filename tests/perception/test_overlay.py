@@ -51,6 +51,7 @@ def test_the_recording_and_the_live_view_draw_the_same_shapes() -> None:
     ok, buf = cv2.imencode(".png", image)  # lossless, so the two drawings compare exactly
     assert ok
     live = cv2.imdecode(np.frombuffer(annotate_jpeg(buf.tobytes(), REPORT), np.uint8), 1)
+    assert live is not None
     expected = draw(image, shapes)
     # the live view re-encodes as JPEG: equal up to its loss, and far from the bare frame
     assert np.abs(live.astype(int) - expected.astype(int)).mean() < 2.0
