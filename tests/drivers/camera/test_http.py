@@ -19,10 +19,16 @@ from drivers.asyncloop import LoopThread
 from drivers.base import Image
 from drivers.camera.config import HttpCameraConfig
 from drivers.camera.http import HttpCamera
-from drivers.errors import DeviceNotConnectedError, DeviceTimeoutError, ProtocolError
+from drivers.errors import (
+    DeviceError,
+    DeviceNotConnectedError,
+    DeviceTimeoutError,
+    ProtocolError,
+)
 from sim.camera_server import AppServer, CameraServer
 
 from . import CounterRender, counter_image, read_counter
+from .peers import PEER_TIMEOUT_S, MisbehavingCamera, returned_in_time
 
 SHORT_TIMEOUT_S = 0.3
 TIMEOUT_S = 5.0
@@ -228,3 +234,53 @@ def test_server_going_away_then_coming_back(
             assert read_counter(cam.capture().image) == 1
         finally:
             loop.run(again.stop())
+
+
+# -- misbehaving peers: one deadline for connect, headers and body ----------------------------
+
+
+@pytest.fixture
+def misbehaving(loop: LoopThread) -> Iterator[Callable[[list[str]], MisbehavingCamera]]:
+    """Start a MisbehavingCamera with the given modes (its ``url`` set). Stopped after."""
+    peers: list[MisbehavingCamera] = []
+
+    def start(modes: list[str]) -> MisbehavingCamera:
+        peer = MisbehavingCamera(modes)
+        peers.append(peer)
+        peer.url = loop.run(peer.start())
+        return peer
+
+    yield start
+    for peer in peers:
+        loop.run(peer.stop())
+
+
+@pytest.mark.parametrize(
+    ("mode", "error"),
+    [
+        ("slow headers", DeviceTimeoutError),
+        ("slow body", DeviceTimeoutError),
+        ("silent", DeviceTimeoutError),
+        ("garbage", ProtocolError),
+        ("wrong protocol", DeviceTimeoutError),
+        ("half-closed mid-headers", ProtocolError),
+        ("half-closed mid-body", ProtocolError),
+    ],
+)
+def test_misbehaving_peer_ends_the_capture_in_time(
+    loop: LoopThread,
+    misbehaving: Callable[[list[str]], MisbehavingCamera],
+    mode: str,
+    error: type[DeviceError],
+) -> None:
+    # connect's probe is answered well, the capture misbehaves, the next one is good again
+    peer = misbehaving(["good", mode, "good"])
+    with camera(peer.url, timeout_s=PEER_TIMEOUT_S) as cam:
+        started = time.monotonic()
+        with pytest.raises(error, match=peer.url):
+            cam.capture()
+        elapsed = time.monotonic() - started
+        assert returned_in_time(elapsed, PEER_TIMEOUT_S), f"capture took {elapsed:.1f} s"
+        # the camera hung up on the misbehaving connection: no socket kept for it
+        loop.run(peer.wait_hung_up_on(mode), PEER_TIMEOUT_S * 3)
+        assert read_counter(cam.capture().image) == 5  # the next capture works
