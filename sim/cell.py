@@ -36,6 +36,10 @@ log = logging.getLogger(__name__)
 DEFAULT_BOARD = Pose(x_mm=300.0)
 DEFAULT_STOCK = Pose(y_mm=-300.0)
 DEFAULT_STUDS = (32, 32)
+SIM_CAMERA_TIMEOUT_S = 10.0
+"""The simulated camera renders each frame on the CPU the executor and its perception share
+(a real camera's frame is ready in milliseconds): on a busy machine a render can take
+seconds, which is the machine, not a lost camera."""
 
 
 def empty_world(physics: PhysicsConfig | None = None, seed: int = 0) -> World:
@@ -175,7 +179,9 @@ class SimCell:
             ),
             tool=tool_config,
             camera=HttpCameraConfig(
-                type="http", url=f"http://{host}:{self.ports['camera_http']}/snapshot.jpg"
+                type="http",
+                url=f"http://{host}:{self.ports['camera_http']}/snapshot.jpg",
+                timeout_s=SIM_CAMERA_TIMEOUT_S,
             ),
             board=PlateCalibration(pose=self.world.plates["board"].nominal),
             stock=PlateCalibration(pose=self.world.plates["stock"].nominal),
