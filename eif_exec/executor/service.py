@@ -21,6 +21,7 @@ from eif_exec.executor.runner import Job, JobControl
 from eif_exec.program import Program
 from eif_exec.recorder import McapRecorder, read_any
 from eif_exec.store.base import IllegalTransitionError, JobRecord, JobStore
+from perception.camera import CameraConfig
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +63,11 @@ def run_stored_job(
         bus = EventBus()
         bus.persist = store.persist
     bus.resume_numbering(job_id, store.last_seq(job_id))
-    recorder = _recorder(recording, program, job_id, metadata, store) if recording else None
+    recorder = (
+        _recorder(recording, program, job_id, metadata, store, cell.perception.config)
+        if recording
+        else None
+    )
     guard = _RecordingGuard(recorder, bus, store, job_id) if recorder is not None else None
     unsubscribe = [bus.subscribe(fn) for fn in ((guard,) if guard else ()) + listeners]
     failed = False
@@ -142,8 +147,10 @@ def _recorder(
     job_id: str,
     metadata: dict[str, str | dict[str, object]] | None,
     store: JobStore,
+    camera: CameraConfig,
 ) -> McapRecorder:
-    """A recorder for the job's file; an interrupted run's file is carried over into it.
+    """A recorder for the job's file (with ``camera``'s calibration); an interrupted run's
+    file is carried over into it.
 
     The earlier file is moved aside first and removed only once its content is in the new
     one, so a run killed while carrying over loses nothing (the next one starts from the
@@ -154,7 +161,7 @@ def _recorder(
     if not aside.exists() and path.exists() and path.stat().st_size > 0:
         os.replace(path, aside)
     earlier = read_any(aside) if aside.exists() else None
-    recorder = McapRecorder(path, program, {**(metadata or {})}, job_id=job_id)
+    recorder = McapRecorder(path, program, {**(metadata or {})}, camera=camera, job_id=job_id)
     if earlier is not None:
         recorder.carry_over(earlier)
         # what was written to the store around any bus since (a restarted service marking

@@ -1,8 +1,9 @@
-"""The Foxglove messages of a recording, built from our data: camera images, image
-annotations, the scene of plate and bricks, frame transforms and log lines.
+"""The Foxglove messages of a recording, built from our data: camera images, their
+calibration, image annotations, the scene of plate and bricks, frame transforms and log
+lines.
 
-Pure functions to the message dicts (or, for images, the JSON bytes) that the schemas in
-``schemas`` describe; no file I/O. ``mcap_recorder.McapRecorder`` decides what to write
+Pure functions to the message dicts (or, for images, the JSON bytes) that Foxglove's own
+schemas in ``schemas`` describe; no file I/O. ``mcap_recorder.McapRecorder`` decides what to write
 when and writes it. Units: the messages are in metres and seconds as Foxglove expects;
 the arguments are in mm, degrees and ns since the epoch, as everywhere in eif-exec.
 """
@@ -20,6 +21,7 @@ from eif_exec.core.bricks import brick_type
 from eif_exec.core.geometry import BRICK_HEIGHT_MM, PLATE_HEIGHT_MM, STUD_PITCH_MM, Pose
 from eif_exec.program import RobotPose
 from eif_exec.recorder import schemas
+from perception.camera import CameraConfig
 from perception.overlay import Circle, Cross, Dot, Polyline, overlay
 from perception.report import MeasurementReport
 
@@ -78,9 +80,11 @@ def quaternion_rpy(roll_deg: float, pitch_deg: float, yaw_deg: float) -> dict[st
 
 
 _IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-_CAMERA_IN_TOOL = {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
-"""Nominal camera orientation in the tool: looking down the tool's -z (180 deg about x), so
-the optical frame's +z points into the image; not a calibration."""
+_CAMERA_IN_TOOL = {"x": math.sqrt(0.5), "y": -math.sqrt(0.5), "z": 0.0, "w": 0.0}
+"""Nominal orientation of the camera's optical frame (Foxglove's: +x right in the image, +y
+down, +z into it) in the tool: +x = tool -y, +y = tool -x, +z = tool -z (looking down the
+tool axis), as the executor reads images (``executor.motion.image_to_robot``) and the
+simulator renders them; 180 deg about (x - y) / sqrt 2. Not a calibration."""
 
 
 def _pose(x_mm: float, y_mm: float, z_mm: float, orientation: dict[str, float]) -> dict[str, Any]:
@@ -103,6 +107,29 @@ def compressed_image(t_ns: int, jpeg: bytes, frame_id: str) -> bytes:
             b'","format":"jpeg"}',
         )
     )
+
+
+def camera_calibration(t_ns: int, camera: CameraConfig, frame_id: str) -> dict[str, Any]:
+    """A ``foxglove.CameraCalibration`` of the EiF camera: the pinhole intrinsics perception
+    measures with (``camera.intrinsics``: size, fx, fy, cx, cy in px), no distortion
+    (``plumb_bob`` with D = 0: the camera config has no distortion terms), K the 3x3 and P
+    the 3x4 row-major matrices of those intrinsics, R the identity (a monocular camera).
+    ``frame_id`` must be the images' own: Foxglove pairs a calibration with an image only
+    when the two frame ids agree."""
+    intr = camera.intrinsics
+    cx, cy = intr.centre
+    fx, fy = intr.fx, intr.fy
+    return {
+        "timestamp": _time(t_ns),
+        "frame_id": frame_id,
+        "width": intr.width,
+        "height": intr.height,
+        "distortion_model": "plumb_bob",
+        "D": [0.0, 0.0, 0.0, 0.0, 0.0],
+        "K": [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        "P": [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+    }
 
 
 def _points_annotation(
@@ -130,7 +157,7 @@ def image_annotations(t_ns: int, report: MeasurementReport | None) -> dict[str, 
     stamp = _time(t_ns)
     circles: list[dict[str, Any]] = []
     points: list[dict[str, Any]] = []
-    labels: list[dict[str, Any]] = []
+    texts: list[dict[str, Any]] = []
     for s in overlay(report) if report is not None else ():
         if isinstance(s, Circle):
             circles.append(
@@ -153,7 +180,7 @@ def image_annotations(t_ns: int, report: MeasurementReport | None) -> dict[str, 
         elif isinstance(s, Polyline):
             points.append(_points_annotation(stamp, "LINE_STRIP", s.points, s.colour, s.thickness))
         else:
-            labels.append(
+            texts.append(
                 {
                     "timestamp": stamp,
                     "position": {"x": s.at[0], "y": s.at[1]},
@@ -163,7 +190,7 @@ def image_annotations(t_ns: int, report: MeasurementReport | None) -> dict[str, 
                     "background_color": _color(s.background),
                 }
             )
-    return {"circles": circles, "points": points, "labels": labels}
+    return {"circles": circles, "points": points, "texts": texts}
 
 
 # --- scene -------------------------------------------------------------------------------

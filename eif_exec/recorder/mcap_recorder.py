@@ -28,6 +28,8 @@ Channels (``docs/recording.md`` has the details), log times are the events' ``t_
 topic                  schema                        what
 =====================  ============================  =========================================
 /eif/camera            foxglove.CompressedImage      each ``FrameEvent``'s JPEG (eif_camera)
+/eif/camera_info       foxglove.CameraCalibration    the camera's intrinsics (eif_camera), at
+                                                     the start and with every frame
 /eif/annotations       foxglove.ImageAnnotations     knobs, pair midpoint, tool centre,
                                                      reflection, error, at the frame's time
 /eif/scene             foxglove.SceneUpdate          the plate and the bricks (board frame),
@@ -93,6 +95,7 @@ from eif_exec.recorder.foxglove import (
     TOOL_FRAME,
     BrickState,
     SceneBrick,
+    camera_calibration,
     compressed_image,
     dumps,
     image_annotations,
@@ -102,14 +105,16 @@ from eif_exec.recorder.foxglove import (
     static_transforms,
 )
 from eif_exec.recorder.read import Recording
+from perception.camera import CameraConfig
 
 log = logging.getLogger(__name__)
 
-RECORDING_FORMAT = "1"
+RECORDING_FORMAT = "2"
 """Bumped when channels or schemas change incompatibly (metadata ``recording_format``)."""
 
 TOPIC_SCHEMAS: dict[str, str] = {
     "/eif/camera": "foxglove.CompressedImage",
+    "/eif/camera_info": "foxglove.CameraCalibration",
     "/eif/annotations": "foxglove.ImageAnnotations",
     "/eif/scene": "foxglove.SceneUpdate",
     "/eif/tf": "foxglove.FrameTransform",
@@ -121,6 +126,11 @@ TOPIC_SCHEMAS: dict[str, str] = {
     "/eif/events": "eif.Event",
 }
 """Every channel of a recording and its schema name (all JSON)."""
+
+_COPIED_TOPICS = frozenset(
+    ("/eif/camera", "/eif/camera_info", "/eif/annotations", "/eif/defect/frame", "/eif/tf")
+)
+"""What ``carry_over`` copies as recorded (the rest is rebuilt from the events)."""
 
 _LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4}
 _JOB_STATE_LEVELS = {"failed": 4, "interrupted": 3, "cancelled": 3}
@@ -141,7 +151,10 @@ class McapRecorder:
     leaving the ``with`` block) completes it. ``program`` gives the scene (bricks, plate,
     frames) and the tool poses of the steps; ``metadata`` goes into the ``job`` metadata
     record (string values as they are, dict values as JSON), over the recorder's own keys
-    (plan, mode, versions).
+    (plan, mode, versions). ``camera`` is the cell's camera config (``Cell.perception.config``):
+    its intrinsics go on ``/eif/camera_info`` at the start and with every frame, so that
+    Foxglove can project the frames and draw the camera in 3D; None (a recording of events
+    without a known camera) leaves that channel empty.
 
     ``job_id`` filters the bus: events of other jobs are ignored; when None, the job of the
     first event is recorded. Calls are serialised by one lock, so any thread may publish.
@@ -165,6 +178,7 @@ class McapRecorder:
         program: Program,
         metadata: dict[str, str | dict[str, Any]] | None = None,
         *,
+        camera: CameraConfig | None = None,
         job_id: str | None = None,
         chunk_size: int = 256 * 1024,
         max_chunk_age_s: float = 1.0,
@@ -178,6 +192,7 @@ class McapRecorder:
             raise ValueError(f"chunk_size must be positive, not {chunk_size}")
         self.path = Path(path)
         self.program = program
+        self.camera = camera
         self.job_id = job_id
         self.error: str | None = None
         self.message_count = 0
@@ -221,6 +236,7 @@ class McapRecorder:
                     data=program_json(program).encode(),
                 )
             self._write_static_tf(t0)
+            self._write_calibration(t0)
             self._write_scene(t0, None)
             self._flush()
         except BaseException:
@@ -264,16 +280,15 @@ class McapRecorder:
         """Continue a job's recording after an interruption: what ``earlier`` (the killed
         run's file, read with ``read_any``) holds, then this run's events.
 
-        Camera frames, their annotations and the transforms are copied as recorded; the job
-        events are recorded again (which rebuilds the step, servo, defect, log and scene
-        messages, and the bricks' states). So the job stays one file.
+        Camera frames, their calibration and annotations and the transforms are copied as
+        recorded; the job events are recorded again (which rebuilds the step, servo, defect,
+        log and scene messages, and the bricks' states). So the job stays one file.
         """
-        copied = {"/eif/camera", "/eif/annotations", "/eif/defect/frame", "/eif/tf"}
         with self._lock:
             if self._closed or self.error is not None:
                 return
             for m in earlier.messages:
-                if m.topic in copied and m.topic in self._channels:
+                if m.topic in _COPIED_TOPICS and m.topic in self._channels:
                     self._write(m.topic, m.log_time_ns, m.data, m.sequence)
             for event in earlier.events():
                 if self.job_id is None or event.job_id == self.job_id:
@@ -374,6 +389,7 @@ class McapRecorder:
             self._write(
                 "/eif/camera", event.t_ns, compressed_image(event.t_ns, event.jpeg, CAMERA_FRAME)
             )
+            self._write_calibration(event.t_ns)
             annotations = image_annotations(event.t_ns, event.measurement)
             self._write("/eif/annotations", event.t_ns, dumps(annotations))
             self._maybe_flush(event.t_ns)
@@ -469,6 +485,14 @@ class McapRecorder:
     def _write_static_tf(self, t_ns: int) -> None:
         for msg in static_transforms(t_ns, self.program.board_pose, self.program.stock_pose):
             self._write("/eif/tf", t_ns, dumps(msg))
+
+    def _write_calibration(self, t_ns: int) -> None:
+        # with every frame rather than once: the panels use the latest calibration before
+        # the image they show, which after a seek, in a partial file or in a carried-over
+        # recording is then always there; zstd makes the repeats nearly free
+        if self.camera is not None:
+            msg = camera_calibration(t_ns, self.camera, CAMERA_FRAME)
+            self._write("/eif/camera_info", t_ns, dumps(msg))
 
     def _write_tool_tf(self, t_ns: int, target: RobotPose) -> None:
         self._write("/eif/tf", t_ns, dumps(pose_transform(t_ns, TOOL_FRAME, target)))

@@ -45,7 +45,7 @@ def test_the_recording_and_the_live_view_draw_the_same_shapes() -> None:
     ann = image_annotations(0, REPORT)
     assert len(ann["circles"]) == sum(isinstance(s, Circle) for s in shapes)
     assert len(ann["points"]) == sum(isinstance(s, Dot | Cross | Polyline) for s in shapes)
-    assert [t["text"] for t in ann["labels"]] == [s.text for s in shapes if isinstance(s, Text)]
+    assert [t["text"] for t in ann["texts"]] == [s.text for s in shapes if isinstance(s, Text)]
 
     image = np.full((480, 640, 3), 80, np.uint8)
     ok, buf = cv2.imencode(".png", image)  # lossless, so the two drawings compare exactly

@@ -14,6 +14,7 @@ import pytest
 
 from eif_exec.events import FrameEvent, LogLine, StepFinished
 from eif_exec.recorder import (
+    TOPIC_SCHEMAS,
     McapRecorder,
     complete_prefix,
     read_any,
@@ -101,7 +102,7 @@ def test_a_file_being_written_reads_up_to_the_last_step(tmp_path: Path) -> None:
         part = read_partial(path)
         assert part.metadata["job"]["cell"] == "sim"
         assert {m.topic for m in part.messages} == {"/eif/scene", "/eif/tf"}
-        assert len(part.channels) == 10
+        assert part.channels == {t: ("json", s) for t, s in TOPIC_SCHEMAS.items()}
         seen = 0
         for event in synthetic_job(program):
             rec(event)

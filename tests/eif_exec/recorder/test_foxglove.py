@@ -1,5 +1,5 @@
-"""The Foxglove message builders: image annotations, images, the scene, transforms, logs,
-each checked against its schema without writing a file."""
+"""The Foxglove message builders: image annotations, images, their calibration, the scene,
+transforms, logs, each checked against Foxglove's own schema without writing a file."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import json
 import math
 from typing import Any
 
-import jsonschema
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -18,6 +17,7 @@ from eif_exec.recorder.foxglove import (
     STATE_COLORS,
     SceneBrick,
     brick_entity,
+    camera_calibration,
     compressed_image,
     dumps,
     frame_transform,
@@ -29,13 +29,14 @@ from eif_exec.recorder.foxglove import (
     scene_update,
     static_transforms,
 )
-from eif_exec.recorder.schemas import SCHEMAS
+from perception.camera import CameraConfig
 from perception.report import MeasurementReport
+from tests.eif_exec.recorder.foxglove_check import check, problems
 from tests.eif_exec.recorder.test_recorder import T0, measurement
 
 
 def validate(name: str, message: dict[str, Any]) -> None:
-    jsonschema.Draft202012Validator(SCHEMAS[name]).validate(message)
+    check(name, message)
 
 
 def test_annotations_draw_pair_reference_reflection_and_label() -> None:
@@ -54,15 +55,14 @@ def test_annotations_draw_pair_reference_reflection_and_label() -> None:
     }
     assert len(ann["circles"]) == 3  # two knobs + the reflection
     assert ann["circles"][2]["position"] == {"x": 30.0, "y": 20.0}
-    assert "dx +0.000 mm" in ann["labels"][0]["text"]
+    assert "dx +0.000 mm" in ann["texts"][0]["text"]
 
 
 def test_annotations_show_the_error_and_survive_a_malformed_measurement() -> None:
-    validator = jsonschema.Draft202012Validator(SCHEMAS["foxglove.ImageAnnotations"])
     ann = image_annotations(T0, MeasurementReport(image="f", error="no knob pair"))
-    validator.validate(ann)
-    assert ann["labels"][0]["text"] == "no knob pair"
-    assert ann["labels"][0]["text_color"]["r"] == 1.0
+    validate("foxglove.ImageAnnotations", ann)
+    assert ann["texts"][0]["text"] == "no knob pair"
+    assert ann["texts"][0]["text_color"]["r"] == 1.0
     # a malformed measurement cannot travel: the report refuses it where it is built
     bad = {
         "knobs": [{"u": "x", "v": 1, "r": 2}, None, {"u": float("nan"), "v": 1, "r": 1}],
@@ -75,8 +75,8 @@ def test_annotations_show_the_error_and_survive_a_malformed_measurement() -> Non
     assert {e["loc"][0] for e in info.value.errors()} == set(bad)
     for nothing in (None, MeasurementReport(image="f")):
         ann = image_annotations(T0, nothing)
-        validator.validate(ann)
-        assert ann == {"circles": [], "points": [], "labels": []}
+        validate("foxglove.ImageAnnotations", ann)
+        assert ann == {"circles": [], "points": [], "texts": []}
 
 
 def test_quaternion_matches_the_pose_rotation() -> None:
@@ -151,7 +151,10 @@ def test_transforms_are_in_metres_with_the_pose_rotation() -> None:
     ]
     assert tfs[0]["translation"] == pytest.approx({"x": 0.4, "y": -0.1, "z": 0.02})
     assert tfs[0]["rotation"] == pytest.approx(quaternion_rpy(0, 0, 30))
-    assert tfs[2]["rotation"] == {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
+    # the optical frame: +x = tool -y, +y = tool -x, +z = tool -z (see test_recorder's
+    # projection test for what that means for an image)
+    half = math.sqrt(0.5)
+    assert tfs[2]["rotation"] == pytest.approx({"x": half, "y": -half, "z": 0.0, "w": 0.0})
     assert pose_transform(T0, "eif_tool", board) == {**tfs[0], "child_frame_id": "eif_tool"}
     t = frame_transform(T0, "a", "b", (1.0, 2.0, 3.0), quaternion_rpy(0, 0, 0))
     assert t["translation"] == pytest.approx({"x": 0.001, "y": 0.002, "z": 0.003})
@@ -167,3 +170,36 @@ def test_log_message_validates_and_dumps_refuses_nan() -> None:
 
 def test_annotations_of_a_full_measurement_validate() -> None:
     validate("foxglove.ImageAnnotations", image_annotations(T0, measurement(3)))
+
+
+def test_camera_calibration_is_the_intrinsics_perception_uses() -> None:
+    camera = CameraConfig()  # 640x480, f 830, principal point at the image centre
+    msg = camera_calibration(T0, camera, "eif_camera")
+    validate("foxglove.CameraCalibration", msg)
+    assert (msg["width"], msg["height"], msg["frame_id"]) == (640, 480, "eif_camera")
+    k = np.array(msg["K"]).reshape(3, 3)
+    p = np.array(msg["P"]).reshape(3, 4)
+    assert k.tolist() == [[830.0, 0.0, 320.0], [0.0, 830.0, 240.0], [0.0, 0.0, 1.0]]
+    assert np.array_equal(p[:, :3], k)
+    assert not p[:, 3].any()
+    assert np.array_equal(np.array(msg["R"]).reshape(3, 3), np.eye(3))
+    assert (msg["distortion_model"], msg["D"]) == ("plumb_bob", [0.0] * 5)
+    # a knob top 1 mm right of the axis, peek height below: where perception expects it
+    u, v, w = p @ [1.0, 0.0, camera.peek_height_mm, 1.0]
+    assert (u / w - 320.0) * camera.mm_per_px()[0] == pytest.approx(1.0)
+    assert v / w == 240.0
+
+
+def test_the_check_refuses_what_foxglove_would_ignore_or_misread() -> None:
+    ann = image_annotations(T0, measurement(1))
+    assert problems("foxglove.ImageAnnotations", ann) == []
+    renamed = {"circles": ann["circles"], "points": ann["points"], "labels": ann["texts"]}
+    found = problems("foxglove.ImageAnnotations", renamed)
+    assert any("'texts' is a required property" in p for p in found)
+    assert any("'labels' was unexpected" in p for p in found)
+    image = json.loads(compressed_image(T0, b"jpeg", "eif_camera"))
+    assert problems("foxglove.CompressedImage", {**image, "data": "not base64!"})
+    tf = static_transforms(T0, Pose(), Pose())[0]
+    assert problems("foxglove.FrameTransform", {**tf, "rotation": {**tf["rotation"], "w": 2.0}})
+    bright = {**ann["circles"][0], "outline_color": {"r": 1.5, "g": 0.0, "b": 0.0, "a": 1.0}}
+    assert problems("foxglove.ImageAnnotations", {**ann, "circles": [bright]})

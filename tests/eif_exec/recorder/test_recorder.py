@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import itertools
 import json
+import math
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -33,6 +34,7 @@ from eif_exec.events import (
     StepFinished,
     StepStarted,
 )
+from eif_exec.executor.motion import image_to_robot
 from eif_exec.program import Program
 from eif_exec.recorder import (
     TOPIC_SCHEMAS,
@@ -43,12 +45,18 @@ from eif_exec.recorder import (
 )
 from eif_exec.recorder.foxglove import STATE_COLORS, quaternion_rpy
 from eif_exec.recorder.schemas import SCHEMAS
+from perception.camera import CameraConfig
 from perception.report import MeasurementReport
 from tests.conftest import PLANS, compile_text
+from tests.eif_exec.recorder.foxglove_check import check_recording
 
 JOB = "job-1"
 T0 = 1_750_000_000_000_000_000
 GREY, GREEN, RED = (STATE_COLORS[s] for s in ("pending", "placed", "defective"))
+CAMERA = CameraConfig.model_validate(
+    {"intrinsics": {"width": 64, "height": 48, "fx": 83.0, "fy": 84.0, "cx": 31.5, "cy": 24.5}}
+)
+"""The camera of the synthetic job's 64x48 frames."""
 
 
 def tower() -> Program:
@@ -178,7 +186,9 @@ def synthetic_job(program: Program, frames_per_servo: int = 2) -> Iterator[Event
 
 
 def record_job(path: Path, program: Program, **kwargs: Any) -> list[Event | FrameEvent]:
-    """Record ``synthetic_job`` through an ``EventBus``; returns the numbered events."""
+    """Record ``synthetic_job`` through an ``EventBus`` (with ``CAMERA`` unless ``camera``
+    is given); returns the numbered events."""
+    kwargs.setdefault("camera", CAMERA)
     bus = EventBus()
     published: list[Event | FrameEvent] = []
     with McapRecorder(path, program, {"cell": "sim", "options": {"speed": 0.5}}, **kwargs) as rec:
@@ -222,6 +232,76 @@ def test_every_message_validates_against_the_schema_in_the_file(recording: Recor
     for m in recording.messages:
         assert m.schema == TOPIC_SCHEMAS[m.topic]
         validators[m.schema].validate(m.json())
+
+
+def test_every_foxglove_message_validates_against_foxglove_own_schemas(
+    recording: Recording,
+) -> None:
+    checked = check_recording(recording)
+    foxglove_topics = {t for t, s in TOPIC_SCHEMAS.items() if s.startswith("foxglove.")}
+    assert set(checked) == foxglove_topics
+    assert checked["/eif/annotations"] == checked["/eif/camera"] > 0
+    texts = [t for m in recording.topic("/eif/annotations") for t in m.json()["texts"]]
+    assert len(texts) == checked["/eif/annotations"]  # the offset line of every frame
+    assert all(t["text"].startswith("dx ") for t in texts)
+
+
+def test_the_camera_calibration_comes_with_every_frame_on_its_frame(
+    recording: Recording,
+) -> None:
+    images = recording.topic("/eif/camera")
+    calibrations = recording.topic("/eif/camera_info")
+    assert len(calibrations) == len(images) + 1  # one at the start, then one per frame
+    assert [c.log_time_ns for c in calibrations[1:]] == [i.log_time_ns for i in images]
+    intr = CAMERA.intrinsics
+    for c, image in zip(calibrations[1:], images, strict=True):
+        msg = c.json()
+        assert msg["frame_id"] == image.json()["frame_id"] == "eif_camera"
+        assert msg["timestamp"] == image.json()["timestamp"]
+        assert (msg["width"], msg["height"]) == (intr.width, intr.height) == (64, 48)
+        assert msg["distortion_model"] == "plumb_bob"
+        assert msg["D"] == [0.0] * 5
+        assert msg["K"] == [83.0, 0.0, 31.5, 0.0, 84.0, 24.5, 0.0, 0.0, 1.0]
+        assert msg["P"] == [83.0, 0.0, 31.5, 0.0, 0.0, 84.0, 24.5, 0.0, 0.0, 0.0, 1.0, 0.0]
+
+
+def _rotation(q: dict[str, float]) -> np.ndarray:
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def test_the_recorded_frames_project_robot_points_as_the_executor_reads_images(
+    recording: Recording,
+) -> None:
+    """Foxglove's projection (tf robot_base -> eif_tool -> eif_camera, then P) puts a point
+    where the executor's reading of an image offset (``image_to_robot``) says it is."""
+    tfs = [m.json() for m in recording.topic("/eif/tf")]
+    camera_tf = next(t for t in tfs if t["child_frame_id"] == "eif_camera")
+    tool_tfs = [t for t in tfs if t["child_frame_id"] == "eif_tool"]
+    p = np.array(recording.topic("/eif/camera_info")[0].json()["P"]).reshape(3, 4)
+    r_cam = _rotation(camera_tf["rotation"])
+    assert tool_tfs
+    depth_m = 0.025  # a point this far below the camera (on the tool axis at the TCP)
+    for tool in tool_tfs[:8]:
+        r_tool = _rotation(tool["rotation"])
+        tcp = np.array([tool["translation"][a] for a in "xyz"])
+        yaw = math.degrees(math.atan2(r_tool[1, 0], r_tool[0, 0]))
+        for offset_mm in [(1.0, 0.0), (0.0, 1.0), (0.7, -0.4)]:
+            dx, dy = image_to_robot(offset_mm, yaw)
+            point = tcp + np.array([dx / 1e3, dy / 1e3, -depth_m])
+            in_camera = r_cam.T @ (r_tool.T @ (point - tcp))
+            u, v, w = p @ np.append(in_camera, 1.0)
+            expected = [
+                p[0, 2] + p[0, 0] * offset_mm[0] / 1e3 / depth_m,
+                p[1, 2] + p[1, 1] * offset_mm[1] / 1e3 / depth_m,
+            ]
+            assert [u / w, v / w] == pytest.approx(expected, abs=1e-6)
 
 
 def test_camera_frames_round_trip_with_annotations_at_the_same_time(

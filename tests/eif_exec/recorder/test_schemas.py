@@ -1,9 +1,13 @@
-"""The recorder's schemas: valid JSON Schemas, Foxglove's field layout, events derived
+"""The recorder's schemas: valid JSON Schemas, Foxglove's own files for ``foxglove.*``
+(checked against their published digests and the shared reference copy), events derived
 from the pydantic models."""
 
 from __future__ import annotations
 
+import hashlib
 import json
+import re
+from pathlib import Path
 from typing import Literal
 
 import jsonschema
@@ -13,11 +17,15 @@ from pydantic import BaseModel
 from eif_exec.events import DefectFound, LogLine, StepFinished, StepStarted
 from eif_exec.recorder.schemas import (
     EVENT,
+    FOXGLOVE_TYPES,
+    POINTS_TYPE,
+    SCENE_ENTITY_PRIMITIVES,
     SCHEMAS,
     STEP,
     event_schema,
     schema_bytes,
 )
+from tests.eif_exec.recorder.foxglove_check import SCHEMA_DIR, official
 
 
 @pytest.mark.parametrize("name", sorted(SCHEMAS))
@@ -29,25 +37,53 @@ def test_schemas_are_valid_json_schemas_named_by_title(name: str) -> None:
     assert "anyOf" not in schema_bytes(name).decode()
 
 
-def test_foxglove_schemas_have_foxglove_field_names() -> None:
-    def props(name: str) -> list[str]:
-        return list(SCHEMAS[name]["properties"])
-
-    assert props("foxglove.CompressedImage") == ["timestamp", "frame_id", "data", "format"]
-    assert props("foxglove.FrameTransform") == [
+def test_foxglove_schemas_are_foxglove_own() -> None:
+    for short in FOXGLOVE_TYPES:
+        name = f"foxglove.{short}"
+        assert SCHEMAS[name] == official(name)
+        assert json.loads(schema_bytes(name)) == official(name)
+    assert list(SCHEMAS["foxglove.ImageAnnotations"]["properties"]) == [
         "timestamp",
-        "parent_frame_id",
-        "child_frame_id",
-        "translation",
-        "rotation",
+        "circles",
+        "points",
+        "texts",
+        "metadata",
     ]
-    assert props("foxglove.Log") == ["timestamp", "level", "message", "name", "file", "line"]
-    assert props("foxglove.ImageAnnotations") == ["circles", "points", "labels"]
-    entity = SCHEMAS["foxglove.SceneUpdate"]["properties"]["entities"]["items"]
-    assert entity["properties"]["cubes"]["items"]["title"] == "foxglove.CubePrimitive"
-    assert list(entity["properties"]["cubes"]["items"]["properties"]) == ["pose", "size", "color"]
     data = SCHEMAS["foxglove.CompressedImage"]["properties"]["data"]
     assert data["contentEncoding"] == "base64"
+    assert POINTS_TYPE == {
+        "UNKNOWN": 0,
+        "POINTS": 1,
+        "LINE_LOOP": 2,
+        "LINE_STRIP": 3,
+        "LINE_LIST": 4,
+    }
+    assert SCENE_ENTITY_PRIMITIVES[1] == "cubes"
+    assert len(SCENE_ENTITY_PRIMITIVES) == 8
+
+
+def test_the_shipped_foxglove_schemas_are_the_published_files() -> None:
+    """Each file's sha256 is the one ``SOURCE.txt`` gives for Foxglove's published file."""
+    source = (SCHEMA_DIR / "SOURCE.txt").read_text(encoding="utf-8")
+    listed: dict[str, str] = {}
+    for line in source.splitlines():
+        if line.endswith(".json"):
+            digest, name = line.split()
+            listed[name] = digest
+    assert set(listed) == {f"{t}.json" for t in FOXGLOVE_TYPES}
+    for name, digest in listed.items():
+        assert hashlib.sha256((SCHEMA_DIR / name).read_bytes()).hexdigest() == digest, name
+    assert "MIT License" in (SCHEMA_DIR / "LICENSE").read_text(encoding="utf-8")
+
+
+def test_the_shipped_foxglove_schemas_match_the_shared_reference(datasets: Path) -> None:
+    shared = datasets / "foxglove-schemas"
+    for short in FOXGLOVE_TYPES:
+        assert (SCHEMA_DIR / f"{short}.json").read_bytes() == (
+            shared / f"{short}.json"
+        ).read_bytes(), short
+    (commit,) = re.findall(r"\b[0-9a-f]{40}\b", (shared / "SOURCE.txt").read_text("utf-8"))
+    assert commit in (SCHEMA_DIR / "SOURCE.txt").read_text(encoding="utf-8")
 
 
 def test_event_schemas_accept_the_events_json_without_nulls() -> None:
