@@ -77,12 +77,21 @@ def _parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser(
         "export",
-        help="write a plan as a lab task JSON",
-        description="Write a plan's bricks as the lab's task JSON (round-trips lab imports).",
+        help="write a plan as a lab task JSON or an LDraw model",
+        description="Write a plan's bricks as the lab's task JSON (round-trips lab imports) "
+        "or as an LDraw model (.ldr, or .mpd by the output's extension) with a build step "
+        "per brick, for LeoCAD or BrickLink Studio.",
     )
     e.add_argument("plan", metavar="PLAN")
-    e.add_argument("--format", dest="to", choices=["lab"], default="lab", help="output format")
-    e.add_argument("-o", "--output", metavar="OUT.json", help="write here (default: stdout)")
+    e.add_argument(
+        "--format",
+        dest="to",
+        choices=EXPORT_FORMATS,
+        help="output format (default: from -o's extension, .json lab, .ldr/.mpd ldraw; else lab)",
+    )
+    e.add_argument(
+        "-o", "--output", metavar="OUT", help="OUT.json, OUT.ldr or OUT.mpd (default: stdout)"
+    )
 
     pc = sub.add_parser(
         "perceive",
@@ -183,6 +192,23 @@ def _parser() -> argparse.ArgumentParser:
         description="Print the JSON Schema of the YAML plan format, for editors.",
     )
     return p
+
+
+EXPORT_FORMATS = ("lab", "ldraw")
+_EXPORT_BY_SUFFIX = {".json": "lab", ".ldr": "ldraw", ".mpd": "ldraw"}
+
+
+def _export(args: argparse.Namespace) -> str:
+    """The plan ``args.plan`` as ``--format``, or the format ``-o``'s extension names."""
+    suffix = os.path.splitext(args.output or "")[1].lower()
+    to = args.to or _EXPORT_BY_SUFFIX.get(suffix, "lab")
+    rp = _resolved(args, args.plan)
+    if to == "ldraw":
+        from eif_exec.importers.ldraw_export import export_ldraw
+
+        name = os.path.basename(args.output) if args.output else None
+        return export_ldraw(rp, name, mpd=suffix == ".mpd")
+    return dump_lab(export_lab(rp))
 
 
 def _emit(text: str, output: str | None, out: TextIO) -> None:
@@ -296,7 +322,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         _emit(dump_plan(loaded.plan), args.output, out)
         return 0
     if args.command == "export":
-        _emit(dump_lab(export_lab(_resolved(args, args.plan))), args.output, out)
+        _emit(_export(args), args.output, out)
         return 0
     if args.command == "eval":
         from eif_exec.app.perceive_cli import evaluate

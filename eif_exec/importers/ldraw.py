@@ -22,7 +22,7 @@ In an MPD file ``0 FILE <name>`` starts a submodel; the first one is the main mo
 before it belong to it too). A type-1 line whose file is a submodel's name (compared
 case-insensitively, before part numbers) inserts its bricks with the composed placement.
 Other type-0 lines (comments, ``STEP``, ``NOFILE``, meta commands) and well-formed
-geometry lines (types 2 to 5) are ignored.
+geometry lines (types 2 to 5) are ignored. ``ldraw_export`` writes plans the other way.
 """
 
 from __future__ import annotations

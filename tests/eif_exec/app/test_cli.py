@@ -65,6 +65,28 @@ def test_import_writes_a_checked_plan_and_export_restores_the_task(
     assert json.loads(exported) == json.loads(task.read_text())
 
 
+def test_export_ldraw_by_format_or_extension_reimports_to_the_same_bricks(
+    tmp_path: Path,
+) -> None:
+    plan = str(PLANS / "house.yaml")
+    status, ldr = run("export", plan, "--format", "ldraw")
+    assert status == 0
+    assert ldr.startswith("0 house\n0 Name: house.ldr\n")
+    assert ldr.count("\n0 STEP\n") == 26
+    mpd, ldr_file, json_file = tmp_path / "h.mpd", tmp_path / "h.ldr", tmp_path / "h.json"
+    assert run("export", plan, "-o", str(mpd)) == (0, "")
+    assert run("export", plan, "-o", str(ldr_file)) == (0, "")
+    assert mpd.read_text().splitlines()[0] == "0 FILE h.ldr"
+    assert mpd.read_text().splitlines()[-1] == "0 NOFILE"
+    assert ldr_file.read_text().splitlines()[1] == "0 Name: h.ldr"
+    for model in (mpd, ldr_file):
+        status, out = run("validate", str(model))
+        assert (status, out) == (0, f"{model}: ok, 26 bricks, 104 steps\n")
+    # a plan with a 1x3 has no lab form: the .json extension still means lab
+    assert run("export", plan, "-o", str(json_file))[0] == 1
+    assert not json_file.exists()
+
+
 def test_import_refuses_an_infeasible_model_unless_told(
     datasets: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
