@@ -18,7 +18,7 @@ import abc
 import time
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Self
+from typing import Literal, Self
 
 import numpy as np
 import numpy.typing as npt
@@ -61,6 +61,20 @@ class Device(abc.ABC):
         self.disconnect()
 
 
+PressReason = Literal["force", "bottom", "watchdog", "revoked"]
+
+
+@dataclass(frozen=True)
+class PressStop:
+    """Where and why a controller's press stopped (``Arm.press``): ``reason``, the TCP
+    ``pose`` there (base frame, mm and degrees) and the controller's own force reading
+    ``force_n`` (newtons, the norm of its TCP force)."""
+
+    reason: PressReason
+    pose: Pose
+    force_n: float
+
+
 class Arm(Device):
     """A robot arm that moves its TCP linearly and reports where it is."""
 
@@ -96,6 +110,43 @@ class Arm(Device):
     @abc.abstractmethod
     def tcp_pose(self) -> Pose:
         """The TCP's current pose, as the controller last reported it."""
+
+    @abc.abstractmethod
+    def press(
+        self,
+        bottom_z_mm: float,
+        *,
+        force_n: float,
+        speed_mm_s: float,
+        accel_mm_s2: float | None = None,
+        wait: bool = True,
+        timeout_s: float | None = None,
+    ) -> PressStop | None:
+        """Press straight down (base -z, the tool's current x, y and orientation) at
+        ``speed_mm_s`` until the controller's own force sensor reads ``force_n`` newtons
+        (reason ``force``) or the TCP reaches ``bottom_z_mm`` (``bottom``). The limit is
+        enforced on the controller, every control cycle, whatever this process does; it
+        also stops the press if this process stops feeding its watchdog (``watchdog``: it
+        then lifts a little off the contact) or gave up on it (``revoked``, by ``stop`` or
+        ``abort``). Once stopped the arm holds there until the next motion. With ``wait``
+        return the ``PressStop``; otherwise return None once the controller took it, and
+        follow with ``wait_press`` (or ``stop``). Errors as ``move_linear``."""
+
+    @abc.abstractmethod
+    def wait_press(self, timeout_s: float | None = None) -> PressStop:
+        """Block until the press started with ``press(wait=False)`` stops; its stop."""
+
+    @abc.abstractmethod
+    def abort(self) -> bool:
+        """Stop whatever the arm is doing and make sure no motion sent so far runs later
+        (on a device error, before the job reports its end). Never raises; True if the
+        controller confirmed, False if it could not be reached."""
+
+    @abc.abstractmethod
+    def responsive(self) -> bool:
+        """Whether the controller is known to be working now (fresh state since the last
+        ``abort`` and an answer to a request): only then may recovery motion be sent.
+        Never raises."""
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,10 @@ log = logging.getLogger(__name__)
 DEFAULT_BOARD = Pose(x_mm=300.0)
 DEFAULT_STOCK = Pose(y_mm=-300.0)
 DEFAULT_STUDS = (32, 32)
+WATCHDOG_WALL_S = 0.1
+"""The watchdog period the cell config asks for, in the client's (wall) seconds: the
+controller counts it in its own seconds, ``time_scale`` times as many, since the client
+feeds the watchdog at wall-clock rates."""
 
 
 def empty_world(physics: PhysicsConfig | None = None, seed: int = 0) -> World:
@@ -172,6 +176,7 @@ class SimCell:
                 dashboard_port=self.ports["dashboard"],
                 secondary_port=self.ports["secondary"],
                 rtde_port=self.ports["rtde"],
+                watchdog_s=WATCHDOG_WALL_S * cfg.time_scale,
             ),
             tool=tool_config,
             camera=HttpCameraConfig(

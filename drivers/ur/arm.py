@@ -9,7 +9,13 @@ wait on a condition with a deadline, so no call blocks past its timeout.
 Motion handshake: each move is a program with a fresh id N that writes
 ``output_int_register[done_register]`` = -N before its ``movel`` and N after it. The
 controller "took" the move once RTDE shows -N or N; the move is complete once it shows N
-and the TCP speed is zero. A refused program (runtime exception) is a ``DeviceFault``;
+and the TCP speed is zero. Moves and presses are the guarded forms of ``drivers.ur.script``:
+the reader thread feeds the watchdog (``input_int_register[watchdog_register]``, one more on
+every RTDE package, over an RTDE input recipe) and keeps the id of the program it wants
+run in ``input_int_register[epoch_register]`` (0 after ``stop`` or ``abort``), so a program
+stops, or never moves, once this process stops feeding it or gave up on it
+(``docs/protocols/ur.md``, "Guarded programs"). A refused program (runtime exception) is a
+``DeviceFault``;
 safety status PROTECTIVE_STOP is a ``ProtectiveStopError``; a lost connection is a
 ``DeviceNotConnectedError``; a malformed packet is a ``ProtocolError`` (and the arm counts
 as disconnected until ``disconnect``/``connect``).
@@ -30,7 +36,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from drivers.base import Arm
+from drivers.base import Arm, PressReason, PressStop
 from drivers.errors import (
     DeviceError,
     DeviceFault,
@@ -42,7 +48,15 @@ from drivers.errors import (
 from drivers.ur import dashboard as dash
 from drivers.ur import primary, rtde
 from drivers.ur.config import UrArmConfig
-from drivers.ur.script import move_program, pose_from_ur, pose_to_ur, stop_program
+from drivers.ur.script import (
+    Registers,
+    StopReason,
+    guarded_move_program,
+    pose_from_ur,
+    pose_to_ur,
+    press_program,
+    stop_program,
+)
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
 from eif_exec.core.geometry import Pose
 
@@ -53,6 +67,13 @@ STILL_LINEAR_M_S = 5e-4  # |v| below this (0.5 mm/s) and |w| below the next: the
 STILL_ANGULAR_RAD_S = 5e-3
 MAX_PROGRAM_ID = 2**31 - 1
 MM_PER_M = 1000.0
+INT32_MAX = 2**31 - 1
+_REASONS: dict[int, PressReason] = {
+    StopReason.FORCE: "force",
+    StopReason.BOTTOM: "bottom",
+    StopReason.WATCHDOG: "watchdog",
+    StopReason.REVOKED: "revoked",
+}
 _MOVING_SAFETY = (SafetyStatus.NORMAL, SafetyStatus.REDUCED)
 
 Vec6 = tuple[float, float, float, float, float, float]
@@ -70,7 +91,14 @@ class ArmState:
     safety_status: int
     runtime_state: int
     done_register: int
+    result_register: int  # why the last guarded program stopped (``StopReason``; 0: not)
+    tcp_force: Vec6  # actual_TCP_force: N and Nm, base frame
     received_at: float  # time.monotonic() on arrival
+
+    @property
+    def force_n(self) -> float:
+        """``force()``: the norm of the TCP force (N)."""
+        return math.sqrt(sum(c * c for c in self.tcp_force[:3]))
 
     @property
     def still(self) -> bool:
@@ -118,6 +146,19 @@ class UrArm(Arm):
             "safety_status",
             "runtime_state",
             f"output_int_register_{config.done_register}",
+            f"output_int_register_{config.result_register}",
+            "actual_TCP_force",
+        )
+        self._inputs = (
+            f"input_int_register_{config.watchdog_register}",
+            f"input_int_register_{config.epoch_register}",
+        )
+        self.registers = Registers(
+            done=config.done_register,
+            result=config.result_register,
+            watchdog=config.watchdog_register,
+            epoch=config.epoch_register,
+            watchdog_s=config.watchdog_s,
         )
         self._dashboard = dash.DashboardClient(self.name)
         self._rtde: socket.socket | None = None
@@ -125,6 +166,11 @@ class UrArm(Arm):
         self._decoder = rtde.PacketDecoder()
         self._backlog: list[tuple[int, bytes]] = []
         self._recipe: rtde.Recipe | None = None
+        self._input_recipe: rtde.Recipe | None = None
+        self._rtde_send_lock = threading.Lock()  # the reader's feeds and the callers' kicks
+        self._watchdog = 0  # what the driver last wrote to the watchdog register
+        self._epoch = 0  # the program the driver wants run (0: none)
+        self._aborted_at: float | None = None  # time.monotonic() of the last abort
         self._thread: threading.Thread | None = None
         self._stopping = threading.Event()
         self._cond = threading.Condition()
@@ -162,6 +208,7 @@ class UrArm(Arm):
             self._thread.start()
             first = self._wait(lambda s: True, cfg.timeout_s, "no RTDE data package")
             self._next_id = abs(first.done_register) % MAX_PROGRAM_ID + 1
+            self._epoch = 0
             if cfg.power_on_on_connect:
                 self.ensure_ready()
         except BaseException:
@@ -224,6 +271,11 @@ class UrArm(Arm):
             if vtype != want:
                 raise ProtocolError(self.name, f"RTDE {name} is {vtype}, expected {want}")
         self._recipe = rtde.Recipe(recipe_id, self._outputs, tuple(types))
+        setup = rtde.encode_setup_inputs(self._inputs)
+        input_id, in_types = rtde.decode_setup_reply(self._request(sock, setup, deadline))
+        if input_id == rtde.NO_RECIPE or in_types != ["INT32"] * len(self._inputs):
+            raise ProtocolError(self.name, f"RTDE inputs {self._inputs} not available: {in_types}")
+        self._input_recipe = rtde.Recipe(input_id, self._inputs, tuple(in_types))
         reply = self._request(sock, rtde.encode_start(), deadline)
         if not rtde.decode_accepted(reply, "start reply"):
             raise ProtocolError(self.name, "controller refused to start RTDE")
@@ -313,13 +365,33 @@ class UrArm(Arm):
             robot_mode=_int(v["robot_mode"]),
             safety_status=_int(v["safety_status"]),
             runtime_state=_int(v["runtime_state"]),
-            done_register=_int(v[self._outputs[-1]]),
+            done_register=_int(v[self._outputs[6]]),
+            result_register=_int(v[self._outputs[7]]),
+            tcp_force=_vec6(v["actual_TCP_force"]),
             received_at=time.monotonic(),
         )
         with self._cond:
             self._state = state
             self.packages_received += 1
             self._cond.notify_all()
+        self._feed()
+
+    # --- the watchdog and the epoch ----------------------------------------------------
+
+    def _feed(self, epoch: int | None = None) -> None:
+        """Write the next watchdog value (and ``epoch``, if given) to the controller. The
+        reader thread calls it on every RTDE package, so the watchdog changes as long as
+        this process runs and the controller streams; a failed send is the reader's to see."""
+        recipe, sock = self._input_recipe, self._rtde
+        if recipe is None or sock is None:
+            return
+        with self._rtde_send_lock:
+            if epoch is not None:
+                self._epoch = epoch
+            self._watchdog = self._watchdog % INT32_MAX + 1
+            packet = recipe.pack({self._inputs[0]: self._watchdog, self._inputs[1]: self._epoch})
+            with contextlib.suppress(OSError):
+                sock.sendall(packet)
 
     def _on_primary(self, ptype: int, payload: bytes) -> None:
         if ptype != primary.ROBOT_MESSAGE:
@@ -375,7 +447,10 @@ class UrArm(Arm):
 
     def _send_program(self, make: Callable[[int], str], *, move: bool) -> tuple[int, int]:
         """Send the program ``make(id)`` with a fresh id; returns the id and how many
-        runtime exceptions had been seen before it."""
+        runtime exceptions had been seen before it. The epoch becomes the id for a move (a
+        guarded program runs only as the one the driver wants) and 0 for a stop (nothing
+        sent before it may move), written before the program and fed again after it, so a
+        guard sees a fresh watchdog at once."""
         with self._send_lock:
             self._raise_failure()
             sock = self._secondary
@@ -386,6 +461,7 @@ class UrArm(Arm):
                 seen = len(self.runtime_exceptions)
                 self._last_program = pid
                 self._pending = pid if move else None
+            self._feed(epoch=pid if move else 0)
             try:
                 sock.settimeout(self.config.timeout_s)
                 sock.sendall(make(pid).encode())
@@ -393,6 +469,7 @@ class UrArm(Arm):
                 raise DeviceTimeoutError(self.name, "secondary: send timeout") from None
             except OSError as e:
                 raise DeviceNotConnectedError(self.name, f"secondary: {e}") from e
+            self._feed()
             return pid, seen
 
     def _await_start(self, pid: int, seen: int) -> None:
@@ -429,13 +506,55 @@ class UrArm(Arm):
         accel = (accel_mm_s2 or self.config.accel_mm_s2) / MM_PER_M
         if not (speed > 0 and accel > 0):
             raise ValueError("speed and acceleration must be positive")
-        target, reg = pose_to_ur(pose), self.config.done_register
+        target, regs = pose_to_ur(pose), self.registers
         pid, seen = self._send_program(
-            lambda i: move_program(i, target, accel, speed, reg), move=True
+            lambda i: guarded_move_program(i, target, accel, speed, regs), move=True
         )
         self._await_start(pid, seen)
         if wait:
             self.wait_motion(timeout_s)
+
+    def press(
+        self,
+        bottom_z_mm: float,
+        *,
+        force_n: float,
+        speed_mm_s: float,
+        accel_mm_s2: float | None = None,
+        wait: bool = True,
+        timeout_s: float | None = None,
+    ) -> PressStop | None:
+        """Press straight down (base -z) from where the TCP is; the controller stops at
+        ``force_n`` or at ``bottom_z_mm`` (see ``Arm.press``). The press program
+        (``drivers.ur.script.press_program``) checks the force, the height, the watchdog and
+        the epoch every control cycle; a watchdog stop lifts by ``press_backoff_mm``."""
+        self._raise_failure()
+        self._check_ready(self.latest_state())
+        accel = (accel_mm_s2 or self.config.accel_mm_s2) / MM_PER_M
+        speed = speed_mm_s / MM_PER_M
+        if not (speed > 0 and accel > 0 and force_n > 0):
+            raise ValueError("force, speed and acceleration must be positive")
+        regs, backoff = self.registers, self.config.press_backoff_mm / MM_PER_M
+        bottom = bottom_z_mm / MM_PER_M
+
+        def make(i: int) -> str:
+            return press_program(
+                i, bottom_z_m=bottom, force_n=force_n, speed_m_s=speed, accel_m_s2=accel,
+                backoff_m=backoff, regs=regs,
+            )  # fmt: skip
+
+        pid, seen = self._send_program(make, move=True)
+        self._await_start(pid, seen)
+        return self.wait_press(timeout_s) if wait else None
+
+    def wait_press(self, timeout_s: float | None = None) -> PressStop:
+        """Block until the press completes (as ``wait_motion``); where and why it stopped."""
+        self.wait_motion(timeout_s)
+        state = self.latest_state()
+        reason = _REASONS.get(state.result_register)
+        if reason is None:
+            raise ProtocolError(self.name, f"press: stop reason {state.result_register}")
+        return PressStop(reason, pose_from_ur(state.tcp), state.force_n)
 
     def wait_motion(self, timeout_s: float | None = None) -> None:
         """Block until the last move completes (register = id, TCP still); returns at once
@@ -453,7 +572,11 @@ class UrArm(Arm):
             if state.done_register == pid:
                 return state.still
             if state.runtime_state == RuntimeState.STOPPED:
-                raise DeviceFault(self.name, f"move {pid}: the program stopped before its end")
+                why = _REASONS.get(state.result_register)
+                refused = f" (its guard: {why})" if why in ("watchdog", "revoked") else ""
+                raise DeviceFault(
+                    self.name, f"move {pid}: the program stopped before its end{refused}"
+                )
             return False
 
         try:
@@ -487,6 +610,7 @@ class UrArm(Arm):
             self._pending = None
         if state.safety_status not in _MOVING_SAFETY or state.robot_mode != RobotMode.RUNNING:
             self._last_program = None
+            self._feed(epoch=0)
             return
         decel, reg = self.config.accel_mm_s2 / MM_PER_M, self.config.done_register
         pid, seen = self._send_program(lambda i: stop_program(i, decel, reg), move=False)
@@ -498,6 +622,39 @@ class UrArm(Arm):
             return s.done_register == pid and s.still
 
         self._wait(still, self.config.timeout_s + braking_s, "arm did not come to rest")
+
+    def abort(self) -> bool:
+        """Stop everything and revoke what was sent: the epoch becomes 0 at once (no guarded
+        program sent so far moves, even one a frozen controller starts later; a running one
+        stops within a control cycle), then the Dashboard's ``stop`` aborts the running
+        program. Never raises: True if the controller answered the ``stop`` (``Stopped``, or
+        ``Failed to execute: stop`` with no program), False if it could not be reached."""
+        with self._cond:
+            self._pending = None
+            self._last_program = None
+        self._aborted_at = time.monotonic()
+        self._feed(epoch=0)
+        if not self._connected or self._failure is not None:
+            return False
+        try:
+            reply = self._dashboard.command(dash.STOP, self.config.timeout_s)
+        except DeviceError:
+            return False
+        return reply in (dash.REPLY_STOPPED, f"{dash.REPLY_FAILED}{dash.STOP}")
+
+    def responsive(self) -> bool:
+        """Whether the controller is known to be working now: connected, an RTDE package
+        received after the last ``abort`` (and within ``timeout_s``), then a Dashboard
+        answer to ``robotmode``; each wait within ``timeout_s``. Never raises."""
+        if not self.is_connected:
+            return False
+        since = max(self._aborted_at or 0.0, time.monotonic() - self.config.timeout_s)
+        try:
+            self._wait(lambda s: s.received_at > since, self.config.timeout_s, "fresh RTDE data")
+            reply = self._dashboard.command(dash.ROBOTMODE, self.config.timeout_s)
+        except DeviceError:
+            return False
+        return reply.startswith(dash.REPLY_ROBOTMODE)
 
     def tcp_pose(self) -> Pose:
         """The TCP pose of the latest RTDE package, converted to mm/deg."""

@@ -26,6 +26,27 @@ class UrArmConfig(StrictModel):
     done_register: Annotated[int, Field(ge=0, le=47)] = Field(
         default=0, description="output_int_register the motion scripts write on completion"
     )
+    result_register: Annotated[int, Field(ge=0, le=47)] = Field(
+        default=1, description="output_int_register where a guarded program says why it stopped"
+    )
+    watchdog_register: Annotated[int, Field(ge=0, le=47)] = Field(
+        default=24,
+        description="input_int_register the driver increments on every RTDE package (24-47: "
+        "the range UR leaves to RTDE clients; 0-23 belong to the fieldbuses)",
+    )
+    epoch_register: Annotated[int, Field(ge=0, le=47)] = Field(
+        default=25,
+        description="input_int_register holding the id of the program the driver wants run "
+        "(0: none); a motion program whose id it is not does not move",
+    )
+    watchdog_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        default=0.1,
+        description="controller seconds a motion program runs without a new watchdog value "
+        "before it stops (counted in control cycles of get_steptime())",
+    )
+    press_backoff_mm: Annotated[float, Field(gt=0, le=10)] = Field(
+        default=2.0, description="how far a press lifts when its watchdog stops it"
+    )
     power_on_on_connect: bool = Field(
         default=True,
         description="connect() powers the arm on and releases the brakes if it is not running",

@@ -63,14 +63,15 @@ class DashboardClient:
     """A blocking Dashboard connection; ``command`` is thread-safe.
 
     Failures: ``DeviceNotConnectedError`` (refused, closed, not connected),
-    ``DeviceTimeoutError`` (no reply in time), ``ProtocolError`` (wrong greeting, a line
-    over ``MAX_LINE_BYTES``)."""
+    ``DeviceTimeoutError`` (no reply in time: the reply, when it comes, is skipped by the
+    next command), ``ProtocolError`` (wrong greeting, a line over ``MAX_LINE_BYTES``)."""
 
     def __init__(self, device: str = "arm") -> None:
         self._device = device
         self._sock: socket.socket | None = None
         self._buf = bytearray()
         self._lock = threading.Lock()
+        self._owed = 0  # replies not yet read of commands that timed out
 
     def connect(self, host: str, port: int, timeout_s: float) -> None:
         try:
@@ -93,6 +94,8 @@ class DashboardClient:
             if self._sock is not None:
                 self._sock.close()
                 self._sock = None
+            self._buf.clear()
+            self._owed = 0
 
     def command(self, text: str, timeout_s: float) -> str:
         """Send one command line and return the reply line (without the newline)."""
@@ -108,7 +111,16 @@ class DashboardClient:
                 ) from None
             except OSError as e:
                 raise DeviceNotConnectedError(self._device, f"dashboard: {e}") from e
-            return self._read_line(timeout_s)
+            try:
+                # replies still owed to commands that timed out (a controller that froze
+                # answers them late) come first: skip them, so this reply is this command's
+                while self._owed:
+                    self._read_line(timeout_s)
+                    self._owed -= 1
+                return self._read_line(timeout_s)
+            except DeviceTimeoutError:
+                self._owed += 1
+                raise
 
     def _read_line(self, timeout_s: float) -> str:
         sock = self._sock

@@ -86,6 +86,7 @@ OUTPUT_VARIABLES: Mapping[str, str] = {
     "timestamp": "DOUBLE",
     "actual_TCP_pose": "VECTOR6D",
     "actual_TCP_speed": "VECTOR6D",
+    "actual_TCP_force": "VECTOR6D",
     "target_TCP_pose": "VECTOR6D",
     "robot_mode": "INT32",
     "safety_mode": "INT32",

@@ -19,6 +19,13 @@ The programs the driver sends, and the only forms the simulated controller runs
       stopl(0.5000000000000000)
       write_output_integer_register(0, 18)
     end
+
+and the two guarded forms the driver sends (``guarded_move_program``, ``press_program``):
+a move or a press that starts only once the driver's watchdog register has changed within
+the watchdog period and its epoch register holds the program's id, and a press that
+descends with ``speedl`` one control cycle at a time until the force, the bottom, the
+watchdog or the epoch stops it (``GUARD_LINES``, ``PRESS_LINES``; ``docs/protocols/ur.md``,
+"Guarded programs").
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from enum import IntEnum
 
 import numpy as np
 import numpy.typing as npt
@@ -156,6 +164,166 @@ def stop_program(stop_id: int, decel_m_s2: float, register: int) -> str:
     )
 
 
+class StopReason(IntEnum):
+    """What a guarded program writes to the result register (0 before it stops)."""
+
+    FORCE = 1  # the press reached its force limit
+    BOTTOM = 2  # the press reached its lowest point without that force
+    WATCHDOG = 3  # the driver's watchdog register went stale (the client is gone)
+    REVOKED = 4  # the epoch register no longer holds this program's id (the client aborted)
+
+
+@dataclass(frozen=True)
+class Registers:
+    """The registers of the guarded forms: ``done`` and ``result`` (output integer
+    registers: the handshake and the stop reason), ``watchdog`` and ``epoch`` (input integer
+    registers the driver writes over RTDE), and the watchdog period in controller seconds."""
+
+    done: int
+    result: int
+    watchdog: int
+    epoch: int
+    watchdog_s: float
+
+
+# The guard every guarded program starts with: mark it taken, then wait (control cycle by
+# cycle) for the watchdog register to change; stale for the watchdog period, or the epoch
+# register not this program's id: say why and end without moving. A program a frozen
+# controller starts late, after the driver gave up on it, therefore does not move.
+GUARD_LINES = (
+    "  write_output_integer_register({done}, -{id})",
+    "  write_output_integer_register({result}, 0)",
+    "  eif_wd = read_input_integer_register({wd})",
+    "  eif_quiet = 0",
+    "  while read_input_integer_register({wd}) == eif_wd:",
+    "    eif_quiet = eif_quiet + 1",
+    "    if eif_quiet >= floor({period} / get_steptime()):",
+    "      write_output_integer_register({result}, 3)",
+    "      halt",
+    "    end",
+    "    sync()",
+    "  end",
+    "  if read_input_integer_register({epoch}) != {id}:",
+    "    write_output_integer_register({result}, 4)",
+    "    halt",
+    "  end",
+)
+MOVE_LINES = (
+    *GUARD_LINES,
+    "  movel(p[{x}, {y}, {z}, {rx}, {ry}, {rz}], a={accel}, v={speed})",
+    "  write_output_integer_register({done}, {id})",
+)
+_WATCH = (  # one control cycle of watching the watchdog register
+    "    if read_input_integer_register({wd}) == eif_wd:",
+    "      eif_quiet = eif_quiet + 1",
+    "    else:",
+    "      eif_wd = read_input_integer_register({wd})",
+    "      eif_quiet = 0",
+    "    end",
+)
+_BACKOFF = (
+    "movel(pose_add(get_actual_tcp_pose(), p[0, 0, {backoff}, 0, 0, 0]), a={accel}, v={speed})"
+)
+PRESS_LINES = (
+    *GUARD_LINES,
+    "  zero_ftsensor()",
+    "  eif_why = 0",
+    "  while eif_why == 0:",
+    *_WATCH,
+    "    if force() >= {force}:",
+    "      eif_why = 1",
+    "    elif get_actual_tcp_pose()[2] <= {bottom}:",
+    "      eif_why = 2",
+    "    elif eif_quiet >= floor({period} / get_steptime()):",
+    "      eif_why = 3",
+    "    elif read_input_integer_register({epoch}) != {id}:",
+    "      eif_why = 4",
+    "    else:",
+    "      speedl([0, 0, -{speed}, 0, 0, 0], {accel}, get_steptime())",
+    "    end",
+    "  end",
+    "  stopl({accel})",
+    "  write_output_integer_register({result}, eif_why)",
+    "  if eif_why == 3:",
+    "    " + _BACKOFF,
+    "  end",
+    "  write_output_integer_register({done}, {id})",
+    "  while eif_why < 3:",
+    *_WATCH,
+    "    if eif_quiet >= floor({period} / get_steptime()):",
+    "      write_output_integer_register({result}, 3)",
+    "      " + _BACKOFF,
+    "      eif_why = 3",
+    "    elif read_input_integer_register({epoch}) != {id}:",
+    "      eif_why = 4",
+    "    end",
+    "    sync()",
+    "  end",
+)
+"""The press: after the guard, tare the F/T sensor (the press starts clear of contact) and
+descend straight down (base -z) with ``speedl`` one control cycle at a time, checking every
+cycle, in this order, the TCP force (``force()``: the norm of the F/T sensor's force), the
+TCP height, the watchdog and the epoch. Then ``stopl``, the reason to the result register, a
+lift by ``backoff`` on a watchdog stop, and the done register. It then holds where it stopped
+until the next program replaces it, still watching: a watchdog gone stale lifts by
+``backoff`` (the client is gone and cannot), a revoked epoch ends it without moving."""
+
+
+def _program(name: str, lines: tuple[str, ...], values: dict[str, str]) -> str:
+    body = "".join(line.format(**values) + "\n" for line in lines)
+    return f"def {name}():\n{body}end\n"
+
+
+def _guard_values(program_id: int, regs: Registers) -> dict[str, str]:
+    if not regs.watchdog_s > 0:
+        raise ValueError("the watchdog period must be positive")
+    return {
+        "id": str(program_id),
+        "done": str(regs.done),
+        "result": str(regs.result),
+        "wd": str(regs.watchdog),
+        "epoch": str(regs.epoch),
+        "period": _num(regs.watchdog_s),
+    }
+
+
+def guarded_move_program(
+    move_id: int, target: UrPose, accel_m_s2: float, speed_m_s: float, regs: Registers
+) -> str:
+    """The guarded linear move (``MOVE_LINES``): the guard, ``movel``, done = id."""
+    coords = dict(zip(("x", "y", "z", "rx", "ry", "rz"), (_num(c) for c in target), strict=True))
+    values = {**_guard_values(move_id, regs), **coords}
+    values.update(accel=_num(accel_m_s2), speed=_num(speed_m_s))
+    return _program(f"eif_move_{move_id}", MOVE_LINES, values)
+
+
+def press_program(
+    press_id: int,
+    *,
+    bottom_z_m: float,
+    force_n: float,
+    speed_m_s: float,
+    accel_m_s2: float,
+    backoff_m: float,
+    regs: Registers,
+) -> str:
+    """The press (``PRESS_LINES``): straight down from where the TCP is, at ``speed_m_s``
+    (accelerating at ``accel_m_s2``), until ``force()`` reaches ``force_n`` (newtons) or the
+    TCP's z reaches ``bottom_z_m`` (base frame, metres), the watchdog goes stale or the epoch
+    is revoked; then as the ``PRESS_LINES`` docstring says."""
+    if not (force_n > 0 and speed_m_s > 0 and accel_m_s2 > 0 and backoff_m > 0):
+        raise ValueError("force, speed, acceleration and backoff must be positive")
+    values = _guard_values(press_id, regs)
+    values.update(
+        force=_num(force_n),
+        bottom=_num(bottom_z_m),
+        speed=_num(speed_m_s),
+        accel=_num(accel_m_s2),
+        backoff=_num(backoff_m),
+    )
+    return _program(f"eif_press_{press_id}", PRESS_LINES, values)
+
+
 # --- the simulated controller's reading of these forms --------------------------------
 
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
@@ -198,7 +366,34 @@ class StopL:
     decel_m_s2: float
 
 
-Statement = MoveL | WriteIntRegister | StopL
+@dataclass(frozen=True)
+class Guard:
+    """The guard (``GUARD_LINES``): wait for a change of input register ``watchdog`` for up
+    to ``watchdog_s`` (controller seconds, counted in control cycles), then require input
+    register ``epoch`` == ``program_id``; otherwise write the reason to output register
+    ``result`` and halt the program."""
+
+    watchdog: int
+    epoch: int
+    program_id: int
+    watchdog_s: float
+    result: int
+
+
+@dataclass(frozen=True)
+class Press:
+    """The press loop and hold of ``PRESS_LINES`` (everything after the guard)."""
+
+    guard: Guard
+    force_n: float
+    bottom_z_m: float
+    speed_m_s: float
+    accel_m_s2: float
+    backoff_m: float
+    done: int
+
+
+Statement = MoveL | WriteIntRegister | StopL | Guard | Press
 
 
 @dataclass(frozen=True)
@@ -253,5 +448,64 @@ def parse_program(text: str) -> Program:
     last_no, last = lines[-1]
     if last.strip() != "end" or len(lines) < 2:
         raise ScriptError(last_no, 1, "expected 'end'")
+    body_lines = [ln for _, ln in lines[1:-1]]
+    guarded = _parse_guarded(body_lines)
+    if guarded is not None:
+        return Program(m.group(1), guarded)
     body = tuple(parse_statement(ln, no) for no, ln in lines[1:-1])
     return Program(m.group(1), body)
+
+
+def _line_pattern(template: str) -> tuple[re.Pattern[str], list[str]]:
+    parts = re.split(r"\{(\w+)\}", template.strip())
+    regex = "".join(_F if i % 2 else re.escape(part) for i, part in enumerate(parts))
+    return re.compile(regex), parts[1::2]
+
+
+_MOVE_PATTERNS = [_line_pattern(t) for t in MOVE_LINES]
+_PRESS_PATTERNS = [_line_pattern(t) for t in PRESS_LINES]
+
+
+def _match_lines(
+    lines: list[str], patterns: list[tuple[re.Pattern[str], list[str]]]
+) -> dict[str, float] | None:
+    """The placeholders' values if ``lines`` are exactly the template (indentation aside),
+    each placeholder one value wherever it appears; None otherwise."""
+    if len(lines) != len(patterns):
+        return None
+    values: dict[str, float] = {}
+    for line, (pattern, names) in zip(lines, patterns, strict=True):
+        m = pattern.fullmatch(line.strip())
+        if m is None:
+            return None
+        for name, text in zip(names, m.groups(), strict=True):
+            if values.setdefault(name, float(text)) != float(text):
+                return None
+    return values
+
+
+def _parse_guarded(lines: list[str]) -> tuple[Statement, ...] | None:
+    """The statements of a guarded move or press body, or None if it is neither."""
+    for patterns in (_MOVE_PATTERNS, _PRESS_PATTERNS):
+        v = _match_lines(lines, patterns)
+        if v is None:
+            continue
+        ints = ("id", "done", "result", "wd", "epoch")
+        if any(not v[k].is_integer() for k in ints):
+            return None
+        pid, done, result, wd, epoch = (int(v[k]) for k in ints)
+        regs_ok = all(r in OUTPUT_INT_REGISTERS for r in (done, result, wd, epoch))
+        if not (regs_ok and 0 < pid <= INT32_MAX and v["period"] > 0 and v["accel"] > 0):
+            return None
+        if not v["speed"] > 0:
+            return None
+        guard = Guard(wd, epoch, pid, v["period"], result)
+        head = (WriteIntRegister(done, -pid), WriteIntRegister(result, 0), guard)
+        if patterns is _MOVE_PATTERNS:
+            target = (v["x"], v["y"], v["z"], v["rx"], v["ry"], v["rz"])
+            return (*head, MoveL(target, v["accel"], v["speed"]), WriteIntRegister(done, pid))
+        if not (v["force"] > 0 and v["backoff"] > 0):
+            return None
+        press = Press(guard, v["force"], v["bottom"], v["speed"], v["accel"], v["backoff"], done)
+        return (*head, press)
+    return None

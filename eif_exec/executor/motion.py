@@ -12,11 +12,13 @@ to the robot frame through the tool's yaw (``image_to_robot``).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass
 
-from drivers.errors import DeviceTimeoutError
+from drivers.errors import DeviceFault, DeviceTimeoutError
+from eif_exec.core.errors import EifError
 from eif_exec.core.geometry import KNOB_HEIGHT_MM, Pose, tilted_about_tool_y, wrap_deg
 from eif_exec.events import Offset
 from eif_exec.executor.cell import Cell
@@ -105,33 +107,57 @@ class Motion:
             self.move(here.model_copy(update={"z_mm": self.safe_z_mm}))
 
     def press(self, over: Pose, target: RobotPose) -> PressResult:
-        """Press down at ``over`` (x, y, yaw) onto ``target``'s knobs until the load cell
-        reads ``press_force_n``; the arm stops there."""
+        """Press down at ``over`` (x, y, yaw) onto ``target``'s knobs until ``press_force_n``.
+
+        Two lines of defence: the controller runs the press (``Arm.press``) and stops it at
+        the force on its own sensor, at ``press_overshoot_mm`` below seated, or when this
+        process stops feeding its watchdog; here the tool's load cell is polled every
+        ``force_poll_s`` and stops the arm if it reaches the force first. A tool that fails
+        mid-press (no answer, garbage, a fault) stops the arm before the error goes on (the
+        job then lifts clear), so nothing is left pressing."""
         seated = target.z_mm - KNOB_HEIGHT_MM
         start = over.model_copy(update={"z_mm": seated + PRESS_START_MM})
         self.move(start)
-        bottom = start.model_copy(update={"z_mm": seated - self.config.press_overshoot_mm})
-        arm, tool = self.cell.arm, self.cell.tool
-        arm.move_linear(
-            bottom,
-            speed_mm_s=self.config.press_speed_mm_s,
-            accel_mm_s2=self.config.accel_mm_s2,
+        cfg, arm = self.config, self.cell.arm
+        arm.press(
+            seated - cfg.press_overshoot_mm,
+            force_n=cfg.press_force_n,
+            speed_mm_s=cfg.press_speed_mm_s,
+            accel_mm_s2=cfg.accel_mm_s2,
             wait=False,
         )
+        try:
+            force, stopped_by_arm = self._watch_press()
+        except BaseException:
+            with contextlib.suppress(EifError):
+                arm.stop()
+            raise
+        contact = force >= cfg.press_force_n
+        if stopped_by_arm:
+            stop = arm.wait_press()
+            if stop.reason in ("watchdog", "revoked"):
+                raise DeviceFault("arm", f"the controller stopped the press ({stop.reason})")
+            contact = contact or stop.reason == "force"
+        z = arm.tcp_pose().z_mm
+        return PressResult(z, force, contact, seated)
+
+    def _watch_press(self) -> tuple[float, bool]:
+        """Poll the tool while the controller presses: the last force read (N), and whether
+        the controller stopped first (else the tool's reading reached the force and the arm
+        was stopped here)."""
+        cfg, arm, tool = self.config, self.cell.arm, self.cell.tool
+        deadline = time.monotonic() + arm_timeout(cfg, PRESS_START_MM)
         force = tool.force_n()
-        deadline = time.monotonic() + arm_timeout(self.config, PRESS_START_MM)
-        while force < self.config.press_force_n:
+        while force < cfg.press_force_n:
             if not arm.is_moving():
-                force = tool.force_n()
-                break
+                return tool.force_n(), True
             if time.monotonic() > deadline:
                 arm.stop()
                 raise DeviceTimeoutError("arm", "press did not finish")
-            time.sleep(self.config.force_poll_s)
+            time.sleep(cfg.force_poll_s)
             force = tool.force_n()
         arm.stop()
-        z = arm.tcp_pose().z_mm
-        return PressResult(z, force, force >= self.config.press_force_n, seated)
+        return force, False
 
     def twist(self) -> None:
         """Tilt the pressed tool and back: frees the brick under it, or releases the held one."""

@@ -3,7 +3,10 @@
 ``Job.run()`` publishes every state change and step on the bus (the store persists each
 ``StepFinished`` with the job's cursor, so a restart resumes at the first unfinished step).
 Pause and cancel take effect at a safe point: between steps, with the arm lifted clear of
-the structure. A device error fails the job (after lifting clear, if the arm still can).
+the structure. A device error fails the job; before it is reported the arm is stopped and
+every motion sent so far revoked (``_halt_motion``), and lifted clear only if the
+controller is known to respond (``_lift_clear_if_responsive``), so nothing moves once the
+job has ended (``_try_clear``).
 
 Resuming at a pick or place is the one place where the world may have moved on without
 the store knowing (the process died mid-step): before the first step the tool looks, and
@@ -189,10 +192,29 @@ class Job:
         return steps[self.cursor].id if self.cursor < len(steps) else None
 
     def _try_clear(self) -> None:
+        """After a failure, before the job reports its end: stop and revoke every motion
+        (``_halt_motion``), then lift clear only if the controller responds."""
+        self._halt_motion()
+        self._lift_clear_if_responsive()
+
+    def _halt_motion(self) -> None:
+        """After a failure, before anything is reported: stop the arm and revoke every
+        motion sent so far, so none runs later (a frozen controller's queued move included)."""
+        if not self.cell.arm.abort():
+            log.warning("the arm's controller did not confirm the stop after a failure")
+
+    def _lift_clear_if_responsive(self) -> None:
+        """Lift clear of the structure, only if the controller answers (fresh state since
+        the stop, a request answered); a lift that fails is revoked like the rest."""
+        arm = self.cell.arm
+        if not arm.responsive():
+            log.warning("not lifting clear after a failure: the arm's controller does not respond")
+            return
         try:
             self.steps.motion.clear()
         except EifError:
             log.warning("could not lift clear after a failure", exc_info=True)
+            arm.abort()
 
     def _run_step(self, step: Step) -> Outcome:
         self.bus.publish(StepStarted(

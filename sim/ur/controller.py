@@ -7,10 +7,21 @@ field is guarded by ``lock`` (an ``RLock``: the protocol servers run on one asyn
 but tests and the cell call ``protective_stop`` and the state properties from their own
 threads); the protocol servers read the public fields while holding it. ``step`` is the
 motion tick: the server calls it every few milliseconds of wall-clock time.
+
+The guarded forms' guard and press (``drivers.ur.script.Guard``, ``Press``) run in control
+cycles of ``STEP_S`` simulated seconds (the e-Series' 500 Hz, what ``get_steptime()``
+returns): each tick runs the cycles that fell due since the last, each reading the input
+registers, the world's force and moving the TCP by one cycle of ``speedl``. A tick late by
+more than ``MAX_CATCH_UP_WALL_S`` of wall time (the simulator's own process stalled) drops
+the cycles beyond that, so a stall of the simulator is not counted against the client's
+watchdog. ``freeze`` stops the controller outright: no tick, no protocol processing (the
+servers wait on ``thawed``), and its clock stands still until it thaws.
 """
 
 from __future__ import annotations
 
+import asyncio
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -19,10 +30,13 @@ import numpy as np
 
 from drivers.ur import rtde
 from drivers.ur.script import (
+    Guard,
     MoveL,
+    Press,
     Program,
     ScriptError,
     StopL,
+    StopReason,
     WriteIntRegister,
     parse_program,
     pose_from_matrix,
@@ -36,12 +50,67 @@ from sim.world import World
 
 POWER_ON_DELAY_S = 0.5  # simulated seconds BOOTING -> IDLE, and IDLE -> RUNNING
 UNLOCK_DELAY_S = 5.0  # simulated seconds before a protective stop may be unlocked
+STEP_S = 0.002  # the control cycle, simulated seconds (get_steptime() of an e-Series)
+MAX_CATCH_UP_WALL_S = 0.02  # cycles further behind than this (wall clock) are dropped
+FREEZE_POLL_S = 0.005  # how often a frozen controller's servers look whether it thawed
+
+
+@dataclass
+class PressRecord:
+    """What the simulator saw of one press program (sim seconds, newtons), for tests and
+    experiments: when it started, the last cycle its watchdog register changed, when and
+    why it stopped descending (``reason`` None while it still presses), the highest
+    tared force it read, whether it lifted, and when it ended. ``cycles`` counts its
+    control cycles; ``last_feed_cycle`` and ``stopped_cycle`` are the same instants in
+    cycles (the controller's own clock, which a stalled simulator does not advance)."""
+
+    program_id: int
+    started_at: float
+    last_feed_at: float
+    reason: StopReason | None = None
+    stopped_at: float | None = None
+    cycles: int = 0
+    last_feed_cycle: int = 0
+    stopped_cycle: int | None = None
+    max_force_n: float = 0.0
+    backed_off: bool = False
+    ended_at: float | None = None
+
+
+@dataclass
+class _GuardRun:
+    guard: Guard
+    wd: int
+    quiet: int = 0
+
+
+@dataclass
+class _PressRun:
+    """A press in progress: ``phase`` descend, stopping, backoff or hold; ``v`` the downward
+    speed (m/s); ``then_done``: write the done register after the backoff (a stop in the
+    descent; a backoff from the hold ends the program)."""
+
+    press: Press
+    record: PressRecord
+    wd: int
+    quiet: int = 0
+    phase: str = "descend"
+    v: float = 0.0
+    why: int = 0
+    backoff: Segment | None = None
+    then_done: bool = False
 
 
 @dataclass
 class _Running:
     program: Program
     pc: int = 0
+    active: _GuardRun | _PressRun | None = None
+
+
+def watchdog_cycles(period_s: float) -> int:
+    """``floor(period / get_steptime())``: the control cycles of a watchdog period."""
+    return math.floor(period_s / STEP_S + 1e-9)
 
 
 class Controller:
@@ -79,10 +148,63 @@ class Controller:
         self.speed: Vec6 = ZERO6
         self.int_registers = [0] * rtde.REGISTER_COUNT
         self.inputs: dict[str, rtde.Value] = {}
+        self.ft_offset_n = 0.0  # what zero_ftsensor() subtracted
+        self.presses: list[PressRecord] = []
+        self._cycle_t = 0.0  # sim time of the last control cycle run
+        self._max_cycles = max(1, math.ceil(MAX_CATCH_UP_WALL_S * time_scale / STEP_S))
+        self._frozen_at = 0.0
+        self._frozen_until: float | None = None  # wall clock (monotonic)
+        self._paused_s = 0.0  # wall seconds the clock stood still, thaws folded in
 
     def sim_time(self) -> float:
-        """Simulated seconds since the controller was created."""
-        return (time.monotonic() - self._t0) * self.time_scale
+        """Simulated seconds since the controller was created (standing still while it is
+        frozen)."""
+        with self.lock:
+            now = self._frozen_at if self._frozen() else time.monotonic()
+            return (now - self._t0 - self._paused_s) * self.time_scale
+
+    # --- freezing ----------------------------------------------------------------------
+
+    def freeze(self, seconds: float) -> None:
+        """Stop the controller for ``seconds`` of wall time (thread-safe): no motion tick,
+        no protocol processing (what clients send waits in the sockets), no RTDE output; its
+        clock stands still, so it resumes where it stopped. A longer freeze extends one in
+        progress."""
+        if seconds <= 0:
+            raise ValueError("seconds must be positive")
+        with self.lock:
+            now = time.monotonic()
+            if not self._frozen():
+                self._frozen_at = now
+            self._frozen_until = max(self._frozen_until or now, now + seconds)
+
+    def _frozen(self) -> bool:
+        with self.lock:
+            until = self._frozen_until
+            if until is not None and time.monotonic() >= until:
+                self._paused_s += until - self._frozen_at
+                self._frozen_until = None
+            return self._frozen_until is not None
+
+    @property
+    def frozen(self) -> bool:
+        return self._frozen()
+
+    async def thawed(self) -> None:
+        """Return once the controller is not frozen (at once if it is not)."""
+        while self._frozen():
+            await asyncio.sleep(FREEZE_POLL_S)
+
+    # --- the F/T sensor ----------------------------------------------------------------
+
+    def tcp_force_n(self) -> float:
+        """``force()``: the world's contact force less the ``zero_ftsensor`` offset (N)."""
+        with self.lock:
+            return max(0.0, self.world.force_n() - self.ft_offset_n)
+
+    def _input_int(self, register: int) -> int:
+        value = self.inputs.get(f"input_int_register_{register}", 0)
+        return value if isinstance(value, int) else 0
 
     # --- safety ------------------------------------------------------------------------
 
@@ -182,11 +304,16 @@ class Controller:
                 return False
             if self.segment is not None and self.segment.owner is run:
                 run.pc -= 1
+            if isinstance(run.active, _PressRun):
+                run.active.v = 0.0  # the TCP halts; the press accelerates again on play
             self.segment, self.speed = None, ZERO6
             self.runtime = RuntimeState.PAUSED
             return True
 
     def _abort_program_locked(self) -> None:
+        run = self._program
+        if run is not None and isinstance(run.active, _PressRun):
+            run.active.record.ended_at = self.sim_time()
         self._program = None
         self.segment = None
         self.speed = ZERO6
@@ -197,8 +324,11 @@ class Controller:
     def step(self) -> None:
         """One motion tick at the current sim time: queued mode changes fall due, a load
         over ``force_limit_n`` protective-stops, the TCP moves along its segment (the world
-        reacts), and the program runs on until it waits for a motion or ends."""
+        reacts), the control cycles of a guard or press fall due, and the program runs on
+        until it waits for a motion or ends. Nothing while frozen."""
         with self.lock:
+            if self._frozen():
+                return
             now = self.sim_time()
             while self._mode_queue and self._mode_queue[0][0] <= now:
                 self.mode = self._mode_queue.pop(0)[1]
@@ -214,6 +344,7 @@ class Controller:
                 self.world.set_tcp(pose_from_matrix(pos, rot))
                 if seg.done(now):
                     self.segment, self.speed = None, ZERO6
+            self._run_cycles_locked(now)
             self._run_program_locked(now)
 
     def _current_ur(self) -> tuple[np.ndarray, np.ndarray]:
@@ -223,7 +354,7 @@ class Controller:
     def _run_program_locked(self, now: float) -> None:
         while (run := self._program) is not None and self.runtime == RuntimeState.PLAYING:
             seg = self.segment
-            if seg is not None and seg.owner is run:
+            if (seg is not None and seg.owner is run) or run.active is not None:
                 return
             if run.pc >= len(run.program.statements):
                 self._program, self.runtime = None, RuntimeState.STOPPED
@@ -242,3 +373,134 @@ class Controller:
                 self.segment, self.speed = new, ZERO6
             elif isinstance(st, StopL) and seg is not None:
                 self.segment = seg.stopping(now, st.decel_m_s2, run)
+            elif isinstance(st, Guard):
+                run.active = _GuardRun(st, self._input_int(st.watchdog))
+                self._cycle_t = now
+            elif isinstance(st, Press):
+                self.ft_offset_n = self.world.force_n()  # zero_ftsensor()
+                g = st.guard
+                record = PressRecord(g.program_id, now, now)
+                self.presses.append(record)
+                run.active = _PressRun(st, record, self._input_int(g.watchdog))
+                self._cycle_t = now
+
+    # --- control cycles (the guard and the press) --------------------------------------
+
+    def _run_cycles_locked(self, now: float) -> None:
+        due = math.floor((now - self._cycle_t) / STEP_S + 1e-9)
+        if due > self._max_cycles:  # the simulator stalled: not the client's time
+            self._cycle_t = now - self._max_cycles * STEP_S
+            due = self._max_cycles
+        while due > 0 and self.runtime == RuntimeState.PLAYING:
+            run = self._program
+            if run is None or run.active is None:
+                return
+            due -= 1
+            self._cycle_t += STEP_S
+            if self.safety == SafetyStatus.NORMAL and self.world.force_n() > self.force_limit_n:
+                self._protective_stop_locked()
+                return
+            if isinstance(run.active, _GuardRun):
+                self._guard_cycle(run, run.active)
+            else:
+                self._press_cycle(run, run.active)
+            if self._program is run and run.active is None:
+                self._run_program_locked(self._cycle_t)  # the next statement starts
+
+    def _halt_locked(self, result: int, reason: StopReason) -> None:
+        """The program's ``halt`` after writing ``reason`` to output register ``result``."""
+        self.int_registers[result] = int(reason)
+        self._abort_program_locked()
+
+    def _guard_cycle(self, run: _Running, g: _GuardRun) -> None:
+        guard = g.guard
+        if self._input_int(guard.watchdog) != g.wd:
+            if self._input_int(guard.epoch) != guard.program_id:
+                self._halt_locked(guard.result, StopReason.REVOKED)
+            else:
+                run.active = None
+            return
+        g.quiet += 1
+        if g.quiet >= watchdog_cycles(guard.watchdog_s):
+            self._halt_locked(guard.result, StopReason.WATCHDOG)
+
+    def _watch(self, p: _PressRun) -> None:
+        wd = self._input_int(p.press.guard.watchdog)
+        if wd == p.wd:
+            p.quiet += 1
+        else:
+            p.wd, p.quiet = wd, 0
+            p.record.last_feed_at, p.record.last_feed_cycle = self._cycle_t, p.record.cycles
+
+    def _move_z(self, dz_m: float) -> None:
+        pose = self.world.tcp()
+        self.world.set_tcp(pose.model_copy(update={"z_mm": pose.z_mm + dz_m * 1000.0}))
+
+    def _press_cycle(self, run: _Running, p: _PressRun) -> None:
+        press, guard, t = p.press, p.press.guard, self._cycle_t
+        force = self.tcp_force_n()
+        p.record.cycles += 1
+        p.record.max_force_n = max(p.record.max_force_n, force)
+        if p.phase == "descend":
+            self._watch(p)
+            if force >= press.force_n:
+                p.why = StopReason.FORCE
+            elif self.world.tcp().z_mm / 1000.0 <= press.bottom_z_m:
+                p.why = StopReason.BOTTOM
+            elif p.quiet >= watchdog_cycles(guard.watchdog_s):
+                p.why = StopReason.WATCHDOG
+            elif self._input_int(guard.epoch) != guard.program_id:
+                p.why = StopReason.REVOKED
+            else:  # speedl([0, 0, -v, 0, 0, 0], a, get_steptime())
+                p.v = min(p.v + press.accel_m_s2 * STEP_S, press.speed_m_s)
+                self._move_z(-p.v * STEP_S)
+                self.speed = (0.0, 0.0, -p.v, 0.0, 0.0, 0.0)
+                return
+            p.phase = "stopping"
+            p.record.reason, p.record.stopped_at = StopReason(p.why), t
+            p.record.stopped_cycle = p.record.cycles
+        if p.phase == "stopping":  # stopl(a)
+            p.v = max(p.v - press.accel_m_s2 * STEP_S, 0.0)
+            if p.v > 0.0:
+                self._move_z(-p.v * STEP_S)
+                self.speed = (0.0, 0.0, -p.v, 0.0, 0.0, 0.0)
+                return
+            self.speed = ZERO6
+            self.int_registers[guard.result] = p.why
+            if p.why == StopReason.WATCHDOG:
+                self._start_backoff(p, t, then_done=True)
+            else:
+                self.int_registers[press.done] = guard.program_id
+                p.phase = "hold"
+            return
+        if p.phase == "backoff":
+            assert p.backoff is not None
+            pos, rot, self.speed = p.backoff.sample(t)
+            self.world.set_tcp(pose_from_matrix(pos, rot))
+            if p.backoff.done(t):
+                self.speed = ZERO6
+                if p.then_done:
+                    self.int_registers[press.done] = guard.program_id
+                self._end_press(p)
+            return
+        self._watch(p)  # hold
+        if p.quiet >= watchdog_cycles(guard.watchdog_s):
+            self.int_registers[guard.result] = int(StopReason.WATCHDOG)
+            p.record.reason, p.record.stopped_at = StopReason.WATCHDOG, t
+            p.record.stopped_cycle = p.record.cycles
+            self._start_backoff(p, t, then_done=False)
+        elif self._input_int(guard.epoch) != guard.program_id:
+            self._end_press(p)
+
+    def _start_backoff(self, p: _PressRun, t: float, *, then_done: bool) -> None:
+        """``movel(pose_add(get_actual_tcp_pose(), p[0, 0, backoff, 0, 0, 0]), a, v)``."""
+        p0, r0 = self._current_ur()
+        p1 = p0 + np.array([0.0, 0.0, p.press.backoff_m])
+        seg = Segment.move(p0, r0, p1, r0, p.press.speed_m_s, p.press.accel_m_s2, t)
+        assert seg is not None
+        p.backoff, p.phase, p.then_done = seg, "backoff", then_done
+        p.record.backed_off = True
+
+    def _end_press(self, p: _PressRun) -> None:
+        p.record.ended_at = self._cycle_t
+        self._program, self.runtime = None, RuntimeState.STOPPED

@@ -24,6 +24,7 @@ class DashboardServer:
         """Serve one connection until the client quits or goes away."""
         w.write((dash.GREETING + dash.NEWLINE).encode())
         while line := await reader.readline():
+            await self.controller.thawed()  # a frozen controller answers nothing
             command = line.decode(dash.ENCODING, errors="replace").strip()
             reply = self.reply(command)
             w.write((reply + dash.NEWLINE).encode())

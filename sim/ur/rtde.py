@@ -69,6 +69,7 @@ class RtdeServer:
                     self._text(conn, f"packet size {size} is smaller than its header")
                     return
                 payload = await reader.readexactly(size - rtde.HEADER_SIZE)
+                await self.controller.thawed()  # a frozen controller reads nothing
                 try:
                     self._packet(conn, ptype, payload)
                 except rtde.RtdeError as e:
@@ -149,6 +150,7 @@ class RtdeServer:
         period = 1.0 / conn.frequency_hz
         due = time.monotonic()
         while not conn.writer.is_closing():
+            await self.controller.thawed()  # a frozen controller sends nothing
             if conn.writer.transport.get_write_buffer_size() < WRITE_BUFFER_LIMIT:
                 conn.writer.write(recipe.pack(self.output_values(recipe.names)))
                 conn.sent += 1
@@ -183,6 +185,8 @@ class RtdeServer:
                 "timestamp": ctl.sim_time(),
                 "actual_TCP_pose": tcp,
                 "actual_TCP_speed": ctl.speed,
+                # the F/T sensor: the contact force pushing the tool up (base +z), tared
+                "actual_TCP_force": (0.0, 0.0, ctl.tcp_force_n(), 0.0, 0.0, 0.0),
                 "target_TCP_pose": target,
                 "robot_mode": int(ctl.mode),
                 "safety_mode": int(ctl.safety),

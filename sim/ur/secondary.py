@@ -10,6 +10,16 @@ from drivers.ur import primary
 from sim.ur.controller import Controller
 
 MAX_PROGRAM_LINES = 1000  # a ``def`` block is cut here and submitted as it stands
+_OPENS = ("def ", "thread ", "while ", "if ", "for ")
+
+
+def _depth_change(line: str) -> int:
+    """How a line changes the block depth: +1 for a line opening a block (``def``,
+    ``while``, ``if`` ... ending in ``:``), -1 for ``end``; ``elif``/``else`` change nothing."""
+    text = line.strip()
+    if text == "end":
+        return -1
+    return 1 if text.endswith(":") and text.startswith(_OPENS) else 0
 
 
 class SecondaryServer:
@@ -22,20 +32,22 @@ class SecondaryServer:
         self._clients: set[asyncio.StreamWriter] = set()
 
     async def handle(self, reader: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
-        """Serve one connection: a ``def ... end`` block is one program, any other
-        non-blank line a program of its own."""
+        """Serve one connection: a ``def ... end`` block (nested blocks counted to their
+        own ``end``) is one program, any other non-blank line a program of its own."""
         self._clients.add(w)
         try:
             block: list[str] = []
+            depth = 0
             while raw := await reader.readline():
+                await self.controller.thawed()  # a frozen controller reads nothing
                 line = raw.decode(errors="replace").rstrip("\r\n")
                 if not block and not line.strip():
                     continue
                 block.append(line)
-                in_def = block[0].lstrip().startswith("def ") and line.strip() != "end"
-                if in_def and len(block) < MAX_PROGRAM_LINES:
+                depth += _depth_change(line)
+                if depth > 0 and len(block) < MAX_PROGRAM_LINES:
                     continue
-                text, block = "\n".join(block) + "\n", []
+                text, block, depth = "\n".join(block) + "\n", [], 0
                 if (refused := self.controller.accept_program(text)) is not None:
                     self._reject(*refused)
         finally:

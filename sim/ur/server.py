@@ -7,8 +7,8 @@ It runs as asyncio tasks on the loop that called ``start`` (tests host it on a
 tick and the RTDE streams. Simulated time runs ``time_scale`` times faster than the wall
 clock (motion, the power-on and brake-release delays, the 5 s before a protective stop may
 be unlocked, RTDE ``timestamp``); RTDE streams at its requested wall-clock rate. The state
-is the ``Controller``'s, guarded by its lock, so ``protective_stop``, ``drop_connections``
-and the state properties may be called from any thread.
+is the ``Controller``'s, guarded by its lock, so ``protective_stop``, ``freeze``,
+``drop_connections`` and the state properties may be called from any thread.
 """
 
 from __future__ import annotations
@@ -16,11 +16,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Awaitable, Callable
+from dataclasses import replace
 
 from drivers.asyncloop import drain_pending_accepts
 from drivers.ur import rtde
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
-from sim.ur.controller import Controller
+from sim.ur.controller import Controller, PressRecord
 from sim.ur.dashboard import DashboardServer
 from sim.ur.rtde import RtdeServer
 from sim.ur.secondary import SecondaryServer
@@ -212,6 +213,22 @@ class UrServer:
         """Raise a protective stop now (thread-safe): motion halts, the program is aborted,
         safety status PROTECTIVE_STOP until ``unlock protective stop``."""
         self.controller.protective_stop()
+
+    def freeze(self, seconds: float) -> None:
+        """Freeze the controller for ``seconds`` of wall time (thread-safe): it processes
+        nothing (Dashboard, secondary and RTDE input wait in their sockets), streams no RTDE
+        and does not move; its clock stands still, and on thawing it takes up what queued."""
+        self.controller.freeze(seconds)
+
+    @property
+    def frozen(self) -> bool:
+        return self.controller.frozen
+
+    @property
+    def presses(self) -> list[PressRecord]:
+        """What the controller saw of each press program, in order."""
+        with self.controller.lock:
+            return [replace(r) for r in self.controller.presses]  # snapshots
 
     def dashboard_reply(self, command: str) -> str:
         """The reply line to one Dashboard command (without the newline)."""

@@ -23,12 +23,14 @@ GOOD_TYPES = [
     "INT32",
     "UINT32",
     "INT32",
+    "INT32",
+    "VECTOR6D",
 ]
 
 
 def good_package(recipe_id: int = 1) -> bytes:
-    values = (0.0, 0, 0, 0.2, 3.14, 0, 0, 0, 0, 0, 0, 0, 0, 7, 1, 1, 0)
-    return rtde.pack_packet(rtde.DATA_PACKAGE, struct.pack(">Bd6d6diiIi", recipe_id, *values))
+    values = (0.0, 0, 0, 0.2, 3.14, 0, 0, 0, 0, 0, 0, 0, 0, 7, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0)
+    return rtde.pack_packet(rtde.DATA_PACKAGE, struct.pack(">Bd6d6diiIii6d", recipe_id, *values))
 
 
 async def fake_rtde(mode: str, reader: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
@@ -49,6 +51,8 @@ async def fake_rtde(mode: str, reader: asyncio.StreamReader, w: asyncio.StreamWr
                 if mode == "not-found":
                     types[1] = rtde.NOT_FOUND
                 w.write(rtde.encode_setup_reply(ptype, 0 if mode == "not-found" else 1, types))
+            elif ptype == rtde.CONTROL_PACKAGE_SETUP_INPUTS:  # the watchdog and the epoch
+                w.write(rtde.encode_setup_reply(ptype, 1, ["INT32", "INT32"]))
             elif ptype == rtde.CONTROL_PACKAGE_START:
                 w.write(rtde.encode_accepted(ptype, True))
                 w.write(MISBEHAVIOUR[mode])

@@ -10,16 +10,21 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers.ur.script import (
+    Guard,
     MoveL,
+    Press,
+    Registers,
     ScriptError,
     StopL,
     WriteIntRegister,
+    guarded_move_program,
     matrix_to_rotvec,
     move_program,
     parse_program,
     pose_from_ur,
     pose_rotation_ur,
     pose_to_ur,
+    press_program,
     rotvec_to_matrix,
     stop_program,
 )
@@ -140,3 +145,58 @@ def test_unsupported_forms(text: str, line: int, message: str) -> None:
     with pytest.raises(ScriptError, match=message) as info:
         parse_program(text)
     assert info.value.line == line
+
+
+REGS = Registers(done=0, result=1, watchdog=24, epoch=25, watchdog_s=0.1)
+
+
+def test_press_program_parses_back() -> None:
+    text = press_program(
+        42, bottom_z_m=-0.0125, force_n=15.0, speed_m_s=0.008, accel_m_s2=0.8,
+        backoff_m=0.002, regs=REGS,
+    )  # fmt: skip
+    assert text.startswith("def eif_press_42():\n")
+    assert "    if force() >= 15.0000000000000000:\n" in text
+    assert "      speedl([0, 0, -0.0080000000000000, 0, 0, 0], 0.8000000000000000," in text
+    guard = Guard(watchdog=24, epoch=25, program_id=42, watchdog_s=0.1, result=1)
+    program = parse_program(text)
+    assert program.name == "eif_press_42"
+    assert program.statements == (
+        WriteIntRegister(0, -42),
+        WriteIntRegister(1, 0),
+        guard,
+        Press(guard, 15.0, -0.0125, 0.008, 0.8, 0.002, done=0),
+    )
+
+
+def test_guarded_move_parses_back() -> None:
+    target = pose_to_ur(Pose(x_mm=100.0, z_mm=150.0, yaw_deg=30.0))
+    program = parse_program(guarded_move_program(7, target, 0.5, 0.1, REGS))
+    guard = Guard(watchdog=24, epoch=25, program_id=7, watchdog_s=0.1, result=1)
+    assert program.statements[:3] == (WriteIntRegister(0, -7), WriteIntRegister(1, 0), guard)
+    move = program.statements[3]
+    assert isinstance(move, MoveL)
+    assert move.target == pytest.approx(target, abs=1e-15)
+    assert program.statements[4] == WriteIntRegister(0, 7)
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("force() >= 15.0", "force() > 15.0"),  # another comparison
+        (
+            "read_input_integer_register(25) != 42:\n    write",
+            "read_input_integer_register(25) != 43:\n    write",
+        ),  # noqa: E501
+        ("  zero_ftsensor()\n", ""),  # a line missing
+        ("  stopl(0.8000000000000000)\n", "  stopl(0.8000000000000000)\n  popup(1)\n"),
+    ],
+)
+def test_only_the_exact_press_form_runs(old: str, new: str) -> None:
+    text = press_program(
+        42, bottom_z_m=0.1, force_n=15.0, speed_m_s=0.008, accel_m_s2=0.8, backoff_m=0.002,
+        regs=REGS,
+    )  # fmt: skip
+    assert old in text
+    with pytest.raises(ScriptError, match="unsupported statement"):
+        parse_program(text.replace(old, new, 1))

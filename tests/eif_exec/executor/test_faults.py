@@ -1,0 +1,221 @@
+"""Faults mid-job over real sockets: a tool that goes silent or answers garbage mid-press,
+and a controller that freezes. The press must end near its force limit with the arm lifted
+clear, and nothing may move after the job has ended."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from drivers.asyncloop import LoopThread
+from drivers.tool.config import ModbusToolConfig
+from drivers.ur.script import StopReason
+from drivers.ur.states import RuntimeState
+from eif_exec.cell.config import dump_cell_config
+from eif_exec.cell.devices import build_cell
+from eif_exec.core.geometry import Pose
+from eif_exec.events import Event, FrameEvent, JobStateChanged, StepStarted
+from eif_exec.executor.runner import Job, safe_height_mm
+from eif_exec.plan.expand import resolve
+from eif_exec.plan.loader import parse_plan
+from sim.cell import SimCell
+from sim.config import SimConfig
+from sim.populate import world_from_plan
+from sim.ur.controller import watchdog_cycles
+from sim.world import World
+from tests.conftest import REPO
+from tests.eif_exec.executor.conftest import TWO, Rig, rig
+
+PRESS_FORCE_N = 15.0  # MotionConfig's default
+CHILD = "tests.eif_exec.executor.press_child"
+FREEZE_S = 6.0  # the controller freeze: longer than the arm's 2 s timeouts, twice over
+
+
+def record_peak_force(world: World) -> list[float]:
+    """The highest contact force the world has seen since now, updated on every TCP move."""
+    peak = [0.0]
+    set_tcp = world.set_tcp
+
+    def recording(pose: Pose) -> None:
+        set_tcp(pose)
+        peak[0] = max(peak[0], world.force_n())
+
+    setattr(world, "set_tcp", recording)  # noqa: B010  (an instance's method, on purpose)
+    return peak
+
+
+class ToolProxy:
+    """A TCP proxy to the simulated tool's Modbus server that, once the tool touches
+    something (the world's force above zero), stops answering (``silent``) or answers every
+    request with bytes that are not Modbus (``garbage``)."""
+
+    def __init__(self, world: World, upstream_port: int, mode: str) -> None:
+        self.world, self.upstream_port, self.mode = world, upstream_port, mode
+        self.tripped = False
+        self._writers: list[asyncio.StreamWriter] = []
+
+    async def start(self) -> int:
+        self._server = await asyncio.start_server(self._handle, "127.0.0.1", 0)
+        port: int = self._server.sockets[0].getsockname()[1]
+        return port
+
+    async def stop(self) -> None:
+        self._server.close()
+        for w in self._writers:
+            w.transport.abort()
+        await self._server.wait_closed()
+        await asyncio.sleep(0.01)
+
+    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        up_reader, up_writer = await asyncio.open_connection("127.0.0.1", self.upstream_port)
+        self._writers += [writer, up_writer]
+
+        async def down() -> None:
+            while data := await up_reader.read(4096):
+                if not self.tripped:
+                    writer.write(data)
+
+        task = asyncio.ensure_future(down())
+        try:
+            while data := await reader.read(4096):
+                if self.world.force_n() > 0.0:
+                    self.tripped = True
+                if not self.tripped:
+                    up_writer.write(data)
+                elif self.mode == "garbage":
+                    writer.write(b"\xff\xfe\x00\x07garbage")
+        except ConnectionError:
+            pass
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
+                await task
+            for w in (writer, up_writer):
+                w.close()
+
+
+@contextmanager
+def proxied_tool(r: Rig, mode: str) -> Iterator[ToolProxy]:
+    """``r.cell``'s tool reconnected through a ``ToolProxy``."""
+    with LoopThread("tool-proxy") as loop:
+        proxy = ToolProxy(r.world, r.sim.ports["modbus"], mode)
+        port = loop.run(proxy.start())
+        tool_config = r.sim.cell_config().tool
+        assert isinstance(tool_config, ModbusToolConfig)
+        r.cell.tool.disconnect()
+        proxied = build_cell(
+            r.sim.cell_config().model_copy(
+                update={"tool": tool_config.model_copy(update={"port": port})}
+            )
+        )
+        tool = proxied.tool
+        tool.connect()
+        original, r.cell.tool = r.cell.tool, tool
+        try:
+            yield proxy
+        finally:
+            r.cell.tool = original
+            tool.disconnect()
+            loop.run(proxy.stop())
+
+
+@pytest.mark.parametrize("mode", ["silent", "garbage"])
+def test_a_tool_failing_mid_press_leaves_the_arm_stopped_and_lifted(mode: str) -> None:
+    """The controller stops the press at its force (today's client-only check let it reach
+    104 N); the tool's error then stops the job with the arm lifted clear, not pressing."""
+    with rig() as r, proxied_tool(r, mode) as proxy:
+        peak = record_peak_force(r.world)
+        result = Job("j", r.program, r.cell, r.bus).run()
+        assert proxy.tripped
+        assert result.state in ("failed", "interrupted")  # a lost device ends the run
+        assert peak[0] < 1.5 * PRESS_FORCE_N, f"pressed to {peak[0]:.1f} N"
+        assert peak[0] >= PRESS_FORCE_N  # the controller's own limit stopped it
+        assert r.world.force_n() == pytest.approx(0.0, abs=1e-9)  # not left pressing
+        assert r.world.tcp().z_mm >= safe_height_mm(r.program, 25.0) - 0.01  # lifted clear
+
+
+def test_nothing_moves_after_a_job_ended_in_a_controller_freeze() -> None:
+    """The controller freezes as a pick starts: the pick's move goes into its queue, the job
+    fails and ends; when the controller thaws, that move (and no lift) must not run."""
+    freeze: list[Callable[[], None]] = []
+
+    def on_event(e: Event | FrameEvent) -> None:
+        if isinstance(e, StepStarted) and e.step_kind == "pick" and freeze:
+            freeze.pop()()
+
+    with rig(listener=on_event) as r:
+        freeze.append(lambda: r.sim.ur.freeze(FREEZE_S))
+        result = Job("j", r.program, r.cell, r.bus).run()
+        assert result.state in ("failed", "interrupted")  # a lost device ends the run
+        assert r.sim.ur.frozen, "the job should end while the controller is frozen"
+        assert r.of(JobStateChanged)[-1].state == result.state
+        tcp = r.world.tcp()
+        while r.sim.ur.frozen:
+            time.sleep(0.05)
+        # what queued has been taken up: the move's guard refuses it at once (the driver
+        # revoked it) or after the watchdog period (0.1 s of wall time at most)
+        deadline = time.monotonic() + 3.0
+        while r.sim.ur.runtime_state != RuntimeState.STOPPED and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.5)
+        assert r.sim.ur.runtime_state == RuntimeState.STOPPED
+        assert r.world.tcp() == tcp, "the arm moved after the job had ended"
+
+
+def test_an_executor_killed_mid_press_stops_pressing_within_the_watchdog_period(
+    tmp_path: Path,
+) -> None:
+    """An executor process presses a brick on a simulated cell in this process and is
+    killed (SIGKILL) once the tool touches it. The controller's press program sees the
+    watchdog go stale, stops within the watchdog period (in control cycles of simulated
+    time) and lifts off: the force drops to zero (today the move went on to 104 N)."""
+    text = textwrap.dedent(TWO)
+    rp = resolve(parse_plan(text, "plan.yaml"))
+    world = world_from_plan(rp, seed=0)
+    with SimCell(SimConfig(time_scale=1.0), world) as sim:
+        config = sim.cell_config()
+        dump_cell_config(config, tmp_path / "cell.yaml")
+        watchdog_s = config.arm.watchdog_s
+        child = subprocess.Popen(
+            [sys.executable, "-m", CHILD, str(tmp_path / "cell.yaml")],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert child.stdout is not None
+            assert child.stdout.readline().strip() == "pressing"
+            deadline = time.monotonic() + 30.0
+            while world.force_n() <= 0.0:  # until the tool touches the brick
+                assert child.poll() is None
+                assert time.monotonic() < deadline
+                time.sleep(0.001)
+            child.send_signal(signal.SIGKILL)
+            child.wait(timeout=10.0)
+            while not sim.ur.presses or sim.ur.presses[-1].ended_at is None:
+                assert time.monotonic() < deadline, "the press did not end"
+                time.sleep(0.01)
+            assert world.force_n() == 0.0, "still pressing after the executor died"
+        finally:
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+            if child.stdout is not None:
+                child.stdout.close()
+        press = sim.ur.presses[-1]
+        assert press.reason == StopReason.WATCHDOG
+        assert press.stopped_cycle is not None
+        quiet = press.stopped_cycle - press.last_feed_cycle  # control cycles of 2 ms
+        assert quiet == watchdog_cycles(watchdog_s), f"stopped {quiet} cycles after the last feed"
+        assert press.backed_off
+        assert press.max_force_n < 100.0  # the watchdog, not the press's force, stopped it
