@@ -3,6 +3,7 @@ unlocks only after its delay."""
 
 from __future__ import annotations
 
+import select
 import socket
 import time
 
@@ -36,12 +37,9 @@ def test_a_frozen_controller_answers_and_moves_nothing_until_it_thaws(running: S
         t0 = running.server.sim_time()
         s.sendall(b"movel(p[0.1, 0.05, 0.15, 3.141592653589793, 0.0, 0.0], a=0.5, v=0.1)\n")
         d.sock.sendall(b"robotmode\n")
-        d.sock.settimeout(0.2)
-        with pytest.raises(TimeoutError):
-            d.file.readline()  # no answer while frozen
+        assert select.select([d.sock], [], [], 0.2)[0] == []  # no answer while frozen
         assert running.world.tcp().z_mm == 200.0  # the move waits in the socket
         assert running.server.sim_time() == t0  # the clock stands still
-        d.sock.settimeout(2.0)
         assert d.read() == "Robotmode: RUNNING"  # answered once thawed
         wait_for(lambda: running.world.tcp().z_mm == pytest.approx(150.0))
     finally:
