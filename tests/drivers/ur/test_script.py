@@ -187,7 +187,7 @@ def test_guarded_move_parses_back() -> None:
         (
             "read_input_integer_register(25) != 42:\n    write",
             "read_input_integer_register(25) != 43:\n    write",
-        ),  # noqa: E501
+        ),
         ("  zero_ftsensor()\n", ""),  # a line missing
         ("  stopl(0.8000000000000000)\n", "  stopl(0.8000000000000000)\n  popup(1)\n"),
     ],
