@@ -36,10 +36,12 @@ log = logging.getLogger(__name__)
 DEFAULT_BOARD = Pose(x_mm=300.0)
 DEFAULT_STOCK = Pose(y_mm=-300.0)
 DEFAULT_STUDS = (32, 32)
-WATCHDOG_WALL_S = 0.1
+WATCHDOG_WALL_S = 0.5
 """The watchdog period the cell config asks for, in the client's (wall) seconds: the
 controller counts it in its own seconds, ``time_scale`` times as many, since the client
-feeds the watchdog at wall-clock rates."""
+feeds the watchdog at wall-clock rates. Longer than a real cell's 0.1 s: the simulator
+usually shares its process (and the GIL) with the client, on a shared machine, and a
+reader thread starved for a tenth of a second there is no dead executor."""
 
 
 def empty_world(physics: PhysicsConfig | None = None, seed: int = 0) -> World:

@@ -274,6 +274,9 @@ class Controller:
                 return 1, 1, f"robot is stopped (safety status {self.safety.name})"
             if self.segment is not None:
                 self.segment.owner = None  # the old program's motion, until replaced
+            old = self._program
+            if old is not None and isinstance(old.active, _PressRun):
+                old.active.record.ended_at = self.sim_time()  # replaced (the twist, a lift)
             self._program = _Running(program)
             self.runtime = RuntimeState.PLAYING
             self._run_program_locked(self.sim_time())

@@ -30,8 +30,8 @@ class Cell:
             "secondary_port": self.ports["secondary"],
             "rtde_port": self.ports["rtde"],
             "recovery_timeout_s": 5.0,
-            # the client feeds the watchdog at wall-clock rates: 0.1 s of wall time
-            "watchdog_s": 0.1 * TIME_SCALE,
+            # the client feeds the watchdog at wall-clock rates: 0.3 s of wall time
+            "watchdog_s": 0.3 * TIME_SCALE,
         }
         fields.update(overrides)
         return UrArmConfig.model_validate(fields)

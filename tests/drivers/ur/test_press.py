@@ -93,7 +93,8 @@ def test_a_stale_watchdog_stops_the_press_and_lifts(
     """The driver stops feeding (as a dead executor would): the press stops within the
     watchdog period of controller time and lifts by ``press_backoff_mm``."""
     cell, arm = spring
-    arm.press(CONTACT_Z_MM - 5.0, force_n=20.0, speed_mm_s=1.0, wait=False)
+    # 3 mm to the contact at 0.3 mm/s: 10 s of controller time, past the 6 s watchdog
+    arm.press(CONTACT_Z_MM - 5.0, force_n=20.0, speed_mm_s=0.3, wait=False)
     wait_until(lambda: cell.server.presses)  # past its guard: descending
     monkeypatch.setattr(arm, "_feed", lambda epoch=None: None)
     wait_until(lambda: cell.server.presses[-1].ended_at is not None)
@@ -116,7 +117,7 @@ def test_abort_revokes_a_press_and_nothing_moves(spring: tuple[Cell, UrArm]) -> 
     here = cell.world.tcp()
     time.sleep(0.2)
     assert cell.world.tcp() == here
-    assert not cell.server.presses[-1].backed_off
+    assert not any(p.backed_off for p in cell.server.presses)  # revoked: no lift either
     assert arm.responsive()
     arm.move_linear(START)  # a new program is the one wanted again
 

@@ -163,7 +163,7 @@ def test_nothing_moves_after_a_job_ended_in_a_controller_freeze() -> None:
         while r.sim.ur.frozen:
             time.sleep(0.05)
         # what queued has been taken up: the move's guard refuses it at once (the driver
-        # revoked it) or after the watchdog period (0.1 s of wall time at most)
+        # revoked it) or after the watchdog period (0.5 s of wall time at most)
         deadline = time.monotonic() + 3.0
         while r.sim.ur.runtime_state != RuntimeState.STOPPED and time.monotonic() < deadline:
             time.sleep(0.01)
