@@ -2,13 +2,12 @@
 tests.eif_exec.executor.press_child CELL.yaml``. It connects to the cell the config
 describes, compiles ``conftest.TWO``, goes over the first pick's brick and presses it with
 ``Motion.press`` (slowly, with a force limit the press does not reach before the test kills
-it), printing ``pressing`` when the press has started."""
+it), printing ``pressing`` as the press starts."""
 
 from __future__ import annotations
 
 import sys
 import textwrap
-from typing import Any
 
 from eif_exec.cell.config import load_cell_config
 from eif_exec.cell.devices import build_cell
@@ -31,14 +30,7 @@ def main(config_path: str) -> None:
         over = target_pose(step.target.robot, 10.0)
         motion.travel_to(over)
 
-        arm_press = cell.arm.press
-
-        def press(*args: Any, **kwargs: Any) -> Any:
-            out = arm_press(*args, **kwargs)
-            print("pressing", flush=True)  # the controller has taken the press
-            return out
-
-        setattr(cell.arm, "press", press)  # noqa: B010
+        print("pressing", flush=True)  # the press starts: the test kills us on contact
         motion.press(over, step.target.robot)
         print("pressed", flush=True)
 

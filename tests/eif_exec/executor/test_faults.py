@@ -202,10 +202,12 @@ def test_an_executor_killed_mid_press_stops_pressing_within_the_watchdog_period(
                 time.sleep(0.001)
             child.send_signal(signal.SIGKILL)
             child.wait(timeout=10.0)
-            while not sim.ur.presses or sim.ur.presses[-1].ended_at is None:
-                assert time.monotonic() < deadline, "the press did not end"
+            while world.force_n() > 0.0:
+                assert time.monotonic() < deadline, "still pressing after the executor died"
                 time.sleep(0.01)
-            assert world.force_n() == 0.0, "still pressing after the executor died"
+            while sim.ur.presses[-1].ended_at is None:
+                assert time.monotonic() < deadline, "the press program did not end"
+                time.sleep(0.01)
         finally:
             if child.poll() is None:
                 child.kill()
