@@ -36,12 +36,12 @@ log = logging.getLogger(__name__)
 DEFAULT_BOARD = Pose(x_mm=300.0)
 DEFAULT_STOCK = Pose(y_mm=-300.0)
 DEFAULT_STUDS = (32, 32)
-WATCHDOG_WALL_S = 0.5
+WATCHDOG_WALL_S = 2.0
 """The watchdog period the cell config asks for, in the client's (wall) seconds: the
 controller counts it in its own seconds, ``time_scale`` times as many, since the client
-feeds the watchdog at wall-clock rates. Longer than a real cell's 0.1 s: the simulator
-usually shares its process (and the GIL) with the client, on a shared machine, and a
-reader thread starved for a tenth of a second there is no dead executor."""
+feeds the watchdog at wall-clock rates. Far longer than a real cell's 0.1 s: the simulator
+usually shares its process (and the GIL) with the client on a shared machine, where the
+client's reader thread was seen starved for over 0.5 s, and that is no dead executor."""
 
 
 def empty_world(physics: PhysicsConfig | None = None, seed: int = 0) -> World:

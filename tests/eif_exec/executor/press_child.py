@@ -19,7 +19,7 @@ from eif_exec.plan.expand import resolve
 from eif_exec.plan.loader import parse_plan
 from tests.eif_exec.executor.conftest import TWO
 
-PRESS = MotionConfig(press_speed_mm_s=2.0, press_force_n=100.0)
+PRESS = MotionConfig(press_speed_mm_s=0.5, press_force_n=100.0)
 
 
 def main(config_path: str) -> None:

@@ -163,8 +163,8 @@ def test_nothing_moves_after_a_job_ended_in_a_controller_freeze() -> None:
         while r.sim.ur.frozen:
             time.sleep(0.05)
         # what queued has been taken up: the move's guard refuses it at once (the driver
-        # revoked it) or after the watchdog period (0.5 s of wall time at most)
-        deadline = time.monotonic() + 3.0
+        # revoked it) or after the watchdog period (2 s of wall time at most)
+        deadline = time.monotonic() + 10.0
         while r.sim.ur.runtime_state != RuntimeState.STOPPED and time.monotonic() < deadline:
             time.sleep(0.01)
         time.sleep(0.5)
@@ -195,7 +195,7 @@ def test_an_executor_killed_mid_press_stops_pressing_within_the_watchdog_period(
         try:
             assert child.stdout is not None
             assert child.stdout.readline().strip() == "pressing"
-            deadline = time.monotonic() + 30.0
+            deadline = time.monotonic() + 60.0
             while world.force_n() <= 0.0:  # until the tool touches the brick
                 assert child.poll() is None
                 assert time.monotonic() < deadline
