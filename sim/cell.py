@@ -40,6 +40,12 @@ SIM_CAMERA_TIMEOUT_S = 10.0
 """The simulated camera renders each frame on the CPU the executor and its perception share
 (a real camera's frame is ready in milliseconds): on a busy machine a render can take
 seconds, which is the machine, not a lost camera."""
+WATCHDOG_WALL_S = 2.0
+"""The watchdog period the cell config asks for, in the client's (wall) seconds: the
+controller counts it in its own seconds, ``time_scale`` times as many, since the client
+feeds the watchdog at wall-clock rates. Far longer than a real cell's 0.1 s: the simulator
+usually shares its process (and the GIL) with the client on a shared machine, where the
+client's reader thread was seen starved for over 0.5 s, and that is no dead executor."""
 
 
 def empty_world(physics: PhysicsConfig | None = None, seed: int = 0) -> World:
@@ -176,6 +182,7 @@ class SimCell:
                 dashboard_port=self.ports["dashboard"],
                 secondary_port=self.ports["secondary"],
                 rtde_port=self.ports["rtde"],
+                watchdog_s=WATCHDOG_WALL_S * cfg.time_scale,
             ),
             tool=tool_config,
             camera=HttpCameraConfig(

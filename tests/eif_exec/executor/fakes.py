@@ -14,7 +14,7 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Literal
 
-from drivers.base import Arm, Camera, Device, Frame, Tool, ToolStatus
+from drivers.base import Arm, Camera, Device, Frame, PressReason, PressStop, Tool, ToolStatus
 from drivers.errors import (
     DeviceFault,
     DeviceNotConnectedError,
@@ -181,6 +181,9 @@ class FakeArm(FakeDevice, Arm):
         self.moves: list[Pose] = []
         """Every target ``move_linear`` took, in order."""
         self._pending: list[Pose] = []
+        self._press: tuple[float, float] | None = None
+        """The running press: (bottom z, force limit)."""
+        self.press_stop: PressStop | None = None
 
     def _trigger(self, f: Failure, method: str) -> None:
         if f.kind == "protective_stop":
@@ -241,6 +244,8 @@ class FakeArm(FakeDevice, Arm):
 
     def is_moving(self) -> bool:
         self._call("is_moving")
+        if self._press is not None:
+            return self._press_step()
         if self._pending:
             self._step_to(self._pending.pop(0))
         return bool(self._pending)
@@ -248,10 +253,73 @@ class FakeArm(FakeDevice, Arm):
     def stop(self) -> None:
         self._call("stop")
         self._pending = []
+        self._end_press("revoked")
 
     def tcp_pose(self) -> Pose:
         self._call("tcp_pose")
         return self.world.tcp()
+
+    # -- the press the controller runs (``Arm.press``) ------------------------------------
+
+    def press(
+        self,
+        bottom_z_mm: float,
+        *,
+        force_n: float,
+        speed_mm_s: float,
+        accel_mm_s2: float | None = None,
+        wait: bool = True,
+        timeout_s: float | None = None,
+    ) -> PressStop | None:
+        """Down ``poll_step_mm`` per ``is_moving()`` call (all at once with ``wait``),
+        stopping at ``force_n`` on the world's load cell or at ``bottom_z_mm``."""
+        self._call("press")
+        self._check_ready()
+        if speed_mm_s <= 0:
+            raise ValueError("speed must be positive")
+        self._pending = []
+        self._press = (bottom_z_mm, force_n)
+        self.press_stop = None
+        return self.wait_press() if wait else None
+
+    def _press_step(self) -> bool:
+        """One step of the running press; False once it has stopped."""
+        if self._press is None:
+            return False
+        bottom, limit = self._press
+        here = self.world.tcp()
+        if self.world.force_n() >= limit:
+            self._end_press("force")
+            return False
+        if here.z_mm <= bottom:
+            self._end_press("bottom")
+            return False
+        z = max(bottom, here.z_mm - self.poll_step_mm)
+        if not self._step_to(here.model_copy(update={"z_mm": z})):
+            self._end_press("force")
+            return False
+        return True
+
+    def _end_press(self, reason: PressReason) -> None:
+        if self._press is not None:
+            self._press = None
+            self.press_stop = PressStop(reason, self.world.tcp(), self.world.force_n())
+
+    def wait_press(self, timeout_s: float | None = None) -> PressStop:
+        self._call("wait_press")
+        while self._press_step():
+            pass
+        if self.press_stop is None:
+            raise ValueError("no press was started")
+        return self.press_stop
+
+    def abort(self) -> bool:
+        self._pending = []
+        self._end_press("revoked")
+        return self.connected and not self.silent
+
+    def responsive(self) -> bool:
+        return self.connected and not self.silent
 
 
 class FakeTool(FakeDevice, Tool):

@@ -77,7 +77,8 @@ def test_a_press_over_the_table_goes_its_whole_way() -> None:
     assert not result.contact
     assert result.force_n == 0.0
     assert result.z_mm == pytest.approx(result.seated_z_mm - motion.config.press_overshoot_mm)
-    assert b.arm.moves[-2].z_mm == pytest.approx(result.seated_z_mm + PRESS_START_MM)
+    # the last move is to the press start; the press itself is the controller's program
+    assert b.arm.moves[-1].z_mm == pytest.approx(result.seated_z_mm + PRESS_START_MM)
 
 
 def test_a_job_presses_with_the_configured_force() -> None:
