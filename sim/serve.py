@@ -4,6 +4,13 @@ The first line on stdout is one JSON object with the bound ports and the path of
 config written for them, e.g. ``{"dashboard": 29999, "secondary": 30002, "rtde": 30004,
 "modbus": 5020, "camera_http": 8080, "cell_config": "sim-cell.yaml"}``, so a script can
 start it with ports 0 and read where everything is.
+
+With ``--presses`` every press the world saw follows as a line of its own, once it ended
+(the load cell back to 0), and the one still going on when the cell stops:
+``{"press": 3, "peak_n": 27.9, "x_mm": 301.2, "y_mm": 12.0, "z_mm": 21.5, "t": 1766...,
+"ongoing": false}`` (``sim.world.PressPeak``: newtons, robot frame mm, Unix seconds). It is
+the simulator's truth, read-only, for benchmarks that judge presses from outside
+(``benchmarks/bench_faults.py``); the lines appear within ``PRESS_POLL_S``.
 """
 
 from __future__ import annotations
@@ -19,6 +26,9 @@ from typing import TextIO
 from eif_exec.cell.config import dump_cell_config
 from sim.cell import SimCell
 from sim.config import SimConfig, load_sim_config
+from sim.world import PressPeak, World
+
+PRESS_POLL_S = 0.1
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:
@@ -33,6 +43,11 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         default="sim-cell.yaml",
         metavar="FILE",
         help="where to write the cell config that drives this cell (default: sim-cell.yaml)",
+    )
+    sp.add_argument(
+        "--presses",
+        action="store_true",
+        help="print a JSON line per press with its peak force (the simulator's truth)",
     )
 
 
@@ -70,8 +85,36 @@ def serve(args: argparse.Namespace, out: TextIO, stop: threading.Event | None = 
             dump_cell_config(cell.cell_config(), path)
             out.write(json.dumps({**cell.ports, "cell_config": str(path)}) + "\n")
             out.flush()
-            stop.wait()
+            if getattr(args, "presses", False):
+                _print_presses(cell.world, out, stop)
+            else:
+                stop.wait()
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
     return 0
+
+
+def _press_line(p: PressPeak, ongoing: bool) -> str:
+    return json.dumps({
+        "press": p.index, "peak_n": round(p.peak_n, 3), "x_mm": round(p.x_mm, 3),
+        "y_mm": round(p.y_mm, 3), "z_mm": round(p.z_mm, 3), "t": p.t, "ongoing": ongoing,
+    })  # fmt: skip
+
+
+def _print_presses(world: World, out: TextIO, stop: threading.Event) -> None:
+    """Until ``stop``: a line per finished press, every ``PRESS_POLL_S``; at the end the
+    press going on, if any (a press held when the cell stops is the worst case)."""
+    printed = 0
+    while True:
+        stopping = stop.wait(PRESS_POLL_S)
+        with world.lock:
+            done, ongoing = list(world.presses[printed:]), world.pressing
+        for p in done:
+            out.write(_press_line(p, False) + "\n")
+        printed += len(done)
+        if stopping and ongoing is not None:
+            out.write(_press_line(ongoing, True) + "\n")
+        out.flush()
+        if stopping:
+            return

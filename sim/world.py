@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -149,6 +150,21 @@ class Held:
     armed: bool = False  # set once the tool has lifted it clear of where it came from
 
 
+@dataclass(frozen=True)
+class PressPeak:
+    """One contact of the tool with the bricks, from the first load-cell reading above 0 to
+    the next reading of 0 (a release or a lift): the highest reading (``peak_n``, newtons),
+    the true TCP there (robot frame, mm) and when it was reached (``t``, Unix seconds, wall
+    clock). Read-only truth for benchmarks: ``World.presses``."""
+
+    index: int
+    peak_n: float
+    x_mm: float
+    y_mm: float
+    z_mm: float
+    t: float
+
+
 @dataclass
 class World:
     """Ground truth of the simulated cell (see the module docstring)."""
@@ -162,6 +178,9 @@ class World:
     lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
     held: Held | None = None
     events: list[WorldEvent] = field(default_factory=list)
+    presses: list[PressPeak] = field(default_factory=list)
+    """Every finished press (see ``PressPeak``), in order; ``pressing`` is the one going on."""
+    pressing: PressPeak | None = None
     _contact: Contact = field(init=False, repr=False)
     _cover: dict[str, dict[Cell, list[WorldBrick]]] = field(init=False, repr=False)
 
@@ -186,6 +205,20 @@ class World:
         with self.lock:
             self.tcp_pose = pose
             self._contact.move(self, pose)
+            self._track_press(pose, self._contact.force_n)
+
+    def _track_press(self, pose: Pose, force_n: float) -> None:
+        """Keep the peak of the press in progress; a reading of 0 ends it (``presses``)."""
+        peak = self.pressing
+        if force_n > 0.0:
+            if peak is None or force_n > peak.peak_n:
+                index = peak.index if peak is not None else len(self.presses)
+                self.pressing = PressPeak(
+                    index, force_n, pose.x_mm, pose.y_mm, pose.z_mm, time.time()
+                )
+        elif peak is not None:
+            self.presses.append(peak)
+            self.pressing = None
 
     # -- queries -------------------------------------------------------------------------
 

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import io
+import json
 import math
+import threading
 
 import pytest
 
@@ -16,6 +19,7 @@ from eif_exec.core.geometry import (
 )
 from sim.physics import PAPER_PICK_CURVE, PAPER_PLACE_CURVE, PhysicsConfig
 from sim.populate import shifted
+from sim.serve import _print_presses
 from sim.world import Plate, World, WorldBrick
 
 PRESS_N = 15.0
@@ -212,3 +216,45 @@ def test_stock_kept_on_the_assembly_plate_is_found_and_seen() -> None:
     world.reindex()
     seen = world.bricks_seen_from(plates["board"])
     assert [(b.id, b.cx_mm, b.cy_mm) for b in seen] == [("b1", 24.0, 32.0)]
+
+
+def test_each_press_is_kept_with_its_peak_force_once_the_load_cell_reads_zero_again() -> None:
+    world = _world()
+    stock = world.plates["stock"].nominal
+    above = _over(stock, 24.0, 20.0, PICK_Z)
+    press_twist_lift(world, above)
+    world.set_tcp(above.model_copy(update={"z_mm": 100.0}))
+    assert world.pressing is None
+    assert len(world.presses) == 1
+    first = world.presses[0]
+    assert first.index == 0
+    assert first.peak_n >= PRESS_N
+    # pressing on to 1 mm below seated: the peak is the deepest reading, kept while pressing
+    z = BRICK_HEIGHT_MM + KNOB_HEIGHT_MM + 0.5
+    deepest = 0.0
+    while z > KNOB_HEIGHT_MM - 1.0:
+        z -= STEP_MM
+        world.set_tcp(_over(stock, 24.0, 20.0, z))
+        deepest = max(deepest, world.force_n())
+    assert world.pressing is not None
+    assert world.pressing.index == 1
+    assert world.pressing.peak_n == pytest.approx(deepest)
+    assert world.pressing.z_mm == pytest.approx(stock.z_mm + z)
+    world.set_tcp(above)
+    assert [p.index for p in world.presses] == [0, 1]
+
+
+def test_sim_serve_prints_each_finished_press_and_the_one_going_on_at_the_end() -> None:
+    world = _world()
+    stock = world.plates["stock"].nominal
+    press_twist_lift(world, _over(stock, 24.0, 20.0, PICK_Z))
+    world.set_tcp(_over(stock, 24.0, 20.0, 100.0))
+    world.set_tcp(_over(stock, 24.0, 20.0, KNOB_HEIGHT_MM))  # a second press, held down
+    stop = threading.Event()
+    stop.set()
+    out = io.StringIO()
+    _print_presses(world, out, stop)
+    lines = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert [(p["press"], p["ongoing"]) for p in lines] == [(0, False), (1, True)]
+    assert lines[0]["peak_n"] >= PRESS_N
+    assert set(lines[1]) == {"press", "peak_n", "x_mm", "y_mm", "z_mm", "t", "ongoing"}
