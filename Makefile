@@ -39,6 +39,8 @@ bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_store.py
 	$(PY) benchmarks/bench_recorder.py
 	$(PY) benchmarks/bench_rtde_load.py
+	-$(PY) benchmarks/bench_soak.py --jobs 100
+	-$(PY) benchmarks/bench_faults.py --jobs 20 --seed 1
 
 schema: $(VENV)/.installed
 	$(VENV)/bin/eif-exec schema > plans/plan.schema.json

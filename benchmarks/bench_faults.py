@@ -198,6 +198,8 @@ async def one_job(
         proxy.retarget(sim.upstreams())
         cell = folder / "proxied-cell.yaml"
         proxied_config(folder / "sim-cell.yaml", proxy.ports, cell)
+        if args.direct:  # the control without the proxy's hop
+            cell = folder / "sim-cell.yaml"
         common = ["--cell", str(cell), "--data", str(data)]
         for _ in range(args.max_resumes + 1):
             # no job stored yet (the cell could not be opened: a fault while connecting):
@@ -305,7 +307,7 @@ def summarise(
     over = [p for p in presses if p["peak_n"] > args.force_limit]
     repeats = sum(len(o.repeats) for o in outcomes)
     bad = [o for o in outcomes if o.state not in ("completed", "interrupted", "paused")]
-    faults = "no faults (control)" if args.no_faults else (
+    faults = "no proxy (control)" if args.direct else "no faults (control)" if args.no_faults else (
         f"seed {args.seed}, mean gap {args.mean_gap:g} s")  # fmt: skip
     print(f"plan {Path(args.plan).name}, {len(outcomes)} jobs, {faults}, time scale "
           f"{args.time_scale:g}x, {wall:.0f} s")  # fmt: skip
@@ -336,6 +338,9 @@ def main() -> int:
     p.add_argument("--force-limit", type=float, default=60.0, help="newtons")
     p.add_argument(
         "--no-faults", action="store_true", help="the control: the proxy in place, no faults"
+    )
+    p.add_argument(
+        "--direct", action="store_true", help="the control: the executor on the cell, no proxy"
     )
     p.add_argument("--workdir", help="keep the logs, cell configs and store here (a new folder)")
     args = p.parse_args()
