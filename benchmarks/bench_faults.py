@@ -42,7 +42,10 @@ from faultproxy import FaultProxy, Fired, schedule
 
 REPO = Path(__file__).resolve().parents[1]
 PEERS = ["dashboard", "secondary", "rtde", "modbus", "camera"]
-RESUMABLE = ("interrupted", "paused", "running")  # running: the run died; --resume takes it
+RESUMABLE = ("interrupted", "paused", "running", "queued")
+"""States ``eif-exec run --resume`` continues: running (the run died mid-job) and queued (it
+stopped before the first step) too."""
+ENDED_OK = ("completed", *RESUMABLE)
 RUN_TIMEOUT_S = 900.0
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -55,6 +58,7 @@ class JobOutcome:
     state: str = "unknown"
     repeats: dict[str, int] = field(default_factory=dict)
     presses: list[dict[str, Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
 
 class Sim:
@@ -225,6 +229,8 @@ async def one_job(
             if outcome.job_id is None:
                 continue
             state, _ = job_state(data, outcome.job_id)
+            if code == 1 and state in RESUMABLE:
+                outcome.notes.append(f"exit 1 (failed) but the job is left {state}: {why}")
             if state not in RESUMABLE:
                 break
     finally:
@@ -268,6 +274,8 @@ async def main_async(args: argparse.Namespace) -> int:
                 for code, reason in o.runs:
                     if code != 0 and reason:
                         print(f"        exit {code}: {reason}", flush=True)
+                for note in o.notes:
+                    print("        NOTE " + note, flush=True)
                 findings = report_job(o, data, proxy.fired, args.force_limit)
                 for line in findings:
                     print("        FINDING " + line, flush=True)
@@ -281,7 +289,7 @@ async def main_async(args: argparse.Namespace) -> int:
 
 def report_job(o: JobOutcome, data: Path, fired: list[Fired], limit: float) -> list[str]:
     lines = []
-    if o.state not in ("completed", "interrupted", "paused"):
+    if o.state not in ENDED_OK:
         reason = job_state(data, o.job_id)[1] if o.job_id else "no job stored"
         lines.append(f"job {o.job_id} ended {o.state}, not resumable: {reason}")
     for step, n in o.repeats.items():
@@ -306,7 +314,7 @@ def summarise(
     peaks = sorted(p["peak_n"] for p in presses)
     over = [p for p in presses if p["peak_n"] > args.force_limit]
     repeats = sum(len(o.repeats) for o in outcomes)
-    bad = [o for o in outcomes if o.state not in ("completed", "interrupted", "paused")]
+    bad = [o for o in outcomes if o.state not in ENDED_OK]
     faults = "no proxy (control)" if args.direct else "no faults (control)" if args.no_faults else (
         f"seed {args.seed}, mean gap {args.mean_gap:g} s")  # fmt: skip
     print(f"plan {Path(args.plan).name}, {len(outcomes)} jobs, {faults}, time scale "
