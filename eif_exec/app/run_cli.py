@@ -18,6 +18,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, TextIO
 
+from drivers.errors import DeviceError
 from eif_exec.cell.config import CellConfig
 from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.compiler import compile_plan
@@ -186,7 +187,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             rp = resolve(load_source(source.text, record.plan or "plan", source.format))
         else:
             rp, text, fmt = _plan(args.plan)
-        opened = stack.enter_context(open_cell(_cell_source(args, rp, store)))
+        try:
+            opened = stack.enter_context(open_cell(_cell_source(args, rp, store)))
+        except DeviceError as exc:
+            if not args.resume:
+                raise  # no job was stored: nothing to resume, run it again
+            return _lost_before_start(store, job_id, exc)
         cell_config = opened.config
         if not args.resume:
             program = compile_plan(rp, cell_config.board.pose, cell_config.stock.pose)
@@ -212,21 +218,34 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         )
         progress = Progress(sys.stderr, record.bricks_total, record.steps_total)
         t0 = time.monotonic()
-        record = run_stored_job(
-            store,
-            job_id,
-            opened.cell,
-            recording=recording,
-            config=_executor(cell_config, args.open_loop),
-            listeners=(progress,),
-            metadata={"cell": cell_config.name, "options": {"sim": args.sim}},
-        )
+        try:
+            record = run_stored_job(
+                store,
+                job_id,
+                opened.cell,
+                recording=recording,
+                config=_executor(cell_config, args.open_loop),
+                listeners=(progress,),
+                metadata={"cell": cell_config.name, "options": {"sim": args.sim}},
+            )
+        except DeviceError as exc:  # before the first step: the job is where it was
+            progress.end()
+            return _lost_before_start(store, job_id, exc)
         progress.end()
         s = summary(store, record, recording, time.monotonic() - t0)
         out.write(json.dumps(s) + "\n" if args.json else format_summary(s))
     if record.state == "completed" and record.options.get("recording_error"):
         return 4
     return {"completed": 0, "paused": 3, "interrupted": 3}.get(record.state, 1)
+
+
+def _lost_before_start(store: SqliteStore, job_id: str, exc: DeviceError) -> int:
+    """A device failed before the job's first step (opening the cell, or the tool's LED):
+    the job is still queued or interrupted, so say so and how to go on; exit 3."""
+    state = store.get_job(job_id).state
+    print(f"job {job_id} {state}: {exc}", file=sys.stderr)
+    print(f"resume with: eif-exec run --resume {job_id} ...", file=sys.stderr)
+    return 3
 
 
 def _executor(cell: CellConfig, open_loop: bool) -> ExecutorConfig:

@@ -13,9 +13,11 @@ from pathlib import Path
 import pytest
 
 from eif_exec.app.cli import main
+from eif_exec.cell.config import dump_cell_config
 from eif_exec.recorder import read_recording
 from eif_exec.store.sqlite import SqliteStore
 from tests.conftest import PLANS, REPO, compile_text
+from tests.eif_exec.cell.test_open import unreachable_cell
 from tests.eif_exec.executor.conftest import TWO
 
 
@@ -107,3 +109,22 @@ def test_resuming_a_failed_job_says_why_without_a_traceback(
     assert status == 1
     assert f"job {job.id}: cannot go from 'failed' to 'running'" in err
     assert "Traceback" not in err
+
+
+def test_a_cell_lost_before_a_resumed_job_starts_leaves_it_resumable(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = tmp_path / "data"
+    data.mkdir()
+    with SqliteStore(data / "eif.sqlite") as store:
+        job = store.create_job(program=compile_text(TWO), source_text=TWO, source_format="yaml")
+        store.set_state(job.id, "running")
+        store.set_state(job.id, "interrupted", "device lost")
+    cell = tmp_path / "cell.yaml"
+    dump_cell_config(unreachable_cell(), cell)
+    status = main(["run", "--resume", job.id, "--cell", str(cell), "--data", str(data)])
+    err = capsys.readouterr().err
+    assert status == 3  # resumable, not failed
+    assert f"resume with: eif-exec run --resume {job.id}" in err
+    with SqliteStore(data / "eif.sqlite") as store:
+        assert store.get_job(job.id).state == "interrupted"

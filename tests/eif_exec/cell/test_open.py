@@ -22,7 +22,7 @@ def _closed_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _unreachable_cell() -> CellConfig:
+def unreachable_cell() -> CellConfig:
     port = _closed_port()
     return CellConfig.model_validate(
         {
@@ -54,13 +54,13 @@ def test_a_simulated_cell_is_started_connected_and_stopped_in_order() -> None:
 
 def test_a_cell_that_cannot_connect_raises_and_leaves_nothing_open(tmp_path: Path) -> None:
     path = tmp_path / "cell.yaml"
-    dump_cell_config(_unreachable_cell(), path)
+    dump_cell_config(unreachable_cell(), path)
     with pytest.raises(DeviceError), open_cell(path):
         pytest.fail("open_cell returned a cell that did not connect")
 
 
 def test_a_service_may_take_a_cell_that_did_not_connect() -> None:
-    with open_cell(_unreachable_cell(), require_connected=False) as opened:
+    with open_cell(unreachable_cell(), require_connected=False) as opened:
         assert not opened.cell.is_connected
         assert opened.fault
 
@@ -79,7 +79,7 @@ def test_a_failing_local_cell_is_stopped_again() -> None:
 
         def cell_config(self) -> CellConfig:
             self.calls.append("config")
-            return _unreachable_cell()
+            return unreachable_cell()
 
     local = Local()
     with pytest.raises(DeviceError), open_cell(local):
