@@ -659,13 +659,19 @@ class UrArm(Arm):
     def responsive(self) -> bool:
         """Whether the controller is known to be working now: connected, an RTDE package
         received after the last ``abort`` (and within ``timeout_s``), then a Dashboard
-        answer to ``robotmode``; each wait within ``timeout_s``. Never raises."""
+        answer to ``robotmode`` (on a new Dashboard connection if a timeout closed the old
+        one); each wait within ``timeout_s``. Never raises."""
         if not self.is_connected:
             return False
         since = max(self._aborted_at or 0.0, time.monotonic() - self.config.timeout_s)
+        cfg = self.config
         try:
-            self._wait(lambda s: s.received_at > since, self.config.timeout_s, "fresh RTDE data")
-            reply = self._dashboard.command(dash.ROBOTMODE, self.config.timeout_s)
+            self._wait(lambda s: s.received_at > since, cfg.timeout_s, "fresh RTDE data")
+            if not self._dashboard.connected:
+                # closed after a timeout (so that a late reply cannot pass for the next
+                # command's): a new connection, whose greeting proves the controller is back
+                self._dashboard.connect(cfg.host, cfg.dashboard_port, cfg.timeout_s)
+            reply = self._dashboard.command(dash.ROBOTMODE, cfg.timeout_s)
         except DeviceError:
             return False
         return reply.startswith(dash.REPLY_ROBOTMODE)

@@ -99,6 +99,11 @@ class DashboardClient:
         with self._lock:
             self._close()
 
+    @property
+    def connected(self) -> bool:
+        """False after ``close``, or after a timeout or protocol error closed it."""
+        return self._sock is not None
+
     def _close(self) -> None:
         if self._sock is not None:
             self._sock.close()
