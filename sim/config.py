@@ -49,7 +49,11 @@ class SimConfig(StrictModel):
     time_scale: Annotated[float, Field(gt=0, le=1000)] = Field(
         default=1.0, description="simulated seconds of motion per wall-clock second"
     )
-    rtde_frequency_hz: Annotated[float, Field(gt=0, le=500)] = 125.0
+    rtde_frequency_hz: Annotated[float, Field(gt=0, le=500)] = Field(
+        default=500.0,
+        description="the highest RTDE output rate a client may ask for (an e-Series: 500 Hz, "
+        "what ur_rtde asks for by default)",
+    )
     force_limit_n: Annotated[float, Field(gt=0)] = Field(
         default=150.0, description="pressing harder than this raises a protective stop"
     )

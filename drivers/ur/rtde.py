@@ -9,11 +9,12 @@ subset written out.
 
 from __future__ import annotations
 
-import re
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
+
+from drivers.ur import rtde_variables
 
 DEFAULT_PORT = 30004
 
@@ -80,43 +81,17 @@ _VECTOR_SIZES = {"VECTOR3D": 3, "VECTOR6D": 6, "VECTOR6INT32": 6, "VECTOR6UINT32
 Value = bool | int | float | tuple[float, ...] | tuple[int, ...]
 
 REGISTER_COUNT = 48  # output/input int and double registers 0..47
-BIT_REGISTERS = range(64, 128)  # input/output bit registers 64..127
-
-OUTPUT_VARIABLES: Mapping[str, str] = {
-    "timestamp": "DOUBLE",
-    "actual_TCP_pose": "VECTOR6D",
-    "actual_TCP_speed": "VECTOR6D",
-    "actual_TCP_force": "VECTOR6D",
-    "target_TCP_pose": "VECTOR6D",
-    "robot_mode": "INT32",
-    "safety_mode": "INT32",
-    "safety_status": "INT32",
-    "runtime_state": "UINT32",
-    "robot_status_bits": "UINT32",
-    "safety_status_bits": "UINT32",
-    "speed_scaling": "DOUBLE",
-}
-_REGISTER = re.compile(r"(input|output)_(int|double|bit)_register_(\d{1,3})")
-_REGISTER_TYPES = {"int": "INT32", "double": "DOUBLE", "bit": "BOOL"}
-
-
-def _register_type(name: str, direction: str) -> str | None:
-    m = _REGISTER.fullmatch(name)
-    if m is None or m.group(1) != direction:
-        return None
-    kind, index = m.group(2), int(m.group(3))
-    valid = index in BIT_REGISTERS if kind == "bit" else 0 <= index < REGISTER_COUNT
-    return _REGISTER_TYPES[kind] if valid else None
 
 
 def output_variable_type(name: str) -> str | None:
-    """The RTDE type of an output variable of the supported subset, ``None`` if unknown."""
-    return OUTPUT_VARIABLES.get(name) or _register_type(name, "output")
+    """The RTDE type of an output variable (every one a controller knows:
+    ``drivers.ur.rtde_variables``), ``None`` if unknown."""
+    return rtde_variables.OUTPUTS.get(name)
 
 
 def input_variable_type(name: str) -> str | None:
-    """The RTDE type of an input variable (the input registers), ``None`` if unknown."""
-    return _register_type(name, "input")
+    """The RTDE type of an input variable, ``None`` if unknown."""
+    return rtde_variables.INPUTS.get(name)
 
 
 class RtdeError(ValueError):
@@ -252,7 +227,8 @@ def _decode_names(data: bytes, what: str) -> list[str]:
         text = data.decode("ascii")
     except UnicodeDecodeError:
         raise RtdeError(f"{what}: names are not ASCII") from None
-    names = text.split(",")
+    # ur_rtde ends every list with a comma, and controllers accept that
+    names = text.removesuffix(",").split(",")
     if not text or any(not n for n in names):
         raise RtdeError(f"{what}: empty variable name")
     return names

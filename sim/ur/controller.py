@@ -148,6 +148,9 @@ class Controller:
         self.speed: Vec6 = ZERO6
         self.int_registers = [0] * rtde.REGISTER_COUNT
         self.inputs: dict[str, rtde.Value] = {}
+        self.digital_outputs = 0  # bits 0-7 standard, 8-15 configurable, 16-17 tool
+        self.analog_outputs = [0.0, 0.0]  # standard analog outputs 0 and 1 (A or V)
+        self.speed_fraction = 1.0  # the speed slider (not applied to motion)
         self.ft_offset_n = 0.0  # what zero_ftsensor() subtracted
         self.presses: list[PressRecord] = []
         self._cycle_t = 0.0  # sim time of the last control cycle run
@@ -201,6 +204,32 @@ class Controller:
         """``force()``: the world's contact force less the ``zero_ftsensor`` offset (N)."""
         with self.lock:
             return max(0.0, self.world.force_n() - self.ft_offset_n)
+
+    def write_inputs(self, values: dict[str, rtde.Value]) -> None:
+        """An RTDE input data package: every value is kept (registers), and the masked
+        outputs act: standard (bits 0-7), configurable (8-15) and tool (16-17) digital
+        outputs, the standard analog outputs, the speed slider."""
+        with self.lock:
+            self.inputs.update(values)
+            for mask, bits, shift in (
+                ("standard_digital_output_mask", "standard_digital_output", 0),
+                ("configurable_digital_output_mask", "configurable_digital_output", 8),
+                ("tool_digital_output_mask", "tool_digital_output", 16),
+            ):
+                m, v = values.get(mask), values.get(bits)
+                if isinstance(m, int) and isinstance(v, int):
+                    width = 0x3 if shift == 16 else 0xFF
+                    m, v = (m & width) << shift, (v & width) << shift
+                    self.digital_outputs = (self.digital_outputs & ~m) | (v & m)
+            amask = values.get("standard_analog_output_mask")
+            if isinstance(amask, int):
+                for i in (0, 1):
+                    value = values.get(f"standard_analog_output_{i}")
+                    if amask >> i & 1 and isinstance(value, float):
+                        self.analog_outputs[i] = value
+            smask, fraction = values.get("speed_slider_mask"), values.get("speed_slider_fraction")
+            if smask == 1 and isinstance(fraction, float):
+                self.speed_fraction = min(1.0, max(0.0, fraction))
 
     def _input_int(self, register: int) -> int:
         value = self.inputs.get(f"input_int_register_{register}", 0)

@@ -11,18 +11,8 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 from drivers.ur import rtde
-from drivers.ur.script import pose_from_matrix, pose_to_ur
-from drivers.ur.states import (
-    ROBOT_STATUS_POWER_ON,
-    ROBOT_STATUS_PROGRAM_RUNNING,
-    SAFETY_BIT_NORMAL_MODE,
-    SAFETY_BIT_PROTECTIVE_STOPPED,
-    SAFETY_BIT_STOPPED_DUE_TO_SAFETY,
-    RobotMode,
-    RuntimeState,
-    SafetyStatus,
-)
 from sim.ur.controller import Controller
+from sim.ur.rtde_values import OutputValues
 
 CONTROLLER_VERSION = rtde.ControllerVersion(5, 11, 0, 108249)
 OUTPUT_RECIPE_ID = 1
@@ -40,6 +30,7 @@ class _RtdeConn:
     output: rtde.Recipe | None = None
     frequency_hz: float = 0.0
     inputs: dict[int, rtde.Recipe] = field(default_factory=dict)
+    next_input_id: int = 1  # numbered per connection: ur_rtde hard-codes its ids from 1
     sender: asyncio.Task[None] | None = None
     sent: int = 0
 
@@ -56,7 +47,7 @@ class RtdeServer:
         self.max_frequency_hz = max_frequency_hz
         self.messages: list[rtde.TextMessage] = []
         self._spawn = spawn
-        self._next_input_id = 1  # input recipe ids are numbered across connections
+        self._values = OutputValues(controller)
 
     async def handle(self, reader: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
         """Serve one connection until the client goes away; a malformed packet is answered
@@ -112,9 +103,7 @@ class RtdeServer:
             recipe = conn.inputs.get(payload[0]) if payload else None
             if recipe is None:
                 raise rtde.RtdeError("data package for an unknown input recipe")
-            values = recipe.unpack(payload)
-            with self.controller.lock:
-                self.controller.inputs.update(values)
+            self.controller.write_inputs(recipe.unpack(payload))
         else:
             self._text(conn, f"unknown package type {ptype}")
 
@@ -138,8 +127,8 @@ class RtdeServer:
         names = rtde.decode_setup_inputs(payload)
         types = [rtde.input_variable_type(n) or rtde.NOT_FOUND for n in names]
         recipe_id = rtde.NO_RECIPE
-        if rtde.NOT_FOUND not in types and self._next_input_id <= 255:
-            recipe_id, self._next_input_id = self._next_input_id, self._next_input_id + 1
+        if rtde.NOT_FOUND not in types and conn.next_input_id <= 255:
+            recipe_id, conn.next_input_id = conn.next_input_id, conn.next_input_id + 1
             conn.inputs[recipe_id] = rtde.Recipe(recipe_id, tuple(names), tuple(types))
         ptype = rtde.CONTROL_PACKAGE_SETUP_INPUTS
         conn.writer.write(rtde.encode_setup_reply(ptype, recipe_id, types))
@@ -164,47 +153,5 @@ class RtdeServer:
             await asyncio.sleep(max(due - now, 0.0))
 
     def output_values(self, names: tuple[str, ...]) -> dict[str, rtde.Value]:
-        """The current value of each named output variable (one consistent snapshot of the
-        controller). Poses in metres and rotation vectors, ``timestamp`` in sim seconds; a
-        double register reads 0.0 and any other variable the simulator does not model
-        False."""
-        ctl = self.controller
-        with ctl.lock:
-            tcp = pose_to_ur(ctl.world.tcp())
-            playing = ctl.runtime == RuntimeState.PLAYING
-            powered = ctl.mode in (RobotMode.IDLE, RobotMode.RUNNING)
-            normal = ctl.safety == SafetyStatus.NORMAL
-            safety_bits = SAFETY_BIT_NORMAL_MODE if normal else 0
-            if ctl.safety == SafetyStatus.PROTECTIVE_STOP:
-                safety_bits |= SAFETY_BIT_PROTECTIVE_STOPPED | SAFETY_BIT_STOPPED_DUE_TO_SAFETY
-            target: rtde.Value = tcp
-            if ctl.segment is not None:
-                p1, r1 = ctl.segment.p1, ctl.segment.r1
-                target = pose_to_ur(pose_from_matrix(p1, r1))
-            known: dict[str, rtde.Value] = {
-                "timestamp": ctl.sim_time(),
-                "actual_TCP_pose": tcp,
-                "actual_TCP_speed": ctl.speed,
-                # the F/T sensor: the contact force pushing the tool up (base +z), tared
-                "actual_TCP_force": (0.0, 0.0, ctl.tcp_force_n(), 0.0, 0.0, 0.0),
-                "target_TCP_pose": target,
-                "robot_mode": int(ctl.mode),
-                "safety_mode": int(ctl.safety),
-                "safety_status": int(ctl.safety),
-                "runtime_state": int(ctl.runtime),
-                "robot_status_bits": (ROBOT_STATUS_POWER_ON if powered else 0)
-                | (ROBOT_STATUS_PROGRAM_RUNNING if playing else 0),
-                "safety_status_bits": safety_bits,
-                "speed_scaling": 1.0,
-            }
-            out: dict[str, rtde.Value] = {}
-            for name in names:
-                if name in known:
-                    out[name] = known[name]
-                elif name.startswith("output_int_register_"):
-                    out[name] = ctl.int_registers[int(name.rsplit("_", 1)[1])]
-                elif name.startswith("output_double_register_"):
-                    out[name] = 0.0
-                else:
-                    out[name] = False
-            return out
+        """The current value of each named output variable (``sim.ur.rtde_values``)."""
+        return self._values.values(names)
