@@ -129,7 +129,9 @@ class SimCell:
         self._loop = LoopThread("sim-cell")
         try:
             ur = self._loop.run(
-                self.ur.start(cfg.host, ports.dashboard, ports.secondary, ports.rtde)
+                self.ur.start(
+                    cfg.host, ports.dashboard, ports.secondary, ports.rtde, ports.realtime
+                )
             )
             modbus = self._loop.run(self.modbus.start(cfg.host, ports.modbus))
             camera = self._loop.run(self.camera.start(cfg.host, ports.camera_http))

@@ -21,6 +21,9 @@ Port = Annotated[int, Field(ge=0, le=65535)]
 class SimPorts(StrictModel):
     dashboard: Port = 0
     secondary: Port = 0
+    realtime: Port = Field(
+        default=0, description="URScript in, as on secondary (no realtime state streamed)"
+    )
     rtde: Port = 0
     modbus: Port = 0
     camera_http: Port = 0

@@ -36,6 +36,15 @@ IS_IN_REMOTE_CONTROL = "is in remote control"
 POLYSCOPE_VERSION = "PolyscopeVersion"
 GET_ROBOT_MODEL = "get robot model"
 QUIT = "quit"
+PROGRAM_STATE = "programState"  # -> "STOPPED|PLAYING|PAUSED <program name>"
+GET_SERIAL_NUMBER = "get serial number"
+GET_LOADED_PROGRAM = "get loaded program"
+LOAD = "load"  # + " <program.urp>"
+IS_PROGRAM_SAVED = "isProgramSaved"  # -> "true|false <program name>"
+ADD_TO_LOG = "addToLog"  # + " <text>"
+POPUP = "popup"  # + " <text>"
+RESTART_SAFETY = "restart safety"
+SHUTDOWN = "shutdown"
 
 REPLY_POWERING_ON = "Powering on"
 REPLY_POWERING_OFF = "Powering off"
@@ -57,6 +66,16 @@ REPLY_FAILED = "Failed to execute: "  # + the command
 REPLY_RUNNING = "Program running: "  # + "true" / "false"
 REPLY_DISCONNECTED = "Disconnected"
 REPLY_NOT_UNDERSTOOD = "could not understand: '{}'"
+REPLY_LOADED_PROGRAM = "Loaded program: "  # + the program's path
+REPLY_NO_PROGRAM_LOADED = "No program loaded"
+REPLY_LOADING = "Loading program: "  # + the path
+REPLY_FILE_NOT_FOUND = "File not found: "  # + the path
+REPLY_ADDED_LOG = "Added log message"
+REPLY_NO_LOG = "No log message to add"
+REPLY_SHOWING_POPUP = "showing popup"
+REPLY_RESTARTING_SAFETY = "Restarting safety"
+REPLY_SHUTTING_DOWN = "Shutting down"
+UNNAMED_PROGRAM = "<unnamed>"  # programState's name when no program is loaded
 
 
 class DashboardClient:

@@ -21,6 +21,7 @@ servers wait on ``thawed``), and its clock stands still until it thaws.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import threading
 import time
@@ -47,6 +48,8 @@ from drivers.ur.script import (
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
 from sim.ur.motion import ZERO6, Segment, Vec6
 from sim.world import World
+
+_log = logging.getLogger(__name__)
 
 POWER_ON_DELAY_S = 0.5  # simulated seconds BOOTING -> IDLE, and IDLE -> RUNNING
 UNLOCK_DELAY_S = 5.0  # simulated seconds before a protective stop may be unlocked
@@ -151,6 +154,8 @@ class Controller:
         self.digital_outputs = 0  # bits 0-7 standard, 8-15 configurable, 16-17 tool
         self.analog_outputs = [0.0, 0.0]  # standard analog outputs 0 and 1 (A or V)
         self.speed_fraction = 1.0  # the speed slider (not applied to motion)
+        self.loaded_program: str | None = None  # the path of the last ``load``ed .urp
+        self.log: list[str] = []  # the controller's log (PolyScope's Log tab), in order
         self.ft_offset_n = 0.0  # what zero_ftsensor() subtracted
         self.presses: list[PressRecord] = []
         self._cycle_t = 0.0  # sim time of the last control cycle run
@@ -205,6 +210,12 @@ class Controller:
         with self.lock:
             return max(0.0, self.world.force_n() - self.ft_offset_n)
 
+    def add_log(self, line: str) -> None:
+        """A line in the controller's log (thread-safe; also logged by ``logging``)."""
+        with self.lock:
+            self.log.append(line)
+        _log.info("controller: %s", line)
+
     def write_inputs(self, values: dict[str, rtde.Value]) -> None:
         """An RTDE input data package: every value is kept (registers), and the masked
         outputs act: standard (bits 0-7), configurable (8-15) and tool (16-17) digital
@@ -258,6 +269,13 @@ class Controller:
                     return False
                 self.safety = SafetyStatus.NORMAL
             return True
+
+    def restart_safety(self) -> None:
+        """``restart safety``: the safety system restarts, clearing a protective stop, and
+        the arm is powered off."""
+        with self.lock:
+            self.safety = SafetyStatus.NORMAL
+            self.power_off()
 
     # --- power -------------------------------------------------------------------------
 

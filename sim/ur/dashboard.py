@@ -11,7 +11,9 @@ from drivers.ur.states import RuntimeState
 from sim.ur.controller import Controller
 
 POLYSCOPE_VERSION = "URSoftware 5.11.0.108249 (Mar 25 2021)"
-ROBOT_MODEL = "UR5"
+ROBOT_MODEL = "UR5"  # what a UR5e answers: the model without the series letter
+SERIAL_NUMBER = "20215500001"  # year, model (55: a UR5e), number; UR's clients expect "20..."
+PROGRAMS_DIR = "/programs/"  # where PolyScope looks for a relative program path
 
 
 class DashboardServer:
@@ -65,6 +67,34 @@ class DashboardServer:
 
     def _program_command(self, cmd: str, command: str) -> str:
         ctl = self.controller
+        verb, _, arg = command.strip().partition(" ")
+        arg = arg.strip()
+        if verb.lower() == dash.ADD_TO_LOG.lower():
+            if not arg:
+                return dash.REPLY_NO_LOG
+            ctl.add_log(arg)
+            return dash.REPLY_ADDED_LOG
+        if verb.lower() == dash.POPUP:
+            return dash.REPLY_SHOWING_POPUP
+        if verb.lower() == dash.LOAD and arg and not cmd.startswith("load installation"):
+            return self._load(arg)
+        if cmd == dash.PROGRAM_STATE.lower():
+            return f"{ctl.runtime.name} {self._program_name()}"
+        if cmd == dash.GET_LOADED_PROGRAM:
+            if ctl.loaded_program is None:
+                return dash.REPLY_NO_PROGRAM_LOADED
+            return dash.REPLY_LOADED_PROGRAM + ctl.loaded_program
+        if cmd == dash.IS_PROGRAM_SAVED.lower():
+            saved = ctl.loaded_program is not None  # an unnamed program was never saved
+            return f"{'true' if saved else 'false'} {self._program_name()}"
+        if cmd == dash.GET_SERIAL_NUMBER:
+            return SERIAL_NUMBER
+        if cmd == dash.RESTART_SAFETY:
+            ctl.restart_safety()
+            return dash.REPLY_RESTARTING_SAFETY
+        if cmd == dash.SHUTDOWN:
+            ctl.power_off()  # the simulator itself runs on
+            return dash.REPLY_SHUTTING_DOWN
         if cmd == dash.PLAY:
             return dash.REPLY_STARTING if ctl.play() else dash.REPLY_FAILED + command
         if cmd == dash.STOP:
@@ -83,3 +113,17 @@ class DashboardServer:
         if cmd == dash.QUIT:
             return dash.REPLY_DISCONNECTED
         return dash.REPLY_NOT_UNDERSTOOD.format(command)
+
+    def _program_name(self) -> str:
+        loaded = self.controller.loaded_program
+        return dash.UNNAMED_PROGRAM if loaded is None else loaded.rsplit("/", 1)[-1]
+
+    def _load(self, path: str) -> str:
+        """``load``: any ``.urp`` path is found (the simulator has no program files, and
+        ``play`` does not run one); anything else is not."""
+        full = path if path.startswith("/") else PROGRAMS_DIR + path
+        if not full.endswith(".urp"):
+            return dash.REPLY_FILE_NOT_FOUND + full
+        self.controller.stop_program()
+        self.controller.loaded_program = full
+        return dash.REPLY_LOADING + full

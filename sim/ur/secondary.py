@@ -36,26 +36,35 @@ class SecondaryServer:
         own ``end``) is one program, any other non-blank line a program of its own."""
         self._clients.add(w)
         try:
-            block: list[str] = []
-            depth = 0
-            while raw := await reader.readline():
-                await self.controller.thawed()  # a frozen controller reads nothing
-                line = raw.decode(errors="replace").rstrip("\r\n")
-                if not block and not line.strip():
-                    continue
-                block.append(line)
-                depth += _depth_change(line)
-                if depth > 0 and len(block) < MAX_PROGRAM_LINES:
-                    continue
-                text, block, depth = "\n".join(block) + "\n", [], 0
-                if (refused := self.controller.accept_program(text)) is not None:
-                    self._reject(*refused)
+            await self._read_programs(reader)
         finally:
             self._clients.discard(w)
+
+    async def handle_realtime(self, reader: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
+        """Serve one connection to the realtime port: programs as on the secondary, but no
+        primary-protocol messages back (a realtime client reads state packets only)."""
+        await self._read_programs(reader)
+
+    async def _read_programs(self, reader: asyncio.StreamReader) -> None:
+        block: list[str] = []
+        depth = 0
+        while raw := await reader.readline():
+            await self.controller.thawed()  # a frozen controller reads nothing
+            line = raw.decode(errors="replace").rstrip("\r\n")
+            if not block and not line.strip():
+                continue
+            block.append(line)
+            depth += _depth_change(line)
+            if depth > 0 and len(block) < MAX_PROGRAM_LINES:
+                continue
+            text, block, depth = "\n".join(block) + "\n", [], 0
+            if (refused := self.controller.accept_program(text)) is not None:
+                self._reject(*refused)
 
     def _reject(self, line: int, column: int, why: str) -> None:
         """Tell every secondary client that a program was refused (runtime exception)."""
         self.rejected.append(why)
+        self.controller.add_log(f"Runtime exception: line {line}:{column}: {why}")
         exc = primary.RuntimeException(line, column, why, int(self.controller.sim_time() * 1e6))
         packet = primary.encode_runtime_exception(exc)
         for writer in list(self._clients):

@@ -72,14 +72,18 @@ class UrServer:
         dashboard_port: int = 0,
         secondary_port: int = 0,
         rtde_port: int = 0,
+        realtime_port: int = 0,
     ) -> dict[str, int]:
-        """Listen on the three ports (0 = ephemeral); returns the ports actually bound."""
+        """Listen on the four ports (0 = ephemeral); returns the ports actually bound. The
+        realtime port (30003 on a controller) takes URScript as the secondary does; it
+        streams no realtime state."""
         self._loop = asyncio.get_running_loop()
         ports = {}
         for name, port, handler in (
             ("dashboard", dashboard_port, self.dashboard.handle),
             ("secondary", secondary_port, self.secondary.handle),
             ("rtde", rtde_port, self.rtde.handle),
+            ("realtime", realtime_port, self.secondary.handle_realtime),
         ):
             server = await asyncio.start_server(self._tracked(handler), host, port)
             self._servers.append(server)

@@ -1,0 +1,194 @@
+"""ur_rtde (SDU Robotics' client library, a dev dependency) against the simulated cell on
+the controller's standard ports: the dashboard, receive and IO interfaces as its users
+call them, and the control interface refused without a hang.
+
+ur_rtde's calls hold the GIL while they block on their sockets, so each client runs in a
+child Python process (``run_client``) while the cell runs here: an in-process client would
+starve the simulator's event loop. The child prints one JSON line, the test compares it
+with the world.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from drivers.ur.script import pose_to_ur, rotvec_to_matrix
+from eif_exec.core.geometry import Pose
+from sim.cell import SimCell
+from sim.config import SimConfig, SimPorts
+from sim.ur import kinematics
+
+pytest.importorskip("rtde_receive", reason="ur_rtde is not installed (pip install -e .[dev])")
+
+PORTS = {"dashboard": 29999, "secondary": 30002, "realtime": 30003, "rtde": 30004}
+CLIENT_TIMEOUT_S = 60.0  # a child that has not answered by then is hung (generous: loaded CI)
+REACHABLE = Pose(x_mm=300.0, y_mm=100.0, z_mm=50.0)  # over the board, the tool down
+
+
+def _ports_free() -> bool:
+    for port in PORTS.values():
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
+@pytest.fixture
+def cell() -> Iterator[SimCell]:
+    if not _ports_free():
+        pytest.skip("the UR standard ports (29999, 30002-30004) are taken on this machine")
+    config = SimConfig(ports=SimPorts(**PORTS), time_scale=1.0)
+    with SimCell(config) as sim:
+        yield sim
+
+
+def run_client(code: str) -> Any:
+    """Run ``code`` (which ends by printing one JSON line) in a child Python process."""
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=CLIENT_TIMEOUT_S,
+        check=False,
+    )
+    lines = [line for line in done.stdout.splitlines() if line.startswith(("{", "["))]
+    assert lines, f"client printed no result (rc {done.returncode}): {done.stderr[-2000:]}"
+    return json.loads(lines[-1])
+
+
+def test_receive_interface_reads_the_world(cell: SimCell) -> None:
+    cell.world.set_tcp(REACHABLE)
+    got = run_client(
+        """
+import json, time, rtde_receive
+r = rtde_receive.RTDEReceiveInterface("127.0.0.1")
+t0 = r.getTimestamp()
+time.sleep(0.5)
+print(json.dumps({"pose": r.getActualTCPPose(), "q": r.getActualQ(),
+                  "t0": t0, "t1": r.getTimestamp(), "mode": r.getRobotMode(),
+                  "safety": r.getSafetyMode(), "scaling": r.getSpeedScaling()}))
+"""
+    )
+    want = pose_to_ur(REACHABLE)
+    assert np.allclose(got["pose"], want, atol=1e-9)
+    # the joints are a UR5e's whose forward kinematics is the reported pose
+    fk = kinematics.forward(tuple(got["q"]))
+    assert np.allclose(fk[:3], want[:3], atol=1e-6)
+    angle = np.linalg.norm(
+        (rotvec_to_matrix(np.array(fk[3:])) @ rotvec_to_matrix(np.array(want[3:])).T) - np.eye(3)
+    )
+    assert angle < 1e-6
+    assert got["t1"] > got["t0"]
+    assert (got["mode"], got["safety"], got["scaling"]) == (3, 1, 1.0)  # POWER_OFF, NORMAL
+
+
+def test_several_receive_clients_at_once(cell: SimCell) -> None:
+    got = run_client(
+        """
+import json, rtde_receive
+a = rtde_receive.RTDEReceiveInterface("127.0.0.1", 125.0)
+b = rtde_receive.RTDEReceiveInterface("127.0.0.1", 50.0, ["timestamp", "actual_TCP_pose",
+    "actual_digital_output_bits", "joint_temperatures"])
+print(json.dumps([a.getActualTCPPose(), b.getActualTCPPose(), b.getJointTemperatures()]))
+"""
+    )
+    want = pose_to_ur(cell.world.tcp())
+    assert np.allclose(got[0], want)
+    assert np.allclose(got[1], want)
+    assert got[2] == [30.0] * 6  # a documented constant
+
+
+def test_dashboard_client_every_command(cell: SimCell) -> None:
+    got = run_client(
+        """
+import json, time, dashboard_client
+d = dashboard_client.DashboardClient("127.0.0.1")
+d.connect()
+out = {"connected": d.isConnected(), "serial": d.getSerialNumber(),
+       "model": d.getRobotModel(), "version": d.polyscopeVersion(),
+       "remote": d.isInRemoteControl(), "state0": d.programState(),
+       "loaded0": d.getLoadedProgram(), "saved0": d.isProgramSaved()}
+d.powerOn()
+d.brakeRelease()
+for _ in range(100):
+    if d.robotmode() == "Robotmode: RUNNING":
+        break
+    time.sleep(0.05)
+out["mode"] = d.robotmode()
+out["safety"] = d.safetystatus()
+out["safetymode"] = d.safetymode()
+out["running"] = d.running()
+d.loadURP("pick.urp")
+out["loaded"] = d.getLoadedProgram()
+out["state"] = d.programState()
+d.isProgramSaved()  # ur_rtde 1.6.5 answers False to the documented "true <name>" reply
+d.send("isProgramSaved\\n")
+out["saved"] = d.receive()
+d.addToLog("hello from ur_rtde")
+d.closeSafetyPopup()
+d.closePopup()
+d.popup("a popup")
+d.unlockProtectiveStop()
+d.powerOff()
+out["off"] = d.robotmode()
+d.disconnect()
+print(json.dumps(out))
+"""
+    )
+    assert got["connected"] is True
+    assert got["serial"].startswith("20")
+    assert got["serial"].isdigit()
+    assert got["model"] == "UR5"
+    assert got["version"] == "5.11.0.108249"  # parsed out of "URSoftware 5.11.0.108249 (...)"
+    assert got["remote"] is True
+    assert got["state0"] == "STOPPED <unnamed>"
+    assert got["loaded0"] == "No program loaded"
+    assert got["saved0"] is False
+    assert got["mode"] == "Robotmode: RUNNING"
+    assert got["safety"] == "Safetystatus: NORMAL"
+    assert got["safetymode"] == "Safetymode: NORMAL"
+    assert got["running"] is False
+    assert got["loaded"] == "Loaded program: /programs/pick.urp"
+    assert got["state"] == "STOPPED pick.urp"
+    assert got["saved"].strip() == "true pick.urp"  # UR's "true|false <program name>"
+    assert got["off"] == "Robotmode: POWER_OFF"
+    assert "hello from ur_rtde" in cell.ur.controller.log
+
+
+def test_io_interface_sets_a_digital_output(cell: SimCell) -> None:
+    got = run_client(
+        """
+import json, time, rtde_io, rtde_receive
+io = rtde_io.RTDEIOInterface("127.0.0.1")
+r = rtde_receive.RTDEReceiveInterface("127.0.0.1")
+before = r.getDigitalOutState(3)
+ok = io.setStandardDigitalOut(3, True) and io.setConfigurableDigitalOut(1, True)
+io.setSpeedSlider(0.25)
+for _ in range(100):
+    if r.getDigitalOutState(3):
+        break
+    time.sleep(0.02)
+time.sleep(0.1)
+print(json.dumps({"ok": ok, "before": before, "after": r.getDigitalOutState(3),
+                  "bits": r.getActualDigitalOutputBits(),
+                  "fraction": r.getTargetSpeedFraction()}))
+"""
+    )
+    assert got["ok"] is True
+    assert got["before"] is False
+    assert got["after"] is True
+    assert got["bits"] == (1 << 3) | (1 << 9)  # standard 3, configurable 1 (bit 8 + 1)
+    assert math.isclose(got["fraction"], 0.25)
+    assert cell.ur.controller.digital_outputs == (1 << 3) | (1 << 9)
