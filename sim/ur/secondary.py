@@ -9,14 +9,15 @@ import asyncio
 from drivers.ur import primary
 from sim.ur.controller import Controller
 
-MAX_PROGRAM_LINES = 1000  # a ``def`` block is cut here and submitted as it stands
+MAX_PROGRAM_LINES = 10_000  # a longer ``def`` block is refused whole (ur_rtde's: 1175 lines)
 _OPENS = ("def ", "thread ", "while ", "if ", "for ")
 
 
 def _depth_change(line: str) -> int:
     """How a line changes the block depth: +1 for a line opening a block (``def``,
-    ``while``, ``if`` ... ending in ``:``), -1 for ``end``; ``elif``/``else`` change nothing."""
-    text = line.strip()
+    ``while``, ``if`` ... ending in ``:``, a comment after it aside), -1 for ``end``;
+    ``elif``/``else`` change nothing."""
+    text = line.split("#", 1)[0].strip()
     if text == "end":
         return -1
     return 1 if text.endswith(":") and text.startswith(_OPENS) else 0
@@ -48,14 +49,22 @@ class SecondaryServer:
     async def _read_programs(self, reader: asyncio.StreamReader) -> None:
         block: list[str] = []
         depth = 0
+        skipping = False  # the rest of a block refused for its length
         while raw := await reader.readline():
             await self.controller.thawed()  # a frozen controller reads nothing
             line = raw.decode(errors="replace").rstrip("\r\n")
-            if not block and not line.strip():
+            if not block and not skipping and not line.strip():
+                continue
+            depth += _depth_change(line)
+            if skipping:
+                skipping = depth > 0
                 continue
             block.append(line)
-            depth += _depth_change(line)
             if depth > 0 and len(block) < MAX_PROGRAM_LINES:
+                continue
+            if depth > 0:  # too long: refused whole, its remaining lines skipped
+                block, skipping = [], True
+                self._reject(MAX_PROGRAM_LINES, 1, f"program over {MAX_PROGRAM_LINES} lines")
                 continue
             text, block, depth = "\n".join(block) + "\n", [], 0
             if (refused := self.controller.accept_program(text)) is not None:
@@ -64,7 +73,7 @@ class SecondaryServer:
     def _reject(self, line: int, column: int, why: str) -> None:
         """Tell every secondary client that a program was refused (runtime exception)."""
         self.rejected.append(why)
-        self.controller.add_log(f"Runtime exception: line {line}:{column}: {why}")
+        self.controller.add_log(f"Runtime exception: {why}")
         exc = primary.RuntimeException(line, column, why, int(self.controller.sim_time() * 1e6))
         packet = primary.encode_runtime_exception(exc)
         for writer in list(self._clients):

@@ -192,3 +192,24 @@ print(json.dumps({"ok": ok, "before": before, "after": r.getDigitalOutState(3),
     assert got["bits"] == (1 << 3) | (1 << 9)  # standard 3, configurable 1 (bit 8 + 1)
     assert math.isclose(got["fraction"], 0.25)
     assert cell.ur.controller.digital_outputs == (1 << 3) | (1 << 9)
+
+
+def test_control_interface_is_refused_promptly_and_logged(cell: SimCell) -> None:
+    """RTDEControlInterface uploads its own URScript (1175 lines) to port 30003: the
+    simulator refuses it (a runtime exception, a line in the controller's log) and ur_rtde
+    gives up after its own 5 s instead of hanging."""
+    got = run_client(
+        """
+import json, rtde_control
+try:
+    rtde_control.RTDEControlInterface("127.0.0.1")
+    print(json.dumps({"error": None}))
+except RuntimeError as e:
+    print(json.dumps({"error": str(e)}))
+"""
+    )
+    assert "Failed to start control script" in got["error"]
+    refused = [line for line in cell.ur.controller.log if line.startswith("Runtime exception")]
+    assert len(refused) == 1  # the whole script, once
+    assert "unsupported statement" in refused[0]
+    assert cell.ur.runtime_state.name == "STOPPED"
