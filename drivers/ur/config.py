@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Self
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from drivers.fields import Host, Port, Timeout
 from eif_exec.core.loading import StrictModel
@@ -23,16 +23,19 @@ class UrArmConfig(StrictModel):
     speed_mm_s: Annotated[float, Field(gt=0, le=1000)] = 100.0
     accel_mm_s2: Annotated[float, Field(gt=0, le=5000)] = 500.0
     rtde_frequency_hz: Annotated[float, Field(gt=0, le=500)] = 125.0
+    # Every register defaults to the upper range (24-47, ur_rtde's use_upper_range_registers):
+    # a real controller leaves 0-23 to the fieldbuses (EtherNet/IP, PROFINET, Modbus) and
+    # PLCs, which may write them at any time.
     done_register: Annotated[int, Field(ge=0, le=47)] = Field(
-        default=0, description="output_int_register the motion scripts write on completion"
+        default=24, description="output_int_register the motion scripts write on completion"
     )
     result_register: Annotated[int, Field(ge=0, le=47)] = Field(
-        default=1, description="output_int_register where a guarded program says why it stopped"
+        default=25,
+        description="output_int_register where a guarded program says why it stopped",
     )
     watchdog_register: Annotated[int, Field(ge=0, le=47)] = Field(
         default=24,
-        description="input_int_register the driver increments on every RTDE package (24-47: "
-        "the range UR leaves to RTDE clients; 0-23 belong to the fieldbuses)",
+        description="input_int_register the driver increments on every RTDE package",
     )
     epoch_register: Annotated[int, Field(ge=0, le=47)] = Field(
         default=25,
@@ -55,3 +58,11 @@ class UrArmConfig(StrictModel):
         default=30.0,
         description="power on, brake release, protective-stop unlock (refused for 5 s)",
     )
+
+    @model_validator(mode="after")
+    def _distinct_registers(self) -> Self:
+        if self.done_register == self.result_register:
+            raise ValueError("done_register and result_register must differ")
+        if self.watchdog_register == self.epoch_register:
+            raise ValueError("watchdog_register and epoch_register must differ")
+        return self

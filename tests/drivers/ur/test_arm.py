@@ -186,12 +186,13 @@ def test_dashboard_stop_aborts_the_wait(arm: UrArm, cell: Cell) -> None:
 
 
 def test_reconnect_uses_fresh_ids(cell: Cell) -> None:
+    done = cell.config().done_register
     with UrArm(cell.config()) as arm:
         arm.move_linear(TARGET)
-    first = cell.server.output_int_register(0)
+    first = cell.server.output_int_register(done)
     with UrArm(cell.config()) as arm:
         arm.move_linear(Pose(z_mm=180.0))
-    assert cell.server.output_int_register(0) > first
+    assert cell.server.output_int_register(done) > first
 
 
 @pytest.mark.parametrize("frequency_hz", [125.0, 50.0])
@@ -201,3 +202,15 @@ def test_driver_receives_the_requested_rate(cell: Cell, frequency_hz: float) -> 
         time.sleep(0.3)
         got = (arm.packages_received - start) / (time.monotonic() - t0)
     assert 0.5 < got / frequency_hz < 1.5  # generous: a loaded machine may skip some
+
+
+def test_driver_leaves_the_fieldbus_registers_alone(cell: Cell) -> None:
+    """Registers 0-23 belong to the fieldbuses and PLCs on a real controller: by default the
+    driver's programs write and its watchdog feeds only the upper range (24-47)."""
+    with UrArm(cell.config()) as arm:
+        arm.move_linear(TARGET)
+        assert cell.server.output_int_register(24) != 0  # the done register
+    assert all(cell.server.output_int_register(i) == 0 for i in range(24))
+    written = [name for name in cell.server.inputs if name.startswith("input_int_register_")]
+    assert written
+    assert all(int(name.rsplit("_", 1)[1]) >= 24 for name in written)
