@@ -115,3 +115,12 @@ def test_runtime_exception_round_trip() -> None:
     assert primary.decode_runtime_exception(other) is None
     with pytest.raises(primary.PrimaryError):
         primary.PrimaryDecoder().feed(struct.pack(">iB", 2, 20))
+
+
+def test_a_names_list_may_end_in_a_comma() -> None:
+    """ur_rtde ends every recipe's list with a comma; a controller accepts it (one only)."""
+    assert rtde.decode_setup_inputs(b"input_int_register_23,") == ["input_int_register_23"]
+    with pytest.raises(rtde.RtdeError):
+        rtde.decode_setup_inputs(b"input_int_register_23,,")
+    with pytest.raises(rtde.RtdeError):
+        rtde.decode_setup_inputs(b",")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 import time
+from pathlib import Path
 
 import pytest
 
@@ -19,6 +20,7 @@ from .support import (
     VERSION,
     Rtde,
     Sim,
+    wait_for,
 )
 
 
@@ -85,3 +87,45 @@ def test_rtde_inputs_and_text_messages(running: Sim) -> None:
         assert running.server.messages[0].message == "hi"
     finally:
         r.close()
+
+
+def test_every_variable_of_the_rtde_guide_is_known(running: Sim, datasets: Path) -> None:
+    """Every name and type of UR's list (the shared dataset, what the vendored table came
+    from), set up in chunks under the 2048-byte limit, ur_rtde's trailing comma included."""
+    rows = (datasets / "ur-rtde-variables" / "variables.csv").read_text().splitlines()[1:]
+    want = {(d, n): t for d, n, t in (row.split(",") for row in rows)}
+    r = Rtde(running.ports["rtde"])
+    try:
+        assert r.ask(VERSION, struct.pack(">H", 2)) == b"\x01"
+        for direction, ptype in (("output", OUTPUTS), ("input", INPUTS)):
+            names = [n for d, n in want if d == direction]
+            for i in range(0, len(names), 40):
+                chunk = names[i : i + 40]
+                head = struct.pack(">d", 125.0) if ptype == OUTPUTS else b""
+                reply = r.ask(ptype, head + ",".join(chunk).encode() + b",")
+                assert reply[0] != 0
+                assert reply[1:].decode().split(",") == [want[direction, n] for n in chunk]
+    finally:
+        r.close()
+
+
+def test_input_recipe_ids_count_per_connection(running: Sim) -> None:
+    """ur_rtde sends its data packages with recipe ids it hard-codes from 1: each connection
+    numbers its own input recipes."""
+    clients = [Rtde(running.ports["rtde"]) for _ in range(2)]
+    try:
+        for r in clients:
+            assert r.ask(VERSION, struct.pack(">H", 2)) == b"\x01"
+            assert r.ask(INPUTS, b"standard_digital_output_mask,standard_digital_output")[0] == 1
+            assert r.ask(INPUTS, b"input_int_register_30")[0] == 2
+        clients[1].send(DATA, struct.pack(">BBB", 1, 0b100, 0b100))
+        wait_for(lambda: running.server.controller.digital_outputs == 0b100)
+        names = b"actual_digital_output_bits,target_speed_fraction"
+        assert clients[0].ask(OUTPUTS, struct.pack(">d", 125.0) + names)[0] == 1
+        assert clients[0].ask(START) == b"\x01"
+        ptype, payload = clients[0].recv()
+        assert ptype == DATA
+        assert struct.unpack(">BQd", payload) == (1, 0b100, 1.0)
+    finally:
+        for r in clients:
+            r.close()
