@@ -188,6 +188,16 @@ def test_quiet_peer_times_out(cell: Cell, fake_port: int) -> None:
         arm.connect()
 
 
+def assert_connect_fails_in_time(arm: UrArm, error: type[DeviceError], match: str) -> None:
+    """``connect`` raises ``error`` (matching ``match``) in time and leaves it closed."""
+    started = time.monotonic()
+    with pytest.raises(error, match=match):
+        arm.connect()
+    elapsed = time.monotonic() - started
+    assert returned_in_time(elapsed, PEER_TIMEOUT_S), f"connect took {elapsed:.1f} s"
+    assert not arm.is_connected
+
+
 @pytest.mark.parametrize(
     ("fake_port", "error", "match"),
     [
@@ -203,12 +213,7 @@ def test_rtde_peer_that_stalls_ends_connect_in_time(
     cell: Cell, fake_port: int, error: type[DeviceError], match: str
 ) -> None:
     arm = UrArm(cell.config(rtde_port=fake_port, timeout_s=PEER_TIMEOUT_S))
-    started = time.monotonic()
-    with pytest.raises(error, match=match):
-        arm.connect()
-    elapsed = time.monotonic() - started
-    assert returned_in_time(elapsed, PEER_TIMEOUT_S), f"connect took {elapsed:.1f} s"
-    assert not arm.is_connected
+    assert_connect_fails_in_time(arm, error, match)
 
 
 # -- a fake Dashboard server ------------------------------------------------------------------
@@ -255,12 +260,7 @@ def test_dashboard_greeting_in_time(
     cell: Cell, fake_port: int, error: type[DeviceError], match: str
 ) -> None:
     arm = UrArm(cell.config(dashboard_port=fake_port, timeout_s=PEER_TIMEOUT_S))
-    started = time.monotonic()
-    with pytest.raises(error, match=match):
-        arm.connect()
-    elapsed = time.monotonic() - started
-    assert returned_in_time(elapsed, PEER_TIMEOUT_S), f"connect took {elapsed:.1f} s"
-    assert not arm.is_connected
+    assert_connect_fails_in_time(arm, error, match)
 
 
 @pytest.mark.parametrize(

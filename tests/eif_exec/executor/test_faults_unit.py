@@ -115,11 +115,10 @@ def test_the_queue_waits_for_a_lost_cell_and_runs_when_it_is_back(tmp_path: Path
             fresh = world_from_plan(rp)  # a fresh board for each job, as the sim cell's
             b.world.restage(fresh.plates, fresh.bricks, fresh.seed)
 
-        service = CellService(store, b.cell, tmp_path, record=False, stage=stage,
-                              loader=lambda text, name, fmt: b.plan)  # fmt: skip
         b.camera.disconnect()
         b.camera.unreachable = True  # the cell is gone (restarting)
-        service._lost = True
+        service = CellService(store, b.cell, tmp_path, record=False, stage=stage,
+                              loader=lambda text, name, fmt: b.plan)  # fmt: skip
         service.start()
         try:
             first = service.submit(b.text, "one.yaml", "yaml")
