@@ -26,7 +26,7 @@ from api.hub import EventHub, StoreFeed
 from api.metrics import Metrics
 from api.origin import SameOriginPolicy
 from api.plan_input import PlanLibrary
-from api.routers import cell, defects, jobs, plans, system
+from api.routers import calibration, cell, defects, jobs, plans, system
 from api.settings import Settings
 from api.state import ServiceState
 from eif_exec import __version__
@@ -68,6 +68,7 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
                     time_scale=settings.sim_time_scale,
                     seed=settings.sim_seed,
                     calibration_error_mm=settings.sim_calibration_error_mm,
+                    calibration_yaw_deg=settings.sim_calibration_yaw_deg,
                 )
             )
             source = sim
@@ -196,7 +197,7 @@ def create_app(settings: Settings) -> FastAPI:
     )
     app.state.eif = None
     errors.install(app)
-    for module in (jobs, defects, cell, plans, system):
+    for module in (jobs, calibration, defects, cell, plans, system):
         app.include_router(module.router)
     policy = SameOriginPolicy.build(settings.host, settings.allowed_hosts, settings.allowed_origins)
     app.add_middleware(SameOriginGuard, policy=policy)

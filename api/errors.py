@@ -6,6 +6,7 @@
 ``PlanError`` (plans, request parameters)                    422
 ``NotFoundError`` (``JobNotFoundError``, ``DefectNotFoundError``) 404
 ``IllegalTransitionError``, ``NotQueuedError``, ``CellBusyError`` 409
+``CalibrateError`` (a calibration the cell cannot take)        409
 ``BodyTooLargeError``                                         413
 ``UnsupportedMediaTypeError``                                 415
 ``DeviceError``, ``PerceptionError``                          503
@@ -23,6 +24,7 @@ from api.origin import CrossOriginError, HostNotAllowedError
 from api.plan_input import BodyTooLargeError, UnsupportedMediaTypeError
 from api.schemas import ErrorOut, InvalidOut, IssueOut, StateErrorOut
 from drivers.errors import DeviceError
+from eif_exec.cell.calibrate import CalibrateError
 from eif_exec.core.errors import EifError, PerceptionError, PlanError
 from eif_exec.executor.cellservice import CellBusyError
 from eif_exec.store.base import IllegalTransitionError, NotFoundError, NotQueuedError
@@ -37,6 +39,7 @@ STATUS: tuple[tuple[type[EifError], int], ...] = (
     (IllegalTransitionError, 409),
     (NotQueuedError, 409),
     (CellBusyError, 409),
+    (CalibrateError, 409),
     (BodyTooLargeError, 413),
     (UnsupportedMediaTypeError, 415),
     (DeviceError, 503),

@@ -242,6 +242,11 @@ class CellOut(_Out):
         description="reconnecting: a device was lost; the queue waits until the cell is back"
     )
     reconnect_attempts: int = Field(description="failed reconnect attempts since it was lost")
+    calibration: JobCalibrationOut | None = Field(
+        default=None,
+        description="the plates' pose error as the cell's latest job with a converged peek "
+        "measured it (GET /jobs/{id}/calibration)",
+    )
 
 
 class JogIn(_In):
@@ -258,3 +263,47 @@ class JogOut(_Out):
 
 class HealthOut(_Out):
     status: Literal["ok"] = "ok"
+
+
+class PlateCalibrationOut(_Out):
+    """A plate's pose error as a job's peeks measured it (``executor.calibration``): the
+    correction of its calibrated pose (``nominal``, what the job ran with) to ``corrected``."""
+
+    dx_mm: float
+    dy_mm: float
+    yaw_deg: float
+    sd_x_mm: float
+    sd_y_mm: float
+    sd_yaw_deg: float
+    dz_mm: float | None = Field(
+        description="the plate's height error from the knob heights (up; reported, not "
+        "applied: it carries the height measurement's bias)"
+    )
+    sd_z_mm: float | None
+    peeks: int = Field(description="servo samples in the estimate")
+    outliers: int = Field(description="samples left out (far from the estimate)")
+    restarts: int = Field(description="times the estimate restarted (the plate moved)")
+    nominal: PoseOut
+    corrected: PoseOut
+
+
+class JobCalibrationOut(_Out):
+    job_id: str
+    cell: str | None
+    board_studs: tuple[int, int]
+    plates: dict[str, PlateCalibrationOut] = Field(
+        description="by plate (board, stock); a plate without a converged servo is absent"
+    )
+
+
+class CalibrationAppliedOut(_Out):
+    job_id: str
+    cell: str
+    plates: dict[str, PoseOut] = Field(description="the plates' new calibrated poses")
+    config_file: str | None = Field(
+        description="the cell config rewritten (None: a simulated cell, changed in memory)"
+    )
+    backup: str | None = Field(description="the old config file, kept")
+
+
+CellOut.model_rebuild()

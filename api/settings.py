@@ -68,6 +68,7 @@ class Settings(BaseSettings):
     )
     sim_time_scale: Annotated[float, Field(gt=0, le=1000)] = 25.0
     sim_calibration_error_mm: Annotated[float, Field(ge=0, le=20)] = 0.0
+    sim_calibration_yaw_deg: Annotated[float, Field(ge=-10, le=10)] = 0.0
     sim_seed: int = 0
     sse_heartbeat_s: Annotated[float, Field(gt=0, le=300)] = 15.0
     mjpeg_fps: Annotated[float, Field(gt=0, le=30)] = 4.0

@@ -129,6 +129,32 @@ class DefectFound(_Event):
     frame_jpeg: bytes | None = Field(default=None, exclude=True, repr=False)
 
 
+class CalibrationUpdated(_Event):
+    """A plate's pose error as the job's peeks measured it so far (``executor.calibration``):
+    the correction of its calibrated pose (mm, deg) with standard deviations, after
+    ``step_id``'s sample. ``verdict``: the sample was ``accepted``, left out as an
+    ``outlier`` (``miss_mm`` from the prediction; the estimate is unchanged), or the
+    estimate ``restarted`` (two peeks in a row disagreed with it and agreed with each
+    other: the plate moved)."""
+
+    kind: Literal["calibration"] = "calibration"
+    plate: Literal["board", "stock"]
+    step_id: str
+    verdict: Literal["accepted", "outlier", "restarted"]
+    miss_mm: float = 0.0
+    dx_mm: float
+    dy_mm: float
+    yaw_deg: float
+    sd_x_mm: float
+    sd_y_mm: float
+    sd_yaw_deg: float
+    dz_mm: float | None = None
+    sd_z_mm: float | None = None
+    peeks: int
+    outliers: int = 0
+    restarts: int = 0
+
+
 class DeviceFaulted(_Event):
     kind: Literal["device_error"] = "device_error"
     device: str
@@ -149,6 +175,7 @@ Event = Annotated[
     | StepFinished
     | ServoIteration
     | DefectFound
+    | CalibrationUpdated
     | DeviceFaulted
     | LogLine,
     Field(discriminator="kind"),

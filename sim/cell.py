@@ -69,6 +69,7 @@ def world_for(config: SimConfig, plan: ResolvedPlan | None = None) -> World:
         calibration_error_mm=config.calibration_error_mm,
         error_direction_deg=config.error_direction_deg,
         calibration_z_mm=config.calibration_z_mm,
+        calibration_yaw_deg=config.calibration_yaw_deg,
         physics=config.physics,
         seed=config.seed,
     )
@@ -116,6 +117,7 @@ class SimCell:
             calibration_error_mm=cfg.calibration_error_mm,
             error_direction_deg=cfg.error_direction_deg,
             calibration_z_mm=cfg.calibration_z_mm,
+            calibration_yaw_deg=cfg.calibration_yaw_deg,
             board_pose=self.world.plates["board"].nominal,
             stock_pose=self.world.plates["stock"].nominal,
             physics=cfg.physics,

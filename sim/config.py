@@ -52,6 +52,9 @@ class SimConfig(StrictModel):
     calibration_z_mm: Annotated[float, Field(ge=-5, le=5)] = Field(
         default=0.0, description="the plates this much higher than calibrated (mm)"
     )
+    calibration_yaw_deg: Annotated[float, Field(ge=-10, le=10)] = Field(
+        default=0.0, description="the plates turned this much about their origins (deg)"
+    )
     seed: int = 0
     time_scale: Annotated[float, Field(gt=0, le=1000)] = Field(
         default=1.0, description="simulated seconds of motion per wall-clock second"

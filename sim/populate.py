@@ -49,15 +49,18 @@ def colour_bgr(colour: Color | None) -> Bgr:
     return BRICK_COLOURS[DEFAULT_COLOUR]
 
 
-def shifted(pose: Pose, error_mm: float, direction_deg: float, z_mm: float = 0.0) -> Pose:
-    """``pose`` moved ``error_mm`` in the robot's xy plane towards ``direction_deg``, and
-    ``z_mm`` up."""
+def shifted(
+    pose: Pose, error_mm: float, direction_deg: float, z_mm: float = 0.0, yaw_deg: float = 0.0
+) -> Pose:
+    """``pose`` moved ``error_mm`` in the robot's xy plane towards ``direction_deg``,
+    ``z_mm`` up, and turned ``yaw_deg`` about its own origin."""
     a = math.radians(direction_deg)
     return pose.model_copy(
         update={
             "x_mm": pose.x_mm + error_mm * math.cos(a),
             "y_mm": pose.y_mm + error_mm * math.sin(a),
             "z_mm": pose.z_mm + z_mm,
+            "yaw_deg": pose.yaw_deg + yaw_deg,
         }
     )
 
@@ -84,6 +87,7 @@ def world_from_plan(
     calibration_error_mm: float = 0.0,
     error_direction_deg: float | None = None,
     calibration_z_mm: float = 0.0,
+    calibration_yaw_deg: float = 0.0,
     board_pose: Pose | None = None,
     stock_pose: Pose | None = None,
     physics: PhysicsConfig | None = None,
@@ -94,7 +98,8 @@ def world_from_plan(
     nominal poses (default: the plan's); both plates carry the same calibration error:
     ``calibration_error_mm`` in the xy plane, ``calibration_z_mm`` up (the plates higher
     than calibrated: the camera nearer the knobs at every peek, the press meeting them
-    sooner)."""
+    sooner), ``calibration_yaw_deg`` turned about each plate's origin (counter-clockwise
+    seen from above)."""
     rng = np.random.default_rng(seed)
     direction = (
         float(rng.uniform(0.0, 360.0)) if error_direction_deg is None else error_direction_deg
@@ -108,7 +113,9 @@ def world_from_plan(
             name,
             studs,
             nominal,
-            shifted(nominal, calibration_error_mm, direction, calibration_z_mm),
+            shifted(
+                nominal, calibration_error_mm, direction, calibration_z_mm, calibration_yaw_deg
+            ),
         )
     bricks = [
         _world_brick(b, "board", b.x, b.y, b.layer, b.rot, colour_bgr(b.color)) for b in rp.existing

@@ -38,6 +38,12 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument(
         "--calibration-z", type=float, metavar="MM", help="the plates this much higher (mm)"
     )
+    sp.add_argument(
+        "--calibration-yaw-deg",
+        type=float,
+        metavar="DEG",
+        help="the plates turned this much about their origins (deg)",
+    )
     sp.add_argument("--seed", type=int, help="seed of the physics and the error direction")
     sp.add_argument("--time-scale", type=float, help="simulated seconds per wall second")
     sp.add_argument("--host", help="address to bind (default 127.0.0.1)")
@@ -61,6 +67,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         ("plan", args.plan),
         ("calibration_error_mm", args.calibration_error),
         ("calibration_z_mm", args.calibration_z),
+        ("calibration_yaw_deg", args.calibration_yaw_deg),
         ("seed", args.seed),
         ("time_scale", args.time_scale),
         ("host", args.host),

@@ -14,6 +14,7 @@ from api.convert import API, pose_out
 from api.deps import Guarded, ServiceDep, StateDep, local_service, read
 from api.errors import AUTH, CONFLICT, INVALID, UNAVAILABLE
 from api.overlay import annotate_jpeg
+from api.routers.calibration import cell_calibration
 from api.schemas import (
     CellOut,
     CellsOut,
@@ -77,6 +78,7 @@ def _cell_status(state: ServiceState) -> CellOut:
         running_job=service.running,
         connection=service.connection,
         reconnect_attempts=service.reconnect_attempts,
+        calibration=cell_calibration(state.store, cell.name),
     )
 
 

@@ -187,6 +187,18 @@ def _parser() -> argparse.ArgumentParser:
 
     worker_arguments(wk)
 
+    cb = sub.add_parser(
+        "calibrate",
+        help="write the plate poses a job's peeks measured into a cell config",
+        description="Correct the board and stock poses of a cell config by what a job's "
+        "peeks measured (its calibration estimate: eif-exec run --json, GET "
+        "/api/v1/jobs/JOB/calibration). Only the plates' entries change; the old lines stay "
+        "in a comment and the old file in FILE.bak.",
+    )
+    from eif_exec.app.calibrate_cli import add_arguments as calibrate_arguments
+
+    calibrate_arguments(cb)
+
     sub.add_parser(
         "schema",
         help="print the JSON Schema of the plan language",
@@ -353,6 +365,10 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         from eif_exec.app.worker_cli import run_worker
 
         return run_worker(args, out)
+    if args.command == "calibrate":
+        from eif_exec.app.calibrate_cli import calibrate
+
+        return calibrate(args, out)
     if args.command == "sim":
         from sim.serve import serve
 

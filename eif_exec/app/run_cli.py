@@ -24,6 +24,7 @@ from eif_exec.cell.config import CellConfig
 from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import Event, FrameEvent, StepFinished
+from eif_exec.executor.calibration import job_calibration
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.service import recording_path, run_stored_job
 from eif_exec.plan.dump import dump_plan
@@ -58,6 +59,13 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         metavar="MM",
         help="--sim: the plates this much higher than calibrated (mm; negative: lower)",
     )
+    sp.add_argument(
+        "--calibration-yaw-deg",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="--sim: the plates turned this much about their origins (deg)",
+    )
     sp.add_argument("--seed", type=int, default=0, help="--sim: seed of the physics and error")
     sp.add_argument(
         "--time-scale",
@@ -66,6 +74,11 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         help=f"--sim: simulated seconds per wall second (default {SIM_TIME_SCALE:g})",
     )
     sp.add_argument("--open-loop", action="store_true", help="no visual servo (the baseline)")
+    sp.add_argument(
+        "--no-learn",
+        action="store_true",
+        help="every servo starts from the calibrated pose (executor.calibration.learn off)",
+    )
     sp.add_argument(
         "--data",
         default=DEFAULT_DATA,
@@ -146,6 +159,7 @@ def summary(
             for d in reversed(defects)
         ],
         "servo_iterations": sum(s.iterations for s in steps),
+        "calibration": job_calibration(store.events(record.id, kinds=["calibration"])),
         "median_servo_iterations_per_peek": statistics.median(peeks) if peeks else None,
         "cycle_time_s_per_brick": round(elapsed_s / bricks, 3),
         "elapsed_s": round(elapsed_s, 3),
@@ -168,6 +182,14 @@ def format_summary(s: dict[str, Any]) -> str:
             else ""
         ),
     ]
+    for plate, c in s["calibration"].items():
+        lines.append(
+            f"{plate} calibration off by dx {c['dx_mm']:+.3f} dy {c['dy_mm']:+.3f} mm "
+            f"(sd {c['sd_x_mm']:.3f}, {c['sd_y_mm']:.3f}), yaw {c['yaw_deg']:+.3f} deg "
+            f"(sd {c['sd_yaw_deg']:.3f}) from {c['peeks']} peeks"
+            + (f", {c['outliers']} left out" if c["outliers"] else "")
+            + (f", restarted {c['restarts']}x" if c["restarts"] else "")
+        )
     for f in s["failures"]:
         lines.append(f"failed {f['step']}: {f['error']}")
     for d in s["defects"]:
@@ -208,6 +230,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 args.calibration_z = float(
                     record.options.get("calibration_z_mm", args.calibration_z)
                 )
+                args.calibration_yaw_deg = float(
+                    record.options.get("calibration_yaw_deg", args.calibration_yaw_deg)
+                )
                 args.seed = int(record.options.get("seed", args.seed))
             rp = resolve(load_source(source.text, record.plan or "plan", source.format))
         else:
@@ -224,6 +249,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             options = {
                 "calibration_error_mm": args.calibration_error,
                 "calibration_z_mm": args.calibration_z,
+                "calibration_yaw_deg": args.calibration_yaw_deg,
                 "seed": args.seed,
                 "closed_loop": not args.open_loop,
                 "sim": args.sim,
@@ -250,7 +276,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 job_id,
                 opened.cell,
                 recording=recording,
-                config=_executor(cell_config, args.open_loop),
+                config=_executor(cell_config, args.open_loop, not args.no_learn),
                 listeners=(progress,),
                 metadata={"cell": cell_config.name, "options": {"sim": args.sim}},
             )
@@ -274,9 +300,12 @@ def _lost_before_start(store: SqliteStore, job_id: str, exc: DeviceError) -> int
     return 3
 
 
-def _executor(cell: CellConfig, open_loop: bool) -> ExecutorConfig:
-    """The cell config's executor section, open loop if asked."""
+def _executor(cell: CellConfig, open_loop: bool, learn: bool = True) -> ExecutorConfig:
+    """The cell config's executor section, open loop or without learning if asked."""
     config = cell.executor
+    if not learn:
+        calibration = config.calibration.model_copy(update={"learn": False})
+        config = config.model_copy(update={"calibration": calibration})
     return config.model_copy(update={"closed_loop": False}) if open_loop else config
 
 
@@ -293,6 +322,7 @@ def _cell_source(args: argparse.Namespace, rp: ResolvedPlan, store: SqliteStore)
         rp,
         calibration_error_mm=args.calibration_error,
         calibration_z_mm=args.calibration_z,
+        calibration_yaw_deg=args.calibration_yaw_deg,
         seed=args.seed,
     )
     if args.resume:

@@ -107,8 +107,36 @@ class DefectConfig(StrictModel):
     )
 
 
+class CalibrationConfig(StrictModel):
+    """Learning each plate's pose error from the peeks (``executor.calibration``)."""
+
+    learn: bool = Field(
+        default=True,
+        description="start each servo on a plate from the pose its earlier peeks measured "
+        "(off: every servo starts from the calibrated pose)",
+    )
+    position_sd_mm: Positive = Field(
+        default=0.03, description="a converged servo's position noise (weights the fit)"
+    )
+    yaw_sd_deg: Positive = Field(default=0.3, description="a pair's yaw noise")
+    stock_pick_sd_mm: Positive = Field(
+        default=0.1,
+        description="a stock brick's pick as a sample of the stock plate: its position noise "
+        "(a brick seated on the plate's knobs, within their play)",
+    )
+    prior_mm: Positive = Field(default=5.0, description="the prior's spread of the shift")
+    prior_yaw_deg: Positive = Field(default=2.0, description="the prior's spread of the yaw")
+    disagree_mm: Positive = Field(
+        default=0.5,
+        description="a peek farther than this (and disagree_sd standard deviations) from "
+        "the estimate disagrees: left out, and two in a row that agree restart it",
+    )
+    disagree_sd: Positive = 4.0
+
+
 class ExecutorConfig(StrictModel):
     servo: ServoConfig = Field(default_factory=ServoConfig)
+    calibration: CalibrationConfig = Field(default_factory=CalibrationConfig)
     motion: MotionConfig = Field(default_factory=MotionConfig)
     defects: DefectConfig = Field(default_factory=DefectConfig)
     closed_loop: bool = Field(

@@ -131,7 +131,12 @@ class Job:
         self.pause_on_pause_policy = pause_on_pause_policy
         safe = safe_height_mm(program, self.config.motion.clearance_mm)
         peeks = {s.site: s.target.robot for s in program.steps if s.kind == "peek"}
-        self.steps = StepRunner(cell, bus, self.config, job_id, safe, offsets, peeks)
+        origins = {
+            "board": (program.board_pose.x_mm, program.board_pose.y_mm),
+            "stock": (program.stock_pose.x_mm, program.stock_pose.y_mm),
+        }
+        self.steps = StepRunner(cell, bus, self.config, job_id, safe, offsets, peeks, origins)
+        self.steps.relearn(program.steps[:start])
 
     def _set_state(self, state: JobState, reason: str | None = None) -> None:
         previous, self.state = self.state, state

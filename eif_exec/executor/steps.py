@@ -26,14 +26,16 @@ from __future__ import annotations
 
 import math
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from eif_exec.core.bricks import brick_type
 from eif_exec.core.geometry import Pose, wrap_deg
-from eif_exec.events import DefectFound, EventBus, Offset
+from eif_exec.events import CalibrationUpdated, DefectFound, EventBus, LogLine, Offset
+from eif_exec.executor.calibration import PlateEstimator, Sample
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig, Policy
-from eif_exec.executor.motion import Motion, offset_between, target_pose
+from eif_exec.executor.motion import Motion, image_to_robot, offset_between, target_pose
 from eif_exec.executor.servo import Look, Servo, ServoResult
 from eif_exec.program import RobotPose, Step, Target
 
@@ -72,6 +74,7 @@ class StepRunner:
         safe_z_mm: float,
         offsets: dict[str, Offset] | None = None,
         peek_targets: dict[str, RobotPose] | None = None,
+        plate_origins: dict[str, tuple[float, float]] | None = None,
     ) -> None:
         self.cell, self.bus, self.config, self.job_id = cell, bus, config, job_id
         self.motion = Motion(cell, config.motion, safe_z_mm)
@@ -86,6 +89,15 @@ class StepRunner:
         (this run's peeks only): where a placed brick's knobs belong, z calibration error
         and the height's bias included."""
         self.peek_height_mm = cell.perception.config.peek_height_mm
+        origins = plate_origins or {
+            "board": (cell.board.x_mm, cell.board.y_mm),
+            "stock": (cell.stock.x_mm, cell.stock.y_mm),
+        }
+        self.plates: dict[str, PlateEstimator] = {
+            name: PlateEstimator(name, origin, config.calibration)
+            for name, origin in origins.items()
+        }
+        """Each plate's pose error as this job's servos measured it (``calibration``)."""
 
     def run(self, step: Step) -> Outcome:
         return {
@@ -100,9 +112,18 @@ class StepRunner:
     def _view(self, target: Target, offset: Offset | None = None) -> Pose:
         return target_pose(target.robot, self.peek_height_mm, offset)
 
+    def _learned(self, target: Target) -> Offset | None:
+        """Where the plate's estimate puts ``target`` (None: learning off, or no sample)."""
+        if not (self.config.closed_loop and self.config.calibration.learn):
+            return None
+        plate = self.plates.get(target.frame)
+        return None if plate is None else plate.offset_at(target.robot.x_mm, target.robot.y_mm)
+
     def _align(self, step: Step, offset: Offset | None = None) -> tuple[Pose, ServoResult | None]:
-        """Go over ``step.target`` and servo onto it (closed loop); the aligned pose."""
-        start = self._view(step.target, offset)
+        """Go over ``step.target`` and servo onto it (closed loop); the aligned pose. The
+        servo starts at ``offset`` (a peek's) or else where the plate's estimate puts the
+        target."""
+        start = self._view(step.target, offset or self._learned(step.target))
         self.motion.travel_to(start)
         if not self.config.closed_loop:
             return start, None
@@ -113,6 +134,68 @@ class StepRunner:
         )
         result = self.servo.run(step.id, start, knobs=step.knobs, turn=turn)
         return result.pose, result
+
+    def _learn(self, step: Step, result: ServoResult | None, sd_mm: float | None = None) -> None:
+        """A converged servo on a plate as a sample of its pose error: where the target's
+        knobs are (the servo's pose plus the offset its last reading left), the yaw if the
+        servo turned on a pair, the height if a pair gave one; published as the plate's
+        ``CalibrationUpdated``."""
+        plate = self.plates.get(step.target.frame)
+        if result is None or not result.converged or plate is None:
+            return
+        target = result.last.target
+        assert target is not None
+        nominal = self._view(step.target)
+        rx, ry = image_to_robot(target.offset_mm, result.pose.yaw_deg)
+        measured_yaw = step.knobs == 2
+        pair = result.last.pair
+        sample = Sample(
+            step_id=step.id,
+            x_mm=nominal.x_mm,
+            y_mm=nominal.y_mm,
+            dx_mm=result.pose.x_mm + rx - nominal.x_mm,
+            dy_mm=result.pose.y_mm + ry - nominal.y_mm,
+            yaw_deg=wrap_deg(result.pose.yaw_deg - result.residual_yaw_deg - nominal.yaw_deg)
+            if measured_yaw
+            else None,
+            dz_mm=self.peek_height_mm - pair.height_mm if pair is not None else None,
+            sd_mm=sd_mm,
+        )
+        verdict, miss = plate.add(sample)
+        est = plate.estimate
+        assert est is not None
+        self.bus.publish(CalibrationUpdated(
+            job_id=self.job_id, plate=step.target.frame, step_id=step.id, verdict=verdict,
+            miss_mm=round(miss, 4), dx_mm=est.dx_mm, dy_mm=est.dy_mm, yaw_deg=est.yaw_deg,
+            sd_x_mm=est.sd_x_mm, sd_y_mm=est.sd_y_mm, sd_yaw_deg=est.sd_yaw_deg,
+            dz_mm=est.dz_mm, sd_z_mm=est.sd_z_mm, peeks=est.peeks, outliers=est.outliers,
+            restarts=est.restarts,
+        ))  # fmt: skip
+        if verdict == "outlier":
+            self.bus.publish(LogLine(job_id=self.job_id, level="warning", message=(
+                f"{step.id}: the {step.target.frame} plate's knobs are {miss:.2f} mm from where "
+                f"its earlier peeks put them: left out of its calibration estimate (a wrong "
+                f"pair, or the plate moved: a second such peek restarts the estimate)"
+            )))  # fmt: skip
+        elif verdict == "restarted":
+            self.bus.publish(LogLine(job_id=self.job_id, level="warning", message=(
+                f"{step.id}: two peeks in a row put the {step.target.frame} plate {miss:.2f} mm "
+                f"from its estimate: the plate moved; its calibration estimate restarts"
+            )))  # fmt: skip
+
+    def relearn(self, done: Sequence[Step]) -> None:
+        """A resumed job's estimate again, from its finished peeks' recorded offsets (the
+        corrections the servos converged to; what their last readings left is not kept)."""
+        for step in done:
+            plate = self.plates.get(step.target.frame)
+            offset = self.offsets.get(step.site)
+            if step.kind != "peek" or plate is None or offset is None:
+                continue
+            nominal = self._view(step.target)
+            plate.add(Sample(
+                step_id=step.id, x_mm=nominal.x_mm, y_mm=nominal.y_mm, dx_mm=offset.x_mm,
+                dy_mm=offset.y_mm, yaw_deg=offset.yaw_deg if step.knobs == 2 else None,
+            ))  # fmt: skip
 
     def _defect(self, step: Step, d: Defect, policy: Policy) -> None:
         self.bus.publish(DefectFound(
@@ -127,6 +210,7 @@ class StepRunner:
         pose, result = self._align(step)
         correction = offset_between(self._view(step.target), pose)
         self.offsets[step.site] = correction
+        self._learn(step, result)
         out = Outcome(offset=correction, site_offset=correction)
         if result is not None:
             out.iterations = result.iterations
@@ -162,6 +246,10 @@ class StepRunner:
             pose, result = self._align(step, site_offset)
             out.iterations += result.iterations if result else 0
             out.offset = offset_between(self._view(step.target), pose)
+            if attempt == 1 and step.target.frame == "stock" and site_offset is None:
+                # a brick seated in its stock slot: a sample of the stock plate, within the
+                # knobs' play (a disassembly's pick off the structure is not one)
+                self._learn(step, result, self.config.calibration.stock_pick_sd_mm)
             press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
             self.motion.twist()
             self.motion.move(pose)

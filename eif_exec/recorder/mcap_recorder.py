@@ -42,6 +42,8 @@ topic                  schema                        what
 /eif/servo             eif.ServoIteration            servo iterations (plot x_mm, y_mm)
 /eif/defect            eif.DefectFound               defects
 /eif/defect/frame      foxglove.CompressedImage      the frame that showed a defect
+/eif/calibration       eif.CalibrationUpdated        each plate's estimated pose error as
+                                                     the peeks measure it (plot dx_mm, ...)
 /eif/events            eif.Event                     every job event, in ``seq`` order
 =====================  ============================  =========================================
 
@@ -78,6 +80,7 @@ from mcap.writer import CompressionType, Writer
 
 from eif_exec import __version__
 from eif_exec.events import (
+    CalibrationUpdated,
     DefectFound,
     DeviceFaulted,
     Event,
@@ -123,6 +126,7 @@ TOPIC_SCHEMAS: dict[str, str] = {
     "/eif/servo": "eif.ServoIteration",
     "/eif/defect": "eif.DefectFound",
     "/eif/defect/frame": "foxglove.CompressedImage",
+    "/eif/calibration": "eif.CalibrationUpdated",
     "/eif/events": "eif.Event",
 }
 """Every channel of a recording and its schema name (all JSON)."""
@@ -418,6 +422,9 @@ class McapRecorder:
             )
         elif isinstance(event, ServoIteration):
             self._write("/eif/servo", t, body, event.seq)
+            boundary = False
+        elif isinstance(event, CalibrationUpdated):
+            self._write("/eif/calibration", t, body, event.seq)
             boundary = False
         elif isinstance(event, DefectFound):
             self._write("/eif/defect", t, body, event.seq)

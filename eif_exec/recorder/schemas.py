@@ -34,6 +34,7 @@ from typing import Any
 from pydantic import BaseModel
 
 from eif_exec.events import (
+    CalibrationUpdated,
     DefectFound,
     DeviceFaulted,
     JobStateChanged,
@@ -165,6 +166,7 @@ def event_schema(title: str, *models: type[BaseModel]) -> Schema:
 STEP: Schema = event_schema("eif.StepEvent", StepStarted, StepFinished)
 DEFECT: Schema = event_schema("eif.DefectFound", DefectFound)
 SERVO: Schema = event_schema("eif.ServoIteration", ServoIteration)
+CALIBRATION: Schema = event_schema("eif.CalibrationUpdated", CalibrationUpdated)
 EVENT: Schema = event_schema(
     "eif.Event",
     JobStateChanged,
@@ -172,6 +174,7 @@ EVENT: Schema = event_schema(
     StepFinished,
     ServoIteration,
     DefectFound,
+    CalibrationUpdated,
     DeviceFaulted,
     LogLine,
 )
@@ -188,6 +191,7 @@ SCHEMAS: dict[str, Schema] = {
         STEP,
         DEFECT,
         SERVO,
+        CALIBRATION,
         EVENT,
     )
 }

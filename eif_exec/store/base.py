@@ -25,7 +25,7 @@ from __future__ import annotations
 import secrets
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, ClassVar, Literal, NamedTuple, Self, get_args
@@ -379,9 +379,16 @@ class JobStore(ABC):
         survives the process being killed."""
 
     @abstractmethod
-    def events(self, job_id: str, after_seq: int = 0, limit: int | None = None) -> list[Event]:
-        """The job's events with ``seq > after_seq`` in ``seq`` order, at most ``limit``.
-        Defects come back without ``frame_jpeg`` (see ``defect_frame``)."""
+    def events(
+        self,
+        job_id: str,
+        after_seq: int = 0,
+        limit: int | None = None,
+        kinds: Sequence[str] | None = None,
+    ) -> list[Event]:
+        """The job's events with ``seq > after_seq`` in ``seq`` order, at most ``limit``,
+        only those of ``kinds`` if given (``Event.kind``). Defects come back without
+        ``frame_jpeg`` (see ``defect_frame``)."""
 
     @abstractmethod
     def last_seq(self, job_id: str) -> int:

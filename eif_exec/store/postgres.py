@@ -686,11 +686,20 @@ class PostgresStore(JobStore):
         if c.fetchone() is None:
             raise JobNotFoundError(job_id)
 
-    def events(self, job_id: str, after_seq: int = 0, limit: int | None = None) -> list[Event]:
+    def events(
+        self,
+        job_id: str,
+        after_seq: int = 0,
+        limit: int | None = None,
+        kinds: Sequence[str] | None = None,
+    ) -> list[Event]:
+        only = "" if kinds is None else " AND kind = ANY(%s)"
+        args = (job_id, after_seq, *(() if kinds is None else (list(kinds),)), limit)
         with self._tx() as c:
             c.execute(
-                "SELECT json FROM events WHERE job_id = %s AND seq > %s ORDER BY seq LIMIT %s",
-                (job_id, after_seq, limit),
+                f"SELECT json FROM events WHERE job_id = %s AND seq > %s{only}"
+                " ORDER BY seq LIMIT %s",
+                args,
             )
             rows = c.fetchall()
             if not rows:

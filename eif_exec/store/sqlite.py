@@ -721,11 +721,18 @@ class SqliteStore(JobStore):
         if c.execute("SELECT 1 FROM jobs WHERE id = ?", (job_id,)).fetchone() is None:
             raise JobNotFoundError(job_id)
 
-    def events(self, job_id: str, after_seq: int = 0, limit: int | None = None) -> list[Event]:
+    def events(
+        self,
+        job_id: str,
+        after_seq: int = 0,
+        limit: int | None = None,
+        kinds: Sequence[str] | None = None,
+    ) -> list[Event]:
+        only = "" if kinds is None else f" AND kind IN ({', '.join('?' * len(kinds))})"
         with self._read() as c:
             rows = c.execute(
-                "SELECT json FROM events WHERE job_id = ? AND seq > ? ORDER BY seq LIMIT ?",
-                (job_id, after_seq, -1 if limit is None else limit),
+                f"SELECT json FROM events WHERE job_id = ? AND seq > ?{only} ORDER BY seq LIMIT ?",
+                (job_id, after_seq, *(kinds or ()), -1 if limit is None else limit),
             ).fetchall()
             if not rows:
                 self._exists(c, job_id)

@@ -65,6 +65,28 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         help="the plate under test also MM off in z (higher in even trials, lower in odd)",
     )
     _camera_argument(cs)
+    cl = sub.add_parser(
+        "calibration-learning",
+        help="whole builds against calibration error, learning the plates' poses on and off",
+        description="The learned-calibration series: a plan (default: the house) built in a "
+        "fresh simulated cell per run, its plates shifted MM in a seeded direction and turned "
+        "--yaw-deg about their origins, with executor.calibration.learn on and off "
+        "(alternating). Per point: builds that completed with every brick placed, servo "
+        "iterations per peek, seconds per brick, the board estimate's error against the "
+        "injected one after the 5th brick and at the end. Writes calibration_learning.csv.",
+    )
+    cl.add_argument("--plan", type=Path, help="the plan to build (default plans/house.yaml)")
+    cl.add_argument("--magnitudes", default="0.8,1.6,2.4,3.2", metavar="MM,...")
+    cl.add_argument("--yaw-deg", type=float, default=0.5, help="plate yaw error (default 0.5)")
+    cl.add_argument("--seeds", type=int, default=2, help="runs per point and learning (2)")
+    cl.add_argument("--learn", default="on,off", help="on, off or both (default)")
+    cl.add_argument(
+        "--time-scale",
+        type=float,
+        default=TIME_SCALE,
+        help=f"simulated seconds per wall second (default {TIME_SCALE:g})",
+    )
+    cl.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help="output folder")
     ac = sub.add_parser(
         "accuracy",
         help="the measurement-accuracy jog protocol through the camera driver",
@@ -130,6 +152,22 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             args.z_error,
         )  # fmt: skip
         return main_sweep(config, Path(args.out), out)
+    if args.experiment == "calibration-learning":
+        from sim.experiments.learning import DEFAULT_PLAN, main_learning
+
+        try:
+            magnitudes = tuple(float(m) for m in args.magnitudes.split(",") if m.strip())
+            learns = tuple({"on": True, "off": False}[v.strip()] for v in args.learn.split(","))
+            if args.seeds < 1 or not magnitudes or any(m < 0 for m in magnitudes):
+                raise ValueError("--seeds must be >= 1 and magnitudes >= 0")
+        except (ValueError, KeyError) as exc:
+            print(f"eif-exec experiment calibration-learning: {exc}", file=sys.stderr)
+            return 2
+        return main_learning(
+            args.plan or DEFAULT_PLAN, magnitudes, args.yaw_deg, args.seeds, learns,
+            args.time_scale, Path(args.out), out,
+            progress=lambda line: print(line, file=sys.stderr, flush=True),
+        )  # fmt: skip
     from sim.experiments.accuracy import main_accuracy
 
     return main_accuracy(

@@ -129,6 +129,9 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
     expect(board.locator(".brick[data-status=placed]")).to_have_count(2)
     expect(board.locator(".brick[data-status=defective]")).to_have_count(1)
     expect(board.locator(".brick[data-layer='2'] text")).to_have_text("L2")
+    # the board's estimated pose error from the peeks, drawn over the plate
+    expect(board.get_by_test_id("plate-estimate")).to_have_count(1)
+    expect(board).to_have_attribute("data-calibration", re.compile(r"^-?[\d.]+,-?[\d.]+,-?[\d.]+$"))
 
     # the event log, newest first: it ends with the job's completion
     log = page.get_by_test_id("event-log")

@@ -47,3 +47,18 @@ def test_every_dashboard_module_is_javascript_and_its_imports_are_exported(
     exports = {url: set(EXPORT.findall(text)) for url, text in sources.items()}
     missing = [w for w in wanted if w[2] not in exports[w[1]]]
     assert missing == []
+
+
+def test_the_event_stream_listens_for_every_kind_of_job_event() -> None:
+    """An SSE event whose kind the page does not listen for is dropped by EventSource."""
+    from pathlib import Path
+    from typing import get_args
+
+    from eif_exec.events import Event
+
+    source = (Path(__file__).parents[2] / "api" / "static" / "js" / "sse.js").read_text()
+    listed = re.search(r"const EVENT_KINDS = \[([^\]]*)\]", source)
+    assert listed is not None
+    kinds = set(re.findall(r'"(\w+)"', listed.group(1)))
+    union = get_args(get_args(Event)[0])
+    assert kinds == {cls.model_fields["kind"].default for cls in union}

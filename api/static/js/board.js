@@ -6,12 +6,40 @@ import { $, el, svg } from "./dom.js";
 let program = null; // the selected job's Program (GET /jobs/{id}/program)
 let bricks = new Map(); // brick id -> {id, type, at, rot, w, h, layer, status, repaired}
 let currentBrick = null; // the brick of the step running now
+let calibration = null; // the board's latest calibration event (the plate's estimated error)
 
 // Forget the board (a job is being selected): it shows "Select a job" until loadProgram.
 export function resetBoard() {
   program = null;
   bricks = new Map();
   currentBrick = null;
+  calibration = null;
+}
+
+// A calibration event: the board plate's estimated pose error (robot frame: mm, degrees).
+export function applyCalibration(d) {
+  if (d.plate === "board") calibration = d;
+}
+
+// The estimated plate over the nominal one: the plate turned by the estimated yaw about its
+// origin and shifted by the estimated error (the robot-frame shift turned into the board
+// frame by the board's calibrated yaw), drawn to scale as a dashed outline.
+function estimatedPlate(W, H, U) {
+  const yaw0 = ((program.board_pose && program.board_pose.yaw_deg) || 0) * Math.PI / 180;
+  const c = Math.cos(-yaw0), s = Math.sin(-yaw0);
+  const bx = c * calibration.dx_mm - s * calibration.dy_mm;
+  const by = s * calibration.dx_mm + c * calibration.dy_mm;
+  const mm = U / 8; // viewBox units per mm (a stud is 8 mm)
+  const fmt = (v, n) => (v >= 0 ? "+" : "−") + Math.abs(v).toFixed(n);
+  const label = `estimated plate: Δx ${fmt(calibration.dx_mm, 2)} mm, Δy ${fmt(calibration.dy_mm, 2)} mm, ` +
+    `yaw ${fmt(calibration.yaw_deg, 2)}° from ${calibration.peeks} peeks`;
+  const g = svg("g", {
+    class: "plate-estimate", "data-testid": "plate-estimate",
+    transform: `translate(${bx * mm} ${-by * mm}) rotate(${-calibration.yaw_deg} 0 ${H * U})`,
+  });
+  g.append(svg("title", {}, label));
+  g.append(svg("rect", { x: 0, y: 0, width: W * U, height: H * U }));
+  return [g, svg("text", { x: 0, y: -1.5, class: "estimate-label" }, label)];
 }
 
 // [studs along x, studs along y] of a brick type such as "2x4" turned by rot degrees.
@@ -108,6 +136,7 @@ export function renderBoard() {
   for (let i = 0; i <= W; i += 8) axes.append(svg("text", { x: i * U, y: H * U + 10, "text-anchor": "middle" }, i));
   for (let j = 0; j <= H; j += 8) axes.append(svg("text", { x: -3, y: (H - j) * U + 3, "text-anchor": "end" }, j));
   root.append(axes);
+  if (calibration) root.append(...estimatedPlate(W, H, U));
 
   const sorted = [...bricks.values()].sort((a, b) => a.layer - b.layer);
   const layers = new Set(sorted.map((b) => b.layer));
@@ -146,4 +175,8 @@ export function renderBoard() {
   host.dataset.placed = String(counts.placed);
   host.dataset.defective = String(counts.defective);
   host.dataset.pending = String(counts.pending);
+  if (calibration) {
+    host.dataset.calibration = [calibration.dx_mm, calibration.dy_mm, calibration.yaw_deg]
+      .map((v) => v.toFixed(3)).join(",");
+  } else delete host.dataset.calibration;
 }

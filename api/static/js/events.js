@@ -30,6 +30,9 @@ function summarize(kind, d) {
       return `${d.step_id} #${d.iteration}: x ${fmtNum(d.x_mm, 3)} y ${fmtNum(d.y_mm, 3)} mm, yaw ${fmtNum(d.yaw_deg, 2)}°`;
     case "defect":
       return `${d.defect_kind} ${d.brick}: ${d.message || ""}${d.action ? " → " + d.action : ""}`;
+    case "calibration":
+      return `${d.plate} plate off by x ${fmtNum(d.dx_mm, 3)} y ${fmtNum(d.dy_mm, 3)} mm, yaw ${fmtNum(d.yaw_deg, 3)}° ` +
+        `(${d.peeks} peeks${d.verdict === "accepted" ? "" : `; ${d.step_id} ${d.verdict}, ${fmtNum(d.miss_mm, 2)} mm off`})`;
     case "device_error":
       return `${d.device}: ${d.error}${d.message ? " – " + d.message : ""}`;
     case "log":

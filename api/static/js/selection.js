@@ -3,7 +3,7 @@
 
 import { api, API } from "./api.js";
 import {
-  applyStepFinished, loadProgram, markDefective, renderBoard, renderBoardSoon, resetBoard,
+  applyCalibration, applyStepFinished, loadProgram, markDefective, renderBoard, renderBoardSoon, resetBoard,
   setCurrentBrick,
 } from "./board.js";
 import { clearDefects, refreshDefects, refreshDefectsSoon } from "./defects.js";
@@ -55,6 +55,10 @@ function onEvent(kind, d, seq) {
       applyStepFinished(d);
       renderBoardSoon();
       refreshJobSoon();
+      break;
+    case "calibration":
+      applyCalibration(d);
+      renderBoardSoon();
       break;
     case "defect":
       markDefective(d.brick);

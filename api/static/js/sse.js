@@ -3,7 +3,8 @@
 // here, and the stream is closed for good once the job has finished.
 
 const EVENT_KINDS = [
-  "job_state", "step_started", "step_finished", "servo", "defect", "device_error", "log",
+  "job_state", "step_started", "step_finished", "servo", "defect", "calibration", "device_error",
+  "log",
 ];
 
 let stream = null;

@@ -67,15 +67,17 @@ def bench(
     physics: PhysicsConfig | None = None,
     executor: ExecutorConfig | None = None,
     z_mm: float = 0.0,
+    yaw_deg: float = 0.0,
 ) -> Bench:
     """``text`` staged with ``error_mm`` of calibration error (both plates, a direction
-    drawn from ``seed``; ``z_mm``: the plates that much higher), on a connected cell of
-    fakes with the LED on."""
+    drawn from ``seed``; ``z_mm``: the plates that much higher; ``yaw_deg``: turned that
+    much about their origins), on a connected cell of fakes with the LED on."""
     text = textwrap.dedent(text)
     rp = resolve(parse_plan(text, "plan.yaml"))
     world = world_from_plan(
-        rp, calibration_error_mm=error_mm, calibration_z_mm=z_mm, seed=seed, physics=physics
-    )
+        rp, calibration_error_mm=error_mm, calibration_z_mm=z_mm, calibration_yaw_deg=yaw_deg,
+        seed=seed, physics=physics,
+    )  # fmt: skip
     arm, tool = FakeArm(world), FakeTool(world)
     cell = fake_cell(world, executor=executor, arm=arm, tool=tool)
     assert isinstance(cell.camera, FakeCamera)
