@@ -87,6 +87,7 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         help=f"simulated seconds per wall second (default {TIME_SCALE:g})",
     )
     cl.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help="output folder")
+    _camera_argument(cl)
     ac = sub.add_parser(
         "accuracy",
         help="the measurement-accuracy jog protocol through the camera driver",
@@ -165,7 +166,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             return 2
         return main_learning(
             args.plan or DEFAULT_PLAN, magnitudes, args.yaw_deg, args.seeds, learns,
-            args.time_scale, Path(args.out), out,
+            args.time_scale, Path(args.out), out, camera=camera,
             progress=lambda line: print(line, file=sys.stderr, flush=True),
         )  # fmt: skip
     from sim.experiments.accuracy import main_accuracy

@@ -5,7 +5,8 @@ A run builds one plan (default: the house) in a fresh simulated cell whose plate
 shifted ``magnitude`` mm in a seeded direction and turned ``yaw`` degrees about their
 origins, through the real drivers. Learning on, each servo on a plate starts where the
 plate's estimate puts its target; off, where the calibration does (today's behaviour). Per
-run: whether it built (the job completed and the world holds every brick placed), the servo
+run: whether it built (the job completed and the world holds every brick seated where the
+plan puts it), the servo
 iterations per peek, the wall-clock cycle time per brick (runs alternate on and off, so a
 busy machine slows both alike), and the board estimate's error against the injected one
 after the ``check_brick``-th brick's peek and at the end.
@@ -27,12 +28,14 @@ from eif_exec.cell.open import open_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import CalibrationUpdated, Event, EventBus, FrameEvent, StepFinished
 from eif_exec.executor.runner import Job
-from eif_exec.plan.expand import resolve
+from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import load_plan_file
+from perception.camera import CameraConfig
 from sim.cell import SimCell
 from sim.config import SimConfig
 from sim.experiments.common import TIME_SCALE, median_or_none, write_csv
 from sim.populate import world_from_plan
+from sim.world import World
 
 DEFAULT_PLAN = Path(__file__).resolve().parents[2] / "plans" / "house.yaml"
 CHECK_BRICK = 5
@@ -66,6 +69,20 @@ class LearningRun:
 COLUMNS = tuple(LearningRun.__dataclass_fields__)
 
 
+def placed_bricks(rp: ResolvedPlan, world: World) -> set[str]:
+    """The plan's bricks that sit where it puts them in the true world: on the board, on
+    their layer and studs, seated and not loose."""
+    out = set()
+    for b in rp.bricks:
+        wb = world.brick(b.id)
+        if (
+            wb.plate == "board" and wb.seated and not wb.loose and wb.layer == b.layer
+            and sorted(wb.cells()) == sorted(b.type.footprint(b.x, b.y, b.rot))
+        ):  # fmt: skip
+            out.add(b.id)
+    return out
+
+
 def injected(magnitude_mm: float, direction_deg: float) -> tuple[float, float]:
     a = math.radians(direction_deg)
     return magnitude_mm * math.cos(a), magnitude_mm * math.sin(a)
@@ -79,6 +96,7 @@ def run_one(
     learn: bool,
     time_scale: float = TIME_SCALE,
     check_brick: int = CHECK_BRICK,
+    camera: CameraConfig | None = None,
 ) -> LearningRun:
     rp = resolve(load_plan_file(plan_path))
     direction = float(np.random.default_rng(seed).uniform(0.0, 360.0))
@@ -86,7 +104,9 @@ def run_one(
         rp, calibration_error_mm=magnitude_mm, error_direction_deg=direction,
         calibration_yaw_deg=yaw_deg, seed=seed,
     )  # fmt: skip
-    sim = SimCell(SimConfig(time_scale=time_scale, seed=seed), world)
+    sim = SimCell(
+        SimConfig(time_scale=time_scale, seed=seed, camera=camera or CameraConfig()), world
+    )
     events: list[Event] = []
 
     def listen(e: Event | FrameEvent) -> None:
@@ -102,10 +122,12 @@ def run_one(
         )
         bus = EventBus()
         bus.subscribe(listen)
+        # the first frame pays for loading the model: not part of the cycle time
+        cell.perception.measure(cell.camera.capture().image, "warm-up")
         t0 = time.monotonic()
         result = Job("learning", program, cell, bus, config, pause_on_pause_policy=False).run()
         wall = time.monotonic() - t0
-        placed = {e.brick for e in sim.world.events if e.kind == "placed"}
+        placed = placed_bricks(rp, sim.world)
     finished = [e for e in events if isinstance(e, StepFinished)]
     peeks = [e.iterations for e in finished if e.step_kind == "peek" and e.iterations > 0]
     tx, ty = injected(magnitude_mm, direction)
@@ -144,12 +166,14 @@ def run_series(
     learns: Sequence[bool] = (True, False),
     time_scale: float = TIME_SCALE,
     progress: Callable[[str], None] | None = None,
+    camera: CameraConfig | None = None,
 ) -> list[LearningRun]:
     runs = []
     for magnitude in magnitudes:
         for seed in range(seeds):
-            for learn in learns:  # alternating: a busy machine slows both alike
-                r = run_one(plan_path, magnitude, yaw_deg, seed, learn, time_scale)
+            # alternating, the order flipped each seed: a busy machine slows both alike
+            for learn in learns if seed % 2 == 0 else tuple(reversed(learns)):
+                r = run_one(plan_path, magnitude, yaw_deg, seed, learn, time_scale, camera=camera)
                 runs.append(r)
                 if progress:
                     on = "on" if learn else "off"
@@ -202,9 +226,10 @@ def main_learning(
     out_dir: Path,
     out: TextIO,
     progress: Callable[[str], None] | None = None,
+    camera: CameraConfig | None = None,
 ) -> int:
     t0 = time.monotonic()
-    runs = run_series(plan_path, magnitudes, yaw_deg, seeds, learns, time_scale, progress)
+    runs = run_series(plan_path, magnitudes, yaw_deg, seeds, learns, time_scale, progress, camera)
     path = write_csv(out_dir / "calibration_learning.csv", (asdict(r) for r in runs), COLUMNS)
     out.write(format_table(runs))
     out.write(f"{len(runs)} runs in {time.monotonic() - t0:.0f} s\nwrote {path}\n")
