@@ -36,7 +36,7 @@ from eif_exec.executor.calibration import PlateEstimator, Sample
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig, Policy
 from eif_exec.executor.motion import Motion, image_to_robot, offset_between, target_pose
-from eif_exec.executor.servo import Look, Servo, ServoResult
+from eif_exec.executor.servo import Look, Servo, ServoError, ServoResult
 from eif_exec.program import RobotPose, Step, Target
 
 
@@ -122,8 +122,10 @@ class StepRunner:
     def _align(self, step: Step, offset: Offset | None = None) -> tuple[Pose, ServoResult | None]:
         """Go over ``step.target`` and servo onto it (closed loop); the aligned pose. The
         servo starts at ``offset`` (a peek's) or else where the plate's estimate puts the
-        target."""
-        start = self._view(step.target, offset or self._learned(step.target))
+        target; a servo that fails from the estimate's start (the plate moved farther than
+        a servo step: the knobs out of reach) is tried once more from the calibrated one."""
+        learned = None if offset is not None else self._learned(step.target)
+        start = self._view(step.target, offset or learned)
         self.motion.travel_to(start)
         if not self.config.closed_loop:
             return start, None
@@ -132,7 +134,16 @@ class StepRunner:
         turn = step.knobs == 2 or (
             brick_type(step.brick_type).pair_count > 0 and step.relation != "supports"
         )
-        result = self.servo.run(step.id, start, knobs=step.knobs, turn=turn)
+        try:
+            result = self.servo.run(step.id, start, knobs=step.knobs, turn=turn)
+        except ServoError as exc:
+            if learned is None:
+                raise
+            self.bus.publish(LogLine(job_id=self.job_id, level="warning", message=(
+                f"{exc} (starting where the {step.target.frame} plate's estimate puts it); "
+                "trying again from the calibrated pose"
+            )))  # fmt: skip
+            result = self.servo.run(step.id, self._view(step.target), knobs=step.knobs, turn=turn)
         return result.pose, result
 
     def _learn(self, step: Step, result: ServoResult | None, sd_mm: float | None = None) -> None:

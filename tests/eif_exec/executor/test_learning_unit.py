@@ -6,13 +6,16 @@ servo (the estimate still reported)."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 
+from eif_exec.core.geometry import Pose
 from eif_exec.events import CalibrationUpdated, LogLine, StepFinished
 from eif_exec.executor.config import CalibrationConfig, ExecutorConfig
 from eif_exec.executor.runner import Job
+from eif_exec.executor.servo import Servo, ServoError, ServoResult
 from tests.eif_exec.executor.bench import Bench, bench
 from tests.eif_exec.executor.conftest import misplaced_bricks
 
@@ -125,3 +128,33 @@ def test_a_resumed_job_relearns_from_its_finished_peeks() -> None:
     assert estimate.peeks == 2
     dx, dy = injected()
     assert math.hypot(estimate.dx_mm - dx, estimate.dy_mm - dy) < 0.1
+
+
+def test_a_servo_that_fails_from_the_estimate_is_tried_from_the_calibrated_pose(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """(A plate moved by about half a stud cannot be told from one moved the other way to the
+    next knobs: offsets are known modulo the pitch. What the fallback covers is a servo that
+    raises from the estimate's start: no confident pair there.)"""
+    b = bench(ROW, error_mm=1.0, seed=SEED)
+    run = Servo.run
+    refused: list[str] = []
+
+    def servo_run(self: Servo, step_id: str, start: Pose, **kwargs: Any) -> ServoResult:
+        if step_id == "d/peek" and not refused:
+            refused.append(step_id)
+            raise ServoError(f"{step_id}: no knob pair in view")
+        return run(self, step_id, start, **kwargs)
+
+    monkeypatch.setattr(Servo, "run", servo_run)
+    assert b.job(learning(True)).run().state == "completed"
+    assert refused == ["d/peek"]
+    assert misplaced_bricks(b.plan, b.world) == []
+    warnings = [e.message for e in b.of(LogLine) if e.level == "warning"]
+    assert any(
+        "no knob pair in view (starting where the board plate's estimate puts it); trying "
+        "again from the calibrated pose" in m
+        for m in warnings
+    )
+    d = next(e for e in peeks(b) if e.step_id == "d/peek")
+    assert d.iterations >= 2  # from the calibration: 1 mm off
