@@ -21,6 +21,7 @@ from typing import Literal
 from eif_exec.core.bricks import BrickType, Cell, brick_type, to_board
 from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
 from eif_exec.core.gcpause import paused_gc
+from eif_exec.core.view import SHIPPED_VIEW, PeekView
 from eif_exec.core.geometry import (
     KNOB_DIAMETER_MM,
     STUD_PITCH_MM,
@@ -50,21 +51,28 @@ class Slot:
 
 
 def compile_plan(
-    rp: ResolvedPlan, board_pose: Pose | None = None, stock_pose: Pose | None = None
+    rp: ResolvedPlan,
+    board_pose: Pose | None = None,
+    stock_pose: Pose | None = None,
+    view: PeekView | None = None,
 ) -> Program:
-    """Compile ``rp``; the poses (a cell's calibration) override the plan's nominal ones.
+    """Compile ``rp``; the poses (a cell's calibration) override the plan's nominal ones,
+    and ``view`` (the cell's camera at a peek, ``CameraConfig.peek_view``; default
+    ``SHIPPED_VIEW``) decides which knob pairs a peek can see at once.
 
     Raises ``PlanError`` listing every brick that cannot be placed (or removed) and why.
     """
     with paused_gc():
-        return _compile(rp, board_pose or rp.board.pose, stock_pose or rp.stock.pose)
+        return _compile(
+            rp, board_pose or rp.board.pose, stock_pose or rp.stock.pose, view or SHIPPED_VIEW
+        )
 
 
-def layout(rp: ResolvedPlan) -> tuple[list[Site], list[Slot]]:
+def layout(rp: ResolvedPlan, view: PeekView = SHIPPED_VIEW) -> tuple[list[Site], list[Slot]]:
     """The checked sites in build order and the stock slot of each (``PlanError`` if not)."""
     if rp.mode == "assemble":
         bricks = auto_order(rp.bricks, top_down=False) if rp.order == "auto" else rp.bricks
-        sites = check_assembly(rp.board.studs, rp.existing, bricks)
+        sites = check_assembly(rp.board.studs, rp.existing, bricks, view.fits_pair)
     else:
         removals = _removals(rp)
         if rp.order == "auto" or not rp.bricks:
@@ -103,8 +111,8 @@ def _slot_sides(stock: Stock, slots: Sequence[Slot], at: SourcePos) -> None:
             )  # fmt: skip
 
 
-def _compile(rp: ResolvedPlan, board_pose: Pose, stock_pose: Pose) -> Program:
-    sites, slots = layout(rp)
+def _compile(rp: ResolvedPlan, board_pose: Pose, stock_pose: Pose, view: PeekView) -> Program:
+    sites, slots = layout(rp, view)
     board, stock = _Frame("board", board_pose), _Frame("stock", stock_pose)
     steps: list[Step] = []
     for site, slot in zip(sites, slots, strict=True):
@@ -389,10 +397,11 @@ def _stepper(b: PlacedBrick, first: int) -> Callable[..., Step]:
         name: str | None = None,
         key: str | None = None,
         relation: PeekKind | None = None,
+        spacing: int = 1,
     ) -> Step:
         return Step(
             f"{b.id}/{name or kind}", next(index), kind, b.id, b.type.name, at, b.rot, target,
-            key or site, apply_offset, slot, inspect, reflection, knobs, relation,
+            key or site, apply_offset, slot, inspect, reflection, knobs, relation, spacing,
         )  # fmt: skip
 
     return step
@@ -406,6 +415,14 @@ the tool's axis."""
 
 def _knobs(cells: Sequence[Cell]) -> Literal[1, 2]:
     return 1 if len(cells) == 1 else 2
+
+
+def _spacing(cells: Sequence[Cell]) -> int:
+    """Studs between a peek's two knobs (on one line of studs); 1 for a single knob."""
+    if len(cells) != 2:
+        return 1
+    (x0, y0), (x1, y1) = cells
+    return abs(x1 - x0) + abs(y1 - y0)
 
 
 def _assembly_steps(site: Site, slot: Slot, board: _Frame, stock: _Frame, n: int) -> list[Step]:
@@ -434,7 +451,8 @@ def _assembly_steps(site: Site, slot: Slot, board: _Frame, stock: _Frame, n: int
         refl_cells = [to_board(c, b.x, b.y, b.rot) for c in b.type.reflection_cells(k)]
         reflection = board.target(refl_cells, _layer_top(b.layer), yaw)
     engaged: Literal[1, 2] = 1 if k is None else 2
-    steps = [step("peek", peek, knobs=_knobs(peek_cells), relation=site.peek_kind)]
+    steps = [step("peek", peek, knobs=_knobs(peek_cells), relation=site.peek_kind,
+                  spacing=_spacing(peek_cells))]  # fmt: skip
     steps += [
         step("peek", other, knobs=1, name=f"peek-{i}", key=f"{_site_key(b)}/{i}",
              relation=site.peek_kind)

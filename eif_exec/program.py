@@ -17,10 +17,11 @@ from pydantic import TypeAdapter
 from eif_exec.core.geometry import Pose
 
 StepKind = Literal["peek", "pick", "place", "inspect"]
-PeekKind = Literal["pair", "neighbour_pair", "supports", "knob"]
+PeekKind = Literal["pair", "neighbour_pair", "supports", "spanning_pair", "knob"]
 """Which knobs a peek measures the site by: a pair under the footprint, a pair with a
 neighbouring brick's knob at the same height, one knob on each support of a bridging brick
-(two peeks, combined), or a single knob."""
+(two peeks, combined), the two farthest supports of a bridging brick as one pair more than
+a stud apart when the camera has both in view (``Step.spacing``), or a single knob."""
 PROGRAM_VERSION: Literal[1] = 1
 
 
@@ -68,7 +69,8 @@ class Step:
     ``target`` (and the tool engages there, for a pick or place): 2, a knob pair; 1, a
     single knob (a 1x1 brick, or a peek at a support that offers one knob), whose fit gives
     the position and, only when other knobs at its height are in view, the yaw (else the
-    calibrated yaw stands).
+    calibrated yaw stands). ``spacing``: how many studs apart a pair's two knobs are (1,
+    adjacent; more for a ``spanning_pair`` peek, whose target is their midpoint).
     """
 
     id: str
@@ -86,6 +88,7 @@ class Step:
     reflection: Target | None = None
     knobs: Literal[1, 2] = 2
     relation: PeekKind | None = None
+    spacing: int = 1
 
 
 @dataclass(frozen=True)

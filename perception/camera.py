@@ -20,12 +20,14 @@ from pydantic import Field
 
 from eif_exec.core.geometry import KNOB_DIAMETER_MM
 from eif_exec.core.loading import StrictModel, load_model_file
+from eif_exec.core.view import TOOL_BORE_RADII, PeekView
 
 FramePolicy = Literal["resize", "stretch", "refuse"]
 """What a frame of another size than the intrinsics' gets (``perception.frames``)."""
 
 Px = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(gt=0, le=1)]
 
 
 class Intrinsics(StrictModel):
@@ -58,6 +60,11 @@ class ToolCalibration(StrictModel):
     )
     reflection_px: tuple[Px, Px] | None = Field(
         default=None, description="where the LED reflection appears on a flat brick top"
+    )
+    bore_radii: tuple[Fraction, Fraction] = Field(
+        default=TOOL_BORE_RADII,
+        description="radii (u, v) of the tool bore's elliptic opening about the principal "
+        "point, fractions of the image height (what the compiler counts as in view at a peek)",
     )
 
 
@@ -112,6 +119,18 @@ class CameraConfig(StrictModel):
     @property
     def reflection_reference_px(self) -> tuple[float, float]:
         return self.calibration.reflection_px or self.intrinsics.centre
+
+    def peek_view(self) -> PeekView:
+        """What the camera sees at a peek (the frame and the bore at the knob tops), for the
+        compiler's choice of the knobs a peek measures."""
+        intr = self.intrinsics
+        return PeekView.of_camera(
+            (intr.width, intr.height),
+            (intr.fx, intr.fy),
+            intr.centre,
+            self.peek_height_mm,
+            self.calibration.bore_radii,
+        )
 
     def mm_per_px(self, height_mm: float | None = None) -> tuple[float, float]:
         """Size of one pixel (u, v) on a plane ``height_mm`` below the camera."""

@@ -73,8 +73,9 @@ class Site:
     """A 1x1: the tool yaw that engages its knob at the site (``single_knob_side``)."""
     peeks: tuple[tuple[Cell, ...], ...]
     """Per peek, the board studs of the knobs it servos on (support knobs when assembling):
-    two adjacent ones (a pair) or one (a single knob: position from it, yaw only from other
-    knobs in view). Two peeks for a brick bridging supports, one knob on each."""
+    two adjacent ones (a pair), two on one line of studs further apart (a spanning pair),
+    or one (a single knob: position from it, yaw only from other knobs in view). Two peeks
+    for a brick bridging supports, one knob on each."""
     peek_kind: PeekKind = "pair"
     """Which knobs constrain the placement (``_peek_knobs``)."""
 
@@ -213,9 +214,16 @@ def _pair_candidates(b: PlacedBrick, k: int | None) -> Iterator[tuple[Cell, Cell
 
 
 def check_assembly(
-    board_studs: tuple[int, int], existing: Sequence[PlacedBrick], bricks: Sequence[PlacedBrick]
+    board_studs: tuple[int, int],
+    existing: Sequence[PlacedBrick],
+    bricks: Sequence[PlacedBrick],
+    in_view: Callable[[int], bool] = lambda spacing: False,
 ) -> list[Site]:
-    """Check ``bricks`` placed in this order onto ``existing``; ``PlanError`` lists all issues."""
+    """Check ``bricks`` placed in this order onto ``existing``; ``PlanError`` lists all issues.
+
+    ``in_view(n)``: whether the camera sees two knobs ``n`` studs apart at once from a peek
+    over their midpoint (``PeekView.fits_pair``; the default: none more than a stud apart,
+    the shipped camera), which decides a bridging brick's ``spanning_pair``."""
     c = _Checker(board_studs)
     world = _check_existing(c, existing)
     sites: list[Site] = []
@@ -245,7 +253,7 @@ def check_assembly(
                     c.fail(b, _no_side_reason(b, world))
                     world.add(b)
                     continue
-            kind, peeks = _peek_knobs(b, k, below, world.top, (c.w, c.h))
+            kind, peeks = _peek_knobs(b, k, below, world.top, (c.w, c.h), in_view)
             sites.append(Site(b, k, knob_yaw, peeks, kind))
         world.add(b)
     for b in floating:
@@ -256,7 +264,12 @@ def check_assembly(
 
 
 def _peek_knobs(
-    b: PlacedBrick, k: int | None, below: set[Cell], top: dict[Cell, int], studs: Cell
+    b: PlacedBrick,
+    k: int | None,
+    below: set[Cell],
+    top: dict[Cell, int],
+    studs: Cell,
+    in_view: Callable[[int], bool],
 ) -> tuple[PeekKind, tuple[tuple[Cell, ...], ...]]:
     """The knobs that best constrain the placement (``below`` is not empty; ``top`` the
     highest layer per stud before ``b`` goes down):
@@ -264,9 +277,13 @@ def _peek_knobs(
     * ``pair``: two adjacent knobs under the footprint: the engaged pair if both its studs
       have knobs below, else another pair of the brick, else any two adjacent supported
       studs (the offset is a rigid shift of the site, so any pair at its height measures it);
-    * ``supports``: a brick bridging supports (supported studs, none adjacent): one knob on
-      each of the two farthest apart, combined by the place (position and, from the long
-      baseline between them, yaw);
+    * ``spanning_pair``: a brick bridging supports (supported studs, none adjacent) whose
+      two farthest apart lie on one line of studs, n apart, and are both in view from over
+      their midpoint (``in_view(n)``): one peek at them as a pair n studs apart (position
+      and, from the long baseline, yaw), where ``supports`` takes two;
+    * ``supports``: a brick bridging supports otherwise: one knob on each of the two
+      farthest apart, combined by the place (position and, from the long baseline between
+      them, yaw);
     * ``neighbour_pair``: one supported stud, whose neighbour beside the footprint shows a
       knob at the same height (a neighbouring brick's, on the same layer): that pair;
     * ``knob``: the one supported stud alone (a 1x1 always: it needs no yaw).
@@ -278,8 +295,13 @@ def _peek_knobs(
         cells = sorted(below)
         a, z = max(
             ((p, q) for i, p in enumerate(cells) for q in cells[i + 1 :]),
-            key=lambda pq: (pq[0][0] - pq[1][0]) ** 2 + (pq[0][1] - pq[1][1]) ** 2,
+            key=lambda pq: (
+                (pq[0][0] - pq[1][0]) ** 2 + (pq[0][1] - pq[1][1]) ** 2,
+                pq[0][0] == pq[1][0] or pq[0][1] == pq[1][1],  # of the farthest: in line
+            ),
         )
+        if (a[0] == z[0] or a[1] == z[1]) and in_view(abs(z[0] - a[0]) + abs(z[1] - a[1])):
+            return "spanning_pair", ((a, z),)
         return "supports", ((a,), (z,))
     (s,) = below
     if k is not None:
