@@ -1,6 +1,8 @@
 """The knob pair the servo measures, and its pose: which two fitted knobs one stud apart
 form the pair (the paper's rule: those nearest the tool centre), a same-side refit of a
 pair straddling the centre, one shared radius, and the pair's midpoint, yaw and offset.
+A spanning pair (``spacing`` studs apart, the compiler's ``spanning_pair`` peek) is found
+and measured the same way, its pitch that many studs.
 """
 
 from __future__ import annotations
@@ -8,6 +10,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from eif_exec.core.errors import PerceptionError
 from eif_exec.core.geometry import KNOB_DIAMETER_MM, STUD_PITCH_MM, wrap_deg
@@ -37,6 +41,8 @@ class PairPose:
     """The camera's height above the knob tops, measured from the pair (``pair_height_mm``)."""
     fit_height_mm: float
     """The height the knobs were fitted at and the offset converted to mm with."""
+    spacing: int = 1
+    """How many studs apart the pair's knobs are (1: adjacent)."""
 
 
 def pair_pose(
@@ -48,6 +54,7 @@ def pair_pose(
     spacing_tolerance: float = PAIR_SPACING_TOLERANCE,
     masks: Sequence[Mask] | None = None,
     heights_mm: tuple[float, float] | None = None,
+    spacing: int = 1,
 ) -> PairPose:
     """The knob pair nearest the tool centre, its midpoint, yaw and offset.
 
@@ -67,19 +74,26 @@ def pair_pose(
     refitted from the same side across it (``_same_sides``); then both take one radius,
     their mean. ``heights_mm`` (near, far) accepts a pair one stud apart at any height
     between (the knobs fitted at ``height_mm``; ``locate_pair`` then fits them again at the
-    pair's measured height). Raises ``PerceptionError`` when no pair qualifies.
+    pair's measured height). ``spacing``: the pair's knobs are that many studs apart (a
+    spanning pair; "one stud" above reads "``spacing`` studs", and the tolerance is a
+    fraction of that pitch). Raises ``PerceptionError`` when no pair qualifies.
     """
+    if spacing < 1:
+        raise ValueError(f"a pair's spacing is a whole number of studs, not {spacing}")
     if len(knobs) < 2:
         raise PerceptionError(f"no knob pair in view: {len(knobs)} knob(s) found")
     cu, cv = config.pair_reference_px
     z = config.peek_height_mm if height_mm is None else height_mm
     near, far = (z, z) if heights_mm is None else heights_mm
-    spacing_px = config.intrinsics.fx * STUD_PITCH_MM / z
-    lo = (1 - spacing_tolerance) * config.intrinsics.fx * STUD_PITCH_MM / far
-    hi = (1 + spacing_tolerance) * config.intrinsics.fx * STUD_PITCH_MM / near
+    pitch_mm = spacing * STUD_PITCH_MM
+    spacing_px = config.intrinsics.fx * pitch_mm / z
+    lo = (1 - spacing_tolerance) * config.intrinsics.fx * pitch_mm / far
+    hi = (1 + spacing_tolerance) * config.intrinsics.fx * pitch_mm / near
     ref_yaw = config.calibration.yaw_deg
     min_r = (1 - spacing_tolerance) * config.knob_radius_px(height_mm)
     whole = [k for k in knobs if k.r >= min_r]
+    if spacing > 1 and masks is not None:
+        whole = _whole_masks(whole, masks, (1 - spacing_tolerance) * config.knob_radius_px(far))
     best: tuple[float, Knob, Knob] | None = None
     for i, a in enumerate(whole):
         for b in whole[i + 1 :]:
@@ -98,8 +112,9 @@ def pair_pose(
         small = len(knobs) - len(whole)
         smaller = f" ({small} fitted smaller than {min_r:.0f} px)" if small else ""
         apart = f"{spacing_px:.0f} px" if heights_mm is None else f"{lo:.0f}-{hi:.0f} px"
+        studs = "one stud" if spacing == 1 else f"{spacing} studs"
         raise PerceptionError(
-            f"no knob pair in view: no two of the {len(knobs)} knobs{smaller} are one stud "
+            f"no knob pair in view: no two of the {len(knobs)} knobs{smaller} are {studs} "
             f"({apart}) apart{within}"
         )
     _, a, b = best
@@ -114,11 +129,30 @@ def pair_pose(
     yaw = wrap_deg(angle - ref_yaw, 180.0)
     mm_u, mm_v = config.mm_per_px(height_mm)
     offset = ((mid[0] - cu) * mm_u, (mid[1] - cv) * mm_v)
-    return PairPose((a, b), mid, yaw, offset, pair_height_mm(a, b, config), z)
+    height = pair_height_mm(a, b, config, spacing)
+    return PairPose((a, b), mid, yaw, offset, height, z, spacing)
 
 
-def pair_height_mm(a: Knob, b: Knob, config: CameraConfig) -> float:
-    """The camera's height above the knob tops from two knobs one stud apart.
+def _whole_masks(knobs: Sequence[Knob], masks: Sequence[Mask], min_r: float) -> list[Knob]:
+    """The knobs whose masks are a whole knob top at least ``min_r`` in radius (by area).
+
+    A spanning pair is peeked only where both its knobs are whole in view (the compiler's
+    ``PeekView.fits_pair``), and the knobs it is likely to be confused with are not: the
+    plate's between two supports, a brick lower, look ~28 % smaller but are fitted near the
+    radius expected at the peek height, and two of them (a stud across and two along, or
+    three along) are about the spanning pitch apart. Their masks' area tells them apart.
+    Knobs without a known mask are kept."""
+    min_area = math.pi * min_r * min_r
+    return [
+        k
+        for k in knobs
+        if not 0 <= k.mask_index < len(masks) or np.count_nonzero(masks[k.mask_index]) >= min_area
+    ]
+
+
+def pair_height_mm(a: Knob, b: Knob, config: CameraConfig, spacing: int = 1) -> float:
+    """The camera's height above the knob tops from two knobs one stud (``spacing``
+    studs) apart.
 
     Each knob's trusted bounding lines (``Knob``: ``line = centre - side r``) are where the
     segmentation is best, and they do not depend on the fitted radius (which the fit's area
@@ -128,16 +162,17 @@ def pair_height_mm(a: Knob, b: Knob, config: CameraConfig) -> float:
     difference, ``|L + r d| = k r``, a quadratic in r with one positive root. The height
     follows as ``fx * (KNOB_DIAMETER_MM / 2) / r``. Knobs without known sides (made by
     hand) give the height from their centres' spacing instead. Pixels are made square
-    (v scaled by fx / fy) first.
+    (v scaled by fx / fy) first. Knobs ``spacing`` studs apart: that many pitches.
     """
     fx, fy = config.intrinsics.fx, config.intrinsics.fy
+    pitch_mm = spacing * STUD_PITCH_MM
     if not (a.su and a.sv and b.su and b.sv):
         gap = math.hypot(b.u - a.u, (b.v - a.v) * fx / fy)
-        return fx * STUD_PITCH_MM / gap if gap > 0 else math.inf
+        return fx * pitch_mm / gap if gap > 0 else math.inf
     lu = (b.u - b.su * b.r) - (a.u - a.su * a.r)
     lv = ((b.v - b.sv * b.r) - (a.v - a.sv * a.r)) * fx / fy
     du, dv = b.su - a.su, b.sv - a.sv
-    k = STUD_PITCH_MM / (KNOB_DIAMETER_MM / 2)
+    k = pitch_mm / (KNOB_DIAMETER_MM / 2)
     qa = k * k - (du * du + dv * dv)
     qb = -2.0 * (lu * du + lv * dv)
     qc = -(lu * lu + lv * lv)
@@ -154,6 +189,7 @@ def locate_pair(
     spacing_tolerance: float = PAIR_SPACING_TOLERANCE,
     pitch_range: float | None = None,
     refit_beyond: float = REFIT_BEYOND,
+    spacing: int = 1,
 ) -> tuple[PairPose, list[Knob]]:
     """The pair and the knobs it was chosen from, at whatever height the camera is.
 
@@ -168,8 +204,8 @@ def locate_pair(
     fit's area term expects the knob size of that height: fitted at the peek height, the
     radius stays near the peek height's, which biases the centres across the pair, and the
     offset would be converted at the wrong scale) and the pair chosen again, strictly.
-    ``pitch_range`` 0: the peek height's fit only. Raises ``PerceptionError`` when no pair
-    qualifies.
+    ``pitch_range`` 0: the peek height's fit only. ``spacing``: a pair that many studs
+    apart (``pair_pose``). Raises ``PerceptionError`` when no pair qualifies.
     """
     z0 = config.peek_height_mm
     pitch_range = config.pitch_range if pitch_range is None else pitch_range
@@ -185,6 +221,7 @@ def locate_pair(
             spacing_tolerance=spacing_tolerance,
             masks=masks,
             heights_mm=heights,
+            spacing=spacing,
         )
 
     heights = (z0 / (1 + pitch_range), z0 / (1 - pitch_range)) if pitch_range > 0 else None

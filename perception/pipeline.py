@@ -134,6 +134,7 @@ class Perception:
         pitch_range: float | None = None,
         refit_beyond: float = REFIT_BEYOND,
         knobs: int = 2,
+        spacing: int = 1,
     ) -> Measurement:
         """Measure one BGR frame; a frame without a knob pair gives ``error``, not a guess.
 
@@ -143,7 +144,8 @@ class Perception:
         ``max_yaw_deg``, ``spacing_tolerance``, ``pitch_range`` and ``refit_beyond``: which
         pairs qualify, at which heights, refitted when (``locate_pair``). A pair's reading
         carries its ``quality``. ``knobs=1``: the target is a single knob (``knob_pose``:
-        ``m.knob``, not ``m.pair``), at the peek height.
+        ``m.knob``, not ``m.pair``), at the peek height. ``spacing``: the pair's knobs are
+        that many studs apart (a spanning pair).
         """
         m = Measurement(image=name)
         t0 = time.perf_counter()
@@ -171,6 +173,7 @@ class Perception:
                     spacing_tolerance=spacing_tolerance,
                     pitch_range=pitch_range,
                     refit_beyond=refit_beyond,
+                    spacing=spacing,
                 )
                 m.quality = pair_quality(m.pair, m.masks, self.config)
         except PerceptionError as exc:

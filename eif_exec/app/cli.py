@@ -13,6 +13,7 @@ from eif_exec import __version__
 from eif_exec.app.source_args import add_source_arguments
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import EifError, PlanError
+from eif_exec.core.view import PeekView
 from eif_exec.importers.lab import dump_lab, export_lab
 from eif_exec.plan.dump import dump_plan
 from eif_exec.plan.expand import ResolvedPlan, resolve
@@ -39,6 +40,7 @@ def _parser() -> argparse.ArgumentParser:
         "FILE:LINE:COL: message line per problem; exit 1 if any plan has one.",
     )
     v.add_argument("plans", nargs="+", metavar="PLAN")
+    _camera_argument(v)
     source_args(v)
 
     c = sub.add_parser(
@@ -49,6 +51,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     c.add_argument("plan", metavar="PLAN")
     c.add_argument("--json", action="store_true", help="print the program as JSON")
+    _camera_argument(c)
     source_args(c)
 
     i = sub.add_parser(
@@ -248,6 +251,8 @@ def format_program(program: Program) -> str:
             note = f"{note}, {s.relation}" if note else s.relation
         if s.knobs == 1:
             note = f"{note}, 1 knob" if note else "1 knob"
+        if s.spacing > 1:
+            note = f"{note}, {s.spacing} studs apart"
         rows.append(
             (
                 str(s.index),
@@ -281,6 +286,24 @@ def _loaded(args: argparse.Namespace, path: str) -> LoadedPlan:
     )
 
 
+def _camera_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--camera",
+        metavar="FILE",
+        help="compile for this camera config YAML (what a peek sees decides which knobs it "
+        "measures, e.g. a spanning pair; default: the shipped camera)",
+    )
+
+
+def _view(args: argparse.Namespace) -> PeekView | None:
+    """What the ``--camera`` config's camera sees at a peek (None: the shipped camera)."""
+    if args.camera is None:
+        return None
+    from perception.camera import load_camera_config
+
+    return load_camera_config(args.camera).peek_view()
+
+
 def _resolved(args: argparse.Namespace, path: str) -> ResolvedPlan:
     return resolve(_loaded(args, path))
 
@@ -306,7 +329,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         status = 0
         for path in args.plans:
             try:
-                program = compile_plan(_resolved(args, path))
+                program = compile_plan(_resolved(args, path), view=_view(args))
             except PlanError as exc:
                 print(str(exc), file=sys.stderr)
                 status = 1
@@ -314,7 +337,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
             out.write(f"{path}: ok, {program.bricks} bricks, {len(program.steps)} steps\n")
         return status
     if args.command == "compile":
-        program = compile_plan(_resolved(args, args.plan))
+        program = compile_plan(_resolved(args, args.plan), view=_view(args))
         if args.json:
             out.write(program_json(program, indent=2) + "\n")
         else:

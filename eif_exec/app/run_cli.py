@@ -65,6 +65,12 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         default=SIM_TIME_SCALE,
         help=f"--sim: simulated seconds per wall second (default {SIM_TIME_SCALE:g})",
     )
+    sp.add_argument(
+        "--camera",
+        metavar="FILE",
+        help="--sim: the simulated camera's config YAML (intrinsics, peek height, tool "
+        "calibration; default: the shipped camera); the program is compiled for what it sees",
+    )
     sp.add_argument("--open-loop", action="store_true", help="no visual servo (the baseline)")
     sp.add_argument(
         "--data",
@@ -190,6 +196,13 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     if (args.plan is None) == (args.resume is None):
         print("eif-exec run: give a PLAN or --resume JOB", file=sys.stderr)
         return 2
+    if args.camera is not None and not args.sim:
+        print(
+            "eif-exec run: --camera is for --sim (a cell's camera is its config's perception "
+            "section)",
+            file=sys.stderr,
+        )
+        return 2
     data = Path(args.data)
     data.mkdir(parents=True, exist_ok=True)
     with ExitStack() as stack:
@@ -209,6 +222,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     record.options.get("calibration_z_mm", args.calibration_z)
                 )
                 args.seed = int(record.options.get("seed", args.seed))
+                args.camera = args.camera or record.options.get("camera")
             rp = resolve(load_source(source.text, record.plan or "plan", source.format))
         else:
             rp, text, fmt = _plan(args)
@@ -220,13 +234,16 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             return _lost_before_start(store, job_id, exc)
         cell_config = opened.config
         if not args.resume:
-            program = compile_plan(rp, cell_config.board.pose, cell_config.stock.pose)
+            program = compile_plan(
+                rp, cell_config.board.pose, cell_config.stock.pose, cell_config.perception.peek_view()
+            )
             options = {
                 "calibration_error_mm": args.calibration_error,
                 "calibration_z_mm": args.calibration_z,
                 "seed": args.seed,
                 "closed_loop": not args.open_loop,
                 "sim": args.sim,
+                "camera": args.camera,
             }
             record = store.create_job(
                 program=program,
@@ -285,6 +302,7 @@ def _cell_source(args: argparse.Namespace, rp: ResolvedPlan, store: SqliteStore)
     resumed job's world moved on to its finished steps)."""
     if not args.sim:
         return str(args.cell)
+    from perception.camera import CameraConfig, load_camera_config
     from sim.cell import SimCell
     from sim.config import SimConfig
     from sim.populate import apply_progress, world_from_plan
@@ -298,4 +316,5 @@ def _cell_source(args: argparse.Namespace, rp: ResolvedPlan, store: SqliteStore)
     if args.resume:
         done = {s.step_id for s in store.steps(args.resume) if s.ok}
         apply_progress(world, rp, done)
-    return SimCell(SimConfig(time_scale=args.time_scale, seed=args.seed), world)
+    camera = CameraConfig() if args.camera is None else load_camera_config(args.camera)
+    return SimCell(SimConfig(time_scale=args.time_scale, seed=args.seed, camera=camera), world)

@@ -253,7 +253,8 @@ class CellService:
     ) -> tuple[ResolvedPlan, Program]:
         """Load, validate and compile a plan for this cell (``PlanError`` with positions)."""
         rp = self.loader(text, name, fmt)
-        return rp, compile_plan(rp, self.cell.board, self.cell.stock)
+        view = self.cell.perception.config.peek_view()
+        return rp, compile_plan(rp, self.cell.board, self.cell.stock, view)
 
     def submit(
         self,

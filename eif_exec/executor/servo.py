@@ -88,9 +88,12 @@ class Servo:
         self.publish_frames = publish_frames
         """Publish every frame as a FrameEvent (else a frame is encoded only when asked)."""
 
-    def look(self, step_id: str | None, *, tilt: bool = False, knobs: int = 2) -> Look:
-        """A frame taken after the arm came to rest, measured for a pair (``knobs`` 2) or a
-        single knob (1), and published as a FrameEvent when ``publish_frames``."""
+    def look(
+        self, step_id: str | None, *, tilt: bool = False, knobs: int = 2, spacing: int = 1
+    ) -> Look:
+        """A frame taken after the arm came to rest, measured for a pair (``knobs`` 2,
+        ``spacing`` studs apart) or a single knob (1), and published as a FrameEvent when
+        ``publish_frames``."""
         settled = time.time_ns()
         frame = self.cell.camera.capture_after(settled)
         perception = self.cell.perception
@@ -108,6 +111,7 @@ class Servo:
                 pitch_range=self.config.pitch_range,
                 refit_beyond=self.config.refit_beyond,
                 knobs=knobs,
+                spacing=spacing,
             )
         pair = m.pair
         if m.target is None and m.error is None:
@@ -121,14 +125,14 @@ class Servo:
             ))  # fmt: skip
         return look
 
-    def confident_look(self, step_id: str, *, knobs: int = 2) -> Look:
+    def confident_look(self, step_id: str, *, knobs: int = 2, spacing: int = 1) -> Look:
         """A look whose reading is at least ``min_confidence`` (a pair's ``quality``; a
         single knob's reading has none), in at most ``confident_frames`` frames;
         ``ServoError`` when the target is not in view or no reading is confident."""
         cfg = self.config
         best = 0.0
         for _ in range(cfg.confident_frames):
-            look = self.look(step_id, knobs=knobs)
+            look = self.look(step_id, knobs=knobs, spacing=spacing)
             m = look.measurement
             if look.target is None:
                 raise ServoError(f"{step_id}: {m.error}")
@@ -143,17 +147,19 @@ class Servo:
             f"frames (best confidence {best:.2f}, below {cfg.min_confidence:g}; last: {parts})"
         )
 
-    def run(self, step_id: str, start: Pose, *, knobs: int = 2, turn: bool = True) -> ServoResult:
+    def run(
+        self, step_id: str, start: Pose, *, knobs: int = 2, turn: bool = True, spacing: int = 1
+    ) -> ServoResult:
         """Servo from ``start`` on a pair (``knobs`` 2) or a single knob (1); ``ServoError``
         if it is not in view at some iteration, or no reading of it is confident. ``turn``
         False: position only, the yaw is measured and recorded but the tool is not turned
-        (a 1x1 sits at any yaw)."""
+        (a 1x1 sits at any yaw). ``spacing``: a pair's knobs are that many studs apart."""
         pose = start
         cfg = self.config
         yaw_knobs: int | None = None
         for i in range(1, cfg.max_iterations + 1):
             self.motion.move(pose)
-            look = self.confident_look(step_id, knobs=knobs)
+            look = self.confident_look(step_id, knobs=knobs, spacing=spacing)
             target = look.target
             assert target is not None
             ou, ov = target.offset_mm

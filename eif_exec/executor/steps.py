@@ -111,7 +111,7 @@ class StepRunner:
         turn = step.knobs == 2 or (
             brick_type(step.brick_type).pair_count > 0 and step.relation != "supports"
         )
-        result = self.servo.run(step.id, start, knobs=step.knobs, turn=turn)
+        result = self.servo.run(step.id, start, knobs=step.knobs, turn=turn, spacing=step.spacing)
         return result.pose, result
 
     def _defect(self, step: Step, d: Defect, policy: Policy) -> None:

@@ -121,7 +121,8 @@ class ExperimentCell:
     def __enter__(self) -> Self:
         with self._open as undo:
             opened = undo.enter_context(open_cell(self.sim))
-            self.program = compile_plan(self.plan, opened.cell.board, opened.cell.stock)
+            view = opened.cell.perception.config.peek_view()
+            self.program = compile_plan(self.plan, opened.cell.board, opened.cell.stock, view)
             self.cell = opened.cell
             self.cell.tool.set_led(True, 100)
             self._open = undo.pop_all()

@@ -16,6 +16,7 @@ from eif_exec.executor.cell import Cell
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import parse_plan
 from eif_exec.program import Program
+from perception.camera import CameraConfig
 from sim.cell import SimCell
 from sim.config import SimConfig
 from sim.physics import PhysicsConfig
@@ -59,13 +60,17 @@ def rig(
     physics: PhysicsConfig | None = None,
     listener: Callable[[Event | FrameEvent], None] | None = None,
     time_scale: float = TIME_SCALE,
+    camera: CameraConfig | None = None,
 ) -> Iterator[Rig]:
+    """``camera``: the simulated camera (default: the shipped one), which the program is
+    compiled for (``CameraConfig.peek_view``)."""
     rp = resolve(parse_plan(textwrap.dedent(text), "plan.yaml"))
     world = world_from_plan(rp, calibration_error_mm=error_mm, seed=seed, physics=physics)
-    program = compile_plan(rp)
+    camera = camera or CameraConfig()
+    program = compile_plan(rp, view=camera.peek_view())
     bus = EventBus()
     with (
-        SimCell(SimConfig(time_scale=time_scale), world) as sim,
+        SimCell(SimConfig(time_scale=time_scale, camera=camera), world) as sim,
         build_cell(sim.cell_config()) as cell,
     ):
         cell.tool.set_led(True)
