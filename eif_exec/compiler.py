@@ -21,7 +21,6 @@ from typing import Literal
 from eif_exec.core.bricks import BrickType, Cell, brick_type, to_board
 from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
 from eif_exec.core.gcpause import paused_gc
-from eif_exec.core.view import SHIPPED_VIEW, PeekView
 from eif_exec.core.geometry import (
     KNOB_DIAMETER_MM,
     STUD_PITCH_MM,
@@ -30,6 +29,7 @@ from eif_exec.core.geometry import (
     layer_top_mm,
     wrap_deg,
 )
+from eif_exec.core.view import SHIPPED_VIEW, PeekView
 from eif_exec.plan.checks import Site, check_assembly, check_disassembly, single_knob_side
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
 from eif_exec.plan.model import Stock

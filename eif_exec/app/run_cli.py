@@ -234,9 +234,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             return _lost_before_start(store, job_id, exc)
         cell_config = opened.config
         if not args.resume:
-            program = compile_plan(
-                rp, cell_config.board.pose, cell_config.stock.pose, cell_config.perception.peek_view()
-            )
+            view = cell_config.perception.peek_view()
+            program = compile_plan(rp, cell_config.board.pose, cell_config.stock.pose, view)
             options = {
                 "calibration_error_mm": args.calibration_error,
                 "calibration_z_mm": args.calibration_z,

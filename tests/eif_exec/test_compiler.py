@@ -12,7 +12,9 @@ import pytest
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import PlanError
 from eif_exec.core.geometry import Pose
-from eif_exec.program import Program, program_from_json, program_json
+from eif_exec.core.view import PeekView
+from eif_exec.program import Program, Step, program_from_json, program_json
+from perception.camera import CameraConfig, Intrinsics
 
 from ..conftest import compile_text, resolve_text
 
@@ -187,3 +189,67 @@ def test_the_tool_turns_so_a_held_brick_lies_the_same_way_at_stock_and_site() ->
     assert yaw["thin90", "place"] == 0.0
     # the peek on the support knobs takes the place's half turn
     assert yaw["turned", "peek"] == -90.0
+
+
+def _bridge(pillars: tuple[tuple[int, int], tuple[int, int]], span: str, rot: int = 0) -> str:
+    (x1, y1), (x2, y2) = pillars
+    return f"""\
+        version: 1
+        bricks:
+          - {{id: p1, type: 1x1, at: [{x1}, {y1}, 1]}}
+          - {{id: p2, type: 1x1, at: [{x2}, {y2}, 1]}}
+          - {{id: span, type: {span}, at: [{x1}, {y1}, 2], rot: {rot}}}
+        """
+
+
+def _view(fx: float) -> PeekView:
+    return CameraConfig(intrinsics=Intrinsics(fx=fx, fy=fx)).peek_view()
+
+
+def _peeks(text: str, view: PeekView | None) -> list[Step]:
+    program = compile_plan(resolve_text(text), view=view)
+    return [s for s in program.steps if s.brick == "span" and s.kind == "peek"]
+
+
+def test_a_spanning_pair_is_peeked_when_the_camera_sees_both_supports() -> None:
+    text = _bridge(((4, 4), (4, 6)), "1x3")
+    # the shipped camera: two studs apart is out of view, a peek at each support
+    shipped = _peeks(text, None)
+    assert [(s.id, s.relation, s.knobs) for s in shipped] == [
+        ("span/peek", "supports", 1), ("span/peek-2", "supports", 1)
+    ]  # fmt: skip
+    # twice its field of view: one peek at both, a pair two studs apart
+    program = compile_plan(resolve_text(text), view=_view(415.0))
+    (peek,) = [s for s in program.steps if s.brick == "span" and s.kind == "peek"]
+    assert peek.id == "span/peek"
+    assert (peek.relation, peek.knobs, peek.spacing) == ("spanning_pair", 2, 2)
+    # over the pair's midpoint, the middle stud (4, 5), at the supports' knob tops, the
+    # tool's pair axis along the pair (board y), which is the place's yaw
+    t = peek.target
+    assert (t.x_mm, t.y_mm, t.z_mm, t.yaw_deg) == (36.0, 44.0, 11.3, 90.0)
+    place = next(s for s in program.steps if s.id == "span/place")
+    assert place.apply_offset == peek.site
+    assert place.target.yaw_deg == t.yaw_deg
+    # the program's JSON says so, and reads back the same
+    text_json = program_json(program)
+    assert '"relation":"spanning_pair","spacing":2' in text_json
+    assert program_from_json(text_json) == program
+    assert all(s.spacing == 1 for s in program.steps if s is not peek)
+
+
+def test_a_spanning_pair_along_board_x_and_three_studs_apart() -> None:
+    (peek,) = _peeks(_bridge(((4, 4), (6, 4)), "1x3", rot=90), _view(415.0))
+    assert (peek.relation, peek.spacing) == ("spanning_pair", 2)
+    assert (peek.target.x_mm, peek.target.y_mm, peek.target.yaw_deg) == (44.0, 36.0, 0.0)
+    three = _bridge(((4, 4), (4, 7)), "1x4")
+    assert [s.relation for s in _peeks(three, _view(415.0))] == ["supports", "supports"]
+    (wider,) = _peeks(three, _view(300.0))
+    assert (wider.relation, wider.spacing) == ("spanning_pair", 3)
+    assert (wider.target.x_mm, wider.target.y_mm) == (36.0, 36.0 + 12.0)
+
+
+def test_no_spanning_pair_when_the_farthest_supports_are_not_in_line() -> None:
+    # a 2x3 on two 1x1s at opposite corners: the farthest supports are diagonal; a pair
+    # across the grid is not what the servo aligns the tool's axis on
+    text = _bridge(((4, 4), (5, 6)), "2x3")
+    assert [s.relation for s in _peeks(text, _view(300.0))] == ["supports", "supports"]

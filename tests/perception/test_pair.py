@@ -1,4 +1,5 @@
-"""The knob pair: which two knobs one stud apart, the same-side refit, the pose geometry."""
+"""The knob pair: which two knobs one stud apart (or n, a spanning pair), the same-side
+refit, the pose geometry."""
 
 from __future__ import annotations
 
@@ -7,10 +8,15 @@ import math
 import pytest
 
 from eif_exec.core.errors import PerceptionError
-from perception.camera import CameraConfig, ToolCalibration
+from eif_exec.core.geometry import BRICK_HEIGHT_MM, wrap_deg
+from eif_exec.executor.config import ServoConfig
+from perception.camera import CameraConfig, Intrinsics, ToolCalibration
 from perception.knob_fit import Knob, fit_knobs
 from perception.knob_pose import knob_pose, knob_reference_px
-from perception.pair import pair_pose
+from perception.pair import pair_height_mm, pair_pose
+from perception.pipeline import Perception
+from sim.eif_render import render
+from sim.eif_scene import EifScene, SceneBrick, ToolView
 from tests.perception.test_knob_fit import CONFIG, R, disc
 
 
@@ -169,3 +175,47 @@ def test_a_single_knob_is_seen_in_the_tools_cavity_with_the_yaw_of_its_neighbour
     assert turned.neighbours == (beside,)
     with pytest.raises(PerceptionError, match="no knob in view"):
         knob_pose([lower], CONFIG, spacing_tolerance=0.12)
+
+
+WIDE = CameraConfig(intrinsics=Intrinsics(fx=415.0, fy=415.0))
+"""Twice the shipped field of view: two knobs two studs apart are in view."""
+
+
+@pytest.mark.parametrize(
+    ("dx", "dy", "yaw"), [(0.0, 0.0, 90.0), (1.0, -0.7, 90.0), (1.5, 0.0, 92.0), (-1.2, 1.2, -90.0)]
+)
+def test_a_spanning_pair_on_a_rendered_frame(dx: float, dy: float, yaw: float) -> None:
+    # two 1x1 pillars two studs apart, the camera 25 mm above their knob tops over the
+    # stud between them, up to 1.7 mm off: the plate's knobs between them are in view,
+    # 9.6 mm lower, and must not pair up at about the spanning pitch
+    scene = EifScene((SceneBrick("1x1", 10, 10), SceneBrick("1x1", 12, 10)))
+    z = 25.0 + BRICK_HEIGHT_MM
+    frame = render(scene, ToolView(11.5 * 8 + dx, 10.5 * 8 + dy, yaw_deg=yaw, height_mm=z), WIDE)
+    truth = [k.centre_px for k in frame.knobs if k.brick is not None]
+    mid = ((truth[0][0] + truth[1][0]) / 2, (truth[0][1] + truth[1][1]) / 2)
+    servo = ServoConfig()
+    m = Perception(WIDE).measure(
+        frame.image,
+        spacing=2,
+        max_yaw_deg=servo.max_pair_yaw_deg,
+        spacing_tolerance=servo.pair_spacing_tolerance,
+        pitch_range=servo.pitch_range,
+        refit_beyond=servo.refit_beyond,
+    )
+    assert m.pair is not None, m.error
+    assert m.pair.spacing == 2
+    assert math.dist(m.pair.midpoint_px, mid) < 1.2  # 0.07 mm on the knob tops
+    assert m.pair.height_mm == pytest.approx(25.0, rel=0.03)  # from the 16 mm pitch
+    assert m.pair.yaw_deg == pytest.approx(wrap_deg(yaw - 90.0, 180.0), abs=0.5)
+    # the same frame searched for an adjacent pair finds the plate's knobs, not this one
+    adjacent = Perception(WIDE).measure(frame.image, spacing_tolerance=0.12, pitch_range=0.0)
+    assert adjacent.pair is None or math.dist(adjacent.pair.midpoint_px, mid) > 20
+
+
+def test_a_spanning_pairs_height_takes_its_pitch() -> None:
+    fx = CONFIG.intrinsics.fx
+    a, b = Knob(320.0, 100.0, R), Knob(320.0, 100.0 + fx * 16 / 20, R)  # 16 mm at 20 mm
+    assert pair_height_mm(a, b, CONFIG, spacing=2) == pytest.approx(20.0)
+    assert pair_height_mm(a, b, CONFIG) == pytest.approx(10.0)  # read as one stud apart
+    with pytest.raises(PerceptionError, match="2 studs"):
+        pair_pose([Knob(320, 240, R), Knob(320, 240 + fx * 8 / 25, R)], CONFIG, spacing=2)

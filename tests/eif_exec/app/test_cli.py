@@ -40,6 +40,28 @@ def test_compile_json_is_the_program() -> None:
     assert program["steps"][-1]["id"] == "top/inspect"
 
 
+def test_compile_for_a_camera_that_sees_a_spanning_pair(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    plan, wide = str(PLANS / "bridge_two_studs.yaml"), str(REPO / "docs/examples/camera-wide.yaml")
+    status, out = run("compile", plan, "--camera", wide)
+    assert status == 0
+    (peek,) = [line for line in out.splitlines() if "span/peek" in line]
+    assert peek.endswith("spanning_pair, 2 studs apart")
+    status, out = run("compile", plan, "--camera", wide, "--json")
+    steps = {s["id"]: s for s in json.loads(out)["steps"]}
+    assert (steps["span/peek"]["relation"], steps["span/peek"]["spacing"]) == ("spanning_pair", 2)
+    # the shipped camera: one knob on each support
+    status, out = run("compile", plan)
+    assert [line.split()[1] for line in out.splitlines() if "supports" in line] == [
+        "span/peek", "span/peek-2"
+    ]  # fmt: skip
+    bad = tmp_path / "camera.yaml"
+    bad.write_text("intrinsics: {fx: -1}\n")
+    assert run("compile", plan, "--camera", str(bad))[0] == 1
+    assert f"{bad}:1:18: intrinsics.fx: input should be greater than 0" in capsys.readouterr().err
+
+
 def test_validate_reports_each_error_and_exits_1(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

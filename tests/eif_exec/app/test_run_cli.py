@@ -44,6 +44,29 @@ def test_run_sim_builds_and_summarises(tmp_path: Path) -> None:
     assert recording.topic("/eif/camera")
 
 
+def test_run_sim_with_a_wide_camera_peeks_at_a_spanning_pair(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    plan, wide = str(PLANS / "bridge_two_studs.yaml"), str(REPO / "docs/examples/camera-wide.yaml")
+    data, out = tmp_path / "data", io.StringIO()
+    status = main(
+        ["run", plan, "--sim", "--camera", wide, "--calibration-error", "1.5", "--seed", "2",
+         "--time-scale", "50", "--data", str(data), "--no-record", "--json"],
+        out,
+    )  # fmt: skip
+    assert status == 0
+    summary = json.loads(out.getvalue().strip().splitlines()[-1])
+    assert (summary["state"], summary["bricks_placed"], summary["defects"]) == ("completed", 3, [])
+    with SqliteStore(data / "eif.sqlite") as store:
+        steps = {s.step_id: s for s in store.steps(summary["job_id"])}
+    assert "span/peek-2" not in steps  # one peek at both supports, compiled for the camera
+    assert steps["span/peek"].ok
+    assert steps["span/inspect"].measured["position_error_mm"] < 0.2
+    # the camera option is the simulator's: a cell's camera is its config's
+    assert main(["run", plan, "--cell", "cell.yaml", "--camera", wide], io.StringIO()) == 2
+    assert "--camera is for --sim" in capsys.readouterr().err
+
+
 def test_a_job_killed_mid_build_resumes_and_completes(tmp_path: Path) -> None:
     data = tmp_path / "data"
     cmd = [sys.executable, "-m", "eif_exec", "run", "--sim", "--time-scale", "50",

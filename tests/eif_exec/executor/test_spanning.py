@@ -43,5 +43,3 @@ def test_a_bridge_over_two_studs_peeks_at_its_supports_as_one_spanning_pair() ->
         # the pair's height, from its 16 mm pitch: the camera 25 mm above the supports
         assert abs(finished["span/peek"].measured["height_mm"] - 25.0) < 1.0
         assert finished["span/inspect"].measured["position_error_mm"] < 0.2
-        print({k: (e.site_offset or e.offset, e.measured) for k, e in finished.items()
-               if k.startswith("span/")})
