@@ -10,9 +10,9 @@ them as read-only. ``program_json`` / ``program_from_json`` go through one pydan
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import TypeAdapter
+from pydantic import Field, TypeAdapter
 
 from eif_exec.core.geometry import Pose
 
@@ -88,7 +88,7 @@ class Step:
     reflection: Target | None = None
     knobs: Literal[1, 2] = 2
     relation: PeekKind | None = None
-    spacing: int = 1
+    spacing: Annotated[int, Field(ge=1)] = 1
 
 
 @dataclass(frozen=True)

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import random
 import textwrap
 
 import pytest
+from pydantic import ValidationError
 
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import PlanError
@@ -235,6 +237,13 @@ def test_a_spanning_pair_is_peeked_when_the_camera_sees_both_supports() -> None:
     assert '"relation":"spanning_pair","spacing":2' in text_json
     assert program_from_json(text_json) == program
     assert all(s.spacing == 1 for s in program.steps if s is not peek)
+    # a program stored before steps had a spacing reads as adjacent pairs; none is refused
+    old = json.loads(text_json)
+    for s in old["steps"]:
+        del s["spacing"]
+    assert {s.spacing for s in program_from_json(json.dumps(old)).steps} == {1}
+    with pytest.raises(ValidationError, match="spacing"):
+        program_from_json(text_json.replace('"spacing":2', '"spacing":0'))
 
 
 def test_a_spanning_pair_along_board_x_and_three_studs_apart() -> None:

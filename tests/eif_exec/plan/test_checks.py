@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 
 from eif_exec.core.errors import PlanError
+from eif_exec.plan.checks import check_assembly
 
-from ...conftest import compile_text
+from ...conftest import compile_text, resolve_text
 
 
 def rejection(text: str) -> list[str]:
@@ -282,3 +283,28 @@ def test_disassembly_order_and_rules() -> None:
         ("e1/pick", "pick", 1),
         ("e1/place", "place", 1),
     ]
+
+
+def test_a_bridges_farthest_supports_in_view_are_one_spanning_pair() -> None:
+    rp = resolve_text(
+        """\
+        version: 1
+        bricks:
+          - {type: 1x1, at: [8, 4, 1], id: p1}
+          - {type: 1x1, at: [8, 6, 1], id: p2}
+          - {type: 1x3, at: [8, 4, 2], id: span}
+        """
+    )
+    span = check_assembly(rp.board.studs, rp.existing, rp.bricks)[-1]
+    assert (span.peek_kind, span.peeks) == ("supports", (((8, 4),), ((8, 6),)))
+    asked: list[int] = []
+
+    def two_studs(n: int) -> bool:
+        asked.append(n)
+        return n == 2
+
+    span = check_assembly(rp.board.studs, rp.existing, rp.bricks, two_studs)[-1]
+    assert (span.peek_kind, span.peeks) == ("spanning_pair", (((8, 4), (8, 6)),))
+    assert asked == [2]  # only the bridge asks, for its supports' spacing
+    out_of_view = check_assembly(rp.board.studs, rp.existing, rp.bricks, lambda n: n == 3)[-1]
+    assert out_of_view.peek_kind == "supports"
