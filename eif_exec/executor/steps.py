@@ -82,7 +82,7 @@ class StepRunner:
         self.peek_targets: dict[str, RobotPose] = dict(peek_targets or {})
         """Each peek's nominal target by its site (the program's), to combine two peeks."""
         self.site_heights: dict[str, float] = {}
-        """The camera's height above each site's knobs, as its pair peek measured them
+        """The camera's height above each site's knobs, as its adjacent-pair peek measured them
         (this run's peeks only): where a placed brick's knobs belong, z calibration error
         and the height's bias included."""
         self.peek_height_mm = cell.perception.config.peek_height_mm
@@ -132,7 +132,8 @@ class StepRunner:
             out.iterations = result.iterations
             out.measured = {"residual_mm": result.residual_mm, **_single_knob(result)}
             if result.last.pair is not None:
-                self.site_heights[step.site] = result.last.pair.height_mm
+                if step.spacing == 1:  # the inspect's reference: a pair of its own kind
+                    self.site_heights[step.site] = result.last.pair.height_mm
                 out.measured["height_mm"] = result.last.pair.height_mm
             if not result.converged:
                 out.measured["not_converged"] = 1.0

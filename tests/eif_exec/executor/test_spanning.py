@@ -42,4 +42,8 @@ def test_a_bridge_over_two_studs_peeks_at_its_supports_as_one_spanning_pair() ->
         assert abs(offset.yaw_deg) < 0.6
         # the pair's height, from its 16 mm pitch: the camera 25 mm above the supports
         assert abs(finished["span/peek"].measured["height_mm"] - 25.0) < 1.0
-        assert finished["span/inspect"].measured["position_error_mm"] < 0.2
+        inspect = finished["span/inspect"].measured
+        assert inspect["position_error_mm"] < 0.2
+        # the spanning pair's height is no reference for the inspect's adjacent pair (their
+        # biases differ by ~0.8 mm at this camera): no not-seated rule for this brick
+        assert "sits_high_mm" not in inspect
