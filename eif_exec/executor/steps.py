@@ -85,7 +85,7 @@ class StepRunner:
         self.peek_targets: dict[str, RobotPose] = dict(peek_targets or {})
         """Each peek's nominal target by its site (the program's), to combine two peeks."""
         self.site_heights: dict[str, float] = {}
-        """The camera's height above each site's knobs, as its pair peek measured them
+        """The camera's height above each site's knobs, as its adjacent-pair peek measured them
         (this run's peeks only): where a placed brick's knobs belong, z calibration error
         and the height's bias included."""
         self.peek_height_mm = cell.perception.config.peek_height_mm
@@ -135,7 +135,9 @@ class StepRunner:
             brick_type(step.brick_type).pair_count > 0 and step.relation != "supports"
         )
         try:
-            result = self.servo.run(step.id, start, knobs=step.knobs, turn=turn)
+            result = self.servo.run(
+                step.id, start, knobs=step.knobs, turn=turn, spacing=step.spacing
+            )
         except ServoError as exc:
             if learned is None:
                 raise
@@ -143,7 +145,10 @@ class StepRunner:
                 f"{exc} (starting where the {step.target.frame} plate's estimate puts it); "
                 "trying again from the calibrated pose"
             )))  # fmt: skip
-            result = self.servo.run(step.id, self._view(step.target), knobs=step.knobs, turn=turn)
+            result = self.servo.run(
+                step.id, self._view(step.target), knobs=step.knobs, turn=turn,
+                spacing=step.spacing,
+            )  # fmt: skip
         return result.pose, result
 
     def _learn(self, step: Step, result: ServoResult | None, sd_mm: float | None = None) -> None:
@@ -169,7 +174,10 @@ class StepRunner:
             yaw_deg=wrap_deg(result.pose.yaw_deg - result.residual_yaw_deg - nominal.yaw_deg)
             if measured_yaw
             else None,
-            dz_mm=self.peek_height_mm - pair.height_mm if pair is not None else None,
+            # a spanning pair's height reads ~1 mm off an adjacent pair's: not a sample of z
+            dz_mm=self.peek_height_mm - pair.height_mm
+            if pair is not None and step.spacing == 1
+            else None,
             sd_mm=sd_mm,
         )
         verdict, miss = plate.add(sample)
@@ -227,7 +235,8 @@ class StepRunner:
             out.iterations = result.iterations
             out.measured = {"residual_mm": result.residual_mm, **_single_knob(result)}
             if result.last.pair is not None:
-                self.site_heights[step.site] = result.last.pair.height_mm
+                if step.spacing == 1:  # the inspect's reference: a pair of its own kind
+                    self.site_heights[step.site] = result.last.pair.height_mm
                 out.measured["height_mm"] = result.last.pair.height_mm
             if not result.converged:
                 out.measured["not_converged"] = 1.0
