@@ -16,7 +16,8 @@ image +v = board -y). The renderer is a painter's rasteriser on top of OpenCV po
    centred where that top's normal points at the camera (``f * tan(theta)`` from the principal
    point for a top tilted by theta, the paper's eq. 2), drawn only where that top is visible.
 4. The tool: a lit grey-white bore and interface parts (a rib, a tooth between the knobs,
-   four corner bumps) occlude the periphery; then lens blur, vignetting, exposure gain and
+   four corner bumps) occlude the periphery; then the LED colour (``sim.eif_look.Look``),
+   lens blur, vignetting, exposure gain and
    seeded sensor noise.
 
 The ground truth masks are of knob tops as the owner map has them after the tool occlusion.
@@ -35,6 +36,7 @@ from numpy.typing import NDArray
 from eif_exec.core.bricks import Cell
 from eif_exec.core.geometry import KNOB_DIAMETER_MM, KNOB_HEIGHT_MM, STUD_PITCH_MM
 from perception.camera import CameraConfig, Intrinsics
+from sim.eif_look import Look
 from sim.eif_scene import (
     CameraPose,
     EifScene,
@@ -482,11 +484,12 @@ def _optics(intr: Intrinsics) -> _Optics:
     )
 
 
-def _shade(canvas: _Canvas, optics: _Optics) -> F32:
+def _shade(canvas: _Canvas, optics: _Optics, look: Look) -> F32:
     """Lit colour of the deferred buffers, vignetted and faded under the tool."""
     n_dot_l = cv2.transform(cv2.multiply(canvas.normal, optics.rays), _NEGATIVE_SUM)
     np.clip(n_dot_l, 0.0, 1.0, out=n_dot_l)
-    light = (AMBIENT + DIFFUSE * n_dot_l) * optics.illumination
+    ambient = AMBIENT if look.ambient == 1.0 else AMBIENT * look.ambient
+    light = (ambient + DIFFUSE * n_dot_l) * optics.illumination
     size = (SHADOW_BOX_PX, SHADOW_BOX_PX)
     shadow = cv2.blur(cv2.blur(canvas.shadow, size), size)
     light *= 1.0 - SHADOW_STRENGTH * shadow
@@ -500,8 +503,10 @@ def _add_rings(
     rings: list[tuple[_Surface, FloatArray]],
     optics: _Optics,
     fx: float,
+    gloss: float = 1.0,
 ) -> None:
-    """Bright LED dots and a soft glare, each only on the surface that mirrors them."""
+    """Bright LED dots and a soft glare, each only on the surface that mirrors them
+    (their gains times ``gloss``)."""
     h, w = owner.shape
     for surface, ring in rings:
         centre, leds = ring[0], ring[1:]
@@ -522,12 +527,17 @@ def _add_rings(
         glare = np.exp(-((xx - centre[0]) ** 2 + (yy - centre[1]) ** 2) / (2 * sigma**2))
         mine = owner[y0:y1, x0:x1] == SURFACE_CODE + surface.index
         spec = (LED_GAIN * dots + GLARE_GAIN * glare) * mine * optics.illumination[y0:y1, x0:x1]
+        if gloss != 1.0:
+            spec *= gloss
         image[y0:y1, x0:x1] += spec[..., None] * SPECULAR_BGR
 
 
-def _finish(lit: F32, optics: _Optics, view: ToolView) -> NDArray[np.uint8]:
-    """Tool composite, exposure gain, lens blur and sensor noise (a seeded window of the bank)."""
+def _finish(lit: F32, optics: _Optics, view: ToolView, look: Look) -> NDArray[np.uint8]:
+    """Tool composite, the LED's colour, exposure gain, lens blur and sensor noise (a
+    seeded window of the bank)."""
     lit += optics.tool_bgr
+    if look.led_bgr != (1.0, 1.0, 1.0):
+        lit *= np.array(look.led_bgr, np.float32)
     exposed = cv2.convertScaleAbs(lit, alpha=view.exposure)
     blurred = cv2.GaussianBlur(exposed, (0, 0), LENS_SIGMA_PX)
     h, w = blurred.shape[:2]
@@ -571,8 +581,13 @@ def _target(scene: EifScene, knobs: tuple[KnobTruth, ...], centre: Px) -> Target
     return None if best is None else best[1]
 
 
-def render(scene: EifScene, view: ToolView, camera: CameraConfig) -> RenderedFrame:
-    """The EiF camera's frame of ``scene`` from ``view``, with its ground truth."""
+def render(
+    scene: EifScene, view: ToolView, camera: CameraConfig, look: Look | None = None
+) -> RenderedFrame:
+    """The EiF camera's frame of ``scene`` from ``view``, with its ground truth, in
+    ``look`` (default ``Look()``, the renderer's own: bit-identical to rendering without
+    one)."""
+    look = Look() if look is None else look
     optics = _optics(camera.intrinsics)
     r = _Renderer(scene, view, camera)
     r.draw_plate()
@@ -581,11 +596,11 @@ def render(scene: EifScene, view: ToolView, camera: CameraConfig) -> RenderedFra
     owner = r.canvas.owner
     owner[~optics.opening] = 0
     rings, reflection = r.reflections(optics.opening)
-    lit = _shade(r.canvas, optics)
-    _add_rings(lit, owner, rings, optics, camera.intrinsics.fx)
+    lit = _shade(r.canvas, optics, look)
+    _add_rings(lit, owner, rings, optics, camera.intrinsics.fx, look.gloss)
     knobs = _truth_knobs(r.knobs, owner)
     return RenderedFrame(
-        image=_finish(lit, optics, view),
+        image=_finish(lit, optics, view, look),
         knobs=knobs,
         target=_target(scene, knobs, camera.intrinsics.centre),
         reflection=reflection,

@@ -30,15 +30,9 @@ from numpy.typing import NDArray
 from perception.camera import CameraConfig
 from perception.labels import LabelledFrame, load_yolo_polygons
 from perception.segment.onnx_model import INPUT_SIZE, boundary_px, preprocess
+from sim.eif_look import Look, led_colour, lego_colour, random_look
 from sim.eif_render import render
-from sim.eif_scene import (
-    BRICK_COLOURS,
-    PLATE_GREEN,
-    PLATE_GREY,
-    EifScene,
-    SceneBrick,
-    ToolView,
-)
+from sim.eif_scene import PLATE_GREY, EifScene, SceneBrick, ToolView
 
 CACHE_SIZE = (320, 320)
 """(width, height) px at which samples are cached and augmented (2x the network input)."""
@@ -50,6 +44,8 @@ BRICK_TYPES = ("1x2", "1x3", "1x4", "2x2", "2x3", "2x4", "2x6")
 MAX_VIEW_OFFSET_MM = 2.5
 MAX_YAW_DEG = 10.0
 HEIGHT_RANGE_MM = (22.0, 28.0)
+RENDER_EXPOSURE = (0.5, 2.0)
+"""Exposures (log-uniform) of the ``random_view`` renders (before ``augment``'s own)."""
 PEEK_OFFSET_MM = 1.5
 """Largest x and y offset (each, mm) of a ``peek_view`` from its knob pair's midpoint."""
 PEEK_YAW_DEG = 8.0
@@ -65,6 +61,7 @@ rim around its bounding line facing the frame centre (the tool centre) in u, and
 (the shipped recipe; 1: no extra weight, the recipe of the model before)."""
 
 U8 = NDArray[np.uint8]
+F32 = NDArray[np.float32]
 
 
 @dataclass(frozen=True)
@@ -103,17 +100,17 @@ def _free(cells: set[tuple[int, int, int]], brick: SceneBrick) -> bool:
     return all((brick.layer, *c) not in cells for c in brick.footprint())
 
 
-def random_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView]:
-    """A scene around a random target brick and a peek view of one of its knob pairs.
+def random_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView, Look]:
+    """A scene around a random target brick, a peek view of one of its knob pairs, a look.
 
-    Target: a random ``BRICK_TYPES`` brick, rot 0/90, layer 1-2, any ``BRICK_COLOURS``
-    colour, misplaced (up to 0.6 mm, 3 deg yaw, 4 deg tilt) with probability 0.3; up to
-    three neighbours within 4 studs (same or lower layer, no overlap); the plate grey,
-    green or a brick colour. View: a random pair's midpoint plus an offset of up to
+    Target: a random ``BRICK_TYPES`` brick, rot 0/90, layer 1-2, a ``lego_colour``,
+    misplaced (up to 0.6 mm, 3 deg yaw, 4 deg tilt) with probability 0.3; up to three
+    neighbours within 4 studs (same or lower layer, no overlap); the plate a
+    ``lego_colour``. View: a random pair's midpoint plus an offset of up to
     ``MAX_VIEW_OFFSET_MM`` (uniform in the disc), yaw up to ``MAX_YAW_DEG``, height in
-    ``HEIGHT_RANGE_MM``, exposure 0.6-1.4, sensor-noise seed ``seed``.
+    ``HEIGHT_RANGE_MM``, exposure ``RENDER_EXPOSURE`` (log-uniform), sensor-noise seed
+    ``seed``; a ``random_look``.
     """
-    colours = list(BRICK_COLOURS.values())
 
     def brick(x: int, y: int, layer: int, misplace: bool) -> SceneBrick:
         d = rng.uniform(-1, 1, 5) if misplace else np.zeros(5)
@@ -123,7 +120,7 @@ def random_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView
             y,
             layer=layer,
             rot=int(rng.choice([0, 90])),
-            colour=colours[int(rng.integers(len(colours)))],
+            colour=lego_colour(rng),
             roll_deg=4 * float(d[0]),
             pitch_deg=4 * float(d[1]),
             dx_mm=0.6 * float(d[2]),
@@ -149,8 +146,7 @@ def random_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView
         if _free(cells, other):
             bricks.append(other)
             cells |= {(other.layer, *c) for c in other.footprint()}
-    plates = [PLATE_GREY, PLATE_GREEN, *colours]
-    plate = plates[int(rng.integers(len(plates)))]
+    plate = lego_colour(rng)
     pair = int(rng.integers(target.kind.pair_count))
     mx, my = target.pair_midpoint_mm(pair)
     radius = MAX_VIEW_OFFSET_MM * math.sqrt(float(rng.random()))
@@ -160,24 +156,23 @@ def random_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView
         my + radius * math.sin(angle),
         yaw_deg=float(rng.uniform(-MAX_YAW_DEG, MAX_YAW_DEG)),
         height_mm=float(rng.uniform(*HEIGHT_RANGE_MM)),
-        exposure=float(rng.uniform(0.6, 1.4)),
+        exposure=_log_uniform(rng, *RENDER_EXPOSURE),
         seed=seed,
     )
     # The target brick first in painter's order does not matter: render sorts by layer.
-    return EifScene(tuple(bricks), plate_colour=plate), view
+    return EifScene(tuple(bricks), plate_colour=plate), view, random_look(rng)
 
 
-def peek_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView]:
+def peek_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView, Look]:
     """A scene like the repeatability sweep's, near the aligned peek at the default height.
 
-    One brick (a random ``BRICK_TYPES``, rot 0/90, layer 1, any ``BRICK_COLOURS`` colour),
-    with probability 0.5 tilted (pitch and roll up to ``PEEK_TILT_DEG``), with probability
-    0.3 one neighbour; the plate grey with probability 0.7, else green or a brick colour.
-    View: a random knob pair's midpoint plus x and y offsets of up to ``PEEK_OFFSET_MM``
-    each, yaw up to ``PEEK_YAW_DEG``, height in ``PEEK_HEIGHT_MM``, exposure 0.8-1.2, noise
-    seed ``seed``.
+    One brick (a random ``BRICK_TYPES``, rot 0/90, layer 1, a ``lego_colour``), with
+    probability 0.5 tilted (pitch and roll up to ``PEEK_TILT_DEG``), with probability 0.3
+    one neighbour; the plate grey with probability 0.7, else a ``lego_colour``. View: a
+    random knob pair's midpoint plus x and y offsets of up to ``PEEK_OFFSET_MM`` each, yaw
+    up to ``PEEK_YAW_DEG``, height in ``PEEK_HEIGHT_MM``, exposure 0.8-1.25 (log-uniform),
+    noise seed ``seed``; a ``random_look``.
     """
-    colours = list(BRICK_COLOURS.values())
     tilt = rng.uniform(-PEEK_TILT_DEG, PEEK_TILT_DEG, 2) if rng.random() < 0.5 else np.zeros(2)
     target = SceneBrick(
         str(rng.choice(BRICK_TYPES)),
@@ -185,7 +180,7 @@ def peek_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView]:
         int(rng.integers(12, 30)),
         layer=1,
         rot=int(rng.choice([0, 90])),
-        colour=colours[int(rng.integers(len(colours)))],
+        colour=lego_colour(rng),
         pitch_deg=float(tilt[0]),
         roll_deg=float(tilt[1]),
     )
@@ -197,13 +192,12 @@ def peek_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView]:
             target.y + int(rng.integers(-4, 5)),
             layer=1,
             rot=int(rng.choice([0, 90])),
-            colour=colours[int(rng.integers(len(colours)))],
+            colour=lego_colour(rng),
         )
         cells = {(target.layer, *c) for c in target.footprint()}
         if _free(cells, other):
             bricks.append(other)
-    plates = [PLATE_GREEN, *colours]
-    plate = PLATE_GREY if rng.random() < 0.7 else plates[int(rng.integers(len(plates)))]
+    plate = PLATE_GREY if rng.random() < 0.7 else lego_colour(rng)
     mx, my = target.pair_midpoint_mm(int(rng.integers(target.kind.pair_count)))
     dx, dy = rng.uniform(-PEEK_OFFSET_MM, PEEK_OFFSET_MM, 2)
     view = ToolView(
@@ -211,17 +205,17 @@ def peek_view(rng: np.random.Generator, seed: int) -> tuple[EifScene, ToolView]:
         my + float(dy),
         yaw_deg=float(rng.uniform(-PEEK_YAW_DEG, PEEK_YAW_DEG)),
         height_mm=float(rng.uniform(*PEEK_HEIGHT_MM)),
-        exposure=float(rng.uniform(0.8, 1.2)),
+        exposure=_log_uniform(rng, 0.8, 1.25),
         seed=seed,
     )
-    return EifScene(tuple(bricks), plate_colour=plate), view
+    return EifScene(tuple(bricks), plate_colour=plate), view, random_look(rng)
 
 
 def _render_one(args: tuple[int, int, bool]) -> Sample:
     seed, index, peek = args
     rng = np.random.default_rng([seed, index, 1] if peek else [seed, index])
-    scene, view = peek_view(rng, PEEK_SEED_BASE + index) if peek else random_view(rng, index)
-    frame = render(scene, view, CameraConfig())
+    scene, view, look = peek_view(rng, PEEK_SEED_BASE + index) if peek else random_view(rng, index)
+    frame = render(scene, view, CameraConfig(), look)
     masks = [k.mask for k in frame.knobs if int(k.mask.sum()) >= MIN_RENDERED_KNOB_PX]
     return _cache(frame.image, masks)
 
@@ -312,21 +306,147 @@ def class_targets(masks: U8) -> NDArray[np.int64]:
     return classes
 
 
-def _photometric(image: U8, rng: np.random.Generator, hue_range: float) -> U8:
-    """Hue rotation (OpenCV units, 0-180), gains, contrast, gamma, blur, noise."""
+EXPOSURE_RANGE = (0.4, 2.5)
+"""Exposure gains ``augment`` draws from (log-uniform), the issue's range of real cameras."""
+GAMMA_RANGE = (0.55, 1.8)
+MILD_EXPOSURE = (0.7, 1.4)
+MILD_GAMMA = (0.8, 1.25)
+SCALE_RANGE = (0.7, 1.5)
+"""Geometric scales ``augment`` draws from (log-uniform): the camera about 30 % nearer
+(knobs x1.43) to 30 % farther (x0.77) than the frame's own height."""
+KELVIN_RANGE = (3000.0, 8000.0)
+"""LED colour temperatures (log-uniform) of the white-balance shift against 5500 K."""
+JPEG_QUALITY = (30, 95)
+GLARE_PROBABILITY = 0.35
+WASHOUT_PROBABILITY = 0.2
+
+
+def _mild_or_full(
+    rng: np.random.Generator, full: tuple[float, float], mild: tuple[float, float]
+) -> tuple[float, float]:
+    """``mild`` or ``full`` with probability 0.5 each: the extremes are drawn, not every
+    draw is one (exposure and gamma together would otherwise wash most frames out)."""
+    return mild if rng.random() < 0.5 else full
+
+
+def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(np.exp(rng.uniform(math.log(lo), math.log(hi))))
+
+
+def white_balance(image: F32, gains: Sequence[float]) -> F32:
+    """``image`` (BGR, [0, 1]) with each channel times its gain (an LED colour or a camera's
+    white balance)."""
+    return np.asarray(image * np.array(gains, np.float32), np.float32)
+
+
+def exposure(image: F32, gain: float) -> F32:
+    """``image`` times ``gain``, saturating at 1 as a sensor does."""
+    return np.asarray(np.minimum(image * np.float32(gain), 1.0), np.float32)
+
+
+def gamma(image: F32, g: float) -> F32:
+    """``image ** g`` (clipped to [0, 1] first): another camera response."""
+    return np.asarray(np.clip(image, 0, 1) ** np.float32(g), np.float32)
+
+
+def saturation(image: F32, s: float) -> F32:
+    """Chroma times ``s`` about each pixel's grey level (its channel mean)."""
+    grey = image.mean(axis=2, keepdims=True)
+    return np.asarray(grey + (image - grey) * np.float32(s), np.float32)
+
+
+def defocus(image: F32, radius_px: float) -> F32:
+    """A defocused lens: ``image`` convolved with a disc of ``radius_px``."""
+    r = max(math.ceil(radius_px), 1)
+    vv, uu = np.mgrid[-r : r + 1, -r : r + 1]
+    disc = (np.hypot(uu, vv) <= radius_px + 0.5).astype(np.float32)
+    return np.asarray(cv2.filter2D(image, -1, disc / disc.sum()), np.float32)
+
+
+def jpeg(image: U8, quality: int) -> U8:
+    """``image`` encoded as JPEG at ``quality`` and decoded again."""
+    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return np.asarray(cv2.imdecode(data, cv2.IMREAD_COLOR), np.uint8)
+
+
+def glare_spots(
+    shape: tuple[int, int], masks: Sequence[NDArray[np.float32]], rng: np.random.Generator
+) -> F32:
+    """Additive light ``(h, w)`` of the LED ring's reflections on glossy knobs: on each knob
+    (probability 0.6) one to three small bright spots (sigma 1-4 px at ``INPUT_SIZE``, peak
+    0.4-1.5) at points of its mask, most of them near its rim, where the rounded edge
+    mirrors the ring."""
+    h, w = shape
+    light = np.zeros(shape, np.float32)
+    for m in masks:
+        vv, uu = np.nonzero(m > 0.5)
+        if vv.size == 0 or rng.random() > 0.6:
+            continue
+        for _ in range(int(rng.integers(1, 4))):
+            i = int(rng.integers(vv.size))
+            sigma = float(rng.uniform(1.0, 4.0))
+            peak = np.float32(rng.uniform(0.4, 1.5))
+            r = math.ceil(3 * sigma)
+            v0, v1 = max(int(vv[i]) - r, 0), min(int(vv[i]) + r + 1, h)
+            u0, u1 = max(int(uu[i]) - r, 0), min(int(uu[i]) + r + 1, w)
+            gv, gu = np.mgrid[v0:v1, u0:u1].astype(np.float32)
+            d2 = (gv - float(vv[i])) ** 2 + (gu - float(uu[i])) ** 2
+            light[v0:v1, u0:u1] += peak * np.exp(-d2 / np.float32(2 * sigma**2))
+    return light
+
+
+def washout(shape: tuple[int, int], rng: np.random.Generator) -> F32:
+    """Additive light ``(h, w)`` of a washed-out patch: a broad soft blob (sigma 8-25 % of
+    the size, peak 0.2-0.7) anywhere in the frame."""
+    h, w = shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
+    cu, cv = rng.uniform(0, w), rng.uniform(0, h)
+    sigma = float(rng.uniform(0.08, 0.25)) * max(h, w)
+    blob = np.exp(-((uu - cu) ** 2 + (vv - cv) ** 2) / np.float32(2 * sigma**2))
+    return np.asarray(blob * np.float32(rng.uniform(0.2, 0.7)), np.float32)
+
+
+def _photometric(
+    image: U8, masks: Sequence[NDArray[np.float32]], rng: np.random.Generator, hue_range: float
+) -> U8:
+    """A camera and light other than the frame's own, in the physical order: hue rotation
+    (OpenCV units, 0-180, up to ``hue_range``), LED colour temperature (``KELVIN_RANGE``)
+    and white balance (gains 0.85-1.15), glare on the knobs (``GLARE_PROBABILITY``) and a
+    washed-out patch (``WASHOUT_PROBABILITY``), exposure (``EXPOSURE_RANGE``), contrast,
+    blur (Gaussian, or a defocus disc), sensor noise (read and shot), gamma
+    (``GAMMA_RANGE``; exposure and gamma each from their ``MILD_`` range half the time),
+    saturation 0.5-1.5, then JPEG (``JPEG_QUALITY``) with probability
+    0.4. Only the image changes: the knob masks stay as they are."""
     hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV).astype(np.int32)
     hsv[..., 0] = (hsv[..., 0] + round(rng.uniform(-hue_range, hue_range))) % 180
-    hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(0.7, 1.3), 0, 255)
     bgr = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2BGR)
     out = np.asarray(bgr, dtype=np.float32) / np.float32(255)
-    out *= rng.uniform(0.85, 1.15, 3).astype(np.float32)
+    led = led_colour(_log_uniform(rng, *KELVIN_RANGE))
+    out = white_balance(out, [c * rng.uniform(0.85, 1.15) for c in led])
+    shape = (out.shape[0], out.shape[1])
+    if rng.random() < GLARE_PROBABILITY:
+        out = out + glare_spots(shape, masks, rng)[..., None]
+    if rng.random() < WASHOUT_PROBABILITY:
+        out = out + washout(shape, rng)[..., None]
+    out = exposure(out, _log_uniform(rng, *_mild_or_full(rng, EXPOSURE_RANGE, MILD_EXPOSURE)))
     mean = float(out.mean())
-    out = (out - mean) * rng.uniform(0.7, 1.3) + mean * rng.uniform(0.7, 1.3)
-    out = np.clip(out, 0, 1) ** rng.uniform(0.7, 1.4)
-    if rng.random() < 0.5:
-        out = np.asarray(cv2.GaussianBlur(out, (0, 0), rng.uniform(0.2, 1.0)), np.float32)
-    out = out + rng.normal(0, rng.uniform(0, 0.025), out.shape).astype(np.float32)
-    return np.asarray(np.clip(out * 255 + 0.5, 0, 255), dtype=np.uint8)
+    out = (out - mean) * np.float32(rng.uniform(0.7, 1.3)) + mean
+    blur = rng.random()
+    if blur < 0.4:
+        out = np.asarray(cv2.GaussianBlur(out, (0, 0), rng.uniform(0.2, 1.2)), np.float32)
+    elif blur < 0.6:
+        out = defocus(out, rng.uniform(0.7, 1.8))
+    read, shot = rng.uniform(0, 0.025), rng.uniform(0, 0.03)
+    sigma = np.sqrt(read**2 + shot**2 * np.clip(out, 0, 1)).astype(np.float32)
+    out = out + sigma * rng.standard_normal(out.shape, dtype=np.float32)
+    g = _log_uniform(rng, *_mild_or_full(rng, GAMMA_RANGE, MILD_GAMMA))
+    out = saturation(gamma(out, g), rng.uniform(0.5, 1.5))
+    done = np.asarray(np.clip(out * 255 + 0.5, 0, 255), dtype=np.uint8)
+    if rng.random() < 0.4:
+        done = jpeg(done, int(rng.integers(JPEG_QUALITY[0], JPEG_QUALITY[1] + 1)))
+    return done
 
 
 def augment(
@@ -337,14 +457,30 @@ def augment(
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """A random variant: network input ``(3, h, w)`` and ``soft_targets`` ``(4, h, w)``.
 
-    Geometry (image and masks alike): flips, rotation up to 15 deg, scale 0.85-1.2,
-    shift up to 8 % of the size, reflected border; then the area resize to ``INPUT_SIZE``
-    and ``_photometric`` there (hue rotations of up to ``hue_range``), so ``preprocess``
-    only scales.
+    Geometry (image and masks alike, ``warp``): flips, rotation up to 15 deg, scale in
+    ``SCALE_RANGE`` (log-uniform), shift up to 8 % of the size, reflected border; then
+    the area resize to ``INPUT_SIZE`` and ``_photometric`` there (hue rotations of up to
+    ``hue_range``; glare placed on the warped masks), so ``preprocess`` only scales.
     """
+    image, masks = warp(sample, rng)
+    small = [
+        np.asarray(cv2.resize(m, INPUT_SIZE, interpolation=cv2.INTER_AREA), np.float32)
+        for m in masks
+    ]
+    iw, ih = INPUT_SIZE
+    stack = np.array([m for m in small if m.max() > 0.5], dtype=np.float32).reshape(-1, ih, iw)
+    resized = np.asarray(cv2.resize(image, INPUT_SIZE, interpolation=cv2.INTER_AREA), np.uint8)
+    return preprocess(_photometric(resized, stack, rng, hue_range))[0], soft_targets(
+        stack, trusted_factor
+    )
+
+
+def warp(sample: Sample, rng: np.random.Generator) -> tuple[U8, list[NDArray[np.float32]]]:
+    """``augment``'s geometric variant of ``sample`` at ``CACHE_SIZE``: the image and each
+    knob mask (as float coverage) through the same affine map."""
     w, h = CACHE_SIZE
     angle = rng.uniform(-15, 15)
-    scale = rng.uniform(0.85, 1.2)
+    scale = _log_uniform(rng, *SCALE_RANGE)
     matrix = np.asarray(
         cv2.getRotationMatrix2D((w / 2 - 0.5, h / 2 - 0.5), angle, scale), dtype=np.float64
     )
@@ -360,12 +496,12 @@ def augment(
         sample.image, matrix, CACHE_SIZE, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101
     )
     masks = [
-        cv2.warpAffine(m.astype(np.float32), matrix, CACHE_SIZE, borderMode=cv2.BORDER_REFLECT101)
+        np.asarray(
+            cv2.warpAffine(
+                m.astype(np.float32), matrix, CACHE_SIZE, borderMode=cv2.BORDER_REFLECT101
+            ),
+            np.float32,
+        )
         for m in sample.masks
     ]
-    small = [cv2.resize(m, INPUT_SIZE, interpolation=cv2.INTER_AREA) for m in masks]
-    iw, ih = INPUT_SIZE
-    stack = np.array([m for m in small if m.max() > 0.5], dtype=np.float32).reshape(-1, ih, iw)
-    image = np.asarray(cv2.resize(warped, INPUT_SIZE, interpolation=cv2.INTER_AREA), np.uint8)
-    x = preprocess(_photometric(image, rng, hue_range))[0]
-    return x, soft_targets(stack, trusted_factor)
+    return np.asarray(warped, np.uint8), masks

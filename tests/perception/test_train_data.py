@@ -46,7 +46,7 @@ def test_peek_views_are_seeded_and_near_a_pair() -> None:
     a = peek_view(np.random.default_rng([1, 5, 1]), 7)
     assert a == peek_view(np.random.default_rng([1, 5, 1]), 7)
     for i in range(20):
-        scene, view = peek_view(np.random.default_rng([1, i, 1]), i)
+        scene, view, _ = peek_view(np.random.default_rng([1, i, 1]), i)
         target = scene.bricks[0]
         nearest = min(
             max(abs(view.x_mm - mx), abs(view.y_mm - my))
