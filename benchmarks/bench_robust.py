@@ -9,10 +9,13 @@ image centre (the camera ~25 % farther or nearer: the height is measured again f
 pair), and a glare overlay (saturated soft spots of the LED ring on the knobs).
 
 Rendered frames: the sweep's brick (``sim.experiments.sweep``) from the nominal 25 mm and
-with a z error of -2 and +2 mm, random offsets within 1.5 mm and yaws within 5 deg, four
-colours: the pair found and the median midpoint error against the renderer's truth.
+with a z error of -2 and +2 mm, random offsets within 1.5 mm and yaws within 5 deg; in the
+renderer's default look (four colours on the grey plate), then in random looks
+(``sim.eif_look.random_look``: LED colour temperature and brightness, gloss, ambient; the
+brick and plate a ``lego_colour``; exposure 0.5-2, seeds apart from the training
+renders'): the pair found and the median midpoint error against the renderer's truth.
 
-    .venv/bin/python benchmarks/bench_robust.py [--renders 24]
+    .venv/bin/python benchmarks/bench_robust.py [--renders 24] [--model PATH]
 """
 
 from __future__ import annotations
@@ -107,43 +110,59 @@ def real(segmenter: OnnxKnobSegmenter) -> None:
 
 
 def rendered(segmenter: OnnxKnobSegmenter, renders: int) -> None:
+    from sim.eif_look import Look, lego_colour, random_look
     from sim.eif_render import render
-    from sim.eif_scene import BRICK_COLOURS, EifScene, SceneBrick, ToolView
+    from sim.eif_scene import BRICK_COLOURS, PLATE_GREY, EifScene, SceneBrick, ToolView
     from sim.experiments.sweep import PEEK_PAIR, SWEEP_BRICK, SWEEP_BRICK_AT
 
     config = CameraConfig()
     perception = Perception(config, segmenter)
-    rng = random.Random(0)
-    print(f"rendered frames: {renders} per z error, colours red, blue, yellow, white")
-    print(f"{'z error':14s}  {'pair found':>10s}  {'median px':>9s}  {'height mm':>13s}")
-    for dz in (-2.0, 0.0, 2.0):
-        found, errors, heights = 0, [], []
-        for i in range(renders):
-            colour = ("red", "blue", "yellow", "white")[i % 4]
-            brick = SceneBrick(SWEEP_BRICK, *SWEEP_BRICK_AT, rot=90, colour=BRICK_COLOURS[colour])
-            px, py = brick.pair_midpoint_mm(PEEK_PAIR)
-            view = ToolView(
-                px + rng.uniform(-1.5, 1.5), py + rng.uniform(-1.5, 1.5),
-                yaw_deg=rng.uniform(-5, 5), height_mm=25.0 + dz, seed=i,
-            )  # fmt: skip
-            frame = render(EifScene((brick,)), view, config)
-            m = perception.measure(frame.image, tilt=False, max_yaw_deg=40.0)
-            if m.pair is None or frame.target is None:
-                continue
-            found += 1
-            errors.append(math.dist(m.pair.midpoint_px, frame.target.midpoint_px))
-            heights.append(m.pair.height_mm)
-        med = f"{statistics.median(errors):.2f}" if errors else "-"
-        h = f"{statistics.median(heights):.2f} ({25 + dz:g})" if heights else "-"
-        print(f"{dz:+10.1f} mm  {found:4d} / {renders:<3d}  {med:>9s}  {h:>13s}")
+    print(
+        f"rendered frames: {renders} per row; default look: colours red, blue, yellow, white "
+        "on the grey plate; random looks: sim.eif_look.random_look, lego_colour brick and "
+        "plate, exposure 0.5-2"
+    )
+    print(f"{'look, z error':22s}  {'pair found':>10s}  {'median px':>9s}  {'height mm':>13s}")
+    for randomized in (False, True):
+        for dz in (-2.0, 0.0, 2.0):
+            rng = random.Random(0)
+            looks = np.random.default_rng([7, int(dz * 10) + 100])  # apart from training's
+            found, errors, heights = 0, [], []
+            for i in range(renders):
+                colour = BRICK_COLOURS[("red", "blue", "yellow", "white")[i % 4]]
+                look, plate, exposure = Look(), PLATE_GREY, 1.0
+                if randomized:
+                    look, colour, plate = random_look(looks), lego_colour(looks), lego_colour(looks)
+                    exposure = float(np.exp(looks.uniform(math.log(0.5), math.log(2.0))))
+                brick = SceneBrick(SWEEP_BRICK, *SWEEP_BRICK_AT, rot=90, colour=colour)
+                px, py = brick.pair_midpoint_mm(PEEK_PAIR)
+                view = ToolView(
+                    px + rng.uniform(-1.5, 1.5), py + rng.uniform(-1.5, 1.5),
+                    yaw_deg=rng.uniform(-5, 5), height_mm=25.0 + dz, exposure=exposure, seed=i,
+                )  # fmt: skip
+                frame = render(EifScene((brick,), plate_colour=plate), view, config, look)
+                m = perception.measure(frame.image, tilt=False, max_yaw_deg=40.0)
+                if m.pair is None or frame.target is None:
+                    continue
+                found += 1
+                errors.append(math.dist(m.pair.midpoint_px, frame.target.midpoint_px))
+                heights.append(m.pair.height_mm)
+            med = f"{statistics.median(errors):.2f}" if errors else "-"
+            h = f"{statistics.median(heights):.2f} ({25 + dz:g})" if heights else "-"
+            name = f"{'random' if randomized else 'default'}, {dz:+.1f} mm"
+            print(f"{name:22s}  {found:4d} / {renders:<3d}  {med:>9s}  {h:>13s}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--renders", type=int, default=24, help="rendered frames per z error")
+    ap.add_argument("--renders", type=int, default=24, help="rendered frames per row")
+    ap.add_argument("--model", type=Path, default=None, help="ONNX file (default: shipped)")
+    ap.add_argument("--no-real", action="store_true", help="only the rendered rows")
     args = ap.parse_args()
-    segmenter = OnnxKnobSegmenter()
-    if DATASET.is_dir():
+    segmenter = OnnxKnobSegmenter(args.model)
+    if args.no_real:
+        pass
+    elif DATASET.is_dir():
         real(segmenter)
     else:
         print(f"{DATASET}: not here, real frames skipped")

@@ -1,18 +1,40 @@
-"""The training data helpers that need no torch: soft targets and the peek views."""
+"""The training data helpers that need no torch: soft targets, the rendered views and the
+augmentations (each transform does what it says; the masks move with the geometry)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
+from numpy.typing import NDArray
 
+from perception.segment.onnx_model import INPUT_SIZE
 from perception.train.data import (
+    CACHE_SIZE,
     EDGE_BAND_WEIGHT,
+    EXPOSURE_RANGE,
     PEEK_HEIGHT_MM,
     PEEK_OFFSET_MM,
     PEEK_YAW_DEG,
+    RENDER_EXPOSURE,
+    SCALE_RANGE,
     TRUSTED_EDGE_FACTOR,
+    Sample,
+    _photometric,
+    augment,
+    defocus,
+    exposure,
+    gamma,
+    glare_spots,
+    jpeg,
     peek_view,
+    random_view,
+    saturation,
     soft_targets,
+    warp,
+    washout,
+    white_balance,
 )
+from sim.eif_look import led_colour
 
 
 def test_soft_targets_keep_the_coverage_of_edge_pixels() -> None:
@@ -72,3 +94,154 @@ def test_the_trusted_rim_quarters_weigh_more() -> None:
     assert out[3, 40, 53] == EDGE_BAND_WEIGHT  # right rim
     assert out[3, 49, 44] == EDGE_BAND_WEIGHT  # lower rim
     assert out[3, 40, 44] == 1.0
+
+
+def _gradient() -> NDArray[np.float32]:
+    """A (32, 32, 3) BGR image in [0, 0.8]: blue rises along u, red along v."""
+    vv, uu = np.mgrid[0:32, 0:32].astype(np.float32) / 40
+    return np.dstack([uu, np.full_like(uu, 0.4), vv]).astype(np.float32)
+
+
+def test_exposure_scales_and_saturates() -> None:
+    image = _gradient()
+    out = exposure(image, 2.0)
+    below = image < 0.5
+    np.testing.assert_allclose(out[below], 2 * image[below], rtol=1e-6)
+    assert (out[~below] == 1.0).all()
+    np.testing.assert_allclose(exposure(image, 0.4), 0.4 * image, rtol=1e-6)
+
+
+def test_gamma_white_balance_and_saturation() -> None:
+    image = _gradient()
+    np.testing.assert_allclose(gamma(np.full((2, 2, 3), 0.25, np.float32), 0.5), 0.5)
+    np.testing.assert_allclose(gamma(image, 1.0), image, atol=1e-7)
+    balanced = white_balance(image, (1.2, 1.0, 0.8))
+    np.testing.assert_allclose(balanced[..., 0], 1.2 * image[..., 0], rtol=1e-6)
+    np.testing.assert_allclose(balanced[..., 2], 0.8 * image[..., 2], rtol=1e-6)
+    grey = saturation(image, 0.0)
+    np.testing.assert_allclose(grey[..., 0], grey[..., 2], atol=1e-6)
+    np.testing.assert_allclose(grey.mean(axis=2), image.mean(axis=2), atol=1e-6)
+    np.testing.assert_allclose(saturation(image, 1.0), image, atol=1e-6)
+    vivid = saturation(image, 1.5)
+    assert np.ptp(vivid, axis=2).mean() > 1.4 * np.ptp(image, axis=2).mean()
+
+
+def test_led_colour_is_neutral_at_5500_k_and_warm_below() -> None:
+    np.testing.assert_allclose(led_colour(5500.0), (1.0, 1.0, 1.0))
+    b, g, r = led_colour(3000.0)
+    assert r > g > b
+    assert abs((b + g + r) / 3 - 1.0) < 1e-9
+    b, _, r = led_colour(8000.0)
+    assert b > r
+
+
+def test_defocus_spreads_a_point_into_a_disc() -> None:
+    point = np.zeros((21, 21, 3), np.float32)
+    point[10, 10] = 1.0
+    out = defocus(point, 3.0)
+    np.testing.assert_allclose(out.sum(axis=(0, 1)), 1.0, rtol=1e-5)
+    lit = out[..., 0] > 0
+    vv, uu = np.nonzero(lit)
+    assert np.hypot(vv - 10, uu - 10).max() <= 3.5
+    assert lit.sum() >= 25  # a disc, not a point
+    flat = np.full((21, 21, 3), 0.5, np.float32)
+    np.testing.assert_allclose(defocus(flat, 2.0), 0.5, atol=1e-6)
+
+
+def test_jpeg_loses_more_at_low_quality() -> None:
+    rng = np.random.default_rng(0)
+    image = np.asarray(
+        cv2.GaussianBlur(rng.integers(0, 256, (64, 64, 3)).astype(np.uint8), (0, 0), 1.5)
+    )
+    good = np.abs(jpeg(image, 95).astype(int) - image).mean()
+    poor = np.abs(jpeg(image, 20).astype(int) - image).mean()
+    assert good < poor
+    assert jpeg(image, 50).shape == image.shape
+
+
+def test_glare_spots_lie_on_the_knobs_and_washout_is_broad() -> None:
+    mask = np.zeros((64, 64), np.float32)
+    mask[10:20, 10:20] = 1.0
+    rng = np.random.default_rng(1)
+    lights = [glare_spots((64, 64), [mask], rng) for _ in range(20)]
+    assert any(light.max() >= 0.4 for light in lights)  # a knob lit (probability 0.6 each)
+    for light in lights:
+        assert light.min() >= 0.0
+        # every spot is centred on the knob: nothing beyond 3 sigma (12 px) of it
+        assert light[35:, :].max() == 0.0
+        assert light[:, 35:].max() == 0.0
+    patch = washout((64, 64), np.random.default_rng(2))
+    assert 0.2 <= patch.max() <= 0.7
+    assert (patch > 0.05 * patch.max()).mean() > 0.1
+
+
+def test_photometric_keeps_the_masks_and_changes_the_look() -> None:
+    sample = _square_sample()
+    image = np.asarray(cv2.resize(sample.image, INPUT_SIZE, interpolation=cv2.INTER_AREA))
+    masks = np.array([cv2.resize(m.astype(np.float32), INPUT_SIZE) for m in sample.masks])
+    before = masks.copy()
+    rng = np.random.default_rng(3)
+    outs = [_photometric(image, masks, rng, 8.0) for _ in range(12)]
+    np.testing.assert_array_equal(masks, before)
+    means = [float(o.mean()) for o in outs]
+    assert max(means) > 1.3 * min(means)  # exposure and gamma vary the brightness
+    for o in outs:
+        assert o.shape == image.shape
+        assert o.dtype == np.uint8
+
+
+def _square_sample() -> Sample:
+    """A white square knob (and its mask) on a dark grey ground, at CACHE_SIZE."""
+    w, h = CACHE_SIZE
+    mask = np.zeros((h, w), np.uint8)
+    mask[100:180, 120:220] = 1
+    image = np.full((h, w, 3), 40, np.uint8)
+    image[mask.astype(bool)] = 230
+    return Sample(image, mask[None])
+
+
+def test_masks_move_with_the_geometry() -> None:
+    sample = _square_sample()
+    scales = []
+    for seed in range(8):
+        image, masks = warp(sample, np.random.default_rng(seed))
+        bright = image[..., 0] > 135
+        warped = masks[0] > 0.5
+        iou = (bright & warped).sum() / (bright | warped).sum()
+        assert iou > 0.97
+        scales.append(float(np.sqrt(warped.sum() / sample.masks[0].sum())))
+    assert min(scales) >= SCALE_RANGE[0] * 0.95
+    assert max(scales) <= SCALE_RANGE[1] * 1.05
+    assert max(scales) / min(scales) > 1.2  # the scale varies that widely
+
+
+def test_scale_range_covers_the_camera_30_percent_nearer_or_farther() -> None:
+    assert SCALE_RANGE[0] <= 1 / 1.3
+    assert SCALE_RANGE[1] >= 1 / 0.7
+    assert EXPOSURE_RANGE == (0.4, 2.5)
+
+
+def test_augment_keeps_the_knob_where_its_targets_are() -> None:
+    x, y = augment(_square_sample(), np.random.default_rng(4), 8.0)
+    assert x.shape == (3, INPUT_SIZE[1], INPUT_SIZE[0])
+    assert y.shape == (4, INPUT_SIZE[1], INPUT_SIZE[0])
+    knob = (y[1] + y[2]) > 0.5
+    assert knob.sum() > 100
+    grey = x.mean(axis=0)
+    # whatever the look, the knob stays the brighter part of the frame
+    assert grey[knob].mean() > grey[~knob].mean()
+
+
+def test_training_renders_draw_random_looks_and_colours() -> None:
+    looks, colours = set(), set()
+    for i in range(12):
+        scene, view, look = random_view(np.random.default_rng([0, i]), i)
+        looks.add(look)
+        colours.add(scene.bricks[0].colour)
+        assert not look.is_default
+        assert RENDER_EXPOSURE[0] <= view.exposure <= RENDER_EXPOSURE[1]
+    assert len(looks) == 12
+    assert len(colours) >= 10
+    assert random_view(np.random.default_rng([0, 3]), 3) == random_view(
+        np.random.default_rng([0, 3]), 3
+    )
