@@ -372,7 +372,7 @@ def jpeg(image: U8, quality: int) -> U8:
 
 
 def glare_spots(
-    shape: tuple[int, int], masks: Sequence[NDArray[np.float32]], rng: np.random.Generator
+    shape: tuple[int, int], masks: Sequence[F32] | F32, rng: np.random.Generator
 ) -> F32:
     """Additive light ``(h, w)`` of the LED ring's reflections on glossy knobs: on each knob
     (probability 0.6) one to three small bright spots (sigma 1-4 px at ``INPUT_SIZE``, peak
@@ -409,7 +409,7 @@ def washout(shape: tuple[int, int], rng: np.random.Generator) -> F32:
 
 
 def _photometric(
-    image: U8, masks: Sequence[NDArray[np.float32]], rng: np.random.Generator, hue_range: float
+    image: U8, masks: Sequence[F32] | F32, rng: np.random.Generator, hue_range: float
 ) -> U8:
     """A camera and light other than the frame's own, in the physical order: hue rotation
     (OpenCV units, 0-180, up to ``hue_range``), LED colour temperature (``KELVIN_RANGE``)

@@ -150,9 +150,8 @@ def test_defocus_spreads_a_point_into_a_disc() -> None:
 
 def test_jpeg_loses_more_at_low_quality() -> None:
     rng = np.random.default_rng(0)
-    image = np.asarray(
-        cv2.GaussianBlur(rng.integers(0, 256, (64, 64, 3)).astype(np.uint8), (0, 0), 1.5)
-    )
+    noise = rng.integers(0, 256, (64, 64, 3)).astype(np.uint8)
+    image = np.asarray(cv2.GaussianBlur(noise, (0, 0), 1.5), np.uint8)
     good = np.abs(jpeg(image, 95).astype(int) - image).mean()
     poor = np.abs(jpeg(image, 20).astype(int) - image).mean()
     assert good < poor
@@ -177,8 +176,10 @@ def test_glare_spots_lie_on_the_knobs_and_washout_is_broad() -> None:
 
 def test_photometric_keeps_the_masks_and_changes_the_look() -> None:
     sample = _square_sample()
-    image = np.asarray(cv2.resize(sample.image, INPUT_SIZE, interpolation=cv2.INTER_AREA))
-    masks = np.array([cv2.resize(m.astype(np.float32), INPUT_SIZE) for m in sample.masks])
+    image = np.asarray(cv2.resize(sample.image, INPUT_SIZE, interpolation=cv2.INTER_AREA), np.uint8)
+    masks = np.array(
+        [cv2.resize(m.astype(np.float32), INPUT_SIZE) for m in sample.masks], np.float32
+    )
     before = masks.copy()
     rng = np.random.default_rng(3)
     outs = [_photometric(image, masks, rng, 8.0) for _ in range(12)]
