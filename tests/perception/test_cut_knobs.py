@@ -1,0 +1,59 @@
+"""Knobs cut by the frame edge before their widest row: the centre from the visible arc."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from perception.camera import CameraConfig, Intrinsics
+from perception.knob_fit import fit_knob, fit_knobs, from_visible_edge, refine_lines
+from sim.eif_render import render
+from sim.eif_scene import BRICK_COLOURS, EifScene, SceneBrick, ToolView
+
+CAMERA = CameraConfig()
+
+
+def _cut_frame(
+    dx_mm: float, rows: int
+) -> tuple[CameraConfig, list[np.ndarray], list[tuple[float, float]]]:
+    """A rendered aligned pair seen 1 mm off in x, its masks cut to the first ``rows`` rows
+    (the frame edge there), with a config of that frame (the same principal point)."""
+    brick = SceneBrick("2x4", 20, 20, rot=90, colour=BRICK_COLOURS["red"])
+    x, y = brick.pair_midpoint_mm(1)
+    frame = render(EifScene((brick,)), ToolView(x + dx_mm, y, seed=1), CAMERA)
+    assert frame.target is not None
+    knobs = [frame.knobs[i] for i in frame.target.knobs]
+    cx, cy = CAMERA.intrinsics.centre
+    intr = Intrinsics(width=640, height=rows, cx=cx, cy=cy)
+    config = CAMERA.model_copy(update={"intrinsics": intr})
+    masks = [np.ascontiguousarray(k.mask[:rows]) for k in knobs]
+    return config, masks, [k.centre_px for k in knobs]
+
+
+@pytest.mark.parametrize("dx_mm", [-1.0, 1.0])
+def test_a_knob_cut_before_its_widest_row_is_fitted_from_its_visible_arc(dx_mm: float) -> None:
+    config, masks, truth = _cut_frame(dx_mm, rows=330)
+    lower = max(range(2), key=lambda i: truth[i][1])
+    assert truth[lower][1] > 330 + 30  # the frame edge cuts it above its centre row
+    knobs = sorted(fit_knobs(masks, config), key=lambda k: k.v)
+    fitted = knobs[-1]
+    assert math.dist((fitted.u, fitted.v), truth[lower]) < 1.5
+    # the bounding line alone (Algorithm 1) puts it at the chord's end, px away
+    centre = config.pair_reference_px
+    raw = refine_lines(
+        masks[lower], fit_knob(masks[lower], centre, config.expected_knob_area_px()), centre
+    )
+    assert abs(raw.u - truth[lower][0]) > 3 * abs(fitted.u - truth[lower][0])
+    assert abs(raw.u - truth[lower][0]) > 2.0
+    # the knob above, whole, is left as Algorithm 1 fits it
+    upper = knobs[0]
+    assert math.dist((upper.u, upper.v), truth[1 - lower]) < 1.5
+
+
+def test_a_knob_whose_widest_row_is_visible_is_not_changed() -> None:
+    config, masks, _ = _cut_frame(1.0, rows=480)
+    for m in masks:
+        knob = fit_knobs([m], config)[0]
+        assert from_visible_edge(m, knob) == knob
