@@ -99,6 +99,12 @@ class CameraConfig(StrictModel):
         "fraction (the camera nearer or farther: z calibration, seating); its height is "
         "measured and the knobs fitted again there (0: the peek height only)",
     )
+    opening_mask: str | None = Field(
+        default=None,
+        description="image file of the tool's opening at the intrinsics' size (non-zero: "
+        "seen through the tool); a knob's bounding lines are read only away from the tool "
+        "(perception/opening.py; default: only the frame's border)",
+    )
     frames: FramePolicy = Field(
         default="resize",
         description="a frame of another size than the intrinsics': resize (same aspect only),"

@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from eif_exec.core.errors import PerceptionError
+from perception import opening
 from perception.camera import CameraConfig
 from perception.segment.base import Mask
 
@@ -49,9 +50,6 @@ MIN_MASK_PX = 20
 REFINE_SPAN = 0.6
 """Rows (columns) within this fraction of the radius from the centre refine a line."""
 REFINE_MIN_ROWS = 8
-CUT_MARGIN_PX = 2.0
-"""A knob whose centre lies this near the frame edge or beyond it is cut before its widest
-row: ``from_visible_edge`` reads its other coordinate from the visible arc."""
 ARC_SPAN = 0.95
 """Rows within this fraction of the radius from the centre row read the visible arc."""
 
@@ -314,6 +312,8 @@ def fit_knobs(
     too small to fit are skipped. Each knob's ``mask_index`` is its mask's place in
     ``masks``."""
     out: list[Knob] = []
+    if masks:
+        opening.blocked(config, masks[0].shape)  # a bad opening mask is an error, not noise
     for i, m in enumerate(masks):
         try:
             out.append(fit_mask(m, i, config, height_mm))
@@ -337,51 +337,68 @@ def fit_mask(
     x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
     box = (x, y, w, h)
     knob = fit_knob(mask, centre, area, alpha=fit.alpha, beta=fit.beta, box=box, sides=sides)
-    return from_visible_edge(mask, refine_lines(mask, replace(knob, mask_index=index), centre, box))
+    knob = refine_lines(mask, replace(knob, mask_index=index), centre, box)
+    return from_visible_edge(mask, knob, opening.blocked(config, mask.shape))
 
 
-def from_visible_edge(mask: Mask, knob: Knob) -> Knob:
-    """``knob`` with a trusted line the frame edge cut away replaced by its visible edge.
+def from_visible_edge(mask: Mask, knob: Knob, blocked: Mask | None = None) -> Knob:
+    """``knob`` with a trusted line that the frame edge or the tool cut away replaced by its
+    visible edge.
 
     A bounding line is the circle's tangent only where the circle reaches it: for the
-    vertical line, at the centre's row. When the frame edge cuts the knob before that row
-    (its centre lies outside the frame, or within ``CUT_MARGIN_PX`` of the edge), the
-    mask's extreme column is a chord's end, short of the tangent, and the centre would
-    follow it. Then each row of the mask's trusted side (away from the cut edge, within
-    ``ARC_SPAN`` r of the centre row) says where the centre is, ``u = u_edge + su *
-    sqrt(r^2 - (v - v_c)^2)`` with the other line's centre coordinate and the radius kept,
-    and their median replaces it; likewise for the horizontal line and columns. Knobs
-    without known sides, or with too few rows, are returned as they are.
+    vertical line, at the centre's row. When that tangent point is ``blocked`` (default:
+    within ``opening.CUT_MARGIN_PX`` of the frame's border or beyond it; ``opening.blocked``
+    adds the tool), the mask's extreme column is a chord's end, short of the tangent, and
+    the centre would follow it. Then each row of the mask's trusted side whose boundary
+    pixel is not blocked (within ``ARC_SPAN`` r of the centre row) says where the centre
+    is, ``u = u_edge + su * sqrt(r^2 - (v - v_c)^2)`` with the other centre coordinate and
+    the radius kept, and their median replaces it; likewise for the horizontal line and
+    columns. Knobs without known sides, or with too few such rows, are returned as they are.
     """
     if not (knob.su and knob.sv):
         return knob
     h, w = mask.shape
+    if blocked is None:
+        blocked = opening.border((h, w))
     u, v = knob.u, knob.v
-    if not CUT_MARGIN_PX <= v <= h - 1 - CUT_MARGIN_PX:
-        u = _centre_from_arc(mask, v, knob.r, knob.su, u)
-    if not CUT_MARGIN_PX <= u <= w - 1 - CUT_MARGIN_PX:
-        v = _centre_from_arc(mask.T, u, knob.r, knob.sv, v)
+    if _is_blocked(blocked, knob.u - knob.su * knob.r, knob.v):
+        u = _centre_from_arc(mask, blocked, v, knob.r, knob.su, u)
+    if _is_blocked(blocked, knob.u, knob.v - knob.sv * knob.r):
+        v = _centre_from_arc(mask.T, blocked.T, knob.u, knob.r, knob.sv, v)
     if (u, v) == (knob.u, knob.v):
         return knob
     return replace(knob, u=u, v=v)
 
 
-def _centre_from_arc(mask: Mask, centre_row: float, r: float, side: int, fallback: float) -> float:
+def _is_blocked(blocked: Mask, u: float, v: float) -> bool:
+    """Whether the point (u, v) px is blocked or outside the frame."""
+    h, w = blocked.shape
+    iu, iv = round(u), round(v)
+    return not (0 <= iu < w and 0 <= iv < h) or bool(blocked[iv, iu])
+
+
+def _centre_from_arc(
+    mask: Mask, blocked: Mask, centre_row: float, r: float, side: int, fallback: float
+) -> float:
     """The centre's column from the boundary on ``side`` (+1: the low-column side) of each
-    visible row near ``centre_row`` (rows at the frame's first and last excluded: cut)."""
+    row near ``centre_row`` whose boundary pixel is not ``blocked``."""
     h = mask.shape[0]
-    first = max(1, math.ceil(centre_row - ARC_SPAN * r))
-    last = min(h - 1, math.floor(centre_row + ARC_SPAN * r) + 1)
+    first = max(0, math.ceil(centre_row - ARC_SPAN * r))
+    last = min(h, math.floor(centre_row + ARC_SPAN * r) + 1)
     if last - first < REFINE_MIN_ROWS:
         return fallback
     band = mask[first:last]
+    rows = np.arange(first, last)
     filled = band.any(axis=1)
-    if np.count_nonzero(filled) < REFINE_MIN_ROWS:
-        return fallback
     if side > 0:
-        edge = band.argmax(axis=1)[filled] - 0.5  # the outer edge of the boundary pixel
+        col = band.argmax(axis=1)
+        edge = col - 0.5  # the outer edge of the boundary pixel
     else:
-        edge = band.shape[1] - band[:, ::-1].argmax(axis=1)[filled] - 0.5
-    rows = np.arange(first, last, dtype=np.float64)[filled]
-    half = np.sqrt(np.maximum(r * r - (rows - centre_row) ** 2, 0.0))
-    return float(np.median(edge + side * half))
+        col = band.shape[1] - 1 - band[:, ::-1].argmax(axis=1)
+        edge = col + 0.5
+    keep = filled & ~blocked[rows, col]
+    if np.count_nonzero(keep) < REFINE_MIN_ROWS:
+        return fallback
+    dv = rows[keep].astype(np.float64) - centre_row
+    half = np.sqrt(np.maximum(r * r - dv**2, 0.0))
+    return float(np.median(edge[keep] + side * half))

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from eif_exec.core.errors import PerceptionError
+from perception import opening
 from perception.camera import CameraConfig
 from perception.frames import conform
 from perception.knob_fit import Knob, fit_knobs
@@ -115,7 +116,11 @@ class Perception:
     """The perception pipeline for one camera and tool calibration."""
 
     def __init__(self, config: CameraConfig, segmenter: Segmenter | None = None) -> None:
+        """``PerceptionError`` when the config's tool opening mask cannot be read or is not
+        of the intrinsics' size (``perception.opening``)."""
         self.config = config
+        intr = config.intrinsics
+        opening.blocked(config, (intr.height, intr.width))
         self.segmenter = segmenter if segmenter is not None else make_segmenter(config)
 
     def conform(self, image: Image) -> Image:

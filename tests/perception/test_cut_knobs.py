@@ -1,14 +1,19 @@
-"""Knobs cut by the frame edge before their widest row: the centre from the visible arc."""
+"""Knobs cut by the frame edge or the tool before their widest row: the centre from the
+visible arc; the tool's opening as a calibrated mask."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
+from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig, Intrinsics
 from perception.knob_fit import fit_knob, fit_knobs, from_visible_edge, refine_lines
+from perception.pipeline import Perception
 from sim.eif_render import render
 from sim.eif_scene import BRICK_COLOURS, EifScene, SceneBrick, ToolView
 
@@ -57,3 +62,33 @@ def test_a_knob_whose_widest_row_is_visible_is_not_changed() -> None:
     for m in masks:
         knob = fit_knobs([m], config)[0]
         assert from_visible_edge(m, knob) == knob
+
+
+def test_a_knob_cut_by_the_tool_is_fitted_away_from_the_opening_mask(tmp_path: Path) -> None:
+    """A knob whose centre row lies in the tool's bore: with the calibrated opening mask
+    its centre comes from the arc visible through the opening; without it, from the chord
+    the bore leaves."""
+    brick = SceneBrick("2x4", 20, 20, rot=90, colour=BRICK_COLOURS["red"])
+    x, y = brick.pair_midpoint_mm(1)
+    frame = render(EifScene((brick,)), ToolView(x + 0.8, y + 2.9, seed=1), CAMERA)
+    path = tmp_path / "opening.png"
+    cv2.imwrite(str(path), frame.opening.astype(np.uint8) * 255)
+    config = CAMERA.model_copy(update={"opening_mask": str(path)})
+    lower = max(frame.knobs, key=lambda k: k.centre_px[1] if k.brick == 0 else -1)
+    assert not frame.opening[round(lower.centre_px[1]), round(lower.centre_px[0] - lower.radius_px)]
+    with_mask = fit_knobs([lower.mask], config)[0]
+    without = fit_knobs([lower.mask], CAMERA)[0]
+    err = abs(with_mask.u - lower.centre_px[0])
+    assert err < 1.5
+    assert abs(without.u - lower.centre_px[0]) > 3 * err
+
+
+def test_an_opening_mask_of_another_size_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "opening.png"
+    cv2.imwrite(str(path), np.full((100, 120), 255, np.uint8))
+    config = CAMERA.model_copy(update={"opening_mask": str(path)})
+    with pytest.raises(PerceptionError, match=r"opening.png.*120x100 px, the frame 640x480"):
+        Perception(config, segmenter=object())  # type: ignore[arg-type]
+    missing = CAMERA.model_copy(update={"opening_mask": str(tmp_path / "none.png")})
+    with pytest.raises(PerceptionError, match=r"none\.png: the tool's opening mask is missing"):
+        fit_knobs([np.ones((480, 640), bool)], missing)
