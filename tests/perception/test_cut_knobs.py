@@ -13,6 +13,7 @@ import pytest
 from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig, Intrinsics
 from perception.knob_fit import fit_knob, fit_knobs, from_visible_edge, refine_lines
+from perception.pair import locate_pair
 from perception.pipeline import Perception
 from sim.eif_render import render
 from sim.eif_scene import BRICK_COLOURS, EifScene, SceneBrick, ToolView
@@ -92,3 +93,12 @@ def test_an_opening_mask_of_another_size_is_refused(tmp_path: Path) -> None:
     missing = CAMERA.model_copy(update={"opening_mask": str(tmp_path / "none.png")})
     with pytest.raises(PerceptionError, match=r"none\.png: the tool's opening mask is missing"):
         fit_knobs([np.ones((480, 640), bool)], missing)
+
+
+def test_the_pair_of_a_cut_knob_keeps_its_midpoint() -> None:
+    """Through the pair (both knobs with one shared radius): the midpoint of a pair whose
+    lower knob the frame edge cuts above its centre row."""
+    config, masks, truth = _cut_frame(1.0, rows=330)
+    pair, _ = locate_pair(masks, fit_knobs(masks, config), config)
+    midpoint = ((truth[0][0] + truth[1][0]) / 2, (truth[0][1] + truth[1][1]) / 2)
+    assert math.dist(pair.midpoint_px, midpoint) < 1.0  # 6.4 px from the bounding lines alone
