@@ -73,7 +73,7 @@ def test_backends_are_chosen_by_config(tmp_path: Path) -> None:
     assert [str(i).split("/")[-1] for i in info.value.issues] == [
         "camera.yaml:1:18: intrinsics.fx: input should be greater than 0, got -1",
         "camera.yaml:2:1: unknown key 'peek_hieght_mm'; expected one of: intrinsics, "
-        "peek_height_mm, calibration, knob_fit, segmentation, pitch_range, frames",
+        "peek_height_mm, calibration, knob_fit, segmentation, pitch_range, opening_mask, frames",
     ]
 
 
