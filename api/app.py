@@ -1,11 +1,12 @@
 """The app factory: ``create_app(settings)`` (nothing is built at import time).
 
 The lifespan builds what the app serves and takes it down again: the SQLite store under
-``settings.data_dir``, the cell (from ``settings.cell_config``, or with ``settings.sim`` the
-simulated cell in-process on ephemeral ports, staged for each job), the ``CellService`` that
-queues and runs jobs on it, and the metrics. At shutdown open event and camera streams end,
-the running job stops at its next safe point (left ``interrupted``: resumable), the devices
-disconnect and the store closes.
+``settings.data_dir``, the cell's worker process (``api.embedded``: the cell from
+``settings.cell_config``, or with ``settings.sim`` the simulated cell on ephemeral ports,
+staged for each job, with the ``CellService`` that queues and runs jobs on it; with
+``settings.one_process`` all of that in this process), and the metrics. At shutdown open
+event and camera streams end, the running job stops at its next safe point (left
+``interrupted``: resumable), the devices disconnect, the worker exits and the store closes.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from starlette.concurrency import run_in_threadpool
 
 from api import errors
 from api._fastapi import FastAPI, JSONResponse, StaticFiles
+from api.embedded import WORKER_START_S, WorkerCell, start_worker, store_location
 from api.fleet import FleetDesk
 from api.hub import EventHub, StoreFeed
 from api.metrics import Metrics
@@ -33,6 +35,7 @@ from eif_exec import __version__
 from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.core.errors import EifError
 from eif_exec.executor.cellservice import CellService
+from eif_exec.executor.link import ServiceCell
 from eif_exec.store import open_store
 
 log = logging.getLogger(__name__)
@@ -48,7 +51,8 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 
 def build_state(settings: Settings, hub: EventHub) -> ServiceState:
-    """Open the store, bring the cell up and start the service (undone on any failure);
+    """Open the store, start the cell's worker process (``api.embedded``; with
+    ``one_process`` bring the cell up and start its service here) (undone on any failure);
     the job events reach the SSE streams through ``hub``. Without a cell (neither ``sim``
     nor ``cell_config``) the app is an API of the workers on a shared store, its events
     heard through the store's notifications."""
@@ -57,6 +61,19 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
         store = open_store(settings.store or settings.data_dir / STORE_FILE)
         undo.callback(store.close)
         library = PlanLibrary.from_folder(settings.plan_library)
+        if (settings.sim or settings.cell_config is not None) and not settings.one_process:
+            link = start_worker(settings, store_location(settings, settings.data_dir / STORE_FILE))
+            undo.callback(link.close)
+            link.listeners.append(hub.publish)
+            info = link.wait_hello(WORKER_START_S)
+            desk = WorkerCell(store, library.load, link, info)
+            state = ServiceState(
+                settings=settings, store=store, service=desk, local=None, cell=desk,
+                metrics=Metrics(store), library=library, hub=hub,
+            )  # fmt: skip
+            link.listeners.append(state.on_event)
+            state.resources = undo.pop_all()
+            return state
         sim = None
         source: LocalCell | Path
         if settings.sim:
@@ -83,7 +100,7 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
             undo.callback(stop)
             state = ServiceState(
                 settings=settings, store=store, service=FleetDesk(store, library.load),
-                local=None, metrics=Metrics(store), library=library, hub=hub,
+                local=None, cell=None, metrics=Metrics(store), library=library, hub=hub,
             )  # fmt: skip
             state.resources = undo.pop_all()
             return state
@@ -95,7 +112,8 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
         )  # fmt: skip
         state = ServiceState(
             settings=settings, store=store, service=service, local=service,
-            metrics=Metrics(store), library=library, hub=hub, sim=sim, last_fault=opened.fault,
+            cell=ServiceCell(service, sim is not None, opened.fault),
+            metrics=Metrics(store), library=library, hub=hub, sim=sim,
         )  # fmt: skip
         service.subscribe(state.on_event)
         service.subscribe(hub.publish)

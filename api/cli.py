@@ -24,6 +24,12 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
     )
     sp.add_argument("--config", metavar="FILE", help="settings YAML (EIF_* variables override)")
     sp.add_argument("--plans", metavar="DIR", help="plan library that submitted plans may include")
+    sp.add_argument(
+        "--one-process",
+        action="store_true",
+        default=None,
+        help="run the cell in this process, not in a worker process of its own",
+    )
 
 
 def serve(args: argparse.Namespace, out: TextIO) -> int:
@@ -38,6 +44,7 @@ def serve(args: argparse.Namespace, out: TextIO) -> int:
     settings = load_settings(
         args.config, sim=args.sim, cell_config=args.cell, host=args.host, port=args.port,
         data_dir=args.data, plan_library=args.plans, store=args.store,
+        one_process=args.one_process,
     )  # fmt: skip
     if not settings.sim and settings.cell_config is None and not is_shared(settings.store):
         print(

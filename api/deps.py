@@ -16,8 +16,7 @@ from fastapi.security import APIKeyHeader
 from starlette.concurrency import run_in_threadpool
 
 from api._fastapi import Depends, HTTPException, Request
-from api.state import ServiceState
-from eif_exec.executor.cellservice import CellService
+from api.state import CellFace, ServiceState
 from eif_exec.store.base import JobStore, NotFoundError
 
 API_KEY_HEADER = "X-API-Key"
@@ -47,22 +46,22 @@ class NoCellError(NotFoundError):
     """A request about the cell to an API process that runs none (a fleet's API)."""
 
 
-def local_service(state: ServiceState) -> CellService:
-    """The cell service of this process (``NoCellError``, a 404, when it runs no cell)."""
-    if state.local is None:
+def app_cell(state: ServiceState) -> CellFace:
+    """The app's cell (``NoCellError``, a 404, when it has none: a fleet's API)."""
+    if state.cell is None:
         raise NoCellError(
             "no cell in this process: it is the API of the workers on its store; their cells"
             " are at /api/v1/cells"
         )
-    return state.local
+    return state.cell
 
 
-async def get_service(state: StateDep) -> CellService:
-    return local_service(state)
+async def get_service(state: StateDep) -> CellFace:
+    return app_cell(state)
 
 
 StoreDep = Annotated[JobStore, Depends(get_store)]
-ServiceDep = Annotated[CellService, Depends(get_service)]
+ServiceDep = Annotated[CellFace, Depends(get_service)]
 
 
 async def require_api_key(

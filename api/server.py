@@ -22,7 +22,7 @@ from api.app import create_app
 from api.settings import Settings
 from eif_exec.core.errors import EifError
 
-STARTUP_TIMEOUT_S = 30.0
+STARTUP_TIMEOUT_S = 240.0  # the lifespan waits for the worker process's cell
 GRACEFUL_SHUTDOWN_S = 3
 
 

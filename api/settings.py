@@ -72,6 +72,12 @@ class Settings(BaseSettings):
     sse_heartbeat_s: Annotated[float, Field(gt=0, le=300)] = 15.0
     mjpeg_fps: Annotated[float, Field(gt=0, le=30)] = 4.0
     record: bool = Field(default=True, description="record every job as MCAP")
+    one_process: bool = Field(
+        default=False,
+        description="run the cell (executor, perception, the simulator) in the API's process "
+        "instead of a worker process of its own (tests that reach into the simulator; the "
+        "API then competes with the executor for the GIL)",
+    )
 
     @field_validator("api_keys", "allowed_hosts", "allowed_origins", mode="before")
     @classmethod

@@ -5,19 +5,35 @@ from __future__ import annotations
 import contextlib
 import threading
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from api.fleet import JobDesk
 from api.hub import EventHub
 from api.metrics import Metrics
 from api.plan_input import PlanLibrary
 from api.settings import Settings
-from eif_exec.events import DeviceFaulted, Event, FrameEvent
-from eif_exec.executor.cellservice import CellService
+from eif_exec.core.geometry import Pose
+from eif_exec.events import Event, FrameEvent
+from eif_exec.executor.cellservice import CellService, LiveFrame
+from eif_exec.executor.link import CellStatus
 from eif_exec.store.base import JobStore
 
 if TYPE_CHECKING:
     from sim.cell import SimCell
+
+
+class CellFace(Protocol):
+    """What the cell routes ask of the app's cell (``link.ServiceCell`` in this process,
+    ``embedded.WorkerCell`` in the worker process)."""
+
+    @property
+    def name(self) -> str: ...
+
+    def status(self) -> CellStatus: ...
+
+    def capture(self) -> LiveFrame: ...
+
+    def jog(self, dx_mm: float = 0.0, dy_mm: float = 0.0, dyaw_deg: float = 0.0) -> Pose: ...
 
 
 @dataclass
@@ -30,20 +46,20 @@ class ServiceState:
     service: JobDesk
     """The job requests: the local cell's ``CellService``, or a ``FleetDesk`` (no cell)."""
     local: CellService | None
-    """The cell this process runs (``None``: an API of workers elsewhere)."""
+    """The cell service this process runs (``--one-process``; ``None``: the cell runs in a
+    worker process, or this is an API of workers elsewhere)."""
+    cell: CellFace | None
+    """The cell of this app, here or in its worker process (``None``: a fleet's API)."""
     metrics: Metrics
     library: PlanLibrary
     hub: EventHub
     """The job events, handed to the loop once each, for the SSE streams."""
     sim: SimCell | None = None
     closing: threading.Event = field(default_factory=threading.Event)
-    last_fault: str | None = None
     resources: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
     """What ``close_state`` undoes after the service stops: the cell, the simulated cell,
     the store (in reverse order of opening)."""
 
     def on_event(self, event: Event | FrameEvent) -> None:
-        """The service listener: metrics and the last device fault (worker thread)."""
+        """The service listener: the metrics (the worker's or the link's thread)."""
         self.metrics.on_event(event)
-        if isinstance(event, DeviceFaulted):
-            self.last_fault = event.message

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import time
 from collections.abc import AsyncIterator
 
@@ -11,7 +10,7 @@ from starlette.concurrency import run_in_threadpool
 
 from api._fastapi import APIRouter, Response, StreamingResponse
 from api.convert import API, pose_out
-from api.deps import Guarded, ServiceDep, StateDep, local_service, read
+from api.deps import Guarded, ServiceDep, StateDep, app_cell, read
 from api.errors import AUTH, CONFLICT, INVALID, UNAVAILABLE
 from api.overlay import annotate_jpeg
 from api.schemas import (
@@ -49,34 +48,22 @@ def _device(kind: str, connected: bool) -> DeviceOut:
 
 
 def _cell_status(state: ServiceState) -> CellOut:
-    service = local_service(state)
-    cell = service.cell
-    tcp_pose = tool_status = None
-    fault = state.last_fault
-    if cell.arm.is_connected:
-        try:
-            tcp_pose = pose_out(cell.arm.tcp_pose())
-        except DeviceError as exc:
-            fault = str(exc)
-    if cell.tool.is_connected:
-        try:
-            tool_status = dataclasses.asdict(cell.tool.status())
-        except DeviceError as exc:
-            fault = str(exc)
+    st = app_cell(state).status()
+    types, connected = st.device_types, st.connected
     return CellOut(
-        name=cell.name,
-        simulated=state.sim is not None,
+        name=st.name,
+        simulated=st.simulated,
         devices=DevicesOut(
-            arm=_device(cell.device_types["arm"], cell.arm.is_connected),
-            tool=_device(cell.device_types["tool"], cell.tool.is_connected),
-            camera=_device(cell.device_types["camera"], cell.camera.is_connected),
+            arm=_device(types["arm"], connected["arm"]),
+            tool=_device(types["tool"], connected["tool"]),
+            camera=_device(types["camera"], connected["camera"]),
         ),
-        tcp_pose=tcp_pose,
-        tool_status=tool_status,
-        last_fault=fault if service.connection_error is None else service.connection_error,
-        running_job=service.running,
-        connection=service.connection,
-        reconnect_attempts=service.reconnect_attempts,
+        tcp_pose=None if st.tcp_pose is None else pose_out(st.tcp_pose),
+        tool_status=st.tool_status,
+        last_fault=st.last_fault,
+        running_job=st.running_job,
+        connection=st.connection,
+        reconnect_attempts=st.reconnect_attempts,
     )
 
 
@@ -165,13 +152,13 @@ def camera_jpg(service: ServiceDep) -> Response:
     },
 )
 async def camera_mjpg(state: StateDep) -> StreamingResponse:
-    local_service(state)  # a 404 before the stream starts when this process has no cell
+    app_cell(state)  # a 404 before the stream starts when this process has no cell
     period = 1.0 / state.settings.mjpeg_fps
 
     async def parts() -> AsyncIterator[bytes]:
         while not state.closing.is_set():
             try:
-                jpeg, headers = await run_in_threadpool(_frame, local_service(state))
+                jpeg, headers = await run_in_threadpool(_frame, app_cell(state))
             except DeviceError:
                 return
             head = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n"

@@ -7,11 +7,17 @@ cell left unfinished, and reports what it does every second (``GET /api/v1/cells
 runs until SIGINT or SIGTERM, then stops the running job at its next safe point (left
 ``interrupted``: the next worker of the cell resumes it). The API is a separate process:
 ``eif-exec serve --store URL``.
+
+``eif-exec serve --sim | --cell`` starts one itself (``--link FD``: the socket pair of
+``eif_exec.executor.link``): its events and the cell's requests go over that link, the
+interrupted jobs of its cell wait for the user's resume, and it stops when the link closes
+or its parent dies.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import socket
@@ -22,7 +28,9 @@ from types import FrameType
 from typing import TextIO
 
 from eif_exec.cell.open import LocalCell, open_cell
-from eif_exec.executor.cellservice import CellService
+from eif_exec.core.errors import EifError
+from eif_exec.executor.cellservice import CellService, PlanLoader, default_loader
+from eif_exec.executor.link import CellInfo, ServiceCell, WorkerEnd, send_failure
 from eif_exec.store import open_store
 
 
@@ -37,12 +45,33 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         help="the shared store: postgresql://user@host:port/db (or an SQLite file)",
     )
     sp.add_argument(
-        "--name", required=True, help="the cell's name in the fleet (POST /jobs?cell=NAME)"
+        "--name",
+        help="the cell's name in the fleet (POST /jobs?cell=NAME; default: the cell config's)",
     )
     sp.add_argument("--data", default="eif-data", metavar="DIR", help="recordings (./eif-data)")
     sp.add_argument("--no-record", action="store_true", help="do not record jobs as MCAP")
     sp.add_argument("--time-scale", type=float, help="with --sim: simulated seconds per second")
     sp.add_argument("--seed", type=int, help="with --sim: the physics' seed")
+    sp.add_argument(
+        "--calibration-error", type=float, metavar="MM", help="with --sim: the plates' error"
+    )
+    sp.add_argument("--plans", metavar="DIR", help="plan library that queued plans may include")
+    sp.add_argument(
+        "--link",
+        type=int,
+        metavar="FD",
+        help="(eif-exec serve) an inherited socket to the API process that started this worker",
+    )
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGTERM when the process that started this one dies (the link's end of file
+    says the same, a moment later)."""
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
 
 
 def worker_id(name: str) -> str:
@@ -51,7 +80,8 @@ def worker_id(name: str) -> str:
 
 
 def run_worker(args: argparse.Namespace, out: TextIO, stop: threading.Event | None = None) -> int:
-    """Run until SIGINT/SIGTERM (or ``stop``, for tests); exit 0, 1 on a store error."""
+    """Run until SIGINT/SIGTERM (or ``stop``, for tests; or the link's end); exit 0, 1 on
+    a store error."""
     stop = stop or threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -60,30 +90,71 @@ def run_worker(args: argparse.Namespace, out: TextIO, stop: threading.Event | No
     if threading.current_thread() is threading.main_thread():
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, _on_signal)
+    link = None
+    if args.link is not None:
+        _die_with_parent()
+        link = socket.socket(fileno=args.link)
+    try:
+        return _run(args, out, stop, link)
+    except EifError as exc:
+        if link is not None:
+            send_failure(link, str(exc))
+        raise
+    finally:
+        if link is not None:
+            link.close()
+
+
+def _loader(plans: str | None) -> PlanLoader:
+    if plans is None:
+        return default_loader
+    from api.plan_input import PlanLibrary
+
+    return PlanLibrary.from_folder(Path(plans)).load
+
+
+def _run(
+    args: argparse.Namespace, out: TextIO, stop: threading.Event, link: socket.socket | None
+) -> int:
     sim = None
     source: LocalCell | Path
     if args.sim:
         from sim.cell import SimCell
         from sim.config import SimConfig
 
-        update = {"time_scale": args.time_scale, "seed": args.seed}
+        update = {
+            "time_scale": args.time_scale, "seed": args.seed,
+            "calibration_error_mm": args.calibration_error,
+        }  # fmt: skip
         sim = SimCell(SimConfig(**{k: v for k, v in update.items() if v is not None}))
         source = sim
     else:
         source = Path(args.cell)
     data = Path(args.data)
+    loader = _loader(args.plans)
     with open_store(args.store) as store, open_cell(source, require_connected=False) as opened:
-        opened.cell.name = args.name
+        if args.name is not None:
+            opened.cell.name = args.name
+        name = opened.cell.name
         service = CellService(
             store, opened.cell, data, stage=sim.stage if sim is not None else None,
-            record=not args.no_record, worker=worker_id(args.name),
+            record=not args.no_record, loader=loader, worker=worker_id(name),
+            resume_left=link is None,
         )  # fmt: skip
+        face = ServiceCell(service, sim is not None, opened.fault)
         service.start()
+        end = None
         try:
-            print(f"eif-exec worker: cell {args.name} as {service.worker}", file=out, flush=True)
+            if link is not None:
+                end = WorkerEnd(link, face, on_close=stop.set)
+                cell = opened.cell
+                end.start(CellInfo(name, cell.board, cell.stock, sim is not None, os.getpid()))
+            print(f"eif-exec worker: cell {name} as {service.worker}", file=out, flush=True)
             while not stop.wait(0.5):  # a signal handler runs between the waits
                 pass
         finally:
             service.stop()
-    print(f"eif-exec worker: cell {args.name} stopped", file=sys.stderr)
+            if end is not None:
+                end.close()
+    print(f"eif-exec worker: cell {name} stopped", file=sys.stderr)
     return 0

@@ -96,6 +96,7 @@ class CellService:
         record: bool = True,
         loader: PlanLoader = default_loader,
         worker: str | None = None,
+        resume_left: bool = True,
     ) -> None:
         self.store, self.cell, self.data_dir = store, cell, data_dir
         self.executor = executor or cell.executor
@@ -104,6 +105,9 @@ class CellService:
         self.loader = loader
         self.worker = worker
         """This worker's name in a fleet (``None``: the one service of its store)."""
+        self.resume_left = resume_left
+        """A fleet worker: resume its cell's interrupted jobs at start (the embedded
+        default's worker leaves them to the user: ``POST /jobs/{id}/resume``)."""
         self._release_cell: Callable[[], None] | None = None
         self._stop_listening: Callable[[], None] | None = None
         self._heartbeat: threading.Thread | None = None
@@ -142,9 +146,10 @@ class CellService:
             name = self.cell.name
             self._release_cell = self.store.lock_cell(name)
             self.store.mark_interrupted(f"worker of {name} restarted", cell=name)
-            left = self.store.list_jobs(["interrupted"], limit=500)
-            self._resume = [j.id for j in reversed(left) if j.cell == name]
-            self._stop_listening = self.store.listen(lambda _job, _seq: None, self._on_queue)
+            if self.resume_left:
+                left = self.store.list_jobs(["interrupted"], limit=500)
+                self._resume = [j.id for j in reversed(left) if j.cell == name]
+            self._stop_listening = self.store.listen(lambda _job, _seq: None, self.queue_changed)
             self._heartbeat = threading.Thread(
                 target=self._beat, name="cell-heartbeat", daemon=True
             )
@@ -152,7 +157,9 @@ class CellService:
         self._thread = threading.Thread(target=self._work, name="cell-worker", daemon=True)
         self._thread.start()
 
-    def _on_queue(self, job_id: str) -> None:
+    def queue_changed(self, job_id: str) -> None:
+        """A job was queued, or a control request stored for one (the store's notification,
+        or the embedded API's word over its link): claim, or apply the request."""
         with self._lock:
             self._wake.notify_all()
         self._take_control(job_id)

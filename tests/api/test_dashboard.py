@@ -1,7 +1,8 @@
 """The dashboard end to end in a real browser: Chromium from Debian driven by Playwright.
 
-The real service (``api.app.create_app`` with the simulated cell in-process) runs under
-uvicorn on an ephemeral port; the test pastes a three-brick plan into the dashboard,
+The real service (``api.app.create_app`` with the simulated cell in-process:
+``one_process``, so the test can reach into the simulator) runs under uvicorn on an
+ephemeral port; the test pastes a three-brick plan into the dashboard,
 submits it and follows the job on the page only (the page follows the SSE stream).
 
 The defect is deterministic: the simulator's chance that a placed brick is left loose
@@ -50,8 +51,11 @@ JOB_TIMEOUT_MS = 180_000
 
 
 @pytest.fixture
-def loose_first_brick(server: Running, monkeypatch: pytest.MonkeyPatch) -> Running:
+def loose_first_brick(
+    make_server: Callable[..., Running], monkeypatch: pytest.MonkeyPatch
+) -> Running:
     """The server with the first placement left loose for good (see the module docstring)."""
+    server = make_server(one_process=True)
     sim = server.state.sim
     assert sim is not None
     sim.world.physics = sim.world.physics.model_copy(
