@@ -27,7 +27,6 @@ from api.fleet import FleetDesk
 from api.hub import EventHub, StoreFeed
 from api.metrics import Metrics
 from api.origin import SameOriginPolicy
-from api.plan_input import PlanLibrary
 from api.routers import cell, defects, jobs, plans, system
 from api.settings import Settings
 from api.state import ServiceState
@@ -36,6 +35,7 @@ from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.core.errors import EifError
 from eif_exec.executor.cellservice import CellService
 from eif_exec.executor.link import ServiceCell
+from eif_exec.sources import PlanLibrary
 from eif_exec.store import open_store
 
 log = logging.getLogger(__name__)
@@ -66,7 +66,7 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
             undo.callback(link.close)
             link.listeners.append(hub.publish)
             info = link.wait_hello(WORKER_START_S)
-            desk = WorkerCell(store, library.load, link, info)
+            desk = WorkerCell(store, library, link, info)
             state = ServiceState(
                 settings=settings, store=store, service=desk, local=None, cell=desk,
                 metrics=Metrics(store), library=library, hub=hub,
@@ -99,7 +99,7 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
                 )
             undo.callback(stop)
             state = ServiceState(
-                settings=settings, store=store, service=FleetDesk(store, library.load),
+                settings=settings, store=store, service=FleetDesk(store, library),
                 local=None, cell=None, metrics=Metrics(store), library=library, hub=hub,
             )  # fmt: skip
             state.resources = undo.pop_all()

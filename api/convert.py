@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
+from typing import Any
 
 from api.schemas import (
     DefectCountsOut,
@@ -16,6 +18,7 @@ from api.schemas import (
 )
 from eif_exec.core.geometry import Pose
 from eif_exec.events import TERMINAL_STATES
+from eif_exec.executor.cellservice import INCLUDES_OPTION
 from eif_exec.store.base import DEFECT_KINDS, DefectRecord, JobRecord, StepRecord
 
 API = "/api/v1"
@@ -50,8 +53,16 @@ def job_public(r: JobRecord, now_ns: int | None = None) -> JobPublic:
         created_at=iso(r.created_ns) or "", started_at=iso(r.started_ns),
         finished_at=iso(r.finished_ns), queue_position=r.queue_position,
         progress=progress(r, now), defects=DefectCountsOut(**counts), reason=r.reason,
-        options=dict(r.options),
+        options=public_options(r.options),
     )  # fmt: skip
+
+
+def public_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """A job's options as the API shows them: the included files by name only."""
+    out = dict(options)
+    if isinstance(out.get(INCLUDES_OPTION), dict):
+        out[INCLUDES_OPTION] = sorted(out[INCLUDES_OPTION])
+    return out
 
 
 def step_out(s: StepRecord) -> StepOut:

@@ -4,8 +4,9 @@ worker process of its own (``eif-exec worker --link FD``, started and stopped he
 ``start_worker`` starts the process on the app's store with a socket pair
 (``eif_exec.executor.link``); ``WorkerCell`` is then both the job desk of the routes
 (plans compiled here, against the worker's plates, with this process's plan library, and
-stored queued; pause, resume, cancel and queue moves asked of the worker, which owns the
-queue) and the cell routes' face (status, live frame, jog: asked of the worker).
+stored queued with the library files they include; pause, resume, cancel and queue moves
+asked of the worker, which owns the queue) and the cell routes' face (status, live frame,
+jog: asked of the worker).
 """
 
 from __future__ import annotations
@@ -15,15 +16,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+from api.fleet import with_includes
 from api.settings import Settings
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import PlanError
 from eif_exec.core.geometry import Pose
-from eif_exec.executor.cellservice import LiveFrame, PlanLoader
+from eif_exec.executor.cellservice import LiveFrame
 from eif_exec.executor.link import CellInfo, CellStatus, WorkerLink
 from eif_exec.plan.expand import ResolvedPlan
 from eif_exec.program import Program
-from eif_exec.sources import Format
+from eif_exec.sources import Format, PlanLibrary
 from eif_exec.store.base import JobRecord, JobStore
 
 WORKER_START_S = 180.0
@@ -44,8 +46,6 @@ def worker_command(settings: Settings, store: str, fd: int) -> list[str]:
         assert settings.cell_config is not None
         cmd += ["--cell", str(settings.cell_config.resolve())]
     cmd += ["--data", str(settings.data_dir.resolve())]
-    if settings.plan_library is not None:
-        cmd += ["--plans", str(settings.plan_library.resolve())]
     if not settings.record:
         cmd.append("--no-record")
     return cmd
@@ -71,8 +71,8 @@ def start_worker(settings: Settings, store: str) -> WorkerLink:
 class WorkerCell:
     """The job desk and the cell face of an app whose cell runs in its worker process."""
 
-    def __init__(self, store: JobStore, loader: PlanLoader, link: WorkerLink, info: CellInfo):
-        self.store, self.loader, self.link, self.info = store, loader, link, info
+    def __init__(self, store: JobStore, library: PlanLibrary, link: WorkerLink, info: CellInfo):
+        self.store, self.library, self.link, self.info = store, library, link, info
 
     @property
     def name(self) -> str:
@@ -83,7 +83,7 @@ class WorkerCell:
     def compile(
         self, text: str, name: str, fmt: Format | None = None
     ) -> tuple[ResolvedPlan, Program]:
-        rp = self.loader(text, name, fmt)
+        rp = self.library.load(text, name, fmt)
         return rp, compile_plan(rp, self.info.board, self.info.stock)
 
     def submit(
@@ -100,8 +100,9 @@ class WorkerCell:
             )
         rp, program = self.compile(text, name, fmt)
         record = self.store.create_job(
-            program=program, source_text=text, source_format=fmt, options=options or {},
-            cell=self.name, plan_name=rp.name, for_cell=for_cell,
+            program=program, source_text=text, source_format=fmt,
+            options=with_includes(options, self.library, rp), cell=self.name, plan_name=rp.name,
+            for_cell=for_cell,
         )  # fmt: skip
         self.link.queue_changed(record.id)
         return record

@@ -19,10 +19,10 @@ from typing import Protocol
 
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import PlanError
-from eif_exec.executor.cellservice import PlanLoader
+from eif_exec.executor.cellservice import INCLUDES_OPTION
 from eif_exec.plan.expand import ResolvedPlan
 from eif_exec.program import Program
-from eif_exec.sources import Format
+from eif_exec.sources import Format, PlanLibrary
 from eif_exec.store.base import IllegalTransitionError, JobRecord, JobStore
 
 
@@ -53,18 +53,26 @@ class JobDesk(Protocol):
     def remove_queued(self, job_id: str) -> None: ...
 
 
+def with_includes(
+    options: dict[str, object] | None, library: PlanLibrary, rp: ResolvedPlan
+) -> dict[str, object]:
+    """A job's options with the library files its plan includes (the worker that runs it
+    resolves them from there: the includes are loaded here, where the job is submitted)."""
+    return {**(options or {}), INCLUDES_OPTION: library.included(rp)}
+
+
 class FleetDesk:
     """``JobDesk`` on a shared store, with no cell in this process."""
 
-    def __init__(self, store: JobStore, loader: PlanLoader) -> None:
-        self.store, self.loader = store, loader
+    def __init__(self, store: JobStore, library: PlanLibrary) -> None:
+        self.store, self.library = store, library
 
     def compile(
         self, text: str, name: str, fmt: Format | None = None
     ) -> tuple[ResolvedPlan, Program]:
         """Load, check and compile against the plan's own poses (the worker that claims the
         job compiles it again against its cell's calibration)."""
-        rp = self.loader(text, name, fmt)
+        rp = self.library.load(text, name, fmt)
         return rp, compile_plan(rp)
 
     def submit(
@@ -83,8 +91,9 @@ class FleetDesk:
             )
         rp, program = self.compile(text, name, fmt)
         return self.store.create_job(
-            program=program, source_text=text, source_format=fmt, options=options or {},
-            plan_name=rp.name, for_cell=for_cell,
+            program=program, source_text=text, source_format=fmt,
+            options=with_includes(options, self.library, rp), plan_name=rp.name,
+            for_cell=for_cell,
         )  # fmt: skip
 
     def pause(self, job_id: str) -> JobRecord:

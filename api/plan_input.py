@@ -25,22 +25,17 @@ memory at start-up; any other include is a plan error.
 from __future__ import annotations
 
 import json
-import posixpath
 import re
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, get_args
 
-from eif_exec.core.errors import EifError, PlanError, SourcePos
-from eif_exec.importers.lab import LabSource, load_lab
-from eif_exec.plan.expand import ResolvedPlan, resolve
-from eif_exec.sources import FORMATS, Format, detect_format, load_source
+from eif_exec.core.errors import EifError, PlanError
+from eif_exec.sources import FORMATS, Format, detect_format
 
 YAML_TYPES = frozenset({"application/yaml", "application/x-yaml", "text/yaml", "text/x-yaml"})
 JSON_TYPES = frozenset({"application/json"})
 MULTIPART = "multipart/form-data"
 BODY_NAME = "request"
-MAX_LIBRARY_FILES = 1000
 MAX_NAME = 100
 _UNSAFE = re.compile(r"[^\w.\-+ ]")
 _JSON_PLAN_KEYS = frozenset({"version", "bricks", "name", "board", "existing", "mode", "order"})
@@ -114,44 +109,6 @@ def parse_format(value: Any) -> Format | None:
     if isinstance(value, str) and value in get_args(Format):
         return value  # type: ignore[return-value]
     raise PlanError.at("format", 0, 0, f"format must be one of {', '.join(FORMATS)}")
-
-
-class PlanLibrary:
-    """Plans that submitted plans may include, by name (``parts/pillar.yaml``), in memory."""
-
-    def __init__(self, files: dict[str, str] | None = None) -> None:
-        self.files: dict[str, str] = dict(files or {})
-
-    @classmethod
-    def from_folder(cls, folder: Path | None) -> PlanLibrary:
-        """Every ``*.yaml``/``*.yml`` under ``folder`` (at most ``MAX_LIBRARY_FILES``)."""
-        if folder is None:
-            return cls()
-        files: dict[str, str] = {}
-        for path in sorted(folder.rglob("*")):
-            if path.suffix.lower() in (".yaml", ".yml") and path.is_file():
-                files[path.relative_to(folder).as_posix()] = path.read_text(encoding="utf-8")
-                if len(files) >= MAX_LIBRARY_FILES:
-                    break
-        return cls(files)
-
-    def reader(self, ref: str, at: SourcePos) -> tuple[str, str]:
-        """The ``IncludeReader``: ``ref`` relative to the including plan's name."""
-        key = posixpath.normpath(posixpath.join(posixpath.dirname(at.file), ref))
-        text = self.files.get(key)
-        if text is None or key.startswith("../") or posixpath.isabs(key):
-            raise PlanError.at(
-                at.file, at.line, at.column, f"include {ref!r}: not in the service's plan library"
-            )
-        return text, key
-
-    def load(self, text: str, name: str, fmt: Format | None = None) -> ResolvedPlan:
-        """The ``CellService`` loader: parse and flatten without touching the filesystem
-        (a lab task gets no env_setup or library file beside it: there is no "beside")."""
-        fmt = fmt or detect_format(name, text)
-        lab = fmt == "lab"
-        loaded = load_lab(LabSource(text, name)) if lab else load_source(text, name, fmt)
-        return resolve(loaded, self.reader)
 
 
 async def read_body(request: Any, limit: int) -> bytes:

@@ -10,12 +10,12 @@ from typing import TYPE_CHECKING, Protocol
 from api.fleet import JobDesk
 from api.hub import EventHub
 from api.metrics import Metrics
-from api.plan_input import PlanLibrary
 from api.settings import Settings
 from eif_exec.core.geometry import Pose
 from eif_exec.events import Event, FrameEvent
 from eif_exec.executor.cellservice import CellService, LiveFrame
 from eif_exec.executor.link import CellStatus
+from eif_exec.sources import PlanLibrary
 from eif_exec.store.base import JobStore
 
 if TYPE_CHECKING:

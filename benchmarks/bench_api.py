@@ -1,18 +1,21 @@
 """The service under an open-loop load: ``GET /api/v1/jobs/{id}`` offered at a fixed rate
 with SSE subscribers following a running job, and the job's cycle time against a quiet run.
 
-Runs the embedded service (``api.server.BackgroundServer``, the simulated cell at
-``--time-scale``; 127.0.0.1, ephemeral ports), builds the plan once quietly (the baseline
-cycle time), then again while a separate load process (so that it does not share the
-service's GIL) holds ``--subscribers`` SSE streams on the job and offers ``--rate``
-requests a second over ``--connections`` keep-alive HTTP/1.1 connections (a raw asyncio
+Runs the embedded service (``api.server.BackgroundServer``: the API in this process, the
+simulated cell at ``--time-scale`` in its worker process; ``--one-process``: in this
+process too, as before issue 17; 127.0.0.1, ephemeral ports), builds the plan once
+quietly (the baseline cycle time), then again while a separate load process (so that it
+does not share the service's GIL) holds ``--subscribers`` SSE streams on the job and
+offers ``--rate`` requests a second over ``--connections`` keep-alive HTTP/1.1
+connections (a raw asyncio
 client with TCP_NODELAY, as asyncio sets it). Open loop: request i is due at
 ``t0 + i / rate`` whatever the answers before it did, so its latency is counted from that
 time (a slow answer delays the ones queued behind it on its connection, and that counts).
 Prints the achieved rate, latency percentiles from schedule, the SSE lag (an event's
 ``t_ns`` to its arrival at a subscriber, one clock) and the ratio of the cycle times.
 
-    .venv/bin/python benchmarks/bench_api.py [--plan plans/house.yaml] [--rate 500] [--fleet]
+    .venv/bin/python benchmarks/bench_api.py [--plan plans/house.yaml] [--rate 500]
+        [--one-process | --fleet]
 
 ``--fleet`` measures the same through an API process with no cell (``eif-exec serve
 --store``) and the executor in a worker process (``eif-exec worker --sim``) on a throwaway
@@ -25,6 +28,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import os
 import signal
 import socket
 import statistics
@@ -152,15 +156,21 @@ def _pct(values: list[float], p: int) -> float:
 
 @contextlib.contextmanager
 def _service(args: argparse.Namespace, tmp: Path) -> Iterator[str]:
-    """The service's URL: the embedded one (``BackgroundServer``: the API, the executor and
-    the simulated cell in this process), or with ``--fleet`` an ``eif-exec serve --store``
+    """The service's URL: the embedded one (``BackgroundServer``: the API in this process,
+    the executor and the simulated cell in its worker process, or with ``--one-process``
+    here too), or with ``--fleet`` an ``eif-exec serve --store``
     process and an ``eif-exec worker --sim`` process on a throwaway PostgreSQL."""
     if not args.fleet:
         from api.server import BackgroundServer  # not in the load process
         from api.settings import Settings
 
         settings = Settings(
-            sim=True, port=0, data_dir=tmp, sim_time_scale=args.time_scale, record=True
+            sim=True,
+            port=0,
+            data_dir=tmp,
+            sim_time_scale=args.time_scale,
+            record=True,
+            one_process=args.one_process,
         )
         with BackgroundServer(settings) as server:
             yield server.url
@@ -214,7 +224,13 @@ def main() -> int:
     p.add_argument("--rate", type=float, default=500.0, help="GET requests offered a second")
     p.add_argument("--connections", type=int, default=8)
     p.add_argument("--time-scale", type=float, default=50.0)
-    p.add_argument("--fleet", action="store_true", help="the API and a worker apart, on PostgreSQL")
+    layout = p.add_mutually_exclusive_group()
+    layout.add_argument(
+        "--fleet", action="store_true", help="the API and a worker apart, on PostgreSQL"
+    )
+    layout.add_argument(
+        "--one-process", action="store_true", help="embedded, the cell in the API's process"
+    )
     p.add_argument("--load", nargs=2, metavar=("URL", "JOB"), help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.load:
@@ -223,6 +239,7 @@ def main() -> int:
         print(json.dumps(result))
         return 0
     plan = Path(args.plan).read_text(encoding="utf-8")
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp, _service(args, Path(tmp)) as url:
         quiet = _wait_done(url, _submit(url, plan))
         job_id = _submit(url, plan)
@@ -236,6 +253,9 @@ def main() -> int:
         loaded = _wait_done(url, job_id)
     lat, wall, lags = result["latencies"], result["wall"], result["lags"]
     where = "fleet: serve --store + worker --sim on PostgreSQL" if args.fleet else "embedded"
+    if args.one_process:
+        where += ", one process"
+    load_after = os.getloadavg()
     print(f"{where}; plan {Path(args.plan).name}, time scale {args.time_scale:g}x, "
           f"{args.subscribers} SSE subscribers, {args.rate:g} GET/s offered over "
           f"{args.connections} connections")  # fmt: skip
@@ -253,6 +273,8 @@ def main() -> int:
     a, b = _cycle_s(quiet), _cycle_s(loaded)
     print(f"cycle time: {a:.2f} s quiet ({quiet['state']}), {b:.2f} s under load "
           f"({loaded['state']}): ratio {b / a:.3f}")  # fmt: skip
+    print("machine load (1-min average, 2 cores): "
+          f"{load_before[0]:.2f} before, {load_after[0]:.2f} after")  # fmt: skip
     if loaded["state"] != "completed":
         print(f"the loaded job stopped: {loaded['reason']}")
     return 0

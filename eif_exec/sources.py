@@ -1,12 +1,16 @@
-"""Any plan source to a resolved plan: YAML plans, lab task JSON, BrickGPT text, LDraw."""
+"""Any plan source to a resolved plan: YAML plans, lab task JSON, BrickGPT text, LDraw;
+the in-memory library of the plans they may include."""
 
 from __future__ import annotations
 
 import os
+import posixpath
 import re
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Literal
 
+from eif_exec.core.errors import PlanError, SourcePos
 from eif_exec.core.gcpause import paused_gc
 from eif_exec.importers.brickgpt import load_brickgpt
 from eif_exec.importers.lab import LabSource, load_lab
@@ -24,6 +28,7 @@ _EXTENSIONS: dict[str, Format] = {
     ".ldr": "ldraw",
     ".mpd": "ldraw",
 }
+MAX_LIBRARY_FILES = 1000
 _BRICKGPT_LINE = re.compile(r"^\s*\d+\s*x\s*\d+\s*\(", re.MULTILINE)
 _LDRAW_LINE = re.compile(r"^\s*[0-5]\s", re.MULTILINE)
 
@@ -102,3 +107,47 @@ def load_file(
         text, path, fmt, env=env, library=library, existing=existing, ground=ground
     )
     return resolve(loaded, reader)
+
+
+class PlanLibrary:
+    """Plans that submitted plans may include, by name (``parts/pillar.yaml``), in memory:
+    the HTTP service's plan library, and the files a queued job was submitted with
+    (``included``: whoever runs the job resolves its includes from those, never a file)."""
+
+    def __init__(self, files: dict[str, str] | None = None) -> None:
+        self.files: dict[str, str] = dict(files or {})
+
+    @classmethod
+    def from_folder(cls, folder: Path | None) -> PlanLibrary:
+        """Every ``*.yaml``/``*.yml`` under ``folder`` (at most ``MAX_LIBRARY_FILES``)."""
+        if folder is None:
+            return cls()
+        files: dict[str, str] = {}
+        for path in sorted(folder.rglob("*")):
+            if path.suffix.lower() in (".yaml", ".yml") and path.is_file():
+                files[path.relative_to(folder).as_posix()] = path.read_text(encoding="utf-8")
+                if len(files) >= MAX_LIBRARY_FILES:
+                    break
+        return cls(files)
+
+    def reader(self, ref: str, at: SourcePos) -> tuple[str, str]:
+        """The ``IncludeReader``: ``ref`` relative to the including plan's name."""
+        key = posixpath.normpath(posixpath.join(posixpath.dirname(at.file), ref))
+        text = self.files.get(key)
+        if text is None or key.startswith("../") or posixpath.isabs(key):
+            raise PlanError.at(
+                at.file, at.line, at.column, f"include {ref!r}: not in the service's plan library"
+            )
+        return text, key
+
+    def load(self, text: str, name: str, fmt: Format | None = None) -> ResolvedPlan:
+        """The ``CellService`` loader: parse and flatten without touching the filesystem
+        (a lab task gets no env_setup or library file beside it: there is no "beside")."""
+        fmt = fmt or detect_format(name, text)
+        lab = fmt == "lab"
+        loaded = load_lab(LabSource(text, name)) if lab else load_source(text, name, fmt)
+        return resolve(loaded, self.reader)
+
+    def included(self, rp: ResolvedPlan) -> dict[str, str]:
+        """The library's files that ``rp`` includes, by name (a library of its own)."""
+        return {key: self.files[key] for key in rp.files[1:] if key in self.files}

@@ -29,7 +29,7 @@ from typing import TextIO
 
 from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.core.errors import EifError
-from eif_exec.executor.cellservice import CellService, PlanLoader, default_loader
+from eif_exec.executor.cellservice import CellService
 from eif_exec.executor.link import CellInfo, ServiceCell, WorkerEnd, send_failure
 from eif_exec.store import open_store
 
@@ -55,7 +55,6 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument(
         "--calibration-error", type=float, metavar="MM", help="with --sim: the plates' error"
     )
-    sp.add_argument("--plans", metavar="DIR", help="plan library that queued plans may include")
     sp.add_argument(
         "--link",
         type=int,
@@ -105,14 +104,6 @@ def run_worker(args: argparse.Namespace, out: TextIO, stop: threading.Event | No
             link.close()
 
 
-def _loader(plans: str | None) -> PlanLoader:
-    if plans is None:
-        return default_loader
-    from api.plan_input import PlanLibrary
-
-    return PlanLibrary.from_folder(Path(plans)).load
-
-
 def _run(
     args: argparse.Namespace, out: TextIO, stop: threading.Event, link: socket.socket | None
 ) -> int:
@@ -131,14 +122,13 @@ def _run(
     else:
         source = Path(args.cell)
     data = Path(args.data)
-    loader = _loader(args.plans)
     with open_store(args.store) as store, open_cell(source, require_connected=False) as opened:
         if args.name is not None:
             opened.cell.name = args.name
         name = opened.cell.name
         service = CellService(
             store, opened.cell, data, stage=sim.stage if sim is not None else None,
-            record=not args.no_record, loader=loader, worker=worker_id(name),
+            record=not args.no_record, worker=worker_id(name),
             resume_left=link is None,
         )  # fmt: skip
         face = ServiceCell(service, sim is not None, opened.fault)

@@ -43,7 +43,7 @@ from eif_exec.executor.runner import JobControl
 from eif_exec.executor.service import recording_path, run_stored_job
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.program import Program, RobotPose
-from eif_exec.sources import Format, load_source
+from eif_exec.sources import Format, PlanLibrary, load_source
 from eif_exec.store.base import IllegalTransitionError, JobRecord, JobStore, NotQueuedError
 from perception.report import MeasurementReport
 
@@ -55,6 +55,9 @@ PlanLoader = Callable[[str, str, Format | None], ResolvedPlan]
 
 #: seconds the worker waits before the next job after one stopped on an unexpected error
 ERROR_BACKOFF_S = 1.0
+INCLUDES_OPTION = "includes"
+"""The job option holding the library files its plan includes, by name (stored by the API
+that took the job: a worker resolves the includes from them, never from its filesystem)."""
 HEARTBEAT_S = 1.0
 """How often a fleet worker tells the store it is alive (and what it does)."""
 RECONNECT_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0, 15.0, 30.0)
@@ -491,20 +494,20 @@ class CellService:
             log.exception("job %s: could not record its failure", job_id)
 
     def _run(self, job_id: str, control: JobControl, resumed: bool) -> None:
+        record = self.store.get_job(job_id)
+        loader = self._loader_of(record)
         if self.worker is not None and not resumed:
             # submitted to the fleet (compiled against the plan's own poses, or another
             # cell's): this cell's calibration decides where the steps go
             source = self.store.job_source(job_id)
-            _, program = self.compile(source.text, self.store.get_job(job_id).plan, source.format)
-            self.store.set_program(job_id, program)
+            rp = loader(source.text, record.plan, source.format)
+            self.store.set_program(job_id, compile_plan(rp, self.cell.board, self.cell.stock))
         if self.stage is not None:
             # a fresh stage for a new job; for a resumed one (after a restart, the simulated
             # world started over) the stage with the job's finished steps done
             source = self.store.job_source(job_id)
-            record = self.store.get_job(job_id)
-            fmt = source.format
             done = {s.step_id for s in self.store.steps(job_id) if s.ok} if resumed else set()
-            self.stage(self.loader(source.text, record.plan, fmt), done)
+            self.stage(loader(source.text, record.plan, source.format), done)
         recording = recording_path(self.data_dir / "recordings", job_id) if self.record else None
         t0 = time.monotonic()
         final = run_stored_job(
@@ -514,6 +517,12 @@ class CellService:
         if final.state == "interrupted" and (final.reason or "").startswith("device lost"):
             self._cell_lost(None)
         log.info("job %s %s after %.1f s", job_id, final.state, time.monotonic() - t0)
+
+    def _loader_of(self, record: JobRecord) -> PlanLoader:
+        """The loader of a job: from the files it was submitted with, if the API that took
+        it stored them (``INCLUDES_OPTION``), else this service's."""
+        files = record.options.get(INCLUDES_OPTION)
+        return self.loader if files is None else PlanLibrary(dict(files)).load
 
     def state_of(self, job_id: str) -> JobState:
         return self.store.get_job(job_id).state

@@ -1,0 +1,245 @@
+"""The embedded default: ``serve --sim | --cell`` with the cell in a worker process of its
+own, linked to the API by a socket pair (``eif_exec.executor.link``).
+
+The API's process runs no executor; the job's events reach its SSE streams over the link;
+the cell's routes are answered by the worker; the worker ends with the API (stopped, or
+killed outright), and a worker killed mid-press leaves the arm not pressing (the
+controller's watchdog); a worker that cannot bring its cell up fails the start with its
+reason; the worker marks only its own cell's jobs interrupted on a store it shares."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import httpx
+import pytest
+
+from api.app import STORE_FILE, build_state
+from api.embedded import WorkerCell
+from api.hub import EventHub
+from drivers.ur.script import StopReason
+from drivers.ur.states import RuntimeState
+from eif_exec.cell.config import dump_cell_config
+from eif_exec.compiler import compile_plan
+from eif_exec.core.errors import EifError
+from eif_exec.plan.expand import resolve
+from eif_exec.sources import load_source
+from eif_exec.store import open_store
+from sim.cell import SimCell
+from sim.config import SimConfig
+from sim.populate import world_from_plan
+
+from .support import (
+    PLANS,
+    REPO,
+    TWO_BRICKS,
+    Running,
+    settings,
+    sse_events,
+    start,
+    submit,
+    wait_state,
+)
+
+
+def _worker(running: Running) -> subprocess.Popen[bytes]:
+    cell = running.state.cell
+    assert isinstance(cell, WorkerCell)
+    return cell.link.process
+
+
+def _gone(pid: int) -> bool:
+    """The process ended (a zombie nobody reaps counts as ended)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+
+
+def _wait_gone(pid: int, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not _gone(pid):
+        assert time.monotonic() < deadline, f"process {pid} still runs"
+        time.sleep(0.05)
+
+
+def test_the_job_runs_in_the_worker_and_its_events_stream_from_the_link(server: Running) -> None:
+    worker = _worker(server)
+    assert server.state.local is None
+    assert worker.pid != os.getpid()
+    c = server.client
+    cells = c.get("/api/v1/cells").json()["items"]
+    assert [x["worker"].rsplit(":", 1)[1] for x in cells] == [str(worker.pid)]
+    job = submit(c, TWO_BRICKS)
+    received: list[int] = []
+    with c.stream("GET", f"/api/v1/jobs/{job['id']}/events") as stream:
+        for ev in sse_events(stream):
+            received.append(ev.id)
+            if ev.event == "job_state" and ev.data["state"] in ("completed", "failed"):
+                assert ev.data["state"] == "completed", ev.data
+                break
+    assert received == [e.seq for e in server.state.store.events(job["id"])]
+    # the perception figures crossed the link too (frames without their JPEG)
+    metrics = c.get("/metrics").text
+    count = next(
+        x for x in metrics.splitlines() if x.startswith("eif_perception_latency_seconds_count")
+    )
+    assert float(count.split()[-1]) > 0
+
+
+def test_the_worker_stops_with_the_api(make_server: Callable[..., Running]) -> None:
+    running = make_server()
+    pid = _worker(running).pid
+    running.close()
+    _wait_gone(pid)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.timeout(300)
+def test_the_worker_ends_when_the_api_process_is_killed(tmp_path: Path) -> None:
+    port = _free_port()
+    api = subprocess.Popen(
+        [sys.executable, "-m", "eif_exec", "serve", "--sim", "--port", str(port),
+         "--data", str(tmp_path / "data")],
+        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 240
+        cells: list[dict[str, str]] = []
+        while not cells:
+            assert api.poll() is None, api.communicate()[1].decode()
+            assert time.monotonic() < deadline, "the service never came up"
+            try:
+                cells = httpx.get(f"http://127.0.0.1:{port}/api/v1/cells").json()["items"]
+            except httpx.TransportError:
+                time.sleep(0.2)
+        pid = int(cells[0]["worker"].rsplit(":", 1)[1])
+        assert pid != api.pid
+        assert not _gone(pid)
+        api.send_signal(signal.SIGKILL)  # no goodbye: the worker must notice by itself
+        api.wait(10)
+        _wait_gone(pid)
+    finally:
+        if api.poll() is None:
+            api.kill()
+        api.communicate()
+
+
+@pytest.mark.timeout(300)
+def test_a_killed_worker_leaves_the_arm_not_pressing(tmp_path: Path) -> None:
+    """``serve --cell`` of a simulated cell run in this test at time scale 1: its worker is
+    killed with SIGKILL once the tool touches a brick. The controller's press program sees
+    its watchdog go stale and backs off; the API, still up, answers the cell's routes with
+    a 503 naming the worker's exit."""
+    rp = resolve(load_source(TWO_BRICKS, "two.yaml"))
+    world = world_from_plan(rp, seed=0)
+    with SimCell(SimConfig(time_scale=1.0), world) as sim:
+        dump_cell_config(sim.cell_config(), tmp_path / "cell.yaml")
+        running = start(
+            settings(tmp_path / "data", sim=False, cell_config=tmp_path / "cell.yaml", record=False)
+        )
+        try:
+            worker = _worker(running)
+            job = submit(running.client, TWO_BRICKS)
+            deadline = time.monotonic() + 120.0
+            while world.force_n() <= 0.0:  # until the tool touches the brick
+                assert worker.poll() is None
+                assert time.monotonic() < deadline, "the worker never pressed"
+                time.sleep(0.001)
+            worker.send_signal(signal.SIGKILL)
+            worker.wait(10.0)
+            while sim.ur.presses[-1].ended_at is None:
+                assert time.monotonic() < deadline, "the press program did not end"
+                time.sleep(0.01)
+            while sim.ur.runtime_state != RuntimeState.STOPPED:
+                assert time.monotonic() < deadline, "the controller still runs a program"
+                time.sleep(0.01)
+            tcp = world.tcp()
+            time.sleep(1.0)  # nothing queued on the controller moves the arm later
+            assert world.tcp() == tcp, "the arm moved after the worker had died"
+            press = sim.ur.presses[-1]
+            assert press.reason == StopReason.WATCHDOG
+            assert press.backed_off
+            assert world.force_n() < press.max_force_n
+            r = running.client.get("/api/v1/cell")
+            assert r.status_code == 503, r.text
+            assert "worker process" in r.json()["detail"]
+            assert running.client.get(f"/api/v1/jobs/{job['id']}").json()["state"] == "running"
+        finally:
+            running.close()
+
+
+def test_a_worker_that_cannot_bring_its_cell_up_fails_the_start(tmp_path: Path) -> None:
+    bad = tmp_path / "cell.yaml"
+    bad.write_text("arm: {type: ur, host: 127.0.0.1}\nnot_a_section: 1\n")
+    s = settings(tmp_path / "data", sim=False, cell_config=bad)
+    loop = asyncio.new_event_loop()
+    try:
+        with pytest.raises(EifError, match="not_a_section"):
+            build_state(s, EventHub(loop))
+    finally:
+        loop.close()
+
+
+def test_only_its_own_cells_jobs_are_marked_interrupted(tmp_path: Path) -> None:
+    """A store another cell's worker shares: its running job is not this cell's to mark."""
+    data = tmp_path / "data"
+    data.mkdir()
+    program = compile_plan(resolve(load_source(TWO_BRICKS, "two.yaml")))
+    with open_store(data / STORE_FILE) as store:
+        ids = {}
+        for cell in ("other", "simulated cell"):
+            job = store.create_job(
+                program=program, source_text=TWO_BRICKS, source_format="yaml", cell=cell
+            )
+            store.set_state(job.id, "running", "a worker that died")
+            ids[cell] = job.id
+    running = start(settings(data))
+    try:
+        c = running.client
+        assert c.get(f"/api/v1/jobs/{ids['other']}").json()["state"] == "running"
+        assert c.get(f"/api/v1/jobs/{ids['simulated cell']}").json()["state"] == "interrupted"
+    finally:
+        running.close()
+
+
+def test_controls_reach_the_worker_and_come_back_with_their_status(server: Running) -> None:
+    c = server.client
+    job = submit(c, TWO_BRICKS)
+    wait_state(c, job["id"], {"running"})
+    assert c.post(f"/api/v1/jobs/{job['id']}/pause").status_code == 200
+    wait_state(c, job["id"], {"paused"})
+    jog = c.post("/api/v1/cell/jog", json={"dx_mm": 1.0})
+    assert jog.status_code == 409, jog.text  # the paused job holds the cell: CellBusyError
+    r = c.post(f"/api/v1/jobs/{job['id']}/pause")
+    assert r.status_code == 409
+    assert r.json()["state"] == "paused"
+    assert c.post(f"/api/v1/jobs/{job['id']}/cancel").status_code == 200
+    assert wait_state(c, job["id"], {"cancelled"})["state"] == "cancelled"
+
+
+def test_includes_travel_with_the_job_to_a_worker_without_the_library(server: Running) -> None:
+    """The plan library is read by the API only: a plan's included files are stored with its
+    job (shown by name), and the worker, which has no library, compiles and stages the job
+    from them."""
+    c = server.client
+    job = submit(c, (PLANS / "gate.yaml").read_text())
+    assert job["options"]["includes"] == ["parts/pillar.yaml"]
+    job = wait_state(c, job["id"], {"running", "failed"})
+    assert job["state"] == "running", job["reason"]
+    assert c.post(f"/api/v1/jobs/{job['id']}/cancel").status_code == 200
+    wait_state(c, job["id"], {"cancelled"})
