@@ -217,6 +217,23 @@ def _service(args: argparse.Namespace, tmp: Path) -> Iterator[str]:
         pg.stop()
 
 
+def _proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux ``/proc``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _service_cpu(url: str, fleet: bool) -> tuple[float, float] | None:
+    """The embedded service's CPU so far: this process (the API) and its worker process
+    (from ``GET /cells``: ``name@host:pid``); None for the fleet (processes of their own)."""
+    if fleet:
+        return None
+    cells = httpx.get(url + "/api/v1/cells", timeout=30).json()["items"]
+    pid = next((c["worker"].rsplit(":", 1)[1] for c in cells if ":" in c["worker"]), None)
+    worker = _proc_cpu_s(int(pid)) if pid is not None and pid.isdigit() else 0.0
+    return _proc_cpu_s(os.getpid()), worker
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--plan", default=str(REPO / "plans" / "house.yaml"))
@@ -242,6 +259,7 @@ def main() -> int:
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp, _service(args, Path(tmp)) as url:
         quiet = _wait_done(url, _submit(url, plan))
+        cpu_before = _service_cpu(url, args.fleet)
         job_id = _submit(url, plan)
         load = subprocess.run(
             [sys.executable, __file__, "--load", url, job_id,
@@ -251,6 +269,7 @@ def main() -> int:
         )  # fmt: skip
         result = json.loads(load.stdout.strip().splitlines()[-1])
         loaded = _wait_done(url, job_id)
+        cpu_after = _service_cpu(url, args.fleet)
     lat, wall, lags = result["latencies"], result["wall"], result["lags"]
     where = "fleet: serve --store + worker --sim on PostgreSQL" if args.fleet else "embedded"
     if args.one_process:
@@ -270,6 +289,15 @@ def main() -> int:
     cpu = result["client_cpu_s"]
     print(f"load generator: {cpu:.1f} s CPU in {wall:.1f} s ({100 * cpu / wall:.0f} % of one "
           "core: when near 100 %, the harness limits the rate, not the service)")  # fmt: skip
+    if cpu_before is not None and cpu_after is not None:
+        api_s, worker_s = (
+            after - before for before, after in zip(cpu_before, cpu_after, strict=True)
+        )
+        name = "API + cell (one process)" if args.one_process else "API process"
+        print(f"service CPU from the loaded job's start to its end: {name} {api_s:.1f} s "
+              f"({api_s / len(lat) * 1e3:.2f} ms a GET answered)"
+              + ("" if args.one_process else f", worker process {worker_s:.1f} s")
+              + f" in {wall:.1f} s")  # fmt: skip
     a, b = _cycle_s(quiet), _cycle_s(loaded)
     print(f"cycle time: {a:.2f} s quiet ({quiet['state']}), {b:.2f} s under load "
           f"({loaded['state']}): ratio {b / a:.3f}")  # fmt: skip
