@@ -13,7 +13,8 @@ listener anyone else can reach). What goes over it:
   streams and the metrics: no polling lag), and every camera frame's measurement (its JPEG
   left out: the live view asks for the latest frame); ``("reply", id, ok, value)``;
 - API to worker: ``("call", id, verb, args)`` for what acts on the cell or its running job
-  (``VERBS``: pause, resume, cancel, queue moves, jog, the live frame, the status), run in
+  (``JOB_VERBS``, ``CELL_VERBS``: pause, resume, cancel, queue moves; jog, the live frame,
+  the status), run in
   the worker's own threads; ``("queue", job_id)``: a job was queued (the worker claims it).
 
 Errors come back as the same ``EifError`` class with the same attributes (the API maps
@@ -49,10 +50,10 @@ from eif_exec.executor.cellservice import CellService, LiveFrame
 
 log = logging.getLogger(__name__)
 
-VERBS = frozenset(
-    {"pause", "resume", "cancel", "move_in_queue", "remove_queued", "jog", "capture", "status"}
-)
-"""What the API may ask of the worker's cell service."""
+JOB_VERBS = frozenset({"pause", "resume", "cancel", "move_in_queue", "remove_queued"})
+"""What the API may ask of the worker's cell service about jobs and the queue."""
+CELL_VERBS = frozenset({"jog", "capture", "status"})
+"""What it may ask of the cell's devices (slow: a move, a capture and its measurement)."""
 CALL_TIMEOUT_S = 120.0
 """The longest an API request waits for the worker (a jog's move included)."""
 _ERROR_MODULES = ("eif_exec.", "drivers.", "perception.", "api.")
@@ -177,8 +178,9 @@ class WorkerLostError(DeviceError):
 
 
 class WorkerEnd:
-    """The worker process's end of the link: answers the API's calls with ``cell`` (in a
-    few threads of its own: a jog does not hold up a pause), passes the service's events on
+    """The worker process's end of the link: answers the API's calls with ``cell`` (in
+    threads of its own, the job verbs apart from the devices': a capture or a jog never
+    holds up a pause or a cancel, nor the reading of the link), passes the service's events on
     (from a sender thread: the executor never waits for the API), and calls ``on_close``
     when the API closes the link or dies."""
 
@@ -188,7 +190,8 @@ class WorkerEnd:
         self.sock, self.conn = sock, connection(sock)
         self.cell, self.on_close = cell, on_close
         self._out: queue.SimpleQueue[tuple[Any, ...] | None] = queue.SimpleQueue()
-        self._calls = ThreadPoolExecutor(4, thread_name_prefix="link-call")
+        self._jobs = ThreadPoolExecutor(2, thread_name_prefix="link-job")
+        self._devices = ThreadPoolExecutor(2, thread_name_prefix="link-cell")
         self._sender = threading.Thread(target=self._send_loop, name="link-send", daemon=True)
         self._reader = threading.Thread(target=self._read_loop, name="link-read", daemon=True)
         self._unsubscribe: Callable[[], None] | None = None
@@ -215,10 +218,11 @@ class WorkerEnd:
         try:
             while True:
                 message = self.conn.recv()
-                if message[0] == "queue":
-                    self.cell.service.queue_changed(message[1])
+                if message[0] == "queue":  # it takes the service's lock: not in this thread
+                    self._jobs.submit(self.cell.service.queue_changed, message[1])
                 elif message[0] == "call":
-                    self._calls.submit(self._answer, *message[1:])
+                    pool = self._devices if message[2] in CELL_VERBS else self._jobs
+                    pool.submit(self._answer, *message[1:])
         except (EOFError, OSError):
             pass
         finally:
@@ -226,9 +230,9 @@ class WorkerEnd:
 
     def _answer(self, call_id: int, verb: str, args: tuple[Any, ...]) -> None:
         try:
-            if verb not in VERBS:
+            if verb not in JOB_VERBS | CELL_VERBS:
                 raise ValueError(f"no call {verb!r} over the link")
-            target: Any = self.cell if verb in ("jog", "capture", "status") else self.cell.service
+            target: Any = self.cell if verb in CELL_VERBS else self.cell.service
             value = getattr(target, verb)(*args)
         except Exception as exc:
             self._out.put(("reply", call_id, False, dump_error(exc)))
@@ -238,7 +242,8 @@ class WorkerEnd:
     def close(self) -> None:
         if self._unsubscribe is not None:
             self._unsubscribe()
-        self._calls.shutdown(wait=True, cancel_futures=True)
+        for pool in (self._jobs, self._devices):
+            pool.shutdown(wait=True, cancel_futures=True)
         self._out.put(None)
         self._sender.join(10.0)
         hang_up(self.sock)
