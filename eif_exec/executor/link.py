@@ -14,7 +14,8 @@ listener anyone else can reach). What goes over it:
   left out: the live view asks for the latest frame); ``("reply", id, ok, value)``;
 - API to worker: ``("call", id, verb, args)`` for what acts on the cell or its running job
   (``JOB_VERBS``, ``CELL_VERBS``: pause, resume, cancel, queue moves; jog, the live frame,
-  the status), run in the worker's own threads; ``("queue", job_id)``: a job was queued (the worker claims it).
+  the status), run in the worker's own threads; ``("queue", job_id)``: a job was queued
+  (the worker claims it).
 
 Errors come back as the same ``EifError`` class with the same attributes (the API maps
 them to statuses as for a cell in its own process). The worker ends when the link closes
