@@ -25,8 +25,6 @@ import pytest
 from api.app import STORE_FILE, build_state
 from api.embedded import WorkerCell
 from api.hub import EventHub
-from drivers.ur.script import StopReason
-from drivers.ur.states import RuntimeState
 from eif_exec.cell.config import dump_cell_config
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import EifError
@@ -37,6 +35,7 @@ from sim.cell import SimCell
 from sim.config import SimConfig
 from sim.populate import world_from_plan
 
+from ..watchdog import kill_mid_press
 from .support import (
     PLANS,
     REPO,
@@ -155,26 +154,7 @@ def test_a_killed_worker_leaves_the_arm_not_pressing(tmp_path: Path) -> None:
         try:
             worker = _worker(running)
             job = submit(running.client, TWO_BRICKS)
-            deadline = time.monotonic() + 120.0
-            while world.force_n() <= 0.0:  # until the tool touches the brick
-                assert worker.poll() is None
-                assert time.monotonic() < deadline, "the worker never pressed"
-                time.sleep(0.001)
-            worker.send_signal(signal.SIGKILL)
-            worker.wait(10.0)
-            while sim.ur.presses[-1].ended_at is None:
-                assert time.monotonic() < deadline, "the press program did not end"
-                time.sleep(0.01)
-            while sim.ur.runtime_state != RuntimeState.STOPPED:
-                assert time.monotonic() < deadline, "the controller still runs a program"
-                time.sleep(0.01)
-            tcp = world.tcp()
-            time.sleep(1.0)  # nothing queued on the controller moves the arm later
-            assert world.tcp() == tcp, "the arm moved after the worker had died"
-            press = sim.ur.presses[-1]
-            assert press.reason == StopReason.WATCHDOG
-            assert press.backed_off
-            assert world.force_n() < press.max_force_n
+            kill_mid_press(worker, sim, world)
             r = running.client.get("/api/v1/cell")
             assert r.status_code == 503, r.text
             assert "worker process" in r.json()["detail"]

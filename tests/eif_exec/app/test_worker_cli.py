@@ -16,8 +16,6 @@ from pathlib import Path
 
 import pytest
 
-from drivers.ur.script import StopReason
-from drivers.ur.states import RuntimeState
 from eif_exec.cell.config import dump_cell_config
 from eif_exec.compiler import compile_plan
 from eif_exec.events import JobStateChanged, StepFinished
@@ -29,6 +27,7 @@ from sim.config import SimConfig
 from sim.populate import world_from_plan
 
 from ...conftest import PLANS, REPO
+from ...watchdog import kill_mid_press
 
 TERMINAL = {"completed", "failed", "cancelled"}
 TWO = """\
@@ -170,29 +169,10 @@ def test_a_worker_killed_mid_press_leaves_the_arm_not_pressing(tmp_path: Path) -
             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         try:
-            deadline = time.monotonic() + 120.0
-            while world.force_n() <= 0.0:  # until the tool touches the brick
-                assert worker.poll() is None, worker.communicate()[1]
-                assert time.monotonic() < deadline, "the worker never pressed"
-                time.sleep(0.001)
-            worker.send_signal(signal.SIGKILL)
-            worker.wait(timeout=10.0)
-            while sim.ur.presses[-1].ended_at is None:
-                assert time.monotonic() < deadline, "the press program did not end"
-                time.sleep(0.01)
-            while sim.ur.runtime_state != RuntimeState.STOPPED:
-                assert time.monotonic() < deadline, "the controller still runs a program"
-                time.sleep(0.01)
-            tcp = world.tcp()
-            time.sleep(1.0)  # nothing queued on the controller moves the arm later
-            assert world.tcp() == tcp, "the arm moved after the worker had died"
+            press = kill_mid_press(worker, sim, world)
         finally:
             if worker.poll() is None:
                 worker.kill()
             worker.communicate()
-        press = sim.ur.presses[-1]
-        assert press.reason == StopReason.WATCHDOG
-        assert press.backed_off
         assert press.max_force_n < 100.0
-        assert world.force_n() < press.max_force_n  # eased off, not pressing on
         assert store.get_job(job.id).state == "running"
