@@ -11,6 +11,7 @@ jog: asked of the worker).
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import subprocess
 import sys
@@ -41,6 +42,7 @@ def worker_command(settings: Settings, store: str, fd: int) -> list[str]:
             "--sim", "--time-scale", repr(settings.sim_time_scale),
             "--seed", str(settings.sim_seed),
             "--calibration-error", repr(settings.sim_calibration_error_mm),
+            "--calibration-yaw", repr(settings.sim_calibration_yaw_deg),
         ]  # fmt: skip
     else:
         assert settings.cell_config is not None
@@ -84,7 +86,7 @@ class WorkerCell:
         self, text: str, name: str, fmt: Format | None = None
     ) -> tuple[ResolvedPlan, Program]:
         rp = self.library.load(text, name, fmt)
-        return rp, compile_plan(rp, self.info.board, self.info.stock)
+        return rp, compile_plan(rp, self.info.board, self.info.stock, self.info.view)
 
     def submit(
         self,
@@ -139,6 +141,14 @@ class WorkerCell:
     def jog(self, dx_mm: float = 0.0, dy_mm: float = 0.0, dyaw_deg: float = 0.0) -> Pose:
         pose: Pose = self.link.call("jog", dx_mm, dy_mm, dyaw_deg)
         return pose
+
+    def plates(self) -> tuple[Pose, Pose]:
+        return self.info.board, self.info.stock
+
+    def set_plates(self, poses: dict[str, Pose]) -> None:
+        """The worker's cell takes the poses, then the plans compiled here do."""
+        self.link.call("set_plates", poses)
+        self.info = dataclasses.replace(self.info, **poses)  # type: ignore[arg-type]
 
 
 def store_location(settings: Settings, default: Path) -> str:

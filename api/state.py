@@ -35,6 +35,10 @@ class CellFace(Protocol):
 
     def jog(self, dx_mm: float = 0.0, dy_mm: float = 0.0, dyaw_deg: float = 0.0) -> Pose: ...
 
+    def plates(self) -> tuple[Pose, Pose]: ...
+
+    def set_plates(self, poses: dict[str, Pose]) -> None: ...
+
 
 @dataclass
 class ServiceState:

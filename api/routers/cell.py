@@ -13,6 +13,7 @@ from api.convert import API, pose_out
 from api.deps import Guarded, ServiceDep, StateDep, app_cell, read
 from api.errors import AUTH, CONFLICT, INVALID, UNAVAILABLE
 from api.overlay import annotate_jpeg
+from api.routers.calibration import cell_calibration
 from api.schemas import (
     CellOut,
     CellsOut,
@@ -64,6 +65,7 @@ def _cell_status(state: ServiceState) -> CellOut:
         running_job=st.running_job,
         connection=st.connection,
         reconnect_attempts=st.reconnect_attempts,
+        calibration=cell_calibration(state.store, st.name),
     )
 
 

@@ -56,6 +56,9 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         "--calibration-error", type=float, metavar="MM", help="with --sim: the plates' error"
     )
     sp.add_argument(
+        "--calibration-yaw", type=float, metavar="DEG", help="with --sim: the plates' yaw error"
+    )
+    sp.add_argument(
         "--link",
         type=int,
         metavar="FD",
@@ -116,6 +119,7 @@ def _run(
         update = {
             "time_scale": args.time_scale, "seed": args.seed,
             "calibration_error_mm": args.calibration_error,
+            "calibration_yaw_deg": args.calibration_yaw,
         }  # fmt: skip
         sim = SimCell(SimConfig(**{k: v for k, v in update.items() if v is not None}))
         source = sim
@@ -138,7 +142,9 @@ def _run(
             if link is not None:
                 end = WorkerEnd(link, face, on_close=stop.set)
                 cell = opened.cell
-                end.start(CellInfo(name, cell.board, cell.stock, sim is not None, os.getpid()))
+                view = cell.perception.config.peek_view()
+                info = CellInfo(name, cell.board, cell.stock, view, sim is not None, os.getpid())
+                end.start(info)
             print(f"eif-exec worker: cell {name} as {service.worker}", file=out, flush=True)
             while not stop.wait(0.5):  # a signal handler runs between the waits
                 pass

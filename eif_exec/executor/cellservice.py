@@ -263,7 +263,8 @@ class CellService:
     ) -> tuple[ResolvedPlan, Program]:
         """Load, validate and compile a plan for this cell (``PlanError`` with positions)."""
         rp = self.loader(text, name, fmt)
-        return rp, compile_plan(rp, self.cell.board, self.cell.stock)
+        view = self.cell.perception.config.peek_view()
+        return rp, compile_plan(rp, self.cell.board, self.cell.stock, view)
 
     def submit(
         self,
@@ -501,7 +502,8 @@ class CellService:
             # cell's): this cell's calibration decides where the steps go
             source = self.store.job_source(job_id)
             rp = loader(source.text, record.plan, source.format)
-            self.store.set_program(job_id, compile_plan(rp, self.cell.board, self.cell.stock))
+            view = self.cell.perception.config.peek_view()
+            self.store.set_program(job_id, compile_plan(rp, self.cell.board, self.cell.stock, view))
         if self.stage is not None:
             # a fresh stage for a new job; for a resumed one (after a restart, the simulated
             # world started over) the stage with the job's finished steps done

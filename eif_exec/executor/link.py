@@ -45,6 +45,7 @@ from typing import Any, Literal
 from drivers.errors import DeviceError
 from eif_exec.core.errors import EifError
 from eif_exec.core.geometry import Pose
+from eif_exec.core.view import PeekView
 from eif_exec.events import DeviceFaulted, Event, FrameEvent
 from eif_exec.executor.cellservice import CellService, LiveFrame
 
@@ -52,7 +53,7 @@ log = logging.getLogger(__name__)
 
 JOB_VERBS = frozenset({"pause", "resume", "cancel", "move_in_queue", "remove_queued"})
 """What the API may ask of the worker's cell service about jobs and the queue."""
-CELL_VERBS = frozenset({"jog", "capture", "status"})
+CELL_VERBS = frozenset({"jog", "capture", "status", "set_plates"})
 """What it may ask of the cell's devices (slow: a move, a capture and its measurement)."""
 CALL_TIMEOUT_S = 120.0
 """The longest an API request waits for the worker (a jog's move included)."""
@@ -80,12 +81,13 @@ class CellStatus:
 
 @dataclass(frozen=True)
 class CellInfo:
-    """What the API learns of its worker's cell at the start: its name, the plates it
-    compiles plans against, whether it is simulated, the worker's pid."""
+    """What the API learns of its worker's cell at the start: its name, the plates and the
+    camera's view it compiles plans against, whether it is simulated, the worker's pid."""
 
     name: str
     board: Pose
     stock: Pose
+    view: PeekView
     simulated: bool
     pid: int
 
@@ -140,6 +142,17 @@ class ServiceCell:
 
     def jog(self, dx_mm: float = 0.0, dy_mm: float = 0.0, dyaw_deg: float = 0.0) -> Pose:
         return self.service.jog(dx_mm, dy_mm, dyaw_deg)
+
+    def plates(self) -> tuple[Pose, Pose]:
+        """The board's and the stock's poses the next job compiles against."""
+        return self.service.cell.board, self.service.cell.stock
+
+    def set_plates(self, poses: dict[str, Pose]) -> None:
+        """New poses for some plates (``board``, ``stock``): a calibration applied."""
+        for plate, pose in poses.items():
+            if plate not in ("board", "stock"):
+                raise ValueError(f"no plate {plate!r}")
+            setattr(self.service.cell, plate, pose)
 
 
 # -- errors across the link ----------------------------------------------------------------------
