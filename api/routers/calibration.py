@@ -7,7 +7,7 @@ import time
 
 from api._fastapi import APIRouter
 from api.convert import API, pose_out
-from api.deps import Guarded, StateDep, StoreDep, local_service, read
+from api.deps import Guarded, StateDep, StoreDep, app_cell, read
 from api.errors import AUTH, CONFLICT, INVALID, NOT_FOUND
 from api.schemas import CalibrationAppliedOut, JobCalibrationOut, PlateCalibrationOut
 from eif_exec.cell.calibrate import CalibrateError, corrected_poses, write_poses
@@ -79,8 +79,7 @@ async def get_job_calibration(job_id: str, store: StoreDep) -> JobCalibrationOut
     responses={**NOT_FOUND, **CONFLICT, **AUTH, **INVALID},
 )
 def apply_job_calibration(job_id: str, state: StateDep) -> CalibrationAppliedOut:
-    service = local_service(state)
-    cell = service.cell
+    cell = app_cell(state)
     out = job_calibration_out(state.store, job_id)
     if out.cell is not None and out.cell != cell.name:
         raise CalibrateError(f"job {job_id} ran on cell {out.cell!r}, not on {cell.name!r}")
@@ -88,7 +87,8 @@ def apply_job_calibration(job_id: str, state: StateDep) -> CalibrationAppliedOut
         raise CalibrateError(f"job {job_id} has no calibration estimate (no converged peek)")
     program = state.store.job_program(job_id)
     ran_with = {"board": program.board_pose, "stock": program.stock_pose}
-    current = {"board": cell.board, "stock": cell.stock}
+    board, stock = cell.plates()
+    current = {"board": board, "stock": stock}
     for plate in out.plates:
         if current[plate] != ran_with[plate]:
             raise CalibrateError(
@@ -101,8 +101,7 @@ def apply_job_calibration(job_id: str, state: StateDep) -> CalibrationAppliedOut
     if path is not None:
         stamp = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
         backup = write_poses(path, ran_with, poses, f"calibrated from job {job_id} ({stamp} UTC)")
-    for plate, pose in poses.items():
-        setattr(cell, plate, pose)
+    cell.set_plates(poses)
     return CalibrationAppliedOut(
         job_id=job_id,
         cell=cell.name,
