@@ -124,16 +124,18 @@ class StepRunner:
         servo starts at ``offset`` (a peek's) or else where the plate's estimate puts the
         target; a servo that fails from the estimate's start (the plate moved farther than
         a servo step: the knobs out of reach) is tried once more from the calibrated one."""
-        learned = None if offset is not None else self._learned(step.target)
-        start = self._view(step.target, offset or learned)
-        self.motion.travel_to(start)
-        if not self.config.closed_loop:
-            return start, None
         # a 1x1 sits at any yaw: its servo corrects the position only; so does a peek at one
         # support of a bridging brick, whose yaw comes from the baseline to the other
         turn = step.knobs == 2 or (
             brick_type(step.brick_type).pair_count > 0 and step.relation != "supports"
         )
+        learned = None if offset is not None else self._learned(step.target)
+        if learned is not None and not turn:  # position only: the calibrated yaw stands
+            learned = learned.model_copy(update={"yaw_deg": 0.0})
+        start = self._view(step.target, offset or learned)
+        self.motion.travel_to(start)
+        if not self.config.closed_loop:
+            return start, None
         try:
             result = self.servo.run(
                 step.id, start, knobs=step.knobs, turn=turn, spacing=step.spacing

@@ -22,6 +22,7 @@ import pytest
 
 from eif_exec.core.geometry import BRICK_HEIGHT_MM, STUD_PITCH_MM
 from eif_exec.events import (
+    CalibrationUpdated,
     DefectFound,
     DeviceFaulted,
     Event,
@@ -99,7 +100,8 @@ DEFECT_BRICK = "b3"
 
 def synthetic_job(program: Program, frames_per_servo: int = 2) -> Iterator[Event | FrameEvent]:
     """A whole job's events in order (unnumbered; an ``EventBus`` numbers them): every step
-    started and finished, servo loops with frames on peek/place/inspect, a loose defect at
+    started and finished, servo loops with frames on peek/place/inspect, a calibration
+    estimate after each peek, a loose defect at
     ``DEFECT_BRICK``'s inspection, a device fault and log lines, running -> completed."""
     t = T0
     n = 0
@@ -181,6 +183,12 @@ def synthetic_job(program: Program, frames_per_servo: int = 2) -> Iterator[Event
             error="loose" if defect else None,
             cursor=cursor,
         )
+        if step.kind == "peek":
+            yield CalibrationUpdated(
+                job_id=JOB, t_ns=tick(), plate="board", step_id=step.id, verdict="accepted",
+                dx_mm=0.1, dy_mm=0.0, yaw_deg=0.01, sd_x_mm=0.02, sd_y_mm=0.02,
+                sd_yaw_deg=0.3, dz_mm=-0.1, peeks=cursor,
+            )  # fmt: skip
     yield LogLine(job_id=JOB, t_ns=tick(), level="warning", message="done, one defect")
     yield JobStateChanged(job_id=JOB, t_ns=tick(), state="completed", previous="running")
 
