@@ -5,8 +5,8 @@ A run builds one plan (default: the house) in a fresh simulated cell whose plate
 shifted ``magnitude`` mm in a seeded direction and turned ``yaw`` degrees about their
 origins, through the real drivers. Learning on, each servo on a plate starts where the
 plate's estimate puts its target; off, where the calibration does (today's behaviour). Per
-run: whether it built (the job completed and the world holds every brick seated where the
-plan puts it), the servo
+run: whether it built (the job completed and the world holds every brick captured where the
+plan puts it; loose ones, which the physics leaves at random, counted apart), the servo
 iterations per peek, the wall-clock cycle time per brick (runs alternate on and off, so a
 busy machine slows both alike), and the board estimate's error against the injected one
 after the ``check_brick``-th brick's peek and at the end.
@@ -52,6 +52,7 @@ class LearningRun:
     built: bool
     bricks: int
     bricks_placed: int
+    loose: int
     peeks: int
     median_iterations_per_peek: float | None
     mean_iterations_per_peek: float | None
@@ -71,12 +72,14 @@ COLUMNS = tuple(LearningRun.__dataclass_fields__)
 
 def placed_bricks(rp: ResolvedPlan, world: World) -> set[str]:
     """The plan's bricks that sit where it puts them in the true world: on the board, on
-    their layer and studs, seated and not loose."""
+    their layer and studs, captured by the knobs below (a loose one too: the physics leaves
+    a few loose at random however well aligned, ``PhysicsConfig.loose_base``; they are
+    counted apart, as the calibration sweep does)."""
     out = set()
     for b in rp.bricks:
         wb = world.brick(b.id)
         if (
-            wb.plate == "board" and wb.seated and not wb.loose and wb.layer == b.layer
+            wb.plate == "board" and wb.seated and wb.layer == b.layer
             and sorted(wb.cells()) == sorted(b.type.footprint(b.x, b.y, b.rot))
         ):  # fmt: skip
             out.add(b.id)
@@ -128,6 +131,7 @@ def run_one(
         result = Job("learning", program, cell, bus, config, pause_on_pause_policy=False).run()
         wall = time.monotonic() - t0
         placed = placed_bricks(rp, sim.world)
+        sim_world = sim.world
     finished = [e for e in events if isinstance(e, StepFinished)]
     peeks = [e.iterations for e in finished if e.step_kind == "peek" and e.iterations > 0]
     tx, ty = injected(magnitude_mm, direction)
@@ -146,7 +150,8 @@ def run_one(
     return LearningRun(
         plan=rp.name, magnitude_mm=magnitude_mm, yaw_deg=yaw_deg, seed=seed, learn=learn,
         state=result.state, built=result.state == "completed" and len(placed) == len(rp.bricks),
-        bricks=len(rp.bricks), bricks_placed=len(placed), peeks=len(peeks),
+        bricks=len(rp.bricks), bricks_placed=len(placed),
+        loose=sum(1 for b in rp.bricks if sim_world.brick(b.id).loose), peeks=len(peeks),
         median_iterations_per_peek=median_or_none(peeks),
         mean_iterations_per_peek=statistics.fmean(peeks) if peeks else None,
         servo_iterations=sum(e.iterations for e in finished),
@@ -179,7 +184,7 @@ def run_series(
                     on = "on" if learn else "off"
                     progress(
                         f"{magnitude:g} mm {yaw_deg:g} deg seed {seed} learn {on}: {r.state}, "
-                        f"{r.bricks_placed}/{r.bricks} placed, median "
+                        f"{r.bricks_placed}/{r.bricks} placed ({r.loose} loose), median "
                         f"{r.median_iterations_per_peek} it./peek, "
                         f"{r.cycle_s_per_brick:.2f} s/brick"
                     )
