@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Literal
 
 import numpy as np
@@ -228,11 +228,8 @@ def job_calibration(events: Iterable[Event]) -> dict[str, dict[str, float | int 
     for ev in events:
         if isinstance(ev, CalibrationUpdated):
             last[ev.plate] = ev
+    names = [f.name for f in fields(PlateEstimate)]
     return {
-        plate: PlateEstimate(
-            plate=plate, dx_mm=ev.dx_mm, dy_mm=ev.dy_mm, yaw_deg=ev.yaw_deg, sd_x_mm=ev.sd_x_mm,
-            sd_y_mm=ev.sd_y_mm, sd_yaw_deg=ev.sd_yaw_deg, peeks=ev.peeks, dz_mm=ev.dz_mm,
-            sd_z_mm=ev.sd_z_mm, outliers=ev.outliers, restarts=ev.restarts,
-        ).as_dict()
+        plate: PlateEstimate(**{n: getattr(ev, n) for n in names}).as_dict()
         for plate, ev in sorted(last.items())
-    }  # fmt: skip
+    }

@@ -122,8 +122,8 @@ class StepRunner:
     def _align(self, step: Step, offset: Offset | None = None) -> tuple[Pose, ServoResult | None]:
         """Go over ``step.target`` and servo onto it (closed loop); the aligned pose. The
         servo starts at ``offset`` (a peek's) or else where the plate's estimate puts the
-        target; a servo that fails from the estimate's start (the plate moved farther than
-        a servo step: the knobs out of reach) is tried once more from the calibrated one."""
+        target; a servo that fails from the estimate's start (no confident pair in view
+        there) is tried once more from the calibrated one."""
         # a 1x1 sits at any yaw: its servo corrects the position only; so does a peek at one
         # support of a bridging brick, whose yaw comes from the baseline to the other
         turn = step.knobs == 2 or (
