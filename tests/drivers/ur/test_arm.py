@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import socket
+import threading
 import time
 
 import pytest
@@ -92,12 +93,17 @@ def test_motion_timeout_stops_the_arm(arm: UrArm, cell: Cell) -> None:
 
 
 def test_protective_stop_during_move_then_unlock(arm: UrArm, cell: Cell) -> None:
-    def later() -> None:
-        cell.loop.loop.call_later(0.1, cell.server.protective_stop)
+    def stop_once_moving() -> None:  # by the motion, not a delay: a loaded machine is slow
+        deadline = time.monotonic() + 30.0
+        while cell.world.tcp().x_mm <= 5.0 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        cell.loop.call_soon(cell.server.protective_stop)
 
-    cell.loop.call_soon(later)
+    stopper = threading.Thread(target=stop_once_moving, daemon=True)
+    stopper.start()
     with pytest.raises(ProtectiveStopError) as info:
-        arm.move_linear(FAR, speed_mm_s=SLOW_MM_S, timeout_s=5.0)
+        arm.move_linear(FAR, speed_mm_s=SLOW_MM_S, timeout_s=30.0)
+    stopper.join()
     assert info.value.code == SafetyStatus.PROTECTIVE_STOP
     stopped_at = cell.world.tcp()
     assert 0.0 < stopped_at.x_mm < FAR.x_mm

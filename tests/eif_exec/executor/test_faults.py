@@ -158,6 +158,15 @@ def test_nothing_moves_after_a_job_ended_in_a_controller_freeze() -> None:
 
     with rig(listener=on_event) as r:
         freeze.append(lambda: r.sim.ur.freeze(FREEZE_S))
+        controller = r.sim.ur.controller
+        accept, queued = controller.accept_program, list[str]()
+
+        def accepting(text: str) -> tuple[int, int, str] | None:
+            if not freeze:  # after the freeze began: what waited in the socket
+                queued.append(text.partition("(")[0])
+            return accept(text)
+
+        setattr(controller, "accept_program", accepting)  # noqa: B010  (an instance's method)
         result = Job("j", r.program, r.cell, r.bus).run()
         assert result.state in ("failed", "interrupted")  # a lost device ends the run
         assert r.sim.ur.frozen, "the job should end while the controller is frozen"
@@ -165,14 +174,20 @@ def test_nothing_moves_after_a_job_ended_in_a_controller_freeze() -> None:
         tcp = r.world.tcp()
         while r.sim.ur.frozen:
             time.sleep(0.05)
-        # what queued has been taken up: the move's guard refuses it at once (the driver
-        # revoked it) or after the watchdog period (2 s of wall time at most)
-        deadline = time.monotonic() + 10.0
-        while r.sim.ur.runtime_state != RuntimeState.STOPPED and time.monotonic() < deadline:
+        # what queued (the pick's move, maybe a dashboard stop: in either order) is taken up
+        # after the thaw; the move's guard refuses it at once (the driver revoked it) or
+        # after the watchdog period, counted in control cycles (2 s of wall time on an idle
+        # machine, longer on a starved one: the deadline only keeps a hang from running on)
+        deadline = time.monotonic() + 120.0
+        while not (queued and r.sim.ur.runtime_state == RuntimeState.STOPPED):
+            assert time.monotonic() < deadline, "the queued move was never taken up"
             time.sleep(0.01)
         time.sleep(0.5)
-        assert r.sim.ur.runtime_state == RuntimeState.STOPPED
+        assert r.sim.ur.runtime_state == RuntimeState.STOPPED, queued
         assert r.world.tcp() == tcp, "the arm moved after the job had ended"
+        reason = r.sim.ur.controller.int_registers[r.sim.cell_config().arm.result_register]
+        # 0: the dashboard's stop came first and ended it before its guard ran
+        assert reason in (0, StopReason.WATCHDOG, StopReason.REVOKED), reason
 
 
 def test_an_executor_killed_mid_press_stops_pressing_within_the_watchdog_period(
