@@ -291,9 +291,18 @@ class WorkerLink:
     """The API process's end: the worker process, its hello, calls to it, and its events
     to ``listeners`` (from the link's reader thread)."""
 
-    def __init__(self, sock: socket.socket, process: subprocess.Popen[bytes]) -> None:
+    def __init__(
+        self,
+        sock: socket.socket,
+        process: subprocess.Popen[bytes],
+        listeners: list[Listener] | None = None,
+        on_lost: Callable[[str], None] | None = None,
+    ) -> None:
         self.sock, self.conn, self.process = sock, connection(sock), process
-        self.listeners: list[Listener] = []
+        self.listeners: list[Listener] = [] if listeners is None else listeners
+        """Called with every event (a list the caller may share between links)."""
+        self.on_lost = on_lost
+        """Called with ``lost`` once the worker is gone, unless the link was closed."""
         self._send_lock = threading.Lock()
         self._pending: dict[int, Future[Any]] = {}
         self._ids = itertools.count(1)
@@ -355,6 +364,11 @@ class WorkerLink:
         for future in list(self._pending.values()):
             future.set_exception(error)
         self._pending.clear()
+        if not self._closing and self.on_lost is not None:
+            try:
+                self.on_lost(self.lost)
+            except Exception:
+                log.exception("the link's on_lost failed")
 
     def _send(self, message: tuple[Any, ...]) -> None:
         if self.lost is not None:
