@@ -22,7 +22,7 @@ from starlette.concurrency import run_in_threadpool
 
 from api import errors
 from api._fastapi import FastAPI, JSONResponse, StaticFiles
-from api.embedded import WORKER_START_S, WorkerCell, start_worker, store_location
+from api.embedded import WorkerCell, WorkerSupervisor, start_worker, store_location
 from api.fleet import FleetDesk
 from api.hub import EventHub, StoreFeed
 from api.metrics import Metrics
@@ -62,16 +62,18 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
         undo.callback(store.close)
         library = PlanLibrary.from_folder(settings.plan_library)
         if (settings.sim or settings.cell_config is not None) and not settings.one_process:
-            link = start_worker(settings, store_location(settings, settings.data_dir / STORE_FILE))
-            undo.callback(link.close)
-            link.listeners.append(hub.publish)
-            info = link.wait_hello(WORKER_START_S)
-            desk = WorkerCell(store, library, link, info)
+            location = store_location(settings, settings.data_dir / STORE_FILE)
+            worker = WorkerSupervisor(
+                lambda listeners, on_lost: start_worker(settings, location, listeners, on_lost),
+                store, settings.worker_restarts, [hub.publish],
+            )  # fmt: skip
+            undo.callback(worker.close)
+            desk = WorkerCell(store, library, worker)
             state = ServiceState(
                 settings=settings, store=store, service=desk, local=None, cell=desk,
                 metrics=Metrics(store), library=library, hub=hub,
             )  # fmt: skip
-            link.listeners.append(state.on_event)
+            worker.listeners.append(state.on_event)
             state.resources = undo.pop_all()
             return state
         sim = None

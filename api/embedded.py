@@ -12,9 +12,14 @@ jog: asked of the worker).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import socket
 import subprocess
 import sys
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
 from pathlib import Path
 
 from api.fleet import with_includes
@@ -23,12 +28,17 @@ from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import PlanError
 from eif_exec.core.geometry import Pose
 from eif_exec.executor.cellservice import LiveFrame
-from eif_exec.executor.link import CellInfo, CellStatus, WorkerLink
+from eif_exec.executor.link import CellInfo, CellStatus, Listener, WorkerLink
 from eif_exec.plan.expand import ResolvedPlan
 from eif_exec.program import Program
 from eif_exec.sources import Format, PlanLibrary
 from eif_exec.store.base import JobRecord, JobStore
 
+log = logging.getLogger(__name__)
+
+RESTART_DELAYS_S = (1.0, 2.0, 5.0, 10.0, 30.0)
+"""How long the API waits before it starts a dead worker again, by restarts so far."""
+RESTART_WINDOW_S = 600.0
 WORKER_START_S = 180.0
 """How long the API waits for its worker's cell to come up (imports, the simulator, the
 devices' connections; a loaded machine is slow)."""
@@ -53,7 +63,12 @@ def worker_command(settings: Settings, store: str, fd: int) -> list[str]:
     return cmd
 
 
-def start_worker(settings: Settings, store: str) -> WorkerLink:
+def start_worker(
+    settings: Settings,
+    store: str,
+    listeners: list[Listener] | None = None,
+    on_lost: Callable[[str], None] | None = None,
+) -> WorkerLink:
     """Start the worker process of ``settings``' cell on ``store`` (its hello is awaited
     with ``WorkerLink.wait_hello``)."""
     ours, theirs = socket.socketpair()
@@ -67,14 +82,127 @@ def start_worker(settings: Settings, store: str) -> WorkerLink:
         raise
     finally:
         theirs.close()  # the child has its copy: its death is this end's end of file
-    return WorkerLink(ours, process)
+    return WorkerLink(ours, process, listeners, on_lost)
+
+
+class WorkerSupervisor:
+    """The app's worker process, started again when it dies, as systemd's
+    ``Restart=on-failure`` does: after ``RESTART_DELAYS_S`` (growing with the restarts of
+    the last ``RESTART_WINDOW_S``), at most ``limit`` restarts in that window; then it stays
+    down and the cell's routes answer 503 naming its exit.
+
+    When the worker dies, its cell's running or paused job becomes ``interrupted`` at once
+    (the reason names the exit; the event goes to ``listeners``, so the SSE streams see
+    it); the arm is the controller's watchdog's (a press backs off within its period). The
+    new worker takes up the queue; the interrupted job waits for ``POST /jobs/{id}/resume``
+    (a crash is not resumed behind the user's back), which runs it on from its first step
+    not finished."""
+
+    def __init__(
+        self,
+        start: Callable[[list[Listener], Callable[[str], None]], WorkerLink],
+        store: JobStore,
+        limit: int,
+        listeners: list[Listener] | None = None,
+    ) -> None:
+        self._start, self.store, self.limit = start, store, limit
+        self.listeners: list[Listener] = list(listeners or ())
+        """Every event of whichever worker runs (the list is each link's)."""
+        self.restarts: list[float] = []
+        """When each restart was started (``time.monotonic``)."""
+        self._wake = threading.Event()
+        self._closing = threading.Event()
+        self._first: Future[tuple[WorkerLink, CellInfo]] = Future()
+        # Every worker is started from this one thread, which outlives them: a worker
+        # takes its parent *thread*'s end for the API's death (PR_SET_PDEATHSIG).
+        self._thread = threading.Thread(target=self._run, name="worker-supervisor", daemon=True)
+        self._thread.start()
+        self.link, self.info = self._first.result()
+
+    def _launch(self) -> tuple[WorkerLink, CellInfo]:
+        link = self._start(self.listeners, lambda _why: self._wake.set())
+        try:
+            return link, link.wait_hello(WORKER_START_S)
+        except BaseException:
+            link.close()
+            raise
+
+    def _run(self) -> None:
+        try:
+            self.link, self.info = first = self._launch()
+        except BaseException as exc:
+            self._first.set_exception(exc)
+            return
+        self._first.set_result(first)
+        try:
+            while self._wake.wait() and not self._closing.is_set():
+                self._wake.clear()
+                why = self.link.lost
+                if why is None:
+                    continue  # a worker that died while starting: already replaced
+                self._interrupt(why)
+                if not self._restart():
+                    self._closing.wait()
+        finally:
+            self.link.close()
+
+    def _interrupt(self, why: str) -> None:
+        """The dead worker's job interrupted, its event to the listeners (the SSE streams)."""
+        try:
+            for job_id in self.store.mark_interrupted(why, cell=self.info.name):
+                for event in self.store.events(job_id, self.store.last_seq(job_id) - 1):
+                    for fn in list(self.listeners):
+                        fn(event)
+        except Exception:
+            log.exception("marking the dead worker's job interrupted failed")
+
+    def _restart(self) -> bool:
+        """Start a new worker (retried after the delays); False once over the limit or
+        closing."""
+        while not self._closing.is_set():
+            now = time.monotonic()
+            recent = [t for t in self.restarts if now - t < RESTART_WINDOW_S]
+            if len(recent) >= self.limit:
+                log.error(
+                    "the worker process is not started again: %d restarts in %g s",
+                    len(recent), RESTART_WINDOW_S,
+                )  # fmt: skip
+                return False
+            if self._closing.wait(RESTART_DELAYS_S[min(len(recent), len(RESTART_DELAYS_S) - 1)]):
+                return False
+            self.restarts.append(time.monotonic())
+            try:
+                link, info = self._launch()
+            except Exception as exc:
+                log.error("the worker process did not start again: %s", exc)
+                continue
+            old, self.link, self.info = self.link, link, info
+            old.close()
+            log.warning("the worker process was started again (pid %d)", link.process.pid)
+            return True
+        return False
+
+    def close(self) -> None:
+        """Stop restarting and close the link (the worker stops at a safe point)."""
+        self._closing.set()
+        self._wake.set()
+        self._thread.join()
 
 
 class WorkerCell:
     """The job desk and the cell face of an app whose cell runs in its worker process."""
 
-    def __init__(self, store: JobStore, library: PlanLibrary, link: WorkerLink, info: CellInfo):
-        self.store, self.library, self.link, self.info = store, library, link, info
+    def __init__(self, store: JobStore, library: PlanLibrary, worker: WorkerSupervisor):
+        self.store, self.library, self.worker = store, library, worker
+
+    @property
+    def link(self) -> WorkerLink:
+        """The link to the worker running now (a new one after a restart)."""
+        return self.worker.link
+
+    @property
+    def info(self) -> CellInfo:
+        return self.worker.info
 
     @property
     def name(self) -> str:
@@ -148,7 +276,7 @@ class WorkerCell:
     def set_plates(self, poses: dict[str, Pose]) -> None:
         """The worker's cell takes the poses, then the plans compiled here do."""
         self.link.call("set_plates", poses)
-        self.info = dataclasses.replace(self.info, **poses)  # type: ignore[arg-type]
+        self.worker.info = dataclasses.replace(self.info, **poses)  # type: ignore[arg-type]
 
 
 def store_location(settings: Settings, default: Path) -> str:

@@ -80,6 +80,12 @@ class Settings(BaseSettings):
         "API then competes with the executor for the GIL)",
     )
 
+    worker_restarts: Annotated[int, Field(ge=0, le=100)] = Field(
+        default=5,
+        description="how many times in ten minutes the API starts its worker process again "
+        "after it died (0: never; the cell's routes then answer 503 until a restart)",
+    )
+
     @field_validator("api_keys", "allowed_hosts", "allowed_origins", mode="before")
     @classmethod
     def _split_list(cls, value: Any) -> Any:

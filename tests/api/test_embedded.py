@@ -28,6 +28,7 @@ from api.hub import EventHub
 from eif_exec.cell.config import dump_cell_config
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import EifError
+from eif_exec.events import StepFinished
 from eif_exec.plan.expand import resolve
 from eif_exec.sources import load_source
 from eif_exec.store import open_store
@@ -142,15 +143,19 @@ def test_the_worker_ends_when_the_api_process_is_killed(tmp_path: Path) -> None:
 def test_a_killed_worker_leaves_the_arm_not_pressing(tmp_path: Path) -> None:
     """``serve --cell`` of a simulated cell run in this test at time scale 1: its worker is
     killed with SIGKILL once the tool touches a brick. The controller's press program sees
-    its watchdog go stale and backs off; the API, still up, answers the cell's routes with
-    a 503 naming the worker's exit."""
+    its watchdog go stale and backs off; the API, still up (told not to start the worker
+    again), answers the cell's routes with a 503 naming the worker's exit, and the job is
+    interrupted with that reason."""
     rp = resolve(load_source(TWO_BRICKS, "two.yaml"))
     world = world_from_plan(rp, seed=0)
     with SimCell(SimConfig(time_scale=1.0), world) as sim:
         dump_cell_config(sim.cell_config(), tmp_path / "cell.yaml")
         running = start(
-            settings(tmp_path / "data", sim=False, cell_config=tmp_path / "cell.yaml", record=False)
-        )
+            settings(
+                tmp_path / "data", sim=False, cell_config=tmp_path / "cell.yaml", record=False,
+                worker_restarts=0,
+            )
+        )  # fmt: skip
         try:
             worker = _worker(running)
             job = submit(running.client, TWO_BRICKS)
@@ -158,9 +163,47 @@ def test_a_killed_worker_leaves_the_arm_not_pressing(tmp_path: Path) -> None:
             r = running.client.get("/api/v1/cell")
             assert r.status_code == 503, r.text
             assert "worker process" in r.json()["detail"]
-            assert running.client.get(f"/api/v1/jobs/{job['id']}").json()["state"] == "running"
+            record = wait_state(running.client, job["id"], {"interrupted"})
+            assert f"(pid {worker.pid}) exited with status -9" in record["reason"], record
         finally:
             running.close()
+
+
+def test_a_dead_worker_is_started_again_and_its_job_resumes(
+    make_server: Callable[..., Running],
+) -> None:
+    """The worker killed mid-job: the job is interrupted at once, naming the exit (on its
+    SSE stream too), the API starts a new worker, which serves the cell's routes and takes
+    up the queue, and the interrupted job resumes on it to completion, no step twice."""
+    running = make_server()
+    c = running.client
+    old = _worker(running)
+    job = submit(c, TWO_BRICKS)
+    states: list[str] = []
+    with c.stream("GET", f"/api/v1/jobs/{job['id']}/events") as stream:
+        for ev in sse_events(stream):
+            if ev.event == "step_finished" and "killed" not in states:
+                states.append("killed")
+                old.send_signal(signal.SIGKILL)
+            if ev.event == "job_state":
+                states.append(ev.data["state"])
+                if ev.data["state"] == "interrupted":
+                    assert f"(pid {old.pid}) exited with status -9" in ev.data["reason"]
+                    break
+    assert states[-1] == "interrupted", states
+    deadline = time.monotonic() + 180.0
+    while (r := c.get("/api/v1/cell")).status_code != 200 or _worker(running) is old:
+        assert time.monotonic() < deadline, f"the worker was not started again: {r.text}"
+        time.sleep(0.2)
+    new = _worker(running)
+    assert new.pid != old.pid and new.poll() is None
+    queued = submit(c, TWO_BRICKS)  # the new worker takes up the queue
+    assert wait_state(c, queued["id"], {"completed", "failed"}, 180.0)["state"] == "completed"
+    assert c.post(f"/api/v1/jobs/{job['id']}/resume").status_code == 200
+    assert wait_state(c, job["id"], {"completed", "failed"}, 180.0)["state"] == "completed"
+    events = running.state.store.events(job["id"])
+    finished = [e.step_id for e in events if isinstance(e, StepFinished) and e.ok]
+    assert len(finished) == len(set(finished)), "a step finished twice"
 
 
 def test_a_worker_that_cannot_bring_its_cell_up_fails_the_start(tmp_path: Path) -> None:
