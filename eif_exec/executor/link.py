@@ -21,7 +21,8 @@ Errors come back as the same ``EifError`` class with the same attributes (the AP
 them to statuses as for a cell in its own process). The worker ends when the link closes
 (the API stopped or died: end of file) and, on Linux, on its parent's death signal; a
 worker that dies leaves the arm to the controller's watchdog (a press backs off within its
-period) and the API answers the cell's routes with a 503 naming the exit.
+period); the API marks its job interrupted, answers the cell's routes with a 503 naming the
+exit and starts a new worker (``api.embedded.WorkerSupervisor``).
 """
 
 from __future__ import annotations
