@@ -23,6 +23,16 @@ from .pgserver import NOT_INSTALLED, PgServer, find_bin
 REPO = Path(__file__).resolve().parents[1]
 PLANS = REPO / "plans"
 DATASETS = REPO.parent / "shared" / "datasets"
+THREE_SPREAD = """\
+version: 1
+name: three
+board: {studs: [24, 16]}
+bricks:
+  - {id: a, type: 2x4, at: [2, 2, 1]}
+  - {id: b, type: 2x4, at: [18, 3, 1]}
+  - {id: c, type: 2x4, at: [9, 11, 1], rot: 90}
+"""
+"""Three bricks spread over the board, one turned: enough peeks to learn a shift and a yaw."""
 
 
 @dataclass

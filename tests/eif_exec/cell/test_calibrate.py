@@ -17,6 +17,7 @@ from eif_exec.cell.config import load_cell_config, parse_cell_config
 from eif_exec.core.errors import ConfigError
 from eif_exec.core.geometry import Pose
 from eif_exec.store import SqliteStore
+from tests.conftest import THREE_SPREAD
 
 CELL = """\
 version: 1
@@ -73,23 +74,12 @@ def test_write_keeps_a_backup_and_refuses_another_config(tmp_path: Path) -> None
     assert not (tmp_path / "broken.yaml.bak").exists()
 
 
-THREE = """\
-version: 1
-name: three
-board: {studs: [24, 16]}
-bricks:
-  - {id: a, type: 2x4, at: [2, 2, 1]}
-  - {id: b, type: 2x4, at: [18, 3, 1]}
-  - {id: c, type: 2x4, at: [9, 11, 1], rot: 90}
-"""
-
-
 @pytest.mark.timeout(400)
 def test_calibrate_from_a_simulated_job_finds_the_injected_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     data, cell, plan = tmp_path / "data", tmp_path / "cell.yaml", tmp_path / "three.yaml"
-    plan.write_text(THREE)
+    plan.write_text(THREE_SPREAD)
     error_mm, yaw_deg = 2.0, 0.4
     status = main([
         "run", str(plan), "--sim", "--calibration-error", str(error_mm),

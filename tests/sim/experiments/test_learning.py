@@ -10,16 +10,7 @@ from pathlib import Path
 import pytest
 
 from eif_exec.app.cli import main
-
-PLAN = """\
-version: 1
-name: three
-board: {studs: [24, 16]}
-bricks:
-  - {id: a, type: 2x4, at: [2, 2, 1]}
-  - {id: b, type: 2x4, at: [18, 3, 1]}
-  - {id: c, type: 2x4, at: [9, 11, 1], rot: 90}
-"""
+from tests.conftest import THREE_SPREAD
 
 
 @pytest.mark.timeout(600)
@@ -27,7 +18,7 @@ def test_the_series_builds_with_and_without_learning_and_learning_saves_iteratio
     tmp_path: Path,
 ) -> None:
     plan = tmp_path / "three.yaml"
-    plan.write_text(PLAN)
+    plan.write_text(THREE_SPREAD)
     out = io.StringIO()
     status = main([
         "experiment", "calibration-learning", "--plan", str(plan), "--magnitudes", "2.0",
