@@ -1,7 +1,7 @@
 """The job store: jobs and their queue, event streams, finished steps, site offsets and
-defects. ``JobStore`` is the interface (``base``); ``SqliteStore`` the default backend,
-``PostgresStore`` (``postgres``, imported on use) the shared one; ``open_store`` picks by
-URL."""
+defects. ``JobStore`` is the interface (``base``), ``sql.SqlStore`` its one implementation
+in SQL; ``SqliteStore`` the default backend, ``PostgresStore`` (``postgres``, imported on
+use) the shared one; ``open_store`` picks by URL."""
 
 from pathlib import Path
 

@@ -1,5 +1,5 @@
-"""Rows to records, shared by the store backends: the column lists their SELECTs name
-(in this order) and the functions that turn a row into a record."""
+"""Rows to records, for ``sql.SqlStore``: the column lists its SELECTs name (in this
+order) and the functions that turn a row into a record."""
 
 from __future__ import annotations
 
