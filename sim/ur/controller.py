@@ -359,6 +359,7 @@ class Controller:
             old = self._program
             if old is not None and isinstance(old.active, _PressRun):
                 old.active.record.ended_at = self.sim_time()  # replaced (the twist, a lift)
+                self.speed = ZERO6  # its speedl ends with it (a slow press: at once)
             self._program = _Running(program)
             self.runtime = RuntimeState.PLAYING
             self._run_program_locked(self.sim_time())

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from drivers.ur.script import Registers, StopReason, press_program
+from drivers.ur.script import Registers, StopReason, press_program, stop_program
 from drivers.ur.states import RobotMode, RuntimeState
 from eif_exec.core.geometry import Pose
 from sim.ur.controller import Controller
@@ -126,3 +126,33 @@ def test_a_slowed_press_still_stops_at_its_force() -> None:
     # stopl at 0.5 m/s^2 from 10 mm/s runs on 0.1 mm (the same path at any slider), plus
     # at most one cycle's 0.02 mm before the force is read
     assert force_full <= 20.0 + STIFFNESS_N_PER_MM * (0.1 + 0.02) + 1.0
+
+
+def test_a_press_replaced_by_a_stop_leaves_the_arm_still() -> None:
+    """The client stops a descending press (its own load cell reached the force first):
+    the press's speedl ends with its program, so the stop completes with the TCP still
+    (the reported speed stayed the press's, and the driver's stop timed out)."""
+    world = SpringWorld()
+    world.set_tcp(Pose(x_mm=300.0, y_mm=100.0, z_mm=CONTACT_Z_MM + 10.0))
+    ctl, clock = controller(world, 1.0)
+    feed = 0
+    ctl.write_inputs({"input_int_register_24": feed, "input_int_register_25": 7})
+    text = press_program(
+        7, bottom_z_m=0.0, force_n=200.0, speed_m_s=0.01, accel_m_s2=0.5, backoff_m=0.002, regs=REGS
+    )
+    assert ctl.accept_program(text) is None
+
+    def fed() -> bool:
+        nonlocal feed
+        feed += 1
+        ctl.write_inputs({"input_int_register_24": feed})
+        return world.force_n() > 5.0  # in contact, descending
+
+    run_until(ctl, clock, fed)
+    assert ctl.speed[2] < 0.0
+    assert ctl.accept_program(stop_program(8, 0.5, REGS.done)) is None
+    run_until(ctl, clock, lambda: ctl.int_registers[REGS.done] == 8)
+    assert ctl.speed == (0.0,) * 6
+    z = world.tcp().z_mm
+    run_until(ctl, clock, lambda: ctl.sim_time() > 1.0)
+    assert world.tcp().z_mm == z
