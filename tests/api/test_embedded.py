@@ -196,7 +196,8 @@ def test_a_dead_worker_is_started_again_and_its_job_resumes(
         assert time.monotonic() < deadline, f"the worker was not started again: {r.text}"
         time.sleep(0.2)
     new = _worker(running)
-    assert new.pid != old.pid and new.poll() is None
+    assert new.pid != old.pid
+    assert new.poll() is None
     queued = submit(c, TWO_BRICKS)  # the new worker takes up the queue
     assert wait_state(c, queued["id"], {"completed", "failed"}, 180.0)["state"] == "completed"
     assert c.post(f"/api/v1/jobs/{job['id']}/resume").status_code == 200
