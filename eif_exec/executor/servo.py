@@ -72,6 +72,20 @@ class ServoResult:
     view, the calibrated yaw stood); None over a pair."""
 
 
+def bracketed_yaw(last: tuple[float, float] | None, now: tuple[float, float]) -> float:
+    """The tool's next yaw from ``now`` (its yaw, the yaw error read there): turned by the
+    reading, or, when the reading changed sign since ``last``, where the line through the
+    two readings crosses zero (regula falsi: between the two yaws, so never farther than
+    the last turn). A reading that overstates the error (a pair read at twice its turn)
+    would otherwise swing the tool from side to side to the last iteration, and the peek
+    would record the last swing's yaw."""
+    yaw, reading = now
+    if last is not None and last[1] * reading < 0.0:
+        (y1, r1), span = last, wrap_deg(yaw - last[0])
+        return wrap_deg(y1 + span * r1 / (r1 - reading))
+    return wrap_deg(yaw - reading)
+
+
 class Servo:
     def __init__(
         self,
@@ -157,6 +171,7 @@ class Servo:
         pose = start
         cfg = self.config
         yaw_knobs: int | None = None
+        last_yaw: tuple[float, float] | None = None  # (the tool's yaw, the reading there)
         for i in range(1, cfg.max_iterations + 1):
             self.motion.move(pose)
             look = self.confident_look(step_id, knobs=knobs, spacing=spacing)
@@ -179,8 +194,9 @@ class Servo:
                     f"{cfg.max_step_mm:g} mm: not the pair the program means"
                 )
             dx, dy = image_to_robot((ou, ov), pose.yaw_deg)
+            next_yaw = bracketed_yaw(last_yaw, (pose.yaw_deg, yaw))
+            last_yaw = (pose.yaw_deg, yaw)
             pose = pose.model_copy(update={
-                "x_mm": pose.x_mm + dx, "y_mm": pose.y_mm + dy,
-                "yaw_deg": wrap_deg(pose.yaw_deg - yaw),
+                "x_mm": pose.x_mm + dx, "y_mm": pose.y_mm + dy, "yaw_deg": next_yaw,
             })  # fmt: skip
         return ServoResult(pose, cfg.max_iterations, False, look, dist, yaw, yaw_knobs)

@@ -4,11 +4,15 @@
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
+from typing import Any
 
 import pytest
 
-from eif_exec.events import DefectFound, StepFinished
+from eif_exec.core.geometry import Pose
+from eif_exec.events import DefectFound, EventBus, StepFinished
 from eif_exec.executor.config import DefectConfig, ExecutorConfig, ServoConfig
+from eif_exec.executor.servo import Servo, bracketed_yaw
 from perception.camera import CameraConfig
 from perception.segment.base import Image
 from sim.world import World
@@ -72,3 +76,31 @@ def test_a_z_calibration_error_is_measured_and_neither_slows_the_servo_nor_unsea
     inspects = [e for e in b.of(StepFinished) if e.step_id.endswith("/inspect")]
     assert all(abs(i.measured["sits_high_mm"]) < 0.5 for i in inspects)
     assert not [d for d in b.of(DefectFound) if "not seated" in d.message]
+
+
+class _Overstating(Servo):
+    """A servo whose pair reads twice the tool's true yaw error (``TRUE_YAW`` the right one)."""
+
+    TRUE_YAW = 10.0
+
+    def confident_look(self, step_id: str, *, knobs: int = 2, spacing: int = 1) -> Any:
+        yaw = self.motion.at.yaw_deg  # type: ignore[attr-defined]
+        target = SimpleNamespace(offset_mm=(0.0, 0.0), yaw_deg=2.0 * (yaw - self.TRUE_YAW))
+        return SimpleNamespace(target=target, frame=SimpleNamespace(t_ns=0))
+
+
+def test_a_reading_that_overstates_the_yaw_converges_instead_of_swinging() -> None:
+    """Turned by the full reading, a pair read at twice its error swings the tool from
+    +d to -d for ever (the house's right-2 peek did: +-0.67 deg for five iterations, and the
+    place took the last swing, 0.8 deg off: left loose); between two readings of opposite
+    sign the servo turns to where they cross zero."""
+    motion = SimpleNamespace(at=None)
+    motion.move = lambda pose: setattr(motion, "at", pose)
+    servo = _Overstating(None, motion, EventBus(), ServoConfig(), "job")  # type: ignore[arg-type]
+    result = servo.run("s/peek", Pose(yaw_deg=10.0 + 0.4))
+    assert result.converged, result
+    assert result.pose.yaw_deg == pytest.approx(10.0, abs=ServoConfig().yaw_threshold_deg / 2)
+    assert result.iterations <= 3
+    assert bracketed_yaw(None, (5.0, 1.0)) == 4.0  # no earlier reading: the full turn
+    assert bracketed_yaw((5.0, 1.0), (4.0, 0.5)) == 3.5  # the same sign: the full turn
+    assert bracketed_yaw((5.0, 1.0), (4.0, -1.0)) == pytest.approx(4.5)  # crossed: between
