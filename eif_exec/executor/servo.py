@@ -74,11 +74,11 @@ class ServoResult:
 
 def bracketed_yaw(last: tuple[float, float] | None, now: tuple[float, float]) -> float:
     """The tool's next yaw from ``now`` (its yaw, the yaw error read there): turned by the
-    reading, or, when the reading changed sign since ``last``, where the line through the
-    two readings crosses zero (regula falsi: between the two yaws, so never farther than
-    the last turn). A reading that overstates the error (a pair read at twice its turn)
-    would otherwise swing the tool from side to side to the last iteration, and the peek
-    would record the last swing's yaw."""
+    reading, or, when the reading changed sign since ``last`` (both read over the pair),
+    where the line through the two readings crosses zero (regula falsi: between the two
+    yaws, so never farther than the last turn). A reading that overstates the error (a
+    pair read at twice its turn) would otherwise swing the tool from side to side to the
+    last iteration, and the peek would record the last swing's yaw."""
     yaw, reading = now
     if last is not None and last[1] * reading < 0.0:
         (y1, r1), span = last, wrap_deg(yaw - last[0])
@@ -195,7 +195,9 @@ class Servo:
                 )
             dx, dy = image_to_robot((ou, ov), pose.yaw_deg)
             next_yaw = bracketed_yaw(last_yaw, (pose.yaw_deg, yaw))
-            last_yaw = (pose.yaw_deg, yaw)
+            # only a reading over the pair counts for the next: one off to the side carries
+            # a yaw bias of its own, and bracketing with it moved the places (0.04 -> 0.08 mm)
+            last_yaw = (pose.yaw_deg, yaw) if dist <= cfg.threshold_mm else None
             pose = pose.model_copy(update={
                 "x_mm": pose.x_mm + dx, "y_mm": pose.y_mm + dy, "yaw_deg": next_yaw,
             })  # fmt: skip
