@@ -419,10 +419,7 @@ def _photometric(
     (``GAMMA_RANGE``; exposure and gamma each from their ``MILD_`` range half the time),
     saturation 0.5-1.5, then JPEG (``JPEG_QUALITY``) with probability
     0.4. Only the image changes: the knob masks stay as they are."""
-    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV).astype(np.int32)
-    hsv[..., 0] = (hsv[..., 0] + round(rng.uniform(-hue_range, hue_range))) % 180
-    bgr = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2BGR)
-    out = np.asarray(bgr, dtype=np.float32) / np.float32(255)
+    out = np.asarray(hue(image, rng, hue_range), dtype=np.float32) / np.float32(255)
     led = led_colour(_log_uniform(rng, *KELVIN_RANGE))
     out = white_balance(out, [c * rng.uniform(0.85, 1.15) for c in led])
     shape = (out.shape[0], out.shape[1])
@@ -454,8 +451,12 @@ def augment(
     rng: np.random.Generator,
     hue_range: float,
     trusted_factor: float = TRUSTED_EDGE_FACTOR,
+    *,
+    other_look: bool = True,
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """A random variant: network input ``(3, h, w)`` and ``soft_targets`` ``(4, h, w)``.
+    ``other_look`` False: the frame keeps its own camera and light (only the hue rotation
+    of ``_photometric``).
 
     Geometry (image and masks alike, ``warp``): flips, rotation up to 15 deg, scale in
     ``SCALE_RANGE`` (log-uniform), shift up to 8 % of the size, reflected border; then
@@ -470,9 +471,17 @@ def augment(
     iw, ih = INPUT_SIZE
     stack = np.array([m for m in small if m.max() > 0.5], dtype=np.float32).reshape(-1, ih, iw)
     resized = np.asarray(cv2.resize(image, INPUT_SIZE, interpolation=cv2.INTER_AREA), np.uint8)
-    return preprocess(_photometric(resized, stack, rng, hue_range))[0], soft_targets(
-        stack, trusted_factor
+    shown = (
+        _photometric(resized, stack, rng, hue_range) if other_look else hue(resized, rng, hue_range)
     )
+    return preprocess(shown)[0], soft_targets(stack, trusted_factor)
+
+
+def hue(image: U8, rng: np.random.Generator, hue_range: float) -> U8:
+    """``image`` with its hue rotated by up to ``hue_range`` (OpenCV units, 0-180)."""
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV).astype(np.int32)
+    hsv[..., 0] = (hsv[..., 0] + round(rng.uniform(-hue_range, hue_range))) % 180
+    return np.asarray(cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2BGR), np.uint8)
 
 
 def warp(sample: Sample, rng: np.random.Generator) -> tuple[U8, list[NDArray[np.float32]]]:

@@ -85,21 +85,22 @@ def batch(
     size: int,
     rng: np.random.Generator,
     trusted_factor: float = TRUSTED_EDGE_FACTOR,
+    look_share: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``size`` augmented samples: inputs ``(N, 3, h, w)`` and soft targets ``(N, 4, h, w)``
-    (``perception.train.data.soft_targets``)."""
+    (``perception.train.data.soft_targets``); each given another camera and light with
+    probability ``look_share`` (1: every one, and no draw for it)."""
     xs, ys = [], []
     for _ in range(size):
         draw = rng.random()
+        other = look_share >= 1.0 or rng.random() < look_share
         if draw < REAL_FRACTION:
-            x, y = augment(real[int(rng.integers(len(real)))], rng, REAL_HUE_RANGE, trusted_factor)
+            sample, hue_range = real[int(rng.integers(len(real)))], REAL_HUE_RANGE
         elif draw < REAL_FRACTION + PEEK_FRACTION and peek:
-            x, y = augment(
-                peek[int(rng.integers(len(peek)))], rng, RENDERED_HUE_RANGE, trusted_factor
-            )
+            sample, hue_range = peek[int(rng.integers(len(peek)))], RENDERED_HUE_RANGE
         else:
-            pick = rendered[int(rng.integers(len(rendered)))]
-            x, y = augment(pick, rng, RENDERED_HUE_RANGE, trusted_factor)
+            sample, hue_range = rendered[int(rng.integers(len(rendered)))], RENDERED_HUE_RANGE
+        x, y = augment(sample, rng, hue_range, trusted_factor, other_look=other)
         xs.append(x)
         ys.append(y)
     return torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ys))
@@ -130,7 +131,9 @@ def train(
     start = time.perf_counter()
     running = 0.0
     for step in range(1, args.steps + 1):
-        x, y = batch(real, rendered, peek, args.batch, rng, args.trusted_edge_factor)
+        x, y = batch(
+            real, rendered, peek, args.batch, rng, args.trusted_edge_factor, args.look_share
+        )
         opt.zero_grad()
         loss = soft_loss(model(x), y)
         torch.autograd.backward(loss)
@@ -182,6 +185,13 @@ def main() -> None:
         default=TRUSTED_EDGE_FACTOR,
         help="extra loss weight of the edge quarters Algorithm 1 reads "
         f"(default {TRUSTED_EDGE_FACTOR:g}; 1: no extra weight)",
+    )
+    ap.add_argument(
+        "--look-share",
+        type=float,
+        default=1.0,
+        help="share of samples given another camera and light (the rest keep their own look "
+        "but for a hue rotation; default 1: all)",
     )
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--workers", type=int, default=2, help="render processes")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 from numpy.typing import NDArray
 
 from perception.segment.onnx_model import INPUT_SIZE
@@ -246,3 +247,19 @@ def test_training_renders_draw_random_looks_and_colours() -> None:
     assert random_view(np.random.default_rng([0, 3]), 3) == random_view(
         np.random.default_rng([0, 3]), 3
     )
+
+
+def test_a_sample_may_keep_its_own_look() -> None:
+    """``other_look=False`` (the share ``--look-share`` leaves out): the geometry varies, the
+    grey levels stay the frame's own (a hue rotation leaves the grey square grey)."""
+    own = [
+        augment(_square_sample(), np.random.default_rng(seed), 8.0, other_look=False)[0]
+        for seed in range(8)
+    ]
+    other = [augment(_square_sample(), np.random.default_rng(seed), 8.0)[0] for seed in range(8)]
+    for x in own:
+        values = np.unique(np.round(x.mean(axis=0)[20:-20, 20:-20], 2))
+        assert values.min() == pytest.approx(40 / 255, abs=0.02)
+        assert values.max() == pytest.approx(230 / 255, abs=0.02)
+    brightest = [float(x.max()) for x in other]
+    assert max(brightest) - min(brightest) > 0.1  # another look: other levels
