@@ -15,7 +15,11 @@ renderer's default look (four colours on the grey plate), then in random looks
 brick and plate a ``lego_colour``; exposure 0.5-2, seeds apart from the training
 renders'): the pair found and the median midpoint error against the renderer's truth.
 
-    .venv/bin/python benchmarks/bench_robust.py [--renders 24] [--model PATH]
+    .venv/bin/python benchmarks/bench_robust.py [--renders 24] [--model PATH] [--servo]
+
+``--servo``: every frame measured with the servo's own ``pitch_range`` and ``refit_beyond``
+(``ServoConfig``: a pair off the peek height by 3 % is fitted again at its measured height)
+instead of perception's defaults (refit beyond 15 %), as the executor measures its peeks.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import math
 import random
 import statistics
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -33,6 +38,7 @@ import numpy as np
 from perception.camera import CameraConfig
 from perception.evaluate import Transform, evaluate_labelled, legoscope_config
 from perception.labels import list_labelled, split_by_source
+from perception.pair import REFIT_BEYOND
 from perception.pipeline import Perception
 from perception.segment.base import Image, Mask
 from perception.segment.onnx_model import OnnxKnobSegmenter
@@ -97,19 +103,35 @@ CONDITIONS: dict[str, Transform | None] = {
 }
 
 
-def real(segmenter: OnnxKnobSegmenter) -> None:
+@dataclass(frozen=True)
+class Fit:
+    """``pitch_range`` and ``refit_beyond`` for ``measure`` (default: perception's)."""
+
+    pitch_range: float | None = None
+    refit_beyond: float = REFIT_BEYOND
+
+
+def real(segmenter: OnnxKnobSegmenter, fit: Fit) -> None:
     _, val = split_by_source(list_labelled(DATASET), 0.25, 0)
     config = legoscope_config()
     print(f"held-out real frames: {len(val)} (legoscope-studs, at 640x542)")
     print(f"{'condition':14s}  {'pair found':>10s}  {'median px':>9s}")
     for name, transform in CONDITIONS.items():
-        r = evaluate_labelled(DATASET, segmenter, config, frames=val, transform=transform)
+        r = evaluate_labelled(
+            DATASET,
+            segmenter,
+            config,
+            frames=val,
+            transform=transform,
+            pitch_range=fit.pitch_range,
+            refit_beyond=fit.refit_beyond,
+        )
         err = r.median_midpoint_error_px
         shown = "-" if err is None else f"{err:.2f}"
         print(f"{name:14s}  {r.frames_with_pair:4d} / {len(val):<3d}  {shown:>9s}")
 
 
-def rendered(segmenter: OnnxKnobSegmenter, renders: int) -> None:
+def rendered(segmenter: OnnxKnobSegmenter, renders: int, fit: Fit) -> None:
     from sim.eif_look import Look, lego_colour, random_look
     from sim.eif_render import render
     from sim.eif_scene import BRICK_COLOURS, PLATE_GREY, EifScene, SceneBrick, ToolView
@@ -141,7 +163,10 @@ def rendered(segmenter: OnnxKnobSegmenter, renders: int) -> None:
                     yaw_deg=rng.uniform(-5, 5), height_mm=25.0 + dz, exposure=exposure, seed=i,
                 )  # fmt: skip
                 frame = render(EifScene((brick,), plate_colour=plate), view, config, look)
-                m = perception.measure(frame.image, tilt=False, max_yaw_deg=40.0)
+                m = perception.measure(
+                    frame.image, tilt=False, max_yaw_deg=40.0,
+                    pitch_range=fit.pitch_range, refit_beyond=fit.refit_beyond,
+                )  # fmt: skip
                 if m.pair is None or frame.target is None:
                     continue
                 found += 1
@@ -158,15 +183,25 @@ def main() -> None:
     ap.add_argument("--renders", type=int, default=24, help="rendered frames per row")
     ap.add_argument("--model", type=Path, default=None, help="ONNX file (default: shipped)")
     ap.add_argument("--no-real", action="store_true", help="only the rendered rows")
+    ap.add_argument("--servo", action="store_true", help="measure with the servo's fit settings")
     args = ap.parse_args()
     segmenter = OnnxKnobSegmenter(args.model)
+    fit = Fit()
+    if args.servo:
+        from eif_exec.executor.config import ServoConfig
+
+        servo = ServoConfig()
+        fit = Fit(servo.pitch_range, servo.refit_beyond)
+        print(
+            f"the servo's fit: pitch_range {fit.pitch_range:g}, refit_beyond {fit.refit_beyond:g}"
+        )
     if args.no_real:
         pass
     elif DATASET.is_dir():
-        real(segmenter)
+        real(segmenter, fit)
     else:
         print(f"{DATASET}: not here, real frames skipped")
-    rendered(segmenter, args.renders)
+    rendered(segmenter, args.renders, fit)
 
 
 if __name__ == "__main__":

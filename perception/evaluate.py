@@ -29,7 +29,7 @@ from perception.frames import conform
 from perception.knob_fit import fit_knobs
 from perception.labels import LabelledFrame, list_labelled, load_yolo_polygons
 from perception.metrics import mean_matched_iou
-from perception.pair import PairPose, locate_pair
+from perception.pair import REFIT_BEYOND, PairPose, locate_pair
 from perception.pipeline import Perception, read_frame
 from perception.segment.base import Image, Mask, Segmenter
 
@@ -115,10 +115,15 @@ def evaluate_labelled(
     config: CameraConfig,
     frames: Sequence[LabelledFrame] | None = None,
     transform: Transform | None = None,
+    *,
+    pitch_range: float | None = None,
+    refit_beyond: float = REFIT_BEYOND,
 ) -> LabelledReport:
     """Segmentation and pair accuracy of ``segmenter`` on a labelled folder (see the module),
     or on ``frames`` of it only (e.g. a held-out split); ``transform`` changes each frame
     and its labelled masks alike before they are measured (``benchmarks/bench_robust.py``).
+    ``pitch_range`` and ``refit_beyond`` as ``Perception.measure`` takes them (the servo
+    passes its own).
 
     Raises ``PerceptionError`` when the folder has no labelled frame or a frame is unreadable.
     """
@@ -133,7 +138,9 @@ def evaluate_labelled(
         truth = load_yolo_polygons(frame.label, *size)
         if transform is not None:
             image, truth = transform(image, truth)
-        m = perception.measure(image, frame.image.name)
+        m = perception.measure(
+            image, frame.image.name, pitch_range=pitch_range, refit_beyond=refit_beyond
+        )
         labelled = _pair_or_none(truth, config)
         error = None
         if m.pair is not None and labelled is not None:
