@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import threading
 from pathlib import Path
-from types import FrameType
 from typing import TextIO
 
 from eif_exec.cell.config import dump_cell_config
+from eif_exec.core.signals import StopSignals
 from sim.cell import SimCell
 from sim.config import SimConfig, load_sim_config
 from sim.world import PressPeak, World
@@ -81,28 +80,15 @@ def serve(args: argparse.Namespace, out: TextIO, stop: threading.Event | None = 
     """Run until SIGINT/SIGTERM (or ``stop`` is set, for tests)."""
     config = config_from_args(args)
     stop = stop or threading.Event()
-
-    def _on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = (
-        {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        if threading.current_thread() is threading.main_thread()
-        else {}
-    )
-    try:
-        with SimCell(config) as cell:
-            path = Path(args.cell_out)
-            dump_cell_config(cell.cell_config(), path)
-            out.write(json.dumps({**cell.ports, "cell_config": str(path)}) + "\n")
-            out.flush()
-            if getattr(args, "presses", False):
-                _print_presses(cell.world, out, stop)
-            else:
-                stop.wait()
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+    with StopSignals().install() as signals, SimCell(config) as cell:
+        path = Path(args.cell_out)
+        dump_cell_config(cell.cell_config(), path)
+        out.write(json.dumps({**cell.ports, "cell_config": str(path)}) + "\n")
+        out.flush()
+        if getattr(args, "presses", False):
+            _print_presses(cell.world, out, stop, signals)
+        else:
+            signals.wait(stop)
     return 0
 
 
@@ -113,12 +99,14 @@ def _press_line(p: PressPeak, ongoing: bool) -> str:
     })  # fmt: skip
 
 
-def _print_presses(world: World, out: TextIO, stop: threading.Event) -> None:
+def _print_presses(
+    world: World, out: TextIO, stop: threading.Event, signals: StopSignals | None = None
+) -> None:
     """Until ``stop``: a line per finished press, every ``PRESS_POLL_S``; at the end the
     press going on, if any (a press held when the cell stops is the worst case)."""
     printed = 0
     while True:
-        stopping = stop.wait(PRESS_POLL_S)
+        stopping = (signals or StopSignals()).wait(stop, PRESS_POLL_S)
         with world.lock:
             done, ongoing = list(world.presses[printed:]), world.pressing
         for p in done:

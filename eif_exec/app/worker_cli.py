@@ -24,11 +24,11 @@ import socket
 import sys
 import threading
 from pathlib import Path
-from types import FrameType
 from typing import TextIO
 
 from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.core.errors import EifError
+from eif_exec.core.signals import StopSignals
 from eif_exec.executor.cellservice import CellService
 from eif_exec.executor.link import CellInfo, ServiceCell, WorkerEnd, send_failure
 from eif_exec.store import open_store
@@ -85,30 +85,28 @@ def run_worker(args: argparse.Namespace, out: TextIO, stop: threading.Event | No
     """Run until SIGINT/SIGTERM (or ``stop``, for tests; or the link's end); exit 0, 1 on
     a store error."""
     stop = stop or threading.Event()
-
-    def _on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    if threading.current_thread() is threading.main_thread():
-        for s in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(s, _on_signal)
-    link = None
-    if args.link is not None:
-        _die_with_parent()
-        link = socket.socket(fileno=args.link)
-    try:
-        return _run(args, out, stop, link)
-    except EifError as exc:
-        if link is not None:
-            send_failure(link, str(exc))
-        raise
-    finally:
-        if link is not None:
-            link.close()
+    with StopSignals().install() as signals:
+        link = None
+        if args.link is not None:
+            _die_with_parent()
+            link = socket.socket(fileno=args.link)
+        try:
+            return _run(args, out, stop, signals, link)
+        except EifError as exc:
+            if link is not None:
+                send_failure(link, str(exc))
+            raise
+        finally:
+            if link is not None:
+                link.close()
 
 
 def _run(
-    args: argparse.Namespace, out: TextIO, stop: threading.Event, link: socket.socket | None
+    args: argparse.Namespace,
+    out: TextIO,
+    stop: threading.Event,
+    signals: StopSignals,
+    link: socket.socket | None,
 ) -> int:
     sim = None
     source: LocalCell | Path
@@ -146,8 +144,7 @@ def _run(
                 info = CellInfo(name, cell.board, cell.stock, view, sim is not None, os.getpid())
                 end.start(info)
             print(f"eif-exec worker: cell {name} as {service.worker}", file=out, flush=True)
-            while not stop.wait(0.5):  # a signal handler runs between the waits
-                pass
+            signals.wait(stop)
         finally:
             service.stop()
             if end is not None:

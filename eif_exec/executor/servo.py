@@ -194,10 +194,11 @@ class Servo:
                     f"{cfg.max_step_mm:g} mm: not the pair the program means"
                 )
             dx, dy = image_to_robot((ou, ov), pose.yaw_deg)
-            next_yaw = bracketed_yaw(last_yaw, (pose.yaw_deg, yaw))
-            # only a reading over the pair counts for the next: one off to the side carries
-            # a yaw bias of its own, and bracketing with it moved the places (0.04 -> 0.08 mm)
-            last_yaw = (pose.yaw_deg, yaw) if dist <= cfg.threshold_mm else None
+            # only readings over the pair are bracketed: one off to the side carries a yaw
+            # bias of its own, and bracketing with it moved the places (0.04 -> 0.08 mm)
+            centred = dist <= cfg.threshold_mm
+            next_yaw = bracketed_yaw(last_yaw if centred else None, (pose.yaw_deg, yaw))
+            last_yaw = (pose.yaw_deg, yaw) if centred else None
             pose = pose.model_copy(update={
                 "x_mm": pose.x_mm + dx, "y_mm": pose.y_mm + dy, "yaw_deg": next_yaw,
             })  # fmt: skip
