@@ -109,15 +109,18 @@ class WorkerSupervisor:
         self.listeners: list[Listener] = list(listeners or ())
         """Every event of whichever worker runs (the list is each link's)."""
         self.restarts: list[float] = []
-        """When each restart was started (``time.monotonic``)."""
+        """When each restart of the last ``RESTART_WINDOW_S`` was started (monotonic)."""
         self._wake = threading.Event()
         self._closing = threading.Event()
-        self._first: Future[tuple[WorkerLink, CellInfo]] = Future()
+        self.link: WorkerLink
+        self.info: CellInfo
+        """The worker running now and its cell (set by the supervisor thread)."""
+        self._first: Future[None] = Future()
         # Every worker is started from this one thread, which outlives them: a worker
         # takes its parent *thread*'s end for the API's death (PR_SET_PDEATHSIG).
         self._thread = threading.Thread(target=self._run, name="worker-supervisor", daemon=True)
         self._thread.start()
-        self.link, self.info = self._first.result()
+        self._first.result()  # the first worker's hello, or why it did not start
 
     def _launch(self) -> tuple[WorkerLink, CellInfo]:
         link = self._start(self.listeners, lambda _why: self._wake.set())
@@ -129,11 +132,11 @@ class WorkerSupervisor:
 
     def _run(self) -> None:
         try:
-            self.link, self.info = first = self._launch()
+            self.link, self.info = self._launch()
         except BaseException as exc:
             self._first.set_exception(exc)
             return
-        self._first.set_result(first)
+        self._first.set_result(None)
         try:
             while self._wake.wait() and not self._closing.is_set():
                 self._wake.clear()
@@ -170,7 +173,7 @@ class WorkerSupervisor:
                 return False
             if self._closing.wait(RESTART_DELAYS_S[min(len(recent), len(RESTART_DELAYS_S) - 1)]):
                 return False
-            self.restarts.append(time.monotonic())
+            self.restarts = [*recent, time.monotonic()]
             try:
                 link, info = self._launch()
             except Exception as exc:

@@ -104,9 +104,10 @@ def _print_presses(
 ) -> None:
     """Until ``stop``: a line per finished press, every ``PRESS_POLL_S``; at the end the
     press going on, if any (a press held when the cell stops is the worst case)."""
+    signals = signals or StopSignals()
     printed = 0
     while True:
-        stopping = (signals or StopSignals()).wait(stop, PRESS_POLL_S)
+        stopping = signals.wait(stop, PRESS_POLL_S)
         with world.lock:
             done, ongoing = list(world.presses[printed:]), world.pressing
         for p in done:

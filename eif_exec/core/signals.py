@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from types import FrameType
 
@@ -52,13 +53,10 @@ class StopSignals:
 
     def wait(self, stop: threading.Event, timeout_s: float | None = None) -> bool:
         """Block until ``pending(stop)`` (True) or ``timeout_s`` has passed (False)."""
-        remaining = timeout_s
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while not self.pending(stop):
-            step = POLL_S if remaining is None else min(POLL_S, remaining)
-            if stop.wait(step):
-                return True
-            if remaining is not None:
-                remaining -= step
-                if remaining <= 0:
-                    return self.pending(stop)
+            left = POLL_S if deadline is None else min(POLL_S, deadline - time.monotonic())
+            if left <= 0:
+                return False
+            stop.wait(left)
         return True

@@ -131,7 +131,6 @@ def run_one(
         result = Job("learning", program, cell, bus, config, pause_on_pause_policy=False).run()
         wall = time.monotonic() - t0
         placed = placed_bricks(rp, sim.world)
-        sim_world = sim.world
     finished = [e for e in events if isinstance(e, StepFinished)]
     peeks = [e.iterations for e in finished if e.step_kind == "peek" and e.iterations > 0]
     tx, ty = injected(magnitude_mm, direction)
@@ -151,7 +150,7 @@ def run_one(
         plan=rp.name, magnitude_mm=magnitude_mm, yaw_deg=yaw_deg, seed=seed, learn=learn,
         state=result.state, built=result.state == "completed" and len(placed) == len(rp.bricks),
         bricks=len(rp.bricks), bricks_placed=len(placed),
-        loose=sum(1 for b in rp.bricks if sim_world.brick(b.id).loose), peeks=len(peeks),
+        loose=sum(1 for b in rp.bricks if sim.world.brick(b.id).loose), peeks=len(peeks),
         median_iterations_per_peek=median_or_none(peeks),
         mean_iterations_per_peek=statistics.fmean(peeks) if peeks else None,
         servo_iterations=sum(e.iterations for e in finished),

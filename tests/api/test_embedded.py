@@ -15,20 +15,27 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import httpx
 import pytest
 
+from api import embedded
 from api.app import STORE_FILE, build_state
-from api.embedded import WorkerCell
+from api.embedded import WorkerCell, WorkerSupervisor
 from api.hub import EventHub
 from eif_exec.cell.config import dump_cell_config
 from eif_exec.compiler import compile_plan
 from eif_exec.core.errors import EifError
+from eif_exec.core.geometry import Pose
+from eif_exec.core.view import SHIPPED_VIEW
 from eif_exec.events import StepFinished
+from eif_exec.executor.link import CellInfo
 from eif_exec.plan.expand import resolve
 from eif_exec.sources import load_source
 from eif_exec.store import open_store
@@ -267,3 +274,62 @@ def test_includes_travel_with_the_job_to_a_worker_without_the_library(server: Ru
     assert job["state"] == "running", job["reason"]
     assert c.post(f"/api/v1/jobs/{job['id']}/cancel").status_code == 200
     wait_state(c, job["id"], {"cancelled"})
+
+
+class _FakeLink:
+    """A worker that says hello and dies ``after_s`` later (``WorkerLink``'s surface)."""
+
+    def __init__(self, on_lost: Callable[[str], None], after_s: float | None, pid: int) -> None:
+        self.lost: str | None = None
+        self.process = SimpleNamespace(pid=pid)
+        self.closed = False
+        if after_s is not None:
+            threading.Timer(after_s, self._die, [on_lost]).start()
+
+    def _die(self, on_lost: Callable[[str], None]) -> None:
+        self.lost = f"the worker process (pid {self.process.pid}) exited with status -9"
+        on_lost(self.lost)
+
+    def wait_hello(self, timeout_s: float) -> CellInfo:
+        return CellInfo("cell", Pose(), Pose(), SHIPPED_VIEW, True, self.process.pid)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+@pytest.mark.parametrize("limit", [0, 2])
+def test_a_worker_that_keeps_dying_is_started_again_at_most_limit_times(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, limit: int
+) -> None:
+    """Every worker dies 50 ms after its hello: ``limit`` restarts in the window, each after
+    its delay, then none; the running job is interrupted once, naming the first exit."""
+    monkeypatch.setattr(embedded, "RESTART_DELAYS_S", (0.05, 0.1))
+    started: list[_FakeLink] = []
+
+    def start(listeners: list[Any], on_lost: Callable[[str], None]) -> Any:
+        started.append(_FakeLink(on_lost, 0.05, 100 + len(started)))
+        return started[-1]
+
+    program = compile_plan(resolve(load_source(TWO_BRICKS, "two.yaml")))
+    heard: list[Any] = []
+    with open_store(tmp_path / STORE_FILE) as store:
+        job = store.create_job(
+            program=program, source_text=TWO_BRICKS, source_format="yaml", cell="cell"
+        )
+        store.set_state(job.id, "running")
+        supervisor = WorkerSupervisor(start, store, limit, [heard.append])
+        try:
+            deadline = time.monotonic() + 10.0
+            while len(started) < limit + 1 or not all(x.lost for x in started):
+                assert time.monotonic() < deadline, f"{len(started)} started"
+                time.sleep(0.01)
+            time.sleep(0.5)  # longer than every delay: no more starts
+            assert len(started) == limit + 1
+            assert len(supervisor.restarts) == limit
+            record = store.get_job(job.id)
+            assert record.state == "interrupted"
+            assert record.reason == "the worker process (pid 100) exited with status -9"
+            assert [e.state for e in heard] == ["interrupted"]
+        finally:
+            supervisor.close()
+        assert all(x.closed for x in started)
