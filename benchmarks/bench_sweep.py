@@ -8,7 +8,9 @@ Sweep (``sim.experiments.sweep.rendered_sweep``): x, y jogs of 0.5 mm (7 x 7), y
 2 deg (9), pitch x roll steps of 2 deg (7 x 7), per brick colour, with the configured
 segmenter (the shipped ONNX model, or the ONNX file ``--model``, which the labelled
 evaluation uses too) and with the oracle (the renderer's ground-truth masks: the fitting
-error alone).
+error alone). The camera's opening mask is the shipped tool's (the default, the simulated
+tool's); ``--no-opening``: none, so the tool's parts that cut a knob are not known to the
+chord rule (``perception/chords.py``).
 Printed per axis: the sample standard deviation of the error, its mean, the largest
 absolute error and the frames that failed, next to the issue's targets and the paper's.
 
@@ -62,9 +64,16 @@ def main() -> None:
         action="store_true",
         help="knob_fit.same_side_pairs off: each knob from the sides facing the tool centre",
     )
+    ap.add_argument(
+        "--no-opening",
+        action="store_true",
+        help="no opening mask: the tool's parts are not known to perception (chords.py)",
+    )
     args = ap.parse_args()
 
     camera = CameraConfig()
+    if args.no_opening:
+        camera = camera.model_copy(update={"opening_mask": None})
     if args.paper_sides:
         fit = camera.knob_fit.model_copy(update={"same_side_pairs": False})
         camera = camera.model_copy(update={"knob_fit": fit})

@@ -22,6 +22,10 @@ from eif_exec.core.geometry import KNOB_DIAMETER_MM
 from eif_exec.core.loading import StrictModel, load_model_file
 from eif_exec.core.view import TOOL_BORE_RADII, PeekView
 
+SHIPPED_OPENING = "shipped"
+"""``CameraConfig.opening_mask``'s default: the shipped tool's opening
+(``perception/models/opening-640x480.png``, the simulated tool's: ``sim.eif_render``)."""
+
 FramePolicy = Literal["resize", "stretch", "refuse"]
 """What a frame of another size than the intrinsics' gets (``perception.frames``)."""
 
@@ -79,6 +83,13 @@ class KnobFit(StrictModel):
         "so the fitted radius drops out of their difference (pair_pose with masks; off: "
         "the paper's rule, each knob from the sides facing the tool centre)",
     )
+    across: Literal["chords", "near_side"] = Field(
+        default="chords",
+        description="a pair knob's coordinate across the pair: the middle of its chords "
+        "where both their ends are the knob's own edge (perception/chords.py; the radius, "
+        "and so the height, drops out), else the near side; near_side: the paper's, the "
+        "trusted line plus the fitted radius",
+    )
 
 
 class Segmentation(StrictModel):
@@ -101,16 +112,18 @@ class CameraConfig(StrictModel):
     knob_fit: KnobFit = Field(default_factory=KnobFit)
     segmentation: Segmentation = Field(default_factory=Segmentation)
     pitch_range: Annotated[float, Field(ge=0, lt=0.6)] = Field(
-        default=0.4,
+        default=0.5,
         description="a pair's stud pitch in px may differ from the peek height's by this "
         "fraction (the camera nearer or farther: z calibration, seating); its height is "
         "measured and the knobs fitted again there (0: the peek height only)",
     )
     opening_mask: str | None = Field(
-        default=None,
+        default=SHIPPED_OPENING,
         description="image file of the tool's opening at the intrinsics' size (non-zero: "
-        "seen through the tool); a knob's bounding lines are read only away from the tool "
-        "(perception/opening.py; default: only the frame's border)",
+        "seen through the tool); a knob's bounding lines and chords are read only away from "
+        "the tool (perception/opening.py). 'shipped': the shipped tool's opening for frames "
+        "of its size (640x480, principal point at the centre), none for another camera; "
+        "null: none, only the frame's border",
     )
     frames: FramePolicy = Field(
         default="resize",

@@ -99,7 +99,9 @@ def legoscope_config(base: CameraConfig | None = None) -> CameraConfig:
     config = base or CameraConfig()
     height = round(config.intrinsics.width / LEGOSCOPE_ASPECT)
     intrinsics = config.intrinsics.model_copy(update={"height": height, "cy": None})
-    return config.model_copy(update={"intrinsics": intrinsics, "frames": "stretch"})
+    # another camera: ``base``'s opening mask is its own tool's
+    update = {"intrinsics": intrinsics, "frames": "stretch", "opening_mask": None}
+    return config.model_copy(update=update)
 
 
 def _pair_or_none(masks: Sequence[Mask], config: CameraConfig) -> PairPose | None:

@@ -338,7 +338,8 @@ def fit_mask(
     box = (x, y, w, h)
     knob = fit_knob(mask, centre, area, alpha=fit.alpha, beta=fit.beta, box=box, sides=sides)
     knob = refine_lines(mask, replace(knob, mask_index=index), centre, box)
-    return from_visible_edge(mask, knob, opening.blocked(config, mask.shape))
+    blocked = opening.blocked_within(config, mask.shape, opening.TOOL_MARGIN_PX)
+    return from_visible_edge(mask, knob, blocked)
 
 
 def from_visible_edge(mask: Mask, knob: Knob, blocked: Mask | None = None) -> Knob:

@@ -2,7 +2,8 @@
 
 ``CameraConfig.opening_mask`` names an image file at the intrinsics' size, non-zero where
 the scene shows through the tool's bore (one frame of the empty tool against a bright
-ground, thresholded, is such a calibration). ``blocked`` gives, for a frame of a size, the
+ground, thresholded, is such a calibration); "shipped" (the default) is the shipped tool's,
+for frames of its size. ``blocked`` gives, for a frame of a size, the
 pixels a knob's boundary there may be the tool's or the frame's edge instead of its own:
 those within ``CUT_MARGIN_PX`` of the frame's border or of the tool. Without an opening
 mask only the frame's border is blocked.
@@ -18,9 +19,17 @@ import cv2
 import numpy as np
 
 from eif_exec.core.errors import PerceptionError
-from perception.camera import CameraConfig
+from perception.camera import SHIPPED_OPENING, CameraConfig
 from perception.segment.base import Mask
 
+SHIPPED_FILE = Path(__file__).resolve().parent / "models" / "opening-640x480.png"
+SHIPPED_SIZE = (640, 480)
+"""The shipped tool's opening (``CameraConfig.opening_mask`` "shipped", the default): used
+for frames of this size only; a camera of another size has no opening known."""
+TOOL_MARGIN_PX = 4
+"""Where a mask's edge is read as the knob's own (``knob_fit.from_visible_edge``'s arc,
+``perception.chords``), ``blocked`` grown by this much more: a segmenter's mask at the
+tool's soft edge runs a few pixels off the calibrated opening."""
 CUT_MARGIN_PX = 2.0
 """A boundary pixel this near the frame's border or the tool may be theirs, not a knob's."""
 
@@ -29,7 +38,36 @@ def blocked(config: CameraConfig, shape: tuple[int, int]) -> Mask:
     """Pixels of an ``(h, w)`` frame within ``CUT_MARGIN_PX`` of its border or of the tool
     (``config.opening_mask``). Raises ``PerceptionError`` for an opening mask that cannot be
     read or whose size is not the frame's."""
-    return _blocked(config.opening_mask, shape)
+    return _blocked(_opening_file(config, shape), shape)
+
+
+def _opening_file(config: CameraConfig, shape: tuple[int, int]) -> str | None:
+    """The opening mask file for frames of ``shape``: "shipped" is the shipped tool's only
+    for the shipped camera's size and principal point (the simulated tool's bore is centred
+    there)."""
+    if config.opening_mask != SHIPPED_OPENING:
+        return config.opening_mask
+    h, w = shape
+    shipped = (w, h) == SHIPPED_SIZE and config.intrinsics.centre == (w / 2, h / 2)
+    return str(SHIPPED_FILE) if shipped else None
+
+
+def blocked_within(config: CameraConfig, shape: tuple[int, int], margin_px: int) -> Mask:
+    """``blocked`` grown by ``margin_px`` more (``TOOL_MARGIN_PX`` where a mask's edge is
+    read): a segmenter's mask at the tool's soft edge may end a few pixels short of, or
+    past, the calibrated opening, and that edge is the tool's, not the knob's."""
+    return _grown(_opening_file(config, shape), shape, margin_px)
+
+
+@functools.lru_cache(maxsize=8)
+def _grown(path: str | None, shape: tuple[int, int], margin_px: int) -> Mask:
+    base = _blocked(path, shape)
+    if margin_px <= 0:
+        return base
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1,) * 2)
+    out = cv2.dilate(base.view(np.uint8), kernel).astype(bool)
+    out.setflags(write=False)
+    return out
 
 
 def border(shape: tuple[int, int]) -> Mask:

@@ -15,7 +15,9 @@ import numpy as np
 
 from eif_exec.core.errors import PerceptionError
 from eif_exec.core.geometry import KNOB_DIAMETER_MM, STUD_PITCH_MM, wrap_deg
+from perception import opening
 from perception.camera import CameraConfig
+from perception.chords import across_from_chords
 from perception.knob_fit import Knob, fit_knobs, fit_mask
 from perception.segment.base import Mask
 
@@ -72,11 +74,13 @@ def pair_pose(
     near the tool centre it would otherwise win. With ``masks`` (those ``fit_knobs`` fitted
     ``knobs`` from) and ``config.knob_fit.same_side_pairs`` both knobs of the pair are
     refitted from the same side across it (``_same_sides``); then both take one radius,
-    their mean. ``heights_mm`` (near, far) accepts a pair one stud apart at any height
-    between (the knobs fitted at ``height_mm``; ``locate_pair`` then fits them again at the
-    pair's measured height). ``spacing``: the pair's knobs are that many studs apart (a
-    spanning pair; "one stud" above reads "``spacing`` studs", and the tolerance is a
-    fraction of that pitch). Raises ``PerceptionError`` when no pair qualifies.
+    their mean, and (``config.knob_fit.across`` chords) their coordinate across the pair
+    from their chords where these are whole (``perception.chords``). ``heights_mm``
+    (near, far) accepts a pair one stud apart at any height between (the knobs fitted at
+    ``height_mm``; ``locate_pair`` then fits them again at the pair's measured height).
+    ``spacing``: the pair's knobs are that many studs apart (a spanning pair; "one stud"
+    above reads "``spacing`` studs", and the tolerance is a fraction of that pitch).
+    Raises ``PerceptionError`` when no pair qualifies.
     """
     if spacing < 1:
         raise ValueError(f"a pair's spacing is a whole number of studs, not {spacing}")
@@ -124,13 +128,30 @@ def pair_pose(
     # between their fitted radii does not move the midpoint or turn the pair
     shared = (a.r + b.r) / 2
     a, b = a.with_radius(shared), b.with_radius(shared)
+    height = pair_height_mm(a, b, config, spacing)  # from the trusted lines
+    if masks is not None and config.knob_fit.across == "chords":
+        a, b = _across_from_chords(a, b, masks, config)
     mid = ((a.u + b.u) / 2, (a.v + b.v) / 2)
     angle = math.degrees(math.atan2(b.v - a.v, b.u - a.u))
     yaw = wrap_deg(angle - ref_yaw, 180.0)
     mm_u, mm_v = config.mm_per_px(height_mm)
     offset = ((mid[0] - cu) * mm_u, (mid[1] - cv) * mm_v)
-    height = pair_height_mm(a, b, config, spacing)
     return PairPose((a, b), mid, yaw, offset, height, z, spacing)
+
+
+def _across_from_chords(
+    a: Knob, b: Knob, masks: Sequence[Mask], config: CameraConfig
+) -> tuple[Knob, Knob]:
+    """Both knobs' coordinates across the pair from their chords (``perception.chords``);
+    knobs without a known mask are returned as they are."""
+    if not all(0 <= k.mask_index < len(masks) for k in (a, b)):
+        return a, b
+    along_v = abs(b.v - a.v) >= abs(b.u - a.u)
+    blocked = opening.blocked_within(config, masks[a.mask_index].shape, opening.TOOL_MARGIN_PX)
+    return (
+        across_from_chords(masks[a.mask_index], a, blocked, along_v),
+        across_from_chords(masks[b.mask_index], b, blocked, along_v),
+    )
 
 
 def _whole_masks(knobs: Sequence[Knob], masks: Sequence[Mask], min_r: float) -> list[Knob]:

@@ -140,7 +140,7 @@ def _components(
     area_range: tuple[float, float],
 ) -> Blobs:
     """Connected components of ``mask`` in the area range and mostly off the knobs."""
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8))
+    count, labels, stats, plain = cv2.connectedComponentsWithStats(mask.astype(np.uint8))
     area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
     keep = (area >= area_range[0]) & (area <= area_range[1])
     keep[0] = False
@@ -155,7 +155,10 @@ def _components(
         x, y, w, h = (int(c) for c in stats[k, :4])
         roi = np.where(labels[y : y + h, x : x + w] == k, weight[y : y + h, x : x + w], 0)
         m = cv2.moments(np.asarray(roi, np.float32))
-        centres[row] = (x + m["m10"] / m["m00"], y + m["m01"] / m["m00"])
+        if m["m00"] > 0:
+            centres[row] = (x + m["m10"] / m["m00"], y + m["m01"] / m["m00"])
+        else:  # no weight on it (saturated flat, say): its plain centroid
+            centres[row] = plain[k]
     extent = np.maximum(stats[index, cv2.CC_STAT_WIDTH], stats[index, cv2.CC_STAT_HEIGHT])
     return centres, area[index], area[index] / (math.pi * (extent / 2.0) ** 2)
 

@@ -581,6 +581,12 @@ def _target(scene: EifScene, knobs: tuple[KnobTruth, ...], centre: Px) -> Target
     return None if best is None else best[1]
 
 
+def simulated_opening(camera: CameraConfig) -> Mask:
+    """The simulated tool's opening at ``camera``'s size (True: the scene shows through):
+    what a cell's opening-mask calibration gives (``CameraConfig.opening_mask``)."""
+    return _optics(camera.intrinsics).opening
+
+
 def render(
     scene: EifScene, view: ToolView, camera: CameraConfig, look: Look | None = None
 ) -> RenderedFrame:

@@ -29,6 +29,7 @@ import numpy as np
 from eif_exec.core.bricks import BrickType, Cell
 from eif_exec.core.geometry import STUD_PITCH_MM, Pose, wrap_deg
 from sim.contact import Contact, WorldEvent
+from sim.eif_look import Look
 from sim.eif_scene import BRICK_COLOURS, PLATE_GREY, Bgr
 from sim.physics import PhysicsConfig
 
@@ -181,6 +182,9 @@ class World:
     presses: list[PressPeak] = field(default_factory=list)
     """Every finished press (see ``PressPeak``), in order; ``pressing`` is the one going on."""
     pressing: PressPeak | None = None
+    look: Look | None = None
+    """How the camera's frames look (``sim.eif_look``: LED, gloss, ambient); None: the
+    renderer's own."""
     _contact: Contact = field(init=False, repr=False)
     _cover: dict[str, dict[Cell, list[WorldBrick]]] = field(init=False, repr=False)
 

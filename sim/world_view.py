@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from eif_exec.core.geometry import STUD_PITCH_MM, knob_top_mm, wrap_deg
 from perception.camera import CameraConfig
+from sim.eif_look import Look
 from sim.eif_render import render
 from sim.eif_scene import EifScene, SceneBrick, ToolView
 from sim.world import World, WorldBrick
@@ -45,6 +46,7 @@ class WorldView:
     view: ToolView | None
     blocked_bgr: tuple[int, int, int] | None = None
     exposure: float = 1.0
+    look: Look | None = None
 
 
 def scene_brick(b: WorldBrick) -> SceneBrick:
@@ -89,7 +91,7 @@ def capture_view(world: World, seq: int = 0) -> WorldView:
         view = ToolView(
             x, y, wrap_deg(yaw + CAMERA_YAW_OFFSET_DEG), height, max(exposure, 1e-3), seed=seq
         )
-        return WorldView(scene, view, None, exposure)
+        return WorldView(scene, view, None, exposure, world.look)
 
 
 def render_view(v: WorldView, camera: CameraConfig, seq: int = 0) -> Image:
@@ -105,7 +107,7 @@ def render_view(v: WorldView, camera: CameraConfig, seq: int = 0) -> Image:
         base = glow[..., None] * np.array(v.blocked_bgr, np.float32)
         noise = np.random.default_rng(seq).normal(0.0, BLOCKED_NOISE_DN, base.shape)
         return np.asarray(np.clip(base + noise, 0, 255), np.uint8)
-    return render(v.scene, v.view, camera).image
+    return render(v.scene, v.view, camera, v.look).image
 
 
 def render_world(world: World, camera: CameraConfig, seq: int = 0) -> Image:

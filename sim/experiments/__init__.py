@@ -64,6 +64,11 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         metavar="MM",
         help="the plate under test also MM off in z (higher in even trials, lower in odd)",
     )
+    cs.add_argument(
+        "--random-looks",
+        action="store_true",
+        help="every trial's frames in another look: LED colour and brightness, gloss, ambient",
+    )
     _camera_argument(cs)
     cl = sub.add_parser(
         "calibration-learning",
@@ -150,7 +155,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             return 2
         config = SweepConfig(
             magnitudes, args.trials, kinds, loops, args.seed, args.time_scale, camera, args.brick,
-            args.z_error,
+            args.z_error, args.random_looks,
         )  # fmt: skip
         return main_sweep(config, Path(args.out), out)
     if args.experiment == "calibration-learning":

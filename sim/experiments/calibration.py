@@ -54,6 +54,7 @@ from eif_exec.executor.config import DefectConfig, ExecutorConfig
 from eif_exec.executor.runner import Job
 from eif_exec.program import Program
 from perception.camera import CameraConfig
+from sim.eif_look import random_look
 from sim.experiments.common import (
     PAPER_CURVES,
     PAPER_MAGNITUDES_MM,
@@ -114,6 +115,9 @@ class SweepConfig:
     """The plate under test also this much off in z: higher in even trials, lower in odd
     ones (the camera nearer or farther at the peek, the press meeting the knobs sooner or
     later)."""
+    random_looks: bool = False
+    """Every trial's frames in another look (``sim.eif_look.random_look``, seeded by the
+    trial): LED colour temperature and brightness, gloss, ambient."""
 
 
 @dataclass(frozen=True)
@@ -234,8 +238,11 @@ def sub_program(program: Program, kinds: Sequence[str]) -> Program:
 class CalibrationSweep:
     """Trials on one running experiment cell (see the module docstring)."""
 
-    def __init__(self, cell: ExperimentCell, z_error_mm: float = 0.0) -> None:
+    def __init__(
+        self, cell: ExperimentCell, z_error_mm: float = 0.0, random_looks: bool = False
+    ) -> None:
         self.z_error_mm = z_error_mm
+        self.random_looks = random_looks
         if cell.program is None or cell.cell is None:
             raise RuntimeError("enter the experiment cell first")
         self.ec = cell
@@ -264,6 +271,8 @@ class CalibrationSweep:
             for name, p in template.plates.items()
         }
         self.ec.sim.world.restage(plates, template.bricks, seed)
+        if self.random_looks:  # another LED, gloss and ambient every trial
+            self.ec.sim.world.look = random_look(np.random.default_rng(seed))
 
     def trial(self, kind: Kind, loop: Loop, magnitude_mm: float, index: int, seed: int,
               magnitude_index: int) -> TrialResult:  # fmt: skip
@@ -380,7 +389,7 @@ def run_sweep(config: SweepConfig, progress: Callable[[str], None] | None = None
     report = SweepReport(config)
     t0 = time.monotonic()
     with ExperimentCell(config.time_scale, config.seed, config.camera, config.brick) as ec:
-        sweep = CalibrationSweep(ec, config.z_error_mm)
+        sweep = CalibrationSweep(ec, config.z_error_mm, config.random_looks)
         for kind in config.kinds:
             for loop in config.loops:
                 for mi, m in enumerate(config.magnitudes_mm):

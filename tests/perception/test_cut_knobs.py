@@ -78,7 +78,9 @@ def test_a_knob_cut_by_the_tool_is_fitted_away_from_the_opening_mask(tmp_path: P
     lower = max(frame.knobs, key=lambda k: k.centre_px[1] if k.brick == 0 else -1)
     assert not frame.opening[round(lower.centre_px[1]), round(lower.centre_px[0] - lower.radius_px)]
     with_mask = fit_knobs([lower.mask], config)[0]
-    without = fit_knobs([lower.mask], CAMERA)[0]
+    # (the shipped opening is this tool's: the default config knows it as well)
+    assert fit_knobs([lower.mask], CAMERA)[0] == with_mask
+    without = fit_knobs([lower.mask], CAMERA.model_copy(update={"opening_mask": None}))[0]
     err = abs(with_mask.u - lower.centre_px[0])
     assert err < 1.5
     assert abs(without.u - lower.centre_px[0]) > 3 * err

@@ -144,9 +144,12 @@ def test_a_pair_straddling_the_centre_is_fitted_from_one_side() -> None:
     assert sorted(k.su for k in knobs) == [-1, 1]  # opposite sides across the pair
     truth = math.degrees(math.atan2(low[1] - top[1], low[0] - top[0])) - 90.0
     plain = pair_pose(knobs, CONFIG)  # without the masks: the paper's rule
-    paper = CONFIG.knob_fit.model_copy(update={"same_side_pairs": False})
+    # (the near side across the pair: a chord's middle would take half the spill)
+    sides = CONFIG.knob_fit.model_copy(update={"across": "near_side"})
+    config = CONFIG.model_copy(update={"knob_fit": sides})
+    paper = sides.model_copy(update={"same_side_pairs": False})
     assert pair_pose(knobs, CONFIG.model_copy(update={"knob_fit": paper}), masks=masks) == plain
-    pose = pair_pose(knobs, CONFIG, masks=masks)
+    pose = pair_pose(knobs, config, masks=masks)
     assert {k.su for k in pose.knobs} == {1}
     assert abs(pose.yaw_deg - truth) < 0.05 < abs(plain.yaw_deg - truth)
     # the spill still enlarges the shared radius a little (by half its own share)

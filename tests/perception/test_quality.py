@@ -49,5 +49,5 @@ def test_a_pair_whose_knobs_are_not_the_size_their_spacing_says_is_refused() -> 
     # two small blobs one stud apart: their facing edges say a camera far nearer than the
     # fitted knobs' size does; the pair is no reading at all
     masks = [disc(330, 240 - PITCH / 2, 0.6 * R), disc(330, 240 + PITCH / 2, 0.6 * R)]
-    with pytest.raises(PerceptionError, match=r"outside 17\.9-41\.7 mm"):
+    with pytest.raises(PerceptionError, match=r"outside 16\.7-50\.0 mm"):
         locate_pair(masks, fit_knobs(masks, CONFIG), CONFIG, spacing_tolerance=0.45)

@@ -129,3 +129,16 @@ def test_washed_out_patch_is_found() -> None:
     grey = np.full((480, 640, 3), 120, dtype=np.uint8)
     cv2.circle(grey, (300, 260), 30, (250, 250, 252), -1, cv2.LINE_AA)
     assert find_reflection(grey) is None
+
+
+def test_a_patch_with_no_weight_on_it_has_its_plain_centroid() -> None:
+    """A component whose weight is zero everywhere (a washed-out flat: no whiteness left to
+    weigh it by) is placed at its pixels' centroid; it divided by zero before (found on the
+    training frames under a changed exposure)."""
+    from perception.tilt import _components
+
+    mask = np.zeros((60, 80), dtype=bool)
+    mask[10:20, 30:50] = True
+    centres, area, _ = _components(mask, np.zeros((60, 80), np.float32), None, (1.0, 1e4))
+    assert centres.tolist() == [[39.5, 14.5]]
+    assert area.tolist() == [200.0]

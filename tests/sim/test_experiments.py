@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 from pathlib import Path
+from typing import Any
 
 import cv2
 import pytest
@@ -137,6 +138,28 @@ def test_cli_runs_a_tiny_sweep(tmp_path: Path) -> None:
     assert "calibration-sweep.csv" in text
     assert "calibration-sweep.png" in text
     assert (tmp_path / "calibration-sweep-trials.csv").is_file()
+
+
+def test_closed_loop_holds_in_random_looks_with_a_z_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every trial in another LED, gloss and ambient, the plate 1.5 mm off in z: the
+    closed loop still picks and places; the looks differ from trial to trial."""
+    looks = []
+    original = calibration.CalibrationSweep.stage
+
+    def stage(self: calibration.CalibrationSweep, *args: Any, **kw: Any) -> None:
+        original(self, *args, **kw)
+        looks.append(self.ec.sim.world.look)
+
+    monkeypatch.setattr(calibration.CalibrationSweep, "stage", stage)
+    config = SweepConfig(
+        magnitudes_mm=(2.4,), trials=2, loops=("closed",), seed=3, z_error_mm=1.5,
+        random_looks=True,
+    )  # fmt: skip
+    report = run_sweep(config)
+    assert len(report.trials) == 4
+    assert all(t.success and t.executor_ok for t in report.trials), report.trials
+    assert None not in looks
+    assert len(set(looks)) == len(looks)
 
 
 def test_trials_csv_reads_back(sweep: calibration.SweepReport, tmp_path: Path) -> None:
