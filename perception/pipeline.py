@@ -170,7 +170,7 @@ class Perception:
                     m.knobs, self.config, spacing_tolerance=spacing_tolerance, masks=m.masks
                 )
             else:
-                m.pair, m.knobs = locate_pair(
+                m.pair, fitted = locate_pair(
                     m.masks,
                     m.knobs,
                     self.config,
@@ -180,6 +180,10 @@ class Perception:
                     refit_beyond=refit_beyond,
                     spacing=spacing,
                 )
+                # the pair's two as it measured them (one side, one radius, the chords), so
+                # the knobs reported and drawn are those its midpoint is the middle of
+                measured = {k.mask_index: k for k in m.pair.knobs if k.mask_index >= 0}
+                m.knobs = [measured.get(k.mask_index, k) for k in fitted]
                 m.quality = pair_quality(m.pair, m.masks, self.config)
         except PerceptionError as exc:
             m.error = str(exc)

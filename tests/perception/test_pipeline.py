@@ -46,6 +46,24 @@ def test_a_pair_one_stud_apart_is_measured_in_mm() -> None:
     assert set(m.report(config).cli_json()) >= KEYS | {"timings_ms", "error"}
 
 
+def test_the_knobs_reported_are_the_pairs_as_measured() -> None:
+    """Knobs 8 % smaller than the peek height's (the camera farther): the pair's centres
+    across it come from their chords, and the knobs reported (and drawn) are those, so the
+    midpoint is their middle; a third knob is reported as fitted."""
+    config = CameraConfig()
+    pitch = config.intrinsics.fx * 8.0 / config.peek_height_mm
+    frame = np.zeros((480, 640, 3), np.uint8)
+    centres = [(380.0, 240 - pitch / 2), (380.0, 240 + pitch / 2), (100.0, 100.0)]
+    seg = Discs(centres, 0.92 * config.knob_radius_px())
+    m = Perception(config, seg).measure(frame, "synthetic", tilt=False)
+    assert m.pair is not None
+    report = m.report(config)
+    (a, b), third = report.knobs[:2], report.knobs[2]
+    assert m.pair.midpoint_px[0] == pytest.approx((a.u + b.u) / 2, abs=1e-3)
+    assert m.pair.midpoint_px[0] == pytest.approx(380.0, abs=0.2)
+    assert third.u != pytest.approx(100.0, abs=1.0)  # fitted at the peek height's radius
+
+
 def test_no_pair_is_reported_not_guessed() -> None:
     config = CameraConfig()
     seg = Discs([(320.0, 240.0)], config.knob_radius_px())
