@@ -6,7 +6,8 @@ measured as ``evaluate_labelled`` does (``legoscope_config``): the pair found, a
 median distance between the pair midpoint from the predicted masks and from the labelled
 masks. Conditions: exposure x0.5 and x2, gamma 0.6 and 1.6, scale 0.8 and 1.25 about the
 image centre (the camera ~25 % farther or nearer: the height is measured again from the
-pair), and a glare overlay (saturated soft spots of the LED ring on the knobs).
+pair), a glare overlay (saturated soft spots of the LED ring on the knobs), and the three
+together as the issue's second recording had them (scale 1.15, exposure x1.6, glare).
 
 Rendered frames: the sweep's brick (``sim.experiments.sweep``) from the nominal 25 mm and
 with a z error of -2 and +2 mm, random offsets within 1.5 mm and yaws within 5 deg; in the
@@ -91,6 +92,17 @@ def glare(seed: int = 0) -> Transform:
     return apply
 
 
+def chain(*transforms: Transform) -> Transform:
+    """The transforms applied in turn."""
+
+    def apply(image: Image, masks: list[Mask]) -> tuple[Image, list[Mask]]:
+        for t in transforms:
+            image, masks = t(image, masks)
+        return image, masks
+
+    return apply
+
+
 CONDITIONS: dict[str, Transform | None] = {
     "as recorded": None,
     "exposure x0.5": photometric(lambda x: 0.5 * x),
@@ -100,6 +112,8 @@ CONDITIONS: dict[str, Transform | None] = {
     "scale 0.8": scale(0.8),
     "scale 1.25": scale(1.25),
     "glare": glare(),
+    # the issue's second recording: a brighter LED, more glare, the tool nearer
+    "x1.6+glare+1.15": chain(scale(1.15), photometric(lambda x: 1.6 * x), glare()),
 }
 
 
@@ -115,7 +129,7 @@ def real(segmenter: OnnxKnobSegmenter, fit: Fit) -> None:
     _, val = split_by_source(list_labelled(DATASET), 0.25, 0)
     config = legoscope_config()
     print(f"held-out real frames: {len(val)} (legoscope-studs, at 640x542)")
-    print(f"{'condition':14s}  {'pair found':>10s}  {'median px':>9s}")
+    print(f"{'condition':16s}  {'pair found':>10s}  {'median px':>9s}")
     for name, transform in CONDITIONS.items():
         r = evaluate_labelled(
             DATASET,
@@ -128,7 +142,7 @@ def real(segmenter: OnnxKnobSegmenter, fit: Fit) -> None:
         )
         err = r.median_midpoint_error_px
         shown = "-" if err is None else f"{err:.2f}"
-        print(f"{name:14s}  {r.frames_with_pair:4d} / {len(val):<3d}  {shown:>9s}")
+        print(f"{name:16s}  {r.frames_with_pair:4d} / {len(val):<3d}  {shown:>9s}")
 
 
 def rendered(segmenter: OnnxKnobSegmenter, renders: int, fit: Fit) -> None:
