@@ -25,7 +25,12 @@ from perception.segment.base import Mask
 SHIPPED_FILE = Path(__file__).resolve().parent / "models" / "opening-640x480.png"
 SHIPPED_SIZE = (640, 480)
 """The shipped tool's opening (``CameraConfig.opening_mask`` "shipped", the default): used
-for frames of this size only; a camera of another size has no opening known."""
+for frames of this size only; a camera of another size has no opening known. The file is
+``sim.eif_render.simulated_opening(CameraConfig())`` written as a PNG (0 / 255); a test holds
+the two equal, so a change to the simulated tool writes it again:
+``python -c "import cv2; from perception.camera import CameraConfig; from sim.eif_render
+import simulated_opening; cv2.imwrite('perception/models/opening-640x480.png',
+simulated_opening(CameraConfig()).astype('uint8') * 255)"``."""
 TOOL_MARGIN_PX = 4
 """Where a mask's edge is read as the knob's own (``knob_fit.from_visible_edge``'s arc,
 ``perception.chords``), ``blocked`` grown by this much more: a segmenter's mask at the

@@ -104,3 +104,27 @@ def test_the_pair_of_a_cut_knob_keeps_its_midpoint() -> None:
     pair, _ = locate_pair(masks, fit_knobs(masks, config), config)
     midpoint = ((truth[0][0] + truth[1][0]) / 2, (truth[0][1] + truth[1][1]) / 2)
     assert math.dist(pair.midpoint_px, midpoint) < 1.0  # 6.4 px from the bounding lines alone
+
+
+def test_a_mask_ending_a_few_pixels_short_of_the_tool_is_not_read_as_the_knobs_edge(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The tool covers the knob's top (its trusted line there); the segmenter's mask ends
+    3 px short of the tool's edge, as a model's does at its soft edge. Read 2 px from the
+    tool (``opening.CUT_MARGIN_PX`` alone) that flat edge passes for the knob's arc and puts
+    the centre low; with ``opening.TOOL_MARGIN_PX`` more it is not used, and the arc that
+    is the knob's gives the centre (the simulated tooth did this: a pair read 17.8 mm high)."""
+    from perception import opening
+
+    u, v, r = 400.0, 262.0, CAMERA.knob_radius_px()
+    vv, uu = np.mgrid[0:480, 0:640]
+    tool_edge = 200
+    path = tmp_path / "opening.png"
+    cv2.imwrite(str(path), (vv >= tool_edge).astype(np.uint8) * 255)
+    config = CAMERA.model_copy(update={"opening_mask": str(path)})
+    mask = ((uu - u) ** 2 + (vv - v) ** 2 <= r * r) & (vv >= tool_edge + 3)
+    knob = fit_knobs([mask], config)[0]
+    assert knob.sv == 1  # the top line is the trusted one, and the tool covers it
+    assert knob.v == pytest.approx(v, abs=0.6)
+    monkeypatch.setattr(opening, "TOOL_MARGIN_PX", 0)
+    assert abs(fit_knobs([mask], config)[0].v - v) > 2.0
