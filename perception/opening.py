@@ -31,10 +31,13 @@ the two equal, so a change to the simulated tool writes it again:
 ``python -c "import cv2; from perception.camera import CameraConfig; from sim.eif_render
 import simulated_opening; cv2.imwrite('perception/models/opening-640x480.png',
 simulated_opening(CameraConfig()).astype('uint8') * 255)"``."""
-TOOL_MARGIN_PX = 4
+TOOL_MARGIN_PX = 12
 """Where a mask's edge is read as the knob's own (``knob_fit.from_visible_edge``'s arc,
 ``perception.chords``), ``blocked`` grown by this much more: a segmenter's mask at the
-tool's soft edge runs a few pixels off the calibrated opening."""
+tool's soft edge runs a few pixels off the calibrated opening, and where the knob shows
+only as a sliver between the tool and its own rim, up to three of the model's input pixels
+(4 frame px each at 640 px wide) short of it. (4 px kept the first; 8 px still let the
+second through on the rendered sweep's corner jogs: docs/performance.md.)"""
 CUT_MARGIN_PX = 2.0
 """A boundary pixel this near the frame's border or the tool may be theirs, not a knob's."""
 

@@ -64,6 +64,28 @@ def test_chords_the_tool_cuts_are_not_used(tmp_path: Path) -> None:
     assert plain == shifted or plain.u == pytest.approx(u, abs=0.6)
 
 
+def test_chords_that_end_short_of_the_tool_are_not_used(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a bump of the tool over the knob's rim, and the segmenter's mask ending 9 px short of
+    # it all round (the sliver between the bump and the rim, narrower than a few of the
+    # model's input pixels): the rendered sweep's corner jogs showed it, a knob 12 px off
+    u, v = 420.0, 240.0
+    bump = disc(u - R - 6, v + 15, 30)
+    near = cv2.dilate(bump.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (19, 19)))
+    mask = disc(u, v, R) & ~near.astype(bool)
+    opening = tmp_path / "opening.png"
+    cv2.imwrite(str(opening), (~bump).astype(np.uint8) * 255)
+    config = CONFIG.model_copy(update={"opening_mask": str(opening)})
+    knob = fit_knobs([mask], config)[0]
+    shifted = knob.__class__(knob.u - 5.0, knob.v, knob.r, knob.su, knob.sv, 0)  # a wrong u
+    fixed = across_from_chords(mask, shifted, blocked_within(config, (H, W), TOOL_MARGIN_PX), True)
+    assert fixed.u == pytest.approx(u, abs=0.2)
+    # with the margin of before (4 px) the short chords count, and pull the middle off
+    before = across_from_chords(mask, shifted, blocked_within(config, (H, W), 4), True)
+    assert abs(before.u - u) > 3.0
+
+
 def test_a_knob_the_frame_edge_cuts_across_keeps_algorithm_1s_centre() -> None:
     # the right frame edge cuts the knob's far side: every chord ends at the border
     u, v = W - R + 20.0, 240.0

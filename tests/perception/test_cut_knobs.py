@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from eif_exec.core.errors import PerceptionError
+from perception import opening
 from perception.camera import CameraConfig, Intrinsics
 from perception.knob_fit import fit_knob, fit_knobs, from_visible_edge, refine_lines
 from perception.pair import locate_pair
@@ -65,10 +66,14 @@ def test_a_knob_whose_widest_row_is_visible_is_not_changed() -> None:
         assert from_visible_edge(m, knob) == knob
 
 
-def test_a_knob_cut_by_the_tool_is_fitted_away_from_the_opening_mask(tmp_path: Path) -> None:
+def test_a_knob_cut_by_the_tool_is_fitted_away_from_the_opening_mask(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """A knob whose centre row lies in the tool's bore: with the calibrated opening mask
     its centre comes from the arc visible through the opening; without it, from the chord
-    the bore leaves."""
+    the bore leaves (with a margin of 4 px: this centre row is 11 px from the frame's
+    bottom, within ``opening.TOOL_MARGIN_PX``, so the frame's border alone now makes the
+    arc read it too)."""
     brick = SceneBrick("2x4", 20, 20, rot=90, colour=BRICK_COLOURS["red"])
     x, y = brick.pair_midpoint_mm(1)
     frame = render(EifScene((brick,)), ToolView(x + 0.8, y + 2.9, seed=1), CAMERA)
@@ -80,6 +85,7 @@ def test_a_knob_cut_by_the_tool_is_fitted_away_from_the_opening_mask(tmp_path: P
     with_mask = fit_knobs([lower.mask], config)[0]
     # (the shipped opening is this tool's: the default config knows it as well)
     assert fit_knobs([lower.mask], CAMERA)[0] == with_mask
+    monkeypatch.setattr(opening, "TOOL_MARGIN_PX", 4)
     without = fit_knobs([lower.mask], CAMERA.model_copy(update={"opening_mask": None}))[0]
     err = abs(with_mask.u - lower.centre_px[0])
     assert err < 1.5
@@ -114,7 +120,6 @@ def test_a_mask_ending_a_few_pixels_short_of_the_tool_is_not_read_as_the_knobs_e
     tool (``opening.CUT_MARGIN_PX`` alone) that flat edge passes for the knob's arc and puts
     the centre low; with ``opening.TOOL_MARGIN_PX`` more it is not used, and the arc that
     is the knob's gives the centre (the simulated tooth did this: a pair read 17.8 mm high)."""
-    from perception import opening
 
     u, v, r = 400.0, 262.0, CAMERA.knob_radius_px()
     vv, uu = np.mgrid[0:480, 0:640]
