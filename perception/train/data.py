@@ -314,6 +314,9 @@ MILD_GAMMA = (0.8, 1.25)
 SCALE_RANGE = (0.7, 1.5)
 """Geometric scales ``augment`` draws from (log-uniform): the camera about 30 % nearer
 (knobs x1.43) to 30 % farther (x0.77) than the frame's own height."""
+PEEK_SCALE_RANGE = (0.85, 1.2)
+"""The scales of the peek frames (the servo's aligned view, whose height the servo knows
+to within a few per cent)."""
 KELVIN_RANGE = (3000.0, 8000.0)
 """LED colour temperatures (log-uniform) of the white-balance shift against 5500 K."""
 JPEG_QUALITY = (30, 95)
@@ -453,17 +456,18 @@ def augment(
     trusted_factor: float = TRUSTED_EDGE_FACTOR,
     *,
     other_look: bool = True,
+    scale_range: tuple[float, float] = SCALE_RANGE,
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """A random variant: network input ``(3, h, w)`` and ``soft_targets`` ``(4, h, w)``.
     ``other_look`` False: the frame keeps its own camera and light (only the hue rotation
     of ``_photometric``).
 
     Geometry (image and masks alike, ``warp``): flips, rotation up to 15 deg, scale in
-    ``SCALE_RANGE`` (log-uniform), shift up to 8 % of the size, reflected border; then
+    ``scale_range`` (log-uniform), shift up to 8 % of the size, reflected border; then
     the area resize to ``INPUT_SIZE`` and ``_photometric`` there (hue rotations of up to
     ``hue_range``; glare placed on the warped masks), so ``preprocess`` only scales.
     """
-    image, masks = warp(sample, rng)
+    image, masks = warp(sample, rng, scale_range)
     small = [
         np.asarray(cv2.resize(m, INPUT_SIZE, interpolation=cv2.INTER_AREA), np.float32)
         for m in masks
@@ -484,12 +488,14 @@ def hue(image: U8, rng: np.random.Generator, hue_range: float) -> U8:
     return np.asarray(cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2BGR), np.uint8)
 
 
-def warp(sample: Sample, rng: np.random.Generator) -> tuple[U8, list[NDArray[np.float32]]]:
+def warp(
+    sample: Sample, rng: np.random.Generator, scale_range: tuple[float, float] = SCALE_RANGE
+) -> tuple[U8, list[NDArray[np.float32]]]:
     """``augment``'s geometric variant of ``sample`` at ``CACHE_SIZE``: the image and each
     knob mask (as float coverage) through the same affine map."""
     w, h = CACHE_SIZE
     angle = rng.uniform(-15, 15)
-    scale = _log_uniform(rng, *SCALE_RANGE)
+    scale = _log_uniform(rng, *scale_range)
     matrix = np.asarray(
         cv2.getRotationMatrix2D((w / 2 - 0.5, h / 2 - 0.5), angle, scale), dtype=np.float64
     )

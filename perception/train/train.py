@@ -1,6 +1,6 @@
 """Train the knob segmentation model and export it to ONNX, deterministically, on CPU.
 
-One command (about 25 minutes on two CPU cores)::
+One command (about 13 minutes on two quiet CPU cores)::
 
     .venv/bin/python -m perception.train.train --out perception/models/knobseg.onnx
 
@@ -10,9 +10,12 @@ trained on and are printed), plus ``--rendered`` frames of random scenes and ``-
 frames near the aligned peek (``perception.train.data.peek_view``) from
 ``sim.eif_render``. Each batch holds ``--batch`` samples, each real with probability
 ``REAL_FRACTION``, a peek frame with ``PEEK_FRACTION``, else a random render, freshly
-augmented. Loss (``soft_loss``): cross-entropy over the three classes with
-``CLASS_WEIGHTS`` against soft targets (an edge pixel's knob share is its coverage, see
-``perception.train.data.soft_targets``), the edge band weighted ``EDGE_BAND_WEIGHT`` (and
+augmented: a real frame or a random render in another camera and light with probability
+``--look-share`` (``LOOK_SHARE``), a peek frame with ``--peek-look-share``
+(``PEEK_LOOK_SHARE``) and at a scale in ``PEEK_SCALE_RANGE``. Loss (``soft_loss``):
+cross-entropy over the three classes with ``CLASS_WEIGHTS`` against soft targets (an edge
+pixel's knob share is its coverage, see ``perception.train.data.soft_targets``), the edge
+band weighted ``EDGE_BAND_WEIGHT`` (and
 its quarters that Algorithm 1 reads ``--trusted-edge-factor`` times more, default
 ``TRUSTED_EDGE_FACTOR``); AdamW with a one-cycle learning rate over ``--steps`` steps.
 
@@ -45,6 +48,8 @@ from perception.labels import list_labelled, load_yolo_polygons, split_by_source
 from perception.metrics import matched_centroid_errors, mean_matched_iou
 from perception.segment.onnx_model import INPUT_SIZE, OnnxKnobSegmenter, preprocess
 from perception.train.data import (
+    PEEK_SCALE_RANGE,
+    SCALE_RANGE,
     TRUSTED_EDGE_FACTOR,
     Sample,
     augment,
@@ -63,6 +68,16 @@ the random views)."""
 REAL_HUE_RANGE = 90.0
 """Hue rotation (OpenCV units, half a turn) of real frames: all recorded knobs are red."""
 RENDERED_HUE_RANGE = 8.0
+LOOK_SHARE = 0.5
+"""Share of the real and random-view samples given another camera and light
+(``augment``'s ``other_look``); the rest keep their own look but for a hue rotation. With
+every sample in another look (1) the model lost 1 px on the recorded look's pairs
+(docs/performance.md, "A model trained with the augmented recipe")."""
+PEEK_LOOK_SHARE = 0.0
+"""The same share for the peek frames, which are drawn at ``PEEK_SCALE_RANGE``: the servo's
+aligned view as rendered (in a ``random_look``, without the camera augmentation), whose
+edges the repeatability sweep measures; a model trained with them in other cameras too cut
+yellow knobs along their lettering there (docs/performance.md)."""
 CLASS_WEIGHTS = (1.0, 1.0, 2.0)
 EXPORT_TOLERANCE = 1e-3
 OPSET = 17
@@ -86,21 +101,29 @@ def batch(
     rng: np.random.Generator,
     trusted_factor: float = TRUSTED_EDGE_FACTOR,
     look_share: float = 1.0,
+    peek_look_share: float | None = None,
+    peek_scale: tuple[float, float] = SCALE_RANGE,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``size`` augmented samples: inputs ``(N, 3, h, w)`` and soft targets ``(N, 4, h, w)``
     (``perception.train.data.soft_targets``); each given another camera and light with
-    probability ``look_share`` (1: every one, and no draw for it)."""
+    probability ``look_share`` (1: every one, and no draw for it), a peek frame with
+    ``peek_look_share`` (default ``look_share``) and at a scale in ``peek_scale``."""
     xs, ys = [], []
+    peek_share = look_share if peek_look_share is None else peek_look_share
     for _ in range(size):
         draw = rng.random()
-        other = look_share >= 1.0 or rng.random() < look_share
+        share, scale_range = look_share, SCALE_RANGE
         if draw < REAL_FRACTION:
             sample, hue_range = real[int(rng.integers(len(real)))], REAL_HUE_RANGE
         elif draw < REAL_FRACTION + PEEK_FRACTION and peek:
             sample, hue_range = peek[int(rng.integers(len(peek)))], RENDERED_HUE_RANGE
+            share, scale_range = peek_share, peek_scale
         else:
             sample, hue_range = rendered[int(rng.integers(len(rendered)))], RENDERED_HUE_RANGE
-        x, y = augment(sample, rng, hue_range, trusted_factor, other_look=other)
+        other = share >= 1.0 or rng.random() < share
+        x, y = augment(
+            sample, rng, hue_range, trusted_factor, other_look=other, scale_range=scale_range
+        )
         xs.append(x)
         ys.append(y)
     return torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ys))
@@ -132,7 +155,15 @@ def train(
     running = 0.0
     for step in range(1, args.steps + 1):
         x, y = batch(
-            real, rendered, peek, args.batch, rng, args.trusted_edge_factor, args.look_share
+            real,
+            rendered,
+            peek,
+            args.batch,
+            rng,
+            args.trusted_edge_factor,
+            args.look_share,
+            args.peek_look_share,
+            (args.peek_scale_min, args.peek_scale_max),
         )
         opt.zero_grad()
         loss = soft_loss(model(x), y)
@@ -189,10 +220,19 @@ def main() -> None:
     ap.add_argument(
         "--look-share",
         type=float,
-        default=1.0,
+        default=LOOK_SHARE,
         help="share of samples given another camera and light (the rest keep their own look "
-        "but for a hue rotation; default 1: all)",
+        f"but for a hue rotation; default {LOOK_SHARE:g})",
     )
+    ap.add_argument(
+        "--peek-look-share",
+        type=float,
+        default=PEEK_LOOK_SHARE,
+        help="share of the peek frames given another camera and light "
+        f"(default {PEEK_LOOK_SHARE:g}: they keep the renderer's)",
+    )
+    ap.add_argument("--peek-scale-min", type=float, default=PEEK_SCALE_RANGE[0])
+    ap.add_argument("--peek-scale-max", type=float, default=PEEK_SCALE_RANGE[1])
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--workers", type=int, default=2, help="render processes")
     args = ap.parse_args()

@@ -97,6 +97,10 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
     # presses), with the defect in the table and the brick red on the board
     state = page.get_by_test_id("job-state")
     expect(state).to_have_text("paused", timeout=JOB_TIMEOUT_MS)
+    # the live camera frame and the offset measured in it (the paused job's last frame; at
+    # rest after the job the tool is over the last brick's centre, between its knobs)
+    expect(page.get_by_test_id("camera")).to_have_attribute("src", re.compile(r"^blob:"))
+    expect(page.get_by_test_id("offset-x")).to_have_text(re.compile(r"mm$"))
     rows = page.locator("[data-testid=defects] tr.defect")
     expect(rows.first).to_be_visible()
     expect(rows.filter(has_text="pause")).to_have_count(1)
@@ -142,10 +146,9 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
     expect(log.locator("li").first).to_contain_text("running → completed")
     expect(log.locator("li[data-kind=defect]")).to_have_count(3)
 
-    # the job in the recent list, the live camera frame and its measured offset
+    # the job in the recent list; the live frame still shown, and the cell free to jog
     expect(page.get_by_test_id("jobs").locator("[data-state=completed]")).to_have_count(1)
     expect(page.get_by_test_id("camera")).to_have_attribute("src", re.compile(r"^blob:"))
-    expect(page.get_by_test_id("offset-x")).to_have_text(re.compile(r"mm$"))
     expect(jog).to_be_enabled()
 
     ARTIFACTS.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,7 @@ from perception.train.data import (
     EXPOSURE_RANGE,
     PEEK_HEIGHT_MM,
     PEEK_OFFSET_MM,
+    PEEK_SCALE_RANGE,
     PEEK_YAW_DEG,
     RENDER_EXPOSURE,
     SCALE_RANGE,
@@ -215,6 +216,23 @@ def test_masks_move_with_the_geometry() -> None:
     assert min(scales) >= SCALE_RANGE[0] * 0.95
     assert max(scales) <= SCALE_RANGE[1] * 1.05
     assert max(scales) / min(scales) > 1.2  # the scale varies that widely
+
+
+def test_peek_frames_keep_near_their_own_scale() -> None:
+    sample = _square_sample()
+    area = sample.masks[0].sum()
+    scales = [
+        float(
+            np.sqrt(
+                (warp(sample, np.random.default_rng(s), PEEK_SCALE_RANGE)[1][0] > 0.5).sum() / area
+            )
+        )
+        for s in range(12)
+    ]
+    assert PEEK_SCALE_RANGE[0] * 0.95 <= min(scales)
+    assert max(scales) <= PEEK_SCALE_RANGE[1] * 1.05
+    assert SCALE_RANGE[0] < PEEK_SCALE_RANGE[0]
+    assert PEEK_SCALE_RANGE[1] < SCALE_RANGE[1]
 
 
 def test_scale_range_covers_the_camera_30_percent_nearer_or_farther() -> None:

@@ -70,8 +70,9 @@ def test_a_z_calibration_error_is_measured_and_neither_slows_the_servo_nor_unsea
     assert result.state == "completed"
     assert misplaced_bricks(b.plan, b.world) == []
     peeks = [e for e in b.of(StepFinished) if e.step_id.endswith("/peek")]
-    # the camera nearer the knobs by z_mm (the height's bias, about +1.3 %, aside)
-    assert all(p.measured["height_mm"] == pytest.approx(25.0 - z_mm, abs=0.8) for p in peeks)
+    # the camera nearer the knobs by z_mm (the height's bias aside: +1 to +3.3 % on these
+    # frames, the shipped model's facing edges about half a pixel outwards)
+    assert all(p.measured["height_mm"] == pytest.approx(25.0 - z_mm, abs=1.0) for p in peeks)
     assert max(p.iterations for p in peeks) <= 3
     inspects = [e for e in b.of(StepFinished) if e.step_id.endswith("/inspect")]
     assert all(abs(i.measured["sits_high_mm"]) < 0.5 for i in inspects)
