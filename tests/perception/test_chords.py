@@ -3,6 +3,7 @@ radius drops out; chords the frame or the tool cut are not used."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -11,7 +12,7 @@ import pytest
 
 from perception.camera import CameraConfig
 from perception.chords import across_from_chords
-from perception.knob_fit import fit_knobs
+from perception.knob_fit import Knob, fit_knobs
 from perception.opening import TOOL_MARGIN_PX, blocked_within
 from perception.pair import pair_pose
 from tests.perception.test_knob_fit import CONFIG, H, R, W, disc
@@ -45,16 +46,21 @@ def test_a_pair_nearer_than_the_peek_height_is_centred_whatever_the_radius() -> 
     assert chords.height_mm == pytest.approx(near.height_mm)
 
 
+def _behind_a_bump(tmp_path: Path, mask: np.ndarray, bump: np.ndarray) -> tuple[CameraConfig, Knob]:
+    """A config whose opening is all but ``bump``, and ``mask``'s knob with a wrong u."""
+    opening = tmp_path / "opening.png"
+    cv2.imwrite(str(opening), (~bump).astype(np.uint8) * 255)
+    config = CONFIG.model_copy(update={"opening_mask": str(opening)})
+    knob = fit_knobs([mask], config)[0]
+    return config, replace(knob, u=knob.u - 5.0, mask_index=0)
+
+
 def test_chords_the_tool_cuts_are_not_used(tmp_path: Path) -> None:
     # a bump of the tool cuts the knob's far side over a few rows near its centre row
     u, v = 420.0, 240.0
     bump = disc(u + R + 4, v + 10, 22)
     mask = disc(u, v, R) & ~bump
-    opening = tmp_path / "opening.png"
-    cv2.imwrite(str(opening), (~bump).astype(np.uint8) * 255)
-    config = CONFIG.model_copy(update={"opening_mask": str(opening)})
-    knob = fit_knobs([mask], config)[0]
-    shifted = knob.__class__(knob.u - 5.0, knob.v, knob.r, knob.su, knob.sv, 0)  # a wrong u
+    config, shifted = _behind_a_bump(tmp_path, mask, bump)
     fixed = across_from_chords(mask, shifted, blocked_within(config, (H, W), TOOL_MARGIN_PX), True)
     assert fixed.u == pytest.approx(u, abs=0.2)
     # with no opening known the cut rows are off the circle the others fit: dropped, or too
@@ -64,9 +70,7 @@ def test_chords_the_tool_cuts_are_not_used(tmp_path: Path) -> None:
     assert plain == shifted or plain.u == pytest.approx(u, abs=0.6)
 
 
-def test_chords_that_end_short_of_the_tool_are_not_used(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_chords_that_end_short_of_the_tool_are_not_used(tmp_path: Path) -> None:
     # a bump of the tool over the knob's rim, and the segmenter's mask ending 9 px short of
     # it all round (the sliver between the bump and the rim, narrower than a few of the
     # model's input pixels): the rendered sweep's corner jogs showed it, a knob 12 px off
@@ -74,11 +78,7 @@ def test_chords_that_end_short_of_the_tool_are_not_used(
     bump = disc(u - R - 6, v + 15, 30)
     near = cv2.dilate(bump.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (19, 19)))
     mask = disc(u, v, R) & ~near.astype(bool)
-    opening = tmp_path / "opening.png"
-    cv2.imwrite(str(opening), (~bump).astype(np.uint8) * 255)
-    config = CONFIG.model_copy(update={"opening_mask": str(opening)})
-    knob = fit_knobs([mask], config)[0]
-    shifted = knob.__class__(knob.u - 5.0, knob.v, knob.r, knob.su, knob.sv, 0)  # a wrong u
+    config, shifted = _behind_a_bump(tmp_path, mask, bump)
     fixed = across_from_chords(mask, shifted, blocked_within(config, (H, W), TOOL_MARGIN_PX), True)
     assert fixed.u == pytest.approx(u, abs=0.2)
     # with the margin of before (4 px) the short chords count, and pull the middle off
