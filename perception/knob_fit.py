@@ -202,19 +202,37 @@ class _DepthGrid:
     leave: NDArray[np.intp]
 
 
+WINDOW_QUANTUM = 1024
+"""Radius bins (20.48 px) to which the windows whose grids are computed are rounded out: a
+window is cut from its rounded one, exactly (``_depth_grid``), so frames fitted at
+slightly different heights (a refit at each one's measured height) share one grid."""
+
+
 @functools.lru_cache(maxsize=64)
 def _depth_grid(h: int, w: int, first: int, n_bins: int) -> _DepthGrid:
-    """The grid of an h x w box, cut from the window's (``_window_grid``).
+    """The grid of an h x w box, cut from the grid of the window rounded out to
+    ``WINDOW_QUANTUM`` bins (``_window_grid``).
 
     The masks' boxes change size from frame to frame, so this cache misses often; cutting
-    the window's grid costs a fraction of computing every box's depths."""
-    window = _window_grid(first, n_bins)
+    the window's grid costs a fraction of computing every box's depths. A pixel's bins in
+    the rounded window, shifted by the windows' offset and clipped to this one, are its bins
+    here: inside for every radius of the rounded window is inside for every one of this."""
+    start = first // WINDOW_QUANTUM * WINDOW_QUANTUM
+    end = -(-(first + n_bins) // WINDOW_QUANTUM) * WINDOW_QUANTUM
+    window = _window_grid(start, end - start)
     hh, ww = min(h, window.always.shape[0]), min(w, window.always.shape[1])
     always = np.zeros((h, w), dtype=np.uint8)
     always[:hh, :ww] = window.always[:hh, :ww]
     keep = (window.rows < h) & (window.cols < w)
-    crossing = window.rows[keep] * w + window.cols[keep]
-    return _DepthGrid(always, crossing, window.enter[keep], window.leave[keep])
+    rows, cols = window.rows[keep], window.cols[keep]
+    offset = first - start
+    enter = np.clip(window.enter[keep] - offset, 0, n_bins)
+    leave = np.clip(window.leave[keep] - offset, 0, n_bins)
+    full = (enter == 0) & (leave == n_bins)
+    always[rows[full], cols[full]] = 1
+    crossing = ~full & (enter < leave)
+    flat = rows[crossing] * w + cols[crossing]
+    return _DepthGrid(always, flat, enter[crossing], leave[crossing])
 
 
 @dataclass(frozen=True)
@@ -229,7 +247,7 @@ class _WindowGrid:
     leave: NDArray[np.intp]
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=16)
 def _window_grid(first: int, n_bins: int) -> _WindowGrid:
     """A pixel at depth (dx, dy) is inside for r in [s - q, s + q], s = dx + dy,
     q = sqrt(2 dx dy): inside at grid radius g exactly when enter <= g < leave (clipped to

@@ -172,3 +172,20 @@ def test_subpixel_lines_keep_the_line_when_the_circle_lies_off_the_mask() -> Non
 
 def test_a_knob_made_by_hand_keeps_its_centre() -> None:
     assert Knob(100.0, 200.0, 80.0).with_radius(70.0) == Knob(100.0, 200.0, 80.0)
+
+
+def test_a_window_cut_from_its_rounded_one_is_the_window_itself() -> None:
+    """``_depth_grid`` cuts a radius window from the grid of the window rounded out to
+    ``WINDOW_QUANTUM`` bins: every pixel's bins the same as the window's own grid gives."""
+    for h, w, first, n_bins in ((150, 170, 3125, 1600), (90, 200, 2999, 257), (60, 60, 256, 256)):
+        got = knob_fit._depth_grid(h, w, first, n_bins)
+        own = knob_fit._window_grid(first, n_bins)  # the window's grid, not rounded
+        keep = (own.rows < h) & (own.cols < w)
+        always = np.zeros((h, w), np.uint8)
+        hh, ww = min(h, own.always.shape[0]), min(w, own.always.shape[1])
+        always[:hh, :ww] = own.always[:hh, :ww]
+        np.testing.assert_array_equal(got.always, always)
+        np.testing.assert_array_equal(got.crossing, own.rows[keep] * w + own.cols[keep])
+        np.testing.assert_array_equal(got.enter, own.enter[keep])
+        np.testing.assert_array_equal(got.leave, own.leave[keep])
+    assert 3125 % knob_fit.WINDOW_QUANTUM  # the first window is not on a quantum
