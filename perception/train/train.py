@@ -15,9 +15,9 @@ augmented: a real frame or a random render in another camera and light with prob
 (``PEEK_LOOK_SHARE``) and at a scale in ``PEEK_SCALE_RANGE``. Loss (``soft_loss``):
 cross-entropy over the three classes with ``CLASS_WEIGHTS`` against soft targets (an edge
 pixel's knob share is its coverage, see ``perception.train.data.soft_targets``), the edge
-band weighted ``EDGE_BAND_WEIGHT`` (and
-its quarters that Algorithm 1 reads ``--trusted-edge-factor`` times more, default
-``TRUSTED_EDGE_FACTOR``); AdamW with a one-cycle learning rate over ``--steps`` steps.
+band weighted ``EDGE_BAND_WEIGHT`` (and its quarters that Algorithm 1 reads
+``--trusted-edge-factor`` times more, default ``TRUSTED_EDGE_FACTOR``); AdamW with a
+one-cycle learning rate over ``--steps`` steps.
 
 Determinism: Python, NumPy and torch are seeded from ``--seed``, torch runs with
 ``use_deterministic_algorithms(True)`` and ``--threads`` intra-op threads (default 2),
@@ -100,9 +100,9 @@ def batch(
     size: int,
     rng: np.random.Generator,
     trusted_factor: float = TRUSTED_EDGE_FACTOR,
-    look_share: float = 1.0,
-    peek_look_share: float | None = None,
-    peek_scale: tuple[float, float] = SCALE_RANGE,
+    look_share: float = LOOK_SHARE,
+    peek_look_share: float | None = PEEK_LOOK_SHARE,
+    peek_scale: tuple[float, float] = PEEK_SCALE_RANGE,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``size`` augmented samples: inputs ``(N, 3, h, w)`` and soft targets ``(N, 4, h, w)``
     (``perception.train.data.soft_targets``); each given another camera and light with
