@@ -520,3 +520,53 @@ def warp(
         for m in sample.masks
     ]
     return np.asarray(warped, np.uint8), masks
+
+
+REAL_FRACTION = 0.4
+PEEK_FRACTION = 0.35
+"""Share of a batch drawn from the ``--peek`` frames (the rest of the rendered share from
+the random views)."""
+REAL_HUE_RANGE = 90.0
+"""Hue rotation (OpenCV units, half a turn) of real frames: all recorded knobs are red."""
+RENDERED_HUE_RANGE = 8.0
+LOOK_SHARE = 0.5
+"""Share of the real and random-view samples given another camera and light
+(``augment``'s ``other_look``); the rest keep their own look but for a hue rotation. With
+every sample in another look (1) the model lost 1 px on the recorded look's pairs
+(docs/performance.md, "A model trained with the augmented recipe")."""
+PEEK_LOOK_SHARE = 0.0
+"""The same share for the peek frames, which are drawn at ``PEEK_SCALE_RANGE``: the servo's
+aligned view as rendered (in a ``random_look``, without the camera augmentation), whose
+edges the repeatability sweep measures; a model trained with them in other cameras too cut
+yellow knobs along their lettering there (docs/performance.md)."""
+
+
+def draw_sample(
+    real: Sequence[Sample],
+    rendered: Sequence[Sample],
+    peek: Sequence[Sample],
+    rng: np.random.Generator,
+    trusted_factor: float = TRUSTED_EDGE_FACTOR,
+    look_share: float = LOOK_SHARE,
+    peek_look_share: float | None = PEEK_LOOK_SHARE,
+    peek_scale: tuple[float, float] = PEEK_SCALE_RANGE,
+) -> tuple[F32, F32]:
+    """One training sample, ``augment``ed: real with probability ``REAL_FRACTION``, a peek
+    frame with ``PEEK_FRACTION`` (when there are any), else a random render. A real frame or
+    a random render is given another camera and light with probability ``look_share`` (1:
+    every one, and no draw for it) at a scale in ``SCALE_RANGE``; a peek frame with
+    ``peek_look_share`` (None: ``look_share``) at a scale in ``peek_scale``."""
+    draw = rng.random()
+    share, scale_range = look_share, SCALE_RANGE
+    if draw < REAL_FRACTION:
+        sample, hue_range = real[int(rng.integers(len(real)))], REAL_HUE_RANGE
+    elif draw < REAL_FRACTION + PEEK_FRACTION and peek:
+        sample, hue_range = peek[int(rng.integers(len(peek)))], RENDERED_HUE_RANGE
+        share = look_share if peek_look_share is None else peek_look_share
+        scale_range = peek_scale
+    else:
+        sample, hue_range = rendered[int(rng.integers(len(rendered)))], RENDERED_HUE_RANGE
+    other = share >= 1.0 or rng.random() < share
+    return augment(
+        sample, rng, hue_range, trusted_factor, other_look=other, scale_range=scale_range
+    )

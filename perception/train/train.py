@@ -8,11 +8,12 @@ Data (``perception.train.data``): the real ``legoscope-studs`` frames split by s
 with ``split_by_source(frames, VAL_FRACTION, VAL_SEED)`` (the validation sources are never
 trained on and are printed), plus ``--rendered`` frames of random scenes and ``--peek``
 frames near the aligned peek (``perception.train.data.peek_view``) from
-``sim.eif_render``. Each batch holds ``--batch`` samples, each real with probability
-``REAL_FRACTION``, a peek frame with ``PEEK_FRACTION``, else a random render, freshly
-augmented: a real frame or a random render in another camera and light with probability
-``--look-share`` (``LOOK_SHARE``), a peek frame with ``--peek-look-share``
-(``PEEK_LOOK_SHARE``) and at a scale in ``PEEK_SCALE_RANGE``. Loss (``soft_loss``):
+``sim.eif_render``. Each batch holds ``--batch`` samples
+(``perception.train.data.draw_sample``), each real with probability ``REAL_FRACTION``, a
+peek frame with ``PEEK_FRACTION``, else a random render, freshly augmented: a real frame or
+a random render in another camera and light with probability ``--look-share``
+(``LOOK_SHARE``), a peek frame with ``--peek-look-share`` (``PEEK_LOOK_SHARE``) and at a
+scale in ``PEEK_SCALE_RANGE``. Loss (``soft_loss``):
 cross-entropy over the three classes with ``CLASS_WEIGHTS`` against soft targets (an edge
 pixel's knob share is its coverage, see ``perception.train.data.soft_targets``), the edge
 band weighted ``EDGE_BAND_WEIGHT`` (and its quarters that Algorithm 1 reads
@@ -48,11 +49,12 @@ from perception.labels import list_labelled, load_yolo_polygons, split_by_source
 from perception.metrics import matched_centroid_errors, mean_matched_iou
 from perception.segment.onnx_model import INPUT_SIZE, OnnxKnobSegmenter, preprocess
 from perception.train.data import (
+    LOOK_SHARE,
+    PEEK_LOOK_SHARE,
     PEEK_SCALE_RANGE,
-    SCALE_RANGE,
     TRUSTED_EDGE_FACTOR,
     Sample,
-    augment,
+    draw_sample,
     load_real,
     render_samples,
 )
@@ -61,23 +63,6 @@ from perception.train.model import KnobUNet
 DATASET = Path(__file__).resolve().parents[3] / "shared" / "datasets" / "legoscope-studs"
 VAL_FRACTION = 0.25
 VAL_SEED = 0
-REAL_FRACTION = 0.4
-PEEK_FRACTION = 0.35
-"""Share of a batch drawn from the ``--peek`` frames (the rest of the rendered share from
-the random views)."""
-REAL_HUE_RANGE = 90.0
-"""Hue rotation (OpenCV units, half a turn) of real frames: all recorded knobs are red."""
-RENDERED_HUE_RANGE = 8.0
-LOOK_SHARE = 0.5
-"""Share of the real and random-view samples given another camera and light
-(``augment``'s ``other_look``); the rest keep their own look but for a hue rotation. With
-every sample in another look (1) the model lost 1 px on the recorded look's pairs
-(docs/performance.md, "A model trained with the augmented recipe")."""
-PEEK_LOOK_SHARE = 0.0
-"""The same share for the peek frames, which are drawn at ``PEEK_SCALE_RANGE``: the servo's
-aligned view as rendered (in a ``random_look``, without the camera augmentation), whose
-edges the repeatability sweep measures; a model trained with them in other cameras too cut
-yellow knobs along their lettering there (docs/performance.md)."""
 CLASS_WEIGHTS = (1.0, 1.0, 2.0)
 EXPORT_TOLERANCE = 1e-3
 OPSET = 17
@@ -104,29 +89,18 @@ def batch(
     peek_look_share: float | None = PEEK_LOOK_SHARE,
     peek_scale: tuple[float, float] = PEEK_SCALE_RANGE,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``size`` augmented samples: inputs ``(N, 3, h, w)`` and soft targets ``(N, 4, h, w)``
-    (``perception.train.data.soft_targets``); each given another camera and light with
-    probability ``look_share`` (1: every one, and no draw for it), a peek frame with
-    ``peek_look_share`` (default ``look_share``) and at a scale in ``peek_scale``."""
-    xs, ys = [], []
-    peek_share = look_share if peek_look_share is None else peek_look_share
-    for _ in range(size):
-        draw = rng.random()
-        share, scale_range = look_share, SCALE_RANGE
-        if draw < REAL_FRACTION:
-            sample, hue_range = real[int(rng.integers(len(real)))], REAL_HUE_RANGE
-        elif draw < REAL_FRACTION + PEEK_FRACTION and peek:
-            sample, hue_range = peek[int(rng.integers(len(peek)))], RENDERED_HUE_RANGE
-            share, scale_range = peek_share, peek_scale
-        else:
-            sample, hue_range = rendered[int(rng.integers(len(rendered)))], RENDERED_HUE_RANGE
-        other = share >= 1.0 or rng.random() < share
-        x, y = augment(
-            sample, rng, hue_range, trusted_factor, other_look=other, scale_range=scale_range
+    """``size`` samples of ``perception.train.data.draw_sample`` as tensors: inputs
+    ``(N, 3, h, w)`` and soft targets ``(N, 4, h, w)``."""
+    pairs = [
+        draw_sample(
+            real, rendered, peek, rng, trusted_factor, look_share, peek_look_share, peek_scale
         )
-        xs.append(x)
-        ys.append(y)
-    return torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ys))
+        for _ in range(size)
+    ]
+    return (
+        torch.from_numpy(np.stack([x for x, _ in pairs])),
+        torch.from_numpy(np.stack([y for _, y in pairs])),
+    )
 
 
 def soft_loss(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:

@@ -24,6 +24,7 @@ from perception.train.data import (
     _photometric,
     augment,
     defocus,
+    draw_sample,
     exposure,
     gamma,
     glare_spots,
@@ -218,23 +219,6 @@ def test_masks_move_with_the_geometry() -> None:
     assert max(scales) / min(scales) > 1.2  # the scale varies that widely
 
 
-def test_peek_frames_keep_near_their_own_scale() -> None:
-    sample = _square_sample()
-    area = sample.masks[0].sum()
-    scales = [
-        float(
-            np.sqrt(
-                (warp(sample, np.random.default_rng(s), PEEK_SCALE_RANGE)[1][0] > 0.5).sum() / area
-            )
-        )
-        for s in range(12)
-    ]
-    assert PEEK_SCALE_RANGE[0] * 0.95 <= min(scales)
-    assert max(scales) <= PEEK_SCALE_RANGE[1] * 1.05
-    assert SCALE_RANGE[0] < PEEK_SCALE_RANGE[0]
-    assert PEEK_SCALE_RANGE[1] < SCALE_RANGE[1]
-
-
 def test_scale_range_covers_the_camera_30_percent_nearer_or_farther() -> None:
     assert SCALE_RANGE[0] <= 1 / 1.3
     assert SCALE_RANGE[1] >= 1 / 0.7
@@ -281,3 +265,33 @@ def test_a_sample_may_keep_its_own_look() -> None:
         assert values.max() == pytest.approx(230 / 255, abs=0.02)
     brightest = [float(x.max()) for x in other]
     assert max(brightest) - min(brightest) > 0.1  # another look: other levels
+
+
+def test_peek_frames_keep_their_own_look_and_near_their_scale() -> None:
+    """``draw_sample`` with every other sample in another look (``look_share`` 1) and the
+    peek frames in none (``peek_look_share`` 0): a peek frame's grey levels stay its own
+    and its knob's size within ``PEEK_SCALE_RANGE``; the real frames' and renders' change."""
+    peek = _square_sample()  # an 80 x 100 px knob at 40 / 230
+    w, h = CACHE_SIZE
+    mask = np.zeros((h, w), np.uint8)
+    mask[140:180, 150:190] = 1  # a 40 x 40 px knob at 90 / 160: the others
+    image = np.full((h, w, 3), 90, np.uint8)
+    image[mask.astype(bool)] = 160
+    other = Sample(image, mask[None])
+    rng = np.random.default_rng(0)
+    peeks: list[tuple[NDArray[np.float32], float]] = []
+    others: list[tuple[NDArray[np.float32], float]] = []
+    for _ in range(40):
+        x, y = draw_sample([other], [other], [peek], rng, look_share=1.0, peek_look_share=0.0)
+        area = float((y[1] + y[2]).sum()) * (CACHE_SIZE[0] / INPUT_SIZE[0]) ** 2
+        (peeks if area > 2 * 1600 * 2.25 else others).append((x, area))
+    assert peeks
+    assert others
+    for x, area in peeks:
+        values = np.round(x.mean(axis=0)[20:-20, 20:-20], 2)
+        assert values.min() == pytest.approx(40 / 255, abs=0.02)
+        assert values.max() == pytest.approx(230 / 255, abs=0.02)
+        scale = np.sqrt(area / 8000)
+        assert PEEK_SCALE_RANGE[0] * 0.95 <= scale <= PEEK_SCALE_RANGE[1] * 1.05
+    levels = [float(x.max()) for x, _ in others]
+    assert max(levels) - min(levels) > 0.1  # another camera and light each time
