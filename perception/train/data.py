@@ -523,6 +523,7 @@ def warp(
 
 
 REAL_FRACTION = 0.4
+"""Share of a batch drawn from the real frames."""
 PEEK_FRACTION = 0.35
 """Share of a batch drawn from the ``--peek`` frames (the rest of the rendered share from
 the random views)."""
@@ -541,29 +542,52 @@ edges the repeatability sweep measures; a model trained with them in other camer
 yellow knobs along their lettering there (docs/performance.md)."""
 
 
+@dataclass(frozen=True)
+class Mix:
+    """What a training batch is made of (``draw_sample``): the shares of real frames and of
+    peek frames (the rest are random renders), the share of real frames and random renders
+    given another camera and light, the same share for the peek frames (None: the same as
+    the others') and the scale range the peek frames are drawn at."""
+
+    real: float = REAL_FRACTION
+    peek: float = PEEK_FRACTION
+    look_share: float = LOOK_SHARE
+    peek_look_share: float | None = PEEK_LOOK_SHARE
+    peek_scale: tuple[float, float] = PEEK_SCALE_RANGE
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.real <= 1 and 0 <= self.peek <= 1 and self.real + self.peek <= 1):
+            raise ValueError(
+                f"the real ({self.real:g}) and peek ({self.peek:g}) shares must be within "
+                "0-1 and add up to at most 1"
+            )
+
+
+RECIPE = Mix()
+"""The shipped model's mix (the training command's defaults)."""
+
+
 def draw_sample(
     real: Sequence[Sample],
     rendered: Sequence[Sample],
     peek: Sequence[Sample],
     rng: np.random.Generator,
     trusted_factor: float = TRUSTED_EDGE_FACTOR,
-    look_share: float = LOOK_SHARE,
-    peek_look_share: float | None = PEEK_LOOK_SHARE,
-    peek_scale: tuple[float, float] = PEEK_SCALE_RANGE,
+    mix: Mix = RECIPE,
 ) -> tuple[F32, F32]:
-    """One training sample, ``augment``ed: real with probability ``REAL_FRACTION``, a peek
-    frame with ``PEEK_FRACTION`` (when there are any), else a random render. A real frame or
-    a random render is given another camera and light with probability ``look_share`` (1:
-    every one, and no draw for it) at a scale in ``SCALE_RANGE``; a peek frame with
-    ``peek_look_share`` (None: ``look_share``) at a scale in ``peek_scale``."""
+    """One training sample, ``augment``ed: real with probability ``mix.real``, a peek frame
+    with ``mix.peek`` (when there are any), else a random render. A real frame or a random
+    render is given another camera and light with probability ``mix.look_share`` (1: every
+    one, and no draw for it) at a scale in ``SCALE_RANGE``; a peek frame with
+    ``mix.peek_look_share`` (None: ``look_share``) at a scale in ``mix.peek_scale``."""
     draw = rng.random()
-    share, scale_range = look_share, SCALE_RANGE
-    if draw < REAL_FRACTION:
+    share, scale_range = mix.look_share, SCALE_RANGE
+    if draw < mix.real:
         sample, hue_range = real[int(rng.integers(len(real)))], REAL_HUE_RANGE
-    elif draw < REAL_FRACTION + PEEK_FRACTION and peek:
+    elif draw < mix.real + mix.peek and peek:
         sample, hue_range = peek[int(rng.integers(len(peek)))], RENDERED_HUE_RANGE
-        share = look_share if peek_look_share is None else peek_look_share
-        scale_range = peek_scale
+        share = mix.look_share if mix.peek_look_share is None else mix.peek_look_share
+        scale_range = mix.peek_scale
     else:
         sample, hue_range = rendered[int(rng.integers(len(rendered)))], RENDERED_HUE_RANGE
     other = share >= 1.0 or rng.random() < share

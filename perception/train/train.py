@@ -9,8 +9,9 @@ with ``split_by_source(frames, VAL_FRACTION, VAL_SEED)`` (the validation sources
 trained on and are printed), plus ``--rendered`` frames of random scenes and ``--peek``
 frames near the aligned peek (``perception.train.data.peek_view``) from
 ``sim.eif_render``. Each batch holds ``--batch`` samples
-(``perception.train.data.draw_sample``), each real with probability ``REAL_FRACTION``, a
-peek frame with ``PEEK_FRACTION``, else a random render, freshly augmented: a real frame or
+(``perception.train.data.draw_sample``), each real with probability ``--real-fraction``
+(``REAL_FRACTION``), a peek frame with ``--peek-fraction`` (``PEEK_FRACTION``), else a
+random render, freshly augmented: a real frame or
 a random render in another camera and light with probability ``--look-share``
 (``LOOK_SHARE``), a peek frame with ``--peek-look-share`` (``PEEK_LOOK_SHARE``) and at a
 scale in ``PEEK_SCALE_RANGE``. Loss (``soft_loss``):
@@ -50,9 +51,13 @@ from perception.metrics import matched_centroid_errors, mean_matched_iou
 from perception.segment.onnx_model import INPUT_SIZE, OnnxKnobSegmenter, preprocess
 from perception.train.data import (
     LOOK_SHARE,
+    PEEK_FRACTION,
     PEEK_LOOK_SHARE,
     PEEK_SCALE_RANGE,
+    REAL_FRACTION,
+    RECIPE,
     TRUSTED_EDGE_FACTOR,
+    Mix,
     Sample,
     draw_sample,
     load_real,
@@ -85,18 +90,11 @@ def batch(
     size: int,
     rng: np.random.Generator,
     trusted_factor: float = TRUSTED_EDGE_FACTOR,
-    look_share: float = LOOK_SHARE,
-    peek_look_share: float | None = PEEK_LOOK_SHARE,
-    peek_scale: tuple[float, float] = PEEK_SCALE_RANGE,
+    mix: Mix = RECIPE,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``size`` samples of ``perception.train.data.draw_sample`` as tensors: inputs
     ``(N, 3, h, w)`` and soft targets ``(N, 4, h, w)``."""
-    pairs = [
-        draw_sample(
-            real, rendered, peek, rng, trusted_factor, look_share, peek_look_share, peek_scale
-        )
-        for _ in range(size)
-    ]
+    pairs = [draw_sample(real, rendered, peek, rng, trusted_factor, mix) for _ in range(size)]
     return (
         torch.from_numpy(np.stack([x for x, _ in pairs])),
         torch.from_numpy(np.stack([y for _, y in pairs])),
@@ -119,8 +117,10 @@ def train(
     rendered: list[Sample],
     peek: list[Sample],
     args: argparse.Namespace,
+    mix: Mix,
 ) -> None:
-    """Fit ``model`` in place for ``args.steps`` steps, printing the loss every 50."""
+    """Fit ``model`` in place for ``args.steps`` steps of batches of ``mix``, printing the
+    loss every 50."""
     rng = np.random.default_rng(args.seed)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps)
@@ -128,17 +128,7 @@ def train(
     start = time.perf_counter()
     running = 0.0
     for step in range(1, args.steps + 1):
-        x, y = batch(
-            real,
-            rendered,
-            peek,
-            args.batch,
-            rng,
-            args.trusted_edge_factor,
-            args.look_share,
-            args.peek_look_share,
-            (args.peek_scale_min, args.peek_scale_max),
-        )
+        x, y = batch(real, rendered, peek, args.batch, rng, args.trusted_edge_factor, mix)
         opt.zero_grad()
         loss = soft_loss(model(x), y)
         torch.autograd.backward(loss)
@@ -192,6 +182,19 @@ def main() -> None:
         f"(default {TRUSTED_EDGE_FACTOR:g}; 1: no extra weight)",
     )
     ap.add_argument(
+        "--real-fraction",
+        type=float,
+        default=REAL_FRACTION,
+        help=f"share of a batch drawn from the real frames (default {REAL_FRACTION:g})",
+    )
+    ap.add_argument(
+        "--peek-fraction",
+        type=float,
+        default=PEEK_FRACTION,
+        help=f"share drawn from the peek frames (default {PEEK_FRACTION:g}; the rest: random "
+        "renders)",
+    )
+    ap.add_argument(
         "--look-share",
         type=float,
         default=LOOK_SHARE,
@@ -210,6 +213,16 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--workers", type=int, default=2, help="render processes")
     args = ap.parse_args()
+    try:
+        mix = Mix(
+            args.real_fraction,
+            args.peek_fraction,
+            args.look_share,
+            args.peek_look_share,
+            (args.peek_scale_min, args.peek_scale_max),
+        )
+    except ValueError as exc:
+        ap.error(str(exc))
 
     if not DATASET.is_dir():
         raise SystemExit(f"{DATASET}: real training frames not found")
@@ -229,7 +242,7 @@ def main() -> None:
 
     model = KnobUNet()
     print(f"parameters: {sum(p.numel() for p in model.parameters())}")
-    train(model, real, rendered, peek, args)
+    train(model, real, rendered, peek, args, mix)
 
     images = [np.asarray(cv2.imread(str(f.image)), dtype=np.uint8) for f in val_frames]
     export(model, args.out, torch.from_numpy(np.concatenate([preprocess(i) for i in images])))

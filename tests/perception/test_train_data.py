@@ -20,6 +20,7 @@ from perception.train.data import (
     RENDER_EXPOSURE,
     SCALE_RANGE,
     TRUSTED_EDGE_FACTOR,
+    Mix,
     Sample,
     _photometric,
     augment,
@@ -282,7 +283,9 @@ def test_peek_frames_keep_their_own_look_and_near_their_scale() -> None:
     peeks: list[tuple[NDArray[np.float32], float]] = []
     others: list[tuple[NDArray[np.float32], float]] = []
     for _ in range(40):
-        x, y = draw_sample([other], [other], [peek], rng, look_share=1.0, peek_look_share=0.0)
+        x, y = draw_sample(
+            [other], [other], [peek], rng, mix=Mix(look_share=1.0, peek_look_share=0.0)
+        )
         area = float((y[1] + y[2]).sum()) * (CACHE_SIZE[0] / INPUT_SIZE[0]) ** 2
         (peeks if area > 2 * 1600 * 2.25 else others).append((x, area))
     assert peeks
@@ -295,3 +298,32 @@ def test_peek_frames_keep_their_own_look_and_near_their_scale() -> None:
         assert PEEK_SCALE_RANGE[0] * 0.95 <= scale <= PEEK_SCALE_RANGE[1] * 1.05
     levels = [float(x.max()) for x, _ in others]
     assert max(levels) - min(levels) > 0.1  # another camera and light each time
+
+
+def test_the_mix_chooses_where_samples_come_from() -> None:
+    """``Mix.real`` and ``Mix.peek`` are the shares of real and peek frames in a batch; the
+    rest are random renders. Shares that do not add up are refused."""
+    w, h = CACHE_SIZE
+    sources = []
+    for level in (60, 140, 220):  # real, peek, random render: told apart by their grey
+        image = np.full((h, w, 3), level, np.uint8)
+        sources.append(Sample(image, np.zeros((1, h, w), np.uint8)))
+    real, peek, rendered = sources
+
+    def levels(mix: Mix) -> set[int]:
+        rng = np.random.default_rng(0)
+        seen = set()
+        for _ in range(30):
+            x, _ = draw_sample([real], [rendered], [peek], rng, mix=mix)
+            seen.add(int(np.argmin([abs(x.mean() * 255 - g) for g in (60, 140, 220)])))
+        return seen
+
+    def own(real: float, peek: float) -> Mix:  # every sample in its own look
+        return Mix(real=real, peek=peek, look_share=0.0, peek_look_share=0.0)
+
+    assert levels(own(1.0, 0.0)) == {0}
+    assert levels(own(0.0, 1.0)) == {1}
+    assert levels(own(0.0, 0.0)) == {2}
+    assert levels(own(0.5, 0.3)) == {0, 1, 2}
+    with pytest.raises(ValueError, match="add up to at most 1"):
+        Mix(real=0.8, peek=0.3)
