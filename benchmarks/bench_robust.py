@@ -17,10 +17,14 @@ brick and plate a ``lego_colour``; exposure 0.5-2, seeds apart from the training
 renders'): the pair found and the median midpoint error against the renderer's truth.
 
     .venv/bin/python benchmarks/bench_robust.py [--renders 24] [--model PATH] [--servo]
+        [--selection] [--no-real]
 
 ``--servo``: every frame measured with the servo's own ``pitch_range`` and ``refit_beyond``
 (``ServoConfig``: a pair off the peek height by 3 % is fitted again at its measured height)
 instead of perception's defaults (refit beyond 15 %), as the executor measures its peeks.
+``--selection``: the real rows on the validation part of ``perception.labels.selection_split``
+(a split inside the training split), for a model trained with ``perception.train.train
+--selection``: recipes are compared there, and the held-out frames measured once.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ import numpy as np
 
 from perception.camera import CameraConfig
 from perception.evaluate import Transform, evaluate_labelled, legoscope_config
-from perception.labels import list_labelled, split_by_source
+from perception.labels import list_labelled, selection_split, split_by_source
 from perception.pair import REFIT_BEYOND
 from perception.pipeline import Perception
 from perception.segment.base import Image, Mask
@@ -125,10 +129,12 @@ class Fit:
     refit_beyond: float = REFIT_BEYOND
 
 
-def real(segmenter: OnnxKnobSegmenter, fit: Fit) -> None:
-    _, val = split_by_source(list_labelled(DATASET), 0.25, 0)
+def real(segmenter: OnnxKnobSegmenter, fit: Fit, selection: bool = False) -> None:
+    split = selection_split if selection else split_by_source
+    _, val = split(list_labelled(DATASET), 0.25, 0)
+    name = "the selection split's validation" if selection else "held-out"
     config = legoscope_config()
-    print(f"held-out real frames: {len(val)} (legoscope-studs, at 640x542)")
+    print(f"{name} real frames: {len(val)} (legoscope-studs, at 640x542)")
     print(f"{'condition':16s}  {'pair found':>10s}  {'median px':>9s}")
     for name, transform in CONDITIONS.items():
         r = evaluate_labelled(
@@ -198,6 +204,12 @@ def main() -> None:
     ap.add_argument("--model", type=Path, default=None, help="ONNX file (default: shipped)")
     ap.add_argument("--no-real", action="store_true", help="only the rendered rows")
     ap.add_argument("--servo", action="store_true", help="measure with the servo's fit settings")
+    ap.add_argument(
+        "--selection",
+        action="store_true",
+        help="the real rows on the selection split's validation frames (a model trained with "
+        "perception.train.train --selection) instead of the held-out ones",
+    )
     args = ap.parse_args()
     segmenter = OnnxKnobSegmenter(args.model)
     fit = Fit()
@@ -212,7 +224,7 @@ def main() -> None:
     if args.no_real:
         pass
     elif DATASET.is_dir():
-        real(segmenter, fit)
+        real(segmenter, fit, args.selection)
     else:
         print(f"{DATASET}: not here, real frames skipped")
     rendered(segmenter, args.renders, fit)

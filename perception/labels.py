@@ -142,3 +142,19 @@ def split_by_source(
     train = [f for f in ordered if f.source not in val_sources]
     val = [f for f in ordered if f.source in val_sources]
     return train, val
+
+
+SELECTION_SEED = 1
+"""``selection_split``'s seed (the held-out split's is 0)."""
+
+
+def selection_split(
+    frames: Sequence[LabelledFrame], val_fraction: float = 0.25, seed: int = 0
+) -> tuple[list[LabelledFrame], list[LabelledFrame]]:
+    """The split a training recipe is chosen on: the training part of
+    ``split_by_source(frames, val_fraction, seed)`` split again the same way with
+    ``SELECTION_SEED``. Models trained on its first part and compared on its second leave
+    the held-out frames for the figures alone (``perception.train.train --selection``,
+    ``benchmarks/bench_robust.py --selection``)."""
+    train, _ = split_by_source(frames, val_fraction, seed)
+    return split_by_source(train, val_fraction, SELECTION_SEED)

@@ -26,6 +26,11 @@ Determinism: Python, NumPy and torch are seeded from ``--seed``, torch runs with
 OpenCV single threaded; the rendered frames depend only on their index (not on
 ``--workers``). The same command on the same machine and versions gives the same weights.
 
+``--selection`` trains on the first part of ``perception.labels.selection_split`` (the
+training split split again by source) and reports on its second, so two recipes can be
+compared (``benchmarks/bench_robust.py --selection --model ...``) without the held-out
+frames.
+
 Export: ONNX opset 17, static input ``(1, 3, 160, 160)`` named ``image``, output
 ``logits``; the onnxruntime output is checked against torch on a batch of validation
 inputs (max abs difference under ``EXPORT_TOLERANCE``), then the held-out metrics of
@@ -46,7 +51,7 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
-from perception.labels import list_labelled, load_yolo_polygons, split_by_source
+from perception.labels import list_labelled, load_yolo_polygons, selection_split, split_by_source
 from perception.metrics import matched_centroid_errors, mean_matched_iou
 from perception.segment.onnx_model import INPUT_SIZE, OnnxKnobSegmenter, preprocess
 from perception.train.data import (
@@ -210,6 +215,12 @@ def main() -> None:
     )
     ap.add_argument("--peek-scale-min", type=float, default=PEEK_SCALE_RANGE[0])
     ap.add_argument("--peek-scale-max", type=float, default=PEEK_SCALE_RANGE[1])
+    ap.add_argument(
+        "--selection",
+        action="store_true",
+        help="train on the selection split's first part (perception.labels.selection_split) "
+        "and report on its second: to compare recipes without the held-out frames",
+    )
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--workers", type=int, default=2, help="render processes")
     args = ap.parse_args()
@@ -228,7 +239,8 @@ def main() -> None:
         raise SystemExit(f"{DATASET}: real training frames not found")
     seed_everything(args.seed, args.threads)
     begin = time.perf_counter()
-    train_frames, val_frames = split_by_source(list_labelled(DATASET), VAL_FRACTION, VAL_SEED)
+    split = selection_split if args.selection else split_by_source
+    train_frames, val_frames = split(list_labelled(DATASET), VAL_FRACTION, VAL_SEED)
     print(f"real: {len(train_frames)} train images, {len(val_frames)} validation images")
     print("validation sources:", " ".join(sorted({f.source for f in val_frames})))
     real = load_real(train_frames)

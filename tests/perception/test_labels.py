@@ -13,6 +13,7 @@ from perception.labels import (
     LabelledFrame,
     list_labelled,
     load_yolo_polygons,
+    selection_split,
     source_frame,
     split_by_source,
 )
@@ -87,6 +88,22 @@ def test_split_keeps_source_frames_together_and_is_deterministic(studs: Path) ->
     assert len({f.source for f in val}) == 7  # round(0.2 * 35)
     assert split_by_source(list(reversed(frames)), 0.2, seed=3) == (train, val)
     assert split_by_source(frames, 0.2, seed=4) != (train, val)
+
+
+def test_selection_split_lies_inside_the_training_split() -> None:
+    """The frames a recipe is chosen on are the held-out split's training frames only,
+    split again by source: no held-out frame, no source on both sides."""
+    frames = [
+        LabelledFrame(Path(f"s{n:02d}_jpg.rf.{k}.jpg"), Path("l.txt"))
+        for n in range(40)
+        for k in "12"
+    ]
+    train, held_out = split_by_source(frames, 0.25, 0)
+    first, second = selection_split(frames)
+    assert sorted(first + second, key=lambda f: str(f.image)) == train
+    assert not {f.source for f in first} & {f.source for f in second}
+    assert not {f.source for f in second} & {f.source for f in held_out}
+    assert len({f.source for f in second}) == round(0.25 * 30)
 
 
 def test_split_edge_cases() -> None:
