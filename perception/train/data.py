@@ -522,11 +522,16 @@ def warp(
     return np.asarray(warped, np.uint8), masks
 
 
-REAL_FRACTION = 0.4
-"""Share of a batch drawn from the real frames."""
-PEEK_FRACTION = 0.35
-"""Share of a batch drawn from the ``--peek`` frames (the rest of the rendered share from
-the random views)."""
+REAL_FRACTION = 0.55
+"""Share of a batch drawn from the real frames. Chosen on the selection split
+(``perception.labels.selection_split``) against 0.4 (the model before), 0.7 and 0.55 with
+0.35 peek frames (docs/performance.md, "More real frames in a batch"): the hand labels draw
+a knob's edge where the rendered masks do not (around the lit side wall that faces the
+camera's axis), and with more of them the model keeps to the labels on frames it has not
+seen."""
+PEEK_FRACTION = 0.3
+"""Share of a batch drawn from the ``--peek`` frames (the rest, 0.15, from the random
+views)."""
 REAL_HUE_RANGE = 90.0
 """Hue rotation (OpenCV units, half a turn) of real frames: all recorded knobs are red."""
 RENDERED_HUE_RANGE = 8.0

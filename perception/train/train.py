@@ -1,6 +1,6 @@
 """Train the knob segmentation model and export it to ONNX, deterministically, on CPU.
 
-One command (about 13 minutes on two quiet CPU cores)::
+One command (about 12 minutes on two quiet CPU cores)::
 
     .venv/bin/python -m perception.train.train --out perception/models/knobseg.onnx
 
@@ -265,8 +265,9 @@ def main() -> None:
         pred = segmenter.segment(image)
         ious.append(mean_matched_iou(pred, truth))
         errors += matched_centroid_errors(pred, truth)
-    print(f"held-out mean matched IoU {statistics.mean(ious):.3f}")
-    print(f"held-out median centroid error {statistics.median(errors):.2f} px")
+    name = "selection validation" if args.selection else "held-out"
+    print(f"{name} mean matched IoU {statistics.mean(ious):.3f}")
+    print(f"{name} median centroid error {statistics.median(errors):.2f} px")
     print(f"total {time.perf_counter() - begin:.0f} s; model {args.out.stat().st_size} bytes")
 
 
