@@ -132,9 +132,9 @@ class Fit:
 def real(segmenter: OnnxKnobSegmenter, fit: Fit, selection: bool = False) -> None:
     split = selection_split if selection else split_by_source
     _, val = split(list_labelled(DATASET), 0.25, 0)
-    name = "the selection split's validation" if selection else "held-out"
+    which = "the selection split's validation" if selection else "held-out"
     config = legoscope_config()
-    print(f"{name} real frames: {len(val)} (legoscope-studs, at 640x542)")
+    print(f"{which} real frames: {len(val)} (legoscope-studs, at 640x542)")
     print(f"{'condition':16s}  {'pair found':>10s}  {'median px':>9s}")
     for name, transform in CONDITIONS.items():
         r = evaluate_labelled(
