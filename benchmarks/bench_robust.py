@@ -17,7 +17,7 @@ brick and plate a ``lego_colour``; exposure 0.5-2, seeds apart from the training
 renders'): the pair found and the median midpoint error against the renderer's truth.
 
     .venv/bin/python benchmarks/bench_robust.py [--renders 24] [--model PATH] [--servo]
-        [--selection] [--no-real]
+        [--selection] [--more-looks] [--no-real]
 
 ``--servo``: every frame measured with the servo's own ``pitch_range`` and ``refit_beyond``
 (``ServoConfig``: a pair off the peek height by 3 % is fitted again at its measured height)
@@ -25,6 +25,8 @@ instead of perception's defaults (refit beyond 15 %), as the executor measures i
 ``--selection``: the real rows on the validation part of ``perception.labels.selection_split``
 (a split inside the training split), for a model trained with ``perception.train.train
 --selection``: recipes are compared there, and the held-out frames measured once.
+``--more-looks``: the real rows under ``MORE_LOOKS`` too (white balance, blur, noise, JPEG,
+saturation, exposure x2.5 and x0.4, scale 0.7, twice the glare).
 """
 
 from __future__ import annotations
@@ -121,6 +123,51 @@ CONDITIONS: dict[str, Transform | None] = {
 }
 
 
+def uint8(f: Callable[[np.ndarray], np.ndarray]) -> Transform:
+    """A change of the frame's uint8 pixels only."""
+
+    def apply(image: Image, masks: list[Mask]) -> tuple[Image, list[Mask]]:
+        return np.asarray(f(image), np.uint8), masks
+
+    return apply
+
+
+def _noise(image: np.ndarray) -> np.ndarray:
+    noisy = image + np.random.default_rng(0).normal(0.0, 12.0, image.shape)
+    return np.clip(noisy, 0, 255)
+
+
+def _jpeg(image: np.ndarray) -> np.ndarray:
+    _, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 30])
+    return np.asarray(cv2.imdecode(data, cv2.IMREAD_COLOR))
+
+
+def _saturation(s: float) -> Callable[[np.ndarray], np.ndarray]:
+    def f(image: np.ndarray) -> np.ndarray:
+        hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV).astype(np.float32)
+        hsv[..., 1] = np.clip(hsv[..., 1] * s, 0, 255)
+        return np.asarray(cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2BGR))
+
+    return f
+
+
+MORE_LOOKS: dict[str, Transform | None] = {
+    "wb warm": photometric(lambda x: x * np.array([0.7, 1.0, 1.3])),  # BGR gains
+    "wb cool": photometric(lambda x: x * np.array([1.3, 1.0, 0.75])),
+    "blur 2 px": uint8(lambda x: cv2.GaussianBlur(x, (0, 0), 2.0)),
+    "noise sd 12": uint8(_noise),
+    "jpeg 30": uint8(_jpeg),
+    "saturation 0.5": uint8(_saturation(0.5)),
+    "saturation 1.5": uint8(_saturation(1.5)),
+    "exposure x2.5": photometric(lambda x: 2.5 * x),
+    "exposure x0.4": photometric(lambda x: 0.4 * x),
+    "scale 0.7": scale(0.7),
+    "glare x2": chain(glare(1), glare(2)),
+}
+"""Eleven more looks, not in the issue's list (``--more-looks``): the recipes of
+docs/performance.md's "More real frames in a batch" were compared under them too."""
+
+
 @dataclass(frozen=True)
 class Fit:
     """``pitch_range`` and ``refit_beyond`` for ``measure`` (default: perception's)."""
@@ -129,14 +176,19 @@ class Fit:
     refit_beyond: float = REFIT_BEYOND
 
 
-def real(segmenter: OnnxKnobSegmenter, fit: Fit, selection: bool = False) -> None:
+def real(
+    segmenter: OnnxKnobSegmenter,
+    fit: Fit,
+    selection: bool = False,
+    conditions: dict[str, Transform | None] = CONDITIONS,
+) -> None:
     split = selection_split if selection else split_by_source
     _, val = split(list_labelled(DATASET), 0.25, 0)
     which = "the selection split's validation" if selection else "held-out"
     config = legoscope_config()
     print(f"{which} real frames: {len(val)} (legoscope-studs, at 640x542)")
     print(f"{'condition':16s}  {'pair found':>10s}  {'median px':>9s}")
-    for name, transform in CONDITIONS.items():
+    for name, transform in conditions.items():
         r = evaluate_labelled(
             DATASET,
             segmenter,
@@ -210,6 +262,9 @@ def main() -> None:
         help="the real rows on the selection split's validation frames (a model trained with "
         "perception.train.train --selection) instead of the held-out ones",
     )
+    ap.add_argument(
+        "--more-looks", action="store_true", help="the real rows under MORE_LOOKS as well"
+    )
     args = ap.parse_args()
     segmenter = OnnxKnobSegmenter(args.model)
     fit = Fit()
@@ -224,7 +279,8 @@ def main() -> None:
     if args.no_real:
         pass
     elif DATASET.is_dir():
-        real(segmenter, fit, args.selection)
+        conditions = {**CONDITIONS, **MORE_LOOKS} if args.more_looks else CONDITIONS
+        real(segmenter, fit, args.selection, conditions)
     else:
         print(f"{DATASET}: not here, real frames skipped")
     rendered(segmenter, args.renders, fit)

@@ -9,17 +9,16 @@ with ``split_by_source(frames, VAL_FRACTION, VAL_SEED)`` (the validation sources
 trained on and are printed), plus ``--rendered`` frames of random scenes and ``--peek``
 frames near the aligned peek (``perception.train.data.peek_view``) from
 ``sim.eif_render``. Each batch holds ``--batch`` samples
-(``perception.train.data.draw_sample``), each real with probability ``--real-fraction``
-(``REAL_FRACTION``), a peek frame with ``--peek-fraction`` (``PEEK_FRACTION``), else a
-random render, freshly augmented: a real frame or
-a random render in another camera and light with probability ``--look-share``
-(``LOOK_SHARE``), a peek frame with ``--peek-look-share`` (``PEEK_LOOK_SHARE``) and at a
-scale in ``PEEK_SCALE_RANGE``. Loss (``soft_loss``):
-cross-entropy over the three classes with ``CLASS_WEIGHTS`` against soft targets (an edge
-pixel's knob share is its coverage, see ``perception.train.data.soft_targets``), the edge
-band weighted ``EDGE_BAND_WEIGHT`` (and its quarters that Algorithm 1 reads
-``--trusted-edge-factor`` times more, default ``TRUSTED_EDGE_FACTOR``); AdamW with a
-one-cycle learning rate over ``--steps`` steps.
+(``perception.train.data.draw_sample``) of a ``Mix`` (default ``RECIPE``): each real with
+probability ``--real-fraction``, a peek frame with ``--peek-fraction``, else a random
+render, freshly augmented: a real frame or a random render in another camera and light with
+probability ``--look-share``, a peek frame with ``--peek-look-share`` and at a scale
+between ``--peek-scale-min`` and ``--peek-scale-max``. Loss (``soft_loss``): cross-entropy
+over the three classes with ``CLASS_WEIGHTS`` against soft targets (an edge pixel's knob
+share is its coverage, see ``perception.train.data.soft_targets``), the edge band weighted
+``EDGE_BAND_WEIGHT`` (and its quarters that Algorithm 1 reads ``--trusted-edge-factor``
+times more, default ``TRUSTED_EDGE_FACTOR``); AdamW with a one-cycle learning rate over
+``--steps`` steps.
 
 Determinism: Python, NumPy and torch are seeded from ``--seed``, torch runs with
 ``use_deterministic_algorithms(True)`` and ``--threads`` intra-op threads (default 2),
@@ -55,11 +54,6 @@ from perception.labels import list_labelled, load_yolo_polygons, selection_split
 from perception.metrics import matched_centroid_errors, mean_matched_iou
 from perception.segment.onnx_model import INPUT_SIZE, OnnxKnobSegmenter, preprocess
 from perception.train.data import (
-    LOOK_SHARE,
-    PEEK_FRACTION,
-    PEEK_LOOK_SHARE,
-    PEEK_SCALE_RANGE,
-    REAL_FRACTION,
     RECIPE,
     TRUSTED_EDGE_FACTOR,
     Mix,
@@ -189,32 +183,32 @@ def main() -> None:
     ap.add_argument(
         "--real-fraction",
         type=float,
-        default=REAL_FRACTION,
-        help=f"share of a batch drawn from the real frames (default {REAL_FRACTION:g})",
+        default=RECIPE.real,
+        help=f"share of a batch drawn from the real frames (default {RECIPE.real:g})",
     )
     ap.add_argument(
         "--peek-fraction",
         type=float,
-        default=PEEK_FRACTION,
-        help=f"share drawn from the peek frames (default {PEEK_FRACTION:g}; the rest: random "
+        default=RECIPE.peek,
+        help=f"share drawn from the peek frames (default {RECIPE.peek:g}; the rest: random "
         "renders)",
     )
     ap.add_argument(
         "--look-share",
         type=float,
-        default=LOOK_SHARE,
+        default=RECIPE.look_share,
         help="share of samples given another camera and light (the rest keep their own look "
-        f"but for a hue rotation; default {LOOK_SHARE:g})",
+        f"but for a hue rotation; default {RECIPE.look_share:g})",
     )
     ap.add_argument(
         "--peek-look-share",
         type=float,
-        default=PEEK_LOOK_SHARE,
+        default=RECIPE.peek_look_share,
         help="share of the peek frames given another camera and light "
-        f"(default {PEEK_LOOK_SHARE:g}: they keep the renderer's)",
+        f"(default {RECIPE.peek_look_share:g}: they keep the renderer's)",
     )
-    ap.add_argument("--peek-scale-min", type=float, default=PEEK_SCALE_RANGE[0])
-    ap.add_argument("--peek-scale-max", type=float, default=PEEK_SCALE_RANGE[1])
+    ap.add_argument("--peek-scale-min", type=float, default=RECIPE.peek_scale[0])
+    ap.add_argument("--peek-scale-max", type=float, default=RECIPE.peek_scale[1])
     ap.add_argument(
         "--selection",
         action="store_true",
