@@ -1,13 +1,28 @@
 # One entry point for everything CI runs: lint, format check, type check, tests.
+# Installs come from the lock files in requirements/ (pip --require-hashes); `make lock`
+# is the only way they change. docs/contributing.md says why and how.
+PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
+LOCK := requirements/dev.lock
+TRAIN_LOCK := requirements/train.lock
+# `make test-latest`: the newest Python on this machine (3.13 here) with the newest releases
+# pyproject.toml allows, in a venv of its own
+LATEST_VENV ?= .venv-latest
+LATEST_PYTHON ?= $(shell for v in 3.14 3.13 3.12; do \
+	for p in $$(command -v python$$v) $$(pyenv root 2>/dev/null)/versions/$$v*/bin/python$$v; do \
+	[ -x "$$p" ] && "$$p" -c '' 2>/dev/null && echo "$$p" && exit 0; done; done; echo python3)
+# uv comes with the dev install; UV=... names another (the first lock was written so)
+UV ?= $(VENV)/bin/uv
+UV_COMPILE = $(UV) pip compile --quiet --generate-hashes --no-emit-find-links \
+	--custom-compile-command 'make lock'
 
-.PHONY: test lint typecheck pytest demo bench schema
+.PHONY: test test-latest lint typecheck pytest demo bench docs schema lock train-env
 
-$(VENV)/.installed: pyproject.toml
-	python3 -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+$(VENV)/.installed: $(LOCK) pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --require-hashes -r $(LOCK)
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
 test: $(VENV)/.installed lint typecheck pytest
@@ -22,6 +37,26 @@ typecheck: $(VENV)/.installed
 
 pytest: $(VENV)/.installed
 	$(VENV)/bin/pytest
+
+# Drift found on purpose: no lock, the newest allowed releases, the newest Python, every check.
+test-latest:
+	rm -rf $(LATEST_VENV)
+	$(LATEST_PYTHON) -m venv $(LATEST_VENV)
+	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e '.[dev]'
+	touch $(LATEST_VENV)/.installed
+	$(MAKE) VENV=$(LATEST_VENV) lint typecheck pytest
+
+# Re-resolve the locks (newest allowed releases today), with hashes, for every Python the
+# project supports; commit the result with the reason.
+lock:
+	$(UV_COMPILE) --universal pyproject.toml requirements/build.in --extra dev -o $(LOCK)
+	$(UV_COMPILE) --python-version 3.11 --find-links /opt/wheels -c $(LOCK) \
+		pyproject.toml requirements/build.in --extra dev --extra train -o $(TRAIN_LOCK)
+
+# The training extra (CPU PyTorch) on top of the dev install: perception/models/MODEL_CARD.md
+train-env: $(VENV)/.installed
+	$(PY) -m pip install --quiet --require-hashes -r $(TRAIN_LOCK)
 
 demo: $(VENV)/.installed ## set up and run the main job: the house built in the simulated cell
 	$(VENV)/bin/eif-exec run plans/house.yaml --sim --calibration-error 1.5 --data eif-data

@@ -134,7 +134,8 @@ def uint8(f: Callable[[np.ndarray], np.ndarray]) -> Transform:
 
 def _noise(image: np.ndarray) -> np.ndarray:
     noisy = image + np.random.default_rng(0).normal(0.0, 12.0, image.shape)
-    return np.clip(noisy, 0, 255)
+    clipped: np.ndarray = np.clip(noisy, 0, 255)
+    return clipped
 
 
 def _jpeg(image: np.ndarray) -> np.ndarray:

@@ -101,7 +101,8 @@ def _brick(image: NDArray[np.uint8], scale: float) -> tuple[NDArray[np.bool_], N
     size = max(3, round(CLOSE_PX * scale) | 1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
     closed = cv2.morphologyEx(coloured.astype(np.uint8), cv2.MORPH_CLOSE, kernel)
-    count, labels = cv2.connectedComponents(1 - closed)
+    count, found = cv2.connectedComponents(1 - closed)
+    labels = np.asarray(found, dtype=np.intp)
     is_hole = np.ones(count, dtype=bool)
     is_hole[0] = False
     is_hole[np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])] = False

@@ -339,8 +339,9 @@ class AppServer:
                 sock.close()
                 raise RuntimeError(f"{self.name} server did not start on {host}:{port}")
             await asyncio.sleep(STARTUP_POLL_S)
-        self.host, self.port = host, sock.getsockname()[1]
-        return self.port
+        bound: int = sock.getsockname()[1]
+        self.host, self.port = host, bound
+        return bound
 
     async def _abort(self) -> None:
         task, self._task, self._server = self._task, None, None

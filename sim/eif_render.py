@@ -240,7 +240,8 @@ class _Renderer:
 
     def face_colour(self, bgr: tuple[int, int, int], depth_mm: float) -> FloatArray:
         gain = float((REFERENCE_DEPTH_MM / depth_mm) ** DEPTH_FALLOFF_EXP)
-        return np.array(bgr, float) * gain
+        colour: FloatArray = np.array(bgr, float) * gain
+        return colour
 
     def wall_normal(self, centre_mm: FloatArray) -> FloatArray:
         """Camera-frame normal of a vertical wall facing the optical axis."""

@@ -146,7 +146,8 @@ class SceneBrick:
         """(N x 2) centres of the brick's studs relative to its top centre, in footprint order."""
         sx, sy = self.size
         cells = np.array([(i, j) for i in range(sx) for j in range(sy)], dtype=float)
-        return (cells + 0.5 - np.array([sx, sy]) / 2) * STUD_PITCH_MM
+        offsets: FloatArray = (cells + 0.5 - np.array([sx, sy]) / 2) * STUD_PITCH_MM
+        return offsets
 
     def corners_mm(self) -> FloatArray:
         """(8 x 3) board corners: the top face (counter-clockwise) then the bottom face."""

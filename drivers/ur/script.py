@@ -112,7 +112,8 @@ def rpy_from_matrix(r: Matrix) -> tuple[float, float, float]:
 
 def pose_rotation_ur(pose: Pose) -> Matrix:
     """The UR TCP frame's rotation for ``pose`` (R_rpy @ Rx(pi))."""
-    return np.array(rotation_rpy(pose.roll_deg, pose.pitch_deg, pose.yaw_deg)) @ _FLIP
+    rotation: Matrix = np.array(rotation_rpy(pose.roll_deg, pose.pitch_deg, pose.yaw_deg)) @ _FLIP
+    return rotation
 
 
 def pose_to_ur(pose: Pose) -> UrPose:

@@ -432,14 +432,15 @@ def _photometric(
         out = out + washout(shape, rng)[..., None]
     out = exposure(out, _log_uniform(rng, *_mild_or_full(rng, EXPOSURE_RANGE, MILD_EXPOSURE)))
     mean = float(out.mean())
-    out = (out - mean) * np.float32(rng.uniform(0.7, 1.3)) + mean
+    out = np.asarray((out - mean) * np.float32(rng.uniform(0.7, 1.3)) + mean, np.float32)
     blur = rng.random()
     if blur < 0.4:
         out = np.asarray(cv2.GaussianBlur(out, (0, 0), rng.uniform(0.2, 1.2)), np.float32)
     elif blur < 0.6:
         out = defocus(out, rng.uniform(0.7, 1.8))
     read, shot = rng.uniform(0, 0.025), rng.uniform(0, 0.03)
-    sigma = np.sqrt(read**2 + shot**2 * np.clip(out, 0, 1)).astype(np.float32)
+    lit = np.asarray(np.clip(out, 0, 1), np.float32)
+    sigma = np.sqrt(read**2 + shot**2 * lit).astype(np.float32)
     out = out + sigma * rng.standard_normal(out.shape, dtype=np.float32)
     g = _log_uniform(rng, *_mild_or_full(rng, GAMMA_RANGE, MILD_GAMMA))
     out = saturation(gamma(out, g), rng.uniform(0.5, 1.5))
