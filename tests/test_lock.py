@@ -22,7 +22,7 @@ PIN = re.compile(r"^([A-Za-z0-9_.\-]+)==(\S+?)(?:\s*;\s*(.+?))?\s*\\?$")
 
 def _pins(lock: Path, python: str) -> dict[str, Version]:
     """The versions ``lock`` installs on ``python`` (markers evaluated for Linux)."""
-    env: dict[str, str] = {**default_environment()}
+    env = {key: str(value) for key, value in default_environment().items()}
     env["python_version"] = env["python_full_version"] = python
     env["sys_platform"], env["platform_system"] = "linux", "Linux"
     pins: dict[str, Version] = {}
