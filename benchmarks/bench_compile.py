@@ -16,6 +16,8 @@ import time
 from collections.abc import Callable
 from typing import TypeVar
 
+from results import write_result
+
 from eif_exec.compiler import compile_plan
 from eif_exec.core import gcpause
 from eif_exec.plan.expand import resolve
@@ -72,6 +74,7 @@ def main() -> None:
     print(f"{'bricks':>8} {'parse+schema':>13} {'flatten':>8} {'compile':>8} {'total s':>8} "
           f"{'us/brick':>9} {'growth':>7}")  # fmt: skip
     last: tuple[int, float] | None = None
+    rows: list[dict[str, object]] = []
     for n in sizes:
         text = generated_plan(n)
         repeat = args.repeat if n <= 10_000 else 1
@@ -83,7 +86,19 @@ def main() -> None:
         growth = f"{total / last[1] / (n / last[0]) * 10:7.1f}" if last else f"{'-':>7}"
         print(f"{n:>8} {t_parse:>13.3f} {t_flat:>8.3f} {t_comp:>8.3f} {total:>8.3f} "
               f"{total / n * 1e6:>9.1f} {growth}")  # fmt: skip
+        rows.append({
+            "bricks": n, "parse+schema s": round(t_parse, 3), "flatten s": round(t_flat, 3),
+            "compile s": round(t_comp, 3), "total s": round(total, 3),
+            "us/brick": round(total / n * 1e6, 1), "growth": growth.strip(),
+        })  # fmt: skip
         last = (n, total)
+    figures: dict[str, object] = {"sizes": rows}
+    targets = {}
+    ten_k = [r for r in rows if r["bricks"] == 10_000]
+    if ten_k:
+        figures["10k bricks: total s"] = ten_k[0]["total s"]
+        targets["10k bricks: total s"] = "under 1 s"
+    write_result("compile", figures, targets=targets)
 
 
 if __name__ == "__main__":
