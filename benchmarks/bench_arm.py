@@ -17,6 +17,8 @@ import random
 import statistics
 import time
 
+from results import write_result
+
 from drivers.asyncloop import LoopThread
 from drivers.ur.arm import UrArm
 from drivers.ur.config import UrArmConfig
@@ -28,11 +30,27 @@ from sim.world import World
 POLL_S = 0.0002
 
 
-def ms(samples: list[float]) -> str:
+def stats_ms(samples: list[float]) -> tuple[float, float, float]:
+    """Median, p95 and minimum, ms."""
     ordered = sorted(samples)
     p95 = ordered[min(len(ordered) - 1, int(0.95 * len(ordered)))]
-    med = 1e3 * statistics.median(ordered)
-    return f"median {med:7.3f} ms   p95 {1e3 * p95:7.3f} ms   min {1e3 * ordered[0]:7.3f} ms"
+    return 1e3 * statistics.median(ordered), 1e3 * p95, 1e3 * ordered[0]
+
+
+def ms(samples: list[float]) -> str:
+    med, p95, low = stats_ms(samples)
+    return f"median {med:7.3f} ms   p95 {p95:7.3f} ms   min {low:7.3f} ms"
+
+
+def row(what: str, samples: list[float]) -> dict[str, object]:
+    med, p95, low = stats_ms(samples)
+    return {
+        "what": what,
+        "n": len(samples),
+        "median ms": round(med, 3),
+        "p95 ms": round(p95, 3),
+        "min ms": round(low, 3),
+    }
 
 
 def main() -> None:
@@ -85,6 +103,19 @@ def main() -> None:
     print(
         f"RTDE packages received over {args.seconds:g} s: {rate:7.1f} /s"
         f" (requested {args.frequency:g} Hz, ratio {rate / args.frequency:.3f})"
+    )
+    write_result(
+        "arm",
+        {
+            "latency": [
+                row("dashboard 'robotmode' round trip", dashboard),
+                row("set_tcp until tcp_pose() shows it", to_driver),
+                row("tcp_pose() call", reads),
+            ],
+            "RTDE packages/s": round(rate, 1),
+            "RTDE rate / requested": round(rate / args.frequency, 3),
+        },
+        targets={"RTDE rate / requested": "1.0 (125 Hz held)"},
     )
 
 

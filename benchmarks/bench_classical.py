@@ -18,6 +18,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from results import write_result
 from timing import median_ms
 
 from perception.camera import CameraConfig
@@ -67,10 +68,10 @@ def main() -> None:
     print(f"frames: {len(labelled)} ({with_knobs} with labelled knobs)")
     print(f"mean matched IoU: {statistics.mean(ious):.3f}")
     print(f"frames with a knob matched at IoU > {HIT_IOU}: {hits}/{with_knobs}")
-    print(f"median latency 640x640: {median_ms(segmenter, images, args.frames):.2f} ms")
-    print(
-        f"median latency 640x480: {median_ms(camera_segmenter, camera_frames, args.frames):.2f} ms"
-    )
+    square_ms = median_ms(segmenter, images, args.frames)
+    camera_ms = median_ms(camera_segmenter, camera_frames, args.frames)
+    print(f"median latency 640x640: {square_ms:.2f} ms")
+    print(f"median latency 640x480: {camera_ms:.2f} ms")
     # the servo loop's work per frame: segment, fit (Algorithm 1 with sub-pixel lines), pair;
     # the tilt is read only when inspecting
     perception = Perception(CameraConfig(), camera_segmenter)
@@ -86,6 +87,20 @@ def main() -> None:
     pose, tilt = (1000 * statistics.median(timings[k]) for k in ("pose", "tilt"))
     print(f"whole classical pose pipeline 640x480 (segment + fit + pair): {pose:.2f} ms")
     print(f"reflection search for the tilt (inspect only) 640x480: {tilt:.2f} ms")
+    write_result(
+        "classical",
+        {
+            "frames": len(labelled),
+            "frames with labelled knobs": with_knobs,
+            "mean matched IoU": round(statistics.mean(ious), 3),
+            f"frames with a knob matched at IoU > {HIT_IOU}": f"{hits}/{with_knobs}",
+            "segment ms, 640x640": round(square_ms, 2),
+            "segment ms, 640x480": round(camera_ms, 2),
+            "pose pipeline ms, 640x480": round(pose, 2),
+            "tilt reflection search ms, 640x480": round(tilt, 2),
+        },
+        targets={"pose pipeline ms, 640x480": "<= 5 ms (issue 14)"},
+    )
 
 
 if __name__ == "__main__":

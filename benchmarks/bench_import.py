@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from results import write_result
+
 from eif_exec.sources import load_source
 
 SIDE = 90
@@ -31,6 +33,7 @@ def main() -> None:
     ap.add_argument("--sizes", default="10000,100000")
     args = ap.parse_args()
     print(f"{'format':>9} {'bricks':>8} {'seconds':>8} {'us/brick':>9}")
+    rows: list[dict[str, object]] = []
     for name, make, ext in (("ldraw", ldraw, "ldr"), ("brickgpt", brickgpt, "txt")):
         for n in (int(s) for s in args.sizes.split(",")):
             text = make(n)
@@ -39,6 +42,11 @@ def main() -> None:
             took = time.perf_counter() - t0
             assert len(loaded.plan.bricks) == n
             print(f"{name:>9} {n:>8} {took:>8.3f} {took / n * 1e6:>9.1f}")
+            rows.append(
+                {"format": name, "bricks": n, "seconds": round(took, 3),
+                 "us/brick": round(took / n * 1e6, 1)}
+            )  # fmt: skip
+    write_result("import", {"sizes": rows})
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from results import write_result
 
 # the reference fit lives with the tests (scipy is a development dependency only)
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -62,6 +63,16 @@ def main() -> None:
     print(f"fast fit (Algorithm 1, histogram)  median {fast:7.3f} ms/frame")
     print(f"reference (scan + scipy bounded)   median {ref:7.3f} ms/frame")
     print(f"speed-up                           {ref / fast:7.1f}x")
+    write_result(
+        "knobs",
+        {
+            "frames": args.frames,
+            "fast fit ms/frame": round(fast, 3),
+            "reference ms/frame": round(ref, 3),
+            "speed-up": round(ref / fast, 1),
+        },
+        targets={"speed-up": "none since issue 14 (issue 3: >= 20x)"},
+    )
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from results import write_result
 from timing import median_ms
 
 from perception.camera import CameraConfig
@@ -75,6 +76,10 @@ def main() -> None:
         truths.append(load_yolo_polygons(frame.label, read.shape[1], read.shape[0]))
     print(f"held-out: {len(val)} images of {len({f.source for f in val})} source frames")
 
+    figures: dict[str, object] = {
+        "held-out images": len(val),
+        "held-out source frames": len({f.source for f in val}),
+    }
     onnx = OnnxKnobSegmenter(args.model)
     for name, segmenter in (
         ("onnx", onnx),
@@ -82,6 +87,8 @@ def main() -> None:
     ):
         iou, error = accuracy(segmenter, images, truths)
         print(f"{name:9s} mean matched IoU {iou:.3f}  median centroid error {error:.2f} px")
+        figures[f"{name} mean matched IoU"] = round(iou, 3)
+        figures[f"{name} median centroid error px"] = round(error, 2)
 
     config = legoscope_config()
     for name, segmenter in (("onnx", onnx), ("classical", ClassicalSegmenter())):
@@ -91,12 +98,19 @@ def main() -> None:
             f"median pair midpoint error {report.median_midpoint_error_px or float('nan'):.2f} px "
             f"(frames at {config.intrinsics.width}x{config.intrinsics.height})"
         )
+        figures[f"{name} pair found"] = f"{report.frames_with_pair}/{len(val)}"
+        figures[f"{name} median pair midpoint error px"] = (
+            None
+            if report.median_midpoint_error_px is None
+            else round(report.median_midpoint_error_px, 2)
+        )
 
     camera = [
         np.asarray(cv2.resize(im, CAMERA_SIZE, interpolation=cv2.INTER_AREA), dtype=np.uint8)
         for im in images
     ]
-    print(f"onnx median latency 640x480: {median_ms(onnx, camera, args.frames):.2f} ms")
+    segment_ms = median_ms(onnx, camera, args.frames)
+    print(f"onnx median latency 640x480: {segment_ms:.2f} ms")
     perception = Perception(CameraConfig(), onnx)
     times = []
     for k in range(args.frames):
@@ -106,6 +120,17 @@ def main() -> None:
     print(
         "onnx whole pose pipeline 640x480 (segment + fit + pair): "
         f"{1000 * statistics.median(times):.2f} ms"
+    )
+    figures["onnx segment ms, 640x480"] = round(segment_ms, 2)
+    figures["onnx pose pipeline ms, 640x480"] = round(1000 * statistics.median(times), 2)
+    write_result(
+        "onnx" if args.model is None else f"onnx-{args.model.stem}",
+        figures,
+        targets={
+            "onnx mean matched IoU": ">= 0.85 (issue 3)",
+            "onnx median pair midpoint error px": "<= 4 px (issue 3)",
+            "onnx pose pipeline ms, 640x480": "<= 20 ms (issue 14)",
+        },
     )
 
 

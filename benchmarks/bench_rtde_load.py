@@ -16,6 +16,7 @@ import threading
 import time
 
 import httpx
+from results import write_result
 
 from drivers.ur.arm import UrArm
 from drivers.ur.config import UrArmConfig
@@ -74,6 +75,17 @@ def main() -> None:
     print(f"RTDE rate, camera loaded:  {loaded:6.1f} /s while serving {fps:.1f} snapshots/s"
           f" to {args.clients} clients and an MJPEG stream")  # fmt: skip
     print(f"ratio loaded / idle: {loaded / idle:.3f}")
+    write_result(
+        "rtde_load",
+        {
+            "RTDE packages/s, camera idle": round(idle, 1),
+            "RTDE packages/s, camera loaded": round(loaded, 1),
+            "snapshots/s served": round(fps, 1),
+            "snapshot clients": args.clients,
+            "loaded / idle": round(loaded / idle, 3),
+        },
+        targets={"loaded / idle": "1.0 (125 Hz held while the camera serves)"},
+    )
 
 
 if __name__ == "__main__":

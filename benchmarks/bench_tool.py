@@ -13,6 +13,8 @@ import time
 import uuid
 from collections.abc import Callable
 
+from results import write_result
+
 from drivers.asyncloop import LoopThread
 from drivers.tool import registers as reg
 from drivers.tool.canopen import CanopenTool
@@ -37,10 +39,15 @@ def timings_ms(read: Callable[[], object], n: int) -> list[float]:
     return times
 
 
-def report(label: str, times: list[float]) -> None:
+def report(label: str, times: list[float]) -> dict[str, object]:
     ordered = sorted(times)
     p95 = ordered[min(len(ordered) - 1, int(P95 * len(ordered)))]
     print(f"{label:36s} median {statistics.median(times):7.3f} ms   p95 {p95:7.3f} ms")
+    return {
+        "read": label,
+        "median ms": round(statistics.median(times), 3),
+        "p95 ms": round(p95, 3),
+    }
 
 
 def bench_modbus(world: World, n: int, framer: str) -> list[float]:
@@ -72,9 +79,12 @@ def main() -> None:
     args = ap.parse_args()
     world = World()
     print(f"reads: {args.reads} per transport (after {WARMUP} warm-up reads)")
-    report("Modbus TCP, FC 4 force (loopback)", bench_modbus(world, args.reads, "socket"))
-    report("Modbus RTU over TCP, FC 4 force", bench_modbus(world, args.reads, "rtu"))
-    report("CANopen SDO upload 0x2102 (virtual)", bench_canopen(world, args.reads))
+    rows = [
+        report("Modbus TCP, FC 4 force (loopback)", bench_modbus(world, args.reads, "socket")),
+        report("Modbus RTU over TCP, FC 4 force", bench_modbus(world, args.reads, "rtu")),
+        report("CANopen SDO upload 0x2102 (virtual)", bench_canopen(world, args.reads)),
+    ]
+    write_result("tool", {"reads": args.reads, "round trips": rows})
 
 
 if __name__ == "__main__":
