@@ -15,6 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import write_result
+
 from eif_exec.cell.devices import build_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import EventBus
@@ -70,6 +72,16 @@ def main() -> None:
     print(f"ratio recorded / unrecorded: {b / a:.3f}")
     print(f"recording: {statistics.mean(sizes) / 1e6:.2f} MB per job, "
           f"{statistics.mean(sizes) / 6 / 1e6:.3f} MB per brick")  # fmt: skip
+    write_result(
+        "record_job",
+        {
+            "pairs": args.pairs,
+            "unrecorded s/job": round(a, 2),
+            "recorded s/job": round(b, 2),
+            "recorded / unrecorded": round(b / a, 3),
+            "MB per brick": round(statistics.mean(sizes) / 6 / 1e6, 3),
+        },
+    )
 
 
 if __name__ == "__main__":

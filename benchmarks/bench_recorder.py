@@ -22,6 +22,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
+from results import write_result
 
 from eif_exec.compiler import compile_plan
 from eif_exec.events import FrameEvent, StepFinished
@@ -147,6 +148,7 @@ def main() -> None:
         f"{'MB/frame':>8}  {'vs JPEG':>7}  {'read ms/frame':>13}"
     )
     compressions: tuple[Compression, ...] = ("zstd", "lz4", "none")
+    rows: list[dict[str, object]] = []
     for compression in compressions:
         r = run(jpegs, args.frames, args.frames_per_step, compression)
         print(
@@ -154,6 +156,17 @@ def main() -> None:
             f"{r['p99_ms']:>7.3f}  {r['mb_per_frame']:>8.4f}  "
             f"{r['mb_per_frame'] / jpeg_mb:>6.2f}x  {r['read_ms']:>13.3f}"
         )
+        rows.append({
+            "compression": compression, "mean ms/frame": round(r["mean_ms"], 3),
+            "median ms": round(r["median_ms"], 3), "p99 ms": round(r["p99_ms"], 3),
+            "MB/frame": round(r["mb_per_frame"], 4),
+            "vs JPEG": round(r["mb_per_frame"] / jpeg_mb, 2),
+            "read ms/frame": round(r["read_ms"], 3),
+        })  # fmt: skip
+    write_result(
+        "recorder",
+        {"frames": args.frames, "JPEG kB": round(jpeg_mb * 1e3, 1), "compressions": rows},
+    )
 
 
 if __name__ == "__main__":

@@ -19,6 +19,8 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from results import write_result
+
 from eif_exec.compiler import compile_plan
 from eif_exec.events import (
     DefectFound,
@@ -74,7 +76,9 @@ def brick_events(job_id: str, bricks: int, defect_every: int = 10) -> Iterator[E
         yield LogLine(job_id=job_id, message=f"{brick} placed")
 
 
-def persist_rate(folder: Path, program: Program, bricks: int, durability: Durability) -> None:
+def persist_rate(
+    folder: Path, program: Program, bricks: int, durability: Durability
+) -> dict[str, object]:
     with SqliteStore(folder / f"{durability}.sqlite", durability=durability) as store:
         job = store.create_job(program=program, source_text="", source_format="yaml")
         events = list(brick_events(job.id, bricks))
@@ -94,6 +98,13 @@ def persist_rate(folder: Path, program: Program, bricks: int, durability: Durabi
             f" {len(numbered) / total:8.0f} events/s; median {statistics.median(times) * 1e6:6.0f}"
             f" us, p99 {p99 * 1e6:6.0f} us; {len(numbered) / bricks:.0f} events/brick"
         )
+        return {
+            "synchronous": durability.upper(),
+            "events": len(numbered),
+            "events/s": round(len(numbered) / total),
+            "median us": round(statistics.median(times) * 1e6),
+            "p99 us": round(p99 * 1e6),
+        }
 
 
 def median_ms(fn: Callable[[], object], n: int = 50) -> float:
@@ -105,7 +116,7 @@ def median_ms(fn: Callable[[], object], n: int = 50) -> float:
     return 1000 * statistics.median(times)
 
 
-def read_latency(folder: Path, program: Program, defects: int) -> None:
+def read_latency(folder: Path, program: Program, defects: int) -> list[dict[str, object]]:
     """A store of 200 jobs of 50 bricks each (5 defects with frames in each stream), plus
     defects without frames up to ``defects``, spread over four plans and all kinds."""
     jobs, plans = 200, ("tower", "wall", "house", "gate")
@@ -154,8 +165,12 @@ def read_latency(folder: Path, program: Program, defects: int) -> None:
             "totals()": lambda: store.totals(),
             "count_jobs_by_state()": lambda: store.count_jobs_by_state(),
         }
+        rows: list[dict[str, object]] = []
         for name, fn in queries.items():
-            print(f"  {name:<34} {median_ms(fn):8.3f} ms")
+            took = median_ms(fn)
+            print(f"  {name:<34} {took:8.3f} ms")
+            rows.append({"read": name, "median ms": round(took, 3)})
+        return rows
 
 
 def main() -> None:
@@ -166,9 +181,15 @@ def main() -> None:
     program = compile_plan(resolve(load_plan_file(PLAN)))
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        persist_rate(folder, program, args.bricks, "normal")
-        persist_rate(folder, program, args.bricks, "full")
-        read_latency(folder, program, args.defects)
+        persist = [
+            persist_rate(folder, program, args.bricks, "normal"),
+            persist_rate(folder, program, args.bricks, "full"),
+        ]
+        reads = read_latency(folder, program, args.defects)
+    write_result(
+        "store",
+        {"persist": persist, "reads": reads, "defects in the read store": args.defects},
+    )
 
 
 if __name__ == "__main__":
