@@ -22,6 +22,8 @@ import math
 import statistics
 from pathlib import Path
 
+from results import write_result
+
 from perception.camera import CameraConfig
 from perception.pipeline import Perception, make_segmenter
 from perception.segment.base import Segmenter
@@ -36,7 +38,9 @@ SERVO_SPACING_TOLERANCE = 0.12
 
 def far_readings(
     segmenter: Segmenter, camera: CameraConfig, colour: str, magnitudes: list[float]
-) -> None:
+) -> list[dict[str, object]]:
+    """Print one line per magnitude; return them as rows for the result file."""
+    rows: list[dict[str, object]] = []
     oracle = segmenter if isinstance(segmenter, OracleSegmenter) else None
     seeds = itertools.count(0)
     brick = SceneBrick(SWEEP_BRICK, *SWEEP_BRICK_AT, rot=90, colour=BRICK_COLOURS[colour])
@@ -80,6 +84,8 @@ def far_readings(
             yaws.append(abs(m.pair.yaw_deg))
         if not errors:
             print(f"{name:18} {colour:6} {magnitude:3.1f} mm: no pair in any frame")
+            rows.append({"segmenter": name, "colour": colour, "offset mm": magnitude,
+                         "no pair": f"{missing}/{len(DIRECTIONS_DEG)}"})  # fmt: skip
             continue
         print(
             f"{name:18} {colour:6} {magnitude:3.1f} mm: along {statistics.mean(along):+.4f}  "
@@ -87,6 +93,16 @@ def far_readings(
             f"|yaw| median {statistics.median(yaws):.3f} max {max(yaws):.3f} deg  "
             f"no pair {missing}/{len(DIRECTIONS_DEG)}"
         )
+        rows.append({
+            "segmenter": name, "colour": colour, "offset mm": magnitude,
+            "along mean mm": round(statistics.mean(along), 4),
+            "error median mm": round(statistics.median(errors), 4),
+            "error max mm": round(max(errors), 4),
+            "|yaw| median deg": round(statistics.median(yaws), 3),
+            "|yaw| max deg": round(max(yaws), 3),
+            "no pair": f"{missing}/{len(DIRECTIONS_DEG)}",
+        })  # fmt: skip
+    return rows
 
 
 def main() -> None:
@@ -99,9 +115,12 @@ def main() -> None:
     if args.model is not None:
         segmentation = camera.segmentation.model_copy(update={"model": str(args.model)})
         camera = camera.model_copy(update={"segmentation": segmentation})
+    rows: list[dict[str, object]] = []
     for segmenter in (make_segmenter(camera), OracleSegmenter()):
         for colour in args.colours:
-            far_readings(segmenter, camera, colour, args.magnitudes)
+            rows += far_readings(segmenter, camera, colour, args.magnitudes)
+    name = "far" if args.model is None else f"far-{args.model.stem}"
+    write_result(name, {"readings": rows})
 
 
 if __name__ == "__main__":

@@ -25,6 +25,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from results import write_result
+
 from perception.camera import CameraConfig
 from perception.evaluate import AXES, evaluate_labelled, legoscope_config
 from perception.pipeline import make_segmenter
@@ -35,7 +37,9 @@ TARGET = {"x": 0.012, "y": 0.012, "yaw": 0.08, "pitch": 0.07, "roll": 0.07}
 PAPER = {"x": 0.024, "y": 0.019, "yaw": 0.158, "pitch": 0.125, "roll": 0.139}
 
 
-def print_sweep(report: SweepReport) -> None:
+def print_sweep(report: SweepReport) -> list[dict[str, object]]:
+    """Print the sweep's table; return its rows for the result file."""
+    rows: list[dict[str, object]] = []
     print(
         f"\n{report.segmenter}: bricks {', '.join(report.colours)}, seed {report.seed}, "
         f"{report.seconds:.0f} s"
@@ -52,6 +56,14 @@ def print_sweep(report: SweepReport) -> None:
             f"{axis:6}{a.unit:>5}{std:>9}{mean:>9}{peak:>8}{f'{a.failed}/{a.commanded}':>10}"
             f"{TARGET[axis]:>8}{PAPER[axis]:>7}"
         )
+        rows.append({
+            "segmenter": report.segmenter, "axis": axis, "unit": a.unit,
+            "std": None if a.std is None else round(a.std, 4),
+            "mean": None if a.mean is None else round(a.mean, 4),
+            "max": None if a.max_abs is None else round(a.max_abs, 3),
+            "failed": f"{a.failed}/{a.commanded}", "target": TARGET[axis], "paper": PAPER[axis],
+        })  # fmt: skip
+    return rows
 
 
 def main() -> None:
@@ -80,8 +92,9 @@ def main() -> None:
     if args.model is not None:
         segmentation = camera.segmentation.model_copy(update={"model": str(args.model)})
         camera = camera.model_copy(update={"segmentation": segmentation})
+    rows: list[dict[str, object]] = []
     for segmenter in (make_segmenter(camera), OracleSegmenter()):
-        print_sweep(rendered_sweep(segmenter, camera, args.seed, colours=args.colours))
+        rows += print_sweep(rendered_sweep(segmenter, camera, args.seed, colours=args.colours))
 
     config = legoscope_config(camera)
     report = evaluate_labelled(DATASET, make_segmenter(config), config)
@@ -95,6 +108,27 @@ def main() -> None:
     )
     print(f"median pair midpoint error {'-' if median is None else f'{median:.2f}'} px")
     print(f"median time per frame {report.median_total_ms:.1f} ms")
+    name = "sweep"
+    if args.model is not None:
+        name += f"-{args.model.stem}"
+    if args.paper_sides:
+        name += "-paper-sides"
+    if args.no_opening:
+        name += "-no-opening"
+    configured = rows[0]["segmenter"]
+    stds = {r["axis"]: r["std"] for r in rows if r["segmenter"] == configured}
+    figures: dict[str, object] = {f"{axis} std ({configured})": stds[axis] for axis in AXES}
+    figures |= {
+        "axes": rows,
+        "labelled frames": report.n_frames,
+        "labelled mean matched IoU": round(report.mean_iou, 3),
+        "labelled frames with a pair": report.frames_with_pair,
+        "labelled frames with a pair from the labels": report.frames_with_labelled_pair,
+        "labelled median pair midpoint error px": None if median is None else round(median, 2),
+        "labelled median ms/frame": round(report.median_total_ms, 1),
+    }
+    targets = {f"{axis} std ({configured})": f"<= {TARGET[axis]}" for axis in AXES}
+    write_result(name, figures, targets=targets)
 
 
 if __name__ == "__main__":
