@@ -7,17 +7,19 @@ import argparse
 import io
 import json
 import shutil
+import statistics
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from eif_exec.app.perceive_cli import evaluate
 from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig
-from perception.evaluate import evaluate_labelled, legoscope_config
+from perception.evaluate import LabelledReport, evaluate_labelled, legoscope_config
 from perception.labels import list_labelled
 from perception.pipeline import make_segmenter
-from perception.segment.base import Segmenter
+from perception.segment.base import Image, Mask, Segmenter
 from sim.experiments.sweep import OracleSegmenter, SweepReport, rendered_sweep
 
 FRAMES = 3
@@ -34,22 +36,59 @@ def few_frames(datasets: Path, tmp_path: Path) -> Path:
     return tmp_path
 
 
+def check_report(report: LabelledReport) -> None:
+    """What the shipped segmenter gives on the first ``FRAMES`` frames, with room a broken
+    one cannot use: today mean IoU 0.945, a pair in 3 of 3, midpoint errors 0.31, 0.44 and
+    1.97 px (median 0.44) against the labelled masks' pairs."""
+    assert report.n_frames == FRAMES
+    assert report.frame_size == (640, 542)
+    assert report.frames_with_labelled_pair == FRAMES
+    assert report.mean_iou > 0.85
+    assert report.frames_with_pair == FRAMES
+    errors = [r.midpoint_error_px for r in report.frames if r.midpoint_error_px is not None]
+    assert len(errors) == FRAMES
+    assert max(errors) < 4.0, errors
+    assert report.median_midpoint_error_px == statistics.median(errors)
+    assert report.median_midpoint_error_px < 1.5
+
+
 def test_labelled_evaluation_on_real_frames(few_frames: Path) -> None:
     config = legoscope_config()
     report = evaluate_labelled(few_frames, make_segmenter(config), config)
-    assert report.n_frames == FRAMES
-    assert report.frame_size == (640, 542)
-    assert 0.0 < report.mean_iou <= 1.0
-    assert report.frames_with_labelled_pair == FRAMES
+    check_report(report)
     assert all(r.timings_ms["total"] > 0 for r in report.frames)
-    errors = [r.midpoint_error_px for r in report.frames if r.midpoint_error_px is not None]
-    assert len(errors) == sum(r.pair is not None for r in report.frames)
-    if errors:
-        assert report.median_midpoint_error_px is not None
     json.dumps(report.as_json())
     # a held-out split of the folder: only those frames are measured
     subset = list_labelled(few_frames)[:1]
     assert evaluate_labelled(few_frames, make_segmenter(config), config, subset).n_frames == 1
+
+
+class NoKnobs:
+    """A broken segmenter: never a mask."""
+
+    def segment(self, image: Image) -> list[Mask]:
+        return []
+
+
+class Shifted:
+    """A broken segmenter: the shipped one's masks 8 px to the right."""
+
+    def __init__(self, inner: Segmenter) -> None:
+        self.inner = inner
+
+    def segment(self, image: Image) -> list[Mask]:
+        return [np.roll(m, 8, axis=1) for m in self.inner.segment(image)]
+
+
+@pytest.mark.parametrize("broken", ["no knobs", "shifted 8 px"])
+def test_a_broken_segmenter_fails_the_check(few_frames: Path, broken: str) -> None:
+    """``check_report`` can fail: a segmenter that finds nothing, and one whose masks are
+    off by 8 px (both would have passed the check this test file had before)."""
+    config = legoscope_config()
+    segmenter = NoKnobs() if broken == "no knobs" else Shifted(make_segmenter(config))
+    report = evaluate_labelled(few_frames, segmenter, config)
+    with pytest.raises(AssertionError):
+        check_report(report)
 
 
 def test_labelled_evaluation_needs_frames(tmp_path: Path) -> None:

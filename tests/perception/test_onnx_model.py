@@ -16,8 +16,10 @@ from onnx import TensorProto, helper, numpy_helper
 
 from eif_exec.core.errors import PerceptionError
 from perception.camera import CameraConfig
+from perception.evaluate import evaluate_labelled, legoscope_config
 from perception.labels import list_labelled, load_yolo_polygons, split_by_source
 from perception.metrics import match_masks
+from perception.pipeline import Perception
 from perception.segment.onnx_model import (
     INPUT_SIZE,
     OnnxKnobSegmenter,
@@ -61,9 +63,32 @@ def test_held_out_real_frame_matches_its_label(segmenter: OnnxKnobSegmenter) -> 
     assert max(iou for _, _, iou in match_masks(masks, truth)) > 0.5
 
 
-def test_black_frame_gives_a_list(segmenter: OnnxKnobSegmenter) -> None:
-    masks = segmenter.segment(np.zeros((480, 640, 3), dtype=np.uint8))
-    assert isinstance(masks, list)
+@pytest.mark.skipif(not STUDS.is_dir(), reason="shared datasets absent")
+def test_the_pair_is_found_on_a_held_out_real_frame(segmenter: OnnxKnobSegmenter) -> None:
+    """The shipped model through the whole pose pipeline (``evaluate_labelled``) on the first
+    held-out frame with a labelled pair: a pair, within 3 px of the labelled masks' pair
+    (the held-out median is 2.14 px; ``test_shipped_accuracy.py`` guards all of them)."""
+    _, val = split_by_source(list_labelled(STUDS), 0.25, 0)
+    config = legoscope_config()
+    for frame in val:
+        (result,) = evaluate_labelled(STUDS, segmenter, config, [frame]).frames
+        if result.labelled_pair is not None:
+            break
+    else:
+        pytest.fail("no held-out frame has a labelled pair")
+    assert result.pair is not None, f"{result.image}: no pair found"
+    assert result.midpoint_error_px is not None
+    assert result.midpoint_error_px < 3.0, result
+
+
+@pytest.mark.parametrize("level", [0, 128, 255])
+def test_a_frame_without_knobs_gives_no_mask(segmenter: OnnxKnobSegmenter, level: int) -> None:
+    """The module's contract: a frame with no knob (black, grey, white) gives an empty list,
+    so the pipeline finds no pair rather than a pair of phantom knobs."""
+    frame = np.full((480, 640, 3), level, dtype=np.uint8)
+    assert segmenter.segment(frame) == []
+    measured = Perception(CameraConfig(), segmenter).measure(frame, tilt=False)
+    assert measured.pair is None
 
 
 @pytest.mark.parametrize(("height", "width"), [(480, 640), (640, 640)])
