@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import write_result
+
 REPO = Path(__file__).resolve().parents[1]
 LAB = REPO.parent / "shared" / "datasets" / "lab-tasks" / "assembly_tasks"
 LAB_OPTIONS = {
@@ -72,6 +74,18 @@ def main() -> None:
           f"{sum(r[1] == 'completed' for r in rows)} completed, "
           f"{sum(r[1] == 'rejected' for r in rows)} rejected before motion, "
           f"{sum(r[1] not in ('completed', 'rejected') for r in rows)} other")  # fmt: skip
+    columns = ("source", "state", "placed", "defects", "failures", "wall or reason")
+    write_result(
+        "builds",
+        {
+            "sources": len(rows),
+            "completed": sum(r[1] == "completed" for r in rows),
+            "rejected before motion": sum(r[1] == "rejected" for r in rows),
+            "other": sum(r[1] not in ("completed", "rejected") for r in rows),
+            "builds": [dict(zip(columns, r, strict=True)) for r in rows],
+        },
+        targets={"other": "0: every source completes or is rejected before motion"},
+    )
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ import argparse
 import textwrap
 import time
 
+from results import write_result
+
 from eif_exec.cell.devices import build_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import DefectFound, Event, EventBus, FrameEvent, StepStarted
@@ -93,6 +95,21 @@ def main() -> None:
     print(f"loose, tilt < 1.5 deg:  {len(small)}, flagged {sum(k in flagged for k in small)}")
     false = sum(k in flagged for k in seated)
     print(f"seated: {len(seated)}, flagged {false} ({100 * false / max(len(seated), 1):.2f} %)")
+    big_flagged = sum(k in flagged for k in big)
+    write_result(
+        "defects",
+        {
+            "placements": len(truth),
+            "loose >= 1.5 deg flagged": f"{big_flagged}/{len(big)}",
+            "loose < 1.5 deg flagged": f"{sum(k in flagged for k in small)}/{len(small)}",
+            "seated flagged": f"{false}/{len(seated)}",
+            "seated flagged %": round(100 * false / max(len(seated), 1), 2),
+        },
+        targets={
+            "loose >= 1.5 deg flagged": "all (issue 5)",
+            "seated flagged %": "<= 1 % over >= 200 placements (issue 5)",
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ import statistics
 import sys
 import time
 
+from results import write_result
+
 from sim.experiments.learning import DEFAULT_PLAN, LearningRun, format_table, run_series
 
 
@@ -62,6 +64,42 @@ def main() -> int:
     print(format_table(runs))
     print("\n".join(targets(runs)))
     print(f"{len(runs)} runs in {time.monotonic() - t0:.0f} s")
+    figures: dict[str, object] = {}
+    goals: dict[str, str] = {}
+    for yaw in sorted({r.yaw_deg for r in runs}, reverse=True):
+        on = [r for r in runs if r.learn and r.yaw_deg == yaw]
+        off = [r for r in runs if not r.learn and r.yaw_deg == yaw]
+        at = f"3.0 mm, {yaw:g} deg"
+        mm = [r.est_error_mm_at_check for r in on if r.est_error_mm_at_check is not None]
+        deg = [r.est_error_deg_at_check for r in on if r.est_error_deg_at_check is not None]
+        peeks = [r.median_iterations_per_peek for r in on if r.median_iterations_per_peek]
+        figures |= {
+            f"{at}: built, learning": f"{sum(r.built for r in on)}/{len(on)}",
+            f"{at}: built, without": f"{sum(r.built for r in off)}/{len(off)}",
+            f"{at}: estimate mm after brick 5 (worst seed)": round(max(mm), 3) if mm else None,
+            f"{at}: estimate deg after brick 5 (worst seed)": round(max(deg), 3) if deg else None,
+            f"{at}: median servo iterations per peek, learning": max(peeks, default=None),
+            f"{at}: s per brick, learning / without": round(
+                statistics.median(
+                    a.cycle_s_per_brick / b.cycle_s_per_brick for a, b in zip(on, off, strict=True)
+                ),
+                2,
+            ),
+        }
+        goals |= {
+            f"{at}: estimate mm after brick 5 (worst seed)": "<= 0.05 (issue 18)",
+            f"{at}: estimate deg after brick 5 (worst seed)": "<= 0.05 (issue 18)",
+            f"{at}: median servo iterations per peek, learning": "<= 1 (issue 18)",
+            f"{at}: s per brick, learning / without": "<= 0.80 (issue 18)",
+        }
+    columns = ("magnitude_mm", "yaw_deg", "seed", "learn", "state", "bricks_placed", "bricks",
+               "median_iterations_per_peek", "cycle_s_per_brick", "est_error_mm_at_check",
+               "est_error_deg_at_check")  # fmt: skip
+    figures["runs"] = [
+        {c: round(v, 4) if isinstance(v := getattr(r, c), float) else v for c in columns}
+        for r in runs
+    ]
+    write_result("learning", figures, targets=goals)
     return 0
 
 
