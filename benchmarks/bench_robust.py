@@ -41,6 +41,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from results import write_result
 
 from perception.camera import CameraConfig
 from perception.evaluate import Transform, evaluate_labelled, legoscope_config
@@ -182,7 +183,9 @@ def real(
     fit: Fit,
     selection: bool = False,
     conditions: dict[str, Transform | None] = CONDITIONS,
-) -> None:
+) -> list[dict[str, object]]:
+    """Print the real rows; return them for the result file."""
+    rows: list[dict[str, object]] = []
     split = selection_split if selection else split_by_source
     _, val = split(list_labelled(DATASET), 0.25, 0)
     which = "the selection split's validation" if selection else "held-out"
@@ -202,9 +205,17 @@ def real(
         err = r.median_midpoint_error_px
         shown = "-" if err is None else f"{err:.2f}"
         print(f"{name:16s}  {r.frames_with_pair:4d} / {len(val):<3d}  {shown:>9s}")
+        rows.append({
+            "condition": name, "pair found": f"{r.frames_with_pair}/{len(val)}",
+            "found %": round(100 * r.frames_with_pair / len(val), 1),
+            "median px": None if err is None else round(err, 2),
+        })  # fmt: skip
+    return rows
 
 
-def rendered(segmenter: OnnxKnobSegmenter, renders: int, fit: Fit) -> None:
+def rendered(segmenter: OnnxKnobSegmenter, renders: int, fit: Fit) -> list[dict[str, object]]:
+    """Print the rendered rows; return them for the result file."""
+    rows: list[dict[str, object]] = []
     from sim.eif_look import Look, lego_colour, random_look
     from sim.eif_render import render
     from sim.eif_scene import BRICK_COLOURS, PLATE_GREY, EifScene, SceneBrick, ToolView
@@ -249,6 +260,14 @@ def rendered(segmenter: OnnxKnobSegmenter, renders: int, fit: Fit) -> None:
             h = f"{statistics.median(heights):.2f} ({25 + dz:g})" if heights else "-"
             name = f"{'random' if randomized else 'default'}, {dz:+.1f} mm"
             print(f"{name:22s}  {found:4d} / {renders:<3d}  {med:>9s}  {h:>13s}")
+            rows.append({
+                "look, z error": name, "pair found": f"{found}/{renders}",
+                "found %": round(100 * found / renders, 1),
+                "median px": round(statistics.median(errors), 2) if errors else None,
+                "height mm": round(statistics.median(heights), 2) if heights else None,
+                "true height mm": 25 + dz,
+            })  # fmt: skip
+    return rows
 
 
 def main() -> None:
@@ -277,14 +296,32 @@ def main() -> None:
         print(
             f"the servo's fit: pitch_range {fit.pitch_range:g}, refit_beyond {fit.refit_beyond:g}"
         )
+    figures: dict[str, object] = {}
     if args.no_real:
         pass
     elif DATASET.is_dir():
         conditions = {**CONDITIONS, **MORE_LOOKS} if args.more_looks else CONDITIONS
-        real(segmenter, fit, args.selection, conditions)
+        figures["real"] = real(segmenter, fit, args.selection, conditions)
     else:
         print(f"{DATASET}: not here, real frames skipped")
-    rendered(segmenter, args.renders, fit)
+    figures["rendered"] = rendered(segmenter, args.renders, fit)
+    targets: dict[str, str] = {}
+    for part in ("real", "rendered"):
+        rows = figures.get(part)
+        if isinstance(rows, list) and rows:
+            found = [r["found %"] for r in rows if isinstance(r["found %"], float)]
+            medians = [r["median px"] for r in rows if isinstance(r["median px"], float)]
+            figures[f"{part}: lowest found %"] = min(found)
+            figures[f"{part}: largest median px"] = max(medians, default=None)
+            targets[f"{part}: lowest found %"] = ">= 95 % under every condition (issue 14)"
+            targets[f"{part}: largest median px"] = "<= 3 px under every condition (issue 14)"
+    name = "robust"
+    for flag, suffix in ((args.servo, "servo"), (args.selection, "selection"),
+                         (args.more_looks, "more-looks"), (args.no_real, "no-real")):  # fmt: skip
+        name += f"-{suffix}" if flag else ""
+    if args.model is not None:
+        name += f"-{args.model.stem}"
+    write_result(name, figures, targets=targets)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from results import write_result
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -107,6 +109,7 @@ def main() -> None:
     header = ("way", "peeks", "servo iter.", "peek s", "correction err. mm", "deg",
               "inspect mm", "built right")  # fmt: skip
     print(" | ".join(header))
+    rows: list[dict[str, object]] = []
     for name, (camera, view) in ways.items():
         runs = [
             build(camera, view, seed, args.calibration_error, args.board_yaw)
@@ -123,6 +126,11 @@ def main() -> None:
                         f"{sum(r['right'] for r in runs):.0f}/{len(runs)}"))
         )  # fmt: skip
         sys.stdout.flush()
+        cells = (col("peeks", 0), col("iterations", 1), col("peek_s", 2), col("correction_mm", 3),
+                 col("correction_deg", 3), col("inspect_mm", 3),
+                 f"{sum(r['right'] for r in runs):.0f}/{len(runs)}")  # fmt: skip
+        rows.append(dict(zip(header, (name, *cells), strict=True)))
+    write_result("spanning", {"seeds": args.seeds, "ways (mean (max) over the seeds)": rows})
 
 
 if __name__ == "__main__":
