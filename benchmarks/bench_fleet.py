@@ -25,6 +25,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from results import write_result
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -89,7 +91,7 @@ def wait_cells(store: JobStore, n: int) -> None:
         time.sleep(0.1)
 
 
-def throughput(url: str, tmp: Path, cells: int, jobs: int, time_scale: float) -> None:
+def throughput(url: str, tmp: Path, cells: int, jobs: int, time_scale: float) -> dict[str, object]:
     workers = Workers(url, tmp / f"n{cells}", time_scale)
     with open_store(url) as store:
         try:
@@ -106,6 +108,11 @@ def throughput(url: str, tmp: Path, cells: int, jobs: int, time_scale: float) ->
     states = sorted({r.state for r in done})
     print(f"{cells} cell(s): {jobs} jobs in {wall:.1f} s = {jobs / wall * 60:.2f} jobs/min "
           f"({', '.join(states)}; per cell {per_cell})")  # fmt: skip
+    return {
+        "cells": cells, "jobs": jobs, "seconds": round(wall, 1),
+        "jobs/min": round(jobs / wall * 60, 2), "states": ", ".join(states),
+        "per cell": ", ".join(f"{c} {n}" for c, n in per_cell.items()),
+    }  # fmt: skip
 
 
 def fault(url: str, tmp: Path, time_scale: float) -> bool:
@@ -170,9 +177,19 @@ def main() -> int:
         print(f"tower.yaml at time scale {args.time_scale:g}, one PostgreSQL, os.cpu_count() "
               f"{os.cpu_count()}")  # fmt: skip
         with tempfile.TemporaryDirectory() as tmp:
-            for n in range(1, args.max_cells + 1):
+            rows = [
                 throughput(new_url(), Path(tmp), n, n * args.jobs_per_cell, args.time_scale)
+                for n in range(1, args.max_cells + 1)
+            ]
             ok = fault(new_url(), Path(tmp), args.time_scale)
+        write_result(
+            "fleet",
+            {
+                "throughput": rows,
+                "worker killed mid-job: every job completed once, no step twice": ok,
+            },
+            targets={"worker killed mid-job: every job completed once, no step twice": "true"},
+        )
     finally:
         if server is not None:
             server.stop()

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import httpx
+from results import write_result
 
 REPO = Path(__file__).resolve().parents[1]
 ENDED = ("completed", "failed", "cancelled")
@@ -208,6 +209,36 @@ def main() -> int:
           + f"; resumes {resumed}")  # fmt: skip
     print(f"CPU: client {client_cpu:.1f} s ({100 * client_cpu / wall:.1f} % of one core), "
           f"server {server_cpu:.1f} s ({100 * server_cpu / wall:.0f} %)")  # fmt: skip
+    figures: dict[str, object] = {
+        "jobs": args.jobs,
+        "s per job": round(wall / args.jobs, 1),
+        "completed": f"{states['completed']}/{args.jobs}",
+        "final states": ", ".join(f"{k} {v}" for k, v in sorted(states.items())),
+        "resumes": resumed,
+    }
+    growth: list[dict[str, object]] = []
+    fits = (("jobs 1..N", samples[1:]), (f"jobs {args.warmup}..N", samples[args.warmup :]))
+    for label, part in fits:
+        if len(part) >= 2:
+            xs = [s.job for s in part]
+            growth.append({
+                "fit": label, "samples": len(part),
+                "RSS KB/job": round(slope(xs, [s.rss_kb for s in part]), 1),
+                "files/job": round(slope(xs, [s.fds for s in part]), 3),
+                "threads/job": round(slope(xs, [s.threads for s in part]), 3),
+            })  # fmt: skip
+    first, last = samples[0], samples[-1]
+    figures |= {
+        "growth": growth,
+        "RSS MB before job 1": round(first.rss_kb / 1024, 1),
+        "RSS MB after the last job": round(last.rss_kb / 1024, 1),
+        "open files before / after": f"{first.fds} / {last.fds}",
+        "threads before / after": f"{first.threads} / {last.threads}",
+        "client CPU % of the server's": round(100 * client_cpu / max(server_cpu, 1e-9), 1),
+    }
+    write_result(
+        "soak", figures, targets={"completed": "every job (resumed if it stopped resumable)"}
+    )
     return 0 if states["completed"] == args.jobs else 1
 
 
