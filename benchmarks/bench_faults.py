@@ -39,6 +39,7 @@ from typing import IO, Any
 
 import yaml
 from faultproxy import FaultProxy, Fired, schedule
+from results import write_result
 
 REPO = Path(__file__).resolve().parents[1]
 PEERS = ["dashboard", "primary", "rtde", "modbus", "camera"]
@@ -305,6 +306,9 @@ def report_job(o: JobOutcome, data: Path, fired: list[Fired], limit: float) -> l
     return lines
 
 
+FAULT_KINDS = ("drop", "stall", "corrupt")
+
+
 def summarise(
     outcomes: list[JobOutcome], proxy: FaultProxy, args: argparse.Namespace, wall: float
 ) -> int:
@@ -331,6 +335,30 @@ def summarise(
         med = peaks[len(peaks) // 2]
         print(f"presses {len(peaks)}: median peak {med:.1f} N, max {peaks[-1]:.1f} N; "
               f"over {args.force_limit:g} N: {len(over)}")  # fmt: skip
+    name = "faults-direct" if args.direct else "faults-no-faults" if args.no_faults else "faults"
+    write_result(
+        name,
+        {
+            "jobs": len(outcomes),
+            "faults": faults,
+            "faults applied": ", ".join(f"{k} {proxy.applied[k]}" for k in FAULT_KINDS),
+            "faults effective": ", ".join(f"{k} {proxy.effective[k]}" for k in FAULT_KINDS),
+            "final states": ", ".join(f"{k} {v}" for k, v in sorted(states.items())),
+            "resumes": resumes,
+            "jobs not completed or resumable": len(bad),
+            "finished steps repeated": repeats,
+            "presses": len(peaks),
+            "median press peak N": round(peaks[len(peaks) // 2], 1) if peaks else None,
+            "max press peak N": round(peaks[-1], 1) if peaks else None,
+            "force limit N": args.force_limit,
+            "presses over the limit": len(over),
+        },
+        targets={
+            "jobs not completed or resumable": "0 (issue 13)",
+            "finished steps repeated": "0 (issue 13)",
+            "presses over the limit": "0 (issue 13)",
+        },
+    )
     return 1 if bad or repeats or over else 0
 
 
