@@ -43,6 +43,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import httpx
+from results import write_result
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -305,6 +306,27 @@ def main() -> int:
           f"{load_before[0]:.2f} before, {load_after[0]:.2f} after")  # fmt: skip
     if loaded["state"] != "completed":
         print(f"the loaded job stopped: {loaded['reason']}")
+    figures: dict[str, object] = {
+        "layout": where,
+        "GET req/s achieved": round(len(lat) / wall),
+        "GET p99 ms from schedule": round(_pct(lat, 99) * 1e3, 1),
+        "GET p50 ms from schedule": round(_pct(lat, 50) * 1e3, 1),
+        "SSE lag p99 ms": round(_pct(lags, 99) * 1e3, 1),
+        "cycle time loaded / quiet": round(b / a, 3),
+        "loaded job": loaded["state"],
+        "load generator CPU % of one core": round(100 * cpu / wall),
+    }
+    name = "api-fleet" if args.fleet else "api-one-process" if args.one_process else "api"
+    write_result(
+        name,
+        figures,
+        targets={
+            "GET req/s achieved": f">= {0.95 * args.rate:g} (issue 17: 475 of 500 offered)",
+            "GET p99 ms from schedule": "< 50 ms (issue 17)",
+            "SSE lag p99 ms": "< 50 ms (issue 17)",
+            "cycle time loaded / quiet": "<= 1.10 (issue 17)",
+        },
+    )
     return 0
 
 
