@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from results import write_result
 
 from perception.camera import CameraConfig
 from sim.eif_render import render
@@ -69,6 +70,10 @@ def main() -> int:
     size = f"{camera.intrinsics.width}x{camera.intrinsics.height}"
     print(f"render: {per_frame_ms:.1f} ms per {size} frame")
     print(f"wrote {OUT} ({OUT.stat().st_size // 1024} KB)")
+    write_result(
+        "render_compare",
+        {f"render ms per {size} frame": round(per_frame_ms, 1), "frames timed": TIMING_FRAMES},
+    )
     return 0
 
 
