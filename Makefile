@@ -77,5 +77,10 @@ bench: $(VENV)/.installed
 	-$(PY) benchmarks/bench_soak.py --jobs 100
 	-$(PY) benchmarks/bench_faults.py --jobs 20 --seed 1
 
+# The figure tables in docs/*.md rendered from docs/results/*.json (the benchmarks write
+# them); tests/benchmarks/test_render_docs.py fails when a table is stale
+docs: $(VENV)/.installed
+	$(PY) benchmarks/render_docs.py
+
 schema: $(VENV)/.installed
 	$(VENV)/bin/eif-exec schema > plans/plan.schema.json
