@@ -14,8 +14,15 @@ the same cell, at most ``--max-resumes`` times. The proxy's schedule
 
 The checks read the store (``DATA/eif.sqlite``, read-only: the job's final state, its
 ``steps`` rows: a step id finished ok more than once is a repeat) and the presses sim serve
-printed (a peak over ``--force-limit`` is a press past the limit; the step it happened in
+printed (a peak over the force limit is a press past the limit; the step it happened in
 and the last fault before it are reported). Exit 1 when any check fails.
+
+The force limit is the press force of the cell config the job runs with (``executor.motion
+.press_force_n`` of the config ``sim serve`` writes; the larger of it and
+``press_force_single_n``) plus ``PRESS_MARGIN`` of it (``--force-margin``): the controller
+checks the force every control cycle and then decelerates (``stopl``), so a press peaks a
+little past its force (by 1.5 N at 15 N in the simulator's 40 N/mm contact: one 2 ms cycle
+at 8 mm/s, 0.6 N, and the stop). ``--force-limit N`` sets the limit outright instead.
 
     .venv/bin/python benchmarks/bench_faults.py [--jobs 20] [--seed 1] [--time-scale 10]
 """
@@ -41,6 +48,8 @@ import yaml
 from faultproxy import FaultProxy, Fired, schedule
 from results import write_result
 
+from eif_exec.cell.config import load_cell_config
+
 REPO = Path(__file__).resolve().parents[1]
 PEERS = ["dashboard", "primary", "rtde", "modbus", "camera"]
 RESUMABLE = ("interrupted", "paused", "running", "queued")
@@ -49,6 +58,16 @@ stopped before the first step) too."""
 ENDED_OK = ("completed", *RESUMABLE)
 RUN_TIMEOUT_S = 900.0
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+PRESS_MARGIN = 0.2
+"""How far past the configured press force (a fraction of it) a press may peak: the
+overshoot of the last control cycle and the stop, 0.1 of it in the simulator."""
+
+
+def press_limit_n(cell: Path, margin: float = PRESS_MARGIN) -> float:
+    """The configured press force of cell config ``cell`` (the larger of the pair's and the
+    single knob's) plus ``margin`` of it, newtons."""
+    motion = load_cell_config(cell).executor.motion
+    return max(motion.press_force_n, motion.press_force_single_n) * (1.0 + margin)
 
 
 @dataclass
@@ -60,6 +79,8 @@ class JobOutcome:
     repeats: dict[str, int] = field(default_factory=dict)
     presses: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    force_limit_n: float = 0.0
+    """The press limit of the cell config the job ran with (``press_limit_n``)."""
 
 
 class Sim:
@@ -203,6 +224,11 @@ async def one_job(
         proxy.retarget(sim.upstreams())
         cell = folder / "proxied-cell.yaml"
         proxied_config(folder / "sim-cell.yaml", proxy.ports, cell)
+        outcome.force_limit_n = (
+            args.force_limit
+            if args.force_limit is not None
+            else press_limit_n(folder / "sim-cell.yaml", args.force_margin)
+        )
         if args.direct:  # the control without the proxy's hop
             cell = folder / "sim-cell.yaml"
         common = ["--cell", str(cell), "--data", str(data)]
@@ -277,7 +303,7 @@ async def main_async(args: argparse.Namespace) -> int:
                         print(f"        exit {code}: {reason}", flush=True)
                 for note in o.notes:
                     print("        NOTE " + note, flush=True)
-                findings = report_job(o, data, proxy.fired, args.force_limit)
+                findings = report_job(o, data, proxy.fired, o.force_limit_n)
                 for line in findings:
                     print("        FINDING " + line, flush=True)
         finally:
@@ -316,7 +342,14 @@ def summarise(
     resumes = sum(len(o.runs) - 1 for o in outcomes)
     presses = [p for o in outcomes for p in o.presses]
     peaks = sorted(p["peak_n"] for p in presses)
-    over = [p for p in presses if p["peak_n"] > args.force_limit]
+    over = [p for o in outcomes for p in o.presses if p["peak_n"] > o.force_limit_n]
+    limits = sorted({o.force_limit_n for o in outcomes})
+    limit = "/".join(f"{x:g}" for x in limits) or "-"
+    how = (
+        "--force-limit"
+        if args.force_limit is not None
+        else f"the configured press force + {args.force_margin:g} of it"
+    )
     repeats = sum(len(o.repeats) for o in outcomes)
     bad = [o for o in outcomes if o.state not in ENDED_OK]
     faults = "no proxy (control)" if args.direct else "no faults (control)" if args.no_faults else (
@@ -334,7 +367,7 @@ def summarise(
     if peaks:
         med = peaks[len(peaks) // 2]
         print(f"presses {len(peaks)}: median peak {med:.1f} N, max {peaks[-1]:.1f} N; "
-              f"over {args.force_limit:g} N: {len(over)}")  # fmt: skip
+              f"over {limit} N ({how}): {len(over)}")  # fmt: skip
     name = "faults-direct" if args.direct else "faults-no-faults" if args.no_faults else "faults"
     write_result(
         name,
@@ -350,7 +383,8 @@ def summarise(
             "presses": len(peaks),
             "median press peak N": round(peaks[len(peaks) // 2], 1) if peaks else None,
             "max press peak N": round(peaks[-1], 1) if peaks else None,
-            "force limit N": args.force_limit,
+            "force limit N": limits[0] if len(limits) == 1 else limit,
+            "force limit": how,
             "presses over the limit": len(over),
         },
         targets={
@@ -371,7 +405,14 @@ def main() -> int:
     p.add_argument("--mean-gap", type=float, default=8.0, help="mean seconds between faults")
     p.add_argument("--until-s", type=float, default=3600.0, help="schedule length (enabled s)")
     p.add_argument("--max-resumes", type=int, default=10)
-    p.add_argument("--force-limit", type=float, default=60.0, help="newtons")
+    p.add_argument(
+        "--force-limit", type=float, default=None,
+        help="newtons (default: the cell config's press force plus --force-margin of it)",
+    )  # fmt: skip
+    p.add_argument(
+        "--force-margin", type=float, default=PRESS_MARGIN,
+        help="a press may peak this fraction past the configured press force",
+    )  # fmt: skip
     p.add_argument(
         "--no-faults", action="store_true", help="the control: the proxy in place, no faults"
     )
