@@ -3,7 +3,7 @@
 
 Every dependency is ``async``: FastAPI runs a sync one in the threadpool, and on a busy
 process each such hop waits for the GIL behind the executor, perception and the simulator
-(four hops made a GET's p99 half a second; docs/performance.md).
+(four hops made a GET's p99 half a second; docs/performance-history.md).
 """
 
 from __future__ import annotations

@@ -167,7 +167,7 @@ MORE_LOOKS: dict[str, Transform | None] = {
     "glare x2": chain(glare(1), glare(2)),
 }
 """Eleven more looks, not in the issue's list (``--more-looks``): the recipes of
-docs/performance.md's "More real frames in a batch" were compared under them too."""
+docs/performance-history.md's "More real frames in a batch" were compared under them too."""
 
 
 @dataclass(frozen=True)

@@ -19,12 +19,13 @@ centre row whose two ends are the knob's own edge:
 When at least ``CHORD_MIN`` of the unblocked rows (and ``CHORD_MIN_ROWS``) fit, the
 trimmed mean of their middles replaces the coordinate; else the knob keeps Algorithm 1's.
 The settings were chosen on the training split of ``legoscope-studs`` under
-``bench_robust``'s conditions, the held-out split kept for the figures (docs/performance.md).
+``bench_robust``'s conditions, the held-out split kept for the figures
+(docs/performance-history.md).
 
 With no opening mask (``opening_mask: null``, or a camera of another size than the shipped
 tool's) only the frame's border is known, and a far side that the tool's parts cut over
 many rows passes for the knob's: the sweep's corner jogs do that on the simulated tool
-(``bench_sweep.py --no-opening``, docs/performance.md). Calibrate the opening of a tool.
+(``bench_sweep.py --no-opening``, docs/performance-history.md). Calibrate the opening of a tool.
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ TOOL_MARGIN_PX = 12
 tool's soft edge runs a few pixels off the calibrated opening, and where the knob shows
 only as a sliver between the tool and its own rim, up to three of the model's input pixels
 (4 frame px each at 640 px wide) short of it. (4 px kept the first; 8 px still let the
-second through on the rendered sweep's corner jogs: docs/performance.md.)"""
+second through on the rendered sweep's corner jogs: docs/performance-history.md.)"""
 CUT_MARGIN_PX = 2.0
 """A boundary pixel this near the frame's border or the tool may be theirs, not a knob's."""
 

@@ -2,7 +2,7 @@
 
 Parsing and compiling a plan allocates hundreds of thousands of small containers and no
 reference cycles; each generation-2 collection triggered meanwhile walks the whole heap,
-which made a 10k-brick plan several times slower (see docs/performance.md). Reference
+which made a 10k-brick plan several times slower (see docs/performance-history.md). Reference
 counting still frees everything as usual while the collector is paused.
 """
 

@@ -3,7 +3,7 @@ default: ``eif-exec serve --sim | --cell``).
 
 The worker runs the cell (the executor, perception and, with ``--sim``, the simulator's
 peers) in a process of its own, so the API's event loop never waits for the GIL behind
-them (docs/performance.md). The two share the job store (SQLite under ``--data``) and one
+them (docs/performance-history.md). The two share the job store (SQLite under ``--data``) and one
 socket pair the API made and handed to the worker at its start: messages pickled with
 ``multiprocessing.connection``'s framing (a private pair of this machine's processes, no
 listener anyone else can reach). What goes over it:

@@ -526,7 +526,7 @@ def warp(
 REAL_FRACTION = 0.55
 """Share of a batch drawn from the real frames. Chosen on the selection split
 (``perception.labels.selection_split``) against 0.4 (the model before), 0.7 and 0.55 with
-0.35 peek frames (docs/performance.md, "More real frames in a batch"): the hand labels draw
+0.35 peek frames (docs/performance-history.md, "More real frames in a batch"): the hand labels draw
 a knob's edge where the rendered masks do not (around the lit side wall that faces the
 camera's axis), and with more of them the model keeps to the labels on frames it has not
 seen."""
@@ -540,12 +540,12 @@ LOOK_SHARE = 0.5
 """Share of the real and random-view samples given another camera and light
 (``augment``'s ``other_look``); the rest keep their own look but for a hue rotation. With
 every sample in another look (1) the model lost 1 px on the recorded look's pairs
-(docs/performance.md, "A model trained with the augmented recipe")."""
+(docs/performance-history.md, "A model trained with the augmented recipe")."""
 PEEK_LOOK_SHARE = 0.0
 """The same share for the peek frames, which are drawn at ``PEEK_SCALE_RANGE``: the servo's
 aligned view as rendered (in a ``random_look``, without the camera augmentation), whose
 edges the repeatability sweep measures; a model trained with them in other cameras too cut
-yellow knobs along their lettering there (docs/performance.md)."""
+yellow knobs along their lettering there (docs/performance-history.md)."""
 
 
 @dataclass(frozen=True)
