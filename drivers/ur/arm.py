@@ -593,7 +593,7 @@ class UrArm(Arm):
                 return state.still
             if state.runtime_state == RuntimeState.STOPPED:
                 why = _REASONS.get(state.result_register)
-                refused = f" (its guard: {why})" if why in ("watchdog", "revoked") else ""
+                refused = f" (its watch: {why})" if why in ("watchdog", "revoked") else ""
                 raise DeviceFault(
                     self.name, f"move {pid}: the program stopped before its end{refused}"
                 )

@@ -22,10 +22,12 @@ The programs the driver sends, and the only forms the simulated controller runs
 
 and the two guarded forms the driver sends (``guarded_move_program``, ``press_program``):
 a move or a press that starts only once the driver's watchdog register has changed within
-the watchdog period and its epoch register holds the program's id, and a press that
-descends with ``speedl`` one control cycle at a time until the force, the bottom, the
-watchdog or the epoch stops it (``GUARD_LINES``, ``PRESS_LINES``; ``docs/protocols/ur.md``,
-"Guarded programs").
+the watchdog period and its epoch register holds the program's id, and then watches both
+every control cycle while it moves: a move runs its ``movel`` in a thread that the
+program's own thread kills (then ``stopl``) once the watchdog goes stale or the epoch is
+revoked; a press descends with ``speedl`` one control cycle at a time until the force, the
+bottom, the watchdog or the epoch stops it (``GUARD_LINES``, ``MOVE_LINES``,
+``PRESS_LINES``; ``docs/protocols/ur.md``, "Guarded programs").
 """
 
 from __future__ import annotations
@@ -209,11 +211,6 @@ GUARD_LINES = (
     "    halt",
     "  end",
 )
-MOVE_LINES = (
-    *GUARD_LINES,
-    "  movel(p[{x}, {y}, {z}, {rx}, {ry}, {rz}], a={accel}, v={speed})",
-    "  write_output_integer_register({done}, {id})",
-)
 _WATCH = (  # one control cycle of watching the watchdog register
     "    if read_input_integer_register({wd}) == eif_wd:",
     "      eif_quiet = eif_quiet + 1",
@@ -222,6 +219,41 @@ _WATCH = (  # one control cycle of watching the watchdog register
     "      eif_quiet = 0",
     "    end",
 )
+MOVE_LINES = (
+    "  thread eif_mover():",
+    "    movel(p[{x}, {y}, {z}, {rx}, {ry}, {rz}], a={accel}, v={speed})",
+    "    eif_moved = True",
+    "  end",
+    *GUARD_LINES,
+    "  eif_moved = False",
+    "  eif_why = 0",
+    "  eif_mover_t = run eif_mover()",
+    "  while not eif_moved:",
+    *_WATCH,
+    "    if eif_quiet >= floor({period} / get_steptime()):",
+    "      eif_why = 3",
+    "    elif read_input_integer_register({epoch}) != {id}:",
+    "      eif_why = 4",
+    "    end",
+    "    if eif_why != 0:",
+    "      kill eif_mover_t",
+    "      stopl({accel})",
+    "      write_output_integer_register({result}, eif_why)",
+    "      halt",
+    "    end",
+    "    sync()",
+    "  end",
+    "  write_output_integer_register({done}, {id})",
+)
+"""The guarded linear move: after the guard, the ``movel`` runs in a thread
+(``eif_mover``) while the program's own thread watches, every control cycle, the watchdog
+and the epoch; stale for the period (3) or revoked (4): ``kill`` the mover, ``stopl`` at
+the move's acceleration, the reason to the result register and ``halt`` (the done register
+stays -id). This is the pattern of UR's own ``external_control.urscript`` (``kill
+thread_move`` then ``stopl``/``stopj``): a ``movel`` cannot be interrupted from its own
+thread, and only one thread moves the arm at a time. The thread assigns ``eif_moved``, a
+variable of the program's scope, so it is the program's global (URScript's scoping rules:
+a free variable is looked up in the globals first)."""
 _BACKOFF = (
     "movel(pose_add(get_actual_tcp_pose(), p[0, 0, {backoff}, 0, 0, 0]), a={accel}, v={speed})"
 )
@@ -291,7 +323,8 @@ def _guard_values(program_id: int, regs: Registers) -> dict[str, str]:
 def guarded_move_program(
     move_id: int, target: UrPose, accel_m_s2: float, speed_m_s: float, regs: Registers
 ) -> str:
-    """The guarded linear move (``MOVE_LINES``): the guard, ``movel``, done = id."""
+    """The guarded linear move (``MOVE_LINES``): the guard, then ``movel`` in a thread
+    watched every control cycle, done = id."""
     coords = dict(zip(("x", "y", "z", "rx", "ry", "rz"), (_num(c) for c in target), strict=True))
     values = {**_guard_values(move_id, regs), **coords}
     values.update(accel=_num(accel_m_s2), speed=_num(speed_m_s))
@@ -394,7 +427,19 @@ class Press:
     done: int
 
 
-Statement = MoveL | WriteIntRegister | StopL | Guard | Press
+@dataclass(frozen=True)
+class WatchedMove:
+    """The guarded move after its guard (``MOVE_LINES``): ``move`` in the mover thread,
+    the watchdog and the epoch of ``guard`` watched every control cycle (stale or revoked:
+    the mover killed, ``stopl`` at the move's acceleration, the reason to ``guard.result``,
+    ``halt``); done register ``done`` = the id once the move ends."""
+
+    guard: Guard
+    move: MoveL
+    done: int
+
+
+Statement = MoveL | WriteIntRegister | StopL | Guard | Press | WatchedMove
 
 
 @dataclass(frozen=True)
@@ -504,7 +549,8 @@ def _parse_guarded(lines: list[str]) -> tuple[Statement, ...] | None:
         head = (WriteIntRegister(done, -pid), WriteIntRegister(result, 0), guard)
         if patterns is _MOVE_PATTERNS:
             target = (v["x"], v["y"], v["z"], v["rx"], v["ry"], v["rz"])
-            return (*head, MoveL(target, v["accel"], v["speed"]), WriteIntRegister(done, pid))
+            move = MoveL(target, v["accel"], v["speed"])
+            return (*head, WatchedMove(guard, move, done))
         if not (v["force"] > 0 and v["backoff"] > 0):
             return None
         press = Press(guard, v["force"], v["bottom"], v["speed"], v["accel"], v["backoff"], done)

@@ -47,6 +47,7 @@ from drivers.ur.script import (
     ScriptError,
     StopL,
     StopReason,
+    WatchedMove,
     WriteIntRegister,
     parse_program,
     pose_from_matrix,
@@ -91,6 +92,40 @@ class PressRecord:
 
 
 @dataclass
+class MoveRecord:
+    """What the simulator saw of one guarded move (sim seconds; cycles of the controller's
+    own clock, as ``PressRecord``): when its ``movel`` started, the last cycle its watchdog
+    register changed, when and why the watch stopped it (``reason`` None: it ran to its
+    end, or was replaced or aborted), when it came to rest and ended."""
+
+    program_id: int
+    started_at: float
+    cycles: int = 0
+    last_feed_cycle: int = 0
+    reason: StopReason | None = None
+    stopped_at: float | None = None
+    stopped_cycle: int | None = None
+    still_at: float | None = None
+    ended_at: float | None = None
+    fed_at_m: tuple[float, float, float] | None = None  # the TCP at the last feed (m)
+    stopped_at_m: tuple[float, float, float] | None = None  # ... when the watch stopped it
+    rest_at_m: tuple[float, float, float] | None = None  # ... at rest after the stopl
+    speed_m_s: float = 0.0  # the path speed when the watch stopped it
+
+
+@dataclass
+class _MoveRun:
+    """A watched move in progress: ``phase`` moving or stopping (``stopl`` after the kill)."""
+
+    move: WatchedMove
+    record: MoveRecord
+    wd: int
+    quiet: int = 0
+    phase: str = "moving"
+    why: int = 0
+
+
+@dataclass
 class _GuardRun:
     guard: Guard
     wd: int
@@ -118,7 +153,11 @@ class _PressRun:
 class _Running:
     program: Program
     pc: int = 0
-    active: _GuardRun | _PressRun | None = None
+    active: _GuardRun | _PressRun | _MoveRun | None = None
+
+
+def _xyz(p: np.ndarray) -> tuple[float, float, float]:
+    return (float(p[0]), float(p[1]), float(p[2]))
 
 
 def watchdog_cycles(period_s: float) -> int:
@@ -175,6 +214,7 @@ class Controller:
         self.log: list[str] = []  # the controller's log (PolyScope's Log tab), in order
         self.ft_offset_n = 0.0  # what zero_ftsensor() subtracted
         self.presses: list[PressRecord] = []
+        self.moves: list[MoveRecord] = []
         self._cycle_t = 0.0  # sim time of the last control cycle run
         self._max_cycles = max(1, math.ceil(MAX_CATCH_UP_WALL_S * time_scale / STEP_S))
         self._frozen_at = 0.0
@@ -360,6 +400,8 @@ class Controller:
             if old is not None and isinstance(old.active, _PressRun):
                 old.active.record.ended_at = self.sim_time()  # replaced (the twist, a lift)
                 self.speed = ZERO6  # its speedl ends with it (a slow press: at once)
+            if old is not None and isinstance(old.active, _MoveRun):
+                old.active.record.ended_at = self.sim_time()  # replaced: its watch ends
             self._program = _Running(program)
             self.runtime = RuntimeState.PLAYING
             self._run_program_locked(self.sim_time())
@@ -421,14 +463,23 @@ class Controller:
                 run.pc -= 1
             if isinstance(run.active, _PressRun):
                 run.active.v = 0.0  # the TCP halts; the press accelerates again on play
+            if isinstance(run.active, _MoveRun):
+                mr = run.active
+                mr.record.ended_at = self.sim_time()
+                if mr.phase == "stopping":  # already stopping: it is at rest now
+                    self.segment, self.speed = None, ZERO6
+                    self._halt_locked(mr.move.guard.result, StopReason(mr.why))
+                    return True
+                run.active = None  # the watched move starts again (from here) on play
             self.segment, self.speed = None, ZERO6
             self.runtime = RuntimeState.PAUSED
             return True
 
     def _abort_program_locked(self) -> None:
         run = self._program
-        if run is not None and isinstance(run.active, _PressRun):
-            run.active.record.ended_at = self.sim_time()
+        active = run.active if run is not None else None
+        if isinstance(active, (_PressRun, _MoveRun)) and active.record.ended_at is None:
+            active.record.ended_at = self.sim_time()
         self._program = None
         self.segment = None
         self.speed = ZERO6
@@ -495,6 +546,18 @@ class Controller:
             elif isinstance(st, Guard):
                 run.active = _GuardRun(st, self._input_int(st.watchdog))
                 self._cycle_t = now
+            elif isinstance(st, WatchedMove):
+                p0, r0 = self._current_ur()
+                mv = st.move
+                p1, r1 = np.array(mv.target[:3]), rotvec_to_matrix(mv.target[3:])
+                new = Segment.move(p0, r0, p1, r1, mv.speed_m_s, mv.accel_m_s2, self._mtime(now))
+                if new is not None:
+                    new.owner = run
+                self.segment, self.speed = new, ZERO6
+                moved = MoveRecord(st.guard.program_id, now)
+                self.moves.append(moved)
+                run.active = _MoveRun(st, moved, self._input_int(st.guard.watchdog))
+                self._cycle_t = now
             elif isinstance(st, Press):
                 self.ft_offset_n = self.world.force_n()  # zero_ftsensor()
                 g = st.guard
@@ -521,6 +584,8 @@ class Controller:
                 return
             if isinstance(run.active, _GuardRun):
                 self._guard_cycle(run, run.active)
+            elif isinstance(run.active, _MoveRun):
+                self._move_cycle(run, run.active)
             else:
                 self._press_cycle(run, run.active)
             if self._program is run and run.active is None:
@@ -542,6 +607,47 @@ class Controller:
         g.quiet += 1
         if g.quiet >= watchdog_cycles(guard.watchdog_s):
             self._halt_locked(guard.result, StopReason.WATCHDOG)
+
+    def _move_cycle(self, run: _Running, mr: _MoveRun) -> None:
+        """One cycle of the watched move's loop: the mover's ``movel`` ended (the segment
+        gone): done = id; else watch the watchdog and the epoch, and on a stale or revoked
+        one kill the mover and ``stopl`` (the segment decelerates along its path); once at
+        rest, the reason to the result register and ``halt``."""
+        guard, record, t = mr.move.guard, mr.record, self._cycle_t
+        record.cycles += 1
+        seg = self.segment
+        ours = seg is not None and seg.owner is run
+        if mr.phase == "stopping":
+            if not ours:  # at rest: write the reason, halt
+                record.still_at = record.ended_at = t
+                record.rest_at_m = _xyz(self._current_ur()[0])
+                self._halt_locked(guard.result, StopReason(mr.why))
+            return
+        if not ours:  # the movel ended: eif_moved = True, the loop exits
+            record.ended_at = t
+            self.int_registers[mr.move.done] = guard.program_id
+            run.active = None
+            return
+        assert seg is not None
+        m = self._mtime(t)
+        wd = self._input_int(guard.watchdog)
+        if wd == mr.wd:
+            mr.quiet += 1
+        else:
+            mr.wd, mr.quiet, record.last_feed_cycle = wd, 0, record.cycles
+            record.fed_at_m = _xyz(seg.sample(m)[0])
+        if mr.quiet >= watchdog_cycles(guard.watchdog_s):
+            mr.why = StopReason.WATCHDOG
+        elif self._input_int(guard.epoch) != guard.program_id:
+            mr.why = StopReason.REVOKED
+        else:
+            return
+        mr.phase = "stopping"
+        record.reason, record.stopped_at = StopReason(mr.why), t
+        record.stopped_cycle = record.cycles
+        record.stopped_at_m = _xyz(seg.sample(m)[0])
+        record.speed_m_s = seg.profile.sample(m - seg.t0)[1]
+        self.segment = seg.stopping(m, mr.move.move.accel_m_s2, run)
 
     def _watch(self, p: _PressRun) -> None:
         wd = self._input_int(p.press.guard.watchdog)

@@ -23,7 +23,7 @@ from pathlib import Path
 from drivers.asyncloop import drain_pending_accepts
 from drivers.ur import rtde
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
-from sim.ur.controller import Controller, PressRecord
+from sim.ur.controller import Controller, MoveRecord, PressRecord
 from sim.ur.dashboard import DashboardServer
 from sim.ur.rtde import RtdeServer
 from sim.ur.rtde_values import OutputValues
@@ -250,6 +250,12 @@ class UrServer:
         """What the controller saw of each press program, in order."""
         with self.controller.lock:
             return [replace(r) for r in self.controller.presses]  # snapshots
+
+    @property
+    def moves(self) -> list[MoveRecord]:
+        """What the controller saw of each guarded move, in order."""
+        with self.controller.lock:
+            return [replace(r) for r in self.controller.moves]  # snapshots
 
     def dashboard_reply(self, command: str) -> str:
         """The reply line to one Dashboard command (without the newline)."""

@@ -16,6 +16,7 @@ from drivers.ur.script import (
     Registers,
     ScriptError,
     StopL,
+    WatchedMove,
     WriteIntRegister,
     guarded_move_program,
     matrix_to_rotvec,
@@ -174,10 +175,45 @@ def test_guarded_move_parses_back() -> None:
     program = parse_program(guarded_move_program(7, target, 0.5, 0.1, REGS))
     guard = Guard(watchdog=24, epoch=25, program_id=7, watchdog_s=0.1, result=1)
     assert program.statements[:3] == (WriteIntRegister(0, -7), WriteIntRegister(1, 0), guard)
-    move = program.statements[3]
-    assert isinstance(move, MoveL)
-    assert move.target == pytest.approx(target, abs=1e-15)
-    assert program.statements[4] == WriteIntRegister(0, 7)
+    watched = program.statements[3]
+    assert isinstance(watched, WatchedMove)
+    assert (watched.guard, watched.done) == (guard, 0)
+    assert watched.move.target == pytest.approx(target, abs=1e-15)
+    assert (watched.move.accel_m_s2, watched.move.speed_m_s) == (0.5, 0.1)
+    assert len(program.statements) == 4
+
+
+def test_the_guarded_move_watches_in_every_cycle_of_its_movel() -> None:
+    """The ``movel`` runs in a thread the program's own loop kills (then ``stopl`` at the
+    move's acceleration) on a stale watchdog or a revoked epoch, checked every cycle."""
+    text = guarded_move_program(7, (0.1, 0.0, 0.2, 3.14, 0.0, 0.0), 0.5, 0.1, REGS)
+    lines = [ln.strip() for ln in text.splitlines()]
+    mover = lines.index("thread eif_mover():")
+    assert lines[mover + 1].startswith("movel(p[0.1000000000000000,")
+    loop = lines.index("while not eif_moved:")
+    body = lines[loop : lines.index("write_output_integer_register(0, 7)")]
+    assert "if eif_quiet >= floor(0.1000000000000000 / get_steptime()):" in body
+    assert "elif read_input_integer_register(25) != 7:" in body
+    kill = body.index("kill eif_mover_t")
+    assert body[kill + 1 : kill + 4] == [
+        "stopl(0.5000000000000000)", "write_output_integer_register(1, eif_why)", "halt",
+    ]  # fmt: skip
+    assert body[-2:] == ["sync()", "end"]
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("      kill eif_mover_t\n", ""),  # no kill: the movel would run on
+        ("    sync()\n  end\n  write", "  end\n  write"),  # no sync: not once a cycle
+        ("elif read_input_integer_register(25) != 7:", "elif False:"),  # no epoch check
+    ],
+)
+def test_only_the_exact_watched_move_runs(old: str, new: str) -> None:
+    text = guarded_move_program(7, (0.1, 0.0, 0.2, 3.14, 0.0, 0.0), 0.5, 0.1, REGS)
+    assert old in text
+    with pytest.raises(ScriptError, match="unsupported statement"):
+        parse_program(text.replace(old, new, 1))
 
 
 @pytest.mark.parametrize(
