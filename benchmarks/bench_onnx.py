@@ -16,6 +16,7 @@ tilt: segment, Algorithm 1, pair).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import statistics
 import time
 from collections.abc import Sequence
@@ -34,7 +35,7 @@ from perception.metrics import matched_centroid_errors, mean_matched_iou
 from perception.pipeline import Perception
 from perception.segment.base import Segmenter
 from perception.segment.classical import ClassicalSegmenter
-from perception.segment.onnx_model import OnnxKnobSegmenter
+from perception.segment.onnx_model import OnnxKnobSegmenter, default_model_path
 
 DATASET = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "legoscope-studs"
 VAL_FRACTION = 0.25
@@ -121,6 +122,9 @@ def main() -> None:
         "onnx whole pose pipeline 640x480 (segment + fit + pair): "
         f"{1000 * statistics.median(times):.2f} ms"
     )
+    model = args.model or default_model_path()
+    figures["model"] = f"{model.name}, sha256 {hashlib.sha256(model.read_bytes()).hexdigest()[:16]}"
+    figures["model MB"] = round(model.stat().st_size / 1e6, 2)
     figures["onnx segment ms, 640x480"] = round(segment_ms, 2)
     figures["onnx pose pipeline ms, 640x480"] = round(1000 * statistics.median(times), 2)
     write_result(
@@ -128,7 +132,8 @@ def main() -> None:
         figures,
         targets={
             "onnx mean matched IoU": ">= 0.85 (issue 3)",
-            "onnx median pair midpoint error px": "<= 4 px (issue 3)",
+            "onnx median pair midpoint error px": "<= 3 px (issue 14; issue 3: 4 px)",
+            "model MB": "<= 5 MB (issue 14)",
             "onnx pose pipeline ms, 640x480": "<= 20 ms (issue 14)",
         },
     )
