@@ -16,7 +16,6 @@ from .support import (
     PAUSE,
     START,
     TEXT,
-    TIME_SCALE,
     VERSION,
     Rtde,
     Sim,
@@ -41,21 +40,48 @@ def test_rtde_handshake_recipes_and_rate(running: Sim) -> None:
         reply = r.ask(OUTPUTS, struct.pack(">d", 125.0) + names)
         assert reply[0] == 1
         assert reply[1:] == b"DOUBLE,VECTOR6D,INT32,INT32,INT32"
+        slow = Rtde(running.ports["rtde"])  # the same recipe at a fifth of the rate
+        assert slow.ask(VERSION, struct.pack(">H", 2)) == b"\x01"
+        assert slow.ask(OUTPUTS, struct.pack(">d", 25.0) + names)[0] == 1
+        controller = running.server.controller
+        sim_before, requested = controller.sim_time(), time.monotonic()
         assert r.ask(START) == b"\x01"
-        count, stamps = 0, []
-        t0 = time.monotonic()
-        while (elapsed := time.monotonic() - t0) < 0.5:
+        assert slow.ask(START) == b"\x01"
+        arrived: list[float] = []
+        fast_stamps: list[float] = []
+        while len(fast_stamps) < 150:  # about 1.2 s; the socket's timeout guards a hang
             ptype, payload = r.recv()
             assert ptype == DATA
             values = struct.unpack(">Bd6diii", payload)
             assert values[0] == 1
             assert values[8:11] == (7, 1, 0)  # RUNNING, NORMAL, register 0
             assert values[4] == pytest.approx(0.2)  # z of the world's TCP, metres
-            count += 1
-            stamps.append((time.monotonic(), values[1]))
-        assert 0.6 < count / (125.0 * elapsed) < 1.4
-        (w0, s0), (w1, s1) = stamps[0], stamps[-1]
-        assert 0.5 < (s1 - s0) / (TIME_SCALE * (w1 - w0)) < 2.0  # timestamp is sim time
+            arrived.append(time.monotonic())
+            fast_stamps.append(values[1])
+        sim_after = controller.sim_time()
+        slow.send(PAUSE)
+        slow_stamps: list[float] = []
+        while (got := slow.recv()) != (PAUSE, b"\x01"):
+            assert got[0] == DATA
+            slow_stamps.append(struct.unpack(">Bd6diii", got[1])[1])
+        slow.close()
+        # Never faster than asked, whatever the load: the server sleeps until each package
+        # is due, one period after the one before (a late loop catches up, never ahead), so
+        # package k cannot arrive before k periods after the START request.
+        for k, t in enumerate(arrived):
+            assert t - requested >= k / 125.0 - 1e-3, (k, t - requested)
+        # Not slower than asked, as a ratio within this run on the controller's own clock:
+        # between the same two timestamps the 125 Hz stream sent 5 times the 25 Hz one's
+        # packages (a stalled loop skips more of the faster stream's, so only a floor: a
+        # server that ignored the frequency would give 1).
+        lo, hi = max(fast_stamps[0], slow_stamps[0]), min(fast_stamps[-1], slow_stamps[-1])
+        fast_n = sum(lo <= t <= hi for t in fast_stamps)
+        slow_n = sum(lo <= t <= hi for t in slow_stamps)
+        assert slow_n >= 10, (slow_n, slow_stamps)
+        assert fast_n > 2 * slow_n, (fast_n, slow_n)
+        # the timestamp is the controller's sim time (time_scale times the wall's), in order
+        assert fast_stamps == sorted(fast_stamps)
+        assert sim_before <= fast_stamps[0] <= fast_stamps[-1] <= sim_after
         r.send(PAUSE)
         while r.recv() != (PAUSE, b"\x01"):
             pass
