@@ -79,9 +79,37 @@ def layout(rp: ResolvedPlan, view: PeekView = SHIPPED_VIEW) -> tuple[list[Site],
             removals = auto_order(removals, top_down=True)
         sites = check_disassembly(rp.board.studs, rp.existing, removals)
     at = rp.source.value(("stock",))
+    _slots_on_plate(rp)
     slots = assign_slots(rp.stock, [s.brick for s in sites], at, filling=rp.mode == "disassemble")
     _slot_sides(rp.stock, slots, at)
     return sites, slots
+
+
+def _slots_on_plate(rp: ResolvedPlan) -> None:
+    """Every listed stock slot lies wholly on the storage plate, layer 1 or above: the
+    plate's studs are what holds a brick there (the simulated cell's contact model, as a
+    real plate, has nothing to press a brick against beyond them)."""
+    width, height = rp.stock.studs
+    issues: list[SourceIssue] = []
+    for i, s in enumerate(rp.stock.slots or []):
+        cells = brick_type(s.type).footprint(s.at[0], s.at[1], s.rot)
+        x0, x1 = min(c[0] for c in cells), max(c[0] for c in cells)
+        y0, y1 = min(c[1] for c in cells), max(c[1] for c in cells)
+        name = f"stock slot {s.id or f's{i + 1}'} ({s.type} at {list(s.at)})"
+        pos = rp.source.value(("stock", "slots", i))
+        if x0 < 0 or y0 < 0 or x1 >= width or y1 >= height:
+            issues.append(
+                SourceIssue(
+                    pos,
+                    f"{name}: off the storage plate: it covers studs x {x0}..{x1}, y {y0}..{y1} "
+                    f"but the {width}x{height} plate has x 0..{width - 1}, y 0..{height - 1} "
+                    "(a larger plate is stock.studs)",
+                )
+            )
+        if s.at[2] < 1:
+            issues.append(SourceIssue(pos, f"{name}: layer {s.at[2]} is below the plate"))
+    if issues:
+        raise PlanError(issues)
 
 
 def _slot_sides(stock: Stock, slots: Sequence[Slot], at: SourcePos) -> None:

@@ -144,6 +144,32 @@ def test_explicit_stock_slots() -> None:
     ]
 
 
+def test_a_stock_slot_off_the_storage_plate_is_rejected_at_its_line() -> None:
+    text = (
+        "version: 1\nboard: {studs: [48, 48]}\nstock:\n  slots:\n"
+        "    - {id: far, type: 1x8, at: [4, 36, 1]}\n"
+        "    - {id: edge, type: 1x8, at: [4, 24, 1]}\n"
+        "    - {id: turned, type: 1x8, at: [28, 0, 1], rot: 90}\n"
+        "    - {id: flat, type: 1x8, at: [0, 0, 0]}\n"
+        "bricks: [{type: 1x8, at: [23, 26, 1], stock: far}]\n"
+    )
+    with pytest.raises(PlanError) as info:
+        compile_text(text)
+    assert [(i.pos.line, i.message) for i in info.value.issues] == [
+        (5, "stock slot far (1x8 at [4, 36, 1]): off the storage plate: it covers studs "
+         "x 4..4, y 36..43 but the 32x32 plate has x 0..31, y 0..31 (a larger plate is "
+         "stock.studs)"),
+        (7, "stock slot turned (1x8 at [28, 0, 1]): off the storage plate: it covers studs "
+         "x 28..35, y 0..0 but the 32x32 plate has x 0..31, y 0..31 (a larger plate is "
+         "stock.studs)"),
+        (8, "stock slot flat (1x8 at [0, 0, 0]): layer 0 is below the plate"),
+    ]  # fmt: skip
+    # the same slot on a plate that holds it compiles, out to its last stud
+    larger = text.replace("stock:\n", "stock:\n  studs: [48, 48]\n")
+    larger = larger.replace("at: [0, 0, 0]", "at: [0, 40, 1]")
+    assert [s.slot for s in compile_text(larger).steps if s.kind == "pick"] == ["far"]
+
+
 def _site_path_mm(program: Program) -> float:
     places = [s.target for s in program.steps if s.kind == "place"]
     return sum(math.dist((a.x_mm, a.y_mm), (b.x_mm, b.y_mm)) for a, b in itertools.pairwise(places))
