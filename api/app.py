@@ -37,6 +37,7 @@ from eif_exec.executor.cellservice import CellService
 from eif_exec.executor.link import ServiceCell
 from eif_exec.sources import PlanLibrary
 from eif_exec.store import open_store
+from eif_exec.store.retry import API_RETRY, retrying
 
 log = logging.getLogger(__name__)
 
@@ -58,8 +59,9 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
     heard through the store's notifications."""
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as undo:
-        store = open_store(settings.store or settings.data_dir / STORE_FILE)
-        undo.callback(store.close)
+        raw = open_store(settings.store or settings.data_dir / STORE_FILE)
+        undo.callback(raw.close)
+        store = retrying(raw, API_RETRY)  # a cut connection retried, an outage a 503 at once
         library = PlanLibrary.from_folder(settings.plan_library)
         if (settings.sim or settings.cell_config is not None) and not settings.one_process:
             location = store_location(settings, settings.data_dir / STORE_FILE)
@@ -110,7 +112,7 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
         # serve a cell that failed to connect anyway: /cell shows what is not connected
         opened = undo.enter_context(open_cell(source, require_connected=False))
         service = CellService(
-            store, opened.cell, settings.data_dir, stage=sim.stage if sim is not None else None,
+            raw, opened.cell, settings.data_dir, stage=sim.stage if sim is not None else None,
             record=settings.record, loader=library.load,
         )  # fmt: skip
         state = ServiceState(

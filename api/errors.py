@@ -10,6 +10,7 @@
 ``BodyTooLargeError``                                         413
 ``UnsupportedMediaTypeError``                                 415
 ``DeviceError``, ``PerceptionError``                          503
+``StoreUnavailableError``, ``StoreBusyError`` (+ Retry-After)  503
 any other ``EifError``                                        500
 =========================================================== ======
 """
@@ -27,7 +28,13 @@ from drivers.errors import DeviceError
 from eif_exec.cell.calibrate import CalibrateError
 from eif_exec.core.errors import EifError, PerceptionError, PlanError
 from eif_exec.executor.cellservice import CellBusyError
-from eif_exec.store.base import IllegalTransitionError, NotFoundError, NotQueuedError
+from eif_exec.store.base import (
+    IllegalTransitionError,
+    NotFoundError,
+    NotQueuedError,
+    StoreBusyError,
+    StoreUnavailableError,
+)
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +51,19 @@ STATUS: tuple[tuple[type[EifError], int], ...] = (
     (UnsupportedMediaTypeError, 415),
     (DeviceError, 503),
     (PerceptionError, 503),
+    (StoreUnavailableError, 503),
+    (StoreBusyError, 503),
 )
+
+RETRY_AFTER_S = {StoreUnavailableError: 5, StoreBusyError: 1}
+"""``Retry-After`` (seconds) of the 503s a client should simply send again."""
+
+
+def retry_after(exc: EifError) -> dict[str, str]:
+    for cls, seconds in RETRY_AFTER_S.items():
+        if isinstance(exc, cls):
+            return {"Retry-After": str(seconds)}
+    return {}
 
 
 def status_of(exc: EifError) -> int:
@@ -64,6 +83,9 @@ def error_body(exc: EifError) -> dict[str, Any]:
         return StateErrorOut(detail=str(exc), state=exc.state).model_dump()
     if isinstance(exc, CellBusyError):
         return StateErrorOut(detail=str(exc), state="running").model_dump()
+    if isinstance(exc, StoreUnavailableError | StoreBusyError):
+        kind = "unreachable" if isinstance(exc, StoreUnavailableError) else "busy"
+        return ErrorOut(detail=f"the job store is {kind}, try again shortly: {exc}").model_dump()
     return ErrorOut(detail=str(exc)).model_dump()
 
 
@@ -72,7 +94,7 @@ async def _eif_error(request: Request, exc: Exception) -> JSONResponse:
     status = status_of(exc)
     if status >= 500:
         log.error("%s %s: %s", request.method, request.url.path, exc)
-    return JSONResponse(error_body(exc), status_code=status)
+    return JSONResponse(error_body(exc), status_code=status, headers=retry_after(exc))
 
 
 async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
@@ -104,7 +126,11 @@ CONFLICT: dict[int | str, dict[str, Any]] = {
     409: {"model": StateErrorOut, "description": "Not allowed in the job's (or cell's) state"}
 }
 UNAVAILABLE: dict[int | str, dict[str, Any]] = {
-    503: {"model": ErrorOut, "description": "A device of the cell failed"}
+    503: {
+        "model": ErrorOut,
+        "description": "A device of the cell failed, or the job store is "
+        "unreachable (with Retry-After)",
+    }
 }
 AUTH: dict[int | str, dict[str, Any]] = {
     401: {"model": ErrorOut, "description": "No X-API-Key (the service has keys)"},

@@ -68,21 +68,48 @@ class PgServer:
                 str(self.bindir / "initdb"), "-D", str(self.data), "-U", self.user,
                 "--auth=trust", "-E", "UTF8", "--locale=C", "--no-sync",
             )  # fmt: skip
-            options = (
-                f"-c listen_addresses=127.0.0.1 -c port={self.port} "
-                f"-c unix_socket_directories={self.root} -c fsync=off "
-                "-c synchronous_commit=off -c full_page_writes=off -c max_connections=200"
-            )
-            self._run(
-                str(self.bindir / "pg_ctl"), "-D", str(self.data), "-o", options, "-w",
-                "-t", str(START_TIMEOUT_S), "-l", str(self.root / "server.log"), "start",
-            )  # fmt: skip
+            self._pg_ctl("start")
         except subprocess.CalledProcessError as exc:
             log = self.root / "server.log"
             detail = log.read_text(errors="replace") if log.exists() else ""
             self.stop()
             raise RuntimeError(f"PostgreSQL did not start: {exc.stderr}{detail}") from exc
         return self
+
+    def _pg_ctl(self, action: str, *extra: str) -> None:
+        options = (
+            f"-c listen_addresses=127.0.0.1 -c port={self.port} "
+            f"-c unix_socket_directories={self.root} -c fsync=off "
+            "-c synchronous_commit=off -c full_page_writes=off -c max_connections=200"
+        )
+        self._run(
+            str(self.bindir / "pg_ctl"), "-D", str(self.data), "-o", options, "-w",
+            "-t", str(START_TIMEOUT_S), "-l", str(self.root / "server.log"), *extra, action,
+        )  # fmt: skip
+
+    # -- faults (the store-outage tests) ---------------------------------------------------
+
+    def restart_fast(self) -> None:
+        """``pg_ctl restart -m fast``: every session ended, the server up again."""
+        self._pg_ctl("restart", "-m", "fast")
+
+    def halt(self) -> None:
+        """``pg_ctl stop -m fast``: down until ``resume``."""
+        self._pg_ctl("stop", "-m", "fast")
+
+    def resume(self) -> None:
+        self._pg_ctl("start")
+
+    def terminate_all(self) -> int:
+        """``pg_terminate_backend`` of every other client connection; how many."""
+        import psycopg
+
+        with psycopg.connect(self.url(), autocommit=True) as conn:
+            row = conn.execute(
+                "SELECT count(*) FROM (SELECT pg_terminate_backend(pid) FROM pg_stat_activity"
+                " WHERE pid <> pg_backend_pid() AND backend_type = 'client backend') t"
+            ).fetchone()
+        return int(row[0]) if row else 0
 
     def url(self, database: str = "postgres") -> str:
         return f"postgresql://{self.user}@127.0.0.1:{self.port}/{database}"

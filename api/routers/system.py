@@ -1,17 +1,44 @@
-"""``/healthz`` and ``/metrics`` (at the root, outside ``/api/v1``)."""
+"""``/healthz``, ``/readyz`` and ``/metrics`` (at the root, outside ``/api/v1``)."""
 
 from __future__ import annotations
 
+import asyncio
+
+from starlette.concurrency import run_in_threadpool
+
 from api._fastapi import APIRouter, Response
 from api.deps import StateDep, read
+from api.errors import UNAVAILABLE
 from api.metrics import CONTENT_TYPE
 from api.schemas import HealthOut
+from eif_exec.store.base import StoreUnavailableError
 
 router = APIRouter(tags=["service"])
 
 
-@router.get("/healthz", summary="Liveness")
+READY_TIMEOUT_S = 1.0
+
+
+@router.get("/healthz", summary="Liveness", description="The process answers (nothing else is "
+            "checked: see `/readyz`).")  # fmt: skip
 async def healthz() -> HealthOut:
+    return HealthOut()
+
+
+@router.get(
+    "/readyz",
+    summary="Readiness",
+    description="The job store answers within a second (503 with Retry-After otherwise, "
+    "naming the store).",
+    responses=UNAVAILABLE,
+)
+async def readyz(state: StateDep) -> HealthOut:
+    try:
+        await asyncio.wait_for(run_in_threadpool(state.store.ping), READY_TIMEOUT_S)
+    except TimeoutError:
+        raise StoreUnavailableError(
+            f"{state.store!r}: no answer within {READY_TIMEOUT_S:g} s"
+        ) from None
     return HealthOut()
 
 

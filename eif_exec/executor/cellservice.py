@@ -39,12 +39,14 @@ from eif_exec.events import TRANSITIONS, Event, EventBus, FrameEvent, JobState, 
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.motion import target_pose
+from eif_exec.executor.outbox import Outbox
 from eif_exec.executor.runner import JobControl
 from eif_exec.executor.service import recording_path, run_stored_job
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.program import Program, RobotPose
 from eif_exec.sources import Format, PlanLibrary, load_source
 from eif_exec.store.base import IllegalTransitionError, JobRecord, JobStore, NotQueuedError
+from eif_exec.store.retry import WORKER_RETRY, retrying, transient
 from perception.report import MeasurementReport
 
 log = logging.getLogger(__name__)
@@ -131,9 +133,19 @@ class CellService:
         self.reconnect_attempts = 0
         """Failed attempts since the cell was last connected."""
         self._lost = not cell.is_connected
+        self._claim_failures = 0
+        self._stopped = threading.Event()
+        self._ws = retrying(store, WORKER_RETRY, self._stopped)
+        """The store as the worker's own calls use it: waited out while unreachable (the
+        request methods, the API's, use ``store`` and answer at once)."""
+        self.store_problem: str | None = None
+        """Why the worker waits for the store (``None``: it does not)."""
+        self.outbox = Outbox(store, on_down=self._store_down, on_up=self._store_up,
+                             stop=self._stopped)  # fmt: skip
         self.bus = EventBus()
-        """The one bus of this cell's jobs: persisted to the store, then fanned out."""
-        self.bus.persist = store.persist
+        """The one bus of this cell's jobs: persisted to the store (kept by the outbox
+        while the store is unreachable), then fanned out."""
+        self.bus.persist = self.outbox.persist
         self.bus.subscribe(self._fan_out)
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -144,21 +156,22 @@ class CellService:
         A fleet worker first holds its cell (``StoreBusyError`` if another worker does),
         marks only its cell's jobs and queues every interrupted job of its cell to resume."""
         if self.worker is None:
-            self.store.mark_interrupted()
+            self._ws.mark_interrupted()
         else:
             name = self.cell.name
             self._release_cell = self.store.lock_cell(name)
-            self.store.mark_interrupted(f"worker of {name} restarted", cell=name)
+            self._ws.mark_interrupted(f"worker of {name} restarted", cell=name)
             if self.resume_left:
-                left = self.store.list_jobs(["interrupted"], limit=500)
+                left = self._ws.list_jobs(["interrupted"], limit=500)
                 self._resume = [j.id for j in reversed(left) if j.cell == name]
             self._stop_listening = self.store.listen(lambda _job, _seq: None, self.queue_changed)
+        self._thread = threading.Thread(target=self._work, name="cell-worker", daemon=True)
+        self._thread.start()
+        if self.worker is not None:
             self._heartbeat = threading.Thread(
                 target=self._beat, name="cell-heartbeat", daemon=True
             )
             self._heartbeat.start()
-        self._thread = threading.Thread(target=self._work, name="cell-worker", daemon=True)
-        self._thread.start()
 
     def queue_changed(self, job_id: str) -> None:
         """A job was queued, or a control request stored for one (the store's notification,
@@ -190,11 +203,17 @@ class CellService:
         return "reconnecting" if self.connection == "reconnecting" else "idle"
 
     def _beat(self) -> None:
+        """The heartbeat, on the job loop's word: written only while the loop lives (a
+        loop that died is a dead cell, however well this thread fares)."""
         assert self.worker is not None
         while True:
             with self._lock:
                 stopping = self._stopping
                 state, job = ("stopped", None) if stopping else (self.cell_state(), self.running)
+            loop = self._thread
+            if not stopping and (loop is None or not loop.is_alive()):
+                log.error("cell %s: the job loop is not running: no heartbeat", self.cell.name)
+                return
             try:
                 self.store.cell_seen(self.cell.name, self.worker, state, job)
             except EifError as exc:
@@ -210,6 +229,7 @@ class CellService:
         resumes it), and join the worker."""
         with self._lock:
             self._stopping = True
+            self._stopped.set()
             if self.running is not None:
                 self._controls[self.running].interrupt()
             self._wake.notify_all()
@@ -237,10 +257,13 @@ class CellService:
 
         return unsubscribe
 
-    def _set_state(self, job_id: str, state: JobState, reason: str) -> None:
+    def _set_state(
+        self, job_id: str, state: JobState, reason: str, store: JobStore | None = None
+    ) -> None:
         """A state change the service makes itself (not a job's step), through the bus."""
-        current = self.store.get_job(job_id).state
-        self.bus.resume_numbering(job_id, self.store.last_seq(job_id))
+        store = store or self.store
+        current = store.get_job(job_id).state
+        self.bus.resume_numbering(job_id, store.last_seq(job_id))
         self.bus.publish(
             JobStateChanged(job_id=job_id, state=state, previous=current, reason=reason)
         )
@@ -397,13 +420,18 @@ class CellService:
                 job_id, resumed = None, False
                 if self._resume:
                     job_id, resumed = self._resume.pop(0), True
-                elif self.worker is not None:
-                    claimed = self.store.claim(self.cell.name, self.worker)
-                    job_id = claimed.id if claimed is not None else None
                 else:
-                    queue = self.store.queue()
-                    if queue:
-                        job_id = queue[0].id
+                    try:
+                        job_id = self._claim()
+                    except EifError as exc:  # the loop waits the store out, never dies
+                        if not transient(exc, "claim"):
+                            log.exception("cell %s: claiming failed", self.cell.name)
+                        self._waiting_for_store(exc, claiming=True)
+                        continue
+                    if self._claim_failures and self.outbox.down_reason is None:
+                        log.warning("cell %s: the store answers again", self.cell.name)
+                        self.store_problem = None
+                    self._claim_failures = 0
                 if job_id is not None:
                     control = JobControl()
                     self.running = job_id
@@ -411,6 +439,44 @@ class CellService:
                     return job_id, resumed, control
                 self._wake.wait(1.0)
             return None
+
+    def _claim(self) -> str | None:
+        if self.worker is not None:
+            claimed = self.store.claim(self.cell.name, self.worker)
+            return claimed.id if claimed is not None else None
+        queue = self.store.queue()
+        return queue[0].id if queue else None
+
+    def _waiting_for_store(self, exc: EifError, *, claiming: bool = False) -> None:
+        """Log, and wait the policy's next delay (the lock released meanwhile: requests go
+        on, and answer for themselves)."""
+        self.store_problem = str(exc)
+        delays = WORKER_RETRY.delays()
+        delay = next(delays)
+        for _ in range(min(self._claim_failures, 30)):
+            delay = next(delays)
+        self._claim_failures += 1
+        if self._claim_failures == 1 or self._claim_failures % 10 == 0:
+            log.warning("cell %s: %s failed (%d times): %s; trying again in %.1f s",
+                        self.cell.name, "claiming" if claiming else "the store",
+                        self._claim_failures, exc, delay)  # fmt: skip
+        self._wake.wait(delay)
+
+    def _store_down(self, reason: str) -> None:
+        """The outbox keeps events: hold the running job at its next safe point."""
+        self.store_problem = reason
+        with self._lock:
+            controls = list(self._controls.values())
+        for control in controls:
+            control.hold(reason)
+
+    def _store_up(self) -> None:
+        self.store_problem = None
+        with self._lock:
+            controls = list(self._controls.values())
+            self._wake.notify_all()
+        for control in controls:
+            control.release()
 
     def _wait_for_cell(self) -> bool:
         """Reconnect a lost cell, with growing waits, until it is back (True) or the service
@@ -445,13 +511,23 @@ class CellService:
         return True
 
     def _work(self) -> None:
+        """The job loop: never ends on an error (only when the service stops)."""
         while True:
-            if not self._wait_for_cell():
-                return
-            nxt = self._next()
+            try:
+                if not self._wait_for_cell() or not self._outbox_written():
+                    return
+                nxt = self._next()
+            except Exception:
+                log.exception("cell %s: the job loop's wait failed; going on", self.cell.name)
+                with self._lock:
+                    if not self._stopping:
+                        self._wake.wait(ERROR_BACKOFF_S)
+                continue
             if nxt is None:
                 return
             job_id, resumed, control = nxt
+            if self.outbox.down_reason is not None:
+                control.hold(self.outbox.down_reason)
             try:
                 self._run(job_id, control, resumed)
             except DeviceError as exc:
@@ -463,6 +539,10 @@ class CellService:
                     with self._lock:
                         self._resume.insert(0, job_id)
             except Exception as exc:
+                if self._stopping and transient(exc):
+                    log.warning("job %s: left as it is, the store unreachable at stop: %s",
+                                job_id, exc)  # fmt: skip
+                    continue
                 log.exception("job %s stopped on an unexpected error", job_id)
                 self._fail(job_id, f"{type(exc).__name__}: {exc}")
                 with self._lock:  # a cell that fails every job must not spin the worker
@@ -472,6 +552,15 @@ class CellService:
                 with self._lock:
                     self.running = None
                     self._controls.pop(job_id, None)
+
+    def _outbox_written(self) -> bool:
+        """Wait until the events kept while the store was down are written (no new job
+        starts before its predecessor's story is stored); False when stopping."""
+        while not self.outbox.wait_empty(1.0):
+            with self._lock:
+                if self._stopping:
+                    return False
+        return True
 
     def _cell_lost(self, exc: DeviceError | None) -> None:
         """A device failed: reconnect the whole cell before the next job (a device may still
@@ -485,37 +574,40 @@ class CellService:
         """A job the executor left queued or running after an error outside its steps
         failed: record that, or the worker would pick it up again at once."""
         try:
-            state = self.store.get_job(job_id).state
+            state = self._ws.get_job(job_id).state
             if state == "queued":
-                self._set_state(job_id, "running", "starting")
+                self._set_state(job_id, "running", "starting", self._ws)
                 state = "running"
             if state == "running":
-                self._set_state(job_id, "failed", reason)
+                self._set_state(job_id, "failed", reason, self._ws)
         except EifError:
             log.exception("job %s: could not record its failure", job_id)
 
     def _run(self, job_id: str, control: JobControl, resumed: bool) -> None:
-        record = self.store.get_job(job_id)
+        store = self._ws
+        record = store.get_job(job_id)
         loader = self._loader_of(record)
         if self.worker is not None and not resumed:
             # submitted to the fleet (compiled against the plan's own poses, or another
             # cell's): this cell's calibration decides where the steps go
-            source = self.store.job_source(job_id)
+            source = store.job_source(job_id)
             rp = loader(source.text, record.plan, source.format)
             view = self.cell.perception.config.peek_view()
-            self.store.set_program(job_id, compile_plan(rp, self.cell.board, self.cell.stock, view))
+            store.set_program(job_id, compile_plan(rp, self.cell.board, self.cell.stock, view))
         if self.stage is not None:
             # a fresh stage for a new job; for a resumed one (after a restart, the simulated
             # world started over) the stage with the job's finished steps done
-            source = self.store.job_source(job_id)
-            done = {s.step_id for s in self.store.steps(job_id) if s.ok} if resumed else set()
+            source = store.job_source(job_id)
+            done = {s.step_id for s in store.steps(job_id) if s.ok} if resumed else set()
             self.stage(loader(source.text, record.plan, source.format), done)
         recording = recording_path(self.data_dir / "recordings", job_id) if self.record else None
         t0 = time.monotonic()
-        final = run_stored_job(
-            self.store, job_id, self.cell, recording=recording, config=self.executor,
+        run_stored_job(
+            store, job_id, self.cell, recording=recording, config=self.executor,
             control=control, stop_on_pause=False, bus=self.bus,
         )  # fmt: skip
+        self._outbox_written()  # the job's last events, if they were kept
+        final = store.get_job(job_id)
         if final.state == "interrupted" and (final.reason or "").startswith("device lost"):
             self._cell_lost(None)
         log.info("job %s %s after %.1f s", job_id, final.state, time.monotonic() - t0)

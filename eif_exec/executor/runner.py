@@ -60,6 +60,28 @@ class JobControl:
         self.pause_requested = False
         self.cancel_requested = False
         self.interrupt_requested = False
+        self.hold_reason: str | None = None
+        """Why the job must wait at its next safe point without asking anyone (the store
+        is unreachable); ``None``: no hold."""
+
+    def hold(self, reason: str) -> None:
+        """Wait at the next safe point until ``release`` (the job pauses with ``reason``)."""
+        with self._cond:
+            self.hold_reason = reason
+            self._cond.notify_all()
+
+    def release(self) -> None:
+        with self._cond:
+            self.hold_reason = None
+            self._cond.notify_all()
+
+    def wait_while_held(self) -> None:
+        with self._cond:
+            self._cond.wait_for(
+                lambda: (
+                    self.hold_reason is None or self.cancel_requested or self.interrupt_requested
+                )
+            )
 
     def pause(self) -> None:
         with self._cond:
@@ -161,6 +183,13 @@ class Job:
                     return self._stop("interrupted", "service stopped")
                 if self.control.cancel_requested:
                     return self._stop("cancelled", "cancelled by request")
+                if self.control.hold_reason is not None:
+                    self._hold()
+                    if self.control.cancel_requested:
+                        return self._stop("cancelled", "cancelled while held")
+                    if self.control.interrupt_requested:
+                        return self._stop("interrupted", "service stopped")
+                    continue
                 if self.control.pause_requested:
                     self.steps.motion.clear()
                     self._set_state("paused", "paused by request")
@@ -210,6 +239,18 @@ class Job:
             self._log(str(exc), "error")
             self._try_clear()
             return self._stop("failed", str(exc))
+
+    def _hold(self) -> None:
+        """Wait, lifted clear and paused with the hold's reason, until the hold is released
+        (the store is back: the pause and the resume are then stored in their order)."""
+        reason = self.control.hold_reason or "held"
+        self.steps.motion.clear()
+        self._set_state("paused", reason)
+        log.warning("job %s: paused at a safe point: %s", self.job_id, reason)
+        self.control.wait_while_held()
+        if not (self.control.cancel_requested or self.control.interrupt_requested):
+            self._set_state("running", "resumed: the store is back")
+            log.warning("job %s: resumed: the store is back", self.job_id)
 
     def _stop(self, state: JobState, reason: str | None) -> JobResult:
         self._set_state(state, reason)

@@ -63,6 +63,17 @@ class StoreBusyError(StoreError):
     of this process, or another process) held the write lock all along."""
 
 
+class StoreUnavailableError(StoreError):
+    """The store cannot be reached now (its server is down or restarting, a connection was
+    cut): a wait, not a fault; the same call may succeed once the store is back (the
+    ``retry`` policy). ``maybe_committed``: the connection was lost while the transaction
+    was committing, so it may have been written (retry only what is idempotent)."""
+
+    def __init__(self, message: str, *, maybe_committed: bool = False) -> None:
+        super().__init__(message)
+        self.maybe_committed = maybe_committed
+
+
 class NotFoundError(StoreError):
     """No record with that id."""
 
@@ -428,6 +439,11 @@ class JobStore(ABC):
         (``DefectNotFoundError`` if there is no such defect)."""
 
     # -- metrics and lifecycle -------------------------------------------------------------
+
+    def ping(self) -> None:
+        """Nothing, if the store answers (``StoreUnavailableError`` if it cannot be reached):
+        the API's ``/readyz``."""
+        self.count_jobs_by_state()
 
     @abstractmethod
     def count_jobs_by_state(self) -> dict[JobState, int]:

@@ -27,8 +27,10 @@ one is a ``SchemaVersionError``. URLs are libpq's (``postgresql://user@host:port
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
 from functools import lru_cache
@@ -39,7 +41,12 @@ import psycopg_pool
 from psycopg import errors as pg_errors
 
 from eif_exec.events import Event
-from eif_exec.store.base import SchemaVersionError, StoreBusyError, StoreError
+from eif_exec.store.base import (
+    SchemaVersionError,
+    StoreBusyError,
+    StoreError,
+    StoreUnavailableError,
+)
 from eif_exec.store.sql import Cursor, SqlStore, sql_file
 
 log = logging.getLogger(__name__)
@@ -52,6 +59,17 @@ QUEUE_LOCK = 0x45494651  # "EIFQ": the advisory lock of every queue change
 SCHEMA_LOCK = 0x45494653  # "EIFS": creating or migrating the schema
 LISTEN_POLL_S = 0.25
 RECONNECT_S = 1.0
+"""A lost LISTEN connection is opened again after this; and the pool's attempts to replace
+a lost connection give up after it (the next request starts new ones at once, rather than
+waiting out the pool's own doubling backoff)."""
+PROBE_AFTER_S = 0.3
+"""No pooled connection within this: is the server reachable at all (``_probe``)?"""
+PROBE_CONNECT_S = 1
+"""The probe's connect timeout (libpq's, whole seconds)."""
+DOWN_WAIT_S = 0.2
+"""The wait for a pooled connection while the store is known to be unreachable."""
+_LOST = (pg_errors.AdminShutdown, pg_errors.CrashShutdown, pg_errors.CannotConnectNow,
+         psycopg.OperationalError, psycopg.InterfaceError)  # fmt: skip
 MS_PER_S = 1000
 
 EventCallback = Callable[[str, int], None]
@@ -140,6 +158,8 @@ class PostgresStore(SqlStore):
         self._busy_timeout_s = busy_timeout_s
         self._closed = False
         self._listeners: list[_Listener] = []
+        self._down_since: float | None = None
+        self._checking = threading.Lock()
         lock_ms = round(busy_timeout_s * MS_PER_S)
 
         def configure(conn: psycopg.Connection[Any]) -> None:
@@ -149,6 +169,7 @@ class PostgresStore(SqlStore):
         self._pool = psycopg_pool.ConnectionPool(
             url, min_size=1, max_size=max_connections, open=False, configure=configure,
             kwargs={"connect_timeout": max(1, round(connect_timeout_s))}, name="eif-store",
+            check=psycopg_pool.ConnectionPool.check_connection, reconnect_timeout=RECONNECT_S,
         )  # fmt: skip
         try:
             self._pool.open(wait=True, timeout=connect_timeout_s)
@@ -169,27 +190,106 @@ class PostgresStore(SqlStore):
     @contextmanager
     def _tx(self, *, queue: bool = False, snapshot: bool = False) -> Iterator[_Cursor]:
         """One transaction (committed when the body returns, rolled back if it raises);
-        ``queue`` takes the queue lock first, ``snapshot`` reads one snapshot."""
+        ``queue`` takes the queue lock first, ``snapshot`` reads one snapshot.
+
+        A server that cannot be reached, a connection cut (``pg_terminate_backend``, a
+        restart) is a ``StoreUnavailableError`` (``maybe_committed`` if it happened while
+        committing); a lock or a connection not free within ``busy_timeout_s`` is a
+        ``StoreBusyError``."""
         if self._closed:
             raise StoreError(f"{self!r} is closed")
+        conn = self._connection()
+        committing = False
         try:
-            with self._pool.connection(timeout=self._busy_timeout_s) as conn:
-                cur = conn.cursor()
-                if snapshot:
-                    cur.execute("SET TRANSACTION ISOLATION LEVEL REPEATABLE READ READ ONLY")
-                if queue:
-                    cur.execute("SELECT pg_advisory_xact_lock(%s)", (QUEUE_LOCK,))
-                yield _Cursor(cur)
-        except psycopg_pool.PoolTimeout as e:
-            raise StoreBusyError(
-                f"{self._name}: no connection free within {self._busy_timeout_s:g} s"
-            ) from e
-        except pg_errors.LockNotAvailable as e:
-            raise StoreBusyError(
+            cur = conn.cursor()
+            if snapshot:
+                cur.execute("SET TRANSACTION ISOLATION LEVEL REPEATABLE READ READ ONLY")
+            if queue:
+                cur.execute("SELECT pg_advisory_xact_lock(%s)", (QUEUE_LOCK,))
+            yield _Cursor(cur)
+            committing = True
+            conn.commit()
+        except BaseException as e:
+            if not conn.closed and not conn.broken:
+                with contextlib.suppress(psycopg.Error):
+                    conn.rollback()
+            if isinstance(e, psycopg.Error):
+                raise self._translate(e, conn, committing) from e
+            raise
+        finally:
+            self._pool.putconn(conn)
+        self._down_since = None
+
+    def _translate(
+        self, e: psycopg.Error, conn: psycopg.Connection[Any], committing: bool
+    ) -> StoreError:
+        if isinstance(e, pg_errors.LockNotAvailable):
+            return StoreBusyError(
                 f"{self._name}: another writer held a lock for {self._busy_timeout_s:g} s"
-            ) from e
+            )
+        if isinstance(e, _LOST) or conn.broken or conn.closed:
+            self._went_down()
+            return StoreUnavailableError(
+                f"{self._name}: the store is unreachable: {e}", maybe_committed=committing
+            )
+        return StoreError(f"{self._name}: {e}")
+
+    def _connection(self) -> psycopg.Connection[Any]:
+        """A pooled connection (checked by the pool as it is handed out). While the store is
+        known to be down, waits ``DOWN_WAIT_S`` at most; otherwise, if none comes within
+        ``PROBE_AFTER_S``, a connection of its own tells an unreachable server (then a
+        ``StoreUnavailableError`` at once) from a busy pool (waits the busy timeout)."""
+        busy = self._busy_timeout_s
+        first = min(busy, DOWN_WAIT_S if self._down_since is not None else PROBE_AFTER_S)
+        t0 = time.monotonic()
+        try:
+            return self._pool.getconn(timeout=first)
+        except psycopg_pool.PoolTimeout:
+            pass
         except psycopg.Error as e:
-            raise StoreError(f"{self._name}: {e}") from e
+            self._went_down()
+            raise StoreUnavailableError(f"{self._name}: the store is unreachable: {e}") from e
+        problem = self._probe()
+        if problem is not None:
+            self._went_down()
+            raise StoreUnavailableError(f"{self._name}: the store is unreachable: {problem}")
+        try:
+            return self._pool.getconn(timeout=max(0.0, busy - (time.monotonic() - t0)))
+        except psycopg_pool.PoolTimeout as e:
+            raise StoreBusyError(f"{self._name}: no connection free within {busy:g} s") from e
+
+    def _probe(self) -> str | None:
+        """Why the server cannot be reached now (``None``: it answers)."""
+        try:
+            with psycopg.connect(self.url, connect_timeout=PROBE_CONNECT_S, autocommit=True) as c:
+                c.execute("SELECT 1")
+        except psycopg.Error as e:
+            return str(e).strip() or type(e).__name__
+        return None
+
+    def _went_down(self) -> None:
+        """A connection was lost: the store may be down; the pool's idle connections are
+        checked (and replaced) in the background, so no request gets a dead one."""
+        if self._down_since is None:
+            self._down_since = time.monotonic()
+        if not self._checking.acquire(blocking=False):
+            return
+
+        def check() -> None:
+            try:
+                self._pool.check()
+            except Exception:  # a closed pool, a server still down: the next request sees it
+                log.debug("store pool check failed", exc_info=True)
+            finally:
+                self._checking.release()
+
+        threading.Thread(target=check, name="store-pool-check", daemon=True).start()
+
+    @property
+    def unreachable_since(self) -> float | None:
+        """``time.monotonic()`` when the store was last found unreachable, ``None`` once a
+        call succeeded since."""
+        return self._down_since
 
     def _check_or_create(self) -> None:
         with self._tx() as c:

@@ -671,6 +671,10 @@ class SqlStore(JobStore):
 
     # -- metrics -----------------------------------------------------------------------------
 
+    def ping(self) -> None:
+        with self._read() as c:
+            c.execute("SELECT 1").fetchone()
+
     def count_jobs_by_state(self) -> dict[JobState, int]:
         counts: dict[JobState, int] = dict.fromkeys(JOB_STATES, 0)
         with self._read() as c:

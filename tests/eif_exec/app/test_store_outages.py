@@ -1,0 +1,172 @@
+"""The store-fault suite: two ``eif-exec worker`` processes (simulated cells) and a fleet API
+on a real PostgreSQL (a server of this module's own, since it is restarted, stopped and
+has its connections cut) with six jobs, two of them mid-job when the store fails:
+
+- ``pg_ctl restart -m fast``;
+- ``pg_ctl stop -m fast``, down for some seconds, then started again;
+- ``pg_terminate_backend`` of every connection.
+
+Each time: the six jobs complete, no step finished twice, the workers live on; the API
+answers throughout, a 503 with ``Retry-After`` naming the store while it is down (``/readyz``
+too, ``/healthz`` a 200). No wall-clock threshold: the deadlines only guard against hangs
+(an API request held for the 10 s pool wait, as before, fails them).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from api.server import BackgroundServer
+from api.settings import Settings
+from eif_exec.events import JobStateChanged, StepFinished
+from eif_exec.store import JobStore, open_store
+
+from ...conftest import PLANS
+from ...pgserver import NOT_INSTALLED, PgServer, find_bin
+from .test_worker_cli import TERMINAL, TWO, Workers, submit, wait
+
+pytestmark = pytest.mark.timeout(600)
+
+REQUEST_DEADLINE_S = 5.0
+"""Guards against a request held for the pool's 10 s wait (the fault this suite is for)."""
+
+
+@pytest.fixture
+def server() -> Iterator[PgServer]:
+    bindir = find_bin()
+    if bindir is None:
+        pytest.skip(NOT_INSTALLED)
+    pg = PgServer(bindir).start()
+    try:
+        yield pg
+    finally:
+        pg.stop()
+
+
+class ApiProbe:
+    """Polls the fleet API (a job list, /readyz, /healthz) until stopped; keeps what each
+    request answered and how long it took."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.answers: list[tuple[str, int, float, str | None, str]] = []
+        self.failures: list[str] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> ApiProbe:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(30)
+
+    def _run(self) -> None:
+        with httpx.Client(base_url=self.url, timeout=REQUEST_DEADLINE_S) as c:
+            while not self._stop.is_set():
+                for path in ("/api/v1/jobs", "/readyz", "/healthz"):
+                    t0 = time.monotonic()
+                    try:
+                        r = c.get(path)
+                    except httpx.HTTPError as exc:
+                        self.failures.append(f"{path}: {type(exc).__name__}: {exc}")
+                        continue
+                    took = time.monotonic() - t0
+                    self.answers.append(
+                        (path, r.status_code, took, r.headers.get("retry-after"), r.text[:300])
+                    )
+                self._stop.wait(0.1)
+
+
+def check_jobs(store: JobStore, ids: list[str]) -> None:
+    for job_id in ids:
+        job = store.get_job(job_id)
+        assert job.state == "completed", (job_id, job.state, job.reason, job.error)
+        events = store.events(job_id)
+        finished = [e.step_id for e in events if isinstance(e, StepFinished) and e.ok]
+        assert len(finished) == len(set(finished)), f"{job_id}: a step finished twice"
+        assert len(finished) == job.steps_total, (job_id, len(finished), job.steps_total)
+        rows = [s.step_id for s in store.steps(job_id) if s.ok]
+        assert sorted(rows) == sorted(finished), f"{job_id}: steps rows differ from events"
+        states = [e.state for e in events if isinstance(e, JobStateChanged)]
+        assert states[0] == "running", states
+        assert states[-1] == "completed", states
+
+
+def run_fault(
+    server: PgServer, tmp_path: Path, fault: Callable[[PgServer], None], *, down: bool
+) -> ApiProbe:
+    url = server.new_database()
+    tower = (PLANS / "tower.yaml").read_text()
+    workers = Workers(url, tmp_path)
+    settings = Settings(store=url, data_dir=tmp_path / "api", record=False)
+    try:
+        with open_store(url) as store, BackgroundServer(settings) as api:
+            jobs = [submit(store, tower, "tower.yaml", None) for _ in range(2)]
+            jobs += [submit(store, TWO, "two.yaml", None) for _ in range(4)]
+            ids = [j.id for j in jobs]
+            procs = [workers.start("a"), workers.start("b")]
+            # both workers mid-job (a tower each, some steps in)
+            wait(store, ids[0], lambda j: j.cursor >= 3, "3 steps in")
+            wait(store, ids[1], lambda j: j.cursor >= 3, "3 steps in")
+            with ApiProbe(api.url) as probe:
+                time.sleep(0.5)
+                fault(server)
+                for job_id in ids:
+                    wait(store, job_id, lambda j: j.state in TERMINAL, "finished", 300)
+                time.sleep(0.5)
+            check_jobs(store, ids)
+            held = [
+                e.reason
+                for job_id in ids
+                for e in store.events(job_id)
+                if isinstance(e, JobStateChanged) and e.state == "paused"
+            ]
+            if down:  # the running jobs waited at a safe point, saying why
+                assert any("store is unreachable" in (r or "") for r in held), held
+            for proc in procs:
+                assert proc.poll() is None, proc.communicate()
+            cells = {c.name: c for c in store.cells()}
+            assert set(cells) == {"a", "b"}
+    finally:
+        workers.stop_all()
+    assert not probe.failures, probe.failures[:5]
+    if down:
+        unavailable = [a for a in probe.answers if a[1] == 503]
+        assert unavailable, "no 503 while the store was down"
+        for path, _status, _took, retry_after, text in unavailable:
+            assert path != "/healthz", "the process is alive: /healthz stays 200"
+            assert retry_after is not None, (path, text)
+            assert "store" in text, text
+        assert {a[1] for a in probe.answers if a[0] == "/healthz"} == {200}
+    assert {a[1] for a in probe.answers} <= {200, 503}, {a[:2] for a in probe.answers}
+    took = sorted(a[2] for a in probe.answers)
+    print(f"API answers: {len(took)}, median {took[len(took) // 2]:.3f} s, max {took[-1]:.3f} s")
+    return probe
+
+
+def test_a_fast_restart_mid_job(server: PgServer, tmp_path: Path) -> None:
+    run_fault(server, tmp_path, PgServer.restart_fast, down=False)
+
+
+def test_the_store_stopped_for_ten_seconds_mid_job(server: PgServer, tmp_path: Path) -> None:
+    def stop_for_a_while(pg: PgServer) -> None:
+        pg.halt()
+        time.sleep(10)
+        pg.resume()
+
+    run_fault(server, tmp_path, stop_for_a_while, down=True)
+
+
+def test_every_connection_terminated_mid_job(server: PgServer, tmp_path: Path) -> None:
+    def cut(pg: PgServer) -> None:
+        assert pg.terminate_all() > 0
+
+    run_fault(server, tmp_path, cut, down=False)
