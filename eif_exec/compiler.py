@@ -48,6 +48,18 @@ class Slot:
     rot: int
     knob_yaw: float | None = None
     """A 1x1's slot: the tool yaw that engages its knob there (``single_knob_side``)."""
+    station: bool = False
+    """Refilled after every pick (a dispenser): never used up, never stacked on."""
+
+
+def listed_slots(stock: Stock) -> list[Slot]:
+    """The plan's stock slots (ids ``s1``... where none is given), then its stations
+    (``t1``...); empty for a stock the compiler lays out itself."""
+    return [
+        Slot(s.id or f"{prefix}{i + 1}", brick_type(s.type), *s.at, s.rot, station=station)
+        for station, prefix, given in ((False, "s", stock.slots), (True, "t", stock.stations))
+        for i, s in enumerate(given or [])
+    ]
 
 
 def compile_plan(
@@ -86,17 +98,26 @@ def layout(rp: ResolvedPlan, view: PeekView = SHIPPED_VIEW) -> tuple[list[Site],
 
 
 def _slots_on_plate(rp: ResolvedPlan) -> None:
-    """Every listed stock slot lies wholly on the storage plate, layer 1 or above: the
-    plate's studs are what holds a brick there (the simulated cell's contact model, as a
-    real plate, has nothing to press a brick against beyond them)."""
+    """Every listed stock slot and station lies wholly on the storage plate, layer 1 or
+    above, on studs of its own: the plate's studs are what holds a brick there (the
+    simulated cell's contact model, as a real plate, has nothing to press a brick against
+    beyond them)."""
     width, height = rp.stock.studs
     issues: list[SourceIssue] = []
-    for i, s in enumerate(rp.stock.slots or []):
-        cells = brick_type(s.type).footprint(s.at[0], s.at[1], s.rot)
+    given = [("slots", i) for i in range(len(rp.stock.slots or []))]
+    given += [("stations", i) for i in range(len(rp.stock.stations or []))]
+    taken: dict[tuple[int, int, int], Slot] = {}
+    for s, (key, i) in zip(listed_slots(rp.stock), given, strict=True):
+        cells = s.type.footprint(s.x, s.y, s.rot)
         x0, x1 = min(c[0] for c in cells), max(c[0] for c in cells)
         y0, y1 = min(c[1] for c in cells), max(c[1] for c in cells)
-        name = f"stock slot {s.id or f's{i + 1}'} ({s.type} at {list(s.at)})"
-        pos = rp.source.value(("stock", "slots", i))
+        kind = "stock station" if s.station else "stock slot"
+        name = f"{kind} {s.id} ({s.type.name} at {[s.x, s.y, s.layer]})"
+        pos = rp.source.value(("stock", key, i))
+        clash = sorted({taken[(*c, s.layer)].id for c in cells if (*c, s.layer) in taken})
+        if clash:  # both full at the start (assembly), or both filled (disassembly)
+            issues.append(SourceIssue(pos, f"{name}: overlaps {', '.join(clash)}"))
+        taken.update({(*c, s.layer): s for c in cells})
         if x0 < 0 or y0 < 0 or x1 >= width or y1 >= height:
             issues.append(
                 SourceIssue(
@@ -106,8 +127,8 @@ def _slots_on_plate(rp: ResolvedPlan) -> None:
                     "(a larger plate is stock.studs)",
                 )
             )
-        if s.at[2] < 1:
-            issues.append(SourceIssue(pos, f"{name}: layer {s.at[2]} is below the plate"))
+        if s.layer < 1:
+            issues.append(SourceIssue(pos, f"{name}: layer {s.layer} is below the plate"))
     if issues:
         raise PlanError(issues)
 
@@ -115,11 +136,7 @@ def _slots_on_plate(rp: ResolvedPlan) -> None:
 def _slot_sides(stock: Stock, slots: Sequence[Slot], at: SourcePos) -> None:
     """Give each 1x1 slot the tool yaw that engages its knob with room beside it for the
     tool's other half: no stock slot, full or not, on the stud there at its layer or above."""
-    every = (
-        slots
-        if stock.slots is None
-        else [Slot("", brick_type(s.type), s.at[0], s.at[1], s.at[2], s.rot) for s in stock.slots]
-    )
+    every = listed_slots(stock) or slots
     top: dict[Cell, int] = {}
     for o in every:
         for c in o.type.footprint(o.x, o.y, o.rot):
@@ -209,13 +226,10 @@ def assign_slots(
     Without explicit slots the bricks are laid out on the storage plate in program order,
     in columns, ``stock.gap`` studs apart.
     """
-    if stock.slots is None:
+    if stock.slots is None and stock.stations is None:
         return _auto_slots(stock, bricks, at)
-    slots = [
-        Slot(s.id or f"s{i + 1}", brick_type(s.type), s.at[0], s.at[1], s.at[2], s.rot)
-        for i, s in enumerate(stock.slots)
-    ]
-    stack = _SlotStack(slots, full=not filling)
+    slots = listed_slots(stock)
+    stack = _SlotStack([s for s in slots if not s.station], full=not filling)
     by_id = {s.id: s for s in slots}
     pools: dict[str, list[Slot]] = {}
     for slot in slots:
@@ -272,7 +286,9 @@ class _SlotStack:
             self.below[s.id] = [o for o in others.values() if o.layer == s.layer - 1]
 
     def blocked(self, s: Slot) -> str | None:
-        """Why ``s`` cannot be used now, or None."""
+        """Why ``s`` cannot be used now, or None (a station: never)."""
+        if s.station:
+            return None
         if s.id in self.used:
             return f"stock slot {s.id} is used twice"
         over = [o.id for o in self.above[s.id] if o.id in self.full]
@@ -287,6 +303,8 @@ class _SlotStack:
         return None
 
     def toggle(self, s: Slot) -> None:
+        if s.station:
+            return
         self.used.add(s.id)
         if self.full_at_start:
             self.full.discard(s.id)

@@ -14,7 +14,8 @@ the plan's ``meta.lab_layer_offset`` so export writes the original z again.
 
 ``env_setup*.json`` gives the plates (metres and radians, pose of the plate's centre) and
 the stock bricks ``b{brick_id}_{seq}``; a task brick picks the slot named by its
-``brick_id`` and ``brick_seq``.
+``brick_id`` and ``brick_seq``, else any slot or station of its shape. ``b{brick_id}_station{k}``
+is a station, a dispenser refilled as it is used: the plan's ``stock.stations``.
 """
 
 from __future__ import annotations
@@ -127,6 +128,7 @@ def _env_header(src: LabSource, shapes: SHAPES) -> dict[str, Any]:
             pose, studs = _plate_pose(data[plate], smap.key((plate,)))
             header[key] = {"studs": list(studs), "pose": pose.model_dump()}
     slots: list[dict[str, Any]] = []
+    stations: list[dict[str, Any]] = []
     issues: list[SourceIssue] = []
     for name, entry in data.items():
         if not name.startswith("b"):
@@ -144,10 +146,13 @@ def _env_header(src: LabSource, shapes: SHAPES) -> dict[str, Any]:
                 )
             )
             continue
-        slots.append({"id": name, "type": t.name, "at": at, "rot": rot})
+        station = name.split("_", 1)[-1].startswith("station")
+        (stations if station else slots).append({"id": name, "type": t.name, "at": at, "rot": rot})
     if issues:
         raise PlanError(issues)
     header.setdefault("stock", {})["slots"] = slots
+    if stations:
+        header["stock"]["stations"] = stations
     return header
 
 

@@ -68,8 +68,9 @@ class StockSlot(StrictModel):
 class Stock(StrictModel):
     """Where bricks are picked from (assembly) or put down (disassembly).
 
-    Without ``slots`` the compiler lays the plan's bricks out on the storage plate itself,
-    column by column, ``gap`` studs apart.
+    Without ``slots`` or ``stations`` the compiler lays the plan's bricks out on the storage
+    plate itself, column by column, ``gap`` studs apart. A slot holds one brick; a station
+    is refilled after every pick, so any number of bricks of its type come from it.
     """
 
     studs: tuple[Studs, Studs] = (32, 32)
@@ -79,6 +80,11 @@ class Stock(StrictModel):
     )
     gap: Annotated[int, Field(ge=0, le=16)] = 2
     slots: list[StockSlot] | None = None
+    stations: list[StockSlot] | None = Field(
+        default=None,
+        description="places refilled as they are used (dispensers, the lab's stations): a "
+        "brick of its type is picked from a station again and again",
+    )
 
 
 class Defaults(StrictModel):

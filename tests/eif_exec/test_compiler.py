@@ -170,6 +170,27 @@ def test_a_stock_slot_off_the_storage_plate_is_rejected_at_its_line() -> None:
     assert [s.slot for s in compile_text(larger).steps if s.kind == "pick"] == ["far"]
 
 
+def test_stations_feed_any_number_of_bricks_after_the_slots() -> None:
+    base = textwrap.dedent("""\
+        version: 1
+        stock:
+          slots: [{id: one, type: 2x4, at: [0, 0, 1]}]
+          stations:
+            - {id: feed, type: 2x4, at: [4, 0, 1]}
+            - {type: 1x2, at: [8, 0, 1]}
+        bricks:
+        """)
+    bricks = "".join(f"  - {{type: 2x4, at: [{x}, 0, 1]}}\n" for x in (0, 2, 4, 6))
+    program = compile_text(base + bricks + "  - {type: 1x2, at: [8, 0, 1], stock: t2}\n")
+    picks = [s.slot for s in program.steps if s.kind == "pick"]
+    assert picks == ["one", "feed", "feed", "feed", "t2"]
+    with pytest.raises(PlanError) as info:
+        compile_text(base.replace("at: [8, 0, 1]}", "at: [5, 2, 1]}") + bricks)
+    (issue,) = info.value.issues
+    assert issue.pos.line == 6
+    assert issue.message == "stock station t2 (1x2 at [5, 2, 1]): overlaps feed"
+
+
 def _site_path_mm(program: Program) -> float:
     places = [s.target for s in program.steps if s.kind == "place"]
     return sum(math.dist((a.x_mm, a.y_mm), (b.x_mm, b.y_mm)) for a, b in itertools.pairwise(places))

@@ -151,3 +151,28 @@ def test_apex_mr_fields_are_kept_and_a_brick_pressed_up_from_below_is_rejected(
     assert issue.pos.line == 5
     assert issue.message.startswith("brick b4 (2x4 at [0, 6, 2]): hangs from b3 (line 4) above it")
     assert "pressing up from below" in issue.message
+
+
+def test_stations_are_picked_from_again_and_again(tmp_path: Path) -> None:
+    """A 258-brick task fed by two stations (the lab's ``b2_station1``): every brick comes
+    from a station, where read as one brick each it was 'no usable stock slot left'."""
+    cells = [(x, y) for y in range(0, 48, 4) for x in range(0, 48, 2)][:258]
+    task = {
+        str(n): {"x": x, "y": y, "z": 1, "brick_id": 2, "ori": 0, "brick_seq": n}
+        for n, (x, y) in enumerate(cells, start=1)
+    }
+    (tmp_path / "big.json").write_text(json.dumps(task, indent=1))
+    plate = {"x": 0.4, "y": 0.0, "z": 0.19, "roll": 0, "pitch": 0, "yaw": 0}
+    env = {
+        "assemble_plate": {**plate, "width": 48, "height": 48},
+        "storage_plate": {**plate, "y": -0.3, "width": 32, "height": 32},
+        "b2_station1": {"x": 0, "y": 0, "z": 1, "ori": 0},
+        "b2_station2": {"x": 4, "y": 0, "z": 1, "ori": 0},
+    }
+    (tmp_path / "env_setup_big.json").write_text(json.dumps(env, indent=1))
+    rp = load_file(str(tmp_path / "big.json"))
+    assert rp.stock.slots == []
+    assert [s.id for s in rp.stock.stations or []] == ["b2_station1", "b2_station2"]
+    picks = [s.slot for s in compile_plan(rp).steps if s.kind == "pick"]
+    assert len(picks) == 258
+    assert set(picks) == {"b2_station1"}  # the first station of the type, every time
