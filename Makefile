@@ -6,10 +6,10 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 LOCK := requirements/dev.lock
 TRAIN_LOCK := requirements/train.lock
-# `make test-latest`: the newest Python on this machine (3.13 here) with the newest releases
+# `make test-latest`: the newest Python pyproject.toml allows on this machine (3.13 here) with the newest releases
 # pyproject.toml allows, in a venv of its own
 LATEST_VENV ?= .venv-latest
-LATEST_PYTHON ?= $(shell for v in 3.14 3.13 3.12; do \
+LATEST_PYTHON ?= $(shell for v in 3.13 3.12; do \
 	for p in $$(command -v python$$v) $$(pyenv root 2>/dev/null)/versions/$$v*/bin/python$$v; do \
 	[ -x "$$p" ] && "$$p" -c '' 2>/dev/null && echo "$$p" && exit 0; done; done; echo python3)
 # uv comes with the dev install; UV=... names another (the first lock was written so)
