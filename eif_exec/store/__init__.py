@@ -6,6 +6,7 @@ use) the shared one; ``open_store`` picks by URL."""
 from pathlib import Path
 
 from eif_exec.store.base import (
+    CellHeldError,
     CellRecord,
     DefectNotFoundError,
     DefectRecord,
@@ -13,6 +14,7 @@ from eif_exec.store.base import (
     JobNotFoundError,
     JobRecord,
     JobStore,
+    LeaseLostError,
     NotFoundError,
     NotQueuedError,
     PlanSource,
@@ -47,6 +49,7 @@ def open_store(where: str | Path) -> JobStore:
 
 
 __all__ = [
+    "CellHeldError",
     "CellRecord",
     "DefectNotFoundError",
     "DefectRecord",
@@ -54,6 +57,7 @@ __all__ = [
     "JobNotFoundError",
     "JobRecord",
     "JobStore",
+    "LeaseLostError",
     "NotFoundError",
     "NotQueuedError",
     "PlanSource",

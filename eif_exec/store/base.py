@@ -74,6 +74,15 @@ class StoreUnavailableError(StoreError):
         self.maybe_committed = maybe_committed
 
 
+class CellHeldError(StoreError):
+    """Another worker holds the cell's lease (and renews it): this one may not drive it."""
+
+
+class LeaseLostError(StoreError):
+    """A worker's write of a job's progress refused: its lease on the cell has expired or
+    passed to another worker (the fencing token no longer matches). Nothing written."""
+
+
 class NotFoundError(StoreError):
     """No record with that id."""
 
@@ -366,6 +375,38 @@ class JobStore(ABC):
         """Hold the cell ``name`` for this process's worker until the returned function is
         called (or the process ends, however it ends): ``StoreBusyError`` if another worker
         holds it. One worker per cell is what makes a stale claim safe to take over."""
+
+    @abstractmethod
+    def acquire_cell(self, name: str, worker: str, lease_s: float) -> int:
+        """Take the lease of cell ``name`` for ``worker`` (until ``lease_s`` from now, by the
+        database's clock) and return its new fencing token (one more than the last):
+        ``CellHeldError`` while another worker's lease has not expired."""
+
+    @abstractmethod
+    def renew_cell(
+        self, name: str, worker: str, token: int, lease_s: float, state: str, job_id: str | None
+    ) -> bool:
+        """The heartbeat of a lease holder: extend it by ``lease_s`` and record ``state`` and
+        ``job_id``; False (nothing written) if the lease has expired or is another's."""
+
+    @abstractmethod
+    def release_cell(self, name: str, token: int) -> None:
+        """End the lease now (a worker stopping): the cell shows ``stopped``."""
+
+    @abstractmethod
+    def rescue_orphans(self) -> list[str]:
+        """Jobs whose cell's lease has expired: a running or paused one becomes
+        ``interrupted`` (with its event), a claimed but unstarted one for any cell goes back
+        to the queue unclaimed. The ids interrupted. Anyone may call it (API, workers)."""
+
+    @abstractmethod
+    def take_resumes(self, cell: str) -> list[str]:
+        """The interrupted jobs of ``cell`` with a ``resume`` request, the requests cleared."""
+
+    def set_fence(self, cell: str | None, token: int = 0) -> None:
+        """From now on, ``persist`` writes only while ``cell``'s lease has ``token`` and has
+        not expired (``LeaseLostError`` otherwise); ``None``: no check (one process)."""
+        raise NotImplementedError
 
     def listen(
         self, on_event: Callable[[str, int], None], on_queue: Callable[[str], None] | None = None

@@ -51,7 +51,7 @@ from eif_exec.store.sql import Cursor, SqlStore, sql_file
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 APPLICATION = "eif-exec"
 EVENTS_CHANNEL = "eif_events"
 QUEUE_CHANNEL = "eif_queue"
@@ -138,6 +138,7 @@ class PostgresStore(SqlStore):
     reads_may_block = True  # a round trip to a server
 
     SCHEMA_VERSION = SCHEMA_VERSION
+    NOW_NS = "CAST(EXTRACT(EPOCH FROM clock_timestamp()) * 1000000000 AS BIGINT)"
     MIGRATION = "postgres_migrate_{}.sql"
     ROW_LOCK = " FOR UPDATE"
     CLAIM_LOCK = " FOR UPDATE SKIP LOCKED"

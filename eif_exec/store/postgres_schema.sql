@@ -1,4 +1,4 @@
--- The PostgreSQL job store's schema at version 1 (eif_schema.version, SCHEMA_VERSION in
+-- The PostgreSQL job store's schema at version 2 (eif_schema.version, SCHEMA_VERSION in
 -- postgres.py), run once, in one transaction, to create a new store. The tables are those
 -- of schema.sql (SQLite's, at its version 2) with PostgreSQL's types: docs/store.md.
 --
@@ -122,5 +122,7 @@ CREATE TABLE cells (
     state        TEXT NOT NULL,
     job_id       TEXT,
     started_ns   BIGINT NOT NULL,
-    last_seen_ns BIGINT NOT NULL
+    last_seen_ns BIGINT NOT NULL,
+    lease_until_ns BIGINT NOT NULL DEFAULT 0,
+    token        BIGINT NOT NULL DEFAULT 0
 );

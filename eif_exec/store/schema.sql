@@ -119,5 +119,7 @@ CREATE TABLE IF NOT EXISTS cells (
     state        TEXT NOT NULL,
     job_id       TEXT,
     started_ns   INTEGER NOT NULL,
-    last_seen_ns INTEGER NOT NULL
+    last_seen_ns INTEGER NOT NULL,
+    lease_until_ns INTEGER NOT NULL DEFAULT 0,
+    token        INTEGER NOT NULL DEFAULT 0
 )

@@ -38,6 +38,7 @@ from eif_exec.events import (
 from eif_exec.program import Program, program_from_json, program_json
 from eif_exec.store.base import (
     JOB_STATES,
+    CellHeldError,
     CellRecord,
     ControlVerb,
     DefectNotFoundError,
@@ -46,6 +47,7 @@ from eif_exec.store.base import (
     JobNotFoundError,
     JobRecord,
     JobStore,
+    LeaseLostError,
     NotQueuedError,
     PlanSource,
     ResumePoint,
@@ -117,6 +119,8 @@ class SqlStore(JobStore):
     """The column that orders rows as they were inserted (ties of ``created_ns``, ``t_ns``)."""
     PLACED_OK: ClassVar[str]
     """``steps.ok`` is true, spelled as the ``steps_placed`` index's WHERE has it."""
+    NOW_NS: ClassVar[str]
+    """The database's clock in ns since the epoch, as an SQL expression (leases)."""
     INTEGRITY_ERROR: ClassVar[type[Exception]]
     """What the driver raises for a violated constraint."""
 
@@ -416,6 +420,86 @@ class SqlStore(JobStore):
                 (name, worker, state, job_id, t, t),
             )
 
+    def acquire_cell(self, name: str, worker: str, lease_s: float) -> int:
+        t = now_ns()
+        with self._write() as c:
+            c.execute(
+                "INSERT INTO cells (name, worker, state, job_id, started_ns, last_seen_ns)"
+                " VALUES (?, ?, 'stopped', NULL, ?, ?) ON CONFLICT (name) DO NOTHING",
+                (name, worker, t, t),
+            )
+            holder, token, live, until = c.execute(
+                f"SELECT worker, token, lease_until_ns >= {self.NOW_NS}, lease_until_ns"
+                f" FROM cells WHERE name = ?{self.ROW_LOCK}",
+                (name,),
+            ).fetchone()
+            if live and holder != worker:
+                raise CellHeldError(
+                    f"{self._name}: cell {name!r} has a worker already ({holder}, its lease"
+                    f" renewed until {until})"
+                )
+            c.execute(
+                f"UPDATE cells SET worker = ?, state = 'idle', job_id = NULL, started_ns = ?,"
+                f" last_seen_ns = ?, lease_until_ns = {self.NOW_NS} + ?, token = ?"
+                " WHERE name = ?",
+                (worker, t, t, round(lease_s * 1e9), int(token) + 1, name),
+            )
+            return int(token) + 1
+
+    def renew_cell(
+        self, name: str, worker: str, token: int, lease_s: float, state: str, job_id: str | None
+    ) -> bool:
+        with self._write() as c:
+            cur = c.execute(
+                f"UPDATE cells SET lease_until_ns = {self.NOW_NS} + ?, last_seen_ns = ?,"
+                " state = ?, job_id = ? WHERE name = ? AND worker = ? AND token = ?"
+                f" AND lease_until_ns >= {self.NOW_NS}",
+                (round(lease_s * 1e9), now_ns(), state, job_id, name, worker, token),
+            )
+            return cur.rowcount == 1
+
+    def release_cell(self, name: str, token: int) -> None:
+        with self._write() as c:
+            c.execute(
+                "UPDATE cells SET lease_until_ns = 0, state = 'stopped', job_id = NULL,"
+                " last_seen_ns = ? WHERE name = ? AND token = ?",
+                (now_ns(), name, token),
+            )
+
+    def rescue_orphans(self) -> list[str]:
+        with self._write(queue=True) as c:
+            expired = f"SELECT name FROM cells WHERE lease_until_ns < {self.NOW_NS}"
+            rows = c.execute(
+                "SELECT j.id, j.state, j.cell, c.worker FROM jobs j JOIN cells c ON c.name ="
+                f" j.cell WHERE j.state IN ('running', 'paused') AND j.cell IN ({expired})"
+                f" ORDER BY j.created_ns{self.ROW_LOCK}"
+            ).fetchall()
+            for job_id, current, cell, worker in rows:
+                event = JobStateChanged(
+                    job_id=job_id, seq=self._last_seq(c, job_id) + 1, state="interrupted",
+                    previous=current,
+                    reason=f"orphaned: the lease of {worker} on cell {cell} expired",
+                )  # fmt: skip
+                self._apply_state(c, event, current, None)
+                self._insert_event(c, event)
+            c.execute(
+                "UPDATE jobs SET worker = NULL, cell = NULL, updated_ns = ? WHERE state ="
+                f" 'queued' AND worker IS NOT NULL AND for_cell IS NULL AND cell IN ({expired})",
+                (now_ns(),),
+            )
+            return [r[0] for r in rows]
+
+    def take_resumes(self, cell: str) -> list[str]:
+        with self._write() as c:
+            rows = c.execute(
+                "SELECT id FROM jobs WHERE state = 'interrupted' AND cell = ? AND control ="
+                f" 'resume' ORDER BY created_ns{self.ROW_LOCK}",
+                (cell,),
+            ).fetchall()
+            for (job_id,) in rows:
+                c.execute("UPDATE jobs SET control = NULL WHERE id = ?", (job_id,))
+            return [r[0] for r in rows]
+
     def cells(self) -> list[CellRecord]:
         with self._read() as c:
             rows = c.execute(
@@ -484,8 +568,29 @@ class SqlStore(JobStore):
             raise StoreError(f"job {event.job_id}: cannot store event {event.seq}: {e}") from e
         self._event_stored(c, event)
 
+    _fence: tuple[str, int] | None = None
+
+    def set_fence(self, cell: str | None, token: int = 0) -> None:
+        self._fence = None if cell is None else (cell, token)
+
+    def _check_fence(self, c: Cursor) -> None:
+        fence = self._fence
+        if fence is None:
+            return
+        row = c.execute(
+            f"SELECT token, lease_until_ns >= {self.NOW_NS} FROM cells WHERE name = ?",
+            (fence[0],),
+        ).fetchone()
+        if row is None or row[0] != fence[1] or not row[1]:
+            why = "passed to another worker" if row and row[0] != fence[1] else "expired"
+            raise LeaseLostError(
+                f"{self._name}: the lease of cell {fence[0]!r} (token {fence[1]}) has {why}:"
+                " not written"
+            )
+
     def persist(self, event: Event) -> None:
         with self._write(queue=isinstance(event, JobStateChanged)) as c:
+            self._check_fence(c)
             if isinstance(event, JobStateChanged):
                 current, pos, _ = self._state(c, event.job_id)
                 self._apply_state(c, event, current, pos)

@@ -37,7 +37,7 @@ from typing import Literal
 from eif_exec.store.base import SchemaVersionError, StoreBusyError, StoreError
 from eif_exec.store.sql import Cursor, SqlStore, sql_file
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 """``PRAGMA user_version`` of ``schema.sql``; bump it with a migration (``migrate_<n>.sql``)."""
 APPLICATION_ID = 0x45494645  # "EIFE": marks the file as an eif-exec store
 BUSY_SLACK_S = 0.01
@@ -68,6 +68,7 @@ class SqliteStore(SqlStore):
     query of a local file (~16 us for a job), fine on an event loop."""
 
     SCHEMA_VERSION = SCHEMA_VERSION
+    NOW_NS = "CAST((julianday('now') - 2440587.5) * 86400000000000.0 AS INTEGER)"
     MIGRATION = "migrate_{}.sql"
     ROW_LOCK = ""
     CLAIM_LOCK = ""

@@ -38,11 +38,13 @@ from eif_exec.events import (
 )
 from eif_exec.program import Program, StepKind, program_json
 from eif_exec.store import (
+    CellHeldError,
     DefectNotFoundError,
     IllegalTransitionError,
     JobNotFoundError,
     JobRecord,
     JobStore,
+    LeaseLostError,
     NotQueuedError,
     SchemaVersionError,
     SqliteStore,
@@ -390,6 +392,63 @@ def test_one_worker_holds_a_cell(location: str) -> None:
         b.lock_cell("right")()  # another cell is free
         release()
         b.lock_cell("left")()  # free again once released
+
+
+def test_a_cell_lease_is_one_workers_and_fences_its_writes(location: str, program: Program) -> None:
+    """The lease: refused to a second worker while live, taken over once expired (a new
+    token); the old holder's renewals and job writes are refused from then on."""
+    with open_store(location) as a, open_store(location) as b:
+        token = a.acquire_cell("left", "w1", lease_s=0.5)
+        with pytest.raises(CellHeldError, match="cell 'left' has a worker already"):
+            b.acquire_cell("left", "w2", lease_s=0.5)
+        assert a.renew_cell("left", "w1", token, 0.5, "idle", None)
+        job = new_job(a, program)
+        assert a.claim("left", "w1") is not None
+        a.set_fence("left", token)
+        a.persist(JobStateChanged(job_id=job.id, seq=1, state="running"))
+        assert b.rescue_orphans() == []  # the lease is live
+        deadline = time.monotonic() + 30
+        while True:  # the holder stops renewing: the lease expires
+            try:
+                taken = b.acquire_cell("left", "w2", lease_s=30)
+                break
+            except CellHeldError:
+                assert time.monotonic() < deadline, "the lease never expired"
+                time.sleep(0.05)
+        assert taken == token + 1
+        assert not a.renew_cell("left", "w1", token, 0.5, "idle", None)
+        with pytest.raises(LeaseLostError, match="passed to another worker"):
+            a.persist(LogLine(job_id=job.id, seq=2, message="too late"))
+        assert a.last_seq(job.id) == 1
+        assert b.get_job(job.id).state == "running"  # its cell's lease is w2's now, live
+        a.set_fence(None)
+
+
+def test_orphaned_jobs_are_rescued_once_their_cells_lease_expires(
+    location: str, program: Program
+) -> None:
+    with open_store(location) as worker, open_store(location) as api:
+        worker.acquire_cell("left", "w1", lease_s=0.3)
+        running, claimed, waiting = (new_job(worker, program) for _ in range(3))
+        worker.claim("left", "w1")
+        worker.persist(JobStateChanged(job_id=running.id, seq=1, state="running"))
+        worker.claim("left", "w1")
+        assert worker.get_job(claimed.id).worker == "w1"
+        deadline = time.monotonic() + 30
+        while not (rescued := api.rescue_orphans()):
+            assert time.monotonic() < deadline, "never rescued"
+            time.sleep(0.05)
+        assert rescued == [running.id]
+        job = api.get_job(running.id)
+        assert job.state == "interrupted"
+        assert "lease of w1 on cell left expired" in (job.reason or "")
+        assert api.get_job(claimed.id).worker is None  # back to the queue, for any cell
+        assert api.rescue_orphans() == []  # once
+        api.request_control(running.id, "resume")
+        assert api.take_resumes("right") == []
+        assert api.take_resumes("left") == [running.id]
+        assert api.take_resumes("left") == []
+        assert waiting.id in {j.id for j in api.queue()}
 
 
 def test_a_job_not_started_takes_a_program_compiled_for_its_cell(
@@ -758,7 +817,7 @@ def test_a_version_1_file_is_migrated_keeping_its_jobs(tmp_path: Path, program: 
         claimed = store.claim("sim", "w")
         assert claimed is None  # it is running: nothing queued
     with contextlib.closing(sqlite3.connect(path)) as raw:
-        assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 2
+        assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
 
 
 def test_the_schema_file_lists_the_states_and_kinds_of_the_events() -> None:
