@@ -61,6 +61,10 @@ train-env: $(VENV)/.installed
 demo: $(VENV)/.installed ## set up and run the main job: the house built in the simulated cell
 	$(VENV)/bin/eif-exec run plans/house.yaml --sim --calibration-error 1.5 --data eif-data
 
+# Every benchmark, one at a time, each writing docs/results/NAME.json, then the docs'
+# tables rendered from them (about an hour on 2 cores: README, Development). The soak and
+# the fault run are shortened here (20 and 5 jobs); their exit 1 on a failed check is
+# reported, not fatal, as the fleet's.
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_compile.py --repeat 5
 	$(PY) benchmarks/bench_import.py
@@ -68,14 +72,24 @@ bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_classical.py
 	$(PY) benchmarks/bench_onnx.py
 	$(PY) benchmarks/bench_sweep.py
+	$(PY) benchmarks/bench_robust.py
 	$(PY) benchmarks/bench_far.py
+	$(PY) benchmarks/render_compare.py
 	$(PY) benchmarks/bench_arm.py
 	$(PY) benchmarks/bench_tool.py
+	$(PY) benchmarks/bench_rtde_load.py
 	$(PY) benchmarks/bench_store.py
 	$(PY) benchmarks/bench_recorder.py
-	$(PY) benchmarks/bench_rtde_load.py
-	-$(PY) benchmarks/bench_soak.py --jobs 100
-	-$(PY) benchmarks/bench_faults.py --jobs 20 --seed 1
+	$(PY) benchmarks/bench_record_job.py
+	$(PY) benchmarks/bench_spanning.py
+	$(PY) benchmarks/bench_defects.py --jobs 12
+	$(PY) benchmarks/bench_learning.py
+	$(PY) benchmarks/bench_builds.py
+	$(PY) benchmarks/bench_api.py
+	-$(PY) benchmarks/bench_fleet.py
+	-$(PY) benchmarks/bench_soak.py --jobs 20
+	-$(PY) benchmarks/bench_faults.py --jobs 5 --seed 1
+	$(MAKE) docs
 
 # The figure tables in docs/*.md rendered from docs/results/*.json (the benchmarks write
 # them); tests/benchmarks/test_render_docs.py fails when a table is stale

@@ -123,7 +123,7 @@ class SimCell:
             physics=cfg.physics,
             seed=cfg.seed,
         )
-        self.world.restage(fresh.plates, fresh.bricks, fresh.seed)
+        self.world.restage(fresh.plates, fresh.bricks, fresh.seed, fresh.stations)
         if done:
             apply_progress(self.world, plan, done)
 

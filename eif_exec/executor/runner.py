@@ -304,7 +304,7 @@ class Job:
             raise
         except EifError as exc:
             outcome = Outcome(ok=False, error=str(exc), then="fail")
-        self.cursor = step.index + 1
+        self.cursor = step.index if outcome.again else step.index + 1
         self.bus.publish(StepFinished(
             job_id=self.job_id, step_id=step.id, index=step.index, step_kind=step.kind,
             brick=step.brick, ok=outcome.ok, iterations=outcome.iterations,
