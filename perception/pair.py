@@ -277,14 +277,25 @@ def _refitted(
     return again, refitted
 
 
-def _within(pair: PairPose, heights: tuple[float, float]) -> None:
-    """``PerceptionError`` for a pair measured outside the height range searched."""
-    near, far = heights
-    if not near <= pair.height_mm <= far:
-        raise PerceptionError(
-            f"no knob pair in view: the nearest pair puts the camera {pair.height_mm:.1f} mm "
+class PairOutOfRangeError(PerceptionError):
+    """A knob pair in view, but at a height outside the range searched: ``height_mm`` is
+    how far above its knob tops it puts the camera (an empty stock slot shows the knobs
+    under it, a brick's height farther than the brick's own)."""
+
+    def __init__(self, height_mm: float, heights: tuple[float, float]) -> None:
+        near, far = heights
+        super().__init__(
+            f"no knob pair in view: the nearest pair puts the camera {height_mm:.1f} mm "
             f"above its knob tops, outside {near:.1f}-{far:.1f} mm (pitch_range)"
         )
+        self.height_mm = height_mm
+
+
+def _within(pair: PairPose, heights: tuple[float, float]) -> None:
+    """``PairOutOfRangeError`` for a pair measured outside the height range searched."""
+    near, far = heights
+    if not near <= pair.height_mm <= far:
+        raise PairOutOfRangeError(pair.height_mm, heights)
 
 
 def _same_sides(

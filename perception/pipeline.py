@@ -18,7 +18,13 @@ from perception.frames import conform
 from perception.knob_fit import Knob, fit_knobs
 from perception.knob_pose import KnobPose, knob_pose
 from perception.overlay import draw, overlay
-from perception.pair import PAIR_SPACING_TOLERANCE, REFIT_BEYOND, PairPose, locate_pair
+from perception.pair import (
+    PAIR_SPACING_TOLERANCE,
+    REFIT_BEYOND,
+    PairOutOfRangeError,
+    PairPose,
+    locate_pair,
+)
 from perception.quality import Quality, pair_quality
 from perception.report import KnobCircle, MeasurementReport
 from perception.segment.base import Image, Mask, Segmenter
@@ -60,6 +66,8 @@ class Measurement:
     timings_ms: dict[str, float] = field(default_factory=dict)
     error: str | None = None
     masks: list[Mask] = field(default_factory=list, repr=False)
+    nearest_height_mm: float | None = None
+    """No pair within the heights searched, but one at this camera height (``error`` says)."""
 
     @property
     def target(self) -> PairPose | KnobPose | None:
@@ -187,6 +195,8 @@ class Perception:
                 m.quality = pair_quality(m.pair, m.masks, self.config)
         except PerceptionError as exc:
             m.error = str(exc)
+            if isinstance(exc, PairOutOfRangeError):
+                m.nearest_height_mm = exc.height_mm
         t3 = time.perf_counter()
         m.timings_ms = {"segment": (t1 - t0) * 1e3, "fit": (t2 - t1) * 1e3, "pair": (t3 - t2) * 1e3}
         if tilt:

@@ -9,16 +9,18 @@ is given.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
 from eif_exec.compiler import layout
+from eif_exec.core.errors import EifError
 from eif_exec.core.geometry import STUD_PITCH_MM, Pose
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
 from eif_exec.plan.model import Color
 from sim.eif_scene import BRICK_COLOURS, Bgr
 from sim.physics import PhysicsConfig
-from sim.world import Plate, World, WorldBrick
+from sim.world import Plate, Station, World, WorldBrick
 
 LDRAW_COLOURS: dict[int, str] = {
     0: "black",
@@ -92,14 +94,17 @@ def world_from_plan(
     stock_pose: Pose | None = None,
     physics: PhysicsConfig | None = None,
     seed: int = 0,
+    stock_held: Mapping[str, int] | None = None,
 ) -> World:
     """The world before ``rp`` runs: existing bricks placed, the bricks to place in stock
-    (assembly) or the stock empty (disassembly). ``board_pose``/``stock_pose`` are the
-    nominal poses (default: the plan's); both plates carry the same calibration error:
-    ``calibration_error_mm`` in the xy plane, ``calibration_z_mm`` up (the plates higher
-    than calibrated: the camera nearer the knobs at every peek, the press meeting them
-    sooner), ``calibration_yaw_deg`` turned about each plate's origin (counter-clockwise
-    seen from above)."""
+    (assembly) or the stock empty (disassembly). A station holds its bricks one at its
+    place, the rest in its queue; ``stock_held`` (slot or station id: bricks it holds)
+    leaves slots empty (0) and stations short, as an operator who did not fill them would.
+    ``board_pose``/``stock_pose`` are the nominal poses (default: the plan's); both plates
+    carry the same calibration error: ``calibration_error_mm`` in the xy plane,
+    ``calibration_z_mm`` up (the plates higher than calibrated: the camera nearer the knobs
+    at every peek, the press meeting them sooner), ``calibration_yaw_deg`` turned about
+    each plate's origin (counter-clockwise seen from above)."""
     rng = np.random.default_rng(seed)
     direction = (
         float(rng.uniform(0.0, 360.0)) if error_direction_deg is None else error_direction_deg
@@ -120,18 +125,36 @@ def world_from_plan(
     bricks = [
         _world_brick(b, "board", b.x, b.y, b.layer, b.rot, colour_bgr(b.color)) for b in rp.existing
     ]
+    stations: dict[str, Station] = {}
     if rp.mode == "assemble":
         sites, slots = layout(rp)
+        held = dict(stock_held or {})
         for site, slot in zip(sites, slots, strict=True):
             b = site.brick
-            bricks.append(
-                _world_brick(b, "stock", slot.x, slot.y, slot.layer, slot.rot, colour_bgr(b.color))
+            wb = _world_brick(b, "stock", slot.x, slot.y, slot.layer, slot.rot, colour_bgr(b.color))
+            if held.get(slot.id, 1) <= 0:
+                continue  # not loaded: this and (a station's) every later brick missing
+            if slot.id in held:
+                held[slot.id] -= 1
+            if not slot.station:
+                bricks.append(wb)
+            elif slot.id not in stations:
+                stations[slot.id] = Station(slot.id, wb.id)
+                bricks.append(wb)
+            else:
+                stations[slot.id].queue.append(wb)
+        unknown = sorted(set(held) - {s.id for s in slots})
+        if unknown:
+            raise EifError(
+                f"no stock slot or station {', '.join(unknown)} holds a brick of the plan "
+                f"(its slots: {', '.join(sorted({s.id for s in slots}))})"
             )
     return World(
         plates=plates,
         bricks=bricks,
         physics=physics or PhysicsConfig(),
         seed=int(rng.integers(0, 2**31)),
+        stations=list(stations.values()),
     )
 
 
@@ -145,6 +168,7 @@ def apply_progress(world: World, rp: ResolvedPlan, done: set[str]) -> None:
         placed, picked = f"{b.id}/place" in done, f"{b.id}/pick" in done
         if not (placed or picked):
             continue
+        world.dispense(b.id)  # out of its station, which refills (a slot's brick: no-op)
         wb = world.brick(b.id)
         if placed:
             if rp.mode == "assemble":

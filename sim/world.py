@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -167,6 +168,17 @@ class PressPeak:
 
 
 @dataclass
+class Station:
+    """A dispenser at one place on a plate (a plan's ``stock.stations``): ``at_place`` the
+    brick there now (None: empty), ``queue`` the bricks still in it, the first of which
+    takes the place when the one there is picked."""
+
+    id: str
+    at_place: str | None
+    queue: list[WorldBrick] = field(default_factory=list)
+
+
+@dataclass
 class World:
     """Ground truth of the simulated cell (see the module docstring)."""
 
@@ -181,6 +193,7 @@ class World:
     events: list[WorldEvent] = field(default_factory=list)
     presses: list[PressPeak] = field(default_factory=list)
     """Every finished press (see ``PressPeak``), in order; ``pressing`` is the one going on."""
+    stations: list[Station] = field(default_factory=list)
     pressing: PressPeak | None = None
     look: Look | None = None
     """How the camera's frames look (``sim.eif_look``: LED, gloss, ambient); None: the
@@ -286,6 +299,24 @@ class World:
             brick.plate = None
             brick.loose, brick.seated, brick.roll_deg, brick.pitch_deg = False, True, 0.0, 0.0
             self.held = Held(brick, mid_local_mm, rel_yaw_deg)
+            self._refill(brick.id)
+            self._reindex()
+
+    def _refill(self, brick_id: str) -> None:
+        """The station whose brick ``brick_id`` was puts its next one in its place."""
+        for station in self.stations:
+            if station.at_place == brick_id:
+                station.at_place = None
+                if station.queue:
+                    nxt = station.queue.pop(0)
+                    self.bricks.append(nxt)
+                    station.at_place = nxt.id
+
+    def dispense(self, brick_id: str) -> None:
+        """The station holding ``brick_id`` in its place lets it go and refills, as a pick
+        would, the brick staying where it is (a resumed job's bricks done before, in order)."""
+        with self.lock:
+            self._refill(brick_id)
             self._reindex()
 
     def set_down(self, brick: WorldBrick, plate: str, layer: int) -> None:
@@ -297,7 +328,11 @@ class World:
             self._reindex()
 
     def restage(
-        self, plates: dict[str, Plate], bricks: list[WorldBrick], seed: int | None = None
+        self,
+        plates: dict[str, Plate],
+        bricks: list[WorldBrick],
+        seed: int | None = None,
+        stations: Sequence[Station] = (),
     ) -> None:
         """Replace the plates and bricks in place (under the lock) and start over: nothing
         held, no events, no contact in progress, the physics' random stream reseeded with
@@ -306,6 +341,7 @@ class World:
         with self.lock:
             self.plates = dict(plates)
             self.bricks = list(bricks)
+            self.stations = list(stations)
             self.held = None
             self.events = []
             if seed is not None:

@@ -68,6 +68,16 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
     )
     sp.add_argument("--seed", type=int, default=0, help="--sim: seed of the physics and error")
     sp.add_argument(
+        "--stock-empty",
+        action="append",
+        default=[],
+        type=_stock_held,
+        metavar="SLOT[:N]",
+        help="--sim: the stock slot or station SLOT holds N bricks (default 0) when the job "
+        "starts, as if not loaded: its pick pauses the job with 'refill SLOT'; a resume "
+        "finds it refilled (repeatable)",
+    )
+    sp.add_argument(
         "--time-scale",
         type=float,
         default=SIM_TIME_SCALE,
@@ -307,6 +317,18 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
     return {"completed": 0, "paused": 3, "interrupted": 3}.get(record.state, 1)
 
 
+def _stock_held(text: str) -> tuple[str, int]:
+    """``SLOT`` or ``SLOT:N`` (``--stock-empty``)."""
+    slot, _, count = text.partition(":")
+    try:
+        held = int(count) if count else 0
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected SLOT or SLOT:N") from None
+    if not slot or held < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected SLOT or SLOT:N, N >= 0")
+    return slot, held
+
+
 def _lost_before_start(store: SqliteStore, job_id: str, exc: DeviceError) -> int:
     """A device failed before the job's first step (opening the cell, or the tool's LED):
     the job is still queued or interrupted, so say so and how to go on; exit 3."""
@@ -341,6 +363,7 @@ def _cell_source(args: argparse.Namespace, rp: ResolvedPlan, store: SqliteStore)
         calibration_z_mm=args.calibration_z,
         calibration_yaw_deg=args.calibration_yaw_deg,
         seed=args.seed,
+        stock_held=None if args.resume else dict(args.stock_empty),  # a resume: refilled
     )
     if args.resume:
         done = {s.step_id for s in store.steps(args.resume) if s.ok}

@@ -101,6 +101,11 @@ class DefectConfig(StrictModel):
     on_misplaced: Policy = "pause"
     on_pick_failed: Policy = "pause"
     on_place_failed: Policy = "pause"
+    on_stock_empty: Policy = Field(
+        default="pause",
+        description="a pick whose stock slot or station is empty (a pick_failed defect whose "
+        "message says which slot to refill; resume looks again)",
+    )
     max_represses: Annotated[int, Field(ge=0, le=5)] = 2
     pick_attempts: Annotated[int, Field(ge=1, le=5)] = Field(
         default=2, description="tries at a pick before it counts as failed"

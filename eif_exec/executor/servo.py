@@ -33,7 +33,13 @@ JPEG_QUALITY = 85
 
 
 class ServoError(PerceptionError):
-    """The servo loop could not see what it servos on (no knob pair in view)."""
+    """The servo loop could not see what it servos on (no knob pair in view).
+    ``nearest_height_mm``: a pair was in view at that camera height, outside the range
+    searched (``Measurement.nearest_height_mm``)."""
+
+    def __init__(self, message: str, nearest_height_mm: float | None = None) -> None:
+        super().__init__(message)
+        self.nearest_height_mm = nearest_height_mm
 
 
 @dataclass(frozen=True)
@@ -149,7 +155,7 @@ class Servo:
             look = self.look(step_id, knobs=knobs, spacing=spacing)
             m = look.measurement
             if look.target is None:
-                raise ServoError(f"{step_id}: {m.error}")
+                raise ServoError(f"{step_id}: {m.error}", m.nearest_height_mm)
             confidence = 1.0 if m.quality is None else m.quality.confidence
             if confidence >= cfg.min_confidence:
                 return look

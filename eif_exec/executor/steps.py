@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from eif_exec.core.bricks import brick_type
-from eif_exec.core.geometry import Pose, wrap_deg
+from eif_exec.core.geometry import BRICK_HEIGHT_MM, Pose, wrap_deg
 from eif_exec.events import CalibrationUpdated, DefectFound, EventBus, LogLine, Offset
 from eif_exec.executor.calibration import PlateEstimator, Sample
 from eif_exec.executor.cell import Cell
@@ -52,6 +52,8 @@ class Outcome:
     error: str | None = None
     then: Policy | None = None
     """A defect's policy that the job must act on (pause or fail) after this step."""
+    again: bool = False
+    """The step did nothing (an empty stock slot): when the job goes on, it runs again."""
 
 
 @dataclass(frozen=True)
@@ -259,13 +261,46 @@ class StepRunner:
             return first
         return combine_peeks(((p1.x_mm, p1.y_mm), first), ((p2.x_mm, p2.y_mm), second), at)
 
+    def _stock_empty(
+        self, step: Step, height_mm: float | None, look: Look | None
+    ) -> Outcome | None:
+        """A pick from stock whose knobs in view put the camera half a brick's height or more
+        farther than the brick's own knobs would: the ones under it, so the slot (or the
+        station) is empty. A ``pick_failed`` defect that says which slot to refill, acted
+        on by ``on_stock_empty`` (pause: resume looks again). None: not an empty slot."""
+        if step.target.frame != "stock" or step.slot is None or height_mm is None:
+            return None
+        lower = height_mm - self.peek_height_mm
+        if lower < 0.5 * BRICK_HEIGHT_MM:  # (a reading off the peek height reads a few mm long)
+            return None
+        policy = self.config.defects.on_stock_empty
+        defect = Defect(
+            "pick_failed",
+            f"refill stock slot {step.slot}: it is empty (the knobs in view are {lower:.1f} mm "
+            f"farther than a {step.brick_type}'s own would be: the ones under it)",
+            {"stock_empty": 1.0, "height_mm": height_mm},
+            look,
+        )
+        self._defect(step, defect, policy)
+        return Outcome(False, 0, None, None, defect.values, defect.message, policy, again=True)
+
     def pick(self, step: Step) -> Outcome:
         site_offset = self.site_offset(step.apply_offset, step.target.robot)
         cfg = self.config.defects
         out = Outcome()
         last: Look | None = None
         for attempt in range(1, cfg.pick_attempts + 1):
-            pose, result = self._align(step, site_offset)
+            try:
+                pose, result = self._align(step, site_offset)
+            except ServoError as exc:
+                empty = self._stock_empty(step, exc.nearest_height_mm, None)
+                if empty is None:
+                    raise
+                return empty
+            if result is not None and result.last.pair is not None:
+                empty = self._stock_empty(step, result.last.pair.height_mm, result.last)
+                if empty is not None:
+                    return empty
             out.iterations += result.iterations if result else 0
             out.offset = offset_between(self._view(step.target), pose)
             if attempt == 1 and step.target.frame == "stock" and site_offset is None:
