@@ -54,6 +54,29 @@ def _parser() -> argparse.ArgumentParser:
     _camera_argument(c)
     source_args(c)
 
+    st = sub.add_parser(
+        "stability",
+        help="the load on the studs at every step of a plan, pressed",
+        description="Analyse every intermediate structure of a plan in build order under "
+        "gravity and the press (docs/stability.md): per brick, whether the structure stands "
+        "(stable), whether its press needs a hold below (needs_support) and the highest stud "
+        "load as a share of its capacity (max_load). Also for a plan the checks reject: a "
+        "brick that cannot be placed says why. --json: one JSON object per brick a line. "
+        "Exit 1 if a step is unstable or needs support, or a brick cannot be placed.",
+    )
+    st.add_argument("plan", metavar="PLAN")
+    st.add_argument("--json", action="store_true", help="one JSON object per brick a line")
+    st.add_argument(
+        "--press-force", type=float, metavar="N", help="the press on a knob pair (default 15 N)"
+    )
+    st.add_argument(
+        "--stud-capacity",
+        type=float,
+        metavar="N",
+        help="one stud's clutch capacity (default: the calibrated 6.5 N)",
+    )
+    source_args(st)
+
     i = sub.add_parser(
         "import",
         help="convert a lab task, BrickGPT text or LDraw model into a YAML plan",
@@ -285,6 +308,30 @@ def format_program(program: Program) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _stability(args: argparse.Namespace, out: TextIO) -> int:
+    from dataclasses import replace
+
+    from eif_exec.plan.stability import StabilityModel, analyse_plan, format_stability
+
+    model = StabilityModel()
+    try:
+        if args.press_force is not None:
+            model = replace(model, press_force_n=args.press_force)
+        if args.stud_capacity is not None:
+            model = replace(model, stud_capacity_n=args.stud_capacity)
+    except ValueError as exc:
+        print(f"eif-exec stability: {exc}", file=sys.stderr)
+        return 2
+    rows = analyse_plan(_resolved(args, args.plan), model)
+    if args.json:
+        for r in rows:
+            out.write(json.dumps(r.as_row()) + "\n")
+    else:
+        out.write(format_stability(rows, model))
+    bad = any(r.error is not None or not r.stable or r.needs_support for r in rows)
+    return 1 if bad else 0
+
+
 def _loaded(args: argparse.Namespace, path: str) -> LoadedPlan:
     text = read_plan_text(path)
     return load_source(
@@ -355,6 +402,8 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         else:
             out.write(format_program(program))
         return 0
+    if args.command == "stability":
+        return _stability(args, out)
     if args.command == "import":
         loaded = _loaded(args, args.source)
         if not args.no_check:

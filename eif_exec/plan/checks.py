@@ -155,9 +155,12 @@ class _Checker:
         self.w, self.h = board_studs
         self.issues: list[SourceIssue] = []
         self.ids: dict[str, PlacedBrick] = {}
+        self.failed: dict[int, str] = {}
+        """Why each brick that failed did, by ``id()`` of the brick (ids may repeat)."""
 
     def fail(self, b: PlacedBrick, why: str) -> None:
         self.issues.append(SourceIssue(b.pos, f"{b.describe()}: {why}"))
+        self.failed.setdefault(id(b), why)
 
     def basic(self, b: PlacedBrick) -> bool:
         """Id, plate bounds, layer and grasp: the checks that need no neighbours."""
@@ -224,6 +227,31 @@ def check_assembly(
     ``in_view(n)``: whether the camera sees two knobs ``n`` studs apart at once from a peek
     over their midpoint (``PeekView.fits_pair``; the default: none more than a stud apart,
     the shipped camera), which decides a bridging brick's ``spanning_pair``."""
+    sites, c = _assembly(board_studs, existing, bricks, in_view)
+    if c.issues:
+        raise PlanError(c.issues)
+    return sites
+
+
+def assembly_report(
+    board_studs: tuple[int, int],
+    existing: Sequence[PlacedBrick],
+    bricks: Sequence[PlacedBrick],
+    in_view: Callable[[int], bool] = lambda spacing: False,
+) -> tuple[list[Site], dict[int, str]]:
+    """``check_assembly`` without raising: the sites of the bricks that can be placed, and
+    why each of the others cannot (keyed by ``id()`` of the brick); the existing structure's
+    problems are under the existing bricks."""
+    sites, c = _assembly(board_studs, existing, bricks, in_view)
+    return sites, c.failed
+
+
+def _assembly(
+    board_studs: tuple[int, int],
+    existing: Sequence[PlacedBrick],
+    bricks: Sequence[PlacedBrick],
+    in_view: Callable[[int], bool],
+) -> tuple[list[Site], _Checker]:
     c = _Checker(board_studs)
     world = _check_existing(c, existing)
     sites: list[Site] = []
@@ -258,9 +286,7 @@ def check_assembly(
         world.add(b)
     for b in floating:
         c.fail(b, _float_reason(b, world))
-    if c.issues:
-        raise PlanError(c.issues)
-    return sites
+    return sites, c
 
 
 def _peek_knobs(

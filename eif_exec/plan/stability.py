@@ -1,0 +1,507 @@
+"""Static stability of every intermediate structure of a plan, under gravity and the press.
+
+The force model is StableLego's (Liu et al., "StableLego: Stability Analysis of Block
+Stacking Assembly", RA-L 2024; ``intelligent-control-lab/StableLego``,
+``py_scripts/stabiliy_analysis.py``, the analysis BrickGPT runs): every brick is a rigid
+body in static equilibrium (force and torque balance), held by the forces at its stud
+connections: the lower brick (or the plate) pushes up on the upper one where they touch,
+without limit, and pulls it down at each stud, the stud's clutch, at most the stud's
+capacity. A structure stands if some distribution of those forces balances every brick
+with no clutch force above its capacity.
+
+Where we follow it and where we differ (``docs/stability.md``):
+
+* the loads are vertical (the bricks' weights and the tool's press, straight down), so
+  only the vertical force and the two tilting torques of each brick are balanced; the
+  horizontal knob and side forces StableLego also carries are left out, which can only
+  raise the loads found (a conservative simplification);
+* the push of a lower brick acts at the corners of the two bricks' overlap (its contact
+  face: the rectangle of studs they share), the clutch at the centre of each shared stud;
+  StableLego puts both on three or four points per stud, a quarter stud off its centre;
+* StableLego penalises imbalance in its objective and needs Gurobi (its complementarity
+  constraints make it a MIQCP); here equilibrium is exact and the program is a linear
+  program: minimise ``t``, the highest clutch force as a share of the capacity (push and
+  clutch at one point cancel, so their complementarity is not needed). HiGHS solves it
+  (``scipy.optimize.linprog(method="highs")``).
+
+Per step of the build order, with the brick being placed pressed at its engaged knob pair
+(``press_force_n``; a 1x1 at its knob, ``press_force_single_n``): ``max_load``, the ``t``
+of that structure under gravity and the press; ``stable``, whether it stands under
+gravity alone (``t <= 1``); ``needs_support``, whether the press needs a hold below
+(stable, but ``t > 1`` with the press). Disassembly: the structure before each removal,
+pressed where the tool engages the brick it removes; stable after the removal.
+
+The structures of a plan are prefixes of one ordering of the bricks, and every stud
+connection appears with the later of its two bricks: the constraint matrix is built once
+and each step solves a leading block of it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize, sparse
+
+from eif_exec.core.bricks import BrickType, Cell, to_board
+from eif_exec.core.errors import PlanError
+from eif_exec.plan.checks import Site, assembly_report, check_disassembly
+from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
+
+GRAVITY_M_S2 = 9.81
+
+STUD_CAPACITY_N = 6.5
+"""The most one stud's clutch holds against being pulled out, in newtons. Calibrated on the
+lab's support decisions (``benchmarks/bench_stability.py --calibrate``,
+``docs/stability.md``): with the 15 N press, every capacity from 5.63 N to 7.49 N gives
+the same decisions on the three tasks that carry them; this is their middle. StableLego's
+default is 100 g-force (0.98 N) per contact point, three or four points a stud (2.9 to
+3.9 N a stud): a gentler press than ours would need the lower figure."""
+
+PRESS_FORCE_N = 15.0
+"""The press on a knob pair (``MotionConfig.press_force_n``)."""
+
+PRESS_FORCE_SINGLE_N = 10.0
+"""The press on a single knob, a 1x1 (``MotionConfig.press_force_single_n``)."""
+
+MASS_G: dict[str, float] = {
+    "1x1": 0.45, "1x2": 0.80, "1x3": 1.15, "1x4": 1.50, "1x6": 2.30, "1x8": 3.08,
+    "1x10": 3.80, "1x12": 4.60, "1x16": 6.10, "2x2": 1.15, "2x3": 1.70, "2x4": 2.20,
+    "2x6": 3.28, "2x8": 4.40, "2x10": 5.40,
+}  # fmt: skip
+"""Brick masses in grams: the lab's ``lego_library.json`` where it lists the type (1x2, 1x4,
+1x6, 1x8, 2x4, 2x6), else about 0.37 g a stud for a 1-wide brick and 0.27 g for a 2-wide
+one, as those are. Gravity is three orders below the press: these only matter for tall
+overhangs standing alone."""
+
+
+@dataclass(frozen=True)
+class StabilityModel:
+    """The constants of the analysis (``docs/stability.md`` says where they come from)."""
+
+    stud_capacity_n: float = STUD_CAPACITY_N
+    press_force_n: float = PRESS_FORCE_N
+    press_force_single_n: float = PRESS_FORCE_SINGLE_N
+    gravity_m_s2: float = GRAVITY_M_S2
+
+    def __post_init__(self) -> None:
+        for name in ("stud_capacity_n", "press_force_n", "press_force_single_n"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number of newtons, not {value}")
+
+
+@dataclass(frozen=True)
+class StepStability:
+    """One step of the build order: the brick placed (or removed) and what its press does."""
+
+    brick: str
+    stable: bool
+    """The structure after this step stands under gravity alone."""
+    needs_support: bool
+    """The press on this brick needs a hold below (stable, but over capacity pressed)."""
+    max_load: float | None
+    """The highest stud clutch force under gravity and the press, as a share of the stud
+    capacity (None: the brick cannot be placed, ``error`` says why)."""
+    gravity_load: float | None = None
+    """The same under gravity alone."""
+    joint: tuple[str, str] | None = None
+    """The most loaded connection pressed: (upper brick, lower brick or ``plate``)."""
+    stud: tuple[int, int, int] | None = None
+    """Its most loaded stud: board x, y and the upper brick's layer."""
+    press: tuple[float, float] | None = None
+    """Where the tool presses, in studs on the board (a pair's midpoint, a knob's centre)."""
+    hold: tuple[int, int, int] | None = None
+    """Where a support would hold (needs_support): the stud of the lower brick of the most
+    loaded connection nearest the press, and that brick's layer: the pusher pushes up on
+    its underside there."""
+    error: str | None = None
+
+    def as_row(self) -> dict[str, object]:
+        """The row ``eif-exec stability --json`` prints."""
+        row: dict[str, object] = {
+            "brick": self.brick,
+            "stable": self.stable,
+            "needs_support": self.needs_support,
+            "max_load": None if self.max_load is None else round(self.max_load, 4),
+        }
+        if self.error is not None:
+            row["error"] = self.error
+            return row
+        row["gravity_load"] = None if self.gravity_load is None else round(self.gravity_load, 4)
+        if self.joint is not None:
+            row["joint"] = list(self.joint)
+        if self.stud is not None:
+            row["stud"] = list(self.stud)
+        if self.hold is not None:
+            row["hold"] = list(self.hold)
+        return row
+
+
+@dataclass(slots=True)
+class _Body:
+    brick: PlacedBrick
+    cx: float
+    cy: float
+    weight: float  # in stud capacities
+
+
+@dataclass
+class _System:
+    """The equilibrium rows of every brick and the force columns of every connection, for
+    the whole ordering; a structure of the first ``n`` bodies uses a leading block."""
+
+    bodies: list[_Body]
+    a_eq: sparse.csc_matrix
+    """Rows 3i..3i+2: brick i's vertical force, torque about y-parallel and x-parallel axes
+    through its centre. Column 0 is ``t``; then per connection its four push corners and
+    its clutch studs (in stud capacities)."""
+    body_cols: np.ndarray
+    """Columns in use once the first i+1 bodies stand."""
+    body_clutch: np.ndarray
+    """Clutch forces in use once the first i+1 bodies stand."""
+    clutch_col: np.ndarray
+    """The column of each clutch force."""
+    clutch_joint: list[tuple[int, int, Cell]] = field(default_factory=list)
+    """Per clutch force: upper body, lower body (-1: the plate), stud."""
+    below: list[list[tuple[int, float, float, float, float]]] = field(default_factory=list)
+    """Per body, its connections to bodies under it: (lower body or -1, x0, x1, y0, y1)."""
+
+
+def _system(bodies: list[_Body]) -> _System:
+    """Connections of each body to those before it (the later body of a connection owns it)."""
+    occ: dict[tuple[int, int, int], int] = {}
+    rows: list[int] = []
+    cols: list[int] = []
+    vals: list[float] = []
+    clutch_col: list[int] = []
+    clutch_joint: list[tuple[int, int, Cell]] = []
+    body_cols: list[int] = []
+    body_clutch: list[int] = []
+    below: list[list[tuple[int, float, float, float, float]]] = [[] for _ in bodies]
+    col = 1
+
+    def add(body: int, column: int, x: float, y: float, sign: float) -> None:
+        b = bodies[body]
+        rows.extend((3 * body, 3 * body + 1, 3 * body + 2))
+        cols.extend((column, column, column))
+        vals.extend((sign, sign * (x - b.cx), sign * (y - b.cy)))
+
+    for i, body in enumerate(bodies):
+        b = body.brick
+        for cell in b.cells:
+            occ[(*cell, b.layer)] = i
+        # this body's connections: to bodies before it, below it and above it
+        partners: dict[int, list[Cell]] = {}
+        for cell in b.cells:
+            for dl in (-1, 1):
+                j = occ.get((*cell, b.layer + dl))
+                if j is not None and j < i:
+                    partners.setdefault(j if dl < 0 else -2 - j, []).append(cell)
+            if b.layer == 1:
+                partners.setdefault(-1, []).append(cell)
+        for key, cells in partners.items():
+            if key <= -2:  # a body above this one, placed before it
+                upper, lower = -2 - key, i
+            else:
+                upper, lower = i, key
+            xs = [c[0] for c in cells]
+            ys = [c[1] for c in cells]
+            x0, x1, y0, y1 = min(xs), max(xs) + 1, min(ys), max(ys) + 1
+            below[upper].append((lower, x0, x1, y0, y1))
+            for x, y in ((x0, y0), (x1, y0), (x0, y1), (x1, y1)):
+                add(upper, col, x, y, 1.0)  # the lower one pushes the upper one up
+                if lower >= 0:
+                    add(lower, col, x, y, -1.0)
+                col += 1
+            for cx, cy in cells:
+                add(upper, col, cx + 0.5, cy + 0.5, -1.0)  # the clutch pulls it down
+                if lower >= 0:
+                    add(lower, col, cx + 0.5, cy + 0.5, 1.0)
+                clutch_col.append(col)
+                clutch_joint.append((upper, lower, (cx, cy)))
+                col += 1
+        body_cols.append(col)
+        body_clutch.append(len(clutch_col))
+    n = len(bodies)
+    a_eq = sparse.csc_matrix((vals, (rows, cols)), shape=(3 * n, col))
+    return _System(
+        bodies, a_eq, np.asarray(body_cols), np.asarray(body_clutch),
+        np.asarray(clutch_col, dtype=np.int64), clutch_joint, below,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class _Solution:
+    t: float
+    critical: int | None = None
+    """The clutch force whose capacity limits the structure most (the largest shadow price
+    of its bound), an index into ``clutch_joint``; None when no clutch force is needed."""
+
+
+def _solve(s: _System, n: int, press: tuple[int, float, float, float] | None) -> _Solution:
+    """The least highest clutch load of the first ``n`` bodies under gravity and ``press``
+    (body, x, y, force in capacities).
+
+    Solved as its gauge: the largest multiple ``lam`` of the loads that the connections
+    carry with every clutch force at most one capacity (bounds, not rows), ``t = 1/lam``:
+    the least highest load scales with the loads (the program is homogeneous)."""
+    cols = int(s.body_cols[n - 1])
+    b = np.zeros(3 * n)
+    for i in range(n):
+        b[3 * i] = s.bodies[i].weight  # A x = -loads: the weight pulls down
+    if press is not None:
+        i, x, y, f = press
+        body = s.bodies[i]
+        b[3 * i] += f
+        b[3 * i + 1] += f * (x - body.cx)
+        b[3 * i + 2] += f * (y - body.cy)
+    a_eq = sparse.hstack(
+        [sparse.csc_matrix(-b.reshape(-1, 1)), s.a_eq[: 3 * n, 1:cols]], format="csc"
+    )
+    c = np.zeros(cols)
+    c[0] = -1.0
+    upper = np.full(cols, np.inf)
+    upper[0] = LAMBDA_MAX
+    k = int(s.body_clutch[n - 1])
+    upper[s.clutch_col[:k]] = 1.0
+    res = optimize.linprog(
+        c, A_eq=a_eq, b_eq=np.zeros(3 * n), bounds=np.stack([np.zeros(cols), upper], 1),
+        method="highs",
+    )  # fmt: skip
+    if res.status != 0:
+        return _Solution(math.inf)
+    lam = float(res.x[0])
+    if lam <= 0:
+        return _Solution(math.inf)
+    if lam >= LAMBDA_MAX * (1 - 1e-9) or not k:
+        return _Solution(0.0)
+    prices = np.abs(np.asarray(res.upper.marginals)[s.clutch_col[:k]])
+    return _Solution(1.0 / lam, int(np.argmax(prices)))
+
+
+LAMBDA_MAX = 1e4
+"""Loads this many times the real ones carried within capacity count as needing no clutch
+(a load under 0.01 % of capacity: reported as 0)."""
+
+
+def _body(b: PlacedBrick, model: StabilityModel) -> _Body:
+    sx, sy = b.type.size(b.rot)
+    weight_n = MASS_G.get(b.type.name, 0.3 * sx * sy) / 1000 * model.gravity_m_s2
+    return _Body(b, b.x + sx / 2, b.y + sy / 2, weight_n / model.stud_capacity_n)
+
+
+def press_point(b: PlacedBrick, pair: int | None) -> tuple[float, float]:
+    """Where the tool presses on ``b``, in board studs: the midpoint of its engaged knob
+    pair, or (a 1x1) its knob's centre."""
+    if pair is None:
+        (x, y) = b.cells[0]
+        return (x + 0.5, y + 0.5)
+    cells = [to_board(c, b.x, b.y, b.rot) for c in b.type.pair_cells(pair)]
+    return (
+        sum(c[0] for c in cells) / len(cells) + 0.5,
+        sum(c[1] for c in cells) / len(cells) + 0.5,
+    )
+
+
+def press_force_n(t: BrickType, model: StabilityModel) -> float:
+    return model.press_force_single_n if t.pair_count == 0 else model.press_force_n
+
+
+class _Analysis:
+    """The steps of one ordering of bodies, each a structure of its first bodies.
+
+    A load that goes straight down through pushes alone (``_straight_down``) needs no
+    clutch, so it adds nothing to the least highest clutch load (the program's value is
+    subadditive in the loads and never rises as bricks are added): such a step solves no
+    program. ``gravity`` is the highest clutch load under gravity found so far, an upper
+    bound for the structure now; a brick whose weight does not go straight down solves it
+    again exactly."""
+
+    def __init__(self, bodies: list[_Body], model: StabilityModel) -> None:
+        self.model = model
+        self.s = _system(bodies)
+        self.gravity = 0.0
+        self.programs = 0
+        """Linear programs solved."""
+
+    def settle(self, n: int) -> None:
+        """The structure of the first ``n`` bodies under gravity, exactly (the start)."""
+        if n and any(not self._straight_down(i, *self._centre(i)) for i in range(n)):
+            self.gravity = self._solve(n, None).t
+
+    def _solve(self, n: int, press: tuple[int, float, float, float] | None) -> _Solution:
+        self.programs += 1
+        return _solve(self.s, n, press)
+
+    def _centre(self, i: int) -> tuple[float, float]:
+        b = self.s.bodies[i]
+        return (b.cx, b.cy)
+
+    def _straight_down(self, i: int, x: float, y: float) -> bool:
+        """A vertical load on body ``i`` at (x, y) reaches the plate through pushes alone:
+        (x, y) lies in a contact face under it, and so on down to the plate."""
+        for lower, x0, x1, y0, y1 in self.s.below[i]:
+            if x0 <= x <= x1 and y0 <= y <= y1 and (lower < 0 or self._straight_down(lower, x, y)):
+                return True
+        return False
+
+    def step(self, body: int, pair: int | None, pressed_n: int, after_n: int) -> StepStability:
+        """Press body ``body`` in the structure of the first ``pressed_n`` bodies; stability
+        of the first ``after_n`` (the structure once the step is done: ``pressed_n`` when
+        placing, one fewer when removing)."""
+        s, model = self.s, self.model
+        b = s.bodies[body].brick
+        px, py = press_point(b, pair)
+        force = press_force_n(b.type, model) / model.stud_capacity_n
+        if after_n < pressed_n:  # a removal: the structure after it, from scratch
+            self.gravity = self._solve(after_n, None).t if after_n else 0.0
+        elif not self._straight_down(body, *self._centre(body)):
+            self.gravity = self._solve(after_n, None).t
+        gravity = self.gravity
+        if self._straight_down(body, px, py):
+            pressed = _Solution(gravity)  # at most the gravity load: the press adds none
+        else:
+            pressed = self._solve(pressed_n, (body, px, py, force))
+        stable = gravity <= 1.0 + 1e-9
+        needs = stable and pressed.t > 1.0 + 1e-9
+        joint = stud = hold = None
+        if pressed.critical is not None:
+            upper, lower, (sx, sy) = s.clutch_joint[pressed.critical]
+            name = "plate" if lower < 0 else s.bodies[lower].brick.id
+            joint = (s.bodies[upper].brick.id, name)
+            stud = (sx, sy, s.bodies[upper].brick.layer)
+        if needs:
+            hold = self._hold(body, px, py)
+        return StepStability(b.id, stable, needs, pressed.t, gravity, joint, stud, (px, py), hold)
+
+    def _hold(self, body: int, px: float, py: float) -> tuple[int, int, int] | None:
+        """The stud under the pressed brick nearest the press, on the brick below it: a
+        pusher there takes the press on that brick's underside."""
+        s = self.s
+        best: tuple[float, tuple[int, int, int]] | None = None
+        for lower, x0, x1, y0, y1 in s.below[body]:
+            if lower < 0:
+                continue
+            for cx in range(int(x0), int(x1)):
+                for cy in range(int(y0), int(y1)):
+                    d = math.hypot(cx + 0.5 - px, cy + 0.5 - py)
+                    if best is None or d < best[0]:
+                        best = (d, (cx, cy, s.bodies[lower].brick.layer))
+        return None if best is None else best[1]
+
+
+def analyse_assembly(
+    existing: Sequence[PlacedBrick], sites: Sequence[Site], model: StabilityModel | None = None
+) -> list[StepStability]:
+    """Each site's step, in build order, onto ``existing``."""
+    model = model or StabilityModel()
+    bodies = [_body(b, model) for b in existing] + [_body(s.brick, model) for s in sites]
+    if not sites:
+        return []
+    a = _Analysis(bodies, model)
+    first = len(existing)
+    a.settle(first)
+    return [
+        a.step(first + i, site.grasp_pair, first + i + 1, first + i + 1)
+        for i, site in enumerate(sites)
+    ]
+
+
+def analyse_disassembly(
+    existing: Sequence[PlacedBrick], sites: Sequence[Site], model: StabilityModel | None = None
+) -> list[StepStability]:
+    """Each removal in order: the structure before it pressed where the tool engages the
+    brick, and the structure after it under gravity."""
+    model = model or StabilityModel()
+    removed = {id(s.brick) for s in sites}
+    by_id = {id(b): b for b in existing}
+    stays = [b for b in existing if id(b) not in removed]
+    # the structure before removal k is a prefix: what stays, then the removals reversed
+    order = stays + [by_id.get(id(s.brick), s.brick) for s in reversed(sites)]
+    if not sites:
+        return []
+    a = _Analysis([_body(b, model) for b in order], model)
+    total = len(order)
+    out = []
+    for k, site in enumerate(sites):
+        before = total - k
+        out.append(a.step(before - 1, site.grasp_pair, before, before - 1))
+    return out
+
+
+def analyse_plan(rp: ResolvedPlan, model: StabilityModel | None = None) -> list[StepStability]:
+    """Every brick of ``rp`` in build order (``order: auto`` sorted as the compiler sorts):
+    its step's stability, or (a brick the checks reject) why it cannot be placed."""
+    from eif_exec.compiler import _removals, auto_order
+
+    model = model or StabilityModel()
+    if rp.mode == "assemble":
+        bricks = auto_order(rp.bricks, top_down=False) if rp.order == "auto" else rp.bricks
+        sites, failed = assembly_report(rp.board.studs, rp.existing, bricks)
+        bad_existing = [b for b in rp.existing if id(b) in failed]
+        if bad_existing:  # no structure to build on: every brick says why
+            why = "the existing structure is rejected: " + "; ".join(
+                f"{b.describe()}: {failed[id(b)]}" for b in bad_existing[:3]
+            )
+            return [_rejected(b, why) for b in bricks]
+        rows = iter(analyse_assembly(rp.existing, sites, model))
+        return [_rejected(b, failed[id(b)]) if id(b) in failed else next(rows) for b in bricks]
+    try:
+        removals = _removals(rp)
+        if rp.order == "auto" or not rp.bricks:
+            from eif_exec.compiler import auto_order as order
+
+            removals = order(removals, top_down=True)
+        sites = check_disassembly(rp.board.studs, rp.existing, removals)
+    except PlanError as exc:
+        return [_rejected_issue(str(i)) for i in exc.issues]
+    return analyse_disassembly(rp.existing, sites, model)
+
+
+def _rejected(b: PlacedBrick, why: str) -> StepStability:
+    return StepStability(b.id, False, False, None, error=why)
+
+
+def _rejected_issue(message: str) -> StepStability:
+    """A disassembly's problem: the brick its message names."""
+    head = message.split(": ", 1)[-1]
+    brick = head.split(" ", 2)[1] if head.startswith("brick ") else "?"
+    return StepStability(brick, False, False, None, error=message)
+
+
+def format_stability(rows: Sequence[StepStability], model: StabilityModel) -> str:
+    """The steps as a table a person reads, with a summary line."""
+    head = (
+        f"{len(rows)} steps; stud capacity {model.stud_capacity_n:g} N, press "
+        f"{model.press_force_n:g} N (a 1x1: {model.press_force_single_n:g} N)"
+    )
+    table: list[tuple[str, ...]] = [("#", "brick", "stable", "support", "max load", "joint", "")]
+    for i, r in enumerate(rows, 1):
+        if r.error is not None:
+            table.append((str(i), r.brick, "-", "-", "-", "-", f"cannot be placed: {r.error}"))
+            continue
+        joint = f"{r.joint[0]} on {r.joint[1]}" if r.joint else ""
+        note = f"hold under stud {r.hold[0]},{r.hold[1]} layer {r.hold[2]}" if r.hold else ""
+        table.append(
+            (
+                str(i), r.brick, "yes" if r.stable else "NO", "NEEDS" if r.needs_support else "",
+                "-" if r.max_load is None else f"{r.max_load * 100:.0f} %", joint, note,
+            )
+        )  # fmt: skip
+    widths = [max(len(row[c]) for row in table) for c in range(len(table[0]))]
+    lines = [head, ""]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)).rstrip()
+              for row in table]  # fmt: skip
+    support = [r.brick for r in rows if r.needs_support]
+    unstable = [r.brick for r in rows if r.error is None and not r.stable]
+    rejected = [r.brick for r in rows if r.error is not None]
+    lines += [
+        "",
+        f"{len(support)} presses need support"
+        + (f" ({', '.join(support[:8])}{' ...' if len(support) > 8 else ''})" if support else "")
+        + f", {len(unstable)} steps unstable, {len(rejected)} bricks cannot be placed",
+    ]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,161 @@
+"""The stability analysis (``eif_exec.plan.stability``): hand-worked cantilevers, the
+straight-down shortcut against the full linear program, rejected plans, the command."""
+
+from __future__ import annotations
+
+import io
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+
+import eif_exec.plan.stability as stability
+from eif_exec.app.cli import main
+from eif_exec.plan.expand import ResolvedPlan, resolve
+from eif_exec.plan.loader import parse_plan
+from eif_exec.plan.stability import StabilityModel, analyse_plan
+from eif_exec.sources import load_file
+
+
+def _plan(body: str) -> ResolvedPlan:
+    text = "version: 1\nboard: {studs: [32, 32]}\n" + textwrap.dedent(body)
+    return resolve(parse_plan(text, "t.yaml"))
+
+
+# a 1x4 on a 1x4 column, two studs over its end; the next one two more out
+CORBEL = """\
+bricks:
+  - {id: base, type: 1x4, at: [4, 4, 1]}
+  - {id: over, type: 1x4, at: [4, 6, 2], grasp: end}
+"""
+
+
+def test_a_press_on_an_overhang_loads_the_studs_by_the_lever() -> None:
+    # "over" covers y 6..9 on base's y 6, 7; pressed at its end pair (y 8, 9: midpoint 9.0)
+    # it tips about y 8, the overlap's edge, lever 1 stud; the clutch holds at y 6.5 and
+    # 7.5 (arms 1.5 and 0.5): 15 N * 1 = p * (1.5 + 0.5), p = 7.5 N on each stud
+    rows = analyse_plan(_plan(CORBEL))
+    assert [r.brick for r in rows] == ["base", "over"]
+    assert rows[0].max_load == 0.0
+    assert rows[0].stable
+    assert not rows[0].needs_support
+    over = rows[1]
+    assert over.max_load == pytest.approx(7.5 / stability.STUD_CAPACITY_N, rel=1e-4)
+    assert over.stable
+    assert over.needs_support
+    assert over.joint == ("over", "base")
+    assert over.hold == (4, 7, 1)  # under the stud of base nearest the press
+    # a stronger stud holds it, a weaker press too; a press at the other end needs no clutch
+    assert not analyse_plan(_plan(CORBEL), StabilityModel(stud_capacity_n=8.0))[1].needs_support
+    assert not analyse_plan(_plan(CORBEL), StabilityModel(press_force_n=12.0))[1].needs_support
+    start = analyse_plan(_plan(CORBEL.replace("grasp: end", "grasp: start")))[1]
+    assert start.max_load == 0.0
+    assert not start.needs_support
+
+
+def test_a_wide_brick_on_four_studs_and_a_second_level_of_overhang() -> None:
+    # stairs: a 2x4 two studs over the end of a 2x4 column, pressed at its outer row
+    # (y 13.5), tips about y 15; clutch at 15.5 (two studs, arm 0.5) and 16.5 (two, 1.5):
+    # 15 N * 1.5 = 4 p, p = 5.625 N. The next one out presses 3.5 studs from y 15
+    plan = _plan("""\
+        bricks:
+          - {id: c1, type: 2x4, at: [2, 15, 1]}
+          - {id: s1, type: 2x4, at: [2, 13, 2]}
+          - {id: s2, type: 2x4, at: [2, 11, 3]}
+        """)
+    rows = analyse_plan(plan)
+    assert rows[1].max_load == pytest.approx(5.625 / stability.STUD_CAPACITY_N, rel=1e-4)
+    assert not rows[1].needs_support
+    # s2's press: 15 N * 3.5 studs about the c1 edge = 4 p (arms summed 4): p = 13.125 N
+    assert rows[2].max_load == pytest.approx(13.125 / stability.STUD_CAPACITY_N, rel=1e-3)
+    assert rows[2].needs_support
+    assert rows[2].joint == ("s1", "c1")
+
+
+def test_the_straight_down_shortcut_agrees_with_the_full_program(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    plan = _plan("""\
+        bricks:
+          - {type: 2x4, at: [0, 0, 1]}
+          - {type: 2x4, at: [2, 0, 1]}
+          - {type: 2x4, at: [1, 2, 2]}
+          - {type: 1x4, at: [0, 1, 2], rot: 90, grasp: end}
+          - {type: 2x4, at: [1, 4, 3], rot: 90, grasp: end}
+          - {type: 1x6, at: [2, 3, 4], grasp: end}
+          - {type: 1x1, at: [3, 4, 4]}
+        """)
+    fast = analyse_plan(plan)
+    assert all(r.error is None for r in fast)
+    assert sum(r.needs_support for r in fast) >= 1
+    assert min(r.max_load or 0 for r in fast) == 0
+    monkeypatch.setattr(stability._Analysis, "_straight_down", lambda self, i, x, y: False)
+    full = analyse_plan(plan)
+    for f, g in zip(fast, full, strict=True):
+        assert f.stable == g.stable
+        assert f.needs_support == g.needs_support
+        # the shortcut reports the gravity load bound where the press adds none
+        assert f.max_load is not None
+        assert g.max_load is not None
+        assert g.max_load <= f.max_load + 1e-6
+        assert f.max_load == pytest.approx(g.max_load, abs=1e-3)
+
+
+def test_a_structure_too_weak_for_its_own_weight_is_unstable() -> None:
+    # a 1x8 held by one stud at its end: its weight (3.08 g) tips it about the stud
+    plan = _plan("""\
+        bricks:
+          - {id: post, type: 1x1, at: [4, 4, 1]}
+          - {id: arm, type: 1x8, at: [4, 4, 2]}
+        """)
+    rows = analyse_plan(plan, StabilityModel(stud_capacity_n=0.01))
+    assert rows[0].stable
+    assert not rows[1].stable
+    assert not rows[1].needs_support
+    assert rows[1].gravity_load is not None
+    assert rows[1].gravity_load > 1
+
+
+def test_a_plan_the_checks_reject_gives_every_brick_a_row() -> None:
+    plan = _plan("""\
+        bricks:
+          - {id: a, type: 2x4, at: [0, 0, 1]}
+          - {id: float, type: 2x4, at: [10, 10, 3]}
+          - {id: b, type: 1x4, at: [0, 3, 2], grasp: end}
+          - {id: edge, type: 2x4, at: [31, 0, 1]}
+        """)
+    rows = {r.brick: r for r in analyse_plan(plan)}
+    assert list(rows) == ["a", "float", "b", "edge"]
+    assert rows["float"].error is not None
+    assert "floats" in rows["float"].error
+    assert rows["edge"].error is not None
+    assert "off the plate" in rows["edge"].error
+    assert rows["float"].max_load is None
+    assert not rows["float"].stable
+    assert rows["b"].error is None
+    assert rows["b"].needs_support
+
+
+def test_the_lab_stairs_need_support_where_the_lab_held(datasets: Path) -> None:
+    rp = load_file(str(datasets / "lab-tasks" / "assembly_tasks" / "stairs.json"))
+    rows = analyse_plan(rp)
+    held = [(b.meta or {}).get("sup_robot_id", 0) != 0 for b in rp.bricks]
+    assert [r.needs_support for r in rows] == held
+    assert all(r.stable for r in rows)
+
+
+def test_the_command_prints_one_object_per_brick(tmp_path: Path) -> None:
+    path = tmp_path / "corbel.yaml"
+    path.write_text("version: 1\nboard: {studs: [32, 32]}\n" + CORBEL)
+    out = io.StringIO()
+    assert main(["stability", str(path), "--json"], out) == 1  # one press needs support
+    rows = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert [r["brick"] for r in rows] == ["base", "over"]
+    assert {"brick", "stable", "needs_support", "max_load"} <= set(rows[1])
+    assert rows[1]["needs_support"] is True
+    assert rows[1]["max_load"] > 1
+    out = io.StringIO()
+    assert main(["stability", str(path), "--stud-capacity", "8"], out) == 0
+    assert "0 presses need support" in out.getvalue()
+    assert main(["stability", str(path), "--press-force", "-1"], io.StringIO()) == 2
