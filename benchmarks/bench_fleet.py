@@ -188,7 +188,7 @@ def main() -> int:
                 "throughput": rows,
                 "worker killed mid-job: every job completed once, no step twice": ok,
             },
-            targets={"worker killed mid-job: every job completed once, no step twice": "true"},
+            targets={"worker killed mid-job: every job completed once, no step twice": "yes"},
         )
     finally:
         if server is not None:

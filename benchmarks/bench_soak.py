@@ -5,13 +5,14 @@ Starts ``python -m eif_exec serve --sim`` as a subprocess on 127.0.0.1 (a free p
 data in a temporary folder, recording on, the simulated cell at ``--time-scale``; submits
 ``--plan`` over HTTP (``application/yaml``) one job at a time and waits for each to end (a
 job left interrupted or paused, e.g. by a camera timeout on a loaded machine, is resumed
-through the API up to ``--max-resumes`` times). After each job it samples the server's RSS
-(``/proc/PID/status`` VmRSS), open files (``/proc/PID/fd``) and threads
-(``/proc/PID/task``), then prints the growth per job (least-squares slopes over the samples
-after jobs 1..N and after jobs ``--warmup``..N; the sample before job 1 is left out, as the
-first job loads the model), the totals, the jobs by final state, and the CPU the client and
-the server used (the client only polls every 0.2 s: it should be a small fraction of the
-server's). Stops the server with SIGINT. Linux only (``/proc``).
+through the API up to ``--max-resumes`` times). After each job it samples the RSS
+(``/proc/PID/status`` VmRSS), open files (``/proc/PID/fd``) and threads (``/proc/PID/task``)
+of the server's process tree (the API process and the worker process it starts for the
+executor and the simulated cell), then prints the growth per job (least-squares slopes over
+the samples after jobs 1..N and after jobs ``--warmup``..N; the sample before job 1 is left
+out, as the first job loads the model), the totals, the jobs by final state, and the CPU
+the client and the server used (the client only polls every 0.2 s: it should be a small
+fraction of the server's). Stops the server with SIGINT. Linux only (``/proc``).
 
     .venv/bin/python benchmarks/bench_soak.py [--jobs 100] [--plan plans/tower.yaml]
 """
@@ -52,19 +53,46 @@ class Sample:
     threads: int
 
 
+def tree(pid: int) -> list[int]:
+    """``pid`` and its live descendants (``serve --sim`` runs the executor and the simulated
+    cell in a worker process of its own: the service is both)."""
+    out, i = [pid], 0
+    while i < len(out):
+        for task in os.listdir(f"/proc/{out[i]}/task"):
+            try:
+                children = Path(f"/proc/{out[i]}/task/{task}/children").read_text()
+            except OSError:  # gone meanwhile
+                continue
+            out += [int(c) for c in children.split()]
+        i += 1
+    return out
+
+
 def sample(pid: int, job: int) -> Sample:
-    """The process's resident set (kB), open file descriptors and threads now."""
-    status = Path(f"/proc/{pid}/status").read_text()
-    rss = int(re.search(r"^VmRSS:\s+(\d+) kB", status, re.M).group(1))  # type: ignore[union-attr]
-    fds = len(os.listdir(f"/proc/{pid}/fd"))
-    threads = len(os.listdir(f"/proc/{pid}/task"))
+    """The resident set (kB), open file descriptors and threads of the server's process
+    tree now."""
+    rss = fds = threads = 0
+    for p in tree(pid):
+        try:
+            status = Path(f"/proc/{p}/status").read_text()
+            fds += len(os.listdir(f"/proc/{p}/fd"))
+            threads += len(os.listdir(f"/proc/{p}/task"))
+        except OSError:  # a process that ended meanwhile
+            continue
+        rss += int(re.search(r"^VmRSS:\s+(\d+) kB", status, re.M).group(1))  # type: ignore[union-attr]
     return Sample(job, rss, fds, threads)
 
 
 def cpu_s(pid: int) -> float:
-    """User + system CPU seconds the process has used (``/proc/PID/stat``)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """User + system CPU seconds the server's live process tree has used (``/proc/PID/stat``)."""
+    total = 0.0
+    for p in tree(pid):
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
 
 
 def slope(xs: list[int], ys: list[int]) -> float:
@@ -234,7 +262,8 @@ def main() -> int:
         "RSS MB after the last job": round(last.rss_kb / 1024, 1),
         "open files before / after": f"{first.fds} / {last.fds}",
         "threads before / after": f"{first.threads} / {last.threads}",
-        "client CPU % of the server's": round(100 * client_cpu / max(server_cpu, 1e-9), 1),
+        "client CPU s": round(client_cpu, 1),
+        "server CPU s (its process tree)": round(server_cpu, 1),
     }
     write_result(
         "soak", figures, targets={"completed": "every job (resumed if it stopped resumable)"}
