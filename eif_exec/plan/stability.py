@@ -54,11 +54,11 @@ GRAVITY_M_S2 = 9.81
 
 STUD_CAPACITY_N = 6.5
 """The most one stud's clutch holds against being pulled out, in newtons. Calibrated on the
-lab's support decisions (``benchmarks/bench_stability.py --calibrate``,
-``docs/stability.md``): with the 15 N press, every capacity from 5.63 N to 7.49 N gives
-the same decisions on the three tasks that carry them; this is their middle. StableLego's
-default is 100 g-force (0.98 N) per contact point, three or four points a stud (2.9 to
-3.9 N a stud): a gentler press than ours would need the lower figure."""
+lab's support decisions (``benchmarks/bench_stability.py``, ``docs/stability.md``): with the
+15 N press, every capacity from 5.6 N to 7.5 N gives the same decisions on the three tasks
+that carry them (the best there is); 6.5 N lies inside. StableLego's default is 100 g-force
+(0.98 N) per contact point, three or four points a stud (2.9 to 3.9 N a stud), for static
+loads without a press."""
 
 PRESS_FORCE_N = 15.0
 """The press on a knob pair (``MotionConfig.press_force_n``)."""

@@ -1,0 +1,177 @@
+"""The stability analysis: its time on a 258-brick plan, and its support decisions against the
+lab's (``sup_robot_id`` in the shared tasks ``bridge``, ``bridge_top`` and ``stairs``).
+
+Time: ``eif-exec stability PLAN --json`` on the running-bond block of
+``bench_compile.generated_plan(258)`` (15 layers; its odd layers overhang the even ones by
+two studs at one edge, 49 presses that need a linear program), in-process through the
+command's ``main`` from the file on disk (parse, checks, every step analysed, the JSON
+printed), best of ``--repeat``; and once as a subprocess (with Python's and scipy's start).
+
+Agreement: per step of each task, the clutch force its press needs (the analysis's
+``max_load`` times the capacity: the decisions at capacity C are "needed > C"), swept over
+the capacity at the configured press force (15 N). A task's supported steps are those the
+lab's planner gave a ``sup_robot_id``; found = supported steps we flag, flagged = the others
+we flag. The capacity is chosen on the tasks (the middle of the widest interval of the best
+score, found rate minus flagged rate) and reported on the same tasks: with three tasks
+there is no held-out set, so each task is also left out in turn (chosen on the other two,
+reported on it alone).
+
+    .venv/bin/python benchmarks/bench_stability.py [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import itertools
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench_compile import generated_plan
+from results import write_result
+
+from eif_exec.app.cli import main as cli
+from eif_exec.plan.stability import STUD_CAPACITY_N, StabilityModel, analyse_plan
+from eif_exec.sources import load_file
+
+REPO = Path(__file__).resolve().parents[1]
+LAB = REPO.parent / "shared" / "datasets" / "lab-tasks" / "assembly_tasks"
+TASKS = {"bridge": False, "bridge_top": True, "stairs": False}
+"""The tasks with support decisions, and whether the benchmarks import them with --ground
+(bench_builds.LAB_OPTIONS)."""
+
+
+def needed(name: str, ground: bool) -> list[tuple[str, float, bool]]:
+    """Per step: brick, the clutch force its press needs (N), whether the lab held it."""
+    rp = load_file(str(LAB / f"{name}.json"), ground=ground)
+    model = StabilityModel()
+    rows = analyse_plan(rp, model)
+    held = {b.id: (b.meta or {}).get("sup_robot_id", 0) not in (0, None) for b in rp.bricks}
+    return [(r.brick, (r.max_load or 0.0) * model.stud_capacity_n, held[r.brick]) for r in rows]
+
+
+def score(steps: list[tuple[str, float, bool]], capacity: float) -> tuple[int, int, int, int]:
+    """(supported found, supported, others flagged, others) at ``capacity``."""
+    sup = [f for _, f, h in steps if h]
+    other = [f for _, f, h in steps if not h]
+    return (sum(f > capacity for f in sup), len(sup), sum(f > capacity for f in other), len(other))
+
+
+def rate(a: int, b: int) -> float:
+    return a / b if b else 0.0
+
+
+def choose(steps: list[tuple[str, float, bool]]) -> tuple[float, float, float]:
+    """The capacity with the best found-minus-flagged rate: (middle, low, high) of the widest
+    interval scoring it (an open end: twice or half the last force), forces to 0.1 N."""
+    # forces within 0.05 N are one: a split between them would fit the bricks' weights
+    forces = sorted({round(f, 1) for _, f, _ in steps if f > 0.05})
+    edges = [forces[0] / 2, *forces, forces[-1] * 2]
+    best: tuple[float, float, float, float] | None = None  # score, width, low, high
+    for lo, hi in itertools.pairwise(edges):
+        found, sup, flagged, other = score(steps, (lo + hi) / 2)
+        s = rate(found, sup) - rate(flagged, other)
+        if best is None or (s, hi - lo) > best[:2]:
+            best = (s, hi - lo, lo, hi)
+    assert best is not None
+    return ((best[2] + best[3]) / 2, best[2], best[3])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--repeat", type=int, default=3)
+    args = p.parse_args()
+    figures: dict[str, object] = {}
+    targets: dict[str, str] = {}
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "block258.yaml"
+        path.write_text(generated_plan(258), encoding="utf-8")
+        best = float("inf")
+        out = io.StringIO()
+        for _ in range(args.repeat):
+            out = io.StringIO()
+            t0 = time.perf_counter()
+            cli(["stability", str(path), "--json"], out)
+            best = min(best, time.perf_counter() - t0)
+        lines = out.getvalue().splitlines()
+        assert len(lines) == 258, len(lines)
+        t0 = time.perf_counter()
+        r = subprocess.run(
+            [sys.executable, "-m", "eif_exec", "stability", str(path), "--json"],
+            capture_output=True, text=True, cwd=REPO, check=False,
+        )  # fmt: skip
+        wall = time.perf_counter() - t0
+        assert len(r.stdout.splitlines()) == 258, r.stderr[-500:]
+    programs = _programs(generated_plan(258))
+    print(f"258 bricks, every step: {best:.3f} s in-process (best of {args.repeat}), "
+          f"{wall:.2f} s as a command; {programs} linear programs")  # fmt: skip
+    figures["258 bricks: every step s"] = round(best, 3)
+    targets["258 bricks: every step s"] = "under 2 s (issue 29)"
+    figures["258 bricks: as a command s"] = round(wall, 2)
+    figures["258 bricks: linear programs"] = programs
+
+    if not LAB.is_dir():
+        print("no shared lab tasks: agreement not measured")
+        write_result("stability", figures, targets=targets)
+        return
+    per_task = {name: needed(name, ground) for name, ground in TASKS.items()}
+    pooled = [s for steps in per_task.values() for s in steps]
+    cap, lo, hi = choose(pooled)
+    rows: list[dict[str, object]] = []
+    for name, steps in per_task.items():
+        found, sup, flagged, other = score(steps, STUD_CAPACITY_N)
+        out_cap, _, _ = choose([s for n, ss in per_task.items() if n != name for s in ss])
+        f2, s2, g2, o2 = score(steps, out_cap)
+        misses = [b for b, f, h in steps if h and f <= STUD_CAPACITY_N]
+        extra = [b for b, f, h in steps if not h and f > STUD_CAPACITY_N]
+        rows.append({
+            "task": name, "supported": sup, "found": found, "others": other,
+            "flagged": flagged, "missed": " ".join(misses) or "-",
+            "flagged bricks": " ".join(extra) or "-",
+            "left out: capacity N": round(out_cap, 2), "left out: found": f"{f2}/{s2}",
+            "left out: flagged": f"{g2}/{o2}",
+        })  # fmt: skip
+        print(*rows[-1].values(), sep="  ")
+    found, sup, flagged, other = score(pooled, STUD_CAPACITY_N)
+    print(f"capacity {STUD_CAPACITY_N} N (chosen on these tasks: {cap:.2f}, interval "
+          f"{lo:.2f}..{hi:.2f} N): found {found}/{sup}, flagged {flagged}/{other}")  # fmt: skip
+    figures["stud capacity N"] = STUD_CAPACITY_N
+    figures["chosen interval N"] = f"{lo:.2f} to {hi:.2f}"
+    figures["supported steps found %"] = round(100 * rate(found, sup), 1)
+    figures["other steps flagged %"] = round(100 * rate(flagged, other), 1)
+    targets["supported steps found %"] = ">= 90 (issue 29; chosen and reported on the same tasks)"
+    targets["other steps flagged %"] = "<= 10 (issue 29; chosen and reported on the same tasks)"
+    figures["tasks"] = rows
+    write_result("stability", figures, targets=targets)
+
+
+def _programs(text: str) -> int:
+    """How many linear programs the analysis of ``text`` solves."""
+    from eif_exec.plan import stability as st
+    from eif_exec.plan.expand import resolve
+    from eif_exec.plan.loader import parse_plan
+
+    counted = 0
+    real = st._solve
+
+    def counting(
+        s: st._System, n: int, press: tuple[int, float, float, float] | None
+    ) -> st._Solution:
+        nonlocal counted
+        counted += 1
+        return real(s, n, press)
+
+    st._solve = counting
+    try:
+        st.analyse_plan(resolve(parse_plan(text, "block258.yaml")))
+    finally:
+        st._solve = real
+    return counted
+
+
+if __name__ == "__main__":
+    main()
