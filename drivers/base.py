@@ -132,6 +132,13 @@ class Arm(Device):
         return the ``PressStop``; otherwise return None once the controller took it, and
         follow with ``wait_press`` (or ``stop``). Errors as ``move_linear``."""
 
+    def heartbeat(self) -> None:
+        """Say that the caller (the executor's step loop) is working. An arm whose
+        controller watches a watchdog (``UrArm``) stops feeding it, so stops every motion,
+        once its caller has neither called this nor waited on a motion for its liveness
+        window: a hung step loop stops the arm, even in a process that lives on. The
+        default does nothing."""
+
     @abc.abstractmethod
     def wait_press(self, timeout_s: float | None = None) -> PressStop:
         """Block until the press started with ``press(wait=False)`` stops; its stop."""

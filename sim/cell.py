@@ -29,6 +29,7 @@ from sim.physics import PhysicsConfig
 from sim.populate import apply_progress, world_from_plan
 from sim.tool_modbus import ModbusToolServer
 from sim.ur import UrServer
+from sim.ur.pendant import PendantServer
 from sim.world import Plate, World
 from sim.world_view import Image, render_world
 
@@ -92,6 +93,7 @@ class SimCell:
             force_limit_n=cfg.force_limit_n,
             programs_dir=Path(cfg.programs_dir) if cfg.programs_dir is not None else None,
         )
+        self.pendant = PendantServer(self.ur)
         self.modbus = ModbusToolServer(self.world)
         self.camera = CameraServer(
             self.render, jpeg_quality=cfg.jpeg_quality, mjpeg_fps=cfg.mjpeg_fps
@@ -148,6 +150,7 @@ class SimCell:
                     ports.primary,
                 )
             )
+            pendant = self._loop.run(self.pendant.start(cfg.host, 0))
             modbus = self._loop.run(self.modbus.start(cfg.host, ports.modbus))
             camera = self._loop.run(self.camera.start(cfg.host, ports.camera_http))
             if self.canopen is not None:
@@ -155,7 +158,7 @@ class SimCell:
         except BaseException:
             self.stop()
             raise
-        self.ports = {**ur, "modbus": modbus, "camera_http": camera}
+        self.ports = {**ur, "modbus": modbus, "camera_http": camera, "pendant": pendant}
         return self.ports
 
     def stop(self) -> None:
@@ -166,7 +169,7 @@ class SimCell:
         try:
             if self.canopen is not None:
                 self.canopen.stop()
-            for server in (self.camera, self.modbus, self.ur):
+            for server in (self.camera, self.modbus, self.pendant, self.ur):
                 try:
                     loop.run(server.stop())
                 except Exception:  # stop the others whatever one does
@@ -196,6 +199,7 @@ class SimCell:
                 primary_port=self.ports["primary"],
                 rtde_port=self.ports["rtde"],
                 watchdog_s=WATCHDOG_WALL_S * cfg.time_scale,
+                liveness_s=WATCHDOG_WALL_S,  # wall seconds, as long, for the same reason
             ),
             tool=tool_config,
             camera=HttpCameraConfig(

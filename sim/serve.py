@@ -2,8 +2,10 @@
 
 The first line on stdout is one JSON object with the bound ports and the path of the cell
 config written for them, e.g. ``{"dashboard": 29999, "secondary": 30002, "rtde": 30004,
-"modbus": 5020, "camera_http": 8080, "cell_config": "sim-cell.yaml"}``, so a script can
-start it with ports 0 and read where everything is.
+"modbus": 5020, "camera_http": 8080, "pendant": 40123, "cell_config": "sim-cell.yaml"}``,
+so a script can start it with ports 0 and read where everything is. The pendant's address
+also goes next to the cell config (``sim-cell.yaml.pendant.json``), where ``eif-exec sim
+pendant --cell sim-cell.yaml ACTION`` finds it (``sim.ur.pendant``).
 
 With ``--presses`` every press the world saw follows as a line of its own, once it ended
 (the load cell back to 0), and the one still going on when the cell stops:
@@ -25,6 +27,7 @@ from eif_exec.cell.config import dump_cell_config
 from eif_exec.core.signals import StopSignals
 from sim.cell import SimCell
 from sim.config import SimConfig, load_sim_config
+from sim.ur.pendant import write_address
 from sim.world import PressPeak, World
 
 PRESS_POLL_S = 0.1
@@ -83,6 +86,7 @@ def serve(args: argparse.Namespace, out: TextIO, stop: threading.Event | None = 
     with StopSignals().install() as signals, SimCell(config) as cell:
         path = Path(args.cell_out)
         dump_cell_config(cell.cell_config(), path)
+        write_address(path, config.host, cell.ports["pendant"])  # for 'eif-exec sim pendant'
         out.write(json.dumps({**cell.ports, "cell_config": str(path)}) + "\n")
         out.flush()
         if getattr(args, "presses", False):

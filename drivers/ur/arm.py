@@ -20,11 +20,16 @@ Motion handshake: each move is a program with a fresh id N that writes
 controller "took" the move once RTDE shows -N or N; the move is complete once it shows N
 and the TCP speed is zero. Moves and presses are the guarded forms of ``drivers.ur.script``:
 the reader thread feeds the watchdog (``input_int_register[watchdog_register]``, one more on
-every RTDE package, over an RTDE input recipe) and keeps the id of the program it wants
-run in ``input_int_register[epoch_register]`` (0 after ``stop`` or ``abort``), so a program
-stops, or never moves, once this process stops feeding it or gave up on it
-(``docs/protocols/ur.md``, "Guarded programs"). A refused program (runtime exception) is a
-``DeviceFault``;
+every RTDE package, over an RTDE input recipe) while the caller is alive, and keeps the id
+of the program it wants run in ``input_int_register[epoch_register]`` (0 after ``stop`` or
+``abort``), so a program stops, or never moves, once this process stops feeding it or gave
+up on it (``docs/protocols/ur.md``, "Guarded programs"). The caller is alive while it
+beats: every motion wait beats on every RTDE package, and so do ``move_linear``,
+``press``, ``stop``, ``is_moving`` and ``heartbeat``; no beat for ``liveness_s`` (a step loop
+hung outside the driver, say in a stuck perception call, or a tool read that never returns
+mid-press) and the reader goes on sending the watchdog unchanged, so the controller's watch
+stops the arm ``watchdog_s`` later, although the reader thread lives on. A refused program
+(runtime exception) is a ``DeviceFault``;
 safety status PROTECTIVE_STOP is a ``ProtectiveStopError``; a lost connection is a
 ``DeviceNotConnectedError``; a malformed packet is a ``ProtocolError`` (and the arm counts
 as disconnected until ``disconnect``/``connect``).
@@ -62,6 +67,7 @@ from drivers.ur.script import (
     Registers,
     StopReason,
     guarded_move_program,
+    hold_program,
     pose_from_ur,
     pose_to_ur,
     press_program,
@@ -179,6 +185,8 @@ class UrArm(Arm):
         self._input_recipe: rtde.Recipe | None = None
         self._rtde_send_lock = threading.Lock()  # the reader's feeds and the callers' kicks
         self._watchdog = 0  # what the driver last wrote to the watchdog register
+        self._beat_at = time.monotonic()  # the caller's last heartbeat
+        self.watchdog_held = 0  # RTDE packages the reader answered with a held watchdog
         self._epoch = 0  # the program the driver wants run (0: none)
         self._aborted_at: float | None = None  # time.monotonic() of the last abort
         self._thread: threading.Thread | None = None
@@ -189,6 +197,7 @@ class UrArm(Arm):
         self._send_lock = threading.Lock()
         self._next_id = 1
         self._last_program: int | None = None
+        self._press: tuple[int, float, float] | None = None  # the last press: id, v, a
         self._pending: int | None = None
         self._connected = False
 
@@ -214,6 +223,7 @@ class UrArm(Arm):
             self._primary = self._open(cfg.primary_port, "primary", deadline)
             self._stopping.clear()
             self._failure = None
+            self._beat_at = time.monotonic()
             self.packages_received = 0
             self._connected = True
             self._thread = threading.Thread(target=self._read_loop, name="ur-reader", daemon=True)
@@ -394,21 +404,31 @@ class UrArm(Arm):
             self._state = state
             self.packages_received += 1
             self._cond.notify_all()
-        self._feed()
+        self._feed(alive=time.monotonic() - self._beat_at <= self.config.liveness_s)
 
     # --- the watchdog and the epoch ----------------------------------------------------
 
-    def _feed(self, epoch: int | None = None) -> None:
-        """Write the next watchdog value (and ``epoch``, if given) to the controller. The
-        reader thread calls it on every RTDE package, so the watchdog changes as long as
-        this process runs and the controller streams; a failed send is the reader's to see."""
+    def heartbeat(self) -> None:
+        """The caller is working (see the module doc): the watchdog goes on changing for
+        ``liveness_s`` more."""
+        self._beat_at = time.monotonic()
+
+    def _feed(self, epoch: int | None = None, *, alive: bool = True) -> None:
+        """Write the watchdog (one more, or, with ``alive`` False, the same value again) and
+        ``epoch``, if given, to the controller. The reader thread calls it on every RTDE
+        package with ``alive`` = a heartbeat within ``liveness_s``, so the watchdog changes
+        as long as this process runs, its caller beats and the controller streams; a
+        failed send is the reader's to see."""
         recipe, sock = self._input_recipe, self._rtde
         if recipe is None or sock is None:
             return
         with self._rtde_send_lock:
             if epoch is not None:
                 self._epoch = epoch
-            self._watchdog = self._watchdog % INT32_MAX + 1
+            if alive:
+                self._watchdog = self._watchdog % INT32_MAX + 1
+            else:
+                self.watchdog_held += 1
             packet = recipe.pack({self._inputs[0]: self._watchdog, self._inputs[1]: self._epoch})
             with contextlib.suppress(OSError):
                 sock.sendall(packet)
@@ -431,12 +451,22 @@ class UrArm(Arm):
         if not self._connected:
             raise DeviceNotConnectedError(self.name, "not connected")
 
-    def _wait(self, ready: Callable[[ArmState], bool], timeout_s: float, what: str) -> ArmState:
+    def _wait(
+        self,
+        ready: Callable[[ArmState], bool],
+        timeout_s: float,
+        what: str,
+        *,
+        beat: bool = False,
+    ) -> ArmState:
         """The first state for which ``ready`` holds (it may raise), within ``timeout_s``.
-        ``DeviceTimeoutError`` if the time runs out or RTDE goes quiet for ``timeout_s``."""
+        ``DeviceTimeoutError`` if the time runs out or RTDE goes quiet for ``timeout_s``.
+        ``beat``: a motion wait, a heartbeat on every wake-up (every RTDE package)."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
+                if beat:
+                    self._beat_at = time.monotonic()
                 self._raise_failure()
                 state = self._state
                 if state is not None and ready(state):
@@ -465,12 +495,15 @@ class UrArm(Arm):
 
     # --- motion ------------------------------------------------------------------------
 
-    def _send_program(self, make: Callable[[int], str], *, move: bool) -> tuple[int, int]:
+    def _send_program(
+        self, make: Callable[[int], str], *, move: bool, watch: bool | None = None
+    ) -> tuple[int, int]:
         """Send the program ``make(id)`` with a fresh id; returns the id and how many
-        runtime exceptions had been seen before it. The epoch becomes the id for a move (a
-        guarded program runs only as the one the driver wants) and 0 for a stop (nothing
-        sent before it may move), written before the program and fed again after it, so a
-        guard sees a fresh watchdog at once."""
+        runtime exceptions had been seen before it. The epoch becomes the id for a move or
+        a program that watches (``watch``, default ``move``: a guarded program runs only as
+        the one the driver wants) and 0 for a plain stop (nothing sent before it may move),
+        written before the program and fed again after it, so a guard sees a fresh
+        watchdog at once."""
         with self._send_lock:
             self._raise_failure()
             sock = self._primary
@@ -481,7 +514,7 @@ class UrArm(Arm):
                 seen = len(self.runtime_exceptions)
                 self._last_program = pid
                 self._pending = pid if move else None
-            self._feed(epoch=pid if move else 0)
+            self._feed(epoch=pid if (move if watch is None else watch) else 0)
             try:
                 sock.settimeout(self.config.timeout_s)
                 sock.sendall(make(pid).encode())
@@ -500,7 +533,9 @@ class UrArm(Arm):
             self._check_safety(state)
             return state.done_register in (pid, -pid)
 
-        self._wait(started, self.config.timeout_s, f"controller did not start program {pid}")
+        self._wait(
+            started, self.config.timeout_s, f"controller did not start program {pid}", beat=True
+        )
 
     def _check_ready(self, state: ArmState) -> None:
         self._check_safety(state)
@@ -520,6 +555,7 @@ class UrArm(Arm):
         """Move the TCP in a straight line to ``pose`` (base frame, mm/deg) at
         ``speed_mm_s``/``accel_mm_s2`` (config defaults). See the module doc for the
         handshake and the errors; a move that outlasts its timeout is stopped first."""
+        self.heartbeat()
         self._raise_failure()
         self._check_ready(self.latest_state())
         speed = (speed_mm_s or self.config.speed_mm_s) / MM_PER_M
@@ -548,6 +584,7 @@ class UrArm(Arm):
         ``force_n`` or at ``bottom_z_mm`` (see ``Arm.press``). The press program
         (``drivers.ur.script.press_program``) checks the force, the height, the watchdog and
         the epoch every control cycle; a watchdog stop lifts by ``press_backoff_mm``."""
+        self.heartbeat()
         self._raise_failure()
         self._check_ready(self.latest_state())
         accel = (accel_mm_s2 or self.config.accel_mm_s2) / MM_PER_M
@@ -564,6 +601,7 @@ class UrArm(Arm):
             )  # fmt: skip
 
         pid, seen = self._send_program(make, move=True)
+        self._press = (pid, speed, accel)
         self._await_start(pid, seen)
         return self.wait_press(timeout_s) if wait else None
 
@@ -600,7 +638,7 @@ class UrArm(Arm):
             return False
 
         try:
-            self._wait(done, limit, f"move {pid} did not complete")
+            self._wait(done, limit, f"move {pid} did not complete", beat=True)
         except DeviceTimeoutError:
             if self.is_connected:
                 with contextlib.suppress(DeviceError):
@@ -612,7 +650,9 @@ class UrArm(Arm):
                     self._pending = None
 
     def is_moving(self) -> bool:
-        """Whether the last move is still running (or the TCP is not yet still)."""
+        """Whether the last move is still running (or the TCP is not yet still); a
+        heartbeat (the executor polls it while it presses)."""
+        self.heartbeat()
         self._raise_failure()
         state = self._state
         if state is None:
@@ -623,7 +663,11 @@ class UrArm(Arm):
 
     def stop(self) -> None:
         """Decelerate to rest (``stopl`` at ``accel_mm_s2``); returns once the arm is still.
-        In a protective stop or with the arm not running it only forgets the pending move."""
+        In a protective stop or with the arm not running it only forgets the pending move.
+        Stopping a press sends the watching hold (``hold_program``: ``stopl`` at the press's
+        acceleration, then the press's hold: a stale watchdog lifts off by
+        ``press_backoff_mm``) instead of the plain stop."""
+        self.heartbeat()
         self._raise_failure()
         state = self.latest_state()
         with self._cond:
@@ -633,7 +677,21 @@ class UrArm(Arm):
             self._feed(epoch=0)
             return
         decel, reg = self.config.accel_mm_s2 / MM_PER_M, self.config.done_register
-        pid, seen = self._send_program(lambda i: stop_program(i, decel, reg), move=False)
+        press = self._press
+        if press is not None and press[0] == self._last_program:
+            # stopping a press (the tool read its force first): a stop that keeps watching,
+            # so a tool left engaged is lifted off should this process stop feeding
+            _, speed, accel = press
+            regs, backoff = self.registers, self.config.press_backoff_mm / MM_PER_M
+
+            def hold(i: int) -> str:
+                return hold_program(
+                    i, accel_m_s2=accel, speed_m_s=speed, backoff_m=backoff, regs=regs
+                )
+
+            pid, seen = self._send_program(hold, move=False, watch=True)
+        else:
+            pid, seen = self._send_program(lambda i: stop_program(i, decel, reg), move=False)
         self._await_start(pid, seen)
         braking_s = self.config.speed_mm_s / self.config.accel_mm_s2
 
@@ -641,7 +699,7 @@ class UrArm(Arm):
             self._check_safety(s)
             return s.done_register == pid and s.still
 
-        self._wait(still, self.config.timeout_s + braking_s, "arm did not come to rest")
+        self._wait(still, self.config.timeout_s + braking_s, "arm did not come to rest", beat=True)
 
     def abort(self) -> bool:
         """Stop everything and revoke what was sent: the epoch becomes 0 at once (no guarded

@@ -39,7 +39,8 @@ class UrArmConfig(StrictModel):
     )
     watchdog_register: Annotated[int, Field(ge=0, le=47)] = Field(
         default=24,
-        description="input_int_register the driver increments on every RTDE package",
+        description="input_int_register the driver increments on every RTDE package while "
+        "its caller is alive (see liveness_s)",
     )
     epoch_register: Annotated[int, Field(ge=0, le=47)] = Field(
         default=25,
@@ -50,6 +51,13 @@ class UrArmConfig(StrictModel):
         default=0.1,
         description="controller seconds a motion program runs without a new watchdog value "
         "before it stops (counted in control cycles of get_steptime())",
+    )
+    liveness_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        default=1.0,
+        description="wall seconds the executor may go without a heartbeat (a motion wait, a "
+        "move, a press, a poll of is_moving, Arm.heartbeat) before the driver stops changing "
+        "the watchdog register, so that a hung step loop stops the arm within this plus "
+        "watchdog_s",
     )
     press_backoff_mm: Annotated[float, Field(gt=0, le=10)] = Field(
         default=2.0, description="how far a press lifts when its watchdog stops it"

@@ -78,6 +78,18 @@ REPLY_ADDED_LOG = "Added log message"
 REPLY_NO_LOG = "No log message to add"
 REPLY_SHOWING_POPUP = "showing popup"
 REPLY_RESTARTING_SAFETY = "Restarting safety"
+REPLY_NOT_REMOTE = (
+    "Command is not allowed due to safety reasons, please switch robot to Remote Control "
+    "mode and reconnect to port 29999"
+)
+"""The reply to a command that acts while the robot is in local control (PolyScope decides
+local or remote when the connection opens: a connection opened in local control goes on
+refusing after the switch to remote, until the client reconnects)."""
+REMOTE_ONLY = frozenset({
+    POWER_ON, POWER_OFF, BRAKE_RELEASE, UNLOCK_PROTECTIVE_STOP, PLAY, STOP, PAUSE,
+    RESTART_SAFETY, SHUTDOWN, CLOSE_SAFETY_POPUP,
+})  # fmt: skip
+"""The commands (lower case; ``load ...`` too) a controller in local control refuses."""
 REPLY_SHUTTING_DOWN = "Shutting down"
 UNNAMED_PROGRAM = "<unnamed>"  # programState's name when no program is loaded
 

@@ -302,6 +302,31 @@ until the next program replaces it, still watching: a watchdog gone stale lifts 
 ``backoff`` (the client is gone and cannot), a revoked epoch ends it without moving."""
 
 
+HOLD_LINES = (
+    "  write_output_integer_register({done}, -{id})",
+    "  stopl({accel})",
+    "  write_output_integer_register({done}, {id})",
+    "  eif_wd = read_input_integer_register({wd})",
+    "  eif_quiet = 0",
+    "  eif_why = 0",
+    "  while eif_why == 0:",
+    *_WATCH,
+    "    if eif_quiet >= floor({period} / get_steptime()):",
+    "      write_output_integer_register({result}, 3)",
+    "      " + _BACKOFF,
+    "      eif_why = 3",
+    "    elif read_input_integer_register({epoch}) != {id}:",
+    "      eif_why = 4",
+    "    end",
+    "    sync()",
+    "  end",
+)
+"""The stop the driver sends in place of a press (its client stopped it first: the tool's
+load cell read the force before the controller's sensor did): ``stopl``, done = id, then
+the press's watching hold, so a tool left engaged is still lifted off (``backoff``) once
+the watchdog goes stale; a revoked epoch ends it without moving."""
+
+
 def _program(name: str, lines: tuple[str, ...], values: dict[str, str]) -> str:
     body = "".join(line.format(**values) + "\n" for line in lines)
     return f"def {name}():\n{body}end\n"
@@ -356,6 +381,17 @@ def press_program(
         backoff=_num(backoff_m),
     )
     return _program(f"eif_press_{press_id}", PRESS_LINES, values)
+
+
+def hold_program(
+    hold_id: int, *, accel_m_s2: float, speed_m_s: float, backoff_m: float, regs: Registers
+) -> str:
+    """The stop that keeps watching (``HOLD_LINES``), for a press the client stops."""
+    if not (speed_m_s > 0 and accel_m_s2 > 0 and backoff_m > 0):
+        raise ValueError("speed, acceleration and backoff must be positive")
+    values = _guard_values(hold_id, regs)
+    values.update(accel=_num(accel_m_s2), speed=_num(speed_m_s), backoff=_num(backoff_m))
+    return _program(f"eif_hold_{hold_id}", HOLD_LINES, values)
 
 
 # --- the simulated controller's reading of these forms --------------------------------
@@ -439,7 +475,22 @@ class WatchedMove:
     done: int
 
 
-Statement = MoveL | WriteIntRegister | StopL | Guard | Press | WatchedMove
+@dataclass(frozen=True)
+class Hold:
+    """The watching hold of ``HOLD_LINES`` (after its ``stopl`` and done = id): stale for
+    ``watchdog_s``: result = 3 and lift by ``backoff_m``; epoch != ``program_id``: end."""
+
+    watchdog: int
+    epoch: int
+    program_id: int
+    watchdog_s: float
+    result: int
+    backoff_m: float
+    accel_m_s2: float
+    speed_m_s: float
+
+
+Statement = MoveL | WriteIntRegister | StopL | Guard | Press | WatchedMove | Hold
 
 
 @dataclass(frozen=True)
@@ -510,6 +561,7 @@ def _line_pattern(template: str) -> tuple[re.Pattern[str], list[str]]:
 
 _MOVE_PATTERNS = [_line_pattern(t) for t in MOVE_LINES]
 _PRESS_PATTERNS = [_line_pattern(t) for t in PRESS_LINES]
+_HOLD_PATTERNS = [_line_pattern(t) for t in HOLD_LINES]
 
 
 def _match_lines(
@@ -532,7 +584,7 @@ def _match_lines(
 
 def _parse_guarded(lines: list[str]) -> tuple[Statement, ...] | None:
     """The statements of a guarded move or press body, or None if it is neither."""
-    for patterns in (_MOVE_PATTERNS, _PRESS_PATTERNS):
+    for patterns in (_MOVE_PATTERNS, _PRESS_PATTERNS, _HOLD_PATTERNS):
         v = _match_lines(lines, patterns)
         if v is None:
             continue
@@ -545,6 +597,12 @@ def _parse_guarded(lines: list[str]) -> tuple[Statement, ...] | None:
             return None
         if not v["speed"] > 0:
             return None
+        if patterns is _HOLD_PATTERNS:
+            if not v["backoff"] > 0:
+                return None
+            hold = Hold(wd, epoch, pid, v["period"], result, v["backoff"], v["accel"], v["speed"])
+            stop = StopL(v["accel"])
+            return (WriteIntRegister(done, -pid), stop, WriteIntRegister(done, pid), hold)
         guard = Guard(wd, epoch, pid, v["period"], result)
         head = (WriteIntRegister(done, -pid), WriteIntRegister(result, 0), guard)
         if patterns is _MOVE_PATTERNS:

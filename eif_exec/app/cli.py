@@ -176,6 +176,17 @@ def _parser() -> argparse.ArgumentParser:
     from sim.serve import add_arguments
 
     add_arguments(ss)
+    sp = sim_sub.add_parser(
+        "pendant",
+        help="act on a running simulated cell's controller as an operator at its pendant",
+        description="Put the controller of a running 'eif-exec sim serve' in a state a real "
+        "UR controller can be in: local or remote control, a protective, safeguard or "
+        "emergency stop, power off, a service disabled under Settings > Security > Services, "
+        "the speed slider. Prints the controller's state after the action (JSON).",
+    )
+    from sim.ur.pendant import add_arguments as pendant_arguments
+
+    pendant_arguments(sp)
 
     ex = sub.add_parser(
         "experiment",
@@ -388,7 +399,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         status = 0
         for path in args.plans:
             try:
-                program = compile_plan(_resolved(args, path), view=_view(args))
+                program = compile_plan(_resolved(args, path), view=_view(args), support_arm=False)
             except PlanError as exc:
                 print(str(exc), file=sys.stderr)
                 status = 1
@@ -396,7 +407,7 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
             out.write(f"{path}: ok, {program.bricks} bricks, {len(program.steps)} steps\n")
         return status
     if args.command == "compile":
-        program = compile_plan(_resolved(args, args.plan), view=_view(args))
+        program = compile_plan(_resolved(args, args.plan), view=_view(args), support_arm=False)
         if args.json:
             out.write(program_json(program, indent=2) + "\n")
         else:
@@ -441,6 +452,10 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         from eif_exec.app.calibrate_cli import calibrate
 
         return calibrate(args, out)
+    if args.command == "sim" and args.sim_command == "pendant":
+        from sim.ur.pendant import run as pendant
+
+        return pendant(args, out)
     if args.command == "sim":
         from sim.serve import serve
 

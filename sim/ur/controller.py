@@ -41,6 +41,7 @@ import numpy as np
 from drivers.ur import rtde
 from drivers.ur.script import (
     Guard,
+    Hold,
     MoveL,
     Press,
     Program,
@@ -126,6 +127,26 @@ class _MoveRun:
 
 
 @dataclass
+class HoldRecord:
+    """What the simulator saw of one watching hold (``HOLD_LINES``): why it ended
+    (``reason`` None: replaced or aborted), whether it lifted."""
+
+    program_id: int
+    started_at: float
+    reason: StopReason | None = None
+    lifted: bool = False
+    ended_at: float | None = None
+
+
+@dataclass
+class _HoldRun:
+    hold: Hold
+    record: HoldRecord
+    wd: int
+    quiet: int = 0
+
+
+@dataclass
 class _GuardRun:
     guard: Guard
     wd: int
@@ -153,7 +174,7 @@ class _PressRun:
 class _Running:
     program: Program
     pc: int = 0
-    active: _GuardRun | _PressRun | _MoveRun | None = None
+    active: _GuardRun | _PressRun | _MoveRun | _HoldRun | None = None
 
 
 def _xyz(p: np.ndarray) -> tuple[float, float, float]:
@@ -197,6 +218,8 @@ class Controller:
         self._mode_queue: list[tuple[float, RobotMode]] = []  # (sim time, mode from then)
         self.safety = SafetyStatus.NORMAL
         self._pstop_at = 0.0
+        self.remote_control = True  # PolyScope's remote control (the pendant's local/remote)
+        self._safeguard_paused = False  # a safeguard stop paused the running program
         self.runtime = RuntimeState.STOPPED
         self._program: _Running | None = None
         self.segment: Segment | None = None
@@ -212,9 +235,11 @@ class Controller:
         self.loaded_program: str | None = None  # the path of the last ``load``ed .urp
         self.loaded_file: Path | None = None  # ... and its file
         self.log: list[str] = []  # the controller's log (PolyScope's Log tab), in order
+        self.ignored_programs = 0  # programs sent in local control (not run, not refused)
         self.ft_offset_n = 0.0  # what zero_ftsensor() subtracted
         self.presses: list[PressRecord] = []
         self.moves: list[MoveRecord] = []
+        self.holds: list[HoldRecord] = []
         self._cycle_t = 0.0  # sim time of the last control cycle run
         self._max_cycles = max(1, math.ceil(MAX_CATCH_UP_WALL_S * time_scale / STEP_S))
         self._frozen_at = 0.0
@@ -345,6 +370,58 @@ class Controller:
                 self.safety = SafetyStatus.NORMAL
             return True
 
+    # --- the pendant: control mode, safeguard and emergency stops, the slider ------------
+
+    def set_remote_control(self, on: bool) -> None:
+        """PolyScope's local/remote control switch: in local control the Dashboard refuses
+        its commands that act (``dashboard.REMOTE_ONLY``) and programs sent to the primary,
+        secondary and realtime ports are ignored (not run, no runtime exception)."""
+        with self.lock:
+            self.remote_control = on
+            self.add_log(f"Control mode: {'remote' if on else 'local'}")
+
+    def safeguard_stop(self) -> None:
+        """A safeguard stop (a light curtain, a door): the TCP halts and the running program
+        pauses while it lasts; programs are refused. Only from NORMAL (a protective or
+        emergency stop takes precedence)."""
+        with self.lock:
+            if self.safety not in (SafetyStatus.NORMAL, SafetyStatus.REDUCED):
+                return
+            self.safety = SafetyStatus.SAFEGUARD_STOP
+            self._safeguard_paused = self.pause()
+
+    def safeguard_clear(self) -> None:
+        """The safeguard clears (automatic reset): NORMAL again, and the program the stop
+        paused resumes where it was."""
+        with self.lock:
+            if self.safety != SafetyStatus.SAFEGUARD_STOP:
+                return
+            self.safety = SafetyStatus.NORMAL
+            if self._safeguard_paused:
+                self.play()
+            self._safeguard_paused = False
+
+    def emergency_stop(self) -> None:
+        """The pendant's emergency stop: the program ends, the TCP halts, the arm powers
+        off (brakes on); ROBOT_EMERGENCY_STOP until ``emergency_release``, and the arm stays
+        off until it is powered on and its brakes released."""
+        with self.lock:
+            self.safety = SafetyStatus.ROBOT_EMERGENCY_STOP
+            self._safeguard_paused = False
+            self.power_off()
+
+    def emergency_release(self) -> None:
+        """The emergency stop button released: NORMAL, the arm still powered off."""
+        with self.lock:
+            if self.safety == SafetyStatus.ROBOT_EMERGENCY_STOP:
+                self.safety = SafetyStatus.NORMAL
+
+    def set_speed_fraction(self, fraction: float) -> None:
+        """The speed slider (0..1), as RTDE's ``speed_slider_fraction`` sets it."""
+        with self.lock:
+            self._advance_motion(self.sim_time())
+            self.speed_fraction = min(1.0, max(0.0, fraction))
+
     def restart_safety(self) -> None:
         """``restart safety``: the safety system restarts, clearing a protective stop, and
         the arm is powered off."""
@@ -355,9 +432,10 @@ class Controller:
     # --- power -------------------------------------------------------------------------
 
     def power_on(self) -> None:
-        """POWER_OFF -> BOOTING, IDLE ``POWER_ON_DELAY_S`` later; otherwise nothing."""
+        """POWER_OFF -> BOOTING, IDLE ``POWER_ON_DELAY_S`` later; otherwise (or in an
+        emergency stop) nothing."""
         with self.lock:
-            if self.mode == RobotMode.POWER_OFF:
+            if self.mode == RobotMode.POWER_OFF and not self._estopped():
                 self._boot_locked(self.sim_time())
 
     def power_off(self) -> None:
@@ -367,14 +445,23 @@ class Controller:
             self._abort_program_locked()
 
     def brake_release(self) -> None:
-        """RUNNING ``POWER_ON_DELAY_S`` after IDLE; from POWER_OFF it powers on first."""
+        """RUNNING ``POWER_ON_DELAY_S`` after IDLE; from POWER_OFF it powers on first;
+        nothing in an emergency stop."""
         with self.lock:
+            if self._estopped():
+                return
             now = self.sim_time()
             if self.mode == RobotMode.POWER_OFF:
                 self._boot_locked(now)
             if self.mode in (RobotMode.BOOTING, RobotMode.IDLE):
                 last = self._mode_queue[-1][0] if self._mode_queue else now
                 self._mode_queue.append((last + POWER_ON_DELAY_S, RobotMode.RUNNING))
+
+    def _estopped(self) -> bool:
+        return self.safety in (
+            SafetyStatus.ROBOT_EMERGENCY_STOP,
+            SafetyStatus.SYSTEM_EMERGENCY_STOP,
+        )
 
     def _boot_locked(self, now: float) -> None:
         self.mode = RobotMode.BOOTING
@@ -385,6 +472,11 @@ class Controller:
     def accept_program(self, text: str) -> tuple[int, int, str] | None:
         """Run the URScript ``text`` (replacing the running program), or say where and why
         it is refused: ``(line, column, reason)``, 1-based."""
+        with self.lock:
+            if not self.remote_control:  # PolyScope ignores scripts in local control
+                self.add_log("Program ignored: the robot is in local control")
+                self.ignored_programs += 1
+                return None
         try:
             program = parse_program(text)
         except ScriptError as e:
@@ -558,6 +650,11 @@ class Controller:
                 self.moves.append(moved)
                 run.active = _MoveRun(st, moved, self._input_int(st.guard.watchdog))
                 self._cycle_t = now
+            elif isinstance(st, Hold):
+                held = HoldRecord(st.program_id, now)
+                self.holds.append(held)
+                run.active = _HoldRun(st, held, self._input_int(st.watchdog))
+                self._cycle_t = now
             elif isinstance(st, Press):
                 self.ft_offset_n = self.world.force_n()  # zero_ftsensor()
                 g = st.guard
@@ -586,6 +683,8 @@ class Controller:
                 self._guard_cycle(run, run.active)
             elif isinstance(run.active, _MoveRun):
                 self._move_cycle(run, run.active)
+            elif isinstance(run.active, _HoldRun):
+                self._hold_cycle(run, run.active)
             else:
                 self._press_cycle(run, run.active)
             if self._program is run and run.active is None:
@@ -648,6 +747,31 @@ class Controller:
         record.stopped_at_m = _xyz(seg.sample(m)[0])
         record.speed_m_s = seg.profile.sample(m - seg.t0)[1]
         self.segment = seg.stopping(m, mr.move.move.accel_m_s2, run)
+
+    def _hold_cycle(self, run: _Running, h: _HoldRun) -> None:
+        """One cycle of ``HOLD_LINES``' loop: stale for the period: result = 3 and the lift
+        (a ``movel`` up by ``backoff``, after which the program ends); revoked: it ends."""
+        hold, t = h.hold, self._cycle_t
+        wd = self._input_int(hold.watchdog)
+        if wd == h.wd:
+            h.quiet += 1
+        else:
+            h.wd, h.quiet = wd, 0
+        if h.quiet >= watchdog_cycles(hold.watchdog_s):
+            self.int_registers[hold.result] = int(StopReason.WATCHDOG)
+            p0, r0 = self._current_ur()
+            p1 = p0 + np.array([0.0, 0.0, hold.backoff_m])
+            seg = Segment.move(p0, r0, p1, r0, hold.speed_m_s, hold.accel_m_s2, self._mtime(t))
+            if seg is not None:
+                seg.owner = run
+            self.segment = seg
+            h.record.reason, h.record.lifted = StopReason.WATCHDOG, True
+        elif self._input_int(hold.epoch) != hold.program_id:
+            h.record.reason = StopReason.REVOKED
+        else:
+            return
+        h.record.ended_at = t
+        run.active = None  # the loop exits: the program ends (after the lift)
 
     def _watch(self, p: _PressRun) -> None:
         wd = self._input_int(p.press.guard.watchdog)

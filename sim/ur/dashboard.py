@@ -26,21 +26,30 @@ class DashboardServer:
     async def handle(self, reader: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
         """Serve one connection until the client quits or goes away."""
         w.write((dash.GREETING + dash.NEWLINE).encode())
+        with self.controller.lock:
+            opened_remote = self.controller.remote_control  # decided as the connection opens
         while line := await reader.readline():
             await self.controller.thawed()  # a frozen controller answers nothing
             command = line.decode(dash.ENCODING, errors="replace").strip()
-            reply = self.reply(command)
+            reply = self.reply(command, opened_remote=opened_remote)
             w.write((reply + dash.NEWLINE).encode())
             await w.drain()
             if reply == dash.REPLY_DISCONNECTED:
                 return
 
-    def reply(self, command: str) -> str:
+    def reply(self, command: str, *, opened_remote: bool = True) -> str:
         """The reply line to one Dashboard command (without the newline). Commands are
-        case-insensitive; the whole command is one step of the controller (its lock held)."""
+        case-insensitive; the whole command is one step of the controller (its lock held).
+        In local control, or on a connection opened in local control (``opened_remote``
+        False), a command that acts is refused (``REPLY_NOT_REMOTE``)."""
         ctl = self.controller
         cmd = command.lower()
         with ctl.lock:
+            acts = cmd in dash.REMOTE_ONLY or (
+                cmd.startswith(dash.LOAD + " ") and not cmd.startswith("load installation")
+            )
+            if acts and not (ctl.remote_control and opened_remote):
+                return dash.REPLY_NOT_REMOTE
             if cmd == dash.POWER_ON:
                 ctl.power_on()
                 return dash.REPLY_POWERING_ON
@@ -107,7 +116,7 @@ class DashboardServer:
             playing = ctl.runtime == RuntimeState.PLAYING
             return dash.REPLY_RUNNING + ("true" if playing else "false")
         if cmd == dash.IS_IN_REMOTE_CONTROL:
-            return "true"
+            return "true" if ctl.remote_control else "false"
         if cmd == dash.POLYSCOPE_VERSION.lower():
             return POLYSCOPE_VERSION
         if cmd == dash.GET_ROBOT_MODEL:

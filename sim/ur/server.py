@@ -23,7 +23,7 @@ from pathlib import Path
 from drivers.asyncloop import drain_pending_accepts
 from drivers.ur import rtde
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
-from sim.ur.controller import Controller, MoveRecord, PressRecord
+from sim.ur.controller import Controller, HoldRecord, MoveRecord, PressRecord
 from sim.ur.dashboard import DashboardServer
 from sim.ur.rtde import RtdeServer
 from sim.ur.rtde_values import OutputValues
@@ -34,6 +34,9 @@ TICK_S = 0.002  # wall-clock period of the motion loop
 HANDLER_EXIT_S = 1.0  # how long stop() waits for connection handlers to end
 
 Handler = Callable[[asyncio.StreamReader, asyncio.StreamWriter], Awaitable[None]]
+SERVICES = ("dashboard", "primary", "secondary", "rtde", "realtime")
+"""The controller's services, as PolyScope's Settings > Security > Services names them
+(realtime: the realtime interface, 30003)."""
 
 
 class UrServer:
@@ -75,6 +78,10 @@ class UrServer:
         self._tasks: set[asyncio.Task[None]] = set()  # the motion loop, RTDE senders
         self._handlers: set[asyncio.Task[None]] = set()  # one per client connection
         self._writers: set[asyncio.StreamWriter] = set()
+        self._listeners: dict[str, asyncio.Server] = {}  # by service, while enabled
+        self._bound: dict[str, tuple[str, int, Handler]] = {}
+        self._service_writers: dict[str, set[asyncio.StreamWriter]] = {n: set() for n in SERVICES}
+        self.disabled_services: set[str] = set()
 
     # --- lifecycle ---------------------------------------------------------------------
 
@@ -101,9 +108,12 @@ class UrServer:
             ("realtime", realtime_port, self.secondary.handle_realtime),
             ("primary", primary_port, self.secondary.handle_primary),
         ):
-            server = await asyncio.start_server(self._tracked(handler), host, port)
+            tracked = self._tracked(handler, name)
+            server = await asyncio.start_server(tracked, host, port)
             self._servers.append(server)
+            self._listeners[name] = server
             ports[name] = server.sockets[0].getsockname()[1]
+            self._bound[name] = (host, ports[name], tracked)
         self._spawn(self._tick_loop())
         self._spawn(self.secondary.broadcast())
         return ports
@@ -146,17 +156,42 @@ class UrServer:
         task.add_done_callback(self._tasks.discard)
         return task
 
-    def _tracked(self, handler: Handler) -> Handler:
+    async def set_service_enabled(self, service: str, enabled: bool) -> None:
+        """PolyScope's Settings > Security > Services (run on the server's loop): a
+        disabled service stops listening (a client's connect is refused) and its open
+        connections are dropped; enabled again, it listens on the same port."""
+        if service not in SERVICES:
+            raise ValueError(f"unknown service {service!r}: one of {', '.join(SERVICES)}")
+        if not enabled and service not in self.disabled_services:
+            self.disabled_services.add(service)
+            server = self._listeners.pop(service, None)
+            if server is not None:
+                server.close()
+                await server.wait_closed()
+            for writer in list(self._service_writers[service]):
+                writer.transport.abort()
+            self.controller.add_log(f"Service disabled: {service}")
+        elif enabled and service in self.disabled_services:
+            host, port, tracked = self._bound[service]
+            server = await asyncio.start_server(tracked, host, port)
+            self._servers.append(server)
+            self._listeners[service] = server
+            self.disabled_services.discard(service)
+            self.controller.add_log(f"Service enabled: {service}")
+
+    def _tracked(self, handler: Handler, service: str) -> Handler:
         async def run(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
             task = asyncio.current_task()
             assert task is not None
             self._handlers.add(task)
             self._writers.add(writer)
+            self._service_writers[service].add(writer)
             try:
                 await handler(reader, writer)
             except (ConnectionError, asyncio.IncompleteReadError, ValueError):
                 pass  # the peer went away, or sent a line over the stream limit
             finally:
+                self._service_writers[service].discard(writer)
                 self._writers.discard(writer)
                 writer.close()
                 with contextlib.suppress(Exception, asyncio.CancelledError):
@@ -256,6 +291,12 @@ class UrServer:
         """What the controller saw of each guarded move, in order."""
         with self.controller.lock:
             return [replace(r) for r in self.controller.moves]  # snapshots
+
+    @property
+    def holds(self) -> list[HoldRecord]:
+        """What the controller saw of each watching hold (a press the client stopped)."""
+        with self.controller.lock:
+            return [replace(r) for r in self.controller.holds]  # snapshots
 
     def dashboard_reply(self, command: str) -> str:
         """The reply line to one Dashboard command (without the newline)."""

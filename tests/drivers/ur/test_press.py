@@ -96,7 +96,7 @@ def test_a_stale_watchdog_stops_the_press_and_lifts(
     # 3 mm to the contact at 0.3 mm/s: 10 s of controller time, past the 6 s watchdog
     arm.press(CONTACT_Z_MM - 5.0, force_n=20.0, speed_mm_s=0.3, wait=False)
     wait_until(lambda: cell.server.presses)  # past its guard: descending
-    monkeypatch.setattr(arm, "_feed", lambda epoch=None: None)
+    monkeypatch.setattr(arm, "_feed", lambda *a, **k: None)
     wait_until(lambda: cell.server.presses[-1].ended_at is not None)
     record = cell.server.presses[-1]
     assert record.reason == StopReason.WATCHDOG

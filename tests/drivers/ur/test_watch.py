@@ -73,7 +73,7 @@ def test_a_move_whose_feeds_stop_stops_within_the_period_plus_the_deceleration(
     cell, arm = rig
     arm.move_linear(TARGET, accel_mm_s2=ACCEL_MM_S2, wait=False)
     wait_until(lambda: cell.world.tcp().x_mm > 20.0)  # cruising (0.3 s into the move)
-    monkeypatch.setattr(arm, "_feed", lambda epoch=None: None)
+    monkeypatch.setattr(arm, "_feed", lambda *a, **k: None)
     record = _stopped(cell)
     assert record.reason == StopReason.WATCHDOG
     assert record.stopped_cycle is not None
@@ -121,7 +121,7 @@ def test_a_twist_keeps_watching(rig: tuple[Cell, UrArm], monkeypatch: pytest.Mon
     tilted = here.model_copy(update={"pitch_deg": 30.0})
     arm.move_linear(tilted, speed_mm_s=5.0, wait=False)  # 30 deg at 5 mm/s x 0.1 m: ~10 s
     wait_until(lambda: abs(cell.world.tcp().pitch_deg) > 1.0)
-    monkeypatch.setattr(arm, "_feed", lambda epoch=None: None)
+    monkeypatch.setattr(arm, "_feed", lambda *a, **k: None)
     record = _stopped(cell)
     assert record.reason == StopReason.WATCHDOG
     assert record.stopped_cycle is not None
@@ -130,3 +130,39 @@ def test_a_twist_keeps_watching(rig: tuple[Cell, UrArm], monkeypatch: pytest.Mon
     assert 1.0 < abs(pitch) < 20.0, f"tilted on to {pitch:.1f} deg"
     time.sleep(0.2)
     assert math.isclose(cell.world.tcp().pitch_deg, pitch)
+
+
+LIVENESS_S = 0.3  # wall seconds without a heartbeat before the driver holds the watchdog
+
+
+def test_a_caller_that_stops_beating_stops_the_arm(rig: tuple[Cell, UrArm]) -> None:
+    """The watchdog proves the caller works, not only the reader thread: a move sent with
+    ``wait=False`` by a caller that then hangs (it calls the arm no more) is stopped by the
+    controller's watch, while the reader thread goes on receiving and answering."""
+    cell, arm = rig
+    arm.config = arm.config.model_copy(update={"liveness_s": LIVENESS_S})
+    arm.move_linear(TARGET, accel_mm_s2=ACCEL_MM_S2, wait=False)
+    # the caller "hangs": from here on it only watches the simulator, never the arm
+    record = _stopped(cell)
+    assert record.reason == StopReason.WATCHDOG
+    assert _mm(record.rest_at_m)[0] < TARGET.x_mm - 100.0
+    received, held = arm.packages_received, arm.watchdog_held
+    assert held > 0  # the reader answered packages, with the watchdog held
+    wait_until(lambda: arm.packages_received > received + 10)  # and it lives on
+    assert arm.is_connected
+    with pytest.raises(DeviceFault, match="its watch: watchdog"):
+        arm.wait_motion()
+
+
+def test_a_caller_waiting_on_its_move_keeps_it_going(rig: tuple[Cell, UrArm]) -> None:
+    """The control: the same move, far longer than the liveness window plus the watchdog
+    period, runs to its end while the caller waits on it (a motion wait beats)."""
+    cell, arm = rig
+    arm.config = arm.config.model_copy(update={"liveness_s": LIVENESS_S})
+    arm.move_linear(TARGET, accel_mm_s2=ACCEL_MM_S2)
+    assert cell.world.tcp().x_mm == pytest.approx(TARGET.x_mm)
+    record = cell.server.moves[-1]
+    assert record.reason is None
+    assert record.ended_at is not None
+    assert record.ended_at - record.started_at > 2 * (LIVENESS_S * TIME_SCALE + WATCHDOG_S)
+    assert arm.watchdog_held == 0

@@ -1,8 +1,17 @@
-"""An executor that presses and then waits to be killed: ``python -m
-tests.eif_exec.executor.press_child CELL.yaml``. It connects to the cell the config
-describes, compiles ``conftest.TWO``, goes over the first pick's brick and presses it with
-``Motion.press`` (slowly, with a force limit the press does not reach before the test kills
-it), printing ``pressing`` as the press starts."""
+"""An executor that moves and then waits to be killed: ``python -m
+tests.eif_exec.executor.press_child CELL.yaml [press|travel|twist]``. It connects to the
+cell the config describes, compiles ``conftest.TWO`` and goes over the first pick's brick;
+then, by mode:
+
+* ``press`` (the default): presses that brick with ``Motion.press`` (slowly, with a force
+  limit the press does not reach before the test kills it), printing ``pressing`` as the
+  press starts;
+* ``travel``: lifts to the travel height, prints ``travelling`` and travels slowly
+  (20 mm/s) 300 mm along y;
+* ``twist``: presses the brick (at the usual force), prints ``twisting`` and twists slowly
+  (2 mm/s of path: the 10 degree tilt takes about 9 s).
+
+The test kills (SIGKILL) or stops (SIGSTOP) it mid-motion."""
 
 from __future__ import annotations
 
@@ -20,20 +29,32 @@ from eif_exec.plan.loader import parse_plan
 from tests.eif_exec.executor.conftest import TWO
 
 PRESS = MotionConfig(press_speed_mm_s=0.5, press_force_n=100.0)
+TRAVEL = MotionConfig(speed_mm_s=20.0)
+TWIST = MotionConfig(press_speed_mm_s=0.5)  # the twist moves at 4 x the press speed
 
 
-def main(config_path: str) -> None:
+def main(config_path: str, mode: str = "press") -> None:
     program = compile_plan(resolve(parse_plan(textwrap.dedent(TWO), "plan.yaml")))
     step = next(s for s in program.steps if s.kind == "pick")
+    config = {"press": PRESS, "travel": TRAVEL, "twist": TWIST}[mode]
     with build_cell(load_cell_config(config_path)) as cell:
-        motion = Motion(cell, PRESS, safe_height_mm(program, PRESS.clearance_mm))
+        motion = Motion(cell, config, safe_height_mm(program, config.clearance_mm))
         over = target_pose(step.target.robot, 10.0)
         motion.travel_to(over)
-
-        print("pressing", flush=True)  # the press starts: the test kills us on contact
-        motion.press(over, step.target.robot)
-        print("pressed", flush=True)
+        if mode == "travel":
+            motion.clear()  # up to the travel height, then 300 mm along y at it
+            here = cell.arm.tcp_pose()
+            print("travelling", flush=True)
+            motion.move(here.model_copy(update={"y_mm": here.y_mm + 300.0}))
+        elif mode == "twist":
+            motion.press(over, step.target.robot)
+            print("twisting", flush=True)
+            motion.twist()
+        else:
+            print("pressing", flush=True)  # the press starts: the test kills us on contact
+            motion.press(over, step.target.robot)
+        print("done", flush=True)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:3])

@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -18,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from drivers.asyncloop import LoopThread
+from drivers.errors import DeviceFault
 from drivers.tool.config import ModbusToolConfig
 from drivers.ur.script import StopReason
 from drivers.ur.states import RuntimeState
@@ -25,7 +28,9 @@ from eif_exec.cell.config import dump_cell_config
 from eif_exec.cell.devices import build_cell
 from eif_exec.core.geometry import Pose
 from eif_exec.events import Event, FrameEvent, JobStateChanged, StepStarted
-from eif_exec.executor.runner import Job, safe_height_mm
+from eif_exec.executor.config import MotionConfig
+from eif_exec.executor.motion import Motion
+from eif_exec.executor.runner import Job, JobResult, safe_height_mm
 from eif_exec.plan.expand import resolve
 from eif_exec.plan.loader import parse_plan
 from sim.cell import SimCell
@@ -239,3 +244,128 @@ def test_an_executor_killed_mid_press_stops_pressing_within_the_watchdog_period(
         assert quiet == watchdog_cycles(watchdog_s), f"stopped {quiet} cycles after the last feed"
         assert press.backed_off
         assert press.max_force_n < 100.0  # the watchdog, not the press's force, stopped it
+
+
+def _tilt_deg(p: Pose) -> float:
+    """The tool axis's angle from straight down."""
+    c = math.cos(math.radians(p.roll_deg)) * math.cos(math.radians(p.pitch_deg))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["SIGKILL", "SIGSTOP"])
+@pytest.mark.parametrize("mode", ["travel", "twist"])
+def test_an_executor_killed_or_stopped_mid_move_stops_the_tcp_within_the_watchdog_period(
+    tmp_path: Path, mode: str, sig: signal.Signals
+) -> None:
+    """An executor process travels (or twists a pressed brick) on a simulated cell in this
+    process and is killed (SIGKILL) or stopped (SIGSTOP) once the TCP moves. The move's
+    watch sees the watchdog go stale: it stops within the watchdog period (control cycles of
+    simulated time) and comes to rest within the deceleration (``stopl`` at the move's
+    acceleration), short of the target; the TCP then stays where it came to rest. Before
+    issue 27 the move went on to its target."""
+    rp = resolve(parse_plan(textwrap.dedent(TWO), "plan.yaml"))
+    world = world_from_plan(rp, seed=0)
+    with SimCell(SimConfig(time_scale=1.0), world) as sim:
+        config = sim.cell_config()
+        dump_cell_config(config, tmp_path / "cell.yaml")
+        watchdog_s = config.arm.watchdog_s
+        child = subprocess.Popen(
+            [sys.executable, "-m", CHILD, str(tmp_path / "cell.yaml"), mode],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert child.stdout is not None
+            assert child.stdout.readline().strip() == (
+                "travelling" if mode == "travel" else "twisting"
+            )
+            start = world.tcp()
+            deadline = time.monotonic() + 60.0
+
+            def moved() -> bool:
+                here = world.tcp()
+                if mode == "travel":
+                    return abs(here.y_mm - start.y_mm) > 5.0
+                return abs(_tilt_deg(here) - _tilt_deg(start)) > 1.0
+
+            while not moved():  # until the TCP is under way
+                assert child.poll() is None
+                assert time.monotonic() < deadline, "the move did not start"
+                time.sleep(0.001)
+            child.send_signal(sig)
+            while sim.ur.runtime_state != RuntimeState.STOPPED:
+                assert time.monotonic() < deadline, "still moving after the executor stopped"
+                time.sleep(0.01)
+            rest = world.tcp()
+            time.sleep(0.3)
+            assert world.tcp() == rest, "the TCP moved on"
+        finally:
+            if child.poll() is None:
+                child.kill()  # a stopped process too
+                child.wait()
+            if child.stdout is not None:
+                child.stdout.close()
+        move = sim.ur.moves[-1]
+        assert move.reason == StopReason.WATCHDOG
+        assert move.stopped_cycle is not None
+        quiet = move.stopped_cycle - move.last_feed_cycle
+        assert quiet == watchdog_cycles(watchdog_s), f"stopped {quiet} cycles after the last feed"
+        assert move.stopped_at is not None
+        assert move.still_at is not None
+        accel = MotionConfig().accel_mm_s2 / 1000.0
+        assert move.still_at - move.stopped_at <= move.speed_m_s / accel + 0.01  # the stopl
+        if mode == "travel":
+            assert rest.y_mm < start.y_mm + 300.0 - 100.0, f"went on to y {rest.y_mm:.1f}"
+        else:
+            assert _tilt_deg(rest) < MotionConfig().twist_deg - 1.0, "tilted on to the end"
+
+
+def lifted(r: Rig) -> bool:
+    """Whether the controller lifted off on a stale watchdog: the press's own hold (the
+    press stopped at its force first) or the watching stop the driver sent in its place
+    (the tool's load cell read the force first)."""
+    press = r.sim.ur.presses[-1] if r.sim.ur.presses else None
+    hold = r.sim.ur.holds[-1] if r.sim.ur.holds else None
+    return bool(
+        (press is not None and press.backed_off and press.reason == StopReason.WATCHDOG)
+        or (hold is not None and hold.lifted and hold.reason == StopReason.WATCHDOG)
+    )
+
+
+def test_a_hung_step_loop_stops_the_arm(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The step loop hangs right after a press (a call that never returns, as a stuck
+    perception call would), in a process that lives on with its RTDE reader thread: no
+    heartbeat for the driver's liveness window, so the driver holds the watchdog, and the
+    watching hold after the press sees it stale and lifts off the brick."""
+    release = threading.Event()
+
+    def hung_twist(self: Motion) -> None:
+        assert release.wait(120.0)
+        raise DeviceFault("arm", "the hung step was released")
+
+    monkeypatch.setattr(Motion, "twist", hung_twist)
+    with rig() as r:
+        results: list[JobResult] = []
+        job = threading.Thread(
+            target=lambda: results.append(Job("j", r.program, r.cell, r.bus).run())
+        )
+        job.start()
+        try:
+            deadline = time.monotonic() + 120.0  # only keeps a hang from running on
+            while not lifted(r):
+                assert time.monotonic() < deadline, "the hung executor's press was not lifted"
+                assert job.is_alive()
+                time.sleep(0.01)
+            assert job.is_alive(), "the step loop hangs on"
+            received = r.cell.arm.packages_received  # type: ignore[attr-defined]
+            while r.cell.arm.packages_received <= received + 10:  # type: ignore[attr-defined]
+                assert time.monotonic() < deadline, "the reader thread stopped"
+                time.sleep(0.01)
+        finally:
+            release.set()
+            job.join(120.0)
+        assert r.world.force_n() == pytest.approx(0.0, abs=1e-9)  # lifted off the brick
+        assert r.cell.arm.watchdog_held > 0  # type: ignore[attr-defined]
+        assert results
+        assert results[0].state == "interrupted"
