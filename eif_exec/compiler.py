@@ -33,6 +33,7 @@ from eif_exec.core.view import SHIPPED_VIEW, PeekView
 from eif_exec.plan.checks import Site, check_assembly, check_disassembly, single_knob_side
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
 from eif_exec.plan.model import Stock
+from eif_exec.plan.stability import StabilityModel, support_issues
 from eif_exec.program import PeekKind, Program, RobotPose, Step, StepKind, Target
 
 
@@ -67,17 +68,26 @@ def compile_plan(
     board_pose: Pose | None = None,
     stock_pose: Pose | None = None,
     view: PeekView | None = None,
+    *,
+    support_arm: bool | None = None,
+    stability: StabilityModel | None = None,
 ) -> Program:
     """Compile ``rp``; the poses (a cell's calibration) override the plan's nominal ones,
     and ``view`` (the cell's camera at a peek, ``CameraConfig.peek_view``; default
     ``SHIPPED_VIEW``) decides which knob pairs a peek can see at once.
 
+    ``support_arm`` (whether the cell has one; None: no stability analysis): every step is
+    analysed under gravity and the press (``eif_exec.plan.stability``, constants
+    ``stability``); a step after which the structure does not stand is rejected, and so,
+    without a support arm, is a press that needs a hold below.
+
     Raises ``PlanError`` listing every brick that cannot be placed (or removed) and why.
     """
     with paused_gc():
         return _compile(
-            rp, board_pose or rp.board.pose, stock_pose or rp.stock.pose, view or SHIPPED_VIEW
-        )
+            rp, board_pose or rp.board.pose, stock_pose or rp.stock.pose, view or SHIPPED_VIEW,
+            support_arm, stability,
+        )  # fmt: skip
 
 
 def layout(rp: ResolvedPlan, view: PeekView = SHIPPED_VIEW) -> tuple[list[Site], list[Slot]]:
@@ -156,8 +166,19 @@ def _slot_sides(stock: Stock, slots: Sequence[Slot], at: SourcePos) -> None:
             )  # fmt: skip
 
 
-def _compile(rp: ResolvedPlan, board_pose: Pose, stock_pose: Pose, view: PeekView) -> Program:
+def _compile(
+    rp: ResolvedPlan,
+    board_pose: Pose,
+    stock_pose: Pose,
+    view: PeekView,
+    support_arm: bool | None = None,
+    stability: StabilityModel | None = None,
+) -> Program:
     sites, slots = layout(rp, view)
+    if support_arm is not None:
+        issues, _ = support_issues(rp, sites, support_arm, stability)
+        if issues:
+            raise PlanError(issues)
     board, stock = _Frame("board", board_pose), _Frame("stock", stock_pose)
     steps: list[Step] = []
     for site, slot in zip(sites, slots, strict=True):

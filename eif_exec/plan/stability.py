@@ -46,7 +46,7 @@ import numpy as np
 from scipy import optimize, sparse
 
 from eif_exec.core.bricks import BrickType, Cell, to_board
-from eif_exec.core.errors import PlanError
+from eif_exec.core.errors import PlanError, SourceIssue
 from eif_exec.plan.checks import Site, assembly_report, check_disassembly
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
 
@@ -125,12 +125,12 @@ class StepStability:
             "brick": self.brick,
             "stable": self.stable,
             "needs_support": self.needs_support,
-            "max_load": None if self.max_load is None else round(self.max_load, 4),
+            "max_load": _share(self.max_load),
         }
         if self.error is not None:
             row["error"] = self.error
             return row
-        row["gravity_load"] = None if self.gravity_load is None else round(self.gravity_load, 4)
+        row["gravity_load"] = _share(self.gravity_load)
         if self.joint is not None:
             row["joint"] = list(self.joint)
         if self.stud is not None:
@@ -138,6 +138,11 @@ class StepStability:
         if self.hold is not None:
             row["hold"] = list(self.hold)
         return row
+
+
+def _share(load: float | None) -> float | None:
+    """A load share for JSON: rounded; none that balances (infinite) is null."""
+    return None if load is None or not math.isfinite(load) else round(load, 4)
 
 
 @dataclass(slots=True)
@@ -447,7 +452,8 @@ def analyse_plan(rp: ResolvedPlan, model: StabilityModel | None = None) -> list[
                 f"{b.describe()}: {failed[id(b)]}" for b in bad_existing[:3]
             )
             return [_rejected(b, why) for b in bricks]
-        rows = iter(analyse_assembly(rp.existing, sites, model))
+        held = _held_sites(rp.existing, sites, failed)
+        rows = iter(analyse_assembly(rp.existing, held, model))
         return [_rejected(b, failed[id(b)]) if id(b) in failed else next(rows) for b in bricks]
     try:
         removals = _removals(rp)
@@ -461,6 +467,27 @@ def analyse_plan(rp: ResolvedPlan, model: StabilityModel | None = None) -> list[
     return analyse_disassembly(rp.existing, sites, model)
 
 
+def _held_sites(
+    existing: Sequence[PlacedBrick], sites: Sequence[Site], failed: dict[int, str]
+) -> list[Site]:
+    """The sites that rest on the plate or on bricks that can be placed: one that rests only
+    on bricks that cannot is added to ``failed`` (nothing would hold it)."""
+    occ: dict[tuple[int, int, int], PlacedBrick] = {}
+    for b in existing:
+        for c in b.cells:
+            occ[(*c, b.layer)] = b
+    out = []
+    for site in sites:
+        b = site.brick
+        if b.layer > 1 and not any((*c, b.layer - 1) in occ for c in b.cells):
+            failed[id(b)] = "rests only on bricks that cannot be placed"
+            continue
+        for c in b.cells:
+            occ[(*c, b.layer)] = b
+        out.append(site)
+    return out
+
+
 def _rejected(b: PlacedBrick, why: str) -> StepStability:
     return StepStability(b.id, False, False, None, error=why)
 
@@ -470,6 +497,52 @@ def _rejected_issue(message: str) -> StepStability:
     head = message.split(": ", 1)[-1]
     brick = head.split(" ", 2)[1] if head.startswith("brick ") else "?"
     return StepStability(brick, False, False, None, error=message)
+
+
+def support_issues(
+    rp: ResolvedPlan,
+    sites: Sequence[Site],
+    support_arm: bool,
+    model: StabilityModel | None = None,
+) -> tuple[list[SourceIssue], list[StepStability]]:
+    """The problems of ``rp``'s checked ``sites`` under gravity and the press: a step after
+    which the structure does not stand, and (without a support arm) a press that needs a
+    hold below; with each step's analysis."""
+    model = model or StabilityModel()
+    if rp.mode == "assemble":
+        rows = analyse_assembly(rp.existing, sites, model)
+    else:
+        rows = analyse_disassembly(rp.existing, sites, model)
+    issues: list[SourceIssue] = []
+    for site, r in zip(sites, rows, strict=True):
+        b = site.brick
+        if not r.stable:
+            load = (
+                "no"
+                if r.gravity_load is None or not math.isfinite(r.gravity_load)
+                else (f"{r.gravity_load * 100:.0f} % of")
+            )
+            issues.append(SourceIssue(b.pos, f"{b.describe()}: the structure does not stand "
+                                      f"under its own weight after this step ({load} its stud "
+                                      "capacity would hold it)"))  # fmt: skip
+        elif r.needs_support and not support_arm:
+            issues.append(SourceIssue(b.pos, f"{b.describe()}: {support_reason(r, b, model)}"))
+    return issues, rows
+
+
+def support_reason(r: StepStability, b: PlacedBrick, model: StabilityModel) -> str:
+    """Why a press needs a support, in words: the load, the joint and where to hold."""
+    assert r.max_load is not None
+    force = press_force_n(b.type, model)
+    joint = f" on the joint {r.joint[0]} on {r.joint[1]}" if r.joint else ""
+    stud = f" at stud {r.stud[0]},{r.stud[1]}" if r.stud else ""
+    hold = f" holding under stud {r.hold[0]},{r.hold[1]} of layer {r.hold[2]}" if r.hold else ""
+    return (
+        f"its {force:g} N press loads the studs{joint}{stud} to {r.max_load * 100:.0f} % of "
+        f"their {model.stud_capacity_n:g} N capacity: it needs support, a second arm{hold}, "
+        "which no cell has yet (eif-exec stability PLAN shows every step); or another grasp "
+        "or order"
+    )
 
 
 def format_stability(rows: Sequence[StepStability], model: StabilityModel) -> str:
