@@ -101,6 +101,13 @@ class Segmentation(StrictModel):
     )
     confidence: Annotated[float, Field(gt=0, lt=1)] = 0.25
     iou: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    min_confidence: Annotated[float, Field(ge=0, le=1)] | None = Field(
+        default=None,
+        description="a pair reading is accepted (moved and pressed on) at or above this "
+        "confidence (perception.quality); null: the model's own calibrated threshold (the "
+        "ONNX metadata eif.min_confidence an adapted model carries), else "
+        "perception.quality.DEFAULT_MIN_CONFIDENCE",
+    )
 
 
 class CameraConfig(StrictModel):

@@ -61,6 +61,10 @@ class LabelledFrameResult:
     midpoint_error_px: float | None
     """Distance between the two midpoints, px; None when either pair is missing."""
     timings_ms: dict[str, float]
+    confidence: float | None = None
+    """The predicted pair's confidence (``perception.quality``); None: no pair."""
+    accepted: bool | None = None
+    """The reading is accepted at the config's threshold (``Perception.min_confidence``)."""
 
 
 @dataclass(frozen=True)
@@ -158,6 +162,8 @@ def evaluate_labelled(
                 labelled_pair=None if labelled is None else labelled.midpoint_px,
                 midpoint_error_px=error,
                 timings_ms=m.timings_ms,
+                confidence=None if m.quality is None else m.quality.confidence,
+                accepted=m.accepted if m.pair is not None else None,
             )
         )
     errors = [r.midpoint_error_px for r in results if r.midpoint_error_px is not None]

@@ -25,7 +25,7 @@ from perception.pair import (
     PairPose,
     locate_pair,
 )
-from perception.quality import Quality, pair_quality
+from perception.quality import DEFAULT_MIN_CONFIDENCE, Quality, model_threshold, pair_quality
 from perception.report import KnobCircle, MeasurementReport
 from perception.segment.base import Image, Mask, Segmenter
 from perception.tilt import find_reflection, tilt_deg
@@ -50,6 +50,23 @@ def make_segmenter(config: CameraConfig) -> Segmenter:
     return OnnxKnobSegmenter(seg.model)  # None: the shipped model
 
 
+def accept_threshold(config: CameraConfig, segmenter: Segmenter) -> float:
+    """The confidence a reading needs to be accepted: the config's
+    ``segmentation.min_confidence``, else the model's calibrated one (its ONNX metadata),
+    else ``DEFAULT_MIN_CONFIDENCE``; ``PerceptionError`` for a malformed metadata value."""
+    if config.segmentation.min_confidence is not None:
+        return config.segmentation.min_confidence
+    metadata = getattr(segmenter, "metadata", None)
+    if isinstance(metadata, dict):
+        try:
+            value = model_threshold(metadata, str(getattr(segmenter, "path", "model")))
+        except ValueError as exc:
+            raise PerceptionError(str(exc)) from None
+        if value is not None:
+            return value
+    return DEFAULT_MIN_CONFIDENCE
+
+
 @dataclass
 class Measurement:
     """What one frame shows. ``error`` says why a part is missing (no pair in view, ...)."""
@@ -68,6 +85,9 @@ class Measurement:
     masks: list[Mask] = field(default_factory=list, repr=False)
     nearest_height_mm: float | None = None
     """No pair within the heights searched, but one at this camera height (``error`` says)."""
+    accepted: bool | None = None
+    """The reading is confident enough to move and press on (``Perception.min_confidence``;
+    a single knob's reading, which has no quality, always is); None: nothing read."""
 
     @property
     def target(self) -> PairPose | KnobPose | None:
@@ -107,6 +127,7 @@ class Measurement:
             else None,
             confidence=None if self.quality is None else round(self.quality.confidence, 4),
             quality={} if self.quality is None else self.quality.parts(),
+            accepted=self.accepted if pair_ok else None,
         )
 
 
@@ -130,6 +151,8 @@ class Perception:
         intr = config.intrinsics
         opening.blocked(config, (intr.height, intr.width))
         self.segmenter = segmenter if segmenter is not None else make_segmenter(config)
+        self.min_confidence = accept_threshold(config, self.segmenter)
+        """A pair reading at or above this confidence is ``accepted``."""
 
     def conform(self, image: Image) -> Image:
         """``image`` at the intrinsics' size, or ``PerceptionError`` naming both sizes."""
@@ -193,6 +216,7 @@ class Perception:
                 measured = {k.mask_index: k for k in m.pair.knobs if k.mask_index >= 0}
                 m.knobs = [measured.get(k.mask_index, k) for k in fitted]
                 m.quality = pair_quality(m.pair, m.masks, self.config)
+            m.accepted = m.quality is None or m.quality.confidence >= self.min_confidence
         except PerceptionError as exc:
             m.error = str(exc)
             if isinstance(exc, PairOutOfRangeError):

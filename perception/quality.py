@@ -17,6 +17,12 @@ Three signs of a bad reading, each from what the fit already has:
 inside share, a completeness term that only counts below ``COMPLETE_ENOUGH`` and the radius
 agreement's term that falls to 0 at ``RADIUS_DISAGREEMENT``. The servo moves only on a
 reading at or above its ``min_confidence``.
+
+**Accepted or refused**: a reading is accepted at or above the camera config's threshold
+(``Segmentation.min_confidence``; unset: the model's calibrated one, ``MIN_CONFIDENCE_KEY``
+in its ONNX metadata, else ``DEFAULT_MIN_CONFIDENCE``). ``calibrated_threshold`` calibrates
+it against error: on labelled frames, the lowest threshold at which no reading more than
+``max_error_px`` off is accepted (``eif-exec adapt`` writes it into the model it makes).
 """
 
 from __future__ import annotations
@@ -33,6 +39,19 @@ from perception.camera import CameraConfig
 from perception.knob_fit import Knob
 from perception.pair import PairPose
 from perception.segment.base import Mask
+
+DEFAULT_MIN_CONFIDENCE = 0.15
+"""The threshold of a model without a calibrated one (the shipped model: on its own look,
+every labelled legoscope-studs frame it reads at or above it is within 8 px,
+tests/perception/test_accepted.py)."""
+MIN_CONFIDENCE_KEY = "eif.min_confidence"
+"""The ONNX metadata key of a model's calibrated threshold."""
+MAX_ACCEPTED_ERROR_PX = 8.0
+"""The contract of an accepted reading on labelled frames: at most this far off (px at 640
+px wide; about 0.24 mm at the 25 mm peek height)."""
+CALIBRATION_MARGIN = 0.02
+"""``calibrated_threshold`` puts the threshold this far above the most confident reading
+that was too far off."""
 
 COMPLETE_ENOUGH = 0.6
 """A circle covered this much by its mask or more costs no confidence."""
@@ -99,3 +118,32 @@ def _overlap(k: Knob, masks: Sequence[Mask]) -> tuple[int, int, float]:
     cv2.circle(circle, centre, round(k.r * 16), 1, -1, cv2.LINE_8, 4)
     inside = cv2.countNonZero(cv2.bitwise_and(m8[y0:y1, x0:x1], circle))
     return inside, n, min(1.0, inside / disc)
+
+
+def model_threshold(metadata: dict[str, str], where: str = "model") -> float | None:
+    """A model's calibrated threshold from its ONNX ``metadata`` (None: it has none);
+    ``ValueError`` naming ``where`` for a value that is not a number in [0, 1]."""
+    raw = metadata.get(MIN_CONFIDENCE_KEY)
+    if raw is None:
+        return None
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{where}: metadata {MIN_CONFIDENCE_KEY} must be in [0, 1], got {raw!r}")
+    return value
+
+
+def calibrated_threshold(
+    readings: Sequence[tuple[float, float]],
+    max_error_px: float = MAX_ACCEPTED_ERROR_PX,
+    floor: float = DEFAULT_MIN_CONFIDENCE,
+) -> float:
+    """The lowest threshold (at least ``floor``) at which none of ``readings`` (confidence,
+    error px against the labels) more than ``max_error_px`` off is accepted: the most
+    confident such reading's confidence plus ``CALIBRATION_MARGIN`` (at most 1)."""
+    bad = [c for c, e in readings if not e <= max_error_px]
+    if not bad:
+        return floor
+    return min(1.0, max(floor, max(bad) + CALIBRATION_MARGIN))

@@ -55,6 +55,9 @@ class MeasurementReport(BaseModel):
     """How far the pair reading can be trusted (``perception.quality``)."""
     quality: dict[str, float] = Field(default_factory=dict)
     """The confidence's parts: residual, completeness, radius_error."""
+    accepted: bool | None = None
+    """The reading is confident enough for the servo to move and press on (the camera
+    config's threshold, ``Perception.min_confidence``); None: no reading."""
 
     def cli_json(self) -> dict[str, object]:
         """The object ``eif-exec perceive --json`` prints per image (no references)."""

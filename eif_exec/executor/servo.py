@@ -42,6 +42,16 @@ class ServoError(PerceptionError):
         self.nearest_height_mm = nearest_height_mm
 
 
+UNKNOWN_LOOK = "perception does not know this cell's look: run eif-exec adapt"
+"""What a job pauses with when the servo refuses every reading of a target in view."""
+
+
+class UnknownLookError(ServoError):
+    """The target was in view in every frame, but no reading of it was confident enough to
+    move or press on: the model does not know this cell's look. The job pauses (the step
+    runs again on resume) rather than press on a reading that may be wrong."""
+
+
 @dataclass(frozen=True)
 class Look:
     """One frame and what perception made of it."""
@@ -147,9 +157,12 @@ class Servo:
 
     def confident_look(self, step_id: str, *, knobs: int = 2, spacing: int = 1) -> Look:
         """A look whose reading is at least ``min_confidence`` (a pair's ``quality``; a
-        single knob's reading has none), in at most ``confident_frames`` frames;
-        ``ServoError`` when the target is not in view or no reading is confident."""
+        single knob's reading has none) and the camera config's threshold
+        (``Perception.min_confidence``: what ``accepted`` says), in at most
+        ``confident_frames`` frames; ``ServoError`` when the target is not in view,
+        ``UnknownLookError`` when no reading of it is confident."""
         cfg = self.config
+        threshold = max(cfg.min_confidence, self.cell.perception.min_confidence)
         best = 0.0
         for _ in range(cfg.confident_frames):
             look = self.look(step_id, knobs=knobs, spacing=spacing)
@@ -157,14 +170,15 @@ class Servo:
             if look.target is None:
                 raise ServoError(f"{step_id}: {m.error}", m.nearest_height_mm)
             confidence = 1.0 if m.quality is None else m.quality.confidence
-            if confidence >= cfg.min_confidence:
+            if confidence >= threshold:
                 return look
             best = max(best, confidence)
         q = m.quality
         parts = "" if q is None else ", ".join(f"{k} {v:g}" for k, v in q.parts().items())
-        raise ServoError(
-            f"{step_id}: no confident reading of the knob pair in {cfg.confident_frames} "
-            f"frames (best confidence {best:.2f}, below {cfg.min_confidence:g}; last: {parts})"
+        raise UnknownLookError(
+            f"{step_id}: {UNKNOWN_LOOK} (no confident reading of the knob pair in "
+            f"{cfg.confident_frames} frames: best confidence {best:.2f}, below "
+            f"{threshold:g}; last: {parts})"
         )
 
     def run(

@@ -36,7 +36,7 @@ from eif_exec.executor.calibration import PlateEstimator, Sample
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig, Policy
 from eif_exec.executor.motion import Motion, image_to_robot, offset_between, target_pose
-from eif_exec.executor.servo import Look, Servo, ServoError, ServoResult
+from eif_exec.executor.servo import Look, Servo, ServoError, ServoResult, UnknownLookError
 from eif_exec.program import RobotPose, Step, Target
 
 
@@ -102,12 +102,18 @@ class StepRunner:
         """Each plate's pose error as this job's servos measured it (``calibration``)."""
 
     def run(self, step: Step) -> Outcome:
-        return {
-            "peek": self.peek,
-            "pick": self.pick,
-            "place": self.place,
-            "inspect": self.inspect,
-        }[step.kind](step)
+        """Run ``step``. A servo that refused every reading (``UnknownLookError``: the
+        model does not know the cell's look) pauses the job before anything is pressed on
+        them; the step runs again on resume."""
+        try:
+            return {
+                "peek": self.peek,
+                "pick": self.pick,
+                "place": self.place,
+                "inspect": self.inspect,
+            }[step.kind](step)
+        except UnknownLookError as exc:
+            return Outcome(False, error=str(exc), then="pause", again=True)
 
     # -- helpers -------------------------------------------------------------------------
 

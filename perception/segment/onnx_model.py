@@ -150,6 +150,9 @@ class OnnxKnobSegmenter:
                 f"with a fixed h and w, got {[i.shape for i in inputs]} -> "
                 f"{[o.shape for o in outputs]}"
             )
+        self.metadata: dict[str, str] = dict(self._session.get_modelmeta().custom_metadata_map)
+        """The model's ONNX metadata: what an adapted model learned besides its weights
+        (``perception.train.adapt``: ``eif.min_confidence``, ``eif.adapted_from``, ...)."""
         self._input = str(inputs[0].name)
         self.input_size: tuple[int, int] = (int(shape[3]), int(shape[2]))
         """(width, height) of the model's input."""

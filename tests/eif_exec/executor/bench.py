@@ -16,6 +16,7 @@ from eif_exec.executor.runner import Job
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import parse_plan
 from eif_exec.program import Program
+from perception.camera import CameraConfig
 from sim.physics import PhysicsConfig
 from sim.populate import world_from_plan
 from sim.world import World
@@ -68,6 +69,7 @@ def bench(
     executor: ExecutorConfig | None = None,
     z_mm: float = 0.0,
     yaw_deg: float = 0.0,
+    camera_config: CameraConfig | None = None,
 ) -> Bench:
     """``text`` staged with ``error_mm`` of calibration error (both plates, a direction
     drawn from ``seed``; ``z_mm``: the plates that much higher; ``yaw_deg``: turned that
@@ -79,7 +81,7 @@ def bench(
         seed=seed, physics=physics,
     )  # fmt: skip
     arm, tool = FakeArm(world), FakeTool(world)
-    cell = fake_cell(world, executor=executor, arm=arm, tool=tool)
+    cell = fake_cell(world, executor=executor, arm=arm, tool=tool, camera_config=camera_config)
     assert isinstance(cell.camera, FakeCamera)
     cell.connect()
     tool.set_led(True)

@@ -12,7 +12,7 @@ import pytest
 from eif_exec.core.geometry import Pose
 from eif_exec.events import DefectFound, EventBus, StepFinished
 from eif_exec.executor.config import DefectConfig, ExecutorConfig, ServoConfig
-from eif_exec.executor.servo import Servo, bracketed_yaw
+from eif_exec.executor.servo import UNKNOWN_LOOK, Servo, bracketed_yaw
 from perception.camera import CameraConfig
 from perception.segment.base import Image
 from sim.world import World
@@ -22,17 +22,37 @@ from tests.eif_exec.executor.bench import bench
 from tests.eif_exec.executor.conftest import TWO, misplaced_bricks
 
 
-def test_no_confident_reading_stops_the_servo_after_the_configured_frames() -> None:
+def test_no_confident_reading_pauses_the_job_after_the_configured_frames() -> None:
     strict = ExecutorConfig(servo=ServoConfig(min_confidence=0.999, confident_frames=3))
     b = bench(error_mm=1.0, seed=2, executor=strict)
     result = b.job(pause_on_pause_policy=False).run()
-    assert result.state != "completed"
+    assert result.state == "paused"
     assert result.error is not None
+    assert UNKNOWN_LOOK in result.error
     assert "no confident reading of the knob pair in 3 frames" in result.error
+    assert result.cursor == 0  # the first step runs again on resume
     assert b.camera.frames == 3  # three looks at the first peek, no move between them
     assert b.world.events == []  # nothing picked or pressed
     ok = bench(error_mm=1.0, seed=2).job().run()
     assert ok.state == "completed"
+
+
+def test_the_camera_configs_threshold_refuses_readings_as_perceive_reports_them() -> None:
+    """The camera config's ``min_confidence`` (what ``accepted`` says) is the servo's too:
+    above every reading's confidence, the job pauses before any press."""
+    camera = CameraConfig()
+    camera = camera.model_copy(
+        update={"segmentation": camera.segmentation.model_copy(update={"min_confidence": 0.999})}
+    )
+    b = bench(error_mm=1.0, seed=2, camera_config=camera)
+    assert b.cell.perception.min_confidence == 0.999
+    result = b.job(pause_on_pause_policy=False).run()
+    assert result.state == "paused"
+    assert result.error is not None
+    assert UNKNOWN_LOOK in result.error
+    assert b.world.events == []
+    (step,) = list(b.of(StepFinished))
+    assert not step.ok
 
 
 def test_a_brick_that_sits_high_is_measured_and_called_loose(
