@@ -32,8 +32,9 @@ lint: $(VENV)/.installed
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/lint-imports
 
+# MYPY_FLAGS: test-latest checks against its own Python (numpy 2.5's stubs are for 3.12+)
 typecheck: $(VENV)/.installed
-	$(VENV)/bin/mypy
+	$(VENV)/bin/mypy $(MYPY_FLAGS)
 
 pytest: $(VENV)/.installed
 	$(VENV)/bin/pytest
@@ -45,7 +46,8 @@ test-latest:
 	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade pip
 	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e '.[dev]'
 	touch $(LATEST_VENV)/.installed
-	$(MAKE) VENV=$(LATEST_VENV) lint typecheck pytest
+	$(MAKE) VENV=$(LATEST_VENV) lint typecheck pytest MYPY_FLAGS="--python-version $$(\
+		$(LATEST_VENV)/bin/python -c 'import sys; print("%d.%d" % sys.version_info[:2])')"
 
 # Re-resolve the locks (newest allowed releases today), with hashes, for every Python the
 # project supports; commit the result with the reason.

@@ -141,7 +141,8 @@ def _components(
     area_range: tuple[float, float],
 ) -> Blobs:
     """Connected components of ``mask`` in the area range and mostly off the knobs."""
-    count, labels, stats, plain = cv2.connectedComponentsWithStats(mask.astype(np.uint8))
+    count, found, stats, plain = cv2.connectedComponentsWithStats(mask.astype(np.uint8))
+    labels = np.asarray(found, dtype=np.intp)
     area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
     keep = (area >= area_range[0]) & (area <= area_range[1])
     keep[0] = False
