@@ -70,6 +70,7 @@ demo: $(VENV)/.installed ## set up and run the main job: the house built in the 
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_compile.py --repeat 5
 	$(PY) benchmarks/bench_import.py
+	$(PY) benchmarks/bench_stability.py
 	$(PY) benchmarks/bench_knobs.py
 	$(PY) benchmarks/bench_classical.py
 	$(PY) benchmarks/bench_onnx.py
