@@ -15,15 +15,20 @@ for its cell.
 
 from __future__ import annotations
 
+import logging
+import threading
+from collections.abc import Callable
 from typing import Protocol
 
 from eif_exec.compiler import compile_plan
-from eif_exec.core.errors import PlanError
+from eif_exec.core.errors import EifError, PlanError
 from eif_exec.executor.cellservice import INCLUDES_OPTION
 from eif_exec.plan.expand import ResolvedPlan
 from eif_exec.program import Program
 from eif_exec.sources import Format, PlanLibrary
 from eif_exec.store.base import IllegalTransitionError, JobRecord, JobStore
+
+log = logging.getLogger(__name__)
 
 
 class JobDesk(Protocol):
@@ -59,6 +64,34 @@ def with_includes(
     """A job's options with the library files its plan includes (the worker that runs it
     resolves them from there: the includes are loaded here, where the job is submitted)."""
     return {**(options or {}), INCLUDES_OPTION: library.included(rp)}
+
+
+RESCUE_EVERY_S = 5.0
+"""How often a fleet's API looks for jobs whose worker's lease expired."""
+
+
+def start_rescuer(store: JobStore, every_s: float = RESCUE_EVERY_S) -> Callable[[], None]:
+    """A thread that marks the jobs of cells whose lease expired as interrupted (their
+    worker is gone or cut off: ``JobStore.rescue_orphans``), as workers also do; the
+    function that stops it."""
+    stop = threading.Event()
+
+    def run() -> None:
+        while not stop.wait(every_s):
+            try:
+                for job_id in store.rescue_orphans():
+                    log.warning("job %s: its worker's lease expired: rescued", job_id)
+            except EifError as exc:
+                log.debug("rescue not done: %s", exc)
+
+    thread = threading.Thread(target=run, name="orphan-rescuer", daemon=True)
+    thread.start()
+
+    def halt() -> None:
+        stop.set()
+        thread.join(10)
+
+    return halt
 
 
 class FleetDesk:
@@ -105,20 +138,28 @@ class FleetDesk:
         return record
 
     def resume(self, job_id: str) -> JobRecord:
-        """Ask the worker of a paused job to resume it (an interrupted job is resumed by
-        the next worker started for its cell)."""
-        record = self.store.get_job(job_id)
-        if record.state != "paused":
-            later = record.state == "interrupted"
-            detail = "the next worker started for its cell resumes it" if later else ""
-            raise IllegalTransitionError(job_id, record.state, "running", detail)
+        """Ask the worker of a paused job to resume it, or the worker of an interrupted
+        job's cell to run it again (it takes the request on its next look; a worker
+        started for the cell later resumes it anyway)."""
+        record = self._rescued(job_id)
+        if record.state not in ("paused", "interrupted"):
+            raise IllegalTransitionError(job_id, record.state, "running")
         self.store.request_control(job_id, "resume")
+        return record
+
+    def _rescued(self, job_id: str) -> JobRecord:
+        """The job, after its worker's lease was checked (``rescue_orphans``): a job
+        whose worker is gone is interrupted, not running."""
+        record = self.store.get_job(job_id)
+        if record.state in ("running", "paused"):
+            self.store.rescue_orphans()
+            record = self.store.get_job(job_id)
         return record
 
     def cancel(self, job_id: str) -> JobRecord:
         """A queued job no worker has claimed, or an interrupted one: at once; a job a
         worker has (claimed, running or paused): asked of that worker."""
-        record = self.store.get_job(job_id)
+        record = self._rescued(job_id)
         if record.state in ("running", "paused") or (
             record.state == "queued" and record.worker is not None
         ):

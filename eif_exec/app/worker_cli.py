@@ -29,7 +29,7 @@ from typing import TextIO
 from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.core.errors import EifError
 from eif_exec.core.signals import StopSignals
-from eif_exec.executor.cellservice import CellService
+from eif_exec.executor.cellservice import LEASE_S, CellService
 from eif_exec.executor.link import CellInfo, ServiceCell, WorkerEnd, send_failure
 from eif_exec.store import open_store
 
@@ -48,6 +48,11 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         "--name",
         help="the cell's name in the fleet (POST /jobs?cell=NAME; default: the cell config's)",
     )
+    sp.add_argument(
+        "--lease", type=float, metavar="S", default=LEASE_S,
+        help=f"seconds the cell's lease lasts after each renewal (default {LEASE_S:g}); the arm "
+        "stops after two thirds of it without a renewal",
+    )  # fmt: skip
     sp.add_argument("--data", default="eif-data", metavar="DIR", help="recordings (./eif-data)")
     sp.add_argument("--no-record", action="store_true", help="do not record jobs as MCAP")
     sp.add_argument("--time-scale", type=float, help="with --sim: simulated seconds per second")
@@ -131,7 +136,7 @@ def _run(
         service = CellService(
             store, opened.cell, data, stage=sim.stage if sim is not None else None,
             record=not args.no_record, worker=worker_id(name),
-            resume_left=link is None,
+            resume_left=link is None, lease_s=args.lease,
         )  # fmt: skip
         face = ServiceCell(service, sim is not None, opened.fault)
         service.start()

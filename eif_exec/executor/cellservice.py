@@ -38,6 +38,7 @@ from eif_exec.core.geometry import Pose, wrap_deg
 from eif_exec.events import TRANSITIONS, Event, EventBus, FrameEvent, JobState, JobStateChanged
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
+from eif_exec.executor.fence import FencedArm, fenced
 from eif_exec.executor.motion import target_pose
 from eif_exec.executor.outbox import Outbox
 from eif_exec.executor.runner import JobControl
@@ -45,7 +46,13 @@ from eif_exec.executor.service import recording_path, run_stored_job
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.program import Program, RobotPose
 from eif_exec.sources import Format, PlanLibrary, load_source
-from eif_exec.store.base import IllegalTransitionError, JobRecord, JobStore, NotQueuedError
+from eif_exec.store.base import (
+    CellHeldError,
+    IllegalTransitionError,
+    JobRecord,
+    JobStore,
+    NotQueuedError,
+)
 from eif_exec.store.retry import WORKER_RETRY, retrying, transient
 from perception.report import MeasurementReport
 
@@ -62,6 +69,13 @@ INCLUDES_OPTION = "includes"
 that took the job: a worker resolves the includes from them, never from its filesystem)."""
 HEARTBEAT_S = 1.0
 """How often a fleet worker tells the store it is alive (and what it does)."""
+LEASE_S = 30.0
+"""A fleet worker's lease on its cell: renewed every beat, it lasts this long after."""
+SELF_STOP_FRACTION = 2 / 3
+"""A lease not renewed for this share of ``LEASE_S`` (20 s) stops the arm: 10 s before
+anyone else may take the cell."""
+RESCUE_EVERY_S = 5.0
+"""How often a worker looks for jobs whose cell's lease expired (``rescue_orphans``)."""
 RECONNECT_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0, 15.0, 30.0)
 """Waits between attempts to reconnect a lost cell: growing, then every 30 s until it is
 back (the queue holds meanwhile: jobs wait for the cell, they do not fail)."""
@@ -102,7 +116,9 @@ class CellService:
         loader: PlanLoader = default_loader,
         worker: str | None = None,
         resume_left: bool = True,
+        lease_s: float | None = None,
     ) -> None:
+        lease_s = LEASE_S if lease_s is None else lease_s
         self.store, self.cell, self.data_dir = store, cell, data_dir
         self.executor = executor or cell.executor
         self.stage = stage
@@ -111,6 +127,16 @@ class CellService:
         self.worker = worker
         """This worker's name in a fleet (``None``: the one service of its store)."""
         self.resume_left = resume_left
+        self.lease_s = lease_s
+        """A fleet worker's lease on its cell (renewed every ``HEARTBEAT_S``)."""
+        self.self_stop_s = lease_s * SELF_STOP_FRACTION
+        """Not renewed for this long: the worker stops its arm (before the lease expires)."""
+        self._token = 0
+        self._renewed_at = time.monotonic()
+        self._lease_lost: str | None = None
+        self._fence: FencedArm | None = None
+        if worker is not None:
+            cell.arm, self._fence = fenced(cell.arm)
         """A fleet worker: resume its cell's interrupted jobs at start (the embedded
         default's worker leaves them to the user: ``POST /jobs/{id}/resume``)."""
         self._release_cell: Callable[[], None] | None = None
@@ -159,8 +185,14 @@ class CellService:
             self._ws.mark_interrupted()
         else:
             name = self.cell.name
-            self._release_cell = self.store.lock_cell(name)
+            self._release_cell = self.store.lock_cell(name)  # refused at once while it lives
+            try:
+                self._take_lease()
+            except BaseException:
+                self._release_cell()
+                raise
             self._ws.mark_interrupted(f"worker of {name} restarted", cell=name)
+            self._ws.take_resumes(name)  # resumed below in any case
             if self.resume_left:
                 left = self._ws.list_jobs(["interrupted"], limit=500)
                 self._resume = [j.id for j in reversed(left) if j.cell == name]
@@ -203,26 +235,149 @@ class CellService:
         return "reconnecting" if self.connection == "reconnecting" else "idle"
 
     def _beat(self) -> None:
-        """The heartbeat, on the job loop's word: written only while the loop lives (a
-        loop that died is a dead cell, however well this thread fares)."""
+        """The heartbeat, on the job loop's word: the lease renewed only while the loop
+        lives (a loop that died is a dead cell, however well this thread fares). A lease
+        that could not be renewed for ``self_stop_s`` (or was found lost) stops the arm
+        before it can expire; once the store answers again the lease is taken anew."""
         assert self.worker is not None
+        name = self.cell.name
+        rescued_at = 0.0
         while True:
             with self._lock:
                 stopping = self._stopping
-                state, job = ("stopped", None) if stopping else (self.cell_state(), self.running)
+                state, job = ("stopping", None) if stopping else (self.cell_state(), self.running)
             loop = self._thread
-            if not stopping and (loop is None or not loop.is_alive()):
-                log.error("cell %s: the job loop is not running: no heartbeat", self.cell.name)
+            loop_alive = loop is not None and loop.is_alive()
+            if not stopping and not loop_alive:
+                log.error("cell %s: the job loop is not running: no heartbeat", name)
                 return
-            try:
-                self.store.cell_seen(self.cell.name, self.worker, state, job)
-            except EifError as exc:
-                log.warning("cell %s: heartbeat not stored: %s", self.cell.name, exc)
+            if stopping and not loop_alive:
+                self._release_lease()
+                return
+            if self._lease_lost is None:
+                self._renew(state, job)
+            else:
+                self._retake()
             self._take_control(job)  # a request whose notification was missed
+            if time.monotonic() - rescued_at >= RESCUE_EVERY_S and self._lease_lost is None:
+                rescued_at = time.monotonic()
+                try:
+                    for job_id in self.store.rescue_orphans():
+                        log.warning("job %s: orphaned (its worker's lease expired): "
+                                    "marked interrupted", job_id)  # fmt: skip
+                except EifError as exc:
+                    log.debug("rescue not done: %s", exc)
             with self._lock:
-                if stopping:
-                    return
+                if self._stopping and not stopping:
+                    continue  # the loop is stopping now: renew until it has
                 self._wake.wait(HEARTBEAT_S)
+
+    def _renew(self, state: str, job: str | None) -> None:
+        assert self.worker is not None
+        t0 = time.monotonic()
+        try:
+            ok = self.store.renew_cell(
+                self.cell.name, self.worker, self._token, self.lease_s, state, job
+            )
+        except EifError as exc:
+            unrenewed = t0 - self._renewed_at
+            if unrenewed > self.self_stop_s:
+                self._lose_lease(f"not renewed for {unrenewed:.1f} s ({exc})")
+            else:
+                log.warning("cell %s: lease not renewed (%.1f s since): %s",
+                            self.cell.name, unrenewed, exc)  # fmt: skip
+            return
+        if ok:
+            self._renewed_at = t0
+        else:
+            self._lose_lease("it expired or passed to another worker")
+
+    def _lose_lease(self, why: str) -> None:
+        """Stop the arm (the controller's stop path) and every motion after it, interrupt
+        the running job where it stands, drop the events kept for the store: this worker
+        may not drive the cell until it holds the lease again."""
+        reason = f"the cell's lease is lost: {why}"
+        self._lease_lost = reason
+        self.store_problem = reason
+        log.error("cell %s: %s; stopping the arm", self.cell.name, reason)
+        if self._fence is not None:
+            self._fence.lose(reason)
+        with self._lock:
+            controls = list(self._controls.values())
+        for control in controls:
+            control.interrupt(reason, still=True)
+        self.outbox.discard()
+
+    def _retake(self) -> None:
+        """Take the lease again once the store answers and the interrupted job has ended;
+        the cell's jobs left running are marked interrupted and queued to resume."""
+        assert self.worker is not None
+        if self.running is not None:
+            return
+        name = self.cell.name
+        t0 = time.monotonic()
+        try:
+            token = self.store.acquire_cell(name, self.worker, self.lease_s)
+        except EifError as exc:
+            log.warning("cell %s: lease not taken again yet: %s", name, exc)
+            return
+        self._token, self._renewed_at = token, t0
+        self.store.set_fence(name, token)
+        try:
+            self._mark_and_queue_left(f"worker of {name} lost its cell's lease")
+        except EifError as exc:
+            log.warning("cell %s: its jobs left running not marked yet: %s", name, exc)
+        if self._fence is not None:
+            self._fence.regain()
+        self.outbox.fenced_off.clear()
+        self._lease_lost = self.store_problem = None
+        log.warning("cell %s: the lease is taken again (token %d)", name, token)
+        with self._lock:
+            self._wake.notify_all()
+
+    def _mark_and_queue_left(self, reason: str) -> None:
+        name = self.cell.name
+        self.store.mark_interrupted(reason, cell=name)
+        if self.resume_left:
+            self.store.take_resumes(name)  # resumed here in any case
+            left = self.store.list_jobs(["interrupted"], limit=500)
+            with self._lock:
+                for j in reversed(left):
+                    if j.cell == name and j.id not in self._resume:
+                        self._resume.append(j.id)
+
+    def _take_lease(self) -> None:
+        """At start: the lease, waiting out one that a dead worker left (it expires within
+        ``lease_s``); ``CellHeldError`` if its holder goes on renewing it (it lives)."""
+        assert self.worker is not None
+        name = self.cell.name
+        deadline = time.monotonic() + self.lease_s + 2 * HEARTBEAT_S
+        logged = False
+        while True:
+            t0 = time.monotonic()
+            try:
+                self._token = self._ws.acquire_cell(name, self.worker, self.lease_s)
+            except CellHeldError as exc:
+                if time.monotonic() > deadline:
+                    raise
+                if not logged:
+                    logged = True
+                    log.warning("cell %s: %s; waiting up to %.0f s for it to expire",
+                                name, exc, deadline - t0)  # fmt: skip
+                if self._stopped.wait(0.5):
+                    raise
+                continue
+            self._renewed_at = t0
+            self.store.set_fence(name, self._token)
+            return
+
+    def _release_lease(self) -> None:
+        try:
+            self.store.release_cell(self.cell.name, self._token)
+        except EifError as exc:
+            log.warning("cell %s: lease not released (it expires by itself): %s",
+                        self.cell.name, exc)  # fmt: skip
+        self.store.set_fence(None)
 
     def stop(self, timeout_s: float = 60.0) -> None:
         """Stop the running job at its next safe point, left ``interrupted`` (a later start
@@ -418,6 +573,17 @@ class CellService:
         with self._lock:
             while not self._stopping:
                 job_id, resumed = None, False
+                if self._lease_lost is not None:
+                    self._wake.wait(HEARTBEAT_S)  # no job until the lease is held again
+                    continue
+                if self.worker is not None:
+                    try:
+                        for left in self.store.take_resumes(self.cell.name):
+                            if left not in self._resume:
+                                self._resume.append(left)
+                    except EifError as exc:
+                        self._waiting_for_store(exc)
+                        continue
                 if self._resume:
                     job_id, resumed = self._resume.pop(0), True
                 else:

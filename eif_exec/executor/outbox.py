@@ -22,7 +22,7 @@ from collections.abc import Callable
 from functools import partial
 
 from eif_exec.events import Event
-from eif_exec.store.base import JobStore, StoreError
+from eif_exec.store.base import JobStore, LeaseLostError, StoreError
 from eif_exec.store.retry import WORKER_RETRY, RetryPolicy, transient
 
 log = logging.getLogger(__name__)
@@ -48,6 +48,8 @@ class Outbox:
         self._flusher: threading.Thread | None = None
         self.down_reason: str | None = None
         """Why events are being kept (``None``: the store takes them)."""
+        self.fenced_off: set[str] = set()
+        """Jobs whose events were dropped because the worker had lost its cell's lease."""
         self.written_late = 0
         """Events written after being kept (for tests and the log)."""
 
@@ -63,6 +65,9 @@ class Outbox:
                 return
         try:
             self.store.persist(event)
+        except LeaseLostError as exc:
+            self._fenced_off(event, exc)
+            return
         except StoreError as exc:
             if not transient(exc, "persist"):
                 raise
@@ -81,6 +86,25 @@ class Outbox:
                             event.job_id, event.seq, exc)  # fmt: skip
                 self.on_down(reason)
 
+    def _fenced_off(self, event: Event, exc: LeaseLostError) -> None:
+        """The worker lost its cell's lease: its events are not the job's story any more
+        (whoever rescues the job writes what happened); dropped, logged once per job."""
+        if event.job_id not in self.fenced_off:
+            self.fenced_off.add(event.job_id)
+            log.warning("job %s: events from seq %d not written: %s", event.job_id, event.seq, exc)
+
+    def discard(self) -> int:
+        """Drop every kept event (the lease is lost: they may not be written); how many."""
+        with self._cond:
+            n = len(self._kept)
+            for event in self._kept:
+                self.fenced_off.add(event.job_id)
+            self._kept.clear()
+            self._cond.notify_all()
+        if n:
+            log.warning("store outbox: %d kept events dropped: the cell's lease is lost", n)
+        return n
+
     def _keep(self, event: Event) -> None:
         if len(self._kept) >= MAX_KEPT:
             raise StoreError(f"the store is unreachable and {MAX_KEPT} events are kept already")
@@ -97,6 +121,12 @@ class Outbox:
             try:
                 self.policy.call(partial(self._write, event), "store: a kept event",
                                  stop=self.stop, call="persist")  # fmt: skip
+            except LeaseLostError as exc:
+                with self._cond:
+                    if self._kept and self._kept[0] is event:
+                        self._kept.popleft()
+                self._fenced_off(event, exc)
+                continue
             except StoreError as exc:
                 if self.stop.is_set():
                     return

@@ -60,6 +60,8 @@ class JobControl:
         self.pause_requested = False
         self.cancel_requested = False
         self.interrupt_requested = False
+        self.interrupt_reason: str | None = None
+        self.interrupt_still = False
         self.hold_reason: str | None = None
         """Why the job must wait at its next safe point without asking anyone (the store
         is unreachable); ``None``: no hold."""
@@ -98,9 +100,12 @@ class JobControl:
             self.cancel_requested = True
             self._cond.notify_all()
 
-    def interrupt(self) -> None:
-        """Stop at the next safe point, resumable (the service is shutting down)."""
+    def interrupt(self, reason: str | None = None, *, still: bool = False) -> None:
+        """Stop at the next safe point, resumable (the service is shutting down); ``still``:
+        without lifting clear (the worker lost its cell's lease and stopped the arm)."""
         with self._cond:
+            self.interrupt_reason = reason
+            self.interrupt_still = still
             self.interrupt_requested = True
             self._cond.notify_all()
 
@@ -179,8 +184,9 @@ class Job:
                 self._reconcile()
             while self.cursor < len(self.program.steps):
                 if self.control.interrupt_requested:
-                    self.steps.motion.clear()
-                    return self._stop("interrupted", "service stopped")
+                    if not self.control.interrupt_still:
+                        self.steps.motion.clear()
+                    return self._interrupted()
                 if self.control.cancel_requested:
                     return self._stop("cancelled", "cancelled by request")
                 if self.control.hold_reason is not None:
@@ -188,7 +194,7 @@ class Job:
                     if self.control.cancel_requested:
                         return self._stop("cancelled", "cancelled while held")
                     if self.control.interrupt_requested:
-                        return self._stop("interrupted", "service stopped")
+                        return self._interrupted()
                     continue
                 if self.control.pause_requested:
                     self.steps.motion.clear()
@@ -197,7 +203,7 @@ class Job:
                     if self.control.cancel_requested:
                         return self._stop("cancelled", "cancelled while paused")
                     if self.control.interrupt_requested:
-                        return self._stop("interrupted", "service stopped")
+                        return self._interrupted()
                     self._set_state("running", "resumed")
                 step = self.program.steps[self.cursor]
                 outcome = self._run_step(step)
@@ -214,7 +220,7 @@ class Job:
                     if self.control.cancel_requested:
                         return self._stop("cancelled", "cancelled while paused")
                     if self.control.interrupt_requested:
-                        return self._stop("interrupted", "service stopped")
+                        return self._interrupted()
                     self._set_state("running", "resumed")
             self.steps.motion.clear()
             return self._stop("completed", None)
@@ -239,6 +245,9 @@ class Job:
             self._log(str(exc), "error")
             self._try_clear()
             return self._stop("failed", str(exc))
+
+    def _interrupted(self) -> JobResult:
+        return self._stop("interrupted", self.control.interrupt_reason or "service stopped")
 
     def _hold(self) -> None:
         """Wait, lifted clear and paused with the hold's reason, until the hold is released

@@ -396,8 +396,9 @@ class JobStore(ABC):
     @abstractmethod
     def rescue_orphans(self) -> list[str]:
         """Jobs whose cell's lease has expired: a running or paused one becomes
-        ``interrupted`` (with its event), a claimed but unstarted one for any cell goes back
-        to the queue unclaimed. The ids interrupted. Anyone may call it (API, workers)."""
+        ``interrupted`` (with its event; ``cancelled`` if a cancel was asked of its worker),
+        a claimed but unstarted one for any cell goes back to the queue unclaimed. The ids
+        changed. Anyone may call it (API processes, workers)."""
 
     @abstractmethod
     def take_resumes(self, cell: str) -> list[str]:

@@ -470,16 +470,20 @@ class SqlStore(JobStore):
         with self._write(queue=True) as c:
             expired = f"SELECT name FROM cells WHERE lease_until_ns < {self.NOW_NS}"
             rows = c.execute(
-                "SELECT j.id, j.state, j.cell, c.worker FROM jobs j JOIN cells c ON c.name ="
-                f" j.cell WHERE j.state IN ('running', 'paused') AND j.cell IN ({expired})"
-                f" ORDER BY j.created_ns{self.ROW_LOCK}"
+                "SELECT j.id, j.state, j.cell, c.worker, j.control FROM jobs j JOIN cells c ON"
+                f" c.name = j.cell WHERE j.state IN ('running', 'paused') AND j.cell IN"
+                f" ({expired}) ORDER BY j.created_ns{self.ROW_LOCK}"
             ).fetchall()
-            for job_id, current, cell, worker in rows:
+            for job_id, current, cell, worker, control in rows:
+                why = f"the lease of {worker} on cell {cell} expired"
+                cancel = control == "cancel"  # asked of a worker that was gone
                 event = JobStateChanged(
-                    job_id=job_id, seq=self._last_seq(c, job_id) + 1, state="interrupted",
-                    previous=current,
-                    reason=f"orphaned: the lease of {worker} on cell {cell} expired",
+                    job_id=job_id, seq=self._last_seq(c, job_id) + 1,
+                    state="cancelled" if cancel else "interrupted", previous=current,
+                    reason=f"cancelled by request ({why})" if cancel else f"orphaned: {why}",
                 )  # fmt: skip
+                if cancel:
+                    c.execute("UPDATE jobs SET control = NULL WHERE id = ?", (job_id,))
                 self._apply_state(c, event, current, None)
                 self._insert_event(c, event)
             c.execute(

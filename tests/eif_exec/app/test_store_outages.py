@@ -14,6 +14,7 @@ too, ``/healthz`` a 200). No wall-clock threshold: the deadlines only guard agai
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -106,7 +107,7 @@ def run_fault(
     url = server.new_database()
     tower = (PLANS / "tower.yaml").read_text()
     workers = Workers(url, tmp_path)
-    settings = Settings(store=url, data_dir=tmp_path / "api", record=False)
+    settings = Settings(store=url, data_dir=tmp_path / "api", record=False, port=0)
     try:
         with open_store(url) as store, BackgroundServer(settings) as api:
             jobs = [submit(store, tower, "tower.yaml", None) for _ in range(2)]
@@ -170,3 +171,112 @@ def test_every_connection_terminated_mid_job(server: PgServer, tmp_path: Path) -
         assert pg.terminate_all() > 0
 
     run_fault(server, tmp_path, cut, down=False)
+
+
+def test_a_lease_not_renewed_in_time_stops_the_arm_and_is_taken_again(
+    server: PgServer, tmp_path: Path
+) -> None:
+    """The store down longer than the lease (6 s here): the worker stops its arm when it
+    could not renew for two thirds of it (4 s), before anyone could take the cell; when the
+    store is back it takes the lease again, and its job, interrupted, is resumed and
+    completes: no step finished twice."""
+    url = server.new_database()
+    workers = Workers(url, tmp_path)
+    try:
+        with open_store(url) as store:
+            job = submit(store, (PLANS / "tower.yaml").read_text(), "tower.yaml", None)
+            proc = workers.start("a", "--lease", "6")
+            wait(store, job.id, lambda j: j.cursor >= 3, "3 steps in")
+            server.halt()
+            time.sleep(9)  # past the lease
+            server.resume()
+            wait(store, job.id, lambda j: j.state in TERMINAL, "finished", 300)
+            check_jobs(store, [job.id])
+            states = [
+                (e.state, e.reason or "")
+                for e in store.events(job.id)
+                if isinstance(e, JobStateChanged)
+            ]
+            interrupted = [r for s, r in states if s == "interrupted"]
+            assert interrupted, states
+            assert any("lease" in r for r in interrupted), states
+            assert proc.poll() is None
+    finally:
+        workers.stop_all()
+    err = workers.errors[proc.pid]
+    stopped = err.find("stopping the arm")
+    retaken = err.find("the lease is taken again")
+    assert 0 <= stopped < retaken, err[-3000:]
+
+
+def test_a_second_worker_of_the_same_name_is_refused_after_the_lock_is_cut(
+    server: PgServer, tmp_path: Path
+) -> None:
+    """The cell's lock connection cut (``pg_terminate_backend``): a second ``--name a`` gets
+    the lock but not the lease, which the first goes on renewing: refused after waiting
+    out one lease, while the first finishes its job alone."""
+    url = server.new_database()
+    workers = Workers(url, tmp_path)
+    try:
+        with open_store(url) as store:
+            job = submit(store, (PLANS / "tower.yaml").read_text(), "tower.yaml", None)
+            first = workers.start("a", "--lease", "4")
+            wait(store, job.id, lambda j: j.cursor >= 2, "2 steps in")
+            assert server.terminate_all() > 0
+            second = workers.start("a", "--lease", "4")
+            _out, err = second.communicate(timeout=120)
+            assert second.returncode != 0
+            assert "cell 'a' has a worker already" in err, err[-2000:]
+            wait(store, job.id, lambda j: j.state in TERMINAL, "finished", 300)
+            check_jobs(store, [job.id])
+            assert first.poll() is None
+            assert {c.worker for c in store.cells()} == {store.cells()[0].worker}
+            assert store.cells()[0].worker.endswith(f":{first.pid}")
+    finally:
+        workers.stop_all()
+
+
+def test_orphaned_jobs_are_rescued_and_can_be_cancelled_or_resumed_from_the_api(
+    server: PgServer, tmp_path: Path
+) -> None:
+    """A worker SIGKILLed mid-job: once its lease (4 s) expires the API's rescuer marks its
+    job interrupted; the API then resumes it (the next worker of its cell runs it to the
+    end). A cancel asked while the dead worker's lease still ran is applied by the rescue:
+    the job is cancelled, not left running for good."""
+    url = server.new_database()
+    tower = (PLANS / "tower.yaml").read_text()
+    workers = Workers(url, tmp_path)
+    settings = Settings(store=url, data_dir=tmp_path / "api", record=False, port=0)
+    try:
+        with (
+            open_store(url) as store,
+            BackgroundServer(settings) as api,
+            httpx.Client(base_url=api.url, timeout=REQUEST_DEADLINE_S) as c,
+        ):
+            first = submit(store, tower, "tower.yaml", None)
+            second = submit(store, tower, "tower.yaml", None)
+            a = workers.start("a", "--lease", "4")
+            wait(store, first.id, lambda j: j.cursor >= 2, "2 steps in")
+            a.send_signal(signal.SIGKILL)
+            a.wait(30)
+            assert store.get_job(first.id).state == "running"  # as the dead worker left it
+            wait(store, first.id, lambda j: j.state == "interrupted", "rescued", 60)
+            reason = store.get_job(first.id).reason or ""
+            assert "orphaned: the lease of" in reason, reason
+            r = c.post(f"/api/v1/jobs/{first.id}/resume")
+            assert r.status_code == 200, r.text
+            b = workers.start("a", "--lease", "4")
+            wait(store, second.id, lambda j: j.cursor >= 2, "2 steps in", 300)
+            b.send_signal(signal.SIGKILL)
+            b.wait(30)
+            r = c.post(f"/api/v1/jobs/{second.id}/cancel")
+            assert r.status_code == 200, r.text
+            wait(store, second.id, lambda j: j.state == "cancelled", "cancelled", 60)
+            assert "lease" in (store.get_job(second.id).reason or "")
+            events = store.events(first.id)
+            states = [e.state for e in events if isinstance(e, JobStateChanged)]
+            assert states[:3] == ["running", "interrupted", "running"], states
+            finished = [e.step_id for e in events if isinstance(e, StepFinished) and e.ok]
+            assert len(finished) == len(set(finished))
+    finally:
+        workers.stop_all()

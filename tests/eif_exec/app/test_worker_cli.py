@@ -44,13 +44,15 @@ class Workers:
     def __init__(self, url: str, data: Path) -> None:
         self.url, self.data = url, data
         self.procs: list[subprocess.Popen[str]] = []
+        self.errors: dict[int, str] = {}
+        """A stopped worker's stderr, by pid."""
 
-    def start(self, name: str) -> subprocess.Popen[str]:
+    def start(self, name: str, *extra: str) -> subprocess.Popen[str]:
         proc = subprocess.Popen(
             [
                 sys.executable, "-m", "eif_exec", "worker", "--sim", "--store", self.url,
                 "--name", name, "--data", str(self.data / name), "--time-scale", "50",
-                "--no-record",
+                "--no-record", *extra,
             ],
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
@@ -63,10 +65,11 @@ class Workers:
                 proc.send_signal(signal.SIGTERM)
         for proc in self.procs:
             try:
-                proc.communicate(timeout=60)
+                _, err = proc.communicate(timeout=60)
             except subprocess.TimeoutExpired:
                 proc.kill()
-                proc.communicate()
+                _, err = proc.communicate()
+            self.errors[proc.pid] = err or ""
 
 
 @pytest.fixture
