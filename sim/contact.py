@@ -30,6 +30,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eif_exec.core.bricks import BrickType
+from eif_exec.core.errors import SourcePos
 from eif_exec.core.geometry import (
     BRICK_HEIGHT_MM,
     KNOB_HEIGHT_MM,
@@ -38,6 +40,8 @@ from eif_exec.core.geometry import (
     layer_top_mm,
     wrap_deg,
 )
+from eif_exec.plan.expand import PlacedBrick
+from eif_exec.plan.stability import StabilityModel, press_load
 from sim.physics import (
     PhysicsConfig,
     capture_probability,
@@ -58,7 +62,8 @@ SEATED_MARGIN_MM = 0.3
 @dataclass(frozen=True)
 class WorldEvent:
     """Something the physics decided: ``kind`` is picked, pick_failed, placed, loose,
-    place_failed or reseated; ``misalignment_mm`` is what decided it."""
+    place_failed, reseated or joint_broken; ``misalignment_mm`` is what decided it (for
+    joint_broken: the press force in newtons that broke the joint under ``brick``)."""
 
     kind: str
     brick: str
@@ -78,6 +83,9 @@ class _Engagement:
     single: bool = False  # a 1x1: one knob engaged
     twisted: bool = False
     reseat_tried: bool = False
+    break_n: float = math.inf  # place: the press at which a joint breaks (``_break_force``)
+    joint: tuple[str, str] | None = None  # ... and that joint: upper brick, lower or plate
+    broke: bool = False
 
 
 class Contact:
@@ -301,8 +309,11 @@ class Contact:
             e = _Engagement(
                 "place", brick, captured, d, contact, seat, (*snapped, float(rot)), below, single
             )
+            e.break_n, e.joint = _break_force(world, plate.name, brick, (gx, gy, rot), below, x, y)
             self._engagement = e
         self.force_n = self._press_force(physics, e, z)
+        if self.force_n >= e.break_n and not e.broke:
+            self._break(world, plate.name, e)
         if tilt < physics.twist_deg or e.twisted:
             return
         if e.captured and z > e.seat_z + SEATED_MARGIN_MM:
@@ -310,6 +321,26 @@ class Contact:
         e.twisted = True
         self._place(world, held, e, cx, cy, byaw, plate.name)
         self._await_lift, self._twisted = True, e
+
+    def _break(self, world: World, plate: str, e: _Engagement) -> None:
+        """The press pulled a joint's studs out (``e.joint``): its upper brick comes loose,
+        tilted, with the bricks on it; the held brick itself, if it is the upper one, does
+        not seat (its place fails)."""
+        assert e.joint is not None
+        e.broke = True
+        upper = e.joint[0]
+        held = world.held
+        if held is not None and held.brick.id == upper:
+            e.captured = False
+        else:
+            physics = world.physics
+            loose = _resting_on(world, plate, world.brick(upper))
+            for b in loose:
+                tilt = self._rng.uniform(*physics.misplaced_tilt_deg)
+                direction = self._rng.uniform(0.0, 2 * math.pi)
+                b.loose, b.seated = True, False
+                b.roll_deg, b.pitch_deg = tilt * math.cos(direction), tilt * math.sin(direction)
+        world.events.append(WorldEvent("joint_broken", upper, self.force_n))
 
     def _place(
         self,
@@ -342,6 +373,58 @@ class Contact:
         brick.roll_deg, brick.pitch_deg = tilt * math.cos(direction), tilt * math.sin(direction)
         world.set_down(brick, plate, e.below + 1)
         world.events.append(WorldEvent(kind, brick.id, e.misalignment_mm))
+
+
+def _break_force(
+    world: World,
+    plate: str,
+    held: WorldBrick,
+    site: tuple[int, int, int],
+    below: int,
+    x_mm: float,
+    y_mm: float,
+) -> tuple[float, tuple[str, str] | None]:
+    """The press on the held brick going down at ``site`` (corner x, y and rot; onto layer
+    ``below``) with the tool's axis at (``x_mm``, ``y_mm``) that loads a stud of the
+    structure to its capacity (``eif_exec.plan.stability``, at the 15 N press the analysis
+    is calibrated at and scaled: the load grows with the press, the bricks' weights apart),
+    and the joint it breaks; inf when none does (or ``stud_capacity_n`` is None)."""
+    capacity = world.physics.stud_capacity_n
+    if capacity is None:
+        return math.inf, None
+    seated = [b for b in world.bricks_on(plate) if b.seated and b is not held]
+    bricks = [_placed(b.id, b.type, *b.corner, b.rot, b.layer) for b in seated]
+    bricks.append(_placed(held.id, held.type, site[0], site[1], site[2], below + 1))
+    at = (x_mm / STUD_PITCH_MM, y_mm / STUD_PITCH_MM)
+    model = StabilityModel(stud_capacity_n=capacity)
+    load, joint = press_load(bricks, len(bricks) - 1, at, REFERENCE_PRESS_N, model)
+    if joint is None or load <= 0:
+        return math.inf, None
+    return REFERENCE_PRESS_N / load, joint
+
+
+REFERENCE_PRESS_N = 15.0
+"""The press the contact model analyses a structure at (the executor's ``press_force_n``)."""
+
+
+def _placed(brick_id: str, t: BrickType, x: int, y: int, rot: int, layer: int) -> PlacedBrick:
+    return PlacedBrick(
+        brick_id, t, x, y, layer, rot, None, "start", "full", None, None,
+        SourcePos("<world>", 1, 1), tuple(t.footprint(x, y, rot)),
+    )  # fmt: skip
+
+
+def _resting_on(world: World, plate: str, brick: WorldBrick) -> list[WorldBrick]:
+    """``brick`` and every seated brick resting on it, directly or through others."""
+    out = [brick]
+    seen = {brick.id}
+    for b in out:
+        cells = set(b.cells())
+        for o in world.bricks_on(plate):
+            if o.id not in seen and o.layer == b.layer + 1 and cells & set(o.cells()):
+                seen.add(o.id)
+                out.append(o)
+    return out
 
 
 def _direction(yaw_deg: float) -> tuple[float, float]:

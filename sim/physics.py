@@ -33,6 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from eif_exec.core.geometry import STUD_PITCH_MM
+from eif_exec.plan.stability import STUD_CAPACITY_N
 
 Curve = tuple[tuple[float, float], ...]
 
@@ -106,6 +107,11 @@ class PhysicsConfig(BaseModel):
     )
     repeatability_mm: Annotated[float, Field(ge=0)] = Field(
         default=0.02, description="the arm's own position noise at each contact (1 sigma)"
+    )
+    stud_capacity_n: Annotated[float, Field(gt=0)] | None = Field(
+        default=STUD_CAPACITY_N,
+        description="a stud's clutch capacity: a press that loads a joint beyond it breaks "
+        "the joint (eif_exec.plan.stability); None: joints never break",
     )
 
     @field_validator("pick_curve", "place_curve", "knob_pick_curve", "knob_place_curve")

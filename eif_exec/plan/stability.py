@@ -578,3 +578,28 @@ def format_stability(rows: Sequence[StepStability], model: StabilityModel) -> st
         + f", {len(unstable)} steps unstable, {len(rejected)} bricks cannot be placed",
     ]
     return "\n".join(lines) + "\n"
+
+
+def press_load(
+    bricks: Sequence[PlacedBrick],
+    pressed: int,
+    at: tuple[float, float],
+    force_n: float,
+    model: StabilityModel | None = None,
+) -> tuple[float, tuple[str, str] | None]:
+    """The highest stud load of the structure ``bricks`` (on the plate; any order) as a share
+    of the capacity, under gravity and a press of ``force_n`` at ``at`` (board studs) on
+    ``bricks[pressed]``; and the connection that limits it (upper id, lower id or
+    ``plate``), None when no clutch force is needed. What the simulated cell's contact
+    model breaks joints by."""
+    model = model or StabilityModel()
+    a = _Analysis([_body(b, model) for b in bricks], model)
+    n = len(bricks)
+    if a._straight_down(pressed, *at) and all(a._straight_down(i, *a._centre(i)) for i in range(n)):
+        return 0.0, None
+    sol = a._solve(n, (pressed, at[0], at[1], force_n / model.stud_capacity_n))
+    if sol.critical is None:
+        return sol.t, None
+    upper, lower, _ = a.s.clutch_joint[sol.critical]
+    name = "plate" if lower < 0 else a.s.bodies[lower].brick.id
+    return sol.t, (a.s.bodies[upper].brick.id, name)
