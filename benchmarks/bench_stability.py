@@ -8,7 +8,9 @@ command's ``main`` from the file on disk (parse, checks, every step analysed, th
 printed), best of ``--repeat``; and once as a subprocess (with Python's and scipy's start).
 
 Agreement: per step of each task, the clutch force its press needs (the analysis's
-``max_load`` times the capacity: the decisions at capacity C are "needed > C"), swept over
+``max_load`` times the capacity: the decisions at capacity C are "needed > C"; with the knob
+pair the compiler presses, which is another than the plan's default where that one needs a
+hold and another does not; also given with the default always), swept over
 the capacity at the configured press force (15 N). A task's supported steps are those the
 lab's planner gave a ``sup_robot_id``; found = supported steps we flag, flagged = the others
 we flag. The capacity is chosen on the tasks (the middle of the widest interval of the best
@@ -44,11 +46,13 @@ TASKS = {"bridge": False, "bridge_top": True, "stairs": False}
 (bench_builds.LAB_OPTIONS)."""
 
 
-def needed(name: str, ground: bool) -> list[tuple[str, float, bool]]:
-    """Per step: brick, the clutch force its press needs (N), whether the lab held it."""
+def needed(name: str, ground: bool, regrasp: bool = True) -> list[tuple[str, float, bool]]:
+    """Per step: brick, the clutch force its press needs (N), whether the lab held it;
+    ``regrasp``: with the knob pair the compiler chooses where the plan's default needs a
+    hold (as compile does), else always the plan's default pair."""
     rp = load_file(str(LAB / f"{name}.json"), ground=ground)
     model = StabilityModel()
-    rows = analyse_plan(rp, model)
+    rows = analyse_plan(rp, model, regrasp=regrasp)
     held = {b.id: (b.meta or {}).get("sup_robot_id", 0) not in (0, None) for b in rp.bricks}
     return [(r.brick, (r.max_load or 0.0) * model.stud_capacity_n, held[r.brick]) for r in rows]
 
@@ -145,6 +149,11 @@ def main() -> None:
     figures["other steps flagged %"] = round(100 * rate(flagged, other), 1)
     targets["supported steps found %"] = ">= 90 (issue 29; chosen and reported on the same tasks)"
     targets["other steps flagged %"] = "<= 10 (issue 29; chosen and reported on the same tasks)"
+    fixed = [s for name, ground in TASKS.items() for s in needed(name, ground, regrasp=False)]
+    f3, s3, g3, o3 = score(fixed, STUD_CAPACITY_N)
+    print(f"always the plan's grasp (no regrasp): found {f3}/{s3}, flagged {g3}/{o3}")
+    figures["no regrasp: supported steps found %"] = round(100 * rate(f3, s3), 1)
+    figures["no regrasp: other steps flagged %"] = round(100 * rate(g3, o3), 1)
     figures["tasks"] = rows
     write_result("stability", figures, targets=targets)
 

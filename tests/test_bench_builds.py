@@ -30,7 +30,8 @@ BUILDS = {
 SUPPORT = {
     # task: the bricks whose press needs a hold below (eif_exec.plan.stability): rejected
     # before motion naming each and "support"; they compile when the analysis is not asked
-    "bridge": 20, "bridge_top": 14, "stairs": 2, "stairs_rotated": 3, "stairs_top": 2,
+    # (after the compiler's choice of another knob pair where one needs no hold)
+    "bridge": 18, "bridge_top": 12, "stairs": 1, "stairs_rotated": 2, "stairs_top": 1,
 }  # fmt: skip
 REJECTED = {
     # task: (bricks named, the physical reason every one of them is given)
@@ -91,11 +92,12 @@ def test_a_run_that_needs_a_hold_is_rejected_before_motion(datasets: Path, tmp_p
     ]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, check=False, timeout=100)
     assert r.returncode == 1
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 2
-    assert all("needs support" in line for line in lines)
-    assert "brick b9 " in lines[0]
-    assert "brick b10 " in lines[1]
+    lines = [line for line in r.stderr.splitlines() if line.startswith(f"{path}:")]
+    # b9 is pressed at its last row, which needs no hold; b10 needs one at every row
+    assert len(lines) == 1
+    assert "needs support" in lines[0]
+    assert "brick b10 " in lines[0]
+    assert '"state"' not in r.stdout  # no job: rejected before any motion
 
 
 @pytest.mark.parametrize("name", ["stack_1x1", "tower"])

@@ -48,6 +48,10 @@ class PlacedBrick:
     pos: SourcePos
     cells: tuple[tuple[int, int], ...]
     """Board studs covered (the footprint), worked out once."""
+    grasp_given: bool = True
+    """Whether the plan chose ``grasp`` (the brick's own or the plan's ``defaults``): one it
+    did not may be changed by the compiler to a knob pair whose press the structure holds
+    (``eif_exec.plan.stability``)."""
 
     def describe(self) -> str:
         return f"brick {self.id} ({self.type.name} at [{self.x}, {self.y}, {self.layer}])"
@@ -81,15 +85,40 @@ def no_includes(ref: str, at: SourcePos) -> tuple[str, str]:
     raise PlanError.at(at.file, at.line, at.column, f"include {ref!r}: includes are disabled here")
 
 
-def resolve(loaded: LoadedPlan, reader: IncludeReader = filesystem_reader) -> ResolvedPlan:
-    """Flatten ``loaded``; every problem (in any included file too) is one ``PlanError``."""
+def resolve(
+    loaded: LoadedPlan,
+    reader: IncludeReader = filesystem_reader,
+    *,
+    max_bricks: int = MAX_BRICKS,
+    limit_name: str | None = None,
+) -> ResolvedPlan:
+    """Flatten ``loaded``; every problem (in any included file too) is one ``PlanError``.
+
+    The size it expands to (repeats multiplied, included plans counted) is worked out
+    first, from the plan's tree without expanding it, and a plan over ``max_bricks`` is
+    refused before any brick is made (``limit_name``: the setting the message names); so is
+    an include cycle or an include that cannot be read."""
     with paused_gc():
-        return _resolve(loaded, reader)
+        return _resolve(loaded, reader, max_bricks, limit_name)
 
 
-def _resolve(loaded: LoadedPlan, reader: IncludeReader) -> ResolvedPlan:
+def _resolve(
+    loaded: LoadedPlan, reader: IncludeReader, max_bricks: int, limit_name: str | None
+) -> ResolvedPlan:
     plan = loaded.plan
     x = _Expander(reader, loaded.source.file)
+    size = x.size(plan.existing, ("existing",), loaded.source, ()) + x.size(
+        plan.bricks, ("bricks",), loaded.source, ()
+    )
+    if x.issues:
+        raise PlanError(x.issues)
+    if size > max_bricks:
+        setting = f" (setting {limit_name})" if limit_name else ""
+        raise PlanError.at(
+            loaded.source.file, 1, 1,
+            f"the plan expands to {size} bricks (repeats multiplied, includes counted): over"
+            f" the limit of {max_bricks}{setting}",
+        )  # fmt: skip
     existing = x.items(plan.existing, ("existing",), loaded.source, plan.defaults, _Ctx())
     bricks = x.items(plan.bricks, ("bricks",), loaded.source, plan.defaults, _Ctx())
     if x.issues:
@@ -127,6 +156,46 @@ class _Expander:
         self.files = [root_file]
         self.count = 0
         self.root = root_file
+        self._parsed: dict[tuple[str, str], tuple[str, LoadedPlan]] = {}
+
+    def size(
+        self, items: Sequence[Item], path: Path, src: SourceMap, stack: tuple[str, ...]
+    ) -> int:
+        """How many bricks ``items`` expand to, from the tree (each include read once);
+        problems with includes (a cycle, too deep, unreadable) go to ``issues``."""
+        n = 0
+        for i, item in enumerate(items):
+            here = (*path, i)
+            if isinstance(item, Brick):
+                n += 1
+            elif isinstance(item, Repeat):
+                n += item.repeat * self.size(item.items, (*here, "items"), src, stack)
+            else:
+                at = src.value(here)
+                stack = stack or (self.root,)
+                if len(stack) > MAX_INCLUDE_DEPTH:
+                    self.issues.append(
+                        SourceIssue(at, f"includes nest deeper than {MAX_INCLUDE_DEPTH}")
+                    )
+                    continue
+                try:
+                    name, loaded = self._read(item, at)
+                except PlanError as exc:
+                    self.issues.extend(exc.issues)
+                    continue
+                if os.path.abspath(name) in {os.path.abspath(s) for s in stack}:
+                    chain = " -> ".join([*stack, name])
+                    self.issues.append(SourceIssue(at, f"include cycle: {chain}"))
+                    continue
+                n += self.size(loaded.plan.bricks, ("bricks",), loaded.source, (*stack, name))
+        return n
+
+    def _read(self, item: Include, at: SourcePos) -> tuple[str, LoadedPlan]:
+        key = (item.include, at.file)
+        if key not in self._parsed:
+            text, name = self.reader(item.include, at)
+            self._parsed[key] = (name, parse_plan(text, name))
+        return self._parsed[key]
 
     def items(
         self, items: Sequence[Item], path: Path, src: SourceMap, defaults: Defaults, ctx: _Ctx
@@ -160,12 +229,11 @@ class _Expander:
             self.issues.append(SourceIssue(at, f"includes nest deeper than {MAX_INCLUDE_DEPTH}"))
             return []
         try:
-            text, name = self.reader(item.include, at)
+            name, loaded = self._read(item, at)
             if os.path.abspath(name) in {os.path.abspath(s) for s in stack}:
                 chain = " -> ".join([*stack, name])
                 self.issues.append(SourceIssue(at, f"include cycle: {chain}"))
                 return []
-            loaded = parse_plan(text, name)
         except PlanError as exc:
             self.issues.extend(exc.issues)
             return []
@@ -213,4 +281,5 @@ def _placed(b: Brick, df: Defaults, c: _Ctx, pos: SourcePos) -> PlacedBrick:
         meta=b.meta,
         pos=pos,
         cells=tuple(t.footprint(x, y, rot)),
+        grasp_given=b.grasp is not None or "grasp" in df.model_fields_set,
     )

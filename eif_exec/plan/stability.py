@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import optimize, sparse
@@ -118,6 +118,9 @@ class StepStability:
     loaded connection nearest the press, and that brick's layer: the pusher pushes up on
     its underside there."""
     error: str | None = None
+    grasp: int | None = None
+    """The knob pair the compiler chose instead of the plan's default, so that the press
+    needs no support (``analyse_assembly(regrasp=True)``); None: the plan's grasp."""
 
     def as_row(self) -> dict[str, object]:
         """The row ``eif-exec stability --json`` prints."""
@@ -137,6 +140,8 @@ class StepStability:
             row["stud"] = list(self.stud)
         if self.hold is not None:
             row["hold"] = list(self.hold)
+        if self.grasp is not None:
+            row["grasp"] = self.grasp
         return row
 
 
@@ -399,9 +404,18 @@ class _Analysis:
 
 
 def analyse_assembly(
-    existing: Sequence[PlacedBrick], sites: Sequence[Site], model: StabilityModel | None = None
+    existing: Sequence[PlacedBrick],
+    sites: Sequence[Site],
+    model: StabilityModel | None = None,
+    *,
+    regrasp: bool = False,
 ) -> list[StepStability]:
-    """Each site's step, in build order, onto ``existing``."""
+    """Each site's step, in build order, onto ``existing``.
+
+    ``regrasp``: a press that needs support on a brick whose grasp the plan left to the
+    compiler (``PlacedBrick.grasp_given``) is tried at the brick's other knob pairs, and
+    the site takes the least loaded if its press needs none (``Site.grasp_pair`` is changed;
+    the step's ``grasp`` says so)."""
     model = model or StabilityModel()
     bodies = [_body(b, model) for b in existing] + [_body(s.brick, model) for s in sites]
     if not sites:
@@ -409,10 +423,19 @@ def analyse_assembly(
     a = _Analysis(bodies, model)
     first = len(existing)
     a.settle(first)
-    return [
-        a.step(first + i, site.grasp_pair, first + i + 1, first + i + 1)
-        for i, site in enumerate(sites)
-    ]
+    out = []
+    for i, site in enumerate(sites):
+        n = first + i + 1
+        row = a.step(first + i, site.grasp_pair, n, n)
+        b = site.brick
+        if regrasp and row.needs_support and not b.grasp_given and site.grasp_pair is not None:
+            tried = [a.step(first + i, k, n, n) for k in range(b.type.pair_count)]
+            k = min(range(len(tried)), key=lambda j: tried[j].max_load or math.inf)
+            if not tried[k].needs_support:
+                site.grasp_pair = k
+                row = replace(tried[k], grasp=k)
+        out.append(row)
+    return out
 
 
 def analyse_disassembly(
@@ -437,9 +460,13 @@ def analyse_disassembly(
     return out
 
 
-def analyse_plan(rp: ResolvedPlan, model: StabilityModel | None = None) -> list[StepStability]:
+def analyse_plan(
+    rp: ResolvedPlan, model: StabilityModel | None = None, *, regrasp: bool = True
+) -> list[StepStability]:
     """Every brick of ``rp`` in build order (``order: auto`` sorted as the compiler sorts):
-    its step's stability, or (a brick the checks reject) why it cannot be placed."""
+    its step's stability, or (a brick the checks reject) why it cannot be placed.
+    ``regrasp``: as the compiler does, a press that needs support on a brick whose grasp the
+    plan leaves out is tried at its other knob pairs (``analyse_assembly``)."""
     from eif_exec.compiler import _removals, auto_order
 
     model = model or StabilityModel()
@@ -453,7 +480,7 @@ def analyse_plan(rp: ResolvedPlan, model: StabilityModel | None = None) -> list[
             )
             return [_rejected(b, why) for b in bricks]
         held = _held_sites(rp.existing, sites, failed)
-        rows = iter(analyse_assembly(rp.existing, held, model))
+        rows = iter(analyse_assembly(rp.existing, held, model, regrasp=regrasp))
         return [_rejected(b, failed[id(b)]) if id(b) in failed else next(rows) for b in bricks]
     try:
         removals = _removals(rp)
@@ -510,7 +537,7 @@ def support_issues(
     hold below; with each step's analysis."""
     model = model or StabilityModel()
     if rp.mode == "assemble":
-        rows = analyse_assembly(rp.existing, sites, model)
+        rows = analyse_assembly(rp.existing, sites, model, regrasp=True)
     else:
         rows = analyse_disassembly(rp.existing, sites, model)
     issues: list[SourceIssue] = []

@@ -54,23 +54,37 @@ def test_a_press_on_an_overhang_loads_the_studs_by_the_lever() -> None:
     assert not start.needs_support
 
 
+STAIRS = """\
+bricks:
+  - {id: c1, type: 2x4, at: [2, 15, 1]}
+  - {id: s1, type: 2x4, at: [2, 13, 2]}
+  - {id: s2, type: 2x4, at: [2, 11, 3]}
+"""
+
+
 def test_a_wide_brick_on_four_studs_and_a_second_level_of_overhang() -> None:
     # stairs: a 2x4 two studs over the end of a 2x4 column, pressed at its outer row
     # (y 13.5), tips about y 15; clutch at 15.5 (two studs, arm 0.5) and 16.5 (two, 1.5):
     # 15 N * 1.5 = 4 p, p = 5.625 N. The next one out presses 3.5 studs from y 15
-    plan = _plan("""\
-        bricks:
-          - {id: c1, type: 2x4, at: [2, 15, 1]}
-          - {id: s1, type: 2x4, at: [2, 13, 2]}
-          - {id: s2, type: 2x4, at: [2, 11, 3]}
-        """)
-    rows = analyse_plan(plan)
+    plan = _plan(STAIRS)
+    rows = analyse_plan(plan, regrasp=False)  # every press at the first pair (row y 11 for s2)
     assert rows[1].max_load == pytest.approx(5.625 / stability.STUD_CAPACITY_N, rel=1e-4)
     assert not rows[1].needs_support
     # s2's press: 15 N * 3.5 studs about the c1 edge = 4 p (arms summed 4): p = 13.125 N
     assert rows[2].max_load == pytest.approx(13.125 / stability.STUD_CAPACITY_N, rel=1e-3)
     assert rows[2].needs_support
     assert rows[2].joint == ("s1", "c1")
+    # the compiler's choice: s2 leaves its grasp to it, and its last row (y 14, 0.5 studs
+    # from the c1 edge: 15 * 0.5 / 4 = 1.9 N) needs no hold; an explicit grasp is kept
+    chosen = analyse_plan(plan)
+    assert chosen[2].grasp == 3
+    assert not chosen[2].needs_support
+    assert chosen[2].max_load == pytest.approx(1.875 / stability.STUD_CAPACITY_N, abs=0.01)
+    assert chosen[1].grasp is None  # it needed none
+    explicit = STAIRS.replace("at: [2, 11, 3]}", "at: [2, 11, 3], grasp: start}")
+    kept = analyse_plan(_plan(explicit))
+    assert kept[2].needs_support
+    assert kept[2].grasp is None
 
 
 def test_the_straight_down_shortcut_agrees_with_the_full_program(
@@ -139,10 +153,14 @@ def test_a_plan_the_checks_reject_gives_every_brick_a_row() -> None:
 
 def test_the_lab_stairs_need_support_where_the_lab_held(datasets: Path) -> None:
     rp = load_file(str(datasets / "lab-tasks" / "assembly_tasks" / "stairs.json"))
-    rows = analyse_plan(rp)
+    rows = analyse_plan(rp, regrasp=False)  # pressed at each brick's first pair
     held = [(b.meta or {}).get("sup_robot_id", 0) != 0 for b in rp.bricks]
     assert [r.needs_support for r in rows] == held
     assert all(r.stable for r in rows)
+    # b9 pressed at its last row instead needs no hold; b10 needs one at every row
+    chosen = analyse_plan(rp)
+    assert [r.brick for r in chosen if r.needs_support] == ["b10"]
+    assert [r.brick for r in chosen if r.grasp is not None] == ["b9"]
 
 
 def test_the_command_prints_one_object_per_brick(tmp_path: Path) -> None:
@@ -159,3 +177,19 @@ def test_the_command_prints_one_object_per_brick(tmp_path: Path) -> None:
     assert main(["stability", str(path), "--stud-capacity", "8"], out) == 0
     assert "0 presses need support" in out.getvalue()
     assert main(["stability", str(path), "--press-force", "-1"], io.StringIO()) == 2
+
+
+def test_the_compiler_presses_another_pair_or_rejects_naming_support() -> None:
+    from eif_exec.compiler import compile_plan
+    from eif_exec.core.errors import PlanError
+
+    program = compile_plan(_plan(STAIRS), support_arm=False)
+    place = next(s for s in program.steps if s.id == "s2/place")
+    assert place.target.y_mm == pytest.approx(14.5 * 8.0)  # its last row, not y 11
+    assert compile_plan(_plan(STAIRS)).steps[place.index].target.y_mm == pytest.approx(11.5 * 8)
+    with pytest.raises(PlanError) as info:
+        compile_plan(_plan(CORBEL), support_arm=False)  # grasp: end is the plan's
+    (issue,) = info.value.issues
+    assert issue.message.startswith("brick over (1x4 at [4, 6, 2]): its 15 N press loads")
+    assert "needs support" in issue.message
+    assert "115 % of their 6.5 N capacity" in issue.message
