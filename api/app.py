@@ -23,7 +23,7 @@ from starlette.concurrency import run_in_threadpool
 from api import errors
 from api._fastapi import FastAPI, JSONResponse, StaticFiles
 from api.embedded import WorkerCell, WorkerSupervisor, start_worker, store_location
-from api.fleet import FleetDesk
+from api.fleet import FleetDesk, start_rescuer
 from api.hub import EventHub, StoreFeed
 from api.metrics import Metrics
 from api.origin import SameOriginPolicy
@@ -62,7 +62,9 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
         raw = open_store(settings.store or settings.data_dir / STORE_FILE)
         undo.callback(raw.close)
         store = retrying(raw, API_RETRY)  # a cut connection retried, an outage a 503 at once
-        library = PlanLibrary.from_folder(settings.plan_library)
+        library = PlanLibrary.from_folder(
+            settings.plan_library, max_bricks=settings.max_bricks, limit_name="max_bricks"
+        )
         if (settings.sim or settings.cell_config is not None) and not settings.one_process:
             location = store_location(settings, settings.data_dir / STORE_FILE)
             worker = WorkerSupervisor(
@@ -103,6 +105,7 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
                     "announces its events to an API apart from the workers (postgresql://...)"
                 )
             undo.callback(stop)
+            undo.callback(start_rescuer(store))
             state = ServiceState(
                 settings=settings, store=store, service=FleetDesk(store, library),
                 local=None, cell=None, metrics=Metrics(store), library=library, hub=hub,
@@ -192,6 +195,55 @@ class SameOriginGuard:
         await self.app(scope, receive, send)
 
 
+CSP = (
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' blob: data:;"
+    " connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self';"
+    " frame-ancestors 'none'"
+)
+"""The dashboard's Content-Security-Policy: its own scripts and styles only, never framed."""
+DOCS_CSP = (
+    "default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net;"
+    " style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; img-src 'self' data:"
+    " https://fastapi.tiangolo.com; object-src 'none'; base-uri 'none'; frame-ancestors 'none'"
+)
+"""The OpenAPI pages' (``/docs``, ``/redoc``: FastAPI loads Swagger UI and ReDoc from a CDN
+with an inline start-up script); never framed either."""
+DOCS_PATHS = ("/docs", "/redoc")
+
+
+class SecurityHeaders:
+    """ASGI middleware adding ``X-Frame-Options: DENY``, the CSP and
+    ``X-Content-Type-Options: nosniff`` to every response (refusals and errors too), and
+    ``Referrer-Policy: same-origin``: no other site may frame the dashboard to trick a click
+    on it, and no response is read as another type than it says."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path = str(scope.get("path", ""))
+        csp = DOCS_CSP if path.startswith(DOCS_PATHS) else CSP
+        extra = [
+            (b"x-frame-options", b"DENY"),
+            (b"content-security-policy", csp.encode()),
+            (b"x-content-type-options", b"nosniff"),
+            (b"referrer-policy", b"same-origin"),
+        ]
+
+        async def with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                present = {k.lower() for k, _ in message.get("headers", [])}
+                headers = list(message.get("headers", []))
+                headers += [(k, v) for k, v in extra if k not in present]
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, with_headers)
+
+
 def create_app(settings: Settings) -> FastAPI:
     """The service's app for ``settings`` (served with lifespan events on)."""
 
@@ -223,7 +275,8 @@ def create_app(settings: Settings) -> FastAPI:
         app.include_router(module.router)
     policy = SameOriginPolicy.build(settings.host, settings.allowed_hosts, settings.allowed_origins)
     app.add_middleware(SameOriginGuard, policy=policy)
-    app.add_middleware(RequestCounter)  # outermost: refused requests are counted too
+    app.add_middleware(RequestCounter)  # refused requests are counted too
+    app.add_middleware(SecurityHeaders)  # outermost: on every response
     if STATIC_DIR.is_dir() and (STATIC_DIR / "index.html").is_file():
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="dashboard")
     return app

@@ -8,6 +8,7 @@
 ``IllegalTransitionError``, ``NotQueuedError``, ``CellBusyError`` 409
 ``CalibrateError`` (a calibration the cell cannot take)        409
 ``BodyTooLargeError``                                         413
+``QueueFullError`` (``max_queued_jobs``)                       429
 ``UnsupportedMediaTypeError``                                 415
 ``DeviceError``, ``PerceptionError``                          503
 ``StoreUnavailableError``, ``StoreBusyError`` (+ Retry-After)  503
@@ -38,6 +39,14 @@ from eif_exec.store.base import (
 
 log = logging.getLogger(__name__)
 
+MAX_ISSUES = 50
+"""Problems listed in one answer at most (the count of all is in the detail)."""
+
+
+class QueueFullError(EifError):
+    """The queue holds ``max_queued_jobs`` already: a new job is refused until some run."""
+
+
 STATUS: tuple[tuple[type[EifError], int], ...] = (
     (HostNotAllowedError, 400),
     (CrossOriginError, 403),
@@ -48,6 +57,7 @@ STATUS: tuple[tuple[type[EifError], int], ...] = (
     (CellBusyError, 409),
     (CalibrateError, 409),
     (BodyTooLargeError, 413),
+    (QueueFullError, 429),
     (UnsupportedMediaTypeError, 415),
     (DeviceError, 503),
     (PerceptionError, 503),
@@ -75,8 +85,12 @@ def status_of(exc: EifError) -> int:
 
 def error_body(exc: EifError) -> dict[str, Any]:
     if isinstance(exc, PlanError):
-        issues = [IssueOut.model_validate(i) for i in exc.as_dicts()]
-        return InvalidOut(detail="invalid plan", errors=issues).model_dump()
+        found = exc.issues
+        issues = [IssueOut.model_validate(i) for i in PlanError(found[:MAX_ISSUES]).as_dicts()]
+        detail = "invalid plan"
+        if len(found) > MAX_ISSUES:
+            detail = f"invalid plan: the first {MAX_ISSUES} of {len(found)} problems"
+        return InvalidOut(detail=detail, errors=issues).model_dump()
     if isinstance(exc, IllegalTransitionError):
         return StateErrorOut(detail=str(exc), state=exc.current).model_dump()
     if isinstance(exc, NotQueuedError):

@@ -24,11 +24,11 @@ memory at start-up; any other include is a plan error.
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass
 from typing import Any, get_args
 
+from eif_exec.core import jsonsrc
 from eif_exec.core.errors import EifError, PlanError
 from eif_exec.sources import FORMATS, Format, detect_format
 
@@ -88,10 +88,7 @@ def decode(data: bytes, name: str) -> str:
 
 def json_format(text: str, name: str) -> Format:
     """A JSON body: the YAML plan's data (``yaml``: JSON is YAML) or a lab task."""
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise PlanError.at(name, exc.lineno, exc.colno, f"invalid JSON: {exc.msg}") from None
+    data = jsonsrc.loads(text, name)  # YAML's nesting and number limits, located
     if isinstance(data, dict) and _JSON_PLAN_KEYS & set(data):
         return "yaml"
     return "lab"

@@ -61,6 +61,14 @@ class Settings(BaseSettings):
         "send POST, PUT, PATCH and DELETE from a browser",
     )
     max_body_bytes: Annotated[int, Field(ge=1024, le=256 * 1024 * 1024)] = DEFAULT_MAX_BODY
+    max_bricks: Annotated[int, Field(ge=1, le=1_000_000)] = Field(
+        default=10_000,
+        description="the most bricks a submitted plan may expand to (repeats multiplied, "
+        "includes counted), refused before it is expanded (the lab's largest task has 258)",
+    )
+    max_queued_jobs: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        default=100, description="jobs that may wait in the queue; a submit past it is a 429"
+    )
     plan_library: Path | None = Field(
         default=None,
         description="folder of plans that submitted plans may `include` (read once at start-up;"

@@ -3,6 +3,7 @@ the in-memory library of the plans they may include."""
 
 from __future__ import annotations
 
+import logging
 import os
 import posixpath
 import re
@@ -15,7 +16,13 @@ from eif_exec.core.gcpause import paused_gc
 from eif_exec.importers.brickgpt import load_brickgpt
 from eif_exec.importers.lab import LabSource, load_lab
 from eif_exec.importers.ldraw import load_ldraw
-from eif_exec.plan.expand import IncludeReader, ResolvedPlan, filesystem_reader, resolve
+from eif_exec.plan.expand import (
+    MAX_BRICKS,
+    IncludeReader,
+    ResolvedPlan,
+    filesystem_reader,
+    resolve,
+)
 from eif_exec.plan.loader import LoadedPlan, parse_plan, read_plan_text
 
 Format = Literal["yaml", "lab", "brickgpt", "ldraw"]
@@ -28,6 +35,8 @@ _EXTENSIONS: dict[str, Format] = {
     ".ldr": "ldraw",
     ".mpd": "ldraw",
 }
+log = logging.getLogger(__name__)
+
 MAX_LIBRARY_FILES = 1000
 _BRICKGPT_LINE = re.compile(r"^\s*\d+\s*x\s*\d+\s*\(", re.MULTILINE)
 _LDRAW_LINE = re.compile(r"^\s*[0-5]\s", re.MULTILINE)
@@ -114,21 +123,40 @@ class PlanLibrary:
     the HTTP service's plan library, and the files a queued job was submitted with
     (``included``: whoever runs the job resolves its includes from those, never a file)."""
 
-    def __init__(self, files: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        files: dict[str, str] | None = None,
+        *,
+        max_bricks: int = MAX_BRICKS,
+        limit_name: str | None = None,
+    ) -> None:
         self.files: dict[str, str] = dict(files or {})
+        self.max_bricks = max_bricks
+        """The most bricks a plan ``load`` flattens may expand to (counted first)."""
+        self.limit_name = limit_name
+        """The setting that bounds it, as the refusal names it."""
 
     @classmethod
-    def from_folder(cls, folder: Path | None) -> PlanLibrary:
-        """Every ``*.yaml``/``*.yml`` under ``folder`` (at most ``MAX_LIBRARY_FILES``)."""
+    def from_folder(
+        cls, folder: Path | None, *, max_bricks: int = MAX_BRICKS, limit_name: str | None = None
+    ) -> PlanLibrary:
+        """Every ``*.yaml``/``*.yml`` under ``folder`` (at most ``MAX_LIBRARY_FILES``) whose
+        real path is inside it: a link leading out of the library is skipped, so a plan
+        can never include a file from elsewhere (``/etc/passwd``)."""
         if folder is None:
-            return cls()
+            return cls(max_bricks=max_bricks, limit_name=limit_name)
+        root = folder.resolve()
         files: dict[str, str] = {}
         for path in sorted(folder.rglob("*")):
-            if path.suffix.lower() in (".yaml", ".yml") and path.is_file():
-                files[path.relative_to(folder).as_posix()] = path.read_text(encoding="utf-8")
-                if len(files) >= MAX_LIBRARY_FILES:
-                    break
-        return cls(files)
+            if path.suffix.lower() not in (".yaml", ".yml") or not path.is_file():
+                continue
+            if not path.resolve().is_relative_to(root):
+                log.warning("plan library: %s leads out of %s: skipped", path, folder)
+                continue
+            files[path.relative_to(folder).as_posix()] = path.read_text(encoding="utf-8")
+            if len(files) >= MAX_LIBRARY_FILES:
+                break
+        return cls(files, max_bricks=max_bricks, limit_name=limit_name)
 
     def reader(self, ref: str, at: SourcePos) -> tuple[str, str]:
         """The ``IncludeReader``: ``ref`` relative to the including plan's name."""
@@ -146,7 +174,7 @@ class PlanLibrary:
         fmt = fmt or detect_format(name, text)
         lab = fmt == "lab"
         loaded = load_lab(LabSource(text, name)) if lab else load_source(text, name, fmt)
-        return resolve(loaded, self.reader)
+        return resolve(loaded, self.reader, max_bricks=self.max_bricks, limit_name=self.limit_name)
 
     def included(self, rp: ResolvedPlan) -> dict[str, str]:
         """The library's files that ``rp`` includes, by name (a library of its own)."""

@@ -13,10 +13,10 @@ from starlette.concurrency import run_in_threadpool
 from api._fastapi import APIRouter, Header, Query, Request, Response, StreamingResponse
 from api.convert import API, job_public, step_out
 from api.deps import Guarded, StateDep, StoreDep, read
-from api.errors import AUTH, BODY, CONFLICT, INVALID, NOT_FOUND
+from api.errors import AUTH, BODY, CONFLICT, INVALID, NOT_FOUND, QueueFullError
 from api.plan_input import read_plan
 from api.routers._plan_body import PLAN_BODY, FormatQuery
-from api.schemas import JobListOut, JobPublic, QueueMoveIn, QueueOut, StepListOut
+from api.schemas import ErrorOut, JobListOut, JobPublic, QueueMoveIn, QueueOut, StepListOut
 from eif_exec.core.errors import PlanError
 from eif_exec.events import TERMINAL_STATES, Event, JobState, JobStateChanged
 from eif_exec.executor.service import recording_path
@@ -49,6 +49,7 @@ TRANSITION_NOTE = (
         **INVALID,
         **BODY,
         **AUTH,
+        429: {"model": ErrorOut, "description": "The queue is full (setting max_queued_jobs)"},
     },
     openapi_extra=PLAN_BODY,
 )
@@ -63,6 +64,13 @@ async def submit_job(
     ] = None,
 ) -> JobPublic:
     plan = await read_plan(request, state.settings.max_body_bytes, fmt)
+    limit = state.settings.max_queued_jobs
+    queued = (await read(state.store, state.store.count_jobs_by_state))["queued"]
+    if queued >= limit:
+        raise QueueFullError(
+            f"the queue holds {queued} jobs, the limit (setting max_queued_jobs) is {limit}:"
+            " submit again once some have run"
+        )
     record = await run_in_threadpool(
         state.service.submit, plan.text, plan.name, plan.fmt, {"source_name": plan.name}, cell
     )

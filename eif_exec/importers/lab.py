@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
+from eif_exec.core import jsonsrc
 from eif_exec.core.bricks import BrickType, by_lab_id, by_size
 from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
 from eif_exec.core.geometry import STUD_PITCH_MM, Pose
@@ -58,13 +59,7 @@ def parse_json(src: LabSource) -> tuple[Any, SourceMap]:
     try:
         return parse_yaml(src.text, src.file)
     except PlanError:
-        try:
-            data = json.loads(src.text)
-        except json.JSONDecodeError as exc:
-            raise PlanError.at(
-                src.file, exc.lineno, exc.colno, f"invalid JSON: {exc.msg}"
-            ) from None
-        return data, SourceMap(src.file)
+        return jsonsrc.loads(src.text, src.file), SourceMap(src.file)
 
 
 def library_shapes(src: LabSource | None) -> SHAPES:

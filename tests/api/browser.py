@@ -20,7 +20,7 @@ needs_chromium = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} i
 @dataclass
 class Dashboard:
     page: Page
-    errors: list[str]  # uncaught exceptions on the page
+    errors: list[str]  # uncaught exceptions on the page, and what its CSP refused
 
 
 @contextmanager
@@ -35,11 +35,18 @@ def open_page(url: str) -> Iterator[Dashboard]:
             page.set_default_timeout(UI_TIMEOUT_MS)
             errors: list[str] = []
             page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.on("console", lambda m: _csp_refusal(m.type, m.text, errors))
             page.goto(url)
             yield Dashboard(page, errors)
             context.close()
         finally:
             browser.close()
+
+
+def _csp_refusal(kind: str, text: str, errors: list[str]) -> None:
+    """A console error the Content-Security-Policy caused (the dashboard must run under it)."""
+    if kind == "error" and "Content Security Policy" in text:
+        errors.append(text)
 
 
 def open_dashboard(url: str) -> AbstractContextManager[Dashboard]:

@@ -181,3 +181,27 @@ def test_a_page_of_another_origin_cannot_submit_cancel_or_jog(server: Running) -
     for job_id, state in job_states(server).items():  # a quick stop: nothing left to run
         if state in ("paused", "queued"):
             assert c.post(f"/api/v1/jobs/{job_id}/cancel").status_code == 200
+
+
+FRAMING_PAGE = """<!doctype html>
+<html><head><meta charset="utf-8"><title>win a brick</title></head><body>
+<iframe id="f" src="{target}/" width="800" height="600"></iframe>
+</body></html>
+"""
+
+
+def test_another_site_cannot_frame_the_dashboard(server: Running) -> None:
+    """``X-Frame-Options: DENY`` and ``frame-ancestors 'none'``: Chromium shows nothing of
+    the dashboard in a frame of another origin (the disguised-click attack has no target)."""
+    pages = {"/frame": FRAMING_PAGE.format(target=html.escape(server.url))}
+    with attacker_site(pages) as site, open_page(site + "/frame") as tab:
+        page = tab.page
+        page.wait_for_load_state("load")
+        frame = page.frame_locator("#f")
+        expect(frame.get_by_label("Plan (YAML)")).to_have_count(0)
+        framed = [f for f in page.frames if f.url.startswith(server.url)]
+        for f in framed:  # a refused frame is an error page, not the dashboard
+            assert f.evaluate("document.querySelector('main, form, textarea')") is None
+    with open_page(server.url + "/") as own:  # on its own origin it runs, under its CSP
+        expect(own.page.get_by_label("Plan (YAML)")).to_be_visible()
+        assert own.errors == []

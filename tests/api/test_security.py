@@ -75,3 +75,29 @@ def test_settings_sources(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> No
     config.write_text("- not a mapping\n", encoding="utf-8")
     with pytest.raises(Exception, match="mapping"):
         load_settings(config)
+
+
+def test_every_response_carries_the_browser_hardening_headers(
+    make_server: Callable[..., Running],
+) -> None:
+    """On pages, API answers, errors and refusals alike."""
+    c = make_server().client
+    responses = [
+        c.get("/"),
+        c.get("/js/main.js"),
+        c.get("/api/v1/jobs"),
+        c.get("/api/v1/jobs/nope"),  # 404
+        c.get("/healthz", headers={"host": "evil.example"}),  # 400 before routing
+        c.post("/api/v1/jobs", content=b"x", headers={"origin": "http://evil.example"}),  # 403
+        c.get("/docs"),
+    ]
+    assert [r.status_code for r in responses] == [200, 200, 200, 404, 400, 403, 200]
+    for r in responses:
+        assert r.headers["x-frame-options"] == "DENY", r.url
+        assert r.headers["x-content-type-options"] == "nosniff", r.url
+        csp = r.headers["content-security-policy"]
+        assert "frame-ancestors 'none'" in csp, r.url
+        assert "object-src 'none'" in csp, r.url
+    dashboard_csp = responses[0].headers["content-security-policy"]
+    assert "script-src 'self';" in dashboard_csp
+    assert "unsafe" not in dashboard_csp

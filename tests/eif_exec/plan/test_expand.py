@@ -110,3 +110,52 @@ def test_untrusted_plans_can_refuse_includes() -> None:
     loaded = parse_plan("version: 1\nbricks: [{include: /etc/passwd}]\n", "upload.yaml")
     with pytest.raises(PlanError, match=r"upload\.yaml:2:10: include '/etc/passwd': includes are"):
         resolve(loaded, no_includes)
+
+
+AMPLIFIER = """\
+version: 1
+bricks:
+  - repeat: 10000
+    offset: [0, 0, 0]
+    items:
+      - repeat: 100
+        offset: [0, 0, 0]
+        items: [{type: 1x1, at: [0, 0, 1]}]
+"""
+
+
+def test_the_expanded_size_is_counted_before_expanding_and_bounded(
+    write_plan: WritePlan,
+) -> None:
+    """130 bytes that expand to a million bricks: refused from the tree, before a brick is
+    made (the message names the size, the limit and its setting); includes count."""
+    with pytest.raises(PlanError) as info:
+        resolve(parse_plan(AMPLIFIER, "amp.yaml"), max_bricks=10_000, limit_name="max_bricks")
+    assert str(info.value) == (
+        "amp.yaml:1:1: the plan expands to 1000000 bricks (repeats multiplied, includes"
+        " counted): over the limit of 10000 (setting max_bricks)"
+    )
+    write_plan("part.yaml", "version: 1\nbricks:\n" + "  - {type: 1x1, at: [0, 0, 1]}\n" * 3)
+    main = write_plan(
+        "main.yaml",
+        "version: 1\nbricks:\n  - repeat: 4\n    offset: [0, 0, 0]\n    items: [{include: part.yaml}]\n",
+    )
+    assert len(resolve(load_plan_file(main), max_bricks=12).bricks) == 12
+    with pytest.raises(PlanError, match="expands to 12 bricks .* over the limit of 11$"):
+        resolve(load_plan_file(main), max_bricks=11)
+
+
+def test_an_include_cycle_inside_big_repeats_is_refused_from_the_tree(
+    write_plan: WritePlan,
+) -> None:
+    """The cycle is found once, by the count, not once per repetition."""
+    a = write_plan(
+        "a.yaml",
+        "version: 1\nbricks:\n  - repeat: 1000\n    offset: [0, 0, 0]\n    items:\n"
+        "      - repeat: 1000\n        offset: [0, 0, 0]\n        items: [{include: b.yaml}]\n",
+    )
+    write_plan("b.yaml", "version: 1\nbricks:\n  - {include: a.yaml}\n")
+    with pytest.raises(PlanError) as info:
+        resolve(load_plan_file(a))
+    assert len(info.value.issues) == 1
+    assert "include cycle" in str(info.value)
