@@ -56,14 +56,37 @@ class Look:
     led_bgr: tuple[float, float, float] = (1.0, 1.0, 1.0)
     gloss: float = 1.0
     ambient: float = 1.0
+    bore: float = 1.0
+    """Gain of the tool's bore and interface parts (below 1: a darker bore)."""
+    saturation: float = 1.0
+    """Chroma of the lit scene about its grey (above 1: saturated plastic)."""
+    dots: float = 1.0
+    """Gain of the LED ring's dots mirrored in the flat tops (above 1: dots that stand out)."""
 
     def __post_init__(self) -> None:
-        if min(self.led_bgr) <= 0 or self.gloss < 0 or self.ambient < 0:
+        if (
+            min(self.led_bgr) <= 0
+            or min(self.gloss, self.ambient, self.bore, self.saturation, self.dots) < 0
+        ):
             raise ValueError(f"a look needs positive LED gains and gloss, not {self}")
 
     @property
     def is_default(self) -> bool:
         return self == Look()
+
+
+OTHER_CELL_LOOK = Look(
+    led_bgr=(0.85, 1.0, 1.2), gloss=1.6, ambient=0.6, bore=0.3, saturation=1.7, dots=2.5
+)
+"""Another cell's camera, as the issue's second recording looked: a dark bore around the
+knobs, saturated plastic, the LED ring's dots standing out, a warmer LED. Its tool is also
+nearer the knobs (``OTHER_CELL_PEEK_HEIGHT_MM``): the simulated cell's ``look: other-cell``."""
+OTHER_CELL_PEEK_HEIGHT_MM = 21.0
+"""That cell's camera height above the knob tops at a peek: 1.19x nearer than 25 mm (the
+recording's 1.36x, 18.4 mm, leaves the simulated tool's bore too little of a pair to read
+for any model)."""
+LOOKS: dict[str, Look] = {"default": Look(), "other-cell": OTHER_CELL_LOOK}
+"""The looks a simulated cell can be configured with (``SimConfig.look``)."""
 
 
 def led_colour(kelvin: float) -> tuple[float, float, float]:

@@ -495,6 +495,9 @@ def _shade(canvas: _Canvas, optics: _Optics, look: Look) -> F32:
     shadow = cv2.blur(cv2.blur(canvas.shadow, size), size)
     light *= 1.0 - SHADOW_STRENGTH * shadow
     lit: F32 = np.asarray(cv2.multiply(canvas.albedo, cv2.merge([light, light, light])))
+    if look.saturation != 1.0:
+        grey = lit.mean(axis=2, keepdims=True)
+        lit = np.maximum(grey + (lit - grey) * np.float32(look.saturation), 0).astype(np.float32)
     return lit
 
 
@@ -505,6 +508,7 @@ def _add_rings(
     optics: _Optics,
     fx: float,
     gloss: float = 1.0,
+    dot_gain: float = 1.0,
 ) -> None:
     """Bright LED dots and a soft glare, each only on the surface that mirrors them
     (their gains times ``gloss``)."""
@@ -527,7 +531,8 @@ def _add_rings(
         yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
         glare = np.exp(-((xx - centre[0]) ** 2 + (yy - centre[1]) ** 2) / (2 * sigma**2))
         mine = owner[y0:y1, x0:x1] == SURFACE_CODE + surface.index
-        spec = (LED_GAIN * dots + GLARE_GAIN * glare) * mine * optics.illumination[y0:y1, x0:x1]
+        led = LED_GAIN if dot_gain == 1.0 else LED_GAIN * dot_gain
+        spec = (led * dots + GLARE_GAIN * glare) * mine * optics.illumination[y0:y1, x0:x1]
         if gloss != 1.0:
             spec *= gloss
         image[y0:y1, x0:x1] += spec[..., None] * SPECULAR_BGR
@@ -536,7 +541,7 @@ def _add_rings(
 def _finish(lit: F32, optics: _Optics, view: ToolView, look: Look) -> NDArray[np.uint8]:
     """Tool composite, the LED's colour, exposure gain, lens blur and sensor noise (a
     seeded window of the bank)."""
-    lit += optics.tool_bgr
+    lit += optics.tool_bgr if look.bore == 1.0 else optics.tool_bgr * np.float32(look.bore)
     if look.led_bgr != (1.0, 1.0, 1.0):
         lit *= np.array(look.led_bgr, np.float32)
     exposed = cv2.convertScaleAbs(lit, alpha=view.exposure)
@@ -604,7 +609,7 @@ def render(
     owner[~optics.opening] = 0
     rings, reflection = r.reflections(optics.opening)
     lit = _shade(r.canvas, optics, look)
-    _add_rings(lit, owner, rings, optics, camera.intrinsics.fx, look.gloss)
+    _add_rings(lit, owner, rings, optics, camera.intrinsics.fx, look.gloss, look.dots)
     knobs = _truth_knobs(r.knobs, owner)
     return RenderedFrame(
         image=_finish(lit, optics, view, look),

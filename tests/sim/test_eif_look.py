@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import hashlib
 
+import cv2
 import numpy as np
 import pytest
 
 from perception.camera import CameraConfig
-from sim.eif_look import LEGO_COLOURS, Look, lego_colour, random_look
+from sim.eif_look import LEGO_COLOURS, LOOKS, OTHER_CELL_LOOK, Look, lego_colour, random_look
 from sim.eif_render import RenderedFrame, render
 from sim.eif_scene import BRICK_COLOURS, EifScene, SceneBrick, ToolView
 
@@ -78,3 +79,24 @@ def test_random_looks_are_seeded_and_varied() -> None:
 def test_a_bad_look_is_refused() -> None:
     with pytest.raises(ValueError, match="positive"):
         Look(led_bgr=(1.0, 0.0, 1.0))
+
+
+def test_the_other_cells_bore_plastic_and_dots_are_what_it_says() -> None:
+    base = frame()
+    dark = frame(Look(bore=0.3))
+    opening = base.opening
+    assert dark.image[~opening].mean() < 0.5 * base.image[~opening].mean()
+    inner = cv2.erode(opening.astype(np.uint8), np.ones((31, 31), np.uint8)).astype(bool)
+    np.testing.assert_array_equal(dark.image[inner], base.image[inner])  # the scene as it was
+    vivid = frame(Look(saturation=1.7)).image.astype(float)
+    chroma = np.ptp(vivid[opening], axis=1).mean()
+    assert chroma > 1.3 * np.ptp(base.image[opening].astype(float), axis=1).mean()
+    assert base.reflection is not None
+    u, v = (round(c) for c in base.reflection.centre_px)
+    patch = np.s_[v - 25 : v + 26, u - 25 : u + 26]
+    dots = frame(Look(dots=2.5)).image[patch].astype(float)
+    assert dots.max(axis=2).mean() > base.image[patch].astype(float).max(axis=2).mean()
+    assert not OTHER_CELL_LOOK.is_default
+    assert LOOKS["default"] == Look()
+    with pytest.raises(ValueError, match="positive"):
+        Look(bore=-1.0)
