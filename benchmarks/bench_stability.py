@@ -32,6 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 from bench_compile import generated_plan
 from results import write_result
 
@@ -111,11 +112,18 @@ def main() -> None:
         wall = time.perf_counter() - t0
         assert len(r.stdout.splitlines()) == 258, r.stderr[-500:]
     programs = _programs(generated_plan(258))
+    t0 = time.perf_counter()
+    subprocess.run(
+        [sys.executable, "-m", "eif_exec", "schema"], capture_output=True, cwd=REPO, check=True
+    )
+    start = time.perf_counter() - t0
     print(f"258 bricks, every step: {best:.3f} s in-process (best of {args.repeat}), "
-          f"{wall:.2f} s as a command; {programs} linear programs")  # fmt: skip
+          f"{wall:.2f} s as a command (eif-exec schema, its start alone: {start:.2f} s); "
+          f"{programs} linear programs")  # fmt: skip
     figures["258 bricks: every step s"] = round(best, 3)
     targets["258 bricks: every step s"] = "under 2 s (issue 29)"
     figures["258 bricks: as a command s"] = round(wall, 2)
+    figures["eif-exec start (schema) s"] = round(start, 2)
     figures["258 bricks: linear programs"] = programs
 
     if not LAB.is_dir():
@@ -165,7 +173,7 @@ def _programs(text: str) -> int:
     from eif_exec.plan.loader import parse_plan
 
     counted = 0
-    real = st._solve
+    real, local = st._solve, st._solve_press_local
 
     def counting(
         s: st._System, n: int, press: tuple[int, float, float, float] | None
@@ -174,11 +182,18 @@ def _programs(text: str) -> int:
         counted += 1
         return real(s, n, press)
 
-    st._solve = counting
+    def counting_local(
+        s: st._System, n: int, keep: np.ndarray, press: tuple[int, float, float, float]
+    ) -> st._Solution:
+        nonlocal counted
+        counted += 1
+        return local(s, n, keep, press)
+
+    st._solve, st._solve_press_local = counting, counting_local
     try:
         st.analyse_plan(resolve(parse_plan(text, "block258.yaml")))
     finally:
-        st._solve = real
+        st._solve, st._solve_press_local = real, local
     return counted
 
 

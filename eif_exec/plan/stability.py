@@ -41,14 +41,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import optimize, sparse
 
 from eif_exec.core.bricks import BrickType, Cell, to_board
 from eif_exec.core.errors import PlanError, SourceIssue
 from eif_exec.plan.checks import Site, assembly_report, check_disassembly
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
+
+if TYPE_CHECKING:  # scipy is imported where a program is built: not by every compile
+    from scipy import sparse
 
 GRAVITY_M_S2 = 9.81
 
@@ -104,7 +107,9 @@ class StepStability:
     """The press on this brick needs a hold below (stable, but over capacity pressed)."""
     max_load: float | None
     """The highest stud clutch force under gravity and the press, as a share of the stud
-    capacity (None: the brick cannot be placed, ``error`` says why)."""
+    capacity (None: the brick cannot be placed, ``error`` says why): exact where it is over
+    1, an upper bound below (``_Analysis``: the gravity load so far, the press analysed on
+    the bricks near it)."""
     gravity_load: float | None = None
     """The same under gravity alone."""
     joint: tuple[str, str] | None = None
@@ -178,10 +183,17 @@ class _System:
     """Per clutch force: upper body, lower body (-1: the plate), stud."""
     below: list[list[tuple[int, float, float, float, float]]] = field(default_factory=list)
     """Per body, its connections to bodies under it: (lower body or -1, x0, x1, y0, y1)."""
+    col_upper: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    col_lower: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """Per column, the connection's upper and lower body (-1: the plate; column 0: -1)."""
+    col_clutch: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """Per column, its index in ``clutch_col`` (-1: a push or ``lam``)."""
 
 
 def _system(bodies: list[_Body]) -> _System:
     """Connections of each body to those before it (the later body of a connection owns it)."""
+    from scipy import sparse
+
     occ: dict[tuple[int, int, int], int] = {}
     rows: list[int] = []
     cols: list[int] = []
@@ -191,6 +203,7 @@ def _system(bodies: list[_Body]) -> _System:
     body_cols: list[int] = []
     body_clutch: list[int] = []
     below: list[list[tuple[int, float, float, float, float]]] = [[] for _ in bodies]
+    owners: list[tuple[int, int]] = [(-1, -1)]
     col = 1
 
     def add(body: int, column: int, x: float, y: float, sign: float) -> None:
@@ -225,6 +238,7 @@ def _system(bodies: list[_Body]) -> _System:
                 add(upper, col, x, y, 1.0)  # the lower one pushes the upper one up
                 if lower >= 0:
                     add(lower, col, x, y, -1.0)
+                owners.append((upper, lower))
                 col += 1
             for cx, cy in cells:
                 add(upper, col, cx + 0.5, cy + 0.5, -1.0)  # the clutch pulls it down
@@ -232,14 +246,19 @@ def _system(bodies: list[_Body]) -> _System:
                     add(lower, col, cx + 0.5, cy + 0.5, 1.0)
                 clutch_col.append(col)
                 clutch_joint.append((upper, lower, (cx, cy)))
+                owners.append((upper, lower))
                 col += 1
         body_cols.append(col)
         body_clutch.append(len(clutch_col))
     n = len(bodies)
     a_eq = sparse.csc_matrix((vals, (rows, cols)), shape=(3 * n, col))
+    own = np.asarray(owners, dtype=np.int64).reshape(-1, 2)
+    col_clutch = np.full(col, -1, dtype=np.int64)
+    col_clutch[np.asarray(clutch_col, dtype=np.int64)] = np.arange(len(clutch_col))
     return _System(
         bodies, a_eq, np.asarray(body_cols), np.asarray(body_clutch),
         np.asarray(clutch_col, dtype=np.int64), clutch_joint, below,
+        own[:, 0].copy(), own[:, 1].copy(), col_clutch,
     )  # fmt: skip
 
 
@@ -258,6 +277,8 @@ def _solve(s: _System, n: int, press: tuple[int, float, float, float] | None) ->
     Solved as its gauge: the largest multiple ``lam`` of the loads that the connections
     carry with every clutch force at most one capacity (bounds, not rows), ``t = 1/lam``:
     the least highest load scales with the loads (the program is homogeneous)."""
+    from scipy import optimize, sparse
+
     cols = int(s.body_cols[n - 1])
     b = np.zeros(3 * n)
     for i in range(n):
@@ -291,6 +312,56 @@ def _solve(s: _System, n: int, press: tuple[int, float, float, float] | None) ->
     prices = np.abs(np.asarray(res.upper.marginals)[s.clutch_col[:k]])
     return _Solution(1.0 / lam, int(np.argmax(prices)))
 
+
+def _solve_press_local(
+    s: _System, n: int, keep: np.ndarray, press: tuple[int, float, float, float]
+) -> _Solution:
+    """The least highest clutch load under ``press`` alone (no weights), carried by the
+    bodies ``keep`` of the first ``n`` only: an upper bound of the whole structure's (its
+    forces, zero elsewhere, balance the whole structure too)."""
+    from scipy import optimize, sparse
+
+    cols = int(s.body_cols[n - 1])
+    index = np.flatnonzero(keep[:n])
+    where = np.full(n, -1, dtype=np.int64)
+    where[index] = np.arange(len(index))
+    upper_b, lower_b = s.col_upper[:cols], s.col_lower[:cols]
+    ok = np.zeros(cols, dtype=bool)
+    ok[1:] = keep[upper_b[1:]] & ((lower_b[1:] < 0) | keep[np.maximum(lower_b[1:], 0)])
+    ok[0] = True
+    used = np.flatnonzero(ok)
+    rows = np.sort(np.concatenate([3 * index, 3 * index + 1, 3 * index + 2]))
+    i, x, y, f = press
+    body = s.bodies[i]
+    b = np.zeros(3 * n)
+    b[3 * i], b[3 * i + 1], b[3 * i + 2] = f, f * (x - body.cx), f * (y - body.cy)
+    b = b[rows]
+    a = s.a_eq[rows][:, used[1:]]
+    a_eq = sparse.hstack([sparse.csc_matrix(-b.reshape(-1, 1)), a], format="csc")
+    m = len(used)
+    c = np.zeros(m)
+    c[0] = -1.0
+    upper = np.full(m, np.inf)
+    upper[0] = LAMBDA_MAX
+    clutch = s.col_clutch[used]
+    upper[clutch >= 0] = 1.0
+    res = optimize.linprog(
+        c, A_eq=a_eq, b_eq=np.zeros(len(rows)), bounds=np.stack([np.zeros(m), upper], 1),
+        method="highs",
+    )  # fmt: skip
+    if res.status != 0 or float(res.x[0]) <= 0:
+        return _Solution(math.inf)
+    lam = float(res.x[0])
+    if lam >= LAMBDA_MAX * (1 - 1e-9) or not np.any(clutch >= 0):
+        return _Solution(0.0)
+    prices = np.abs(np.asarray(res.upper.marginals))
+    prices[clutch < 0] = -1.0
+    return _Solution(1.0 / lam, int(clutch[int(np.argmax(prices))]))
+
+
+LOCAL_RADIUS_STUDS = 6.0
+"""A press is first analysed on the bricks under the pressed one within this distance of the
+press (``_Analysis.step``)."""
 
 LAMBDA_MAX = 1e4
 """Loads this many times the real ones carried within capacity count as needing no clutch
@@ -358,6 +429,27 @@ class _Analysis:
                 return True
         return False
 
+    def _near_below(self, body: int, px: float, py: float, n: int) -> np.ndarray:
+        """``body`` and the bodies under it (through connections down) whose footprint
+        comes within ``LOCAL_RADIUS_STUDS`` of the press, of the first ``n``."""
+        s, r = self.s, LOCAL_RADIUS_STUDS
+        keep = np.zeros(len(s.bodies), dtype=bool)
+        keep[body] = True
+        todo = [body]
+        while todo:
+            i = todo.pop()
+            for lower, *_ in s.below[i]:
+                if lower < 0 or lower >= n or keep[lower]:
+                    continue
+                b = s.bodies[lower].brick
+                sx, sy = b.type.size(b.rot)
+                dx = max(b.x - px, 0.0, px - (b.x + sx))
+                dy = max(b.y - py, 0.0, py - (b.y + sy))
+                if dx <= r and dy <= r:
+                    keep[lower] = True
+                    todo.append(lower)
+        return keep
+
     def step(self, body: int, pair: int | None, pressed_n: int, after_n: int) -> StepStability:
         """Press body ``body`` in the structure of the first ``pressed_n`` bodies; stability
         of the first ``after_n`` (the structure once the step is done: ``pressed_n`` when
@@ -374,7 +466,17 @@ class _Analysis:
         if self._straight_down(body, px, py):
             pressed = _Solution(gravity)  # at most the gravity load: the press adds none
         else:
-            pressed = self._solve(pressed_n, (body, px, py, force))
+            # first an upper bound on the bricks under the pressed one nearby (gravity load
+            # plus the press alone there: the value is subadditive); where it is over the
+            # capacity, the whole structure exactly
+            self.programs += 1
+            local = _solve_press_local(
+                s, pressed_n, self._near_below(body, px, py, pressed_n), (body, px, py, force)
+            )
+            if gravity + local.t <= 1.0:
+                pressed = _Solution(gravity + local.t, local.critical)
+            else:
+                pressed = self._solve(pressed_n, (body, px, py, force))
         stable = gravity <= 1.0 + 1e-9
         needs = stable and pressed.t > 1.0 + 1e-9
         joint = stud = hold = None

@@ -193,3 +193,20 @@ def test_the_compiler_presses_another_pair_or_rejects_naming_support() -> None:
     assert issue.message.startswith("brick over (1x4 at [4, 6, 2]): its 15 N press loads")
     assert "needs support" in issue.message
     assert "115 % of their 6.5 N capacity" in issue.message
+
+
+@pytest.mark.parametrize("name", ["stairs_rotated", "bridge"])
+def test_the_local_bound_decides_as_the_whole_structure_does(
+    datasets: Path, name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rp = load_file(str(datasets / "lab-tasks" / "assembly_tasks" / f"{name}.json"))
+    bounded = analyse_plan(rp)
+    monkeypatch.setattr(
+        stability, "_solve_press_local", lambda *a: stability._Solution(float("inf"))
+    )
+    exact = analyse_plan(rp)
+    assert [r.needs_support for r in bounded] == [r.needs_support for r in exact]
+    for b, e in zip(bounded, exact, strict=True):
+        assert b.max_load is not None
+        assert e.max_load is not None
+        assert e.max_load - 1e-6 <= b.max_load <= e.max_load + 0.01
