@@ -20,7 +20,6 @@ from api.schemas import ErrorOut, JobListOut, JobPublic, QueueMoveIn, QueueOut, 
 from eif_exec.core.errors import PlanError
 from eif_exec.events import TERMINAL_STATES, Event, JobState, JobStateChanged
 from eif_exec.executor.service import recording_path
-from eif_exec.program import program_json
 from eif_exec.recorder import complete_prefix
 from eif_exec.store.base import JobNotFoundError
 
@@ -142,7 +141,9 @@ async def job_steps(job_id: str, store: StoreDep) -> StepListOut:
     },
 )
 def job_program(job_id: str, store: StoreDep) -> Response:
-    return Response(program_json(store.job_program(job_id)), media_type="application/json")
+    # the stored text as it is: never the program parsed and written again (a 10,000-brick
+    # program is a few MB of text and ten times that as objects)
+    return Response(store.job_program_text(job_id), media_type="application/json")
 
 
 def _control(verb: str, summary: str, description: str) -> dict[str, object]:

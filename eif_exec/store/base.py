@@ -285,6 +285,11 @@ class JobStore(ABC):
         """The compiled program stored with the job (``JobNotFoundError`` if none)."""
 
     @abstractmethod
+    def job_program_text(self, job_id: str) -> str:
+        """The stored program's JSON as stored (``program_json``), not parsed: what a
+        reader that only passes it on needs, at the cost of the text alone."""
+
+    @abstractmethod
     def set_program(self, job_id: str, program: Program) -> None:
         """Replace the program of a job that has not started (a worker compiles the job's
         source against its own cell's calibration before it runs it): ``NotQueuedError``

@@ -38,7 +38,8 @@ IDEMPOTENT = frozenset({
 """Writes that give the same store when run twice (besides every read)."""
 
 READS = frozenset({
-    "get_job", "job_source", "job_program", "list_jobs", "queue", "events", "last_seq",
+    "get_job", "job_source", "job_program", "job_program_text", "list_jobs", "queue",
+    "events", "last_seq",
     "resume_point", "steps", "defects", "defect", "defect_frame", "count_jobs_by_state",
     "totals", "cells", "count_jobs",
 })  # fmt: skip

@@ -251,6 +251,12 @@ class SqlStore(JobStore):
         )
         return program_from_json(row[0])
 
+    def job_program_text(self, job_id: str) -> str:
+        row = self._row(
+            "SELECT program_json FROM job_texts WHERE job_id = ?", job_id, JobNotFoundError
+        )
+        return str(row[0])
+
     def set_program(self, job_id: str, program: Program) -> None:
         text = program_json(program)
         with self._write() as c:
