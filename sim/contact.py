@@ -388,7 +388,8 @@ def _break_force(
     ``below``) with the tool's axis at (``x_mm``, ``y_mm``) that loads a stud of the
     structure to its capacity (``eif_exec.plan.stability``, at the 15 N press the analysis
     is calibrated at and scaled: the load grows with the press, the bricks' weights apart),
-    and the joint it breaks; inf when none does (or ``stud_capacity_n`` is None)."""
+    and the joint it breaks; inf when none does (or ``stud_capacity_n`` is None). A support
+    arm's hold (``world.support``) pushes up under its brick."""
     capacity = world.physics.stud_capacity_n
     if capacity is None:
         return math.inf, None
@@ -397,7 +398,16 @@ def _break_force(
     bricks.append(_placed(held.id, held.type, site[0], site[1], site[2], below + 1))
     at = (x_mm / STUD_PITCH_MM, y_mm / STUD_PITCH_MM)
     model = StabilityModel(stud_capacity_n=capacity)
-    load, joint = press_load(bricks, len(bricks) - 1, at, REFERENCE_PRESS_N, model)
+    holds = []
+    hold = world.support
+    if hold is not None and hold.plate == plate:
+        cell = (math.floor(hold.x_mm / STUD_PITCH_MM), math.floor(hold.y_mm / STUD_PITCH_MM))
+        holds = [
+            (i, hold.x_mm / STUD_PITCH_MM, hold.y_mm / STUD_PITCH_MM)
+            for i, b in enumerate(bricks)
+            if b.layer == hold.layer and cell in b.cells
+        ]
+    load, joint = press_load(bricks, len(bricks) - 1, at, REFERENCE_PRESS_N, model, holds)
     if joint is None or load <= 0:
         return math.inf, None
     return REFERENCE_PRESS_N / load, joint

@@ -178,6 +178,19 @@ class Station:
     queue: list[WorldBrick] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class SupportHold:
+    """A pusher holding from below (a support arm's): it pushes up on the underside of the
+    brick on ``layer`` of ``plate`` at (``x_mm``, ``y_mm``), the plate's board frame, as
+    hard as a press above needs (``sim.contact``: a joint the hold relieves does not
+    break)."""
+
+    plate: str
+    x_mm: float
+    y_mm: float
+    layer: int
+
+
 @dataclass
 class World:
     """Ground truth of the simulated cell (see the module docstring)."""
@@ -195,6 +208,8 @@ class World:
     """Every finished press (see ``PressPeak``), in order; ``pressing`` is the one going on."""
     stations: list[Station] = field(default_factory=list)
     pressing: PressPeak | None = None
+    support: SupportHold | None = None
+    """Where a support arm holds from below now, if it does."""
     look: Look | None = None
     """How the camera's frames look (``sim.eif_look``: LED, gloss, ambient); None: the
     renderer's own."""

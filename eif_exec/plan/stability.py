@@ -126,6 +126,9 @@ class StepStability:
     grasp: int | None = None
     """The knob pair the compiler chose instead of the plan's default, so that the press
     needs no support (``analyse_assembly(regrasp=True)``); None: the plan's grasp."""
+    held_load: float | None = None
+    """A press that needs support: the highest stud load with a pusher at ``hold`` (pushing
+    up on that brick's underside below the stud)."""
 
     def as_row(self) -> dict[str, object]:
         """The row ``eif-exec stability --json`` prints."""
@@ -147,7 +150,13 @@ class StepStability:
             row["hold"] = list(self.hold)
         if self.grasp is not None:
             row["grasp"] = self.grasp
+        if self.held_load is not None:
+            row["held_load"] = _share(self.held_load)
         return row
+
+
+def _held(r: StepStability) -> float:
+    return math.inf if r.held_load is None else r.held_load
 
 
 def _share(load: float | None) -> float | None:
@@ -270,9 +279,15 @@ class _Solution:
     of its bound), an index into ``clutch_joint``; None when no clutch force is needed."""
 
 
-def _solve(s: _System, n: int, press: tuple[int, float, float, float] | None) -> _Solution:
+def _solve(
+    s: _System,
+    n: int,
+    press: tuple[int, float, float, float] | None,
+    holds: Sequence[tuple[int, float, float]] = (),
+) -> _Solution:
     """The least highest clutch load of the first ``n`` bodies under gravity and ``press``
-    (body, x, y, force in capacities).
+    (body, x, y, force in capacities), with a pusher under each of ``holds`` (body, x, y:
+    pushing up on its underside there, as hard as it takes).
 
     Solved as its gauge: the largest multiple ``lam`` of the loads that the connections
     carry with every clutch force at most one capacity (bounds, not rows), ``t = 1/lam``:
@@ -289,17 +304,24 @@ def _solve(s: _System, n: int, press: tuple[int, float, float, float] | None) ->
         b[3 * i] += f
         b[3 * i + 1] += f * (x - body.cx)
         b[3 * i + 2] += f * (y - body.cy)
+    pushers = np.zeros((3 * n, len(holds)))
+    for j, (i, x, y) in enumerate(holds):
+        body = s.bodies[i]
+        pushers[3 * i : 3 * i + 3, j] = (1.0, x - body.cx, y - body.cy)
     a_eq = sparse.hstack(
-        [sparse.csc_matrix(-b.reshape(-1, 1)), s.a_eq[: 3 * n, 1:cols]], format="csc"
-    )
-    c = np.zeros(cols)
+        [sparse.csc_matrix(-b.reshape(-1, 1)), s.a_eq[: 3 * n, 1:cols],
+         sparse.csc_matrix(pushers)],
+        format="csc",
+    )  # fmt: skip
+    m = cols + len(holds)
+    c = np.zeros(m)
     c[0] = -1.0
-    upper = np.full(cols, np.inf)
+    upper = np.full(m, np.inf)
     upper[0] = LAMBDA_MAX
     k = int(s.body_clutch[n - 1])
     upper[s.clutch_col[:k]] = 1.0
     res = optimize.linprog(
-        c, A_eq=a_eq, b_eq=np.zeros(3 * n), bounds=np.stack([np.zeros(cols), upper], 1),
+        c, A_eq=a_eq, b_eq=np.zeros(3 * n), bounds=np.stack([np.zeros(m), upper], 1),
         method="highs",
     )  # fmt: skip
     if res.status != 0:
@@ -485,15 +507,27 @@ class _Analysis:
             name = "plate" if lower < 0 else s.bodies[lower].brick.id
             joint = (s.bodies[upper].brick.id, name)
             stud = (sx, sy, s.bodies[upper].brick.layer)
+        held_load = None
         if needs:
-            hold = self._hold(body, px, py)
-        return StepStability(b.id, stable, needs, pressed.t, gravity, joint, stud, (px, py), hold)
+            found = self._hold(body, px, py)
+            if found is not None:
+                lower, hx, hy, layer = found
+                hold = (hx, hy, layer)
+                self.programs += 1
+                held_load = _solve(
+                    s, pressed_n, (body, px, py, force), [(lower, hx + 0.5, hy + 0.5)]
+                ).t
+        return StepStability(
+            b.id, stable, needs, pressed.t, gravity, joint, stud, (px, py), hold,
+            held_load=held_load,
+        )  # fmt: skip
 
-    def _hold(self, body: int, px: float, py: float) -> tuple[int, int, int] | None:
+    def _hold(self, body: int, px: float, py: float) -> tuple[int, int, int, int] | None:
         """The stud under the pressed brick nearest the press, on the brick below it: a
-        pusher there takes the press on that brick's underside."""
+        pusher there takes the press on that brick's underside. (lower body, x, y, its
+        layer)."""
         s = self.s
-        best: tuple[float, tuple[int, int, int]] | None = None
+        best: tuple[float, tuple[int, int, int, int]] | None = None
         for lower, x0, x1, y0, y1 in s.below[body]:
             if lower < 0:
                 continue
@@ -501,7 +535,7 @@ class _Analysis:
                 for cy in range(int(y0), int(y1)):
                     d = math.hypot(cx + 0.5 - px, cy + 0.5 - py)
                     if best is None or d < best[0]:
-                        best = (d, (cx, cy, s.bodies[lower].brick.layer))
+                        best = (d, (lower, cx, cy, s.bodies[lower].brick.layer))
         return None if best is None else best[1]
 
 
@@ -517,7 +551,8 @@ def analyse_assembly(
     ``regrasp``: a press that needs support on a brick whose grasp the plan left to the
     compiler (``PlacedBrick.grasp_given``) is tried at the brick's other knob pairs, and
     the site takes the least loaded if its press needs none (``Site.grasp_pair`` is changed;
-    the step's ``grasp`` says so)."""
+    the step's ``grasp`` says so); where every pair needs a hold and the hold does not
+    relieve this one (``held_load`` over capacity), the pair a hold relieves best."""
     model = model or StabilityModel()
     bodies = [_body(b, model) for b in existing] + [_body(s.brick, model) for s in sites]
     if not sites:
@@ -536,6 +571,11 @@ def analyse_assembly(
             if not tried[k].needs_support:
                 site.grasp_pair = k
                 row = replace(tried[k], grasp=k)
+            else:  # a hold is needed at every pair: the pair a hold relieves best
+                k = min(range(len(tried)), key=lambda j: _held(tried[j]))
+                if _held(row) > 1.0 and _held(tried[k]) <= 1.0:
+                    site.grasp_pair = k
+                    row = replace(tried[k], grasp=k)
         out.append(row)
     return out
 
@@ -715,18 +755,21 @@ def press_load(
     at: tuple[float, float],
     force_n: float,
     model: StabilityModel | None = None,
+    holds: Sequence[tuple[int, float, float]] = (),
 ) -> tuple[float, tuple[str, str] | None]:
     """The highest stud load of the structure ``bricks`` (on the plate; any order) as a share
     of the capacity, under gravity and a press of ``force_n`` at ``at`` (board studs) on
     ``bricks[pressed]``; and the connection that limits it (upper id, lower id or
-    ``plate``), None when no clutch force is needed. What the simulated cell's contact
-    model breaks joints by."""
+    ``plate``), None when no clutch force is needed. ``holds``: a pusher under each (brick
+    index, x, y in board studs), pushing up on its underside. What the simulated cell's
+    contact model breaks joints by."""
     model = model or StabilityModel()
     a = _Analysis([_body(b, model) for b in bricks], model)
     n = len(bricks)
     if a._straight_down(pressed, *at) and all(a._straight_down(i, *a._centre(i)) for i in range(n)):
         return 0.0, None
-    sol = a._solve(n, (pressed, at[0], at[1], force_n / model.stud_capacity_n))
+    a.programs += 1
+    sol = _solve(a.s, n, (pressed, at[0], at[1], force_n / model.stud_capacity_n), holds)
     if sol.critical is None:
         return sol.t, None
     upper, lower, _ = a.s.clutch_joint[sol.critical]

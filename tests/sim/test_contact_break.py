@@ -9,7 +9,7 @@ import pytest
 from eif_exec.core.bricks import brick_type
 from eif_exec.core.geometry import BRICK_HEIGHT_MM, KNOB_HEIGHT_MM, STUD_PITCH_MM, Pose
 from sim.physics import PhysicsConfig
-from sim.world import Plate, World, WorldBrick
+from sim.world import Plate, SupportHold, World, WorldBrick
 from tests.sim.test_world import _over, press_twist_lift
 
 P = STUD_PITCH_MM
@@ -67,6 +67,16 @@ def test_the_same_press_holds_on_stronger_studs_or_without_breaking(
     capacity: float | None,
 ) -> None:
     world = _world(capacity=capacity)
+    _press_top_onto_mid_overhang(world, 9 * P)
+    assert "joint_broken" not in [e.kind for e in world.events]
+    assert world.brick("mid").seated
+    assert world.brick("top").seated
+
+
+def test_the_same_press_held_from_below_does_not_break() -> None:
+    # a support arm's pusher under mid's overhang (stud x 4, y 8: the one under the press)
+    world = _world(capacity=6.5)
+    world.support = SupportHold("board", 4.5 * P, 8.5 * P, layer=2)
     _press_top_onto_mid_overhang(world, 9 * P)
     assert "joint_broken" not in [e.kind for e in world.events]
     assert world.brick("mid").seated

@@ -210,3 +210,16 @@ def test_the_local_bound_decides_as_the_whole_structure_does(
         assert b.max_load is not None
         assert e.max_load is not None
         assert e.max_load - 1e-6 <= b.max_load <= e.max_load + 0.01
+
+
+@pytest.mark.parametrize("name", ["bridge", "stairs"])
+def test_every_press_that_needs_support_is_relieved_by_its_hold(datasets: Path, name: str) -> None:
+    rp = load_file(str(datasets / "lab-tasks" / "assembly_tasks" / f"{name}.json"))
+    needing = [r for r in analyse_plan(rp) if r.needs_support]
+    assert needing
+    for r in needing:
+        assert r.hold is not None
+        assert r.held_load is not None
+        assert r.held_load <= 1.0
+        assert r.max_load is not None
+        assert r.max_load > 1.0
