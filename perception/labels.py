@@ -158,3 +158,101 @@ def selection_split(
     ``benchmarks/bench_robust.py --selection``)."""
     train, _ = split_by_source(frames, val_fraction, seed)
     return split_by_source(train, val_fraction, SELECTION_SEED)
+
+
+# --- pose keypoints (LegoScope's studs-v3 format) ------------------------------------------
+
+POSE_FIELDS = 11
+"""``CLASS cx cy w h x1 y1 v1 x2 y2 v2``: a box and the two facing edge points of the target
+knob pair, each with a visibility flag (0 not labelled, 1 occluded, 2 visible)."""
+LabelFormat = str
+"""``"polygon"`` (one knob top per line) or ``"pose"`` (one knob pair per line)."""
+
+
+def _is_pose_line(fields: Sequence[str]) -> bool:
+    if len(fields) != POSE_FIELDS:
+        return False
+    try:
+        values = [float(f) for f in fields]
+    except ValueError:
+        return False
+    return all(values[i] in (0.0, 1.0, 2.0) for i in (7, 10))
+
+
+def label_format(label_path: str | Path) -> LabelFormat:
+    """Which YOLO format a label file is in, from its lines: ``"pose"`` when every line has
+    the 11 fields of ``POSE_FIELDS`` with visibility flags in {0, 1, 2} where they belong,
+    else ``"polygon"`` (whose lines ``load_yolo_polygons`` checks). A file without a line
+    is a polygon file of no knob. ``PerceptionError`` when it cannot be read."""
+    path = Path(label_path)
+    try:
+        lines = [ln.split() for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PerceptionError(f"{path}: cannot read label file: {exc}") from exc
+    return "pose" if lines and all(_is_pose_line(f) for f in lines) else "polygon"
+
+
+PairPoints = tuple[tuple[float, float], tuple[float, float]]
+
+
+def load_pose_keypoints(label_path: str | Path, width: int, height: int) -> list[PairPoints]:
+    """The labelled pairs' two facing edge points (px, at ``width`` x ``height``) of a pose
+    label file; a pair with a point not labelled (visibility 0) is left out.
+    ``PerceptionError`` naming ``file:line`` for a line that is not a pose line, or points
+    outside [0, 1]."""
+    path = Path(label_path)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PerceptionError(f"{path}: cannot read label file: {exc}") from exc
+    pairs: list[PairPoints] = []
+    for number, line in enumerate(lines, start=1):
+        fields = line.split()
+        if not fields:
+            continue
+        if not _is_pose_line(fields):
+            raise PerceptionError(
+                f"{path}:{number}: expected a pose line 'CLASS cx cy w h x1 y1 v1 x2 y2 v2', "
+                f"got {len(fields)} fields"
+            )
+        v = [float(f) for f in fields]
+        if min(v[1:]) < -COORD_SLACK or max(v[1:7] + v[8:10]) > 1 + COORD_SLACK:
+            raise PerceptionError(f"{path}:{number}: coordinates must be normalised to [0, 1]")
+        if v[7] == 0 or v[10] == 0:
+            continue
+        pairs.append(((v[5] * width, v[6] * height), (v[8] * width, v[9] * height)))
+    return pairs
+
+
+def pair_midpoint(points: PairPoints) -> tuple[float, float]:
+    """The pair midpoint a pose label gives: the middle of its two facing edge points."""
+    (x1, y1), (x2, y2) = points
+    return ((x1 + x2) / 2, (y1 + y2) / 2)
+
+
+def pose_masks(
+    points: PairPoints, width: int, height: int
+) -> tuple[list[NDArray[np.bool_]], NDArray[np.bool_]]:
+    """The two knob tops a pose label implies, and the region their labels speak for.
+
+    The facing edge points of knobs one stud apart are ``STUD_PITCH_MM - KNOB_DIAMETER_MM``
+    (3.2 mm) apart, so the knobs' radius is 0.75 of their distance and each centre lies that
+    far beyond its point, away from the other: two discs. The region (the discs grown by one
+    radius) is where the labels say what is knob and what is not; other knobs in the frame
+    are unlabelled, so training leaves the rest of the frame out."""
+    from eif_exec.core.geometry import KNOB_DIAMETER_MM, STUD_PITCH_MM
+
+    (x1, y1), (x2, y2) = points
+    d = float(np.hypot(x2 - x1, y2 - y1))
+    if d <= 0:
+        raise PerceptionError(f"a pose label's two points coincide at ({x1:.1f}, {y1:.1f})")
+    ux, uy = (x2 - x1) / d, (y2 - y1) / d
+    r = d * (KNOB_DIAMETER_MM / 2) / (STUD_PITCH_MM - KNOB_DIAMETER_MM)
+    centres = ((x1 - ux * r, y1 - uy * r), (x2 + ux * r, y2 + uy * r))
+    masks, region = [], np.zeros((height, width), np.uint8)
+    for cx, cy in centres:
+        disc = np.zeros((height, width), np.uint8)
+        cv2.circle(disc, (round(cx * 16), round(cy * 16)), round(r * 16), 1, -1, cv2.LINE_8, 4)
+        masks.append(disc.astype(bool))
+        cv2.circle(region, (round(cx * 16), round(cy * 16)), round(2 * r * 16), 1, -1, 8, 4)
+    return masks, region.astype(bool)

@@ -112,7 +112,8 @@ def _parser() -> argparse.ArgumentParser:
         help="measure knob pairs and tilt in EiF camera frames",
         description="Segment the knobs, fit them (the paper's Algorithm 1), pose the knob "
         "pair nearest the tool centre and read the tilt from the LED reflection. One JSON "
-        "object per image; exit 1 if any image is unreadable or shows no knob pair.",
+        "object per image (accepted: whether its confidence meets the camera config's "
+        "threshold, as the servo's); exit 1 if any image is unreadable or shows no knob pair.",
     )
     pc.add_argument("images", nargs="+", metavar="IMAGE")
     pc.add_argument("--config", help="camera/tool YAML config (default: built-in defaults)")
@@ -120,6 +121,21 @@ def _parser() -> argparse.ArgumentParser:
     pc.add_argument("--model", help="ONNX model file for the onnx or yolo backend")
     pc.add_argument("--json", action="store_true", help="one compact JSON object per line")
     pc.add_argument("--annotate", metavar="DIR", help="write annotated frames (PNG) here")
+
+    ad = sub.add_parser(
+        "adapt",
+        help="fine-tune the knob model to a cell's own camera look (needs the train extra)",
+        description="Few labels: fine-tune the shipped knob model on 1-10 labelled source "
+        "frames of the cell's camera (--frames/--labels: YOLO polygons or pose keypoints, "
+        "detected from the files), calibrate its confidence threshold on them, and report "
+        "before and after on the labelled frames it did not train on (printed, and "
+        "MODEL.report.json + MODEL.report.png beside --out). The model's threshold and "
+        "origin go in its ONNX metadata; use it with perceive --model or a camera config's "
+        "segmentation.model. Needs torch: make train-env.",
+    )
+    from eif_exec.app.adapt_cli import add_arguments as adapt_arguments
+
+    adapt_arguments(ad)
 
     ev = sub.add_parser(
         "eval",
@@ -432,6 +448,10 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         from eif_exec.app.perceive_cli import perceive
 
         return perceive(args, out)
+    if args.command == "adapt":
+        from eif_exec.app.adapt_cli import adapt
+
+        return adapt(args, out)
     if args.command == "run":
         from eif_exec.app.run_cli import run
 

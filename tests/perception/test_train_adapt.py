@@ -1,0 +1,79 @@
+"""The fine-tune of ``eif-exec adapt`` (``perception.train.adapt``): the shipped weights
+load back into the network exactly, and a tiny adapt from the CLI on rendered frames of
+the other cell's look writes a model that perception takes, with its threshold and origin
+in its metadata, and the report beside it. Needs torch (the train extra); skipped without.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip(
+    "torch", reason="the fine-tune needs torch: the train extra (make train-env)"
+)
+
+from eif_exec.app.cli import main  # noqa: E402
+from perception.pipeline import Perception  # noqa: E402
+from perception.quality import MIN_CONFIDENCE_KEY  # noqa: E402
+from perception.segment.onnx_model import (  # noqa: E402
+    OnnxKnobSegmenter,
+    default_model_path,
+    preprocess,
+)
+from perception.train.adapt import load_onnx_weights, sha256  # noqa: E402
+from perception.train.model import KnobUNet  # noqa: E402
+from sim.experiments.new_look import camera, write_recording  # noqa: E402
+
+
+def test_the_shipped_weights_load_back_into_the_network(tmp_path: Path) -> None:
+    write_recording(tmp_path, 1)
+    image = np.asarray(
+        __import__("cv2").imread(str(tmp_path / "images" / "0000.png")), dtype=np.uint8
+    )
+    model = KnobUNet()
+    load_onnx_weights(model, default_model_path())
+    model.eval()
+    with torch.no_grad():
+        ours = model(torch.from_numpy(preprocess(image))).numpy()[0]
+    theirs = OnnxKnobSegmenter().logits(image)
+    assert float(np.abs(ours - theirs).max()) < 1e-3
+
+
+def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Path) -> None:
+    rec = tmp_path / "rec"
+    write_recording(rec, 4)
+    out_model = tmp_path / "cell.onnx"
+    out = io.StringIO()
+    args = [
+        "adapt", "--frames", str(rec / "images"), "--labels", str(rec / "labels"),
+        "--config", str(rec / "camera.yaml"), "--out", str(out_model), "--train", "2",
+        "--steps", "10", "--rendered", "0",
+    ]  # fmt: skip
+    assert main(args, out) == 0
+    text = out.getvalue()
+    assert "2 source frames to train on (polygon labels), 2 frames to report on" in text
+    assert "[##########..........] 5/10" not in text  # every 10 steps
+    assert "[####################] 10/10 loss" in text
+    assert "before: pair found" in text
+    assert "after:  pair found" in text
+    segmenter = OnnxKnobSegmenter(out_model)
+    meta = segmenter.metadata
+    assert meta["eif.adapt_mode"] == "labels"
+    assert meta["eif.adapted_from"] == sha256(default_model_path())
+    assert meta["eif.train_sources"] == "0000,0003"
+    threshold = float(meta[MIN_CONFIDENCE_KEY])
+    config = camera()
+    config = config.model_copy(
+        update={"segmentation": config.segmentation.model_copy(update={"model": str(out_model)})}
+    )
+    assert Perception(config).min_confidence == threshold
+    report = json.loads(out_model.with_suffix(".report.json").read_text())
+    assert report["train_sources"] == ["0000", "0003"]
+    assert report["calibrated_min_confidence"] == pytest.approx(threshold, abs=1e-4)
+    assert report["before"]["frames"] == report["after"]["frames"] == 2
+    assert out_model.with_suffix(".report.png").stat().st_size > 1000
