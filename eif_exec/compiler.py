@@ -33,7 +33,7 @@ from eif_exec.core.view import SHIPPED_VIEW, PeekView
 from eif_exec.plan.checks import Site, check_assembly, check_disassembly, single_knob_side
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
 from eif_exec.plan.model import Stock
-from eif_exec.plan.stability import StabilityModel, support_issues
+from eif_exec.plan.stability import StabilityModel, safer_order, support_issues
 from eif_exec.program import PeekKind, Program, RobotPose, Step, StepKind, Target
 
 
@@ -90,10 +90,18 @@ def compile_plan(
         )  # fmt: skip
 
 
-def layout(rp: ResolvedPlan, view: PeekView = SHIPPED_VIEW) -> tuple[list[Site], list[Slot]]:
-    """The checked sites in build order and the stock slot of each (``PlanError`` if not)."""
+def layout(
+    rp: ResolvedPlan,
+    view: PeekView = SHIPPED_VIEW,
+    order: Sequence[PlacedBrick] | None = None,
+) -> tuple[list[Site], list[Slot]]:
+    """The checked sites in build order and the stock slot of each (``PlanError`` if not);
+    ``order``: the bricks in this build order instead (an assembly's)."""
     if rp.mode == "assemble":
-        bricks = auto_order(rp.bricks, top_down=False) if rp.order == "auto" else rp.bricks
+        if order is not None:
+            bricks = list(order)
+        else:
+            bricks = auto_order(rp.bricks, top_down=False) if rp.order == "auto" else rp.bricks
         sites = check_assembly(rp.board.studs, rp.existing, bricks, view.fits_pair)
     else:
         removals = _removals(rp)
@@ -177,6 +185,13 @@ def _compile(
     sites, slots = layout(rp, view)
     if support_arm is not None:
         issues, _ = support_issues(rp, sites, support_arm, stability)
+        if issues and not support_arm and rp.order == "auto" and rp.mode == "assemble":
+            # order: auto may place a brick later in its layer, after the bricks that tie
+            # down the one it presses on
+            better = safer_order(rp, [s.brick for s in sites], view.fits_pair, stability)
+            if better is not None:
+                sites, slots = layout(rp, view, better)
+                issues, _ = support_issues(rp, sites, support_arm, stability)
         if issues:
             raise PlanError(issues)
     board, stock = _Frame("board", board_pose), _Frame("stock", stock_pose)

@@ -39,7 +39,7 @@ and each step solves a leading block of it.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -622,7 +622,15 @@ def analyse_plan(
             )
             return [_rejected(b, why) for b in bricks]
         held = _held_sites(rp.existing, sites, failed)
-        rows = iter(analyse_assembly(rp.existing, held, model, regrasp=regrasp))
+        steps = analyse_assembly(rp.existing, held, model, regrasp=regrasp)
+        if rp.order == "auto" and not failed and any(r.needs_support for r in steps):
+            better = safer_order(rp, [s.brick for s in held], model=model)
+            if better is not None:  # as the compiler orders it
+                bricks = better
+                sites, failed = assembly_report(rp.board.studs, rp.existing, bricks)
+                held = _held_sites(rp.existing, sites, failed)
+                steps = analyse_assembly(rp.existing, held, model, regrasp=regrasp)
+        rows = iter(steps)
         return [_rejected(b, failed[id(b)]) if id(b) in failed else next(rows) for b in bricks]
     try:
         removals = _removals(rp)
@@ -634,6 +642,54 @@ def analyse_plan(
     except PlanError as exc:
         return [_rejected_issue(str(i)) for i in exc.issues]
     return analyse_disassembly(rp.existing, sites, model)
+
+
+def safer_order(
+    rp: ResolvedPlan,
+    bricks: Sequence[PlacedBrick],
+    in_view: Callable[[int], bool] = lambda spacing: False,
+    model: StabilityModel | None = None,
+) -> list[PlacedBrick] | None:
+    """An order of ``bricks`` (an assembly's build order, layer by layer) in which fewer
+    presses need a hold, or None: each brick whose press needs one is moved, in turn, to
+    the end of its layer (after the bricks of its layer that may tie down the one it presses
+    on), kept where the checks still pass and fewer presses need a hold."""
+    model = model or StabilityModel()
+
+    def needing(order: Sequence[PlacedBrick]) -> list[PlacedBrick] | None:
+        sites, failed = assembly_report(rp.board.studs, rp.existing, order, in_view)
+        if failed:
+            return None
+        rows = analyse_assembly(rp.existing, sites, model, regrasp=True)
+        if any(not r.stable for r in rows):
+            return None
+        return [s.brick for s, r in zip(sites, rows, strict=True) if r.needs_support]
+
+    order = list(bricks)
+    need = needing(order)
+    if not need:
+        return None
+    best = len(need)
+    changed = False
+    for b in list(need)[:MAX_REORDERS]:
+        i = next(j for j, o in enumerate(order) if o is b)
+        end = i
+        while end + 1 < len(order) and order[end + 1].layer == b.layer:
+            end += 1
+        if end == i:
+            continue
+        trial = order[:i] + order[i + 1 : end + 1] + [b] + order[end + 1 :]
+        found = needing(trial)
+        if found is not None and len(found) < best:
+            order, best, changed = trial, len(found), True
+            if not best:
+                break
+    return order if changed else None
+
+
+MAX_REORDERS = 32
+"""Presses that need a hold ``safer_order`` tries to avoid by moving (each costs an analysis
+of the plan)."""
 
 
 def _held_sites(

@@ -223,3 +223,33 @@ def test_every_press_that_needs_support_is_relieved_by_its_hold(datasets: Path, 
         assert r.held_load <= 1.0
         assert r.max_load is not None
         assert r.max_load > 1.0
+
+
+TIE = """\
+order: {order}
+bricks:
+  - {{id: w, type: 1x1, at: [0, 9, 1]}}
+  - {{id: p, type: 1x2, at: [0, 6, 1]}}
+  - {{id: x, type: 1x4, at: [0, 4, 2], grasp: end}}
+  - {{id: y, type: 1x2, at: [0, 8, 2]}}
+  - {{id: s, type: 1x2, at: [0, 4, 3]}}
+  - {{id: z, type: 1x4, at: [0, 6, 3]}}
+"""
+"""x overhangs its post p by two studs; s is pressed on that overhang. z, on x's back end
+and on y (on w), ties x down: with z in place first, s's press needs no hold."""
+
+
+def test_order_auto_places_a_brick_after_the_one_that_ties_its_support_down() -> None:
+    from eif_exec.compiler import compile_plan
+    from eif_exec.core.errors import PlanError
+
+    with pytest.raises(PlanError) as info:
+        compile_plan(_plan(TIE.format(order="plan")), support_arm=False)
+    assert [i.message.split(" (")[0] for i in info.value.issues] == ["brick s"]
+    # the serpentine would press s first in layer 3 (row y 4 before y 6): auto defers it
+    program = compile_plan(_plan(TIE.format(order="auto")), support_arm=False)
+    places = [st.brick for st in program.steps if st.kind == "place"]
+    assert places.index("z") < places.index("s")
+    rows = analyse_plan(_plan(TIE.format(order="auto")))
+    assert [r.brick for r in rows][-2:] == ["z", "s"]
+    assert not any(r.needs_support for r in rows)
