@@ -19,6 +19,7 @@ from typing import Any
 import uvicorn
 
 from api.app import create_app
+from api.guard import protocol_for
 from api.settings import Settings
 from eif_exec.core.errors import EifError
 
@@ -56,6 +57,7 @@ def serve(settings: Settings) -> None:
         create_app(settings),
         host=settings.host,
         port=settings.port,
+        http=protocol_for(settings),
         lifespan="on",
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
         log_level="info",
@@ -113,7 +115,8 @@ class BackgroundServer:
         self._sock = sock
         self.port = sock.getsockname()[1]
         config = uvicorn.Config(
-            self.app, host=host, port=self.port, lifespan="on", http="h11", ws="none",
+            self.app, host=host, port=self.port, lifespan="on", http=protocol_for(self.settings),
+            ws="none",
             log_config=None, log_level="warning", access_log=False,
             timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
         )  # fmt: skip

@@ -69,6 +69,19 @@ class Settings(BaseSettings):
     max_queued_jobs: Annotated[int, Field(ge=1, le=100_000)] = Field(
         default=100, description="jobs that may wait in the queue; a submit past it is a 429"
     )
+    header_timeout_s: Annotated[float, Field(ge=0.1, le=600)] = Field(
+        default=10.0, description="a request's headers must arrive within this (else 408, closed)"
+    )
+    body_timeout_s: Annotated[float, Field(ge=0.1, le=3600)] = Field(
+        default=30.0, description="a request's body must arrive within this of its headers"
+    )
+    max_connections_per_address: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        default=100, description="open connections (streams included) from one address; 503 past"
+    )
+    max_connections: Annotated[int, Field(ge=1, le=1_000_000)] = Field(
+        default=1000,
+        description="open connections in all (kept below the descriptor limit); 503 past it",
+    )
     plan_library: Path | None = Field(
         default=None,
         description="folder of plans that submitted plans may `include` (read once at start-up;"

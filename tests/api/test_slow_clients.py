@@ -1,0 +1,107 @@
+"""Slow and many clients (``api/guard.py``): half-sent requests are closed after the
+headers deadline, a body that does not come after the body deadline; one address holding
+its cap of connections gets a 503 naming the setting while another address is answered;
+the global cap likewise. Real sockets on 127.0.0.x (Linux routes all of 127/8 to lo); the
+deadlines in the waits only guard against hangs."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import time
+from collections.abc import Callable, Iterator
+from urllib.parse import urlsplit
+
+from .support import Running
+
+HANG_GUARD_S = 30.0
+
+
+def connect(server: Running, source: str = "127.0.0.1") -> socket.socket:
+    port = urlsplit(server.url).port
+    assert port is not None
+    return socket.create_connection(("127.0.0.1", port), timeout=HANG_GUARD_S,
+                                    source_address=(source, 0))  # fmt: skip
+
+
+def half_sent(server: Running, source: str = "127.0.0.1") -> socket.socket:
+    s = connect(server, source)
+    s.sendall(f"GET /healthz HTTP/1.1\r\nHost: {urlsplit(server.url).netloc}\r\n".encode())
+    return s
+
+
+def get(server: Running, path: str, source: str = "127.0.0.1") -> tuple[int, bytes]:
+    with contextlib.closing(connect(server, source)) as s:
+        host = urlsplit(server.url).netloc
+        s.sendall(f"GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n".encode())
+        data = read_all(s)
+    status = int(data.split(b" ", 2)[1])
+    return status, data
+
+
+def read_all(s: socket.socket) -> bytes:
+    chunks = []
+    while chunk := s.recv(65536):
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+@contextlib.contextmanager
+def sockets(items: list[socket.socket]) -> Iterator[list[socket.socket]]:
+    try:
+        yield items
+    finally:
+        for s in items:
+            s.close()
+
+
+def test_one_address_holding_its_cap_does_not_starve_another(
+    make_server: Callable[..., Running],
+) -> None:
+    server = make_server(max_connections_per_address=20, max_connections=35, header_timeout_s=60)
+    with sockets([half_sent(server) for _ in range(20)]):
+        status, data = get(server, "/healthz")
+        assert status == 503, data
+        assert b"max_connections_per_address" in data
+        assert b"retry-after: 5" in data.lower()
+        assert get(server, "/healthz", source="127.0.0.2")[0] == 200  # another address
+        with sockets([half_sent(server, "127.0.0.3") for _ in range(15)]):
+            status, data = get(server, "/healthz", source="127.0.0.4")
+            assert status == 503, data
+            assert b"(setting max_connections)" in data
+    deadline = time.monotonic() + HANG_GUARD_S
+    while get(server, "/healthz")[0] != 200:  # the closed ones are counted out
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+
+
+def test_half_sent_headers_and_bodies_are_closed_after_their_deadlines(
+    make_server: Callable[..., Running],
+) -> None:
+    server = make_server(header_timeout_s=0.5, body_timeout_s=0.5)
+    with sockets([half_sent(server) for _ in range(5)]) as slow:
+        for s in slow:  # a trickle does not extend it
+            s.sendall(b"X-Slow: 1\r\n")
+        for s in slow:
+            data = read_all(s)  # the server closes it (recv returns at the end)
+            assert data.startswith(b"HTTP/1.1 408"), data
+            assert b"request headers not received within 0.5 s" in data
+    body = connect(server)
+    with sockets([body]):
+        host = urlsplit(server.url).netloc
+        body.sendall(
+            f"POST /api/v1/plans/validate HTTP/1.1\r\nHost: {host}\r\n"
+            "Content-Type: application/yaml\r\nContent-Length: 1000\r\n\r\nversion: 1\n".encode()
+        )
+        data = read_all(body)
+        assert b"the request body not received within 0.5 s" in data or data == b"", data
+    kept = connect(server)  # a kept-alive connection: the deadline starts again after each
+    with sockets([kept]):
+        host = urlsplit(server.url).netloc
+        kept.sendall(f"GET /healthz HTTP/1.1\r\nHost: {host}\r\n\r\n".encode())
+        first = kept.recv(65536)
+        assert first.startswith(b"HTTP/1.1 200"), first
+        kept.sendall(b"GET /healthz HTTP/1.1\r\n")  # then silence
+        rest = read_all(kept)
+        assert rest == b"" or rest.startswith(b"HTTP/1.1 408"), rest
+    assert get(server, "/healthz")[0] == 200
