@@ -9,6 +9,7 @@
 ``CalibrateError`` (a calibration the cell cannot take)        409
 ``BodyTooLargeError``                                         413
 ``QueueFullError`` (``max_queued_jobs``)                       429
+``DiskBudgetError`` (``min_free_disk_mb``)                     507
 ``UnsupportedMediaTypeError``                                 415
 ``DeviceError``, ``PerceptionError``                          503
 ``StoreUnavailableError``, ``StoreBusyError`` (+ Retry-After)  503
@@ -47,6 +48,11 @@ class QueueFullError(EifError):
     """The queue holds ``max_queued_jobs`` already: a new job is refused until some run."""
 
 
+class DiskBudgetError(EifError):
+    """The data folder's disk has less free space than ``min_free_disk_mb``: new jobs are
+    refused before the disk is full (a running job's events and recording go on)."""
+
+
 STATUS: tuple[tuple[type[EifError], int], ...] = (
     (HostNotAllowedError, 400),
     (CrossOriginError, 403),
@@ -58,6 +64,7 @@ STATUS: tuple[tuple[type[EifError], int], ...] = (
     (CalibrateError, 409),
     (BodyTooLargeError, 413),
     (QueueFullError, 429),
+    (DiskBudgetError, 507),
     (UnsupportedMediaTypeError, 415),
     (DeviceError, 503),
     (PerceptionError, 503),

@@ -69,6 +69,11 @@ class Settings(BaseSettings):
     max_queued_jobs: Annotated[int, Field(ge=1, le=100_000)] = Field(
         default=100, description="jobs that may wait in the queue; a submit past it is a 429"
     )
+    min_free_disk_mb: Annotated[int, Field(ge=0, le=10**9)] = Field(
+        default=500,
+        description="new jobs are refused (507) while the data folder's disk (the SQLite store "
+        "and the recordings) has less free space than this",
+    )
     header_timeout_s: Annotated[float, Field(ge=0.1, le=600)] = Field(
         default=10.0, description="a request's headers must arrive within this (else 408, closed)"
     )

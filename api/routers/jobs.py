@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import re
+import shutil
 import time
 from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
 from typing import Annotated
 
 from starlette.concurrency import run_in_threadpool
@@ -13,7 +15,7 @@ from starlette.concurrency import run_in_threadpool
 from api._fastapi import APIRouter, Header, Query, Request, Response, StreamingResponse
 from api.convert import API, job_public, step_out
 from api.deps import Guarded, StateDep, StoreDep, read
-from api.errors import AUTH, BODY, CONFLICT, INVALID, NOT_FOUND, QueueFullError
+from api.errors import AUTH, BODY, CONFLICT, INVALID, NOT_FOUND, DiskBudgetError, QueueFullError
 from api.plan_input import read_plan
 from api.routers._plan_body import PLAN_BODY, FormatQuery
 from api.schemas import ErrorOut, JobListOut, JobPublic, QueueMoveIn, QueueOut, StepListOut
@@ -35,6 +37,20 @@ TRANSITION_NOTE = (
 )
 
 
+def check_disk(folder: Path, min_free_mb: int) -> None:
+    """``DiskBudgetError`` if ``folder``'s disk (its nearest existing parent's) has less than
+    ``min_free_mb`` free."""
+    where = folder
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    free_mb = shutil.disk_usage(where).free // (1024 * 1024)
+    if free_mb < min_free_mb:
+        raise DiskBudgetError(
+            f"{free_mb} MB free on the data folder's disk, under the budget of {min_free_mb}"
+            " MB (setting min_free_disk_mb): no new job until space is freed"
+        )
+
+
 @router.post(
     "/jobs",
     status_code=201,
@@ -49,6 +65,7 @@ TRANSITION_NOTE = (
         **BODY,
         **AUTH,
         429: {"model": ErrorOut, "description": "The queue is full (setting max_queued_jobs)"},
+        507: {"model": ErrorOut, "description": "Too little free disk (min_free_disk_mb)"},
     },
     openapi_extra=PLAN_BODY,
 )
@@ -63,6 +80,7 @@ async def submit_job(
     ] = None,
 ) -> JobPublic:
     plan = await read_plan(request, state.settings.max_body_bytes, fmt)
+    check_disk(state.settings.data_dir, state.settings.min_free_disk_mb)
     limit = state.settings.max_queued_jobs
     queued = (await read(state.store, state.store.count_jobs_by_state))["queued"]
     if queued >= limit:

@@ -97,3 +97,14 @@ def test_library_links_never_lead_out_of_the_library(
         r = c.post(VALIDATE, content=plan.encode(), headers=YAML)
         assert r.status_code == status, (name, r.text)
     assert "not in the service's plan library" in r.text
+
+
+def test_new_jobs_are_refused_before_the_disk_is_full(make_server: Callable[..., Running]) -> None:
+    """A budget above what the disk has free: every submit is a 507 naming the setting, and
+    nothing is queued (the check reads the real free space: ``shutil.disk_usage``)."""
+    c = make_server(min_free_disk_mb=10**9).client  # a petabyte: more than any disk here
+    r = c.post("/api/v1/jobs", content=TWO_BRICKS.encode(), headers=YAML)
+    assert r.status_code == 507, r.text
+    assert "setting min_free_disk_mb" in r.json()["detail"]
+    assert c.get("/api/v1/jobs").json()["total"] == 0
+    assert c.post(VALIDATE, content=TWO_BRICKS.encode(), headers=YAML).status_code == 200
