@@ -2,7 +2,8 @@
 
 ``CameraConfig.opening_mask`` names an image file at the intrinsics' size, non-zero where
 the scene shows through the tool's bore (one frame of the empty tool against a bright
-ground, thresholded, is such a calibration); "shipped" (the default) is the shipped tool's,
+ground, thresholded, is such a calibration; ``measure_opening`` measures one from frames
+of different views, as ``eif-exec adapt`` does); "shipped" (the default) is the shipped tool's,
 for frames of its size. ``blocked`` gives, for a frame of a size, the
 pixels a knob's boundary there may be the tool's or the frame's edge instead of its own:
 those within ``CUT_MARGIN_PX`` of the frame's border or of the tool. Without an opening
@@ -109,3 +110,45 @@ def read_opening(path: str | Path) -> Mask:
     if image is None:
         raise PerceptionError(f"{path}: the tool's opening mask is missing or unreadable")
     return np.asarray(image > 0, dtype=bool)
+
+
+OPENING_MIN_FRAMES = 4
+"""``measure_opening`` needs at least this many frames of different views."""
+
+
+def measure_opening(images: list[np.ndarray]) -> Mask:
+    """The tool's opening measured from frames of different views (the scene moves under
+    the camera, the tool does not): the pixels whose brightness changes across the frames
+    more than Otsu's threshold of that change splits them at, closed, its largest component
+    with its holes filled (the LED's reflection stays put in every frame). Where the scene
+    is alike in every frame (the same brick colour at the bore's edge) it is measured short:
+    a conservative opening. ``PerceptionError`` for fewer than ``OPENING_MIN_FRAMES``
+    frames, frames of different sizes, or frames that do not change."""
+    if len(images) < OPENING_MIN_FRAMES:
+        raise PerceptionError(
+            f"measuring the tool's opening needs {OPENING_MIN_FRAMES} frames or more, "
+            f"got {len(images)}"
+        )
+    shape = images[0].shape[:2]
+    if any(i.shape[:2] != shape for i in images):
+        raise PerceptionError("measuring the tool's opening needs frames of one size")
+    grey = np.stack(
+        [cv2.GaussianBlur(cv2.cvtColor(i, cv2.COLOR_BGR2GRAY), (0, 0), 2.0) for i in images]
+    ).astype(np.float32)
+    spread = grey.std(axis=0)
+    scaled = np.asarray(np.clip(spread / max(float(spread.max()), 1e-6) * 255, 0, 255), np.uint8)
+    _, moving = cv2.threshold(scaled, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
+    moving = cv2.morphologyEx(moving, cv2.MORPH_CLOSE, kernel)
+    moving = cv2.morphologyEx(moving, cv2.MORPH_OPEN, kernel)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(moving)
+    h, w = shape
+    if count < 2:
+        raise PerceptionError("nothing changes across the frames: no opening measured")
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    region = (labels == largest).astype(np.uint8)
+    filled = region.copy()
+    flood = np.zeros((h + 2, w + 2), np.uint8)
+    cv2.floodFill(filled, flood, (0, 0), 1)
+    holes = filled == 0
+    return np.asarray(region.astype(bool) | holes, dtype=bool)
