@@ -183,22 +183,25 @@ def _compile(
     stability: StabilityModel | None = None,
 ) -> Program:
     sites, slots = layout(rp, view)
+    holds: dict[int, tuple[int, int, int]] = {}
     if support_arm is not None:
-        issues, _ = support_issues(rp, sites, support_arm, stability)
+        issues, rows = support_issues(rp, sites, support_arm, stability)
         if issues and not support_arm and rp.order == "auto" and rp.mode == "assemble":
             # order: auto may place a brick later in its layer, after the bricks that tie
             # down the one it presses on
             better = safer_order(rp, [s.brick for s in sites], view.fits_pair, stability)
             if better is not None:
                 sites, slots = layout(rp, view, better)
-                issues, _ = support_issues(rp, sites, support_arm, stability)
+                issues, rows = support_issues(rp, sites, support_arm, stability)
         if issues:
             raise PlanError(issues)
+        if rp.mode == "assemble":  # with a support arm: where it holds for each press
+            holds = {i: r.hold for i, r in enumerate(rows) if r.needs_support and r.hold}
     board, stock = _Frame("board", board_pose), _Frame("stock", stock_pose)
     steps: list[Step] = []
-    for site, slot in zip(sites, slots, strict=True):
+    for i, (site, slot) in enumerate(zip(sites, slots, strict=True)):
         if rp.mode == "assemble":
-            steps.extend(_assembly_steps(site, slot, board, stock, len(steps)))
+            steps.extend(_assembly_steps(site, slot, board, stock, len(steps), holds.get(i)))
         else:
             steps.extend(_disassembly_steps(site, slot, board, stock, len(steps)))
     return Program(
@@ -480,10 +483,12 @@ def _stepper(b: PlacedBrick, first: int) -> Callable[..., Step]:
         key: str | None = None,
         relation: PeekKind | None = None,
         spacing: int = 1,
+        hold: Target | None = None,
     ) -> Step:
         return Step(
             f"{b.id}/{name or kind}", next(index), kind, b.id, b.type.name, at, b.rot, target,
             key or site, apply_offset, slot, inspect, reflection, knobs, relation, spacing,
+            hold,
         )  # fmt: skip
 
     return step
@@ -507,7 +512,16 @@ def _spacing(cells: Sequence[Cell]) -> int:
     return abs(x1 - x0) + abs(y1 - y0)
 
 
-def _assembly_steps(site: Site, slot: Slot, board: _Frame, stock: _Frame, n: int) -> list[Step]:
+def _assembly_steps(
+    site: Site,
+    slot: Slot,
+    board: _Frame,
+    stock: _Frame,
+    n: int,
+    hold: tuple[int, int, int] | None = None,
+) -> list[Step]:
+    """``hold`` (a stud x, y and the layer of the brick there): the support arm holds under
+    it through the place (the place step's ``hold``)."""
     b, k = site.brick, site.grasp_pair
     peek_cells = list(site.peek_cells)
     step = _stepper(b, n)
@@ -540,9 +554,11 @@ def _assembly_steps(site: Site, slot: Slot, board: _Frame, stock: _Frame, n: int
              relation=site.peek_kind)
         for i, other in enumerate(others, 2)
     ]  # fmt: skip
+    # the support arm's pusher under the stud, at the underside of its brick
+    under = None if hold is None else board.target([hold[:2]], _layer_top(hold[2] - 1), 0.0)
     steps += [
         step("pick", pick, slot=slot.id, knobs=engaged),
-        step("place", place, apply_offset=_site_key(b), knobs=engaged),
+        step("place", place, apply_offset=_site_key(b), knobs=engaged, hold=under),
     ]
     if b.inspect != "none":
         full = b.inspect == "full"

@@ -71,6 +71,10 @@ class Step:
     the position and, only when other knobs at its height are in view, the yaw (else the
     calibrated yaw stands). ``spacing``: how many studs apart a pair's two knobs are (1,
     adjacent; more for a ``spanning_pair`` peek, whose target is their midpoint).
+    ``hold`` (a place whose press needs a hold below, for a cell with a support arm:
+    ``compile_plan(support_arm=True)``): where the support arm's pusher holds from below
+    while the brick is pressed, released after: the centre of a stud of the brick under the
+    pressed one, at that brick's underside (no executor drives a support arm yet).
     """
 
     id: str
@@ -89,6 +93,7 @@ class Step:
     knobs: Literal[1, 2] = 2
     relation: PeekKind | None = None
     spacing: Annotated[int, Field(ge=1)] = 1
+    hold: Target | None = None
 
 
 @dataclass(frozen=True)

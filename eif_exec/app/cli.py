@@ -41,6 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     v.add_argument("plans", nargs="+", metavar="PLAN")
     _camera_argument(v)
+    _support_argument(v)
     source_args(v)
 
     c = sub.add_parser(
@@ -52,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("plan", metavar="PLAN")
     c.add_argument("--json", action="store_true", help="print the program as JSON")
     _camera_argument(c)
+    _support_argument(c)
     source_args(c)
 
     st = sub.add_parser(
@@ -315,6 +317,9 @@ def format_program(program: Program) -> str:
             note = f"{note}, 1 knob" if note else "1 knob"
         if s.spacing > 1:
             note = f"{note}, {s.spacing} studs apart"
+        if s.hold is not None:
+            h = s.hold
+            note = f"{note}, held under {h.x_mm:g},{h.y_mm:g},{h.z_mm:g}"
         rows.append(
             (
                 str(s.index),
@@ -381,6 +386,16 @@ def _camera_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _support_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--support-arm",
+        action="store_true",
+        help="for a cell with a support arm: a press that needs a hold below gets one (its "
+        "place step's hold: where the pusher holds) instead of rejecting the plan (no "
+        "executor drives a support arm yet: eif-exec run rejects such a plan)",
+    )
+
+
 def _view(args: argparse.Namespace) -> PeekView | None:
     """What the ``--camera`` config's camera sees at a peek (None: the shipped camera)."""
     if args.camera is None:
@@ -415,7 +430,9 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         status = 0
         for path in args.plans:
             try:
-                program = compile_plan(_resolved(args, path), view=_view(args), support_arm=False)
+                program = compile_plan(
+                    _resolved(args, path), view=_view(args), support_arm=args.support_arm
+                )
             except PlanError as exc:
                 print(str(exc), file=sys.stderr)
                 status = 1
@@ -423,7 +440,9 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
             out.write(f"{path}: ok, {program.bricks} bricks, {len(program.steps)} steps\n")
         return status
     if args.command == "compile":
-        program = compile_plan(_resolved(args, args.plan), view=_view(args), support_arm=False)
+        program = compile_plan(
+            _resolved(args, args.plan), view=_view(args), support_arm=args.support_arm
+        )
         if args.json:
             out.write(program_json(program, indent=2) + "\n")
         else:

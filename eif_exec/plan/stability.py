@@ -119,9 +119,10 @@ class StepStability:
     press: tuple[float, float] | None = None
     """Where the tool presses, in studs on the board (a pair's midpoint, a knob's centre)."""
     hold: tuple[int, int, int] | None = None
-    """Where a support would hold (needs_support): the stud of the lower brick of the most
-    loaded connection nearest the press, and that brick's layer: the pusher pushes up on
-    its underside there."""
+    """Where a support would hold (needs_support): a stud and the layer of the brick there,
+    whose underside the pusher pushes up on (``_Analysis._holds``: of the studs nearest the
+    press on each brick under the pressed one with nothing under them, the one that
+    relieves the press most); None: no hold seats it (its press needs another grasp)."""
     error: str | None = None
     grasp: int | None = None
     """The knob pair the compiler chose instead of the plan's default, so that the press
@@ -509,34 +510,39 @@ class _Analysis:
             stud = (sx, sy, s.bodies[upper].brick.layer)
         held_load = None
         if needs:
-            found = self._hold(body, px, py)
-            if found is not None:
-                lower, hx, hy, layer = found
-                hold = (hx, hy, layer)
+            for lower, hx, hy, layer in self._holds(body, px, py, pressed_n):
                 self.programs += 1
-                held_load = _solve(
-                    s, pressed_n, (body, px, py, force), [(lower, hx + 0.5, hy + 0.5)]
-                ).t
+                t = _solve(s, pressed_n, (body, px, py, force), [(lower, hx + 0.5, hy + 0.5)]).t
+                if held_load is None or t < held_load:
+                    held_load, hold = t, (hx, hy, layer)
         return StepStability(
             b.id, stable, needs, pressed.t, gravity, joint, stud, (px, py), hold,
             held_load=held_load,
         )  # fmt: skip
 
-    def _hold(self, body: int, px: float, py: float) -> tuple[int, int, int, int] | None:
-        """The stud under the pressed brick nearest the press, on the brick below it: a
-        pusher there takes the press on that brick's underside. (lower body, x, y, its
-        layer)."""
+    def _holds(self, body: int, px: float, py: float, n: int) -> list[tuple[int, int, int, int]]:
+        """Where a pusher could hold for a press on ``body`` (lower body, stud x, y, that
+        body's layer): the stud nearest the press on each brick under ``body``, with
+        nothing under it (a pusher comes up from below; nothing goes under a brick on the
+        plate). Not under ``body`` itself: the press must seat it on the brick below."""
         s = self.s
-        best: tuple[float, tuple[int, int, int, int]] | None = None
-        for lower, x0, x1, y0, y1 in s.below[body]:
-            if lower < 0:
-                continue
-            for cx in range(int(x0), int(x1)):
-                for cy in range(int(y0), int(y1)):
+        taken = {(*c, s.bodies[i].brick.layer) for i in range(n) for c in s.bodies[i].brick.cells}
+        found: list[tuple[int, int, int, int]] = []
+        for group in ([lo] for lo, *_ in s.below[body] if lo >= 0):
+            best: tuple[float, tuple[int, int, int, int]] | None = None
+            for i in group:
+                b = s.bodies[i].brick
+                if b.layer < 2:
+                    continue
+                for cx, cy in b.cells:
+                    if (cx, cy, b.layer - 1) in taken:
+                        continue
                     d = math.hypot(cx + 0.5 - px, cy + 0.5 - py)
                     if best is None or d < best[0]:
-                        best = (d, (lower, cx, cy, s.bodies[lower].brick.layer))
-        return None if best is None else best[1]
+                        best = (d, (i, cx, cy, b.layer))
+            if best is not None:
+                found.append(best[1])
+        return found
 
 
 def analyse_assembly(
@@ -752,6 +758,15 @@ def support_issues(
                                       "capacity would hold it)"))  # fmt: skip
         elif r.needs_support and not support_arm:
             issues.append(SourceIssue(b.pos, f"{b.describe()}: {support_reason(r, b, model)}"))
+        elif r.needs_support and (r.hold is None or r.held_load is None or r.held_load > 1):
+            why = (
+                "no brick under it has a stud with room below for the support arm's pusher"
+                if r.hold is None
+                else f"even held under stud {r.hold[0]},{r.hold[1]} of layer {r.hold[2]} its "
+                f"studs take {_share(r.held_load) or 0:.0%} of their capacity"
+            )
+            issues.append(SourceIssue(b.pos, f"{b.describe()}: its press needs support, and "
+                                      f"{why}: it needs another grasp or order"))  # fmt: skip
     return issues, rows
 
 

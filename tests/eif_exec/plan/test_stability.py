@@ -45,7 +45,9 @@ def test_a_press_on_an_overhang_loads_the_studs_by_the_lever() -> None:
     assert over.stable
     assert over.needs_support
     assert over.joint == ("over", "base")
-    assert over.hold == (4, 7, 1)  # under the stud of base nearest the press
+    # base stands on the plate: no pusher gets under it, and one under over itself would
+    # take the press off the studs it seats on
+    assert over.hold is None
     # a stronger stud holds it, a weaker press too; a press at the other end needs no clutch
     assert not analyse_plan(_plan(CORBEL), StabilityModel(stud_capacity_n=8.0))[1].needs_support
     assert not analyse_plan(_plan(CORBEL), StabilityModel(press_force_n=12.0))[1].needs_support
@@ -253,3 +255,32 @@ def test_order_auto_places_a_brick_after_the_one_that_ties_its_support_down() ->
     rows = analyse_plan(_plan(TIE.format(order="auto")))
     assert [r.brick for r in rows][-2:] == ["z", "s"]
     assert not any(r.needs_support for r in rows)
+
+
+def test_with_a_support_arm_the_compiler_holds_under_each_press_that_needs_it(
+    tmp_path: Path,
+) -> None:
+    from eif_exec.compiler import compile_plan
+    from eif_exec.core.errors import PlanError
+    from eif_exec.program import program_from_json, program_json
+
+    explicit = STAIRS.replace("at: [2, 11, 3]}", "at: [2, 11, 3], grasp: start}")
+    program = compile_plan(_plan(explicit), support_arm=True)
+    held = [st.id for st in program.steps if st.hold is not None]
+    assert held == ["s2/place"]
+    hold = program.steps[[st.id for st in program.steps].index("s2/place")].hold
+    assert hold is not None
+    # under s1's stud (2, 13), the one nearest the press with nothing below, at s1's underside
+    assert (hold.frame, hold.x_mm, hold.y_mm) == ("board", 20.0, 108.0)
+    assert hold.z_mm == pytest.approx(9.6)
+    assert program_from_json(program_json(program)) == program
+    # a press no hold seats is rejected even with a support arm
+    with pytest.raises(PlanError) as info:
+        compile_plan(_plan(CORBEL), support_arm=True)
+    assert "no brick under it has a stud with room below" in str(info.value)
+    path = tmp_path / "stairs.yaml"
+    path.write_text("version: 1\nboard: {studs: [32, 32]}\n" + explicit)
+    out = io.StringIO()
+    assert main(["compile", str(path), "--support-arm"], out) == 0
+    assert "held under 20,108,9.6" in out.getvalue()
+    assert main(["compile", str(path)], io.StringIO()) == 1
