@@ -99,6 +99,38 @@ def _split(
     return [f for f in frames if f.source in chosen], [f for f in frames if f.source not in chosen]
 
 
+def _opening(frames_dir: str, model: Path, config: CameraConfig, out: TextIO) -> Path | None:
+    """The tool's opening measured from every frame of ``frames_dir`` (labelled or not),
+    written beside ``model`` as ``M.opening.png`` for the camera config's ``opening_mask``;
+    None (and a line saying why) when it cannot be measured."""
+    import cv2
+
+    from perception.frames import conform
+    from perception.labels import IMAGE_SUFFIXES
+    from perception.opening import measure_opening
+    from perception.pipeline import read_frame
+
+    intr = config.intrinsics
+    images = [
+        conform(read_frame(p), (intr.width, intr.height), config.frames)
+        for p in sorted(Path(frames_dir).iterdir())
+        if p.suffix.lower() in IMAGE_SUFFIXES
+    ]
+    try:
+        mask = measure_opening(images)
+    except PerceptionError as exc:
+        out.write(f"tool opening not measured: {exc}\n")
+        return None
+    path = model.with_suffix(".opening.png")
+    cv2.imwrite(str(path), mask.astype("uint8") * 255)
+    share = float(mask.mean())
+    out.write(
+        f"tool opening measured from {len(images)} frames ({share:.0%} of the frame): "
+        f"{path} (the camera config's opening_mask)\n"
+    )
+    return path
+
+
 def adapt(args: argparse.Namespace, out: TextIO) -> int:
     if importlib.util.find_spec("torch") is None:
         print(NO_TORCH, file=sys.stderr)
@@ -164,6 +196,9 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         "seconds": round(time.perf_counter() - begin, 1),
         "calibrated_min_confidence": round(threshold, 4),
     }
+    opening = _opening(args.frames, args.out, config, out)
+    if opening is not None:
+        extra["opening_mask"] = str(opening)
     json_path, png_path = write_report(
         args.out, before, after, extra, example_rows(evaluate, before_p, after_p)
     )

@@ -77,3 +77,5 @@ def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Pat
     assert report["calibrated_min_confidence"] == pytest.approx(threshold, abs=1e-4)
     assert report["before"]["frames"] == report["after"]["frames"] == 2
     assert out_model.with_suffix(".report.png").stat().st_size > 1000
+    assert report["opening_mask"] == str(out_model.with_suffix(".opening.png"))
+    assert "tool opening measured from 4 frames" in text
