@@ -10,6 +10,7 @@
 ``BodyTooLargeError``                                         413
 ``QueueFullError`` (``max_queued_jobs``)                       429
 ``DiskBudgetError`` (``min_free_disk_mb``)                     507
+``StreamsFullError`` (``max_event_streams``, + Retry-After)    503
 ``UnsupportedMediaTypeError``                                 415
 ``DeviceError``, ``PerceptionError``                          503
 ``StoreUnavailableError``, ``StoreBusyError`` (+ Retry-After)  503
@@ -48,6 +49,10 @@ class QueueFullError(EifError):
     """The queue holds ``max_queued_jobs`` already: a new job is refused until some run."""
 
 
+class StreamsFullError(EifError):
+    """``max_event_streams`` SSE streams are open: another waits until one closes."""
+
+
 class DiskBudgetError(EifError):
     """The data folder's disk has less free space than ``min_free_disk_mb``: new jobs are
     refused before the disk is full (a running job's events and recording go on)."""
@@ -69,10 +74,15 @@ STATUS: tuple[tuple[type[EifError], int], ...] = (
     (DeviceError, 503),
     (PerceptionError, 503),
     (StoreUnavailableError, 503),
+    (StreamsFullError, 503),
     (StoreBusyError, 503),
 )
 
-RETRY_AFTER_S = {StoreUnavailableError: 5, StoreBusyError: 1}
+RETRY_AFTER_S: dict[type[EifError], int] = {
+    StoreUnavailableError: 5,
+    StoreBusyError: 1,
+    StreamsFullError: 5,
+}
 """``Retry-After`` (seconds) of the 503s a client should simply send again."""
 
 

@@ -74,6 +74,9 @@ class Settings(BaseSettings):
         description="new jobs are refused (507) while the data folder's disk (the SQLite store "
         "and the recordings) has less free space than this",
     )
+    max_event_streams: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        default=200, description="open SSE streams (GET /jobs/{id}/events) in all; 503 past it"
+    )
     header_timeout_s: Annotated[float, Field(ge=0.1, le=600)] = Field(
         default=10.0, description="a request's headers must arrive within this (else 408, closed)"
     )

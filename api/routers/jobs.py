@@ -15,7 +15,17 @@ from starlette.concurrency import run_in_threadpool
 from api._fastapi import APIRouter, Header, Query, Request, Response, StreamingResponse
 from api.convert import API, job_public, step_out
 from api.deps import Guarded, StateDep, StoreDep, read
-from api.errors import AUTH, BODY, CONFLICT, INVALID, NOT_FOUND, DiskBudgetError, QueueFullError
+from api.errors import (
+    AUTH,
+    BODY,
+    CONFLICT,
+    INVALID,
+    NOT_FOUND,
+    UNAVAILABLE,
+    DiskBudgetError,
+    QueueFullError,
+    StreamsFullError,
+)
 from api.plan_input import read_plan
 from api.routers._plan_body import PLAN_BODY, FormatQuery
 from api.schemas import ErrorOut, JobListOut, JobPublic, QueueMoveIn, QueueOut, StepListOut
@@ -277,6 +287,7 @@ def _resume_after(after: int | None, last_event_id: str | None) -> int:
         200: {"content": {"text/event-stream": {"schema": SSE_EVENT}}},
         **NOT_FOUND,
         **INVALID,
+        **UNAVAILABLE,
     },
 )
 async def job_events(
@@ -287,12 +298,34 @@ async def job_events(
 ) -> StreamingResponse:
     start = _resume_after(after, last_event_id)
     await read(state.store, state.store.get_job, job_id)
-    stream = _event_stream(state, job_id, start)
+    limit = state.settings.max_event_streams
+    if _OPEN_STREAMS.get(id(state), 0) >= limit:
+        raise StreamsFullError(
+            f"{limit} event streams are open (setting max_event_streams): try again shortly"
+        )
+    stream = _counted(state, _event_stream(state, job_id, start))
     return StreamingResponse(
         stream,
         media_type="text/event-stream",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )
+
+
+_OPEN_STREAMS: dict[int, int] = {}
+"""Open SSE streams by app (``id`` of its state; the event loop is their one thread)."""
+
+
+async def _counted(state: StateDep, stream: AsyncIterator[bytes]) -> AsyncIterator[bytes]:
+    """``stream``, counted in ``_OPEN_STREAMS`` from now until it ends or the client goes."""
+    key = id(state)
+    _OPEN_STREAMS[key] = _OPEN_STREAMS.get(key, 0) + 1
+    try:
+        async for chunk in stream:
+            yield chunk
+    finally:
+        _OPEN_STREAMS[key] -= 1
+        if _OPEN_STREAMS[key] <= 0:
+            del _OPEN_STREAMS[key]
 
 
 async def _event_stream(state: StateDep, job_id: str, after: int) -> AsyncIterator[bytes]:

@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable, Iterator
 from urllib.parse import urlsplit
 
-from .support import Running
+from .support import PLANS, Running
 
 HANG_GUARD_S = 30.0
 
@@ -99,9 +99,40 @@ def test_half_sent_headers_and_bodies_are_closed_after_their_deadlines(
     with sockets([kept]):
         host = urlsplit(server.url).netloc
         kept.sendall(f"GET /healthz HTTP/1.1\r\nHost: {host}\r\n\r\n".encode())
-        first = kept.recv(65536)
+        first = b""
+        while b'{"status":"ok"}' not in first:  # the whole first answer
+            chunk = kept.recv(65536)
+            assert chunk, first
+            first += chunk
         assert first.startswith(b"HTTP/1.1 200"), first
         kept.sendall(b"GET /healthz HTTP/1.1\r\n")  # then silence
         rest = read_all(kept)
         assert rest == b"" or rest.startswith(b"HTTP/1.1 408"), rest
     assert get(server, "/healthz")[0] == 200
+
+
+def test_event_streams_are_capped(make_server: Callable[..., Running]) -> None:
+    """Past ``max_event_streams`` open SSE streams a new one is a 503 naming the setting;
+    once one closes, a new one is served."""
+    server = make_server(max_event_streams=2)
+    c = server.client
+    job = c.post(
+        "/api/v1/jobs", content=(PLANS / "tower.yaml").read_bytes(),
+        headers={"content-type": "application/yaml"},
+    ).json()["id"]  # fmt: skip
+    path = f"/api/v1/jobs/{job}/events"
+    with server.new_client() as a, server.new_client() as b:
+        with a.stream("GET", path) as first, b.stream("GET", path) as second:
+            assert (first.status_code, second.status_code) == (200, 200)
+            r = c.get(path)
+            assert r.status_code == 503, r.text
+            assert "setting max_event_streams" in r.json()["detail"]
+            assert r.headers["retry-after"] == "5"
+        deadline = time.monotonic() + HANG_GUARD_S
+        while True:  # the closed streams are counted out
+            with c.stream("GET", path) as again:
+                if again.status_code == 200:
+                    break
+            assert time.monotonic() < deadline, "the closed streams were never counted out"
+            time.sleep(0.05)
+    assert c.post(f"/api/v1/jobs/{job}/cancel").status_code == 200
