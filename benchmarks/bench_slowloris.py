@@ -87,20 +87,21 @@ def main() -> None:
                 time.sleep(0.5)
             stop.set()
             for s in socks:
+                got: bytes | None
                 try:
-                    data = s.recv(4096)
+                    got = s.recv(4096)
                 except BlockingIOError:
-                    data = None
+                    got = None
                 except OSError:
-                    data = b""
-                if data is None:
+                    got = b""
+                if got is None:
                     outcome["accepted"] += 1  # still open, waiting
-                elif data.startswith(b"HTTP/1.1 503"):
+                elif got.startswith(b"HTTP/1.1 503"):
                     outcome["refused_503"] += 1
-                elif data.startswith(b"HTTP/1.1 408"):
+                elif got.startswith(b"HTTP/1.1 408"):
                     outcome["closed_408"] += 1
                 else:
-                    outcome["closed_408"] += 1 if data == b"" else 0
+                    outcome["closed_408"] += 1 if got == b"" else 0
                 s.close()
     times.sort()
     print(f"attack from 127.0.0.1: {len(socks)} connections opened; at the end: {outcome}")
