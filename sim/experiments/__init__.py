@@ -69,6 +69,13 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         action="store_true",
         help="every trial's frames in another look: LED colour and brightness, gloss, ambient",
     )
+    cs.add_argument(
+        "--look",
+        default="default",
+        choices=["default", "other-cell"],
+        help="every trial's frames in this look (sim.eif_look.LOOKS; other-cell: with "
+        "--camera a config of its 21 mm peek height and an adapted model)",
+    )
     _camera_argument(cs)
     cl = sub.add_parser(
         "calibration-learning",
@@ -155,7 +162,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             return 2
         config = SweepConfig(
             magnitudes, args.trials, kinds, loops, args.seed, args.time_scale, camera, args.brick,
-            args.z_error, args.random_looks,
+            args.z_error, args.random_looks, args.look,
         )  # fmt: skip
         return main_sweep(config, Path(args.out), out)
     if args.experiment == "calibration-learning":

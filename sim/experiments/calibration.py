@@ -54,7 +54,7 @@ from eif_exec.executor.config import DefectConfig, ExecutorConfig
 from eif_exec.executor.runner import Job
 from eif_exec.program import Program
 from perception.camera import CameraConfig
-from sim.eif_look import random_look
+from sim.eif_look import LOOKS, random_look
 from sim.experiments.common import (
     PAPER_CURVES,
     PAPER_MAGNITUDES_MM,
@@ -118,6 +118,9 @@ class SweepConfig:
     random_looks: bool = False
     """Every trial's frames in another look (``sim.eif_look.random_look``, seeded by the
     trial): LED colour temperature and brightness, gloss, ambient."""
+    look: str = "default"
+    """Every trial's frames in this look of ``sim.eif_look.LOOKS`` (``other-cell``: a cell
+    the shipped model does not know; its camera, nearer, is the ``--camera`` config's)."""
 
 
 @dataclass(frozen=True)
@@ -390,6 +393,8 @@ def run_sweep(config: SweepConfig, progress: Callable[[str], None] | None = None
     t0 = time.monotonic()
     with ExperimentCell(config.time_scale, config.seed, config.camera, config.brick) as ec:
         sweep = CalibrationSweep(ec, config.z_error_mm, config.random_looks)
+        if config.look != "default":
+            ec.sim.world.look = LOOKS[config.look]
         for kind in config.kinds:
             for loop in config.loops:
                 for mi, m in enumerate(config.magnitudes_mm):

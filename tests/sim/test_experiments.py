@@ -194,3 +194,22 @@ def test_cli_camera_config_errors_name_the_file(
     assert status == 1
     assert "none.onnx" in capsys.readouterr().err
     assert not (tmp_path / "accuracy.csv").exists()
+
+
+def test_the_sweeps_look_reaches_the_simulated_camera(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sim.eif_look import OTHER_CELL_LOOK
+
+    looks = []
+    original = calibration.CalibrationSweep.trial
+
+    def trial(self: calibration.CalibrationSweep, *args: Any, **kw: Any) -> Any:
+        looks.append(self.ec.sim.world.look)
+        return original(self, *args, **kw)
+
+    monkeypatch.setattr(calibration.CalibrationSweep, "trial", trial)
+    config = SweepConfig(
+        magnitudes_mm=(0.0,), trials=1, kinds=("pick",), loops=("open",), look="other-cell"
+    )
+    report = run_sweep(config)
+    assert len(report.trials) == 1
+    assert looks == [OTHER_CELL_LOOK]
