@@ -269,6 +269,10 @@ class WorkerCell:
         frame: LiveFrame = self.link.call("capture")
         return frame
 
+    def recover(self) -> list[str]:
+        done: list[str] = self.link.call("recover")
+        return done
+
     def jog(self, dx_mm: float = 0.0, dy_mm: float = 0.0, dyaw_deg: float = 0.0) -> Pose:
         pose: Pose = self.link.call("jog", dx_mm, dy_mm, dyaw_deg)
         return pose

@@ -228,6 +228,15 @@ class CellsOut(_Out):
     items: list[CellSummaryOut]
 
 
+class CheckOut(_Out):
+    """One pre-job check of the cell (``docs/faults.md``, "Before a job")."""
+
+    name: str = Field(description="what was checked: remote control, robot mode, ...")
+    ok: bool
+    detail: str = Field(description="what was found")
+    action: str | None = Field(description="what the operator must do (null when ok)")
+
+
 class CellOut(_Out):
     """The cell: its devices, the arm's pose, the tool's status, the last fault seen."""
 
@@ -247,6 +256,11 @@ class CellOut(_Out):
         description="the plates' pose error as the cell's latest job with a converged peek "
         "measured it (GET /jobs/{id}/calibration)",
     )
+    checks: list[CheckOut] = Field(
+        default_factory=list,
+        description="the pre-job checks, run now while no job runs (the payload only read "
+        "back); a job runs them again before it moves and stops with their actions",
+    )
 
 
 class JogIn(_In):
@@ -259,6 +273,19 @@ class JogIn(_In):
 
 class JogOut(_Out):
     tcp_pose: PoseOut
+
+
+class RecoverIn(_In):
+    """``POST /cell/recover``: the job to resume once the cell is back (optional)."""
+
+    job_id: str | None = Field(
+        default=None, max_length=200, description="an interrupted job to resume afterwards"
+    )
+
+
+class RecoverOut(_Out):
+    done: list[str] = Field(description="what the recovery did, in order (may be empty)")
+    resumed: str | None = Field(description="the job queued to resume, if one was given")
 
 
 class HealthOut(_Out):

@@ -75,6 +75,17 @@ class PressStop:
     force_n: float
 
 
+@dataclass(frozen=True)
+class Check:
+    """One pre-job check of a device: ``name`` (what was checked), ``ok``, ``detail`` (what
+    was found) and, when not ok, ``action``: what the operator must do about it."""
+
+    name: str
+    ok: bool
+    detail: str
+    action: str | None = None
+
+
 class Arm(Device):
     """A robot arm that moves its TCP linearly and reports where it is."""
 
@@ -131,6 +142,19 @@ class Arm(Device):
         ``abort``). Once stopped the arm holds there until the next motion. With ``wait``
         return the ``PressStop``; otherwise return None once the controller took it, and
         follow with ``wait_press`` (or ``stop``). Errors as ``move_linear``."""
+
+    def preflight(self, *, set_payload: bool = True) -> list[Check]:
+        """The checks to pass before a job moves the arm (none by default); each failed
+        one says what the operator must do. Never moves the arm; without ``set_payload``
+        it sends the controller nothing (a status page may run it while a job runs)."""
+        return []
+
+    def recover(self) -> list[str]:
+        """Bring the arm's controller back after a stop as its maker requires (a UR: unlock
+        a protective stop 5 s after it, power on, release the brakes); what was done. A
+        stop only the operator may clear raises ``NotReadyError`` saying what to do. The
+        default does nothing."""
+        return []
 
     def heartbeat(self) -> None:
         """Say that the caller (the executor's step loop) is working. An arm whose

@@ -40,6 +40,11 @@ class DeviceFault(DeviceError):  # noqa: N818 (the name STYLE.md gives the famil
         super().__init__(device, message)
 
 
+class NotReadyError(DeviceFault):
+    """A pre-job check failed (``Arm.preflight``): the device is not in a state a job may
+    move it in; the message says what the operator must do. Nothing was moved."""
+
+
 class ProtectiveStopError(DeviceFault):
     """The arm's controller stopped it (protective or emergency stop) during a call."""
 

@@ -150,7 +150,7 @@ class SimCell:
                     ports.primary,
                 )
             )
-            pendant = self._loop.run(self.pendant.start(cfg.host, 0))
+            pendant = self._loop.run(self.pendant.start(cfg.host, ports.pendant))
             modbus = self._loop.run(self.modbus.start(cfg.host, ports.modbus))
             camera = self._loop.run(self.camera.start(cfg.host, ports.camera_http))
             if self.canopen is not None:

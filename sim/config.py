@@ -28,6 +28,9 @@ class SimPorts(StrictModel):
     rtde: Port = 0
     modbus: Port = 0
     camera_http: Port = 0
+    pendant: Port = Field(
+        default=0, description="the simulator's pendant (eif-exec sim pendant): not a UR port"
+    )
 
 
 class SimCanopen(StrictModel):

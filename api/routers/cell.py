@@ -18,10 +18,13 @@ from api.schemas import (
     CellOut,
     CellsOut,
     CellSummaryOut,
+    CheckOut,
     DeviceOut,
     DevicesOut,
     JogIn,
     JogOut,
+    RecoverIn,
+    RecoverOut,
     iso,
 )
 from api.state import ServiceState
@@ -66,6 +69,9 @@ def _cell_status(state: ServiceState) -> CellOut:
         connection=st.connection,
         reconnect_attempts=st.reconnect_attempts,
         calibration=cell_calibration(state.store, st.name),
+        checks=[
+            CheckOut(name=c.name, ok=c.ok, detail=c.detail, action=c.action) for c in st.checks
+        ],
     )
 
 
@@ -186,3 +192,23 @@ async def camera_mjpg(state: StateDep) -> StreamingResponse:
 def jog(body: JogIn, service: ServiceDep) -> JogOut:
     pose = service.jog(body.dx_mm, body.dy_mm, body.dyaw_deg)
     return JogOut(tcp_pose=pose_out(pose))
+
+
+@router.post(
+    "/cell/recover",
+    dependencies=Guarded,
+    summary="Recover the cell after a stop, then resume a job",
+    description="As UR requires: a protective stop is unlocked once 5 s have passed since it "
+    "(the request waits them out), the arm powered on and its brakes released if needed; "
+    "nothing moves. Then the given interrupted job is queued to resume: it continues from its "
+    "interrupted step (its first move lifts clear), no finished step repeated. 409 while a job "
+    "runs; 503 with what the operator must do for a stop only the operator may clear (a "
+    "safeguard stop, an emergency stop, a fault).",
+    responses={**CONFLICT, **UNAVAILABLE, **AUTH, **INVALID},
+)
+def recover(state: StateDep, service: ServiceDep, body: RecoverIn | None = None) -> RecoverOut:
+    done = service.recover()
+    job_id = body.job_id if body is not None else None
+    if job_id is not None:
+        state.service.resume(job_id)
+    return RecoverOut(done=done, resumed=job_id)

@@ -50,13 +50,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from drivers.base import Arm, PressReason, PressStop
+from drivers.base import Arm, Check, PressReason, PressStop
 from drivers.deadline import Deadline
 from drivers.errors import (
     DeviceError,
     DeviceFault,
     DeviceNotConnectedError,
     DeviceTimeoutError,
+    NotReadyError,
     ProtectiveStopError,
     ProtocolError,
 )
@@ -68,6 +69,7 @@ from drivers.ur.script import (
     StopReason,
     guarded_move_program,
     hold_program,
+    payload_program,
     pose_from_ur,
     pose_to_ur,
     press_program,
@@ -91,6 +93,7 @@ _REASONS: dict[int, PressReason] = {
     StopReason.REVOKED: "revoked",
 }
 _MOVING_SAFETY = (SafetyStatus.NORMAL, SafetyStatus.REDUCED)
+_SAFEGUARD = (SafetyStatus.SAFEGUARD_STOP, SafetyStatus.AUTOMATIC_MODE_SAFEGUARD_STOP)
 
 Vec6 = tuple[float, float, float, float, float, float]
 VEC6_SIZE = 6
@@ -110,6 +113,8 @@ class ArmState:
     result_register: int  # why the last guarded program stopped (``StopReason``; 0: not)
     tcp_force: Vec6  # actual_TCP_force: N and Nm, base frame
     received_at: float  # time.monotonic() on arrival
+    speed_fraction: float = 1.0  # target_speed_fraction: the speed slider
+    payload_kg: float = 0.0  # payload: the mass the controller has
 
     @property
     def force_n(self) -> float:
@@ -164,6 +169,8 @@ class UrArm(Arm):
             f"output_int_register_{config.done_register}",
             f"output_int_register_{config.result_register}",
             "actual_TCP_force",
+            "target_speed_fraction",
+            "payload",
         )
         self._inputs = (
             f"input_int_register_{config.watchdog_register}",
@@ -200,6 +207,7 @@ class UrArm(Arm):
         self._press: tuple[int, float, float] | None = None  # the last press: id, v, a
         self._pending: int | None = None
         self._connected = False
+        self._dashboard_local = False  # the Dashboard connection was opened in local control
 
     # --- lifecycle ---------------------------------------------------------------------
 
@@ -217,7 +225,13 @@ class UrArm(Arm):
         cfg = self.config
         deadline = Deadline(cfg.timeout_s)
         try:
-            self._dashboard.connect(cfg.host, cfg.dashboard_port, deadline.left())
+            try:
+                self._dashboard.connect(cfg.host, cfg.dashboard_port, deadline.left())
+            except DeviceNotConnectedError as e:
+                if isinstance(e.__cause__, ConnectionRefusedError):
+                    why = refused("Dashboard", cfg.host, cfg.dashboard_port, e.__cause__)
+                    raise DeviceNotConnectedError(self.name, why) from e
+                raise
             self._rtde = self._open(cfg.rtde_port, "RTDE", deadline)
             self._handshake(self._rtde, deadline.at)
             self._primary = self._open(cfg.primary_port, "primary", deadline)
@@ -265,6 +279,8 @@ class UrArm(Arm):
             sock = socket.create_connection((host, port), timeout=timeout)
         except TimeoutError:
             raise DeviceTimeoutError(self.name, f"{what} {host}:{port}: timeout") from None
+        except ConnectionRefusedError as e:
+            raise DeviceNotConnectedError(self.name, refused(what, host, port, e)) from e
         except OSError as e:
             raise DeviceNotConnectedError(self.name, f"{what} {host}:{port}: {e}") from e
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -399,6 +415,8 @@ class UrArm(Arm):
             result_register=_int(v[self._outputs[7]]),
             tcp_force=_vec6(v["actual_TCP_force"]),
             received_at=time.monotonic(),
+            speed_fraction=_float(v["target_speed_fraction"]),
+            payload_kg=_float(v["payload"]),
         )
         with self._cond:
             self._state = state
@@ -484,6 +502,13 @@ class UrArm(Arm):
         return self._wait(lambda s: True, self.config.timeout_s, "no RTDE data package")
 
     def _check_safety(self, state: ArmState) -> None:
+        if state.safety_status in _SAFEGUARD:
+            raise DeviceFault(
+                self.name,
+                f"safeguard stop ({_name(SafetyStatus, state.safety_status)}): clear the "
+                "safeguard's cause; the controller resumes by itself",
+                state.safety_status,
+            )
         if state.safety_status == SafetyStatus.PROTECTIVE_STOP:
             raise ProtectiveStopError(self.name, "protective stop", state.safety_status)
         if state.safety_status not in _MOVING_SAFETY:
@@ -537,6 +562,17 @@ class UrArm(Arm):
             started, self.config.timeout_s, f"controller did not start program {pid}", beat=True
         )
 
+    def _past_safeguard(self, timeout_s: float | None) -> ArmState:
+        """The latest state once no safeguard stop holds the arm: a safeguard stop resets
+        by itself when its cause is cleared, so a move waits for it (a motion wait: it
+        beats), up to the move's timeout."""
+        limit = timeout_s if timeout_s is not None else self.config.motion_timeout_s
+        since = time.monotonic()  # a package sent after this call, not an older one
+        return self._wait(
+            lambda s: s.received_at > since and s.safety_status not in _SAFEGUARD,
+            limit, "safeguard stop cleared", beat=True,
+        )  # fmt: skip
+
     def _check_ready(self, state: ArmState) -> None:
         self._check_safety(state)
         if state.robot_mode != RobotMode.RUNNING:
@@ -557,7 +593,7 @@ class UrArm(Arm):
         handshake and the errors; a move that outlasts its timeout is stopped first."""
         self.heartbeat()
         self._raise_failure()
-        self._check_ready(self.latest_state())
+        self._check_ready(self._past_safeguard(timeout_s))
         speed = (speed_mm_s or self.config.speed_mm_s) / MM_PER_M
         accel = (accel_mm_s2 or self.config.accel_mm_s2) / MM_PER_M
         if not (speed > 0 and accel > 0):
@@ -586,7 +622,7 @@ class UrArm(Arm):
         the epoch every control cycle; a watchdog stop lifts by ``press_backoff_mm``."""
         self.heartbeat()
         self._raise_failure()
-        self._check_ready(self.latest_state())
+        self._check_ready(self._past_safeguard(timeout_s))
         accel = (accel_mm_s2 or self.config.accel_mm_s2) / MM_PER_M
         speed = speed_mm_s / MM_PER_M
         if not (speed > 0 and accel > 0 and force_n > 0):
@@ -626,6 +662,8 @@ class UrArm(Arm):
         def done(state: ArmState) -> bool:
             if self._last_program != pid:
                 raise DeviceFault(self.name, f"move {pid} was superseded (stopped)")
+            if state.safety_status in _SAFEGUARD:
+                return False  # paused by the controller; it resumes once the stop clears
             self._check_safety(state)
             if state.done_register == pid:
                 return state.still
@@ -770,10 +808,17 @@ class UrArm(Arm):
         self._wait(lambda s: s.robot_mode == running, self.config.recovery_timeout_s, "brakes")
 
     def ensure_ready(self) -> None:
-        """Power on and release the brakes as needed, until the arm is RUNNING."""
+        """Power on and release the brakes as needed, until the arm is RUNNING. In local
+        control (the Dashboard refuses), in an emergency or another safety stop: a
+        ``DeviceFault`` saying what the operator must do."""
         state = self.latest_state()
         if state.robot_mode == RobotMode.RUNNING:
             return
+        safety = _safety_check(state)
+        if not safety.ok:
+            raise DeviceFault(self.name, f"cannot power on: {safety.detail}: {safety.action}")
+        if self.dashboard(dash.IS_IN_REMOTE_CONTROL) == "false":
+            raise DeviceFault(self.name, f"cannot power on: {NOT_REMOTE}")
         if state.robot_mode != RobotMode.IDLE:
             self.power_on()
         self.release_brakes()
@@ -793,6 +838,184 @@ class UrArm(Arm):
         normal = SafetyStatus.NORMAL
         remaining = max(deadline - time.monotonic(), self.config.timeout_s)
         self._wait(lambda s: s.safety_status == normal, remaining, "safety status NORMAL")
+
+    # --- recovery ----------------------------------------------------------------------
+
+    def recover(self) -> list[str]:
+        """Bring the controller back after a stop, as UR requires, and say what was done: a
+        protective stop is unlocked (``unlock_protective_stop``: refused by the controller
+        until 5 s after the stop, retried till then), the arm powered on and its brakes
+        released if it is not running. A safeguard stop (it resets by itself once its cause
+        is cleared), an emergency stop (the operator releases it) and a fault are not the
+        software's to clear: ``NotReadyError`` with what the operator must do. Moves
+        nothing (the job the recovery resumes checks and lifts)."""
+        self.heartbeat()
+        self._raise_failure()
+        done: list[str] = []
+        state = self.latest_state()
+        if state.safety_status == SafetyStatus.PROTECTIVE_STOP:
+            self.unlock_protective_stop()
+            done.append("protective stop unlocked")
+            state = self.latest_state()
+        safety = _safety_check(state)
+        if not safety.ok:
+            raise NotReadyError(self.name, f"cannot recover: {safety.detail}: {safety.action}")
+        if state.robot_mode != RobotMode.RUNNING:
+            self.ensure_ready()
+            done.append("powered on, brakes released")
+        return done
+
+    # --- pre-job checks ----------------------------------------------------------------
+
+    def preflight(self, *, set_payload: bool = True) -> list[Check]:
+        """The checks before a job moves the arm (``docs/faults.md``, "Before a job"): the
+        three interfaces connected, the controller's version, remote control, the robot
+        mode, the safety status, the speed slider and the payload (set and read back, if
+        ``payload_kg`` is configured). Each failed check says what the operator must do.
+        Moves nothing; the payload program only sets the payload, and without
+        ``set_payload`` the payload is only read back (no program is sent)."""
+        self.heartbeat()
+        cfg = self.config
+        links = (
+            ("dashboard", "Dashboard", self._dashboard.connected, cfg.dashboard_port),
+            ("primary", "Primary", self._primary is not None, cfg.primary_port),
+            ("rtde", "RTDE", self._rtde is not None, cfg.rtde_port),
+        )
+        checks = [
+            Check(name, up, f"port {port}", None if up else SERVICES_HINT.format(label))
+            for name, label, up, port in links
+        ]
+        version = self.controller_version
+        vok = version is not None and version.major >= MIN_CONTROLLER_MAJOR
+        checks.append(Check(
+            "controller version", vok, f"URControl {version}",
+            None if vok else "this driver needs an e-Series controller, software 5.x or later",
+        ))  # fmt: skip
+        if not self.is_connected:  # lost (a service disabled?): the job reconnects
+            self._raise_failure()
+            raise DeviceNotConnectedError(self.name, "not connected")
+        # a lost Dashboard (a service disabled?) raises: the job reconnects
+        remote = self.dashboard(dash.IS_IN_REMOTE_CONTROL)
+        if remote == "true" and self._dashboard_local:
+            # opened in local control: the controller refuses on it until we reconnect
+            self._dashboard.close()
+            self._dashboard.connect(cfg.host, cfg.dashboard_port, cfg.timeout_s)
+        self._dashboard_local = remote != "true"
+        checks.append(Check(
+            "remote control", remote == "true", f"is in remote control: {remote}",
+            None if remote == "true" else NOT_REMOTE,
+        ))  # fmt: skip
+        since = time.monotonic()  # a package sent after the checks began, not an older one
+        state = self._wait(lambda s: s.received_at > since, cfg.timeout_s, "fresh RTDE data")
+        checks.append(_mode_check(state))
+        checks.append(_safety_check(state))
+        slider = state.speed_fraction
+        checks.append(Check(
+            "speed slider", slider > 0, f"{slider * 100:.0f} %",
+            None if slider > 0 else "the speed slider is at 0 %: move it up on the pendant "
+            "(PolyScope's bottom bar); the arm would not move",
+        ))  # fmt: skip
+        if cfg.payload_kg is not None and all(c.ok for c in checks):
+            checks.append(self._payload_check(cfg.payload_kg, state if not set_payload else None))
+        return checks
+
+    def _payload_check(self, mass_kg: float, read: ArmState | None = None) -> Check:
+        """Set the payload (``set_target_payload``) and read it back over RTDE; with a
+        ``read`` state only compare what it says."""
+        cfg = self.config
+        if read is not None:
+            return _payload_verdict(read.payload_kg, mass_kg)
+        cx, cy, cz = (c / MM_PER_M for c in cfg.payload_cog_mm)
+        reg = cfg.done_register
+        try:
+            pid, seen = self._send_program(
+                lambda i: payload_program(i, mass_kg, (cx, cy, cz), reg), move=False
+            )
+            self._await_start(pid, seen)
+            done = self._wait(
+                lambda s: s.done_register == pid, cfg.timeout_s, "payload set", beat=True
+            )
+            after = done.received_at  # the next package carries the payload for certain
+            state = self._wait(lambda s: s.received_at > after, cfg.timeout_s, "payload read")
+        except DeviceError as e:
+            return Check("payload", False, f"could not set it: {e}", "see the controller's log")
+        return _payload_verdict(state.payload_kg, mass_kg)
+
+
+def _payload_verdict(has_kg: float, want_kg: float) -> Check:
+    ok = abs(has_kg - want_kg) <= PAYLOAD_TOLERANCE_KG
+    return Check(
+        "payload", ok, f"the controller has {has_kg:.3f} kg, the cell config {want_kg:.3f} kg",
+        None if ok else "set the tool's payload in PolyScope's installation (or correct "
+        "arm.payload_kg in the cell config): with a wrong payload the controller's force "
+        "and collision limits are wrong",
+    )  # fmt: skip
+
+
+MIN_CONTROLLER_MAJOR = 5
+PAYLOAD_TOLERANCE_KG = 0.01
+SERVICES_HINT = (
+    "the {0} interface is not connected: enable it on the pendant under PolyScope's Settings > "
+    "Security > Services (PolyScope 5.17 and later can disable it), then reconnect the cell"
+)
+NOT_REMOTE = (
+    "the robot is in local control: switch it to Remote Control on the pendant (PolyScope's "
+    "top right, Local/Remote), then retry"
+)
+_MODE_ACTIONS = {
+    RobotMode.POWER_OFF: "power the arm on and release its brakes (PolyScope: the button at "
+    "the bottom left, ON then START; or reconnect the cell, which does it)",
+    RobotMode.IDLE: "release the brakes (PolyScope: the button at the bottom left, START)",
+    RobotMode.BOOTING: "wait for the arm to finish booting",
+    RobotMode.POWER_ON: "wait for the arm to power on",
+}
+
+
+def refused(what: str, host: str, port: int, e: OSError) -> str:
+    """A refused connection's message: the service may be disabled on the controller."""
+    return (
+        f"{what} {host}:{port} refused the connection ({e.strerror or e}): is the {what} "
+        "service enabled under PolyScope's Settings > Security > Services (PolyScope 5.17 "
+        "and later can disable it), and is this the controller's address?"
+    )
+
+
+def _mode_check(state: ArmState) -> Check:
+    mode = _name(RobotMode, state.robot_mode)
+    ok = state.robot_mode == RobotMode.RUNNING
+    action = next(
+        (a for m, a in _MODE_ACTIONS.items() if m == state.robot_mode),
+        f"the arm is in mode {mode}: bring it to RUNNING on the pendant",
+    )
+    return Check("robot mode", ok, mode, None if ok else action)
+
+
+def _safety_check(state: ArmState) -> Check:
+    status = _name(SafetyStatus, state.safety_status)
+    if state.safety_status in _MOVING_SAFETY:
+        return Check("safety status", True, status)
+    s = state.safety_status
+    if s == SafetyStatus.PROTECTIVE_STOP:
+        action = (
+            "inspect the cause of the protective stop, then recover the cell (POST "
+            "/api/v1/cell/recover or eif-exec run --resume; UR refuses the unlock until 5 s "
+            "after the stop)"
+        )
+    elif s in (SafetyStatus.SAFEGUARD_STOP, SafetyStatus.AUTOMATIC_MODE_SAFEGUARD_STOP):
+        action = "clear the safeguard's cause (a door, a light curtain): the stop then resets"
+    elif s in (SafetyStatus.ROBOT_EMERGENCY_STOP, SafetyStatus.SYSTEM_EMERGENCY_STOP):
+        action = (
+            "release the emergency stop, then power the arm on and release its brakes "
+            "(PolyScope: the button at the bottom left)"
+        )
+    elif s in (SafetyStatus.FAULT, SafetyStatus.VIOLATION):
+        action = (
+            "the controller reports a safety fault: read PolyScope's log, fix its cause, then "
+            "restart safety (the arm powers off)"
+        )
+    else:
+        action = f"the safety status is {status}: see the pendant"
+    return Check("safety status", False, status, action)
 
 
 def _name(enum: type[RobotMode] | type[SafetyStatus], value: int) -> str:

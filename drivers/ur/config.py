@@ -59,6 +59,15 @@ class UrArmConfig(StrictModel):
         "the watchdog register, so that a hung step loop stops the arm within this plus "
         "watchdog_s",
     )
+    payload_kg: Annotated[float, Field(ge=0, le=5)] | None = Field(
+        default=None,
+        description="the tool's mass (kg): set on the controller (set_target_payload) and read "
+        "back over RTDE before every job; None: not checked",
+    )
+    payload_cog_mm: tuple[float, float, float] = Field(
+        default=(0.0, 0.0, 0.0),
+        description="the tool's centre of gravity (mm, flange frame), set with payload_kg",
+    )
     press_backoff_mm: Annotated[float, Field(gt=0, le=10)] = Field(
         default=2.0, description="how far a press lifts when its watchdog stops it"
     )

@@ -157,6 +157,23 @@ def move_program(
     )
 
 
+MAX_PAYLOAD_KG = 5.0  # a UR5e's rated payload
+
+
+def payload_program(
+    program_id: int, mass_kg: float, cog_m: tuple[float, float, float], register: int
+) -> str:
+    """The program that sets the payload (``set_target_payload``, PolyScope 5.10+), then
+    marks completion; the driver reads it back over RTDE (``payload``)."""
+    cog = ", ".join(_num(c) for c in cog_m)
+    return (
+        f"def eif_payload_{program_id}():\n"
+        f"  set_target_payload({_num(mass_kg)}, [{cog}])\n"
+        f"  write_output_integer_register({register}, {program_id})\n"
+        "end\n"
+    )
+
+
 def stop_program(stop_id: int, decel_m_s2: float, register: int) -> str:
     """The program that decelerates the TCP to rest, then marks completion."""
     return (
@@ -416,6 +433,9 @@ _MOVEL = re.compile(
 )
 _WRITE = re.compile(r"write_output_integer_register\(\s*(\d+)" + _SEP + r"(-?\d+)\s*\)")
 _STOPL = re.compile(r"stopl\(\s*" + _F + r"\s*\)")
+_PAYLOAD = re.compile(
+    r"set_target_payload\(\s*" + _F + _SEP + r"\[\s*" + _SEP.join([_F] * 3) + r"\s*\]\s*\)"
+)
 
 
 @dataclass(frozen=True)
@@ -434,6 +454,15 @@ class WriteIntRegister:
 @dataclass(frozen=True)
 class StopL:
     decel_m_s2: float
+
+
+@dataclass(frozen=True)
+class SetPayload:
+    """``set_target_payload(m, [cx, cy, cz])``: the payload's mass (kg) and centre of
+    gravity (m, tool flange frame)."""
+
+    mass_kg: float
+    cog_m: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -490,7 +519,7 @@ class Hold:
     speed_m_s: float
 
 
-Statement = MoveL | WriteIntRegister | StopL | Guard | Press | WatchedMove | Hold
+Statement = MoveL | WriteIntRegister | StopL | Guard | Press | WatchedMove | Hold | SetPayload
 
 
 @dataclass(frozen=True)
@@ -526,6 +555,11 @@ def parse_statement(text: str, line: int) -> Statement:
         if decel <= 0:
             raise ScriptError(line, column, "stopl needs a > 0")
         return StopL(decel)
+    if m := _PAYLOAD.fullmatch(body):
+        mass, cx, cy, cz = (float(g) for g in m.groups())
+        if not 0.0 <= mass <= MAX_PAYLOAD_KG:
+            raise ScriptError(line, column, f"payload mass {mass:g} kg out of 0..{MAX_PAYLOAD_KG}")
+        return SetPayload(mass, (cx, cy, cz))
     word = body.split("(")[0] or body
     raise ScriptError(line, column, f"unsupported statement: {word[:40]!r}")
 

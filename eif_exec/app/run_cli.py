@@ -269,6 +269,15 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 raise  # no job was stored: nothing to resume, run it again
             return _lost_before_start(store, job_id, exc)
         cell_config = opened.config
+        if args.resume:
+            # UR's recovery first (a protective stop unlocked once 5 s have passed, power
+            # on, brakes; nothing moves): the resume is the operator's word that its cause
+            # was seen to; the job's own checks then run before its first move
+            try:
+                for done in opened.cell.recover():
+                    print(f"eif-exec run: {done}", file=sys.stderr)
+            except DeviceError as exc:
+                return _lost_before_start(store, job_id, exc)
         if not args.resume:
             view = cell_config.perception.peek_view()
             # no cell has a support arm yet: a press that needs a hold is rejected before

@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Self
 
-from drivers.base import Arm, Camera, Tool
+from drivers.base import Arm, Camera, Check, Tool
+from drivers.errors import NotReadyError
 from eif_exec.core.geometry import Pose
 from eif_exec.executor.config import ExecutorConfig
 from perception.pipeline import Perception
@@ -60,6 +61,23 @@ class Cell:
         for device in [devices[role]] if role in devices else list(devices.values()):
             device.disconnect()
             device.connect()
+
+    def preflight(self, *, set_payload: bool = True) -> list[tuple[str, Check]]:
+        """Every device's pre-job checks (``Arm.preflight``), by device role."""
+        return [("arm", c) for c in self.arm.preflight(set_payload=set_payload)]
+
+    def check_ready(self) -> None:
+        """Run the pre-job checks; ``NotReadyError`` naming each failed one and what the
+        operator must do about it. Moves nothing."""
+        failed = [(role, c) for role, c in self.preflight() if not c.ok]
+        if failed:
+            role = failed[0][0]
+            why = "; ".join(f"{c.name} ({c.detail}): {c.action}" for _, c in failed)
+            raise NotReadyError(role, f"not ready for a job: {why}")
+
+    def recover(self) -> list[str]:
+        """The arm's recovery after a stop (``Arm.recover``); what was done. Moves nothing."""
+        return [f"arm: {what}" for what in self.arm.recover()]
 
     @property
     def is_connected(self) -> bool:

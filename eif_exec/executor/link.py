@@ -43,18 +43,19 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any, Literal
 
+from drivers.base import Check
 from drivers.errors import DeviceError
 from eif_exec.core.errors import EifError
 from eif_exec.core.geometry import Pose
 from eif_exec.core.view import PeekView
 from eif_exec.events import DeviceFaulted, Event, FrameEvent
-from eif_exec.executor.cellservice import CellService, LiveFrame
+from eif_exec.executor.cellservice import CellBusyError, CellService, LiveFrame
 
 log = logging.getLogger(__name__)
 
 JOB_VERBS = frozenset({"pause", "resume", "cancel", "move_in_queue", "remove_queued"})
 """What the API may ask of the worker's cell service about jobs and the queue."""
-CELL_VERBS = frozenset({"jog", "capture", "status", "set_plates"})
+CELL_VERBS = frozenset({"jog", "capture", "status", "set_plates", "recover"})
 """What it may ask of the cell's devices (slow: a move, a capture and its measurement)."""
 CALL_TIMEOUT_S = 120.0
 """The longest an API request waits for the worker (a jog's move included)."""
@@ -78,6 +79,7 @@ class CellStatus:
     running_job: str | None
     connection: Literal["connected", "reconnecting"]
     reconnect_attempts: int
+    checks: tuple[Check, ...] = ()  # the pre-job checks (``Cell.preflight``), by device
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,12 @@ class ServiceCell:
                 tool_status = dataclasses.asdict(cell.tool.status())
             except DeviceError as exc:
                 fault = str(exc)
+        checks: tuple[Check, ...] = ()
+        if cell.arm.is_connected and service.running is None:  # read-only: no program sent
+            try:
+                checks = tuple(c for _, c in cell.preflight(set_payload=False))
+            except DeviceError as exc:
+                fault = str(exc)
         devices = {"arm": cell.arm, "tool": cell.tool, "camera": cell.camera}
         return CellStatus(
             name=cell.name,
@@ -136,6 +144,7 @@ class ServiceCell:
             running_job=service.running,
             connection=service.connection,
             reconnect_attempts=service.reconnect_attempts,
+            checks=checks,
         )
 
     def capture(self) -> LiveFrame:
@@ -143,6 +152,13 @@ class ServiceCell:
 
     def jog(self, dx_mm: float = 0.0, dy_mm: float = 0.0, dyaw_deg: float = 0.0) -> Pose:
         return self.service.jog(dx_mm, dy_mm, dyaw_deg)
+
+    def recover(self) -> list[str]:
+        """The cell's recovery after a stop (``Cell.recover``), refused while a job runs."""
+        service = self.service
+        if service.running is not None:
+            raise CellBusyError(f"job {service.running} is running: recover refused")
+        return service.cell.recover()
 
     def plates(self) -> tuple[Pose, Pose]:
         """The board's and the stock's poses the next job compiles against."""

@@ -77,14 +77,21 @@ class PressResult:
 
 
 class Motion:
-    """The cell's moves with the job's travel height (``safe_z_mm``, robot frame)."""
+    """The cell's moves with the job's travel height (``safe_z_mm``, robot frame). Before
+    its first move the cell's pre-job checks run (``Cell.check_ready``): a cell that is not
+    ready (local control, a safety stop, the speed slider at 0...) raises
+    ``NotReadyError`` with what the operator must do, and nothing moves."""
 
     def __init__(self, cell: Cell, config: MotionConfig, safe_z_mm: float) -> None:
         self.cell = cell
         self.config = config
         self.safe_z_mm = safe_z_mm
+        self._checked = False
 
     def move(self, pose: Pose, speed_mm_s: float | None = None) -> None:
+        if not self._checked:
+            self.cell.check_ready()
+            self._checked = True
         self.cell.arm.move_linear(
             pose,
             speed_mm_s=speed_mm_s or self.config.speed_mm_s,

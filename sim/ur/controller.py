@@ -46,6 +46,7 @@ from drivers.ur.script import (
     Press,
     Program,
     ScriptError,
+    SetPayload,
     StopL,
     StopReason,
     WatchedMove,
@@ -229,6 +230,8 @@ class Controller:
         self.digital_outputs = 0  # bits 0-7 standard, 8-15 configurable, 16-17 tool
         self.analog_outputs = [0.0, 0.0]  # standard analog outputs 0 and 1 (A or V)
         self.speed_fraction = 1.0  # the speed slider: motion runs at this fraction
+        self.payload_kg = 0.0  # set_target_payload's mass (kg) and centre of gravity (m)
+        self.payload_cog_m = (0.0, 0.0, 0.0)
         self._motion_t = 0.0  # the motion clock (seconds of trajectory time) ...
         self._motion_at = 0.0  # ... at this sim time
         self.programs_dir = programs_dir  # where ``load`` finds programs (None: nowhere)
@@ -624,6 +627,8 @@ class Controller:
             run.pc += 1
             if isinstance(st, WriteIntRegister):
                 self.int_registers[st.register] = st.value
+            elif isinstance(st, SetPayload):
+                self.payload_kg, self.payload_cog_m = st.mass_kg, st.cog_m
             elif isinstance(st, MoveL):
                 p0, r0 = self._current_ur()
                 p1 = np.array(st.target[:3])

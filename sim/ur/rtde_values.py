@@ -165,6 +165,8 @@ class OutputValues:
             "safety_status_bits": safety_bits,
             "speed_scaling": ctl.speed_fraction,  # the slider, applied to motion
             "target_speed_fraction": ctl.speed_fraction,
+            "payload": ctl.payload_kg,  # what set_target_payload set
+            "payload_cog": ctl.payload_cog_m,
             "actual_digital_output_bits": dout,
             "actual_configurable_digital_output_bits": dout >> 8 & 0xFF,
             "tool_digital_output": dout >> 16 & 0x3,

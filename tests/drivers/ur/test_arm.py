@@ -134,11 +134,17 @@ def test_connection_refused(cell: Cell) -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         free_port = s.getsockname()[1]
+    services = r"refused the connection .*Settings > Security > Services"
     arm = UrArm(cell.config(dashboard_port=free_port))
-    with pytest.raises(DeviceNotConnectedError, match="dashboard"):
+    with pytest.raises(
+        DeviceNotConnectedError, match=f"Dashboard 127.0.0.1:{free_port} {services}"
+    ):
         arm.connect()
     arm = UrArm(cell.config(rtde_port=free_port))
-    with pytest.raises(DeviceNotConnectedError, match="RTDE"):
+    with pytest.raises(DeviceNotConnectedError, match=f"RTDE 127.0.0.1:{free_port} {services}"):
+        arm.connect()
+    arm = UrArm(cell.config(primary_port=free_port))
+    with pytest.raises(DeviceNotConnectedError, match=f"primary 127.0.0.1:{free_port} {services}"):
         arm.connect()
     assert not arm.is_connected
 

@@ -29,12 +29,16 @@ GOOD_TYPES = [
     "INT32",
     "INT32",
     "VECTOR6D",
+    "DOUBLE",  # target_speed_fraction
+    "DOUBLE",  # payload
 ]
 
 
 def good_package(recipe_id: int = 1) -> bytes:
     values = (0.0, 0, 0, 0.2, 3.14, 0, 0, 0, 0, 0, 0, 0, 0, 7, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0)
-    return rtde.pack_packet(rtde.DATA_PACKAGE, struct.pack(">Bd6d6diiIii6d", recipe_id, *values))
+    slider_payload = (1.0, 0.0)  # the speed slider at 100 %, no payload
+    packed = struct.pack(">Bd6d6diiIii6ddd", recipe_id, *values, *slider_payload)
+    return rtde.pack_packet(rtde.DATA_PACKAGE, packed)
 
 
 TRICKLE_S = 0.25

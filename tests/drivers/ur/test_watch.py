@@ -6,6 +6,7 @@ on to its target) now stops within the watchdog period plus the deceleration."""
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Iterator
 
@@ -166,3 +167,30 @@ def test_a_caller_waiting_on_its_move_keeps_it_going(rig: tuple[Cell, UrArm]) ->
     assert record.ended_at is not None
     assert record.ended_at - record.started_at > 2 * (LIVENESS_S * TIME_SCALE + WATCHDOG_S)
     assert arm.watchdog_held == 0
+
+
+def test_a_safeguard_stop_pauses_a_move_and_its_clearing_resumes_it(
+    rig: tuple[Cell, UrArm],
+) -> None:
+    """A safeguard stop mid-move: the controller pauses the program and the driver's wait
+    waits (it does not fail the move); cleared, the move goes on to its target. A move sent
+    while the safeguard holds waits for the clearing, then runs."""
+    cell, arm = rig
+    ctl = cell.server.controller
+    arm.move_linear(TARGET, accel_mm_s2=ACCEL_MM_S2, wait=False)
+    wait_until(lambda: cell.world.tcp().x_mm > 20.0)
+    ctl.safeguard_stop()
+    here = cell.world.tcp()
+    time.sleep(0.3)
+    assert cell.world.tcp() == here  # paused
+    clear = threading.Timer(0.5, ctl.safeguard_clear)
+    clear.start()
+    arm.wait_motion()  # waits through the safeguard stop
+    clear.join()
+    assert cell.world.tcp().x_mm == pytest.approx(TARGET.x_mm)
+    ctl.safeguard_stop()
+    clear = threading.Timer(0.5, ctl.safeguard_clear)
+    clear.start()
+    arm.move_linear(Pose(z_mm=200.0), accel_mm_s2=ACCEL_MM_S2)
+    clear.join()
+    assert cell.world.tcp().x_mm == pytest.approx(0.0, abs=1e-6)

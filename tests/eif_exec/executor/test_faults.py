@@ -153,16 +153,29 @@ def test_a_tool_failing_mid_press_leaves_the_arm_stopped_and_lifted(mode: str) -
 
 
 def test_nothing_moves_after_a_job_ended_in_a_controller_freeze() -> None:
-    """The controller freezes as a pick starts: the pick's move goes into its queue, the job
-    fails and ends; when the controller thaws, that move (and no lift) must not run."""
+    """The controller freezes as the second pick's first move is sent (the first pick
+    passed the pre-job checks and ran; the driver has just seen the controller's state
+    fresh): the move goes into its queue, the job fails and ends; when the controller
+    thaws, that move (and no lift) must not run."""
     freeze: list[Callable[[], None]] = []
+    picks: list[str] = []
 
     def on_event(e: Event | FrameEvent) -> None:
-        if isinstance(e, StepStarted) and e.step_kind == "pick" and freeze:
-            freeze.pop()()
+        if isinstance(e, StepStarted) and e.step_kind == "pick":
+            picks.append(e.step_id)
 
     with rig(listener=on_event) as r:
         freeze.append(lambda: r.sim.ur.freeze(FREEZE_S))
+        arm = r.cell.arm
+        past = arm._past_safeguard  # type: ignore[attr-defined]
+
+        def checked_then_frozen(timeout_s: float | None) -> object:
+            state = past(timeout_s)
+            if len(picks) == 2 and freeze:
+                freeze.pop()()  # between the driver's last look and its send
+            return state
+
+        setattr(arm, "_past_safeguard", checked_then_frozen)  # noqa: B010
         controller = r.sim.ur.controller
         accept, queued = controller.accept_program, list[str]()
 
