@@ -24,6 +24,8 @@ applies the pause, resume and cancel requests API processes store for its runnin
 from __future__ import annotations
 
 import logging
+import os
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -356,7 +358,9 @@ class CellService:
         while True:
             t0 = time.monotonic()
             try:
-                self._token = self._ws.acquire_cell(name, self.worker, self.lease_s)
+                self._token = self._ws.acquire_cell(
+                    name, self.worker, self.lease_s, take_from=self._dead_holder(name)
+                )
             except CellHeldError as exc:
                 if time.monotonic() > deadline:
                     raise
@@ -370,6 +374,27 @@ class CellService:
             self._renewed_at = t0
             self.store.set_fence(name, self._token)
             return
+
+    def _dead_holder(self, name: str) -> str | None:
+        """The worker holding the cell's lease, if it is a process of this host that no
+        longer exists (``name@host:pid``, the pid gone): its lease need not be waited out.
+        ``None`` when it may live (another host, a live pid, a pid reused: then the lease
+        expires by itself)."""
+        holder = next((c.worker for c in self._ws.cells() if c.name == name), None)
+        if holder is None or holder == self.worker:
+            return None
+        _, _, where = holder.rpartition("@")
+        host, _, pid = where.rpartition(":")
+        if host != socket.gethostname() or not pid.isdigit() or int(pid) == os.getpid():
+            return None
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            log.warning("cell %s: its lease's holder %s is gone: taken over", name, holder)
+            return holder
+        except OSError:
+            return None
+        return None
 
     def _release_lease(self) -> None:
         try:

@@ -382,10 +382,13 @@ class JobStore(ABC):
         holds it. One worker per cell is what makes a stale claim safe to take over."""
 
     @abstractmethod
-    def acquire_cell(self, name: str, worker: str, lease_s: float) -> int:
+    def acquire_cell(
+        self, name: str, worker: str, lease_s: float, take_from: str | None = None
+    ) -> int:
         """Take the lease of cell ``name`` for ``worker`` (until ``lease_s`` from now, by the
         database's clock) and return its new fencing token (one more than the last):
-        ``CellHeldError`` while another worker's lease has not expired."""
+        ``CellHeldError`` while another worker's lease has not expired, unless that worker
+        is ``take_from`` (one the caller knows to be dead)."""
 
     @abstractmethod
     def renew_cell(

@@ -426,7 +426,9 @@ class SqlStore(JobStore):
                 (name, worker, state, job_id, t, t),
             )
 
-    def acquire_cell(self, name: str, worker: str, lease_s: float) -> int:
+    def acquire_cell(
+        self, name: str, worker: str, lease_s: float, take_from: str | None = None
+    ) -> int:
         t = now_ns()
         with self._write() as c:
             c.execute(
@@ -439,7 +441,7 @@ class SqlStore(JobStore):
                 f" FROM cells WHERE name = ?{self.ROW_LOCK}",
                 (name,),
             ).fetchone()
-            if live and holder != worker:
+            if live and holder not in (worker, take_from):
                 raise CellHeldError(
                     f"{self._name}: cell {name!r} has a worker already ({holder}, its lease"
                     f" renewed until {until})"

@@ -402,6 +402,8 @@ def test_a_cell_lease_is_one_workers_and_fences_its_writes(location: str, progra
         with pytest.raises(CellHeldError, match="cell 'left' has a worker already"):
             b.acquire_cell("left", "w2", lease_s=0.5)
         assert a.renew_cell("left", "w1", token, 0.5, "idle", None)
+        with pytest.raises(CellHeldError):  # taking over needs the holder's name
+            b.acquire_cell("left", "w2", lease_s=0.5, take_from="w9")
         job = new_job(a, program)
         assert a.claim("left", "w1") is not None
         a.set_fence("left", token)
@@ -416,7 +418,12 @@ def test_a_cell_lease_is_one_workers_and_fences_its_writes(location: str, progra
                 assert time.monotonic() < deadline, "the lease never expired"
                 time.sleep(0.05)
         assert taken == token + 1
+        dead = b.acquire_cell("left", "w3", lease_s=30, take_from="w2")  # w2 known dead
+        assert dead == token + 2
+        taken = b.acquire_cell("left", "w2", lease_s=30, take_from="w3")
+        assert taken == token + 3
         assert not a.renew_cell("left", "w1", token, 0.5, "idle", None)
+        assert not b.renew_cell("left", "w3", dead, 30, "idle", None)  # passed on again
         with pytest.raises(LeaseLostError, match="passed to another worker"):
             a.persist(LogLine(job_id=job.id, seq=2, message="too late"))
         assert a.last_seq(job.id) == 1
