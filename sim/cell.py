@@ -42,8 +42,10 @@ SIM_CAMERA_TIMEOUT_S = 10.0
 """The simulated camera renders each frame on the CPU the executor and its perception share
 (a real camera's frame is ready in milliseconds): on a busy machine a render can take
 seconds, which is the machine, not a lost camera."""
+DRIVER_LIVENESS_S = 1.0  # the UR driver's default liveness window (UrArmConfig.liveness_s)
 WATCHDOG_WALL_S = 2.0
-"""The watchdog period the cell config asks for, in the client's (wall) seconds: the
+"""The watchdog period the cell config asks for by default (``SimConfig.watchdog_wall_s``),
+in the client's (wall) seconds: the
 controller counts it in its own seconds, ``time_scale`` times as many, since the client
 feeds the watchdog at wall-clock rates. Far longer than a real cell's 0.1 s: the simulator
 usually shares its process (and the GIL) with the client on a shared machine, where the
@@ -198,8 +200,10 @@ class SimCell:
                 dashboard_port=self.ports["dashboard"],
                 primary_port=self.ports["primary"],
                 rtde_port=self.ports["rtde"],
-                watchdog_s=WATCHDOG_WALL_S * cfg.time_scale,
-                liveness_s=WATCHDOG_WALL_S,  # wall seconds, as long, for the same reason
+                watchdog_s=cfg.watchdog_wall_s * cfg.time_scale,
+                # wall seconds without a heartbeat: as long as the watchdog, and at least the
+                # driver's default
+                liveness_s=max(cfg.watchdog_wall_s, DRIVER_LIVENESS_S),
             ),
             tool=tool_config,
             camera=HttpCameraConfig(

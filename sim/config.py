@@ -62,6 +62,12 @@ class SimConfig(StrictModel):
     time_scale: Annotated[float, Field(gt=0, le=1000)] = Field(
         default=1.0, description="simulated seconds of motion per wall-clock second"
     )
+    watchdog_wall_s: Annotated[float, Field(gt=0, le=60)] = Field(
+        default=2.0,
+        description="the watchdog period the cell config asks for, in the client's (wall) "
+        "seconds: 2 s for a simulator sharing its client's process (SimCell's default); a "
+        "real cell's 0.1 s for 'sim serve' in a process of its own (--watchdog-s 0.1)",
+    )
     rtde_frequency_hz: Annotated[float, Field(gt=0, le=500)] = Field(
         default=500.0,
         description="the highest RTDE output rate a client may ask for (an e-Series: 500 Hz, "

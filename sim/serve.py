@@ -56,6 +56,13 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
         help="where to write the cell config that drives this cell (default: sim-cell.yaml)",
     )
     sp.add_argument(
+        "--watchdog-s",
+        type=float,
+        metavar="S",
+        help="the watchdog period the cell config asks for, in wall seconds (default 2: a "
+        "simulator sharing a loaded machine; 0.1: the real cell's)",
+    )
+    sp.add_argument(
         "--presses",
         action="store_true",
         help="print a JSON line per press with its peak force (the simulator's truth)",
@@ -73,6 +80,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         ("seed", args.seed),
         ("time_scale", args.time_scale),
         ("host", args.host),
+        ("watchdog_wall_s", getattr(args, "watchdog_s", None)),
     ):
         if value is not None:
             update[field] = value
