@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -176,11 +177,14 @@ def _programs(text: str) -> int:
     real, local = st._solve, st._solve_press_local
 
     def counting(
-        s: st._System, n: int, press: tuple[int, float, float, float] | None
+        s: st._System,
+        n: int,
+        press: tuple[int, float, float, float] | None,
+        holds: Sequence[tuple[int, float, float]] = (),
     ) -> st._Solution:
         nonlocal counted
         counted += 1
-        return real(s, n, press)
+        return real(s, n, press, holds)
 
     def counting_local(
         s: st._System, n: int, keep: np.ndarray, press: tuple[int, float, float, float]

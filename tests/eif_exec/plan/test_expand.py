@@ -138,10 +138,11 @@ def test_the_expanded_size_is_counted_before_expanding_and_bounded(
     write_plan("part.yaml", "version: 1\nbricks:\n" + "  - {type: 1x1, at: [0, 0, 1]}\n" * 3)
     main = write_plan(
         "main.yaml",
-        "version: 1\nbricks:\n  - repeat: 4\n    offset: [0, 0, 0]\n    items: [{include: part.yaml}]\n",
+        "version: 1\nbricks:\n  - repeat: 4\n    offset: [0, 0, 0]\n"
+        "    items: [{include: part.yaml}]\n",
     )
     assert len(resolve(load_plan_file(main), max_bricks=12).bricks) == 12
-    with pytest.raises(PlanError, match="expands to 12 bricks .* over the limit of 11$"):
+    with pytest.raises(PlanError, match=r"expands to 12 bricks .* over the limit of 11$"):
         resolve(load_plan_file(main), max_bricks=11)
 
 
