@@ -217,7 +217,11 @@ class WorkerCell:
         self, text: str, name: str, fmt: Format | None = None
     ) -> tuple[ResolvedPlan, Program]:
         rp = self.library.load(text, name, fmt)
-        return rp, compile_plan(rp, self.info.board, self.info.stock, self.info.view)
+        # the worker's press forces are the defaults' unless its cell config sets others: the
+        # worker checks a fleet job again when it claims it (CellService._compile)
+        return rp, compile_plan(
+            rp, self.info.board, self.info.stock, self.info.view, support_arm=False
+        )
 
     def submit(
         self,

@@ -106,7 +106,7 @@ class FleetDesk:
         """Load, check and compile against the plan's own poses (the worker that claims the
         job compiles it again against its cell's calibration)."""
         rp = self.library.load(text, name, fmt)
-        return rp, compile_plan(rp)
+        return rp, compile_plan(rp, support_arm=False)
 
     def submit(
         self,

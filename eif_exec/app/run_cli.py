@@ -25,12 +25,11 @@ from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import Event, FrameEvent, StepFinished
 from eif_exec.executor.calibration import job_calibration
-from eif_exec.executor.config import ExecutorConfig
+from eif_exec.executor.config import ExecutorConfig, stability_model
 from eif_exec.executor.service import recording_path, run_stored_job
 from eif_exec.plan.dump import dump_plan
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import read_plan_text
-from eif_exec.plan.stability import StabilityModel
 from eif_exec.sources import Format, detect_format, load_source
 from eif_exec.store.base import JobRecord
 from eif_exec.store.sqlite import SqliteStore
@@ -282,13 +281,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             view = cell_config.perception.peek_view()
             # no cell has a support arm yet: a press that needs a hold is rejected before
             # motion (eif-exec stability), as is a step after which the structure falls
-            motion = cell_config.executor.motion
             program = compile_plan(
                 rp, cell_config.board.pose, cell_config.stock.pose, view, support_arm=False,
-                stability=StabilityModel(
-                    press_force_n=motion.press_force_n,
-                    press_force_single_n=motion.press_force_single_n,
-                ),
+                stability=stability_model(cell_config.executor.motion),
             )  # fmt: skip
             options = {
                 "calibration_error_mm": args.calibration_error,

@@ -39,7 +39,7 @@ from eif_exec.core.errors import EifError, PlanError
 from eif_exec.core.geometry import Pose, wrap_deg
 from eif_exec.events import TRANSITIONS, Event, EventBus, FrameEvent, JobState, JobStateChanged
 from eif_exec.executor.cell import Cell
-from eif_exec.executor.config import ExecutorConfig
+from eif_exec.executor.config import ExecutorConfig, stability_model
 from eif_exec.executor.fence import FencedArm, fenced
 from eif_exec.executor.motion import target_pose
 from eif_exec.executor.outbox import Outbox
@@ -466,8 +466,17 @@ class CellService:
     ) -> tuple[ResolvedPlan, Program]:
         """Load, validate and compile a plan for this cell (``PlanError`` with positions)."""
         rp = self.loader(text, name, fmt)
+        return rp, self._compile(rp)
+
+    def _compile(self, rp: ResolvedPlan) -> Program:
+        """``rp`` for this cell: its calibration, its camera's view, every press analysed at
+        its press force (no cell has a support arm yet: a press that needs a hold below is
+        rejected, as ``eif-exec validate`` and ``run`` do)."""
         view = self.cell.perception.config.peek_view()
-        return rp, compile_plan(rp, self.cell.board, self.cell.stock, view)
+        return compile_plan(
+            rp, self.cell.board, self.cell.stock, view, support_arm=False,
+            stability=stability_model(self.executor.motion),
+        )  # fmt: skip
 
     def submit(
         self,
@@ -783,8 +792,7 @@ class CellService:
             # cell's): this cell's calibration decides where the steps go
             source = store.job_source(job_id)
             rp = loader(source.text, record.plan, source.format)
-            view = self.cell.perception.config.peek_view()
-            store.set_program(job_id, compile_plan(rp, self.cell.board, self.cell.stock, view))
+            store.set_program(job_id, self._compile(rp))
         if self.stage is not None:
             # a fresh stage for a new job; for a resumed one (after a restart, the simulated
             # world started over) the stage with the job's finished steps done

@@ -11,6 +11,7 @@ from typing import Annotated, Literal
 from pydantic import Field
 
 from eif_exec.core.loading import StrictModel
+from eif_exec.plan.stability import StabilityModel
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Policy = Literal["pause", "repress", "continue", "fail"]
@@ -151,4 +152,12 @@ class ExecutorConfig(StrictModel):
         default=True,
         description="publish every camera frame (the recording, the live view); off, a frame "
         "is encoded only for a defect",
+    )
+
+
+def stability_model(motion: MotionConfig) -> StabilityModel:
+    """The stability analysis's constants with this cell's press forces (the compiler
+    analyses every press at the force the cell presses with)."""
+    return StabilityModel(
+        press_force_n=motion.press_force_n, press_force_single_n=motion.press_force_single_n
     )

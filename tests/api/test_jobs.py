@@ -30,6 +30,22 @@ def test_every_example_plan_validates(server: Running) -> None:
     assert server.client.get("/api/v1/jobs").json()["total"] == 0  # a dry run stores nothing
 
 
+def test_a_press_that_needs_a_hold_is_refused_as_the_command_line_refuses_it(
+    server: Running,
+) -> None:
+    corbel = (
+        "version: 1\nbricks:\n  - {id: base, type: 1x4, at: [4, 4, 1]}\n"
+        "  - {id: over, type: 1x4, at: [4, 6, 2], grasp: end}\n"
+    )  # tests/eif_exec/plan/test_stability.py: the press at its far end pulls base's studs
+    for route in ("/api/v1/plans/validate", "/api/v1/jobs"):
+        r = server.client.post(
+            route, content=corbel.encode(), headers={"content-type": "application/yaml"}
+        )
+        assert r.status_code == 422, (route, r.text)
+        assert "needs support" in r.text
+    assert server.client.get("/api/v1/jobs").json()["total"] == 0
+
+
 def test_tower_end_to_end(server: Running) -> None:
     client = server.client
     job = submit(client, (PLANS / "tower.yaml").read_text())
