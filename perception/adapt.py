@@ -313,20 +313,30 @@ CALIBRATION_CHANGES = (
     ("scale 1.15, exposure x1.6, blur", 1.15, 1.6, 1.0, 1.5),
 )
 """(name, scale, exposure, gamma, blur sigma px): the changes of the training frames a
-threshold is calibrated on (the cell's look a little off: another exposure, height, focus)."""
+threshold is calibrated on (the cell's look a little off: another exposure, height, focus).
+A scale stands for another height only where the camera has no tool opening mask: it
+scales the tool with the scene, which a height change does not, and the mask no longer
+fits (readings of the frames scaled by 0.8 came out 9-11 px off at confidence 0.93-0.97
+on the simulated other cell: the scaled tool, not the model)."""
 
 
 def calibration_readings(
     frames: Sequence[CellFrame], perception: Perception
 ) -> list[tuple[float, float]]:
     """(confidence, error px) of every pair ``perception`` reads in ``frames`` under each of
-    ``CALIBRATION_CHANGES``: what ``perception.quality.calibrated_threshold`` is fitted on
-    (the frames trained on, never those the report measures)."""
+    ``CALIBRATION_CHANGES`` (those of another scale only without a tool opening mask):
+    what ``perception.quality.calibrated_threshold`` is fitted on (the frames trained on,
+    never those the report measures)."""
+    from perception.opening import has_opening
+
     out: list[tuple[float, float]] = []
     for f in frames:
         if f.truth is None:
             continue
+        tool = has_opening(perception.config, f.image.shape[:2])
         for _, s, gain, g, blur in CALIBRATION_CHANGES:
+            if tool and s != 1.0:
+                continue
             image, truth = _affine(f.image, f.truth, s) if s != 1.0 else (f.image, f.truth)
             image = _photometric(image, gain, g) if (gain, g) != (1.0, 1.0) else image
             if blur:

@@ -61,6 +61,11 @@ def _opening_file(config: CameraConfig, shape: tuple[int, int]) -> str | None:
     return str(SHIPPED_FILE) if shipped else None
 
 
+def has_opening(config: CameraConfig, shape: tuple[int, int]) -> bool:
+    """Whether frames of ``shape`` have a tool opening mask (``config.opening_mask``)."""
+    return _opening_file(config, shape) is not None
+
+
 def blocked_within(config: CameraConfig, shape: tuple[int, int], margin_px: int) -> Mask:
     """``blocked`` grown by ``margin_px`` more (``TOOL_MARGIN_PX`` where a mask's edge is
     read): a segmenter's mask at the tool's soft edge may end a few pixels short of, or

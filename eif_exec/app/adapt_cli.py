@@ -27,6 +27,7 @@ from eif_exec.core.errors import PerceptionError
 if TYPE_CHECKING:
     from perception.adapt import CellFrame
     from perception.camera import CameraConfig
+    from perception.segment.base import Image
 
 NO_TORCH = (
     "eif-exec adapt trains a model and needs torch: pip install the train extra: "
@@ -35,13 +36,16 @@ NO_TORCH = (
 DEFAULT_TRAIN = 4
 DEFAULT_STEPS = 150
 DEFAULT_RENDERED = 48
+OPENING_MAX_SHARE = 0.95
+"""A measured opening of more of the frame than this is no opening (everything changed)."""
+EVAL_FRAMES = 30
+"""Frames of the rendered recording ``--sim`` reports on."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", required=True, help="folder of the cell's camera frames")
+    p.add_argument("--frames", help="folder of the cell's camera frames")
     p.add_argument(
         "--labels",
-        required=True,
         help="folder of YOLO label files named like the frames (STEM.txt): segmentation "
         "polygons (0 x1 y1 x2 y2 ...) or pose keypoints (0 cx cy w h x1 y1 v1 x2 y2 v2: the "
         "target pair's two facing edge points)",
@@ -67,6 +71,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "renderer's aligned view is not forgotten; 0: the cell's frames only",
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--sim",
+        action="store_true",
+        help="the robot labels its own frames on the simulated camera (sim.adapt_sim: the "
+        "jog protocol at a known pair, labels from geometry) in --look; reported on a "
+        "rendered recording of that look (sim.experiments.new_look)",
+    )
+    p.add_argument(
+        "--look", default="other-cell", help="the simulated look of --sim (sim.eif_look.LOOKS)"
+    )
 
 
 def _with_model(config: CameraConfig, model: str | Path) -> CameraConfig:
@@ -85,6 +99,10 @@ def _split(
 ) -> tuple[list[CellFrame], list[CellFrame]]:
     from perception.adapt import load_cell_frames, training_sources
 
+    if args.sim:
+        return _sim_frames(args, config)
+    if not args.frames or not args.labels:
+        raise PerceptionError("adapt needs --frames DIR and --labels DIR (or --sim)")
     frames = load_cell_frames(args.frames, args.labels, config)
     if args.eval_frames:
         if not args.eval_labels:
@@ -99,36 +117,73 @@ def _split(
     return [f for f in frames if f.source in chosen], [f for f in frames if f.source not in chosen]
 
 
-def _opening(frames_dir: str, model: Path, config: CameraConfig, out: TextIO) -> Path | None:
-    """The tool's opening measured from every frame of ``frames_dir`` (labelled or not),
-    written beside ``model`` as ``M.opening.png`` for the camera config's ``opening_mask``;
-    None (and a line saying why) when it cannot be measured."""
+def _sim_frames(
+    args: argparse.Namespace, config: CameraConfig
+) -> tuple[list[CellFrame], list[CellFrame]]:
+    """``--sim``: the jog protocol's frames to train on, a rendered recording of the look
+    (seeds of its own, written under the model's name) to report on."""
+    from perception.adapt import load_cell_frames
+    from sim.adapt_sim import jog_frames
+    from sim.eif_look import LOOKS
+    from sim.experiments.new_look import write_recording
+
+    if args.look not in LOOKS:
+        raise PerceptionError(f"--look {args.look}: not one of {', '.join(LOOKS)}")
+    look = LOOKS[args.look]
+    root = args.out.with_suffix(".eval")
+    write_recording(root, EVAL_FRAMES, seed=args.seed + 1, look=look)
+    return jog_frames(config, look, args.seed), load_cell_frames(
+        root / "images", root / "labels", config
+    )
+
+
+def _opening(frames: list[Image], model: Path, out: TextIO) -> Path | None:
+    """The tool's opening measured from ``frames``, written beside ``model`` as
+    ``M.opening.png`` for the camera config's ``opening_mask``; None (and a line saying
+    why) when it cannot be measured."""
     import cv2
 
-    from perception.frames import conform
-    from perception.labels import IMAGE_SUFFIXES
     from perception.opening import measure_opening
-    from perception.pipeline import read_frame
 
-    intr = config.intrinsics
-    images = [
-        conform(read_frame(p), (intr.width, intr.height), config.frames)
-        for p in sorted(Path(frames_dir).iterdir())
-        if p.suffix.lower() in IMAGE_SUFFIXES
-    ]
+    images = list(frames)
     try:
         mask = measure_opening(images)
     except PerceptionError as exc:
         out.write(f"tool opening not measured: {exc}\n")
         return None
+    share = float(mask.mean())
+    if share > OPENING_MAX_SHARE:
+        out.write(
+            f"tool opening not measured: {share:.0%} of the frame changes across the frames "
+            "(the tool too: the LED level changed between them)\n"
+        )
+        return None
     path = model.with_suffix(".opening.png")
     cv2.imwrite(str(path), mask.astype("uint8") * 255)
-    share = float(mask.mean())
     out.write(
         f"tool opening measured from {len(images)} frames ({share:.0%} of the frame): "
         f"{path} (the camera config's opening_mask)\n"
     )
     return path
+
+
+def _all_frames(
+    args: argparse.Namespace, config: CameraConfig, train: list[CellFrame]
+) -> list[Image]:
+    """Every frame of ``--frames`` (labelled or not) at the config's size; with ``--sim``
+    the frames trained on."""
+    if args.sim:
+        return [f.image for f in train]
+    from perception.frames import conform
+    from perception.labels import IMAGE_SUFFIXES
+    from perception.pipeline import read_frame
+
+    intr = config.intrinsics
+    return [
+        conform(read_frame(p), (intr.width, intr.height), config.frames)
+        for p in sorted(Path(args.frames).iterdir())
+        if p.suffix.lower() in IMAGE_SUFFIXES
+    ]
 
 
 def adapt(args: argparse.Namespace, out: TextIO) -> int:
@@ -142,11 +197,19 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
     from perception.segment.onnx_model import default_model_path
 
     begin = time.perf_counter()
-    config = load_camera_config(args.config) if args.config else CameraConfig()
+    if args.config:
+        config = load_camera_config(args.config)
+    elif args.sim:
+        from sim.experiments.new_look import camera
+
+        config = camera()
+    else:
+        config = CameraConfig()
     base = Path(args.model or config.segmentation.model or default_model_path())
     if not base.is_file():
         raise PerceptionError(f"{base}: no such model")
     train, evaluate = _split(args, config)
+    mode = "robot-labels (sim)" if args.sim else "labels"
     fmt = train[0].label_format
     sources = sorted({f.source for f in train})
     out.write(
@@ -170,7 +233,7 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     metadata = {
-        "eif.adapt_mode": "labels",
+        "eif.adapt_mode": mode,
         "eif.adapted_from": sha256(base),
         "eif.label_format": fmt,
         "eif.train_sources": ",".join(sources),
@@ -186,7 +249,7 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
     after = read_frames(evaluate, after_p, str(args.out))
     out.write(f"after:  {after.line()}\n")
     extra = {
-        "mode": "labels",
+        "mode": mode,
         "base_model": str(base),
         "model": str(args.out),
         "label_format": fmt,
@@ -196,7 +259,7 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         "seconds": round(time.perf_counter() - begin, 1),
         "calibrated_min_confidence": round(threshold, 4),
     }
-    opening = _opening(args.frames, args.out, config, out)
+    opening = _opening(_all_frames(args, config, train), args.out, out)
     if opening is not None:
         extra["opening_mask"] = str(opening)
     json_path, png_path = write_report(

@@ -28,7 +28,7 @@ import numpy as np
 from perception.camera import CameraConfig
 from perception.pipeline import Perception
 from perception.train.data import MIN_RENDERED_KNOB_PX, peek_view
-from sim.eif_look import OTHER_CELL_LOOK, OTHER_CELL_PEEK_HEIGHT_MM
+from sim.eif_look import OTHER_CELL_LOOK, OTHER_CELL_PEEK_HEIGHT_MM, Look
 from sim.eif_render import render
 from sim.eif_scene import ToolView
 
@@ -55,9 +55,10 @@ def polygon_line(mask: np.ndarray, width: int, height: int) -> str | None:
 
 
 def write_recording(
-    out: str | Path, frames: int, seed: int = 0
+    out: str | Path, frames: int, seed: int = 0, look: Look = OTHER_CELL_LOOK
 ) -> list[tuple[str, tuple[float, float] | None]]:
-    """Render the recording into ``out`` (see the module); (name, true pair midpoint) each."""
+    """Render the recording into ``out`` (see the module) in ``look``; (name, true pair
+    midpoint) each."""
     root = Path(out)
     (root / "images").mkdir(parents=True, exist_ok=True)
     (root / "labels").mkdir(parents=True, exist_ok=True)
@@ -71,7 +72,7 @@ def write_recording(
             view.x_mm, view.y_mm, yaw_deg=view.yaw_deg, height_mm=OTHER_CELL_PEEK_HEIGHT_MM,
             exposure=view.exposure, seed=view.seed,
         )  # fmt: skip
-        frame = render(scene, view, cam, OTHER_CELL_LOOK)
+        frame = render(scene, view, cam, look)
         name = f"{i:04d}"
         cv2.imwrite(str(root / "images" / f"{name}.png"), frame.image)
         h, w = frame.image.shape[:2]

@@ -79,3 +79,24 @@ def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Pat
     assert out_model.with_suffix(".report.png").stat().st_size > 1000
     assert report["opening_mask"] == str(out_model.with_suffix(".opening.png"))
     assert "tool opening measured from 4 frames" in text
+
+
+def test_adapt_sim_trains_on_geometry_labels_and_reports_on_a_rendered_recording(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import eif_exec.app.adapt_cli as adapt_cli
+    import sim.adapt_sim as adapt_sim
+
+    monkeypatch.setattr(adapt_sim, "JOGS_MM", (0.0, 1.0))  # 4 jog frames, not 75
+    monkeypatch.setattr(adapt_sim, "HEIGHTS_MM", (0.0,))
+    monkeypatch.setattr(adapt_cli, "EVAL_FRAMES", 3)
+    out_model = tmp_path / "sim.onnx"
+    out = io.StringIO()
+    args = ["adapt", "--sim", "--out", str(out_model), "--steps", "10", "--rendered", "0"]
+    assert main(args, out) == 0
+    text = out.getvalue()
+    assert "4 frames of 4 source frames to train on (geometry labels), 3 frames" in text
+    assert OnnxKnobSegmenter(out_model).metadata["eif.adapt_mode"] == "robot-labels (sim)"
+    report = json.loads(out_model.with_suffix(".report.json").read_text())
+    assert report["after"]["frames"] == report["before"]["frames"]
+    assert (tmp_path / "sim.eval" / "labels").is_dir()
