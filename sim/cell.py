@@ -25,6 +25,7 @@ from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import load_plan_file
 from sim.camera_server import CameraServer
 from sim.config import SimConfig
+from sim.eif_look import LOOKS
 from sim.physics import PhysicsConfig
 from sim.populate import apply_progress, world_from_plan
 from sim.tool_modbus import ModbusToolServer
@@ -66,16 +67,20 @@ def world_for(config: SimConfig, plan: ResolvedPlan | None = None) -> World:
     if plan is None and config.plan is not None:
         plan = resolve(load_plan_file(config.plan))
     if plan is None:
-        return empty_world(config.physics, config.seed)
-    return world_from_plan(
-        plan,
-        calibration_error_mm=config.calibration_error_mm,
-        error_direction_deg=config.error_direction_deg,
-        calibration_z_mm=config.calibration_z_mm,
-        calibration_yaw_deg=config.calibration_yaw_deg,
-        physics=config.physics,
-        seed=config.seed,
-    )
+        world = empty_world(config.physics, config.seed)
+    else:
+        world = world_from_plan(
+            plan,
+            calibration_error_mm=config.calibration_error_mm,
+            error_direction_deg=config.error_direction_deg,
+            calibration_z_mm=config.calibration_z_mm,
+            calibration_yaw_deg=config.calibration_yaw_deg,
+            physics=config.physics,
+            seed=config.seed,
+        )
+    if config.look != "default":
+        world.look = LOOKS[config.look]
+    return world
 
 
 class SimCell:

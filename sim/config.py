@@ -85,6 +85,12 @@ class SimConfig(StrictModel):
     camera: CameraConfig = Field(
         default_factory=CameraConfig, description="the simulated endoscope and tool calibration"
     )
+    look: Literal["default", "other-cell"] = Field(
+        default="default",
+        description="how the camera's frames look (sim.eif_look.LOOKS): other-cell is a cell "
+        "the shipped model was not trained on (a dark bore, saturated plastic, the LED dots "
+        "standing out; give it camera.peek_height_mm 21, its nearer tool)",
+    )
     physics: PhysicsConfig = Field(default_factory=PhysicsConfig)
     programs_dir: str | None = Field(
         default=None,

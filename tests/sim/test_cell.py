@@ -102,3 +102,12 @@ def test_sim_serve_prints_its_ports_writes_a_cell_config_and_stops_on_sigterm(
         for stream in (proc.stdout, proc.stderr):
             if stream is not None:
                 stream.close()
+
+
+def test_a_sim_configs_look_is_the_worlds() -> None:
+    from sim.cell import world_for
+    from sim.config import SimConfig
+    from sim.eif_look import OTHER_CELL_LOOK
+
+    assert world_for(SimConfig()).look is None
+    assert world_for(SimConfig(look="other-cell")).look == OTHER_CELL_LOOK
