@@ -274,6 +274,24 @@ a free variable is looked up in the globals first)."""
 _BACKOFF = (
     "movel(pose_add(get_actual_tcp_pose(), p[0, 0, {backoff}, 0, 0, 0]), a={accel}, v={speed})"
 )
+
+
+_WATCHING = (
+    *_WATCH,
+    "    if eif_quiet >= floor({period} / get_steptime()):",
+    "      write_output_integer_register({result}, 3)",
+    "      " + _BACKOFF,
+    "      eif_why = 3",
+    "    elif read_input_integer_register({epoch}) != {id}:",
+    "      eif_why = 4",
+    "    end",
+    "    sync()",
+    "  end",
+)
+"""The body of a press's and a hold's watching loop, every control cycle: stale for the
+period, the reason 3 and a lift by ``backoff``; a revoked epoch, 4 (no motion)."""
+
+
 PRESS_LINES = (
     *GUARD_LINES,
     "  zero_ftsensor()",
@@ -299,16 +317,7 @@ PRESS_LINES = (
     "  end",
     "  write_output_integer_register({done}, {id})",
     "  while eif_why < 3:",
-    *_WATCH,
-    "    if eif_quiet >= floor({period} / get_steptime()):",
-    "      write_output_integer_register({result}, 3)",
-    "      " + _BACKOFF,
-    "      eif_why = 3",
-    "    elif read_input_integer_register({epoch}) != {id}:",
-    "      eif_why = 4",
-    "    end",
-    "    sync()",
-    "  end",
+    *_WATCHING,
 )
 """The press: after the guard, tare the F/T sensor (the press starts clear of contact) and
 descend straight down (base -z) with ``speedl`` one control cycle at a time, checking every
@@ -327,16 +336,7 @@ HOLD_LINES = (
     "  eif_quiet = 0",
     "  eif_why = 0",
     "  while eif_why == 0:",
-    *_WATCH,
-    "    if eif_quiet >= floor({period} / get_steptime()):",
-    "      write_output_integer_register({result}, 3)",
-    "      " + _BACKOFF,
-    "      eif_why = 3",
-    "    elif read_input_integer_register({epoch}) != {id}:",
-    "      eif_why = 4",
-    "    end",
-    "    sync()",
-    "  end",
+    *_WATCHING,
 )
 """The stop the driver sends in place of a press (its client stopped it first: the tool's
 load cell read the force before the controller's sensor did): ``stopl``, done = id, then
