@@ -204,3 +204,24 @@ def test_jog_needs_the_api_key_entered_in_the_dashboard(
         expect(tcp).not_to_have_text(before)
         assert page.evaluate("localStorage.getItem('eif.apiKey')") == "s3cret"
         assert d.errors == []
+
+
+def test_the_header_shows_the_pre_job_checks_and_what_to_do(
+    make_server: Callable[..., Running],
+) -> None:
+    from sim.ur.pendant import send
+
+    running = make_server(one_process=True)  # the simulator in reach of its pendant
+    assert running.state.sim is not None
+    port = running.state.sim.ports["pendant"]
+    with open_dashboard(running.url) as d:
+        checks = d.page.get_by_test_id("cell-checks")
+        expect(checks).to_have_text("ready")
+        try:
+            assert send("127.0.0.1", port, "local").startswith("ok")
+            expect(checks).to_contain_text("not ready: remote control", timeout=20_000)
+            expect(checks).to_contain_text("Remote Control")
+        finally:
+            send("127.0.0.1", port, "remote")
+        expect(checks).to_have_text("ready", timeout=20_000)
+        assert d.errors == []

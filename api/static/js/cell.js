@@ -1,5 +1,6 @@
 // The header's cell status (GET /cell): its name, simulated or not, each device connected or
-// not, idle or running. Other panels follow the same reading through onCell.
+// not, the pre-job checks (ready, or the first failing one with what the operator must do),
+// idle or running. Other panels follow the same reading through onCell.
 
 import { api } from "./api.js";
 import { $, el } from "./dom.js";
@@ -16,6 +17,21 @@ export function setCellOffline(message) {
   $("#cell").replaceChildren(el("span", { class: "dot off" }), el("span", { text: message }));
 }
 
+// The pre-job checks (docs/faults.md, "Before a job"): "ready", or "not ready" with the
+// failing checks' actions (every one in the title, the first in the text).
+function checksTag(checks) {
+  if (!Array.isArray(checks) || checks.length === 0) return null;
+  const failing = checks.filter((c) => !c.ok);
+  if (failing.length === 0) {
+    return el("span", { class: "tag", "data-testid": "cell-checks", title: `${checks.length} checks passed`, text: "ready" });
+  }
+  const lines = failing.map((c) => `${c.name}: ${c.detail}${c.action ? ` - ${c.action}` : ""}`);
+  return el("span", {
+    class: "tag bad", "data-testid": "cell-checks", title: lines.join("\n"),
+    text: `not ready: ${lines[0]}${failing.length > 1 ? ` (+${failing.length - 1} more)` : ""}`,
+  });
+}
+
 export async function refreshCell() {
   try {
     const cell = await api("/cell");
@@ -27,6 +43,7 @@ export async function refreshCell() {
       el("strong", { text: cell.name || "cell" }),
       cell.simulated ? el("span", { class: "tag", text: "simulated" }) : null,
       ...devices,
+      checksTag(cell.checks),
       cell.running_job ? el("span", { class: "tag run", text: `running ${shortId(cell.running_job)}` })
         : el("span", { class: "tag", text: "idle" }),
       cell.last_fault ? el("span", { class: "tag bad", title: String(cell.last_fault), text: "fault" }) : null,
