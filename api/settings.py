@@ -77,6 +77,11 @@ class Settings(BaseSettings):
     max_event_streams: Annotated[int, Field(ge=1, le=100_000)] = Field(
         default=200, description="open SSE streams (GET /jobs/{id}/events) in all; 503 past it"
     )
+    max_camera_streams: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        default=200,
+        description="open MJPEG streams (GET /cell/camera.mjpg) in all; 503 past it (each "
+        "frame is made once for all of them)",
+    )
     header_timeout_s: Annotated[float, Field(ge=0.1, le=600)] = Field(
         default=10.0, description="a request's headers must arrive within this (else 408, closed)"
     )

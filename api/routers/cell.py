@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import asyncio
 import time
-from collections.abc import AsyncIterator
-
-from starlette.concurrency import run_in_threadpool
 
 from api._fastapi import APIRouter, Response, StreamingResponse
 from api.convert import API, pose_out
 from api.deps import Guarded, ServiceDep, StateDep, app_cell, read
-from api.errors import AUTH, CONFLICT, INVALID, UNAVAILABLE
+from api.errors import AUTH, CONFLICT, INVALID, UNAVAILABLE, StreamsFullError
+from api.frame_feed import FrameFeed
 from api.overlay import annotate_jpeg
 from api.routers.calibration import cell_calibration
 from api.schemas import (
@@ -28,7 +25,6 @@ from api.schemas import (
     iso,
 )
 from api.state import ServiceState
-from drivers.errors import DeviceError
 from eif_exec.executor.cellservice import HEARTBEAT_S
 
 router = APIRouter(prefix=API, tags=["cell"])
@@ -161,24 +157,30 @@ def camera_jpg(service: ServiceDep) -> Response:
 )
 async def camera_mjpg(state: StateDep) -> StreamingResponse:
     app_cell(state)  # a 404 before the stream starts when this process has no cell
-    period = 1.0 / state.settings.mjpeg_fps
+    feed = _FEEDS.get(id(state))
+    if feed is None:
+        feed = _FEEDS[id(state)] = FrameFeed(1.0 / state.settings.mjpeg_fps)
+    limit = state.settings.max_camera_streams
+    if feed.viewers >= limit:
+        raise StreamsFullError(
+            f"{limit} camera streams are open (setting max_camera_streams): try again shortly"
+        )
 
-    async def parts() -> AsyncIterator[bytes]:
-        while not state.closing.is_set():
-            try:
-                jpeg, headers = await run_in_threadpool(_frame, app_cell(state))
-            except DeviceError:
-                return
-            head = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n"
-            head += "".join(f"{k}: {v}\r\n" for k, v in headers.items() if k.startswith("X-"))
-            yield head.encode("ascii") + b"\r\n" + jpeg + b"\r\n"
-            await asyncio.sleep(period)
+    def part() -> bytes:
+        jpeg, headers = _frame(app_cell(state))
+        head = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n"
+        head += "".join(f"{k}: {v}\r\n" for k, v in headers.items() if k.startswith("X-"))
+        return head.encode("ascii") + b"\r\n" + jpeg + b"\r\n"
 
     return StreamingResponse(
-        parts(),
+        feed.parts(part, state.closing),
         media_type=f"multipart/x-mixed-replace; boundary={BOUNDARY}",
         headers={"Cache-Control": "no-store"},
     )
+
+
+_FEEDS: dict[int, FrameFeed] = {}
+"""The MJPEG feed of each app (``id`` of its state): one frame made for all its viewers."""
 
 
 @router.post(
