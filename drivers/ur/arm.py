@@ -553,14 +553,24 @@ class UrArm(Arm):
     def _await_start(self, pid: int, seen: int) -> None:
         def started(state: ArmState) -> bool:
             if len(self.runtime_exceptions) > seen:
-                exc = self.runtime_exceptions[seen]
-                raise DeviceFault(self.name, f"controller refused program {pid}: {exc.text}")
+                return True  # refused: why is decided below
             self._check_safety(state)
             return state.done_register in (pid, -pid)
 
         self._wait(
             started, self.config.timeout_s, f"controller did not start program {pid}", beat=True
         )
+        if len(self.runtime_exceptions) > seen:
+            # a controller refuses a program when it is stopped: the first RTDE state after
+            # the refusal says so (a protective stop is then a ProtectiveStopError, which
+            # the recovery knows), else the refusal's own text
+            refused_at = time.monotonic()
+            state = self._wait(
+                lambda s: s.received_at > refused_at, self.config.timeout_s, "fresh RTDE data"
+            )
+            self._check_safety(state)
+            exc = self.runtime_exceptions[seen]
+            raise DeviceFault(self.name, f"controller refused program {pid}: {exc.text}")
 
     def _past_safeguard(self, timeout_s: float | None) -> ArmState:
         """The latest state once no safeguard stop holds the arm: a safeguard stop resets

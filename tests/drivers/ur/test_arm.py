@@ -181,6 +181,34 @@ def test_move_refused_while_not_running(cell: Cell) -> None:
         arm.move_linear(TARGET)
 
 
+def test_a_program_refused_in_a_protective_stop_is_a_protective_stop(
+    arm: UrArm, cell: Cell
+) -> None:
+    """The stop lands between the driver's last look at the state and its program: the
+    controller refuses the program, and the driver says why (a ProtectiveStopError, which
+    the recovery knows), not only that it was refused."""
+    from drivers.ur.script import guarded_move_program, pose_to_ur
+
+    arm.move_linear(TARGET)
+    stopped = threading.Event()
+
+    def stop() -> None:
+        cell.server.protective_stop()
+        stopped.set()
+
+    cell.loop.call_soon(stop)
+    assert stopped.wait(30.0)
+    target, regs = pose_to_ur(FAR), arm.registers
+    pid, seen = arm._send_program(  # as move_linear does, past its own look at the state
+        lambda i: guarded_move_program(i, target, 0.5, 0.05, regs), move=True
+    )
+    with pytest.raises(ProtectiveStopError, match="protective stop"):
+        arm._await_start(pid, seen)
+    assert len(arm.runtime_exceptions) > seen  # it was the controller's refusal
+    arm.unlock_protective_stop()
+    arm.move_linear(TARGET)
+
+
 def test_refused_program_is_a_device_fault(arm: UrArm, cell: Cell) -> None:
     # the driver never sends such a program; this exercises its refusal path
     pid, seen = arm._send_program(lambda i: 'popup("hello")\n', move=False)
