@@ -167,9 +167,10 @@ class UrServer:
             server = self._listeners.pop(service, None)
             if server is not None:
                 server.close()
-                await server.wait_closed()
             for writer in list(self._service_writers[service]):
                 writer.transport.abort()
+            if server is not None:  # (from 3.12 this waits for its connections: dropped first)
+                await server.wait_closed()
             self.controller.add_log(f"Service disabled: {service}")
         elif enabled and service in self.disabled_services:
             host, port, tracked = self._bound[service]
