@@ -27,7 +27,7 @@ export async function refreshDefects() {
   }
   if (state.selected !== id) return;
   const rows = r.items.map((d) => {
-    return el("tr", { class: `defect k-${d.kind}`, dataset: { defect: String(d.id), kind: d.kind } },
+    return el("tr", { class: `defect k-${d.kind}`, dataset: { defect: String(d.id), kind: d.kind, brick: d.brick } },
       el("td", {}, d.frame_url
         ? el("a", { href: d.frame_url, target: "_blank", rel: "noopener" },
           el("img", { src: d.frame_url, alt: `frame showing the ${d.kind} brick ${d.brick}`, loading: "lazy", class: "thumb" }))
