@@ -5,6 +5,10 @@ at least one ``camera.mjpg`` stream is open, and every stream sends the newest p
 camera, the perception overlay and the JPEG encoder work at the stream rate whatever the
 number of viewers, so watching does not take the executor's CPU (``docs/security.md``).
 A viewer that falls behind skips to the newest part rather than queueing old ones.
+
+``viewers`` counts the streams being sent: the feed is the ``api.streams.Counter`` of their
+``CountedStreamingResponse``, so a viewer who goes mid-send is counted out at once (and the
+producer stops with the last one).
 """
 
 from __future__ import annotations
@@ -60,27 +64,31 @@ class FrameFeed:
         finally:
             self._task = None
 
+    def open(self) -> None:
+        """A viewer's stream starts being sent."""
+        self.viewers += 1
+
+    def close(self) -> None:
+        """A viewer's stream ended, however it did."""
+        self.viewers -= 1
+
     def _newer(self, seen: int) -> Callable[[], bool]:
         return lambda: self.produced > seen or self._ended
 
     async def parts(self, source: Source, closing: Closing) -> AsyncIterator[bytes]:
         """The newest part each time one is made, until ``closing``, the camera is lost or
-        the client goes."""
-        self.viewers += 1
+        the client goes (counted by the response that sends them: ``open``, ``close``)."""
         if self._task is None:
             self._ended = False
             self._task = asyncio.get_running_loop().create_task(self._produce(source))
         seen = self.produced - 1 if self._part is not None else self.produced
-        try:
-            while not closing.is_set():
-                async with self._cond:
-                    try:
-                        await asyncio.wait_for(self._cond.wait_for(self._newer(seen)), WAIT_S)
-                    except TimeoutError:
-                        continue
-                    if self.produced <= seen or self._part is None:
-                        return  # ended
-                    part, seen = self._part, self.produced
-                yield part
-        finally:
-            self.viewers -= 1
+        while not closing.is_set():
+            async with self._cond:
+                try:
+                    await asyncio.wait_for(self._cond.wait_for(self._newer(seen)), WAIT_S)
+                except TimeoutError:
+                    continue
+                if self.produced <= seen or self._part is None:
+                    return  # ended
+                part, seen = self._part, self.produced
+            yield part

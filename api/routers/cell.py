@@ -25,6 +25,7 @@ from api.schemas import (
     iso,
 )
 from api.state import ServiceState
+from api.streams import CountedStreamingResponse
 from eif_exec.executor.cellservice import HEARTBEAT_S
 
 router = APIRouter(prefix=API, tags=["cell"])
@@ -172,8 +173,9 @@ async def camera_mjpg(state: StateDep) -> StreamingResponse:
         head += "".join(f"{k}: {v}\r\n" for k, v in headers.items() if k.startswith("X-"))
         return head.encode("ascii") + b"\r\n" + jpeg + b"\r\n"
 
-    return StreamingResponse(
+    return CountedStreamingResponse(
         feed.parts(part, state.closing),
+        feed,
         media_type=f"multipart/x-mixed-replace; boundary={BOUNDARY}",
         headers={"Cache-Control": "no-store"},
     )

@@ -29,6 +29,7 @@ from api.errors import (
 from api.plan_input import read_plan
 from api.routers._plan_body import PLAN_BODY, FormatQuery
 from api.schemas import ErrorOut, JobListOut, JobPublic, QueueMoveIn, QueueOut, StepListOut
+from api.streams import CountedStreamingResponse, OpenStreams
 from eif_exec.core.errors import PlanError
 from eif_exec.events import TERMINAL_STATES, Event, JobState, JobStateChanged
 from eif_exec.executor.service import recording_path
@@ -298,34 +299,29 @@ async def job_events(
 ) -> StreamingResponse:
     start = _resume_after(after, last_event_id)
     await read(state.store, state.store.get_job, job_id)
-    limit = state.settings.max_event_streams
-    if _OPEN_STREAMS.get(id(state), 0) >= limit:
-        raise StreamsFullError(
-            f"{limit} event streams are open (setting max_event_streams): try again shortly"
-        )
-    stream = _counted(state, _event_stream(state, job_id, start))
-    return StreamingResponse(
-        stream,
-        media_type="text/event-stream",
-        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
-    )
+    return _counted(state, _event_stream(state, job_id, start))
 
 
-_OPEN_STREAMS: dict[int, int] = {}
+_OPEN_STREAMS: dict[int, OpenStreams] = {}
 """Open SSE streams by app (``id`` of its state; the event loop is their one thread)."""
 
 
-async def _counted(state: StateDep, stream: AsyncIterator[bytes]) -> AsyncIterator[bytes]:
-    """``stream``, counted in ``_OPEN_STREAMS`` from now until it ends or the client goes."""
-    key = id(state)
-    _OPEN_STREAMS[key] = _OPEN_STREAMS.get(key, 0) + 1
-    try:
-        async for chunk in stream:
-            yield chunk
-    finally:
-        _OPEN_STREAMS[key] -= 1
-        if _OPEN_STREAMS[key] <= 0:
-            del _OPEN_STREAMS[key]
+def _counted(state: StateDep, stream: AsyncIterator[bytes]) -> StreamingResponse:
+    """``stream`` as an SSE response counted in ``_OPEN_STREAMS`` while it is being sent
+    (``api/streams.py``: counted out at once however it ends, the client gone mid-send
+    too); a 503 naming ``max_event_streams`` past it."""
+    count = _OPEN_STREAMS.setdefault(id(state), OpenStreams())
+    limit = state.settings.max_event_streams
+    if count.count >= limit:
+        raise StreamsFullError(
+            f"{limit} event streams are open (setting max_event_streams): try again shortly"
+        )
+    return CountedStreamingResponse(
+        stream,
+        count,
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
 
 
 async def _event_stream(state: StateDep, job_id: str, after: int) -> AsyncIterator[bytes]:
