@@ -34,6 +34,18 @@ bricks:
 """
 """Three bricks spread over the board, one turned: enough peeks to learn a shift and a yaw."""
 
+AMPLIFIER = """\
+version: 1
+bricks:
+  - repeat: 10000
+    offset: [0, 0, 0]
+    items:
+      - repeat: 100
+        offset: [0, 0, 0]
+        items: [{type: 1x1, at: [0, 0, 1]}]
+"""
+"""130 bytes that expand to a million bricks (10,000 repeats of 100): the plan amplifier."""
+
 
 @dataclass
 class ForceWorld(World):

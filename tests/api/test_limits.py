@@ -8,20 +8,11 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+from ..conftest import AMPLIFIER
 from .support import PLANS, TWO_BRICKS, YAML, Running, submit, wait_state
 
 VALIDATE = "/api/v1/plans/validate"
 JSON = {"content-type": "application/json"}
-AMPLIFIER = """\
-version: 1
-bricks:
-  - repeat: 10000
-    offset: [0, 0, 0]
-    items:
-      - repeat: 100
-        offset: [0, 0, 0]
-        items: [{type: 1x1, at: [0, 0, 1]}]
-"""
 
 
 def test_a_plan_expanding_past_max_bricks_is_refused_naming_the_setting(server: Running) -> None:

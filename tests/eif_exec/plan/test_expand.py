@@ -11,7 +11,7 @@ from eif_exec.core.errors import PlanError, SourcePos
 from eif_exec.plan.expand import no_includes, resolve
 from eif_exec.plan.loader import load_plan_file, parse_plan
 
-from ...conftest import resolve_text
+from ...conftest import AMPLIFIER, resolve_text
 
 WritePlan = Callable[[str, str], Path]
 
@@ -110,18 +110,6 @@ def test_untrusted_plans_can_refuse_includes() -> None:
     loaded = parse_plan("version: 1\nbricks: [{include: /etc/passwd}]\n", "upload.yaml")
     with pytest.raises(PlanError, match=r"upload\.yaml:2:10: include '/etc/passwd': includes are"):
         resolve(loaded, no_includes)
-
-
-AMPLIFIER = """\
-version: 1
-bricks:
-  - repeat: 10000
-    offset: [0, 0, 0]
-    items:
-      - repeat: 100
-        offset: [0, 0, 0]
-        items: [{type: 1x1, at: [0, 0, 1]}]
-"""
 
 
 def test_the_expanded_size_is_counted_before_expanding_and_bounded(
