@@ -180,14 +180,30 @@ class DefectListOut(_Out):
 # -- plans -------------------------------------------------------------------------------------
 
 
+class BrickLoad(_Out):
+    """One brick's press as the cell makes it (``Step.load``, ``docs/stability.md``)."""
+
+    brick: str
+    load: float = Field(
+        description="the highest stud clutch load while the brick is pressed, as a share of "
+        "the stud capacity (0 to 1; with the support arm's hold where it needs one)"
+    )
+    needs_support: bool = Field(description="the press needs the support arm's hold below")
+
+
 class ValidateOut(_Out):
-    """A plan that compiles: its name and the program's size."""
+    """A plan that compiles: its name, the program's size and each brick's load."""
 
     ok: Literal[True] = True
     plan: str
     bricks: int
     steps: int
     travel_mm: float
+    loads: list[BrickLoad] = Field(
+        default_factory=list,
+        description="each brick placed, in build order: its stud load and whether its press "
+        "needs a hold (empty for a disassembly)",
+    )
 
 
 # -- the cell ----------------------------------------------------------------------------------

@@ -33,7 +33,7 @@ from eif_exec.core.view import SHIPPED_VIEW, PeekView
 from eif_exec.plan.checks import Site, check_assembly, check_disassembly, single_knob_side
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
 from eif_exec.plan.model import Stock
-from eif_exec.plan.stability import StabilityModel, safer_order, support_issues
+from eif_exec.plan.stability import StabilityModel, StepStability, safer_order, support_issues
 from eif_exec.program import PeekKind, Program, RobotPose, Step, StepKind, Target
 
 
@@ -184,6 +184,7 @@ def _compile(
 ) -> Program:
     sites, slots = layout(rp, view)
     holds: dict[int, tuple[int, int, int]] = {}
+    loads: dict[int, tuple[float, bool]] = {}
     if support_arm is not None:
         issues, rows = support_issues(rp, sites, support_arm, stability)
         if issues and not support_arm and rp.order == "auto" and rp.mode == "assemble":
@@ -197,11 +198,14 @@ def _compile(
             raise PlanError(issues)
         if rp.mode == "assemble":  # with a support arm: where it holds for each press
             holds = {i: r.hold for i, r in enumerate(rows) if r.needs_support and r.hold}
+            loads = {i: _as_built(r) for i, r in enumerate(rows)}
     board, stock = _Frame("board", board_pose), _Frame("stock", stock_pose)
     steps: list[Step] = []
     for i, (site, slot) in enumerate(zip(sites, slots, strict=True)):
         if rp.mode == "assemble":
-            steps.extend(_assembly_steps(site, slot, board, stock, len(steps), holds.get(i)))
+            steps.extend(
+                _assembly_steps(site, slot, board, stock, len(steps), holds.get(i), loads.get(i))
+            )
         else:
             steps.extend(_disassembly_steps(site, slot, board, stock, len(steps)))
     return Program(
@@ -215,6 +219,13 @@ def _compile(
         travel_mm=round(_travel_mm(steps), 1),
         steps=tuple(steps),
     )
+
+
+def _as_built(r: StepStability) -> tuple[float, bool]:
+    """A step's stud load as the cell presses it (the held load where a hold is needed:
+    the compiler rejects a press over capacity), rounded; and whether it needs the hold."""
+    load = r.held_load if r.needs_support else r.max_load
+    return (round(load, 4) if load is not None and math.isfinite(load) else 0.0), r.needs_support
 
 
 def auto_order(bricks: Sequence[PlacedBrick], *, top_down: bool) -> list[PlacedBrick]:
@@ -484,11 +495,12 @@ def _stepper(b: PlacedBrick, first: int) -> Callable[..., Step]:
         relation: PeekKind | None = None,
         spacing: int = 1,
         hold: Target | None = None,
+        load: tuple[float, bool] | None = None,
     ) -> Step:
         return Step(
             f"{b.id}/{name or kind}", next(index), kind, b.id, b.type.name, at, b.rot, target,
             key or site, apply_offset, slot, inspect, reflection, knobs, relation, spacing,
-            hold,
+            hold, *(load or (None, False)),
         )  # fmt: skip
 
     return step
@@ -519,9 +531,11 @@ def _assembly_steps(
     stock: _Frame,
     n: int,
     hold: tuple[int, int, int] | None = None,
+    load: tuple[float, bool] | None = None,
 ) -> list[Step]:
     """``hold`` (a stud x, y and the layer of the brick there): the support arm holds under
-    it through the place (the place step's ``hold``)."""
+    it through the place (the place step's ``hold``); ``load``: the place's stud load and
+    whether it needs the hold (``Step.load``)."""
     b, k = site.brick, site.grasp_pair
     peek_cells = list(site.peek_cells)
     step = _stepper(b, n)
@@ -558,7 +572,7 @@ def _assembly_steps(
     under = None if hold is None else board.target([hold[:2]], _layer_top(hold[2] - 1), 0.0)
     steps += [
         step("pick", pick, slot=slot.id, knobs=engaged),
-        step("place", place, apply_offset=_site_key(b), knobs=engaged, hold=under),
+        step("place", place, apply_offset=_site_key(b), knobs=engaged, hold=under, load=load),
     ]
     if b.inspect != "none":
         full = b.inspect == "full"

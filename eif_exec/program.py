@@ -74,7 +74,11 @@ class Step:
     ``hold`` (a place whose press needs a hold below, for a cell with a support arm:
     ``compile_plan(support_arm=True)``): where the support arm's pusher holds from below
     while the brick is pressed, released after: the centre of a stud of the brick under the
-    pressed one, at that brick's underside (no executor drives a support arm yet).
+    pressed one, at that brick's underside (``executor.support`` drives the support arm).
+    ``load`` and ``needs_support`` (a place of an assembly, when the compiler analysed its
+    stability: ``eif-exec compile``/``validate``/``run`` and the service's compiles): the
+    highest stud load of the structure while the brick is pressed, as a share of the stud
+    capacity (with the hold where there is one: 0 to 1), and whether its press needs the hold.
     """
 
     id: str
@@ -94,6 +98,8 @@ class Step:
     relation: PeekKind | None = None
     spacing: Annotated[int, Field(ge=1)] = 1
     hold: Target | None = None
+    load: float | None = None
+    needs_support: bool = False
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,29 @@ def test_a_press_that_needs_a_hold_is_refused_as_the_command_line_refuses_it(
     assert server.client.get("/api/v1/jobs").json()["total"] == 0
 
 
+def test_validate_and_the_program_give_each_bricks_load(server: Running) -> None:
+    # a 2x4 two studs over a 2x4, pressed at its far end: 87 % of the stud capacity
+    # (tests/eif_exec/plan/test_stability.py); the one under it stands on the plate: 0
+    plan = (
+        "version: 1\nbricks:\n  - {id: base, type: 2x4, at: [4, 4, 1]}\n"
+        "  - {id: over, type: 2x4, at: [4, 6, 2], grasp: end}\n"
+    )
+    yaml = {"content-type": "application/yaml"}
+    r = server.client.post("/api/v1/plans/validate", content=plan.encode(), headers=yaml)
+    assert r.status_code == 200, r.text
+    loads = r.json()["loads"]
+    assert [row["brick"] for row in loads] == ["base", "over"]
+    assert loads[0] == {"brick": "base", "load": 0.0, "needs_support": False}
+    assert 0.8 < loads[1]["load"] < 0.95
+    assert loads[1]["needs_support"] is False
+    job = submit(server.client, plan)
+    program = server.client.get(f"/api/v1/jobs/{job['id']}/program").json()
+    places = {s["brick"]: s for s in program["steps"] if s["kind"] == "place"}
+    assert places["over"]["load"] == loads[1]["load"]
+    assert places["over"]["needs_support"] is False
+    assert {s["load"] for s in program["steps"] if s["kind"] != "place"} == {None}
+
+
 def test_tower_end_to_end(server: Running) -> None:
     client = server.client
     job = submit(client, (PLANS / "tower.yaml").read_text())
