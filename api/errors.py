@@ -6,6 +6,7 @@
 ``PlanError`` (plans, request parameters)                    422
 ``NotFoundError`` (``JobNotFoundError``, ``DefectNotFoundError``) 404
 ``IllegalTransitionError``, ``NotQueuedError``, ``CellBusyError`` 409
+``NotFinishedError`` (deleting a job that has not finished)    409
 ``CalibrateError`` (a calibration the cell cannot take)        409
 ``BodyTooLargeError``                                         413
 ``QueueFullError`` (``max_queued_jobs``)                       429
@@ -33,6 +34,7 @@ from eif_exec.core.errors import EifError, PerceptionError, PlanError
 from eif_exec.executor.cellservice import CellBusyError
 from eif_exec.store.base import (
     IllegalTransitionError,
+    NotFinishedError,
     NotFoundError,
     NotQueuedError,
     StoreBusyError,
@@ -53,6 +55,10 @@ class StreamsFullError(EifError):
     """``max_event_streams`` SSE streams are open: another waits until one closes."""
 
 
+class NoRecordingError(NotFoundError):
+    """A job has no recording (or no video of one) to serve: the message says why."""
+
+
 class DiskBudgetError(EifError):
     """The data folder's disk has less free space than ``min_free_disk_mb``: new jobs are
     refused before the disk is full (a running job's events and recording go on)."""
@@ -65,6 +71,7 @@ STATUS: tuple[tuple[type[EifError], int], ...] = (
     (NotFoundError, 404),
     (IllegalTransitionError, 409),
     (NotQueuedError, 409),
+    (NotFinishedError, 409),
     (CellBusyError, 409),
     (CalibrateError, 409),
     (BodyTooLargeError, 413),
@@ -110,7 +117,7 @@ def error_body(exc: EifError) -> dict[str, Any]:
         return InvalidOut(detail=detail, errors=issues).model_dump()
     if isinstance(exc, IllegalTransitionError):
         return StateErrorOut(detail=str(exc), state=exc.current).model_dump()
-    if isinstance(exc, NotQueuedError):
+    if isinstance(exc, NotQueuedError | NotFinishedError):
         return StateErrorOut(detail=str(exc), state=exc.state).model_dump()
     if isinstance(exc, CellBusyError):
         return StateErrorOut(detail=str(exc), state="running").model_dump()

@@ -116,6 +116,14 @@ class NotQueuedError(StoreError):
         self.job_id, self.state = job_id, state
 
 
+class NotFinishedError(StoreError):
+    """A deletion of a job that is not finished (completed, failed or cancelled)."""
+
+    def __init__(self, job_id: str, state: str) -> None:
+        super().__init__(f"job {job_id} is {state}: only a finished job can be deleted")
+        self.job_id, self.state = job_id, state
+
+
 class SchemaVersionError(StoreError):
     """The database was written by a different (newer) version of eif-exec."""
 
@@ -159,6 +167,8 @@ class JobRecord:
     """The cell the job was submitted for (``None``: any cell may run it)."""
     worker: str | None = None
     """The worker that claimed the job (``claim``), ``None`` until one did."""
+    priority: int = 0
+    """Higher runs first; a job joins the queue after those of its priority or higher."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,6 +234,50 @@ class DefectRecord:
     has_frame: bool
 
 
+@dataclass(frozen=True, slots=True)
+class AuditRecord:
+    """One state change asked of the API: who (the key's name, ``None`` without keys; its
+    role), what (method and path), the answer's status, when, and from which address."""
+
+    t_ns: int
+    key_name: str | None
+    role: str
+    method: str
+    path: str
+    status: int
+    client: str | None
+
+
+DeliveryState = Literal["pending", "delivered", "failed"]
+
+
+@dataclass(frozen=True, slots=True)
+class DeliveryRecord:
+    """One notification of one event to one target (a webhook URL, or an Apprise target
+    named without its secrets): ``pending`` while it is being tried, then ``delivered`` or
+    ``failed`` (every attempt failed); ``status`` is the last HTTP answer, ``error`` the
+    last failure's reason."""
+
+    id: str
+    target: str
+    topic: str
+    job_id: str
+    seq: int
+    state: DeliveryState
+    attempts: int
+    status: int | None
+    error: str | None
+    created_ns: int
+    updated_ns: int
+
+
+class FinishedJob(NamedTuple):
+    """A finished job, for the retention: its id and when it finished."""
+
+    id: str
+    finished_ns: int
+
+
 class ResumePoint(NamedTuple):
     """Where a job picks up: the next step's index and the site offsets recorded so far."""
 
@@ -255,7 +309,6 @@ class JobStore(ABC):
 
     # -- jobs and the queue --------------------------------------------------------------
 
-    @abstractmethod
     def create_job(
         self,
         *,
@@ -266,11 +319,36 @@ class JobStore(ABC):
         cell: str | None = None,
         plan_name: str | None = None,
         for_cell: str | None = None,
+        priority: int = 0,
     ) -> JobRecord:
-        """A new ``queued`` job at the end of the queue. ``steps_total`` and ``bricks_total``
-        come from ``program``; ``plan_name`` defaults to ``program.plan``; ``options`` must
-        be JSON-serialisable (``StoreError`` if not); ``for_cell``: only that cell's worker
-        may claim it (``None``: any). No event is appended."""
+        """One new job (``create_jobs`` with one copy)."""
+        return self.create_jobs(
+            program=program, source_text=source_text, source_format=source_format,
+            options=options, cell=cell, plan_name=plan_name, for_cell=for_cell,
+            priority=priority,
+        )[0]  # fmt: skip
+
+    @abstractmethod
+    def create_jobs(
+        self,
+        *,
+        program: Program,
+        source_text: str,
+        source_format: SourceFormat,
+        options: Mapping[str, Any] | None = None,
+        cell: str | None = None,
+        plan_name: str | None = None,
+        for_cell: str | None = None,
+        priority: int = 0,
+        copies: int = 1,
+    ) -> list[JobRecord]:
+        """``copies`` new ``queued`` jobs of one plan, in one transaction, one after the
+        other in the queue after every queued job of ``priority`` or higher (before those
+        of lower priority: higher runs first, equal priorities in submission order).
+        ``steps_total`` and ``bricks_total`` come from ``program``; ``plan_name`` defaults
+        to ``program.plan``; ``options`` must be JSON-serialisable (``StoreError`` if not);
+        ``for_cell``: only that cell's worker may claim it (``None``: any). No event is
+        appended. ``ValueError`` for fewer than one copy."""
 
     @abstractmethod
     def get_job(self, job_id: str) -> JobRecord:
@@ -316,6 +394,17 @@ class JobStore(ABC):
         """Delete a job that never ran (state ``queued``) with all it holds; the jobs
         behind it move up. ``NotQueuedError`` in any other state (cancel those instead) and
         for a job a worker has claimed (it is starting)."""
+
+    @abstractmethod
+    def delete_job(self, job_id: str) -> None:
+        """Delete a finished job (completed, failed or cancelled) with its events, steps,
+        offsets and defects (``NotFinishedError`` in any other state): the files kept beside
+        the store (its recording) are the caller's to remove."""
+
+    @abstractmethod
+    def finished_jobs(self, before_ns: int | None = None, limit: int = 1000) -> list[FinishedJob]:
+        """Finished jobs, the longest finished first, only those finished before
+        ``before_ns`` if given (the retention)."""
 
     @abstractmethod
     def set_option(self, job_id: str, key: str, value: str | float | bool | None) -> None:
@@ -487,6 +576,44 @@ class JobStore(ABC):
     def defect_frame(self, defect_id: str) -> bytes | None:
         """The JPEG the defect was seen in, ``None`` if it came without one
         (``DefectNotFoundError`` if there is no such defect)."""
+
+    # -- the audit log and the notification deliveries ------------------------------------
+
+    @abstractmethod
+    def add_audit(self, record: AuditRecord) -> None:
+        """Append one entry to the audit log."""
+
+    @abstractmethod
+    def audit(self, limit: int = 100, offset: int = 0) -> list[AuditRecord]:
+        """The audit log, newest first."""
+
+    @abstractmethod
+    def add_delivery(self, target: str, topic: str, job_id: str, seq: int) -> str | None:
+        """A new ``pending`` delivery of event ``seq`` of ``job_id`` to ``target``; its id,
+        or ``None`` if that event was already given to that target (by another API process
+        on the same store: that one delivers it)."""
+
+    @abstractmethod
+    def update_delivery(
+        self,
+        delivery_id: str,
+        state: DeliveryState,
+        attempts: int,
+        status: int | None,
+        error: str | None,
+    ) -> None:
+        """Record an attempt's outcome (``NotFoundError`` for an unknown delivery)."""
+
+    @abstractmethod
+    def deliveries(
+        self, limit: int = 100, offset: int = 0, state: DeliveryState | None = None
+    ) -> list[DeliveryRecord]:
+        """The deliveries, newest first, only those in ``state`` if given."""
+
+    @abstractmethod
+    def prune_logs(self, before_ns: int) -> int:
+        """Delete the audit entries and the finished deliveries older than ``before_ns`` (the
+        retention); how many rows went."""
 
     # -- metrics and lifecycle -------------------------------------------------------------
 

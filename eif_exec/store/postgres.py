@@ -51,7 +51,7 @@ from eif_exec.store.sql import Cursor, SqlStore, sql_file
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 APPLICATION = "eif-exec"
 EVENTS_CHANNEL = "eif_events"
 QUEUE_CHANNEL = "eif_queue"

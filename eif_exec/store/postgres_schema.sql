@@ -1,4 +1,4 @@
--- The PostgreSQL job store's schema at version 2 (eif_schema.version, SCHEMA_VERSION in
+-- The PostgreSQL job store's schema at version 3 (eif_schema.version, SCHEMA_VERSION in
 -- postgres.py), run once, in one transaction, to create a new store. The tables are those
 -- of schema.sql (SQLite's, at its version 2) with PostgreSQL's types: docs/store.md.
 --
@@ -36,6 +36,7 @@ CREATE TABLE jobs (
     for_cell        TEXT,
     worker          TEXT,
     control         TEXT CHECK (control IN ('pause', 'resume', 'cancel')),
+    priority        INTEGER NOT NULL DEFAULT 0,
     ord             BIGSERIAL,
     CHECK ((state = 'queued') = (queue_pos IS NOT NULL))
 );
@@ -126,3 +127,31 @@ CREATE TABLE cells (
     lease_until_ns BIGINT NOT NULL DEFAULT 0,
     token        BIGINT NOT NULL DEFAULT 0
 );
+
+CREATE TABLE audit (
+    t_ns     BIGINT NOT NULL,
+    key_name TEXT,
+    role     TEXT NOT NULL,
+    method   TEXT NOT NULL,
+    path     TEXT NOT NULL,
+    status   INTEGER NOT NULL,
+    client   TEXT,
+    ord      BIGSERIAL
+);
+CREATE INDEX audit_by_time ON audit (t_ns);
+CREATE TABLE deliveries (
+    id         TEXT PRIMARY KEY,
+    target     TEXT NOT NULL,
+    topic      TEXT NOT NULL,
+    job_id     TEXT NOT NULL,
+    seq        BIGINT NOT NULL,
+    outcome    TEXT NOT NULL CHECK (outcome IN ('pending', 'delivered', 'failed')),
+    attempts   INTEGER NOT NULL DEFAULT 0,
+    status     INTEGER,
+    error      TEXT,
+    created_ns BIGINT NOT NULL,
+    updated_ns BIGINT NOT NULL,
+    ord        BIGSERIAL,
+    UNIQUE (target, topic, job_id, seq)
+);
+CREATE INDEX deliveries_by_time ON deliveries (created_ns)

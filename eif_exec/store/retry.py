@@ -33,7 +33,7 @@ LOG_EVERY_S = 10.0
 
 IDEMPOTENT = frozenset({
     "cell_seen", "mark_interrupted", "set_program", "claim", "ping", "renew_cell",
-    "rescue_orphans", "set_option",
+    "rescue_orphans", "set_option", "update_delivery", "prune_logs",
 })  # fmt: skip
 """Writes that give the same store when run twice (besides every read)."""
 
@@ -41,7 +41,7 @@ READS = frozenset({
     "get_job", "job_source", "job_program", "job_program_text", "list_jobs", "queue",
     "events", "last_seq",
     "resume_point", "steps", "defects", "defect", "defect_frame", "count_jobs_by_state",
-    "totals", "cells", "count_jobs",
+    "totals", "cells", "count_jobs", "finished_jobs", "audit", "deliveries",
 })  # fmt: skip
 
 

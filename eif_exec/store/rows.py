@@ -14,11 +14,15 @@ from eif_exec.store.base import DefectRecord, JobRecord, StepRecord
 JOB_COLUMNS = (
     "id, state, plan, source_format, cell, options_json, created_ns, updated_ns, started_ns,"
     " finished_ns, queue_pos, steps_total, bricks_total, bricks_done, cursor, current_step,"
-    " reason, error, servo_iterations, defects_json, for_cell, worker"
+    " reason, error, servo_iterations, defects_json, for_cell, worker, priority"
 )
 STEP_COLUMNS = (
     "job_id, seq, step_id, step_index, kind, brick, ok, iterations, duration_s, offset_json,"
     " site, site_offset_json, measured_json, error, started_ns, finished_ns"
+)
+AUDIT_COLUMNS = "t_ns, key_name, role, method, path, status, client"
+DELIVERY_COLUMNS = (
+    "id, target, topic, job_id, seq, outcome, attempts, status, error, created_ns, updated_ns"
 )
 DEFECT_COLUMNS = (
     "id, job_id, seq, t_ns, kind, brick, step_id, values_json, action, message, plan, has_frame"
@@ -44,7 +48,7 @@ def job_record(r: Sequence[Any]) -> JobRecord:
         finished_ns=r[9], queue_position=r[10], steps_total=r[11], bricks_total=r[12],
         bricks_done=r[13], cursor=r[14], current_step=r[15], reason=r[16],
         error=r[17], servo_iterations=r[18], defects=json.loads(r[19]), for_cell=r[20],
-        worker=r[21],
+        worker=r[21], priority=r[22],
     )  # fmt: skip
 
 

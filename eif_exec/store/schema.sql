@@ -1,5 +1,5 @@
--- The job store's schema at version 2 (PRAGMA user_version, SCHEMA_VERSION in sqlite.py),
--- run once to create a new store (migrate_2.sql takes a version 1 store there).
+-- The job store's schema at version 4 (PRAGMA user_version, SCHEMA_VERSION in sqlite.py),
+-- run once to create a new store (migrate_N.sql takes a version N - 1 store to N).
 -- docs/store.md describes the tables.
 --
 -- sqlite.py splits this file on every semicolon and runs the pieces in its BEGIN IMMEDIATE
@@ -32,6 +32,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     for_cell        TEXT,
     worker          TEXT,
     control         TEXT CHECK (control IN ('pause', 'resume', 'cancel')),
+    priority        INTEGER NOT NULL DEFAULT 0,
     CHECK ((state = 'queued') = (queue_pos IS NOT NULL))
 );
 CREATE INDEX IF NOT EXISTS jobs_by_created ON jobs (created_ns);
@@ -122,4 +123,31 @@ CREATE TABLE IF NOT EXISTS cells (
     last_seen_ns INTEGER NOT NULL,
     lease_until_ns INTEGER NOT NULL DEFAULT 0,
     token        INTEGER NOT NULL DEFAULT 0
-)
+);
+
+-- the audit log and the notification deliveries (version 4)
+CREATE TABLE IF NOT EXISTS audit (
+    t_ns     INTEGER NOT NULL,
+    key_name TEXT,
+    role     TEXT NOT NULL,
+    method   TEXT NOT NULL,
+    path     TEXT NOT NULL,
+    status   INTEGER NOT NULL,
+    client   TEXT
+);
+CREATE INDEX IF NOT EXISTS audit_by_time ON audit (t_ns);
+CREATE TABLE IF NOT EXISTS deliveries (
+    id         TEXT PRIMARY KEY,
+    target     TEXT NOT NULL,
+    topic      TEXT NOT NULL,
+    job_id     TEXT NOT NULL,
+    seq        INTEGER NOT NULL,
+    outcome    TEXT NOT NULL CHECK (outcome IN ('pending', 'delivered', 'failed')),
+    attempts   INTEGER NOT NULL DEFAULT 0,
+    status     INTEGER,
+    error      TEXT,
+    created_ns INTEGER NOT NULL,
+    updated_ns INTEGER NOT NULL,
+    UNIQUE (target, topic, job_id, seq)
+);
+CREATE INDEX IF NOT EXISTS deliveries_by_time ON deliveries (created_ns)

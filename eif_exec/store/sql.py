@@ -38,16 +38,22 @@ from eif_exec.events import (
 from eif_exec.program import Program, program_from_json, program_json
 from eif_exec.store.base import (
     JOB_STATES,
+    AuditRecord,
     CellHeldError,
     CellRecord,
     ControlVerb,
     DefectNotFoundError,
     DefectRecord,
+    DeliveryRecord,
+    DeliveryState,
+    FinishedJob,
     IllegalTransitionError,
     JobNotFoundError,
     JobRecord,
     JobStore,
     LeaseLostError,
+    NotFinishedError,
+    NotFoundError,
     NotQueuedError,
     PlanSource,
     ResumePoint,
@@ -59,7 +65,9 @@ from eif_exec.store.base import (
     new_job_id,
 )
 from eif_exec.store.rows import (
+    AUDIT_COLUMNS,
     DEFECT_COLUMNS,
+    DELIVERY_COLUMNS,
     JOB_COLUMNS,
     STEP_COLUMNS,
     defect_record,
@@ -176,7 +184,7 @@ class SqlStore(JobStore):
 
     # -- jobs and the queue ----------------------------------------------------------------
 
-    def create_job(
+    def create_jobs(
         self,
         *,
         program: Program,
@@ -186,30 +194,46 @@ class SqlStore(JobStore):
         cell: str | None = None,
         plan_name: str | None = None,
         for_cell: str | None = None,
-    ) -> JobRecord:
+        priority: int = 0,
+        copies: int = 1,
+    ) -> list[JobRecord]:
+        if copies < 1:
+            raise ValueError(f"copies must be >= 1, not {copies}")
         try:
             options_json = dumps(dict(options or {}))
         except (TypeError, ValueError) as e:
             raise StoreError(f"job options are not JSON: {e}") from e
         text = program_json(program)
-        job_id, t = new_job_id(), now_ns()
+        ids = [new_job_id() for _ in range(copies)]
+        t = now_ns()
         with self._write(queue=True) as c:
-            (pos,) = c.execute("SELECT count(*) FROM jobs WHERE queue_pos IS NOT NULL").fetchone()
+            # after the last queued job of this priority or higher (a job moved by hand
+            # stays where it was put); the jobs behind move down
+            (pos,) = c.execute(
+                "SELECT coalesce(max(queue_pos) + 1, 0) FROM jobs WHERE queue_pos IS NOT NULL"
+                " AND priority >= ?",
+                (priority,),
+            ).fetchone()
             c.execute(
-                "INSERT INTO jobs (id, state, plan, source_format, options_json, cell,"
-                " created_ns, updated_ns, queue_pos, steps_total, bricks_total, for_cell)"
-                f" VALUES (?, 'queued', {marks(10)})",
-                (
-                    job_id, plan_name or program.plan, source_format, options_json, cell, t, t,
-                    pos, len(program.steps), program.bricks, for_cell,
-                ),
-            )  # fmt: skip
-            c.execute(
-                "INSERT INTO job_texts (job_id, source_text, program_json) VALUES (?, ?, ?)",
-                (job_id, source_text, text),
+                "UPDATE jobs SET queue_pos = queue_pos + ? WHERE queue_pos >= ?", (copies, pos)
             )
-            self._queue_changed(c, job_id)
-            return self._job(c, job_id)
+            for i, job_id in enumerate(ids):
+                c.execute(
+                    "INSERT INTO jobs (id, state, plan, source_format, options_json, cell,"
+                    " created_ns, updated_ns, queue_pos, steps_total, bricks_total, for_cell,"
+                    f" priority) VALUES (?, 'queued', {marks(11)})",
+                    (
+                        job_id, plan_name or program.plan, source_format, options_json, cell,
+                        t + i, t + i, pos + i, len(program.steps), program.bricks, for_cell,
+                        priority,
+                    ),
+                )  # fmt: skip
+                c.execute(
+                    "INSERT INTO job_texts (job_id, source_text, program_json) VALUES (?, ?, ?)",
+                    (job_id, source_text, text),
+                )
+            self._queue_changed(c, ids[0])
+            return [self._job(c, job_id) for job_id in ids]
 
     def _job(self, c: Cursor, job_id: str) -> JobRecord:
         jobs = self._jobs(c, f"SELECT {JOB_COLUMNS} FROM jobs WHERE id = ?", (job_id,))
@@ -342,6 +366,27 @@ class SqlStore(JobStore):
             c.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
             c.execute("UPDATE jobs SET queue_pos = queue_pos - 1 WHERE queue_pos > ?", (pos,))
             self._queue_changed(c, job_id)
+
+    def delete_job(self, job_id: str) -> None:
+        with self._write() as c:
+            state = self._job_row(c, job_id, "state")[0]
+            if state not in TERMINAL_STATES:
+                raise NotFinishedError(job_id, state)
+            c.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
+
+    def finished_jobs(self, before_ns: int | None = None, limit: int = 1000) -> list[FinishedJob]:
+        sql = (
+            "SELECT id, finished_ns FROM jobs WHERE state IN ('completed', 'failed',"
+            " 'cancelled') AND finished_ns IS NOT NULL"
+        )
+        params: list[int] = []
+        if before_ns is not None:
+            sql += " AND finished_ns < ?"
+            params.append(before_ns)
+        sql += f" ORDER BY finished_ns, {self.INSERTION_ORDER} LIMIT ?"
+        with self._read() as c:
+            rows = c.execute(sql, [*params, limit]).fetchall()
+        return [FinishedJob(r[0], r[1]) for r in rows]
 
     def set_option(self, job_id: str, key: str, value: str | float | bool | None) -> None:
         with self._write() as c:
@@ -785,6 +830,74 @@ class SqlStore(JobStore):
             DefectNotFoundError,
         )
         return None if row[0] is None else bytes(row[0])
+
+    # -- the audit log and the notification deliveries --------------------------------------
+
+    def add_audit(self, record: AuditRecord) -> None:
+        with self._write() as c:
+            c.execute(
+                f"INSERT INTO audit ({AUDIT_COLUMNS}) VALUES ({marks(7)})",
+                (
+                    record.t_ns, record.key_name, record.role, record.method, record.path,
+                    record.status, record.client,
+                ),
+            )  # fmt: skip
+
+    def audit(self, limit: int = 100, offset: int = 0) -> list[AuditRecord]:
+        with self._read() as c:
+            rows = c.execute(
+                f"SELECT {AUDIT_COLUMNS} FROM audit ORDER BY t_ns DESC,"
+                f" {self.INSERTION_ORDER} DESC LIMIT ? OFFSET ?",
+                (limit, offset),
+            ).fetchall()
+        return [AuditRecord(*r) for r in rows]
+
+    def add_delivery(self, target: str, topic: str, job_id: str, seq: int) -> str | None:
+        delivery_id, t = new_job_id(), now_ns()
+        with self._write() as c:
+            cur = c.execute(
+                f"INSERT INTO deliveries ({DELIVERY_COLUMNS}) VALUES"
+                f" ({marks(11)}) ON CONFLICT (target, topic, job_id, seq) DO NOTHING",
+                (delivery_id, target, topic, job_id, seq, "pending", 0, None, None, t, t),
+            )
+            return delivery_id if cur.rowcount == 1 else None
+
+    def update_delivery(
+        self,
+        delivery_id: str,
+        state: DeliveryState,
+        attempts: int,
+        status: int | None,
+        error: str | None,
+    ) -> None:
+        with self._write() as c:
+            cur = c.execute(
+                "UPDATE deliveries SET outcome = ?, attempts = ?, status = ?, error = ?,"
+                " updated_ns = ? WHERE id = ?",
+                (state, attempts, status, error, now_ns(), delivery_id),
+            )
+            if cur.rowcount == 0:
+                raise NotFoundError(f"no delivery {delivery_id!r}")
+
+    def deliveries(
+        self, limit: int = 100, offset: int = 0, state: DeliveryState | None = None
+    ) -> list[DeliveryRecord]:
+        sql, params = f"SELECT {DELIVERY_COLUMNS} FROM deliveries", []
+        if state is not None:
+            sql, params = sql + " WHERE outcome = ?", [state]
+        sql += f" ORDER BY created_ns DESC, {self.INSERTION_ORDER} DESC LIMIT ? OFFSET ?"
+        with self._read() as c:
+            rows = c.execute(sql, [*params, limit, offset]).fetchall()
+        return [DeliveryRecord(*r) for r in rows]
+
+    def prune_logs(self, before_ns: int) -> int:
+        with self._write() as c:
+            n = c.execute("DELETE FROM audit WHERE t_ns < ?", (before_ns,)).rowcount
+            n += c.execute(
+                "DELETE FROM deliveries WHERE updated_ns < ? AND outcome <> 'pending'",
+                (before_ns,),
+            ).rowcount
+            return n
 
     # -- metrics -----------------------------------------------------------------------------
 

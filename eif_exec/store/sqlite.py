@@ -37,7 +37,7 @@ from typing import Literal
 from eif_exec.store.base import SchemaVersionError, StoreBusyError, StoreError
 from eif_exec.store.sql import Cursor, SqlStore, sql_file
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """``PRAGMA user_version`` of ``schema.sql``; bump it with a migration (``migrate_<n>.sql``)."""
 APPLICATION_ID = 0x45494645  # "EIFE": marks the file as an eif-exec store
 BUSY_SLACK_S = 0.01

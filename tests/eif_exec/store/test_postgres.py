@@ -205,7 +205,7 @@ def test_the_schema_file_lists_the_states_and_kinds_of_the_events() -> None:
     assert all(
         re.fullmatch(r"(\s*--[^\n]*\n)*\s*CREATE (TABLE|INDEX) .*", s, re.S) for s in statements
     )
-    assert len([s for s in statements if "CREATE TABLE" in s]) == 9  # eif_schema + SQLite's 8
+    assert len([s for s in statements if "CREATE TABLE" in s]) == 11  # eif_schema + SQLite's 10
 
     def allowed(column: str) -> list[tuple[str, ...]]:
         found = re.findall(rf"CHECK \({column} IN \(([^)]*)\)\)", ";".join(statements))
@@ -213,3 +213,20 @@ def test_the_schema_file_lists_the_states_and_kinds_of_the_events() -> None:
 
     assert allowed("state") == [get_args(JobState)]
     assert allowed("kind") == [get_args(StepKind), get_args(DefectKind)]
+
+
+def test_a_version_2_database_is_migrated_keeping_its_jobs(pg_url: str, program: Program) -> None:
+    with PostgresStore(pg_url) as store:
+        job = new_job(store, program)
+    with psycopg.connect(pg_url, autocommit=True) as raw:
+        raw.execute("ALTER TABLE jobs DROP COLUMN priority")  # as version 2 had it
+        raw.execute("DROP TABLE audit")
+        raw.execute("DROP TABLE deliveries")
+        raw.execute("UPDATE eif_schema SET version = 2")
+    with PostgresStore(pg_url) as store:
+        assert store.get_job(job.id).priority == 0
+        urgent = new_job(store, program, priority=3)
+        assert [j.id for j in store.queue()] == [urgent.id, job.id]
+        assert store.add_delivery("http://a/hook", "job_state", job.id, 1) is not None
+    with psycopg.connect(pg_url, autocommit=True) as raw:
+        assert raw.execute("SELECT version FROM eif_schema").fetchone() == (SCHEMA_VERSION,)

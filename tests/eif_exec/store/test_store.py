@@ -45,6 +45,8 @@ from eif_exec.store import (
     JobRecord,
     JobStore,
     LeaseLostError,
+    NotFinishedError,
+    NotFoundError,
     NotQueuedError,
     SchemaVersionError,
     SqliteStore,
@@ -52,6 +54,7 @@ from eif_exec.store import (
     StoreError,
     open_store,
 )
+from eif_exec.store.base import AuditRecord, FinishedJob
 from eif_exec.store.sqlite import SCHEMA_VERSION, schema_statements
 
 from ...conftest import PLANS, REPO, resolve_text
@@ -327,6 +330,106 @@ def test_claims_take_the_cells_jobs_and_any_cells_in_queue_order_once(
     assert restarted is not None
     assert (restarted.id, restarted.worker) == (a.id, "w-left-2")
     assert store.get_job(b.id).cell == "right"
+
+
+def test_priority_places_a_job_after_its_equals_and_before_lower_ones(
+    store: JobStore, program: Program
+) -> None:
+    a = new_job(store, program)  # priority 0
+    b = new_job(store, program, priority=5)
+    c = new_job(store, program, priority=1)
+    d = new_job(store, program, priority=5)
+    e = new_job(store, program, priority=-2)
+    assert (a.priority, b.priority, e.priority) == (0, 5, -2)
+    order = [b.id, d.id, c.id, a.id, e.id]  # higher first, equal in submission order
+    assert [(j.id, j.queue_position) for j in store.queue()] == [
+        (i, k) for k, i in enumerate(order)
+    ]
+    # a job moved by hand stays where it was put; a later submission goes after its equals
+    store.move_in_queue(e.id, 0)
+    f = new_job(store, program, priority=1)
+    assert [j.id for j in store.queue()] == [e.id, b.id, d.id, c.id, f.id, a.id]
+    # claims (the fleet's, FOR UPDATE SKIP LOCKED on PostgreSQL) follow that order
+    claimed = []
+    while (job := store.claim("sim", "w")) is not None:
+        claimed.append(job.id)
+        store.persist(JobStateChanged(job_id=job.id, seq=1, state="running"))
+    assert claimed == [e.id, b.id, d.id, c.id, f.id, a.id]
+
+
+def test_copies_are_queued_together_in_one_transaction(store: JobStore, program: Program) -> None:
+    first = new_job(store, program)
+    copies = store.create_jobs(
+        program=program, source_text="x", source_format="yaml", copies=3, priority=2
+    )
+    last = new_job(store, program, priority=2)
+    assert len({j.id for j in copies}) == 3
+    assert [j.id for j in store.queue()] == [*(j.id for j in copies), last.id, first.id]
+    assert [j.id for j in store.list_jobs()][:4] == [last.id, *(j.id for j in reversed(copies))]
+    with pytest.raises(ValueError, match="copies must be >= 1"):
+        store.create_jobs(program=program, source_text="x", source_format="yaml", copies=0)
+    assert store.count_jobs_by_state()["queued"] == 5
+
+
+def test_a_finished_job_is_deleted_with_all_it_holds(store: JobStore, program: Program) -> None:
+    done, other, queued = new_job(store, program), new_job(store, program), new_job(store, program)
+    run(store, program, done.id)  # completed, with steps, offsets and a defect
+    assert store.get_job(done.id).state == "completed"
+    assert store.defects(job_id=done.id)
+    with pytest.raises(NotFinishedError, match=f"job {queued.id} is queued: only a finished"):
+        store.delete_job(queued.id)
+    store.persist(JobStateChanged(job_id=other.id, seq=1, state="running"))
+    with pytest.raises(NotFinishedError, match="is running"):
+        store.delete_job(other.id)
+    assert store.finished_jobs() == [FinishedJob(done.id, store.get_job(done.id).finished_ns or 0)]
+    assert store.finished_jobs(before_ns=store.get_job(done.id).finished_ns) == []
+    store.delete_job(done.id)
+    with pytest.raises(JobNotFoundError):
+        store.get_job(done.id)
+    with pytest.raises(JobNotFoundError):
+        store.delete_job(done.id)
+    assert store.defects(job_id=done.id) == []
+    assert store.finished_jobs() == []
+    assert store.get_job(other.id).state == "running"
+    assert [j.id for j in store.queue()] == [queued.id]
+
+
+def test_the_audit_log_and_the_deliveries(store: JobStore, program: Program) -> None:
+    t = time.time_ns()
+    for k in range(3):
+        store.add_audit(AuditRecord(t + k, f"key{k}", "operator", "POST", f"/p/{k}", 201, "h"))
+    store.add_audit(AuditRecord(t + 5, None, "admin", "DELETE", "/q", 204, None))
+    log = store.audit()
+    assert [(a.key_name, a.path) for a in log] == [
+        (None, "/q"),
+        ("key2", "/p/2"),
+        ("key1", "/p/1"),
+        ("key0", "/p/0"),
+    ]
+    assert store.audit(limit=1, offset=1)[0].key_name == "key2"
+
+    job = new_job(store, program)
+    first = store.add_delivery("http://a/hook", "job_state", job.id, 1)
+    assert first is not None
+    assert store.add_delivery("http://a/hook", "job_state", job.id, 1) is None  # once
+    second = store.add_delivery("http://b/hook", "job_state", job.id, 1)
+    assert second is not None
+    store.update_delivery(first, "failed", 3, 500, "500 Internal Server Error")
+    store.update_delivery(second, "delivered", 1, 200, None)
+    got = {d.id: d for d in store.deliveries()}
+    assert (got[first].state, got[first].attempts, got[first].status) == ("failed", 3, 500)
+    assert (got[second].target, got[second].topic, got[second].seq) == (
+        "http://b/hook",
+        "job_state",
+        1,
+    )
+    assert [d.id for d in store.deliveries(state="delivered")] == [second]
+    with pytest.raises(NotFoundError):
+        store.update_delivery("nope", "delivered", 1, 200, None)
+    pending = store.add_delivery("http://a/hook", "defect", job.id, 2)
+    assert store.prune_logs(time.time_ns() + 10**9) == 4 + 2  # the pending one stays
+    assert store.audit() == []
+    assert [d.id for d in store.deliveries()] == [pending]
 
 
 def test_concurrent_claims_never_share_a_job(store: JobStore, program: Program) -> None:
@@ -815,6 +918,9 @@ def test_a_version_1_file_is_migrated_keeping_its_jobs(tmp_path: Path, program: 
         raw.execute("ALTER TABLE jobs DROP COLUMN worker")
         raw.execute("ALTER TABLE jobs DROP COLUMN control")
         raw.execute("DROP TABLE cells")
+        raw.execute("ALTER TABLE jobs DROP COLUMN priority")  # version 4's
+        raw.execute("DROP TABLE audit")
+        raw.execute("DROP TABLE deliveries")
         raw.execute("PRAGMA user_version = 1")
     with SqliteStore(path) as store:
         again = store.get_job(job.id)
@@ -824,7 +930,7 @@ def test_a_version_1_file_is_migrated_keeping_its_jobs(tmp_path: Path, program: 
         claimed = store.claim("sim", "w")
         assert claimed is None  # it is running: nothing queued
     with contextlib.closing(sqlite3.connect(path)) as raw:
-        assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
+        assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
 
 
 def test_the_schema_file_lists_the_states_and_kinds_of_the_events() -> None:
@@ -834,7 +940,7 @@ def test_the_schema_file_lists_the_states_and_kinds_of_the_events() -> None:
         re.fullmatch(r"(\s*--[^\n]*\n)*\s*CREATE (TABLE|INDEX) IF NOT EXISTS .*", s, re.S)
         for s in statements
     )
-    assert len([s for s in statements if "CREATE TABLE" in s]) == 8
+    assert len([s for s in statements if "CREATE TABLE" in s]) == 10
 
     def allowed(column: str) -> list[tuple[str, ...]]:
         """The value lists of every ``CHECK (column IN (...))``, in file order."""
