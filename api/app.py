@@ -27,7 +27,7 @@ from api.fleet import FleetDesk, start_rescuer
 from api.hub import EventHub, StoreFeed
 from api.metrics import Metrics
 from api.origin import SameOriginPolicy
-from api.routers import calibration, cell, defects, jobs, plans, system
+from api.routers import calibration, cell, defects, jobs, plans, stock, system
 from api.settings import Settings
 from api.state import ServiceState
 from eif_exec import __version__
@@ -271,7 +271,7 @@ def create_app(settings: Settings) -> FastAPI:
     )
     app.state.eif = None
     errors.install(app)
-    for module in (jobs, calibration, defects, cell, plans, system):
+    for module in (jobs, stock, calibration, defects, cell, plans, system):
         app.include_router(module.router)
     policy = SameOriginPolicy.build(settings.host, settings.allowed_hosts, settings.allowed_origins)
     app.add_middleware(SameOriginGuard, policy=policy)

@@ -28,6 +28,7 @@ from api.errors import (
 )
 from api.plan_input import read_plan
 from api.routers._plan_body import PLAN_BODY, FormatQuery
+from api.routers.stock import refuse_unconfirmed
 from api.schemas import ErrorOut, JobListOut, JobPublic, QueueMoveIn, QueueOut, StepListOut
 from api.streams import CountedStreamingResponse, OpenStreams
 from eif_exec.core.errors import PlanError
@@ -201,6 +202,7 @@ def pause_job(job_id: str, state: StateDep) -> JobPublic:
     )
 )
 def resume_job(job_id: str, state: StateDep) -> JobPublic:
+    refuse_unconfirmed(state, job_id)  # a job waiting for its stock sheet: confirm it
     state.service.resume(job_id)
     return job_public(state.store.get_job(job_id))
 

@@ -48,6 +48,7 @@ from eif_exec.executor.service import recording_path, run_stored_job
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.program import Program, RobotPose
 from eif_exec.sources import Format, PlanLibrary, load_source
+from eif_exec.stock_sheet import STOCK_WAIT_REASON
 from eif_exec.store.base import (
     CellHeldError,
     IllegalTransitionError,
@@ -799,6 +800,8 @@ class CellService:
             source = store.job_source(job_id)
             done = {s.step_id for s in store.steps(job_id) if s.ok} if resumed else set()
             self.stage(loader(source.text, record.plan, source.format), done)
+        if self.executor.confirm_stock and not resumed:
+            control.pause(STOCK_WAIT_REASON)  # before its first step, until confirmed
         recording = recording_path(self.data_dir / "recordings", job_id) if self.record else None
         t0 = time.monotonic()
         run_stored_job(

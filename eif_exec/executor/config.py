@@ -153,6 +153,12 @@ class ExecutorConfig(StrictModel):
         description="publish every camera frame (the recording, the live view); off, a frame "
         "is encoded only for a defect",
     )
+    confirm_stock: bool = Field(
+        default=False,
+        description="a job waits before its first step, paused, until the operator confirms "
+        "its stock sheet (which brick goes in which slot: POST /api/v1/jobs/{id}/stock-sheet/"
+        "confirm, the dashboard's Confirm stock loaded)",
+    )
 
 
 def stability_model(motion: MotionConfig) -> StabilityModel:

@@ -58,6 +58,8 @@ class JobControl:
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self.pause_requested = False
+        self.pause_reason: str | None = None
+        """Why the pause was asked for (``None``: by request)."""
         self.cancel_requested = False
         self.interrupt_requested = False
         self.interrupt_reason: str | None = None
@@ -85,14 +87,17 @@ class JobControl:
                 )
             )
 
-    def pause(self) -> None:
+    def pause(self, reason: str | None = None) -> None:
+        """Pause at the next safe point, with ``reason`` (default: "paused by request")."""
         with self._cond:
             self.pause_requested = True
+            self.pause_reason = reason
             self._cond.notify_all()
 
     def resume(self) -> None:
         with self._cond:
             self.pause_requested = False
+            self.pause_reason = None
             self._cond.notify_all()
 
     def cancel(self) -> None:
@@ -198,7 +203,7 @@ class Job:
                     continue
                 if self.control.pause_requested:
                     self.steps.motion.clear()
-                    self._set_state("paused", "paused by request")
+                    self._set_state("paused", self.control.pause_reason or "paused by request")
                     self.control.wait_while_paused()
                     if self.control.cancel_requested:
                         return self._stop("cancelled", "cancelled while paused")
