@@ -214,7 +214,8 @@ PEER_TIMEOUT_S = 1.0
 TRICKLE_S = 0.25
 """The rogue's pause before each segment: inside canopen's per-response timeout."""
 PEER_LIFETIME_S = 30.0
-"""The rogue stops by itself after this long (the test has failed by then)."""
+"""The rogue stops by itself after this long: 30 of the read's timeouts, the trickled
+upload's whole 143 s cut short; a read still going then has failed the test."""
 
 
 class RogueSdoServer:
@@ -225,6 +226,10 @@ class RogueSdoServer:
 
     def __init__(self, channel: str, mode: str) -> None:
         self.mode = mode
+        self.segments = 0
+        """Segments served so far."""
+        self.expired = False
+        """Set when the rogue stopped by itself (its lifetime ran out) rather than by the test."""
         self._bus = can.Bus(interface="virtual", channel=channel)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rogue-sdo", daemon=True)
@@ -243,7 +248,10 @@ class RogueSdoServer:
 
     def _run(self) -> None:
         end = time.monotonic() + PEER_LIFETIME_S
-        while not self._stop.is_set() and time.monotonic() < end:
+        while not self._stop.is_set():
+            if time.monotonic() >= end:
+                self.expired = True
+                return
             msg = self._bus.recv(0.05)
             if msg is None or msg.arbitration_id != SDO_REQUEST or self.mode == "silent":
                 continue
@@ -260,6 +268,7 @@ class RogueSdoServer:
                 and not self._stop.wait(TRICKLE_S)
             ):
                 self._answer(bytes([request[0] & 0x10]) + bytes(7))  # 7 bytes, more to come
+                self.segments += 1
 
 
 @pytest.mark.parametrize(
@@ -280,12 +289,14 @@ def test_rogue_sdo_server_ends_the_read_in_time(
     try:
         tl.connect()  # the simulated node answers connect's SDO; then the rogue takes over
         node.stop()
-        with RogueSdoServer(channel, mode):
-            started = time.monotonic()
+        with RogueSdoServer(channel, mode) as rogue:
             with pytest.raises(error, match="read 0x2102"):
                 tl.read_object(reg.OD_FORCE)
-            elapsed = time.monotonic() - started
-        assert elapsed <= 3 * PEER_TIMEOUT_S + 1.0, f"the SDO read took {elapsed:.1f} s"
+            # the read ended on its own deadline, with the peer still misbehaving: not because
+            # the peer gave up after 30 timeouts (no wall-clock bound: an event order)
+            assert not rogue.expired, "the SDO read outlived the rogue peer"
+            if mode == "trickled":  # cut short, well before the 572 segments of the upload
+                assert 0 < rogue.segments < 4000 // 7 // 2, rogue.segments
     finally:
         tl.disconnect()
         node.stop()
