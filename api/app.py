@@ -22,12 +22,16 @@ from starlette.concurrency import run_in_threadpool
 
 from api import errors
 from api._fastapi import FastAPI, JSONResponse, StaticFiles
+from api.audit import AuditLog
+from api.deps import Readers
 from api.embedded import WorkerCell, WorkerSupervisor, start_worker, store_location
 from api.fleet import FleetDesk, start_rescuer
 from api.hub import EventHub, StoreFeed
 from api.metrics import Metrics
+from api.notify import Notifier, StoreNotices
 from api.origin import SameOriginPolicy
-from api.routers import calibration, cell, defects, jobs, plans, stock, system
+from api.retention import Retention
+from api.routers import admin, calibration, cell, defects, jobs, plans, stock, system
 from api.settings import Settings
 from api.state import ServiceState
 from eif_exec import __version__
@@ -62,6 +66,10 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
         raw = open_store(settings.store or settings.data_dir / STORE_FILE)
         undo.callback(raw.close)
         store = retrying(raw, API_RETRY)  # a cut connection retried, an outage a 503 at once
+        notifier = Notifier.from_settings(settings, store)
+        if notifier is not None:  # closed after the cell stops: its last events delivered
+            undo.callback(notifier.close)
+        notify = [] if notifier is None else [notifier.on_event]
         library = PlanLibrary.from_folder(
             settings.plan_library, max_bricks=settings.max_bricks, limit_name="max_bricks"
         )
@@ -69,7 +77,7 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
             location = store_location(settings, settings.data_dir / STORE_FILE)
             worker = WorkerSupervisor(
                 lambda listeners, on_lost: start_worker(settings, location, listeners, on_lost),
-                store, settings.worker_restarts, [hub.publish],
+                store, settings.worker_restarts, [hub.publish, *notify],
             )  # fmt: skip
             undo.callback(worker.close)
             desk = WorkerCell(store, library, worker)
@@ -78,7 +86,7 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
                 metrics=Metrics(store), library=library, hub=hub,
             )  # fmt: skip
             worker.listeners.append(state.on_event)
-            state.resources = undo.pop_all()
+            _finish(state, notifier, undo)
             return state
         sim = None
         source: LocalCell | Path
@@ -105,12 +113,16 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
                     "announces its events to an API apart from the workers (postgresql://...)"
                 )
             undo.callback(stop)
+            if notifier is not None:
+                stop_notices = store.listen(StoreNotices(store, notifier.on_event))
+                if stop_notices is not None:
+                    undo.callback(stop_notices)
             undo.callback(start_rescuer(store))
             state = ServiceState(
                 settings=settings, store=store, service=FleetDesk(store, library),
                 local=None, cell=None, metrics=Metrics(store), library=library, hub=hub,
             )  # fmt: skip
-            state.resources = undo.pop_all()
+            _finish(state, notifier, undo)
             return state
         # serve a cell that failed to connect anyway: /cell shows what is not connected
         opened = undo.enter_context(open_cell(source, require_connected=False))
@@ -125,9 +137,19 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
         )  # fmt: skip
         service.subscribe(state.on_event)
         service.subscribe(hub.publish)
+        for listener in notify:
+            service.subscribe(listener)
         service.start()
-        state.resources = undo.pop_all()
+        _finish(state, notifier, undo)
     return state
+
+
+def _finish(state: ServiceState, notifier: Notifier | None, undo: contextlib.ExitStack) -> None:
+    """The last of ``build_state``: the notifier kept, the retention started (it runs now and
+    every ``retention_every_s``), and what ``close_state`` undoes handed to the state."""
+    state.notifier = notifier
+    undo.callback(Retention(state.settings, state.store).start())
+    state.resources = undo.pop_all()
 
 
 def close_state(state: ServiceState) -> None:
@@ -271,10 +293,14 @@ def create_app(settings: Settings) -> FastAPI:
     )
     app.state.eif = None
     errors.install(app)
-    for module in (jobs, stock, calibration, defects, cell, plans, system):
-        app.include_router(module.router)
+    for module in (jobs, stock, calibration, defects, cell, plans, admin):
+        # every route's rule is at least a reader's (a key with protect_reads); state
+        # changes need an operator's, the audit log an admin's (api.deps)
+        app.include_router(module.router, dependencies=Readers)
+    app.include_router(system.router)  # the probes are open; /metrics has its own rule
     policy = SameOriginPolicy.build(settings.host, settings.allowed_hosts, settings.allowed_origins)
     app.add_middleware(SameOriginGuard, policy=policy)
+    app.add_middleware(AuditLog)  # refused state changes are logged too
     app.add_middleware(RequestCounter)  # refused requests are counted too
     app.add_middleware(SecurityHeaders)  # outermost: on every response
     if STATIC_DIR.is_dir() and (STATIC_DIR / "index.html").is_file():

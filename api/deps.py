@@ -1,5 +1,5 @@
-"""Dependencies: the app's state, its store and cell service, the API-key guard, and
-``read`` (a store read from an async handler).
+"""Dependencies: the app's state, its store and cell service, the API keys and their roles
+(``Readers``, ``Guarded``, ``Admins``), and ``read`` (a store read from an async handler).
 
 Every dependency is ``async``: FastAPI runs a sync one in the threadpool, and on a busy
 process each such hop waits for the GIL behind the executor, perception and the simulator
@@ -16,6 +16,7 @@ from fastapi.security import APIKeyHeader
 from starlette.concurrency import run_in_threadpool
 
 from api._fastapi import Depends, HTTPException, Request
+from api.settings import ROLES, ApiKey, Role, Settings
 from api.state import CellFace, ServiceState
 from eif_exec.store.base import JobStore, NotFoundError
 
@@ -23,7 +24,9 @@ API_KEY_HEADER = "X-API-Key"
 _api_key = APIKeyHeader(
     name=API_KEY_HEADER,
     auto_error=False,
-    description="Needed by every POST, PUT and DELETE when the service has API keys.",
+    description="Needed by every POST, PUT and DELETE when the service has API keys (an "
+    "operator's; the audit log and the deliveries an admin's), and by every read with "
+    "protect_reads (a viewer's at least).",
 )
 
 
@@ -64,22 +67,73 @@ StoreDep = Annotated[JobStore, Depends(get_store)]
 ServiceDep = Annotated[CellFace, Depends(get_service)]
 
 
-async def require_api_key(
-    state: StateDep, key: Annotated[str | None, Depends(_api_key)] = None
-) -> None:
-    """401 without a key, 403 with a wrong one; nothing to check when no keys are set."""
-    keys = state.settings.api_keys
-    if not keys:
+KEY_COOKIE = "eif_key"
+"""The cookie ``PUT /api/v1/session`` sets (HttpOnly, SameSite=Strict): the key of a
+browser's reads that cannot carry a header (``<img>`` of the camera, ``EventSource``)."""
+RANK: dict[Role, int] = {role: n for n, role in enumerate(ROLES)}
+
+
+def key_of(settings: Settings, given: str | None) -> ApiKey | None:
+    """The configured key ``given`` is (constant-time compares with every key), or None."""
+    if not given:
+        return None
+    raw = given.encode("utf-8", "surrogateescape")
+    found = None
+    for k in settings.api_keys:
+        if hmac.compare_digest(raw, k.key.encode("utf-8", "surrogateescape")):
+            found = k
+    return found
+
+
+def _check(request: Request, state: ServiceState, key: str | None, need: Role | None) -> None:
+    """401 without a key, 403 with a wrong one or one of a lesser role than ``need``
+    (``None``: a read, checked only with ``protect_reads``); the key found is kept on the
+    request for the audit log. Nothing to check when the service has no keys."""
+    settings = state.settings
+    if not settings.api_keys:
+        return
+    if not key and request.method in ("GET", "HEAD"):
+        key = request.cookies.get(KEY_COOKIE)  # a browser's reads only: never a change
+    if need is None and not settings.protect_reads:
         return
     if not key:
         raise HTTPException(401, "an API key is needed (X-API-Key)")
-    given = key.encode("utf-8", "surrogateescape")
-    if not any(hmac.compare_digest(given, k.encode()) for k in keys):
+    found = key_of(settings, key)
+    if found is None:
         raise HTTPException(403, "wrong API key")
+    request.state.eif_key = found
+    if need is not None and RANK[found.role] < RANK[need]:
+        raise HTTPException(403, f"the key {found.name!r} is a {found.role}'s: this needs {need}")
 
 
+async def require_reader(
+    request: Request, state: StateDep, key: Annotated[str | None, Depends(_api_key)] = None
+) -> None:
+    """Reads: a key of any role when ``protect_reads`` is on (the header, or the cookie)."""
+    _check(request, state, key, None)
+
+
+async def require_api_key(
+    request: Request, state: StateDep, key: Annotated[str | None, Depends(_api_key)] = None
+) -> None:
+    """State changes: an operator's key (or an admin's)."""
+    _check(request, state, key, "operator")
+
+
+async def require_admin(
+    request: Request, state: StateDep, key: Annotated[str | None, Depends(_api_key)] = None
+) -> None:
+    """The audit log and the notification deliveries: an admin's key."""
+    _check(request, state, key, "admin")
+
+
+Readers = [Depends(require_reader)]
+"""``dependencies=`` of every read (included with each router: its routes' rule unless
+they have a stricter one)."""
 Guarded = [Depends(require_api_key)]
-"""``dependencies=`` of every mutating route."""
+"""``dependencies=`` of every mutating route (an operator's)."""
+Admins = [Depends(require_admin)]
+"""``dependencies=`` of the admin's routes."""
 
 
 P = ParamSpec("P")

@@ -223,26 +223,28 @@ class WorkerCell:
             rp, self.info.board, self.info.stock, self.info.view, support_arm=False
         )
 
-    def submit(
+    def submit_jobs(
         self,
         text: str,
         name: str,
         fmt: Format,
         options: dict[str, object] | None = None,
         for_cell: str | None = None,
-    ) -> JobRecord:
+        priority: int = 0,
+        copies: int = 1,
+    ) -> list[JobRecord]:
         if for_cell is not None and for_cell != self.name:
             raise PlanError.at(
                 "query.cell", 0, 0, f"no cell {for_cell!r} here (this service runs {self.name!r})"
             )
         rp, program = self.compile(text, name, fmt)
-        record = self.store.create_job(
+        records = self.store.create_jobs(
             program=program, source_text=text, source_format=fmt,
             options=with_includes(options, self.library, rp), cell=self.name, plan_name=rp.name,
-            for_cell=for_cell,
+            for_cell=for_cell, priority=priority, copies=copies,
         )  # fmt: skip
-        self.link.queue_changed(record.id)
-        return record
+        self.link.queue_changed(records[0].id)
+        return records
 
     def pause(self, job_id: str) -> JobRecord:
         record: JobRecord = self.link.call("pause", job_id)

@@ -38,14 +38,16 @@ class JobDesk(Protocol):
         self, text: str, name: str, fmt: Format | None = None
     ) -> tuple[ResolvedPlan, Program]: ...
 
-    def submit(
+    def submit_jobs(
         self,
         text: str,
         name: str,
         fmt: Format,
         options: dict[str, object] | None = None,
         for_cell: str | None = None,
-    ) -> JobRecord: ...
+        priority: int = 0,
+        copies: int = 1,
+    ) -> list[JobRecord]: ...
 
     def pause(self, job_id: str) -> JobRecord: ...
 
@@ -108,14 +110,16 @@ class FleetDesk:
         rp = self.library.load(text, name, fmt)
         return rp, compile_plan(rp, support_arm=False)
 
-    def submit(
+    def submit_jobs(
         self,
         text: str,
         name: str,
         fmt: Format,
         options: dict[str, object] | None = None,
         for_cell: str | None = None,
-    ) -> JobRecord:
+        priority: int = 0,
+        copies: int = 1,
+    ) -> list[JobRecord]:
         cells = {c.name for c in self.store.cells()} if for_cell is not None else set()
         if for_cell is not None and for_cell not in cells:
             known = ", ".join(sorted(cells)) or "none yet"
@@ -123,10 +127,10 @@ class FleetDesk:
                 "query.cell", 0, 0, f"no cell {for_cell!r} has a worker (cells: {known})"
             )
         rp, program = self.compile(text, name, fmt)
-        return self.store.create_job(
+        return self.store.create_jobs(
             program=program, source_text=text, source_format=fmt,
             options=with_includes(options, self.library, rp), plan_name=rp.name,
-            for_cell=for_cell,
+            for_cell=for_cell, priority=priority, copies=copies,
         )  # fmt: skip
 
     def pause(self, job_id: str) -> JobRecord:

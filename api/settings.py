@@ -7,11 +7,13 @@ file (``--config FILE``: YAML with the same names, lower case), the defaults.
 
 from __future__ import annotations
 
+import hashlib
 import os
+import warnings
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, HttpUrl, ValidationError, field_validator
 from pydantic_settings import (
     BaseSettings,
     InitSettingsSource,
@@ -31,6 +33,78 @@ DEFAULT_PORT = 8000
 DEFAULT_MAX_BODY = 2 * 1024 * 1024
 
 
+Role = Literal["viewer", "operator", "admin"]
+"""What a key may do: read (viewer); run jobs and the cell (operator); also read the audit
+log and the notification deliveries (admin). Each role may do what the one before may."""
+ROLES: tuple[Role, ...] = ("viewer", "operator", "admin")
+Topic = Literal["job_state", "defect", "refill"]
+"""What a notification is about: a job's state changed, a defect was found, a job paused
+for a stock slot to be refilled."""
+TOPICS: tuple[Topic, ...] = ("job_state", "defect", "refill")
+
+
+class _Entry(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ApiKey(_Entry):
+    """A key of ``api_keys``: ``X-API-Key: <key>`` acts as ``name`` with ``role``."""
+
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")]
+    key: Annotated[str, Field(min_length=1, max_length=512)]
+    role: Role = "operator"
+
+    @field_validator("key")
+    @classmethod
+    def _not_blank(cls, value: str) -> str:
+        if not value.strip():
+            raise ValueError("an API key may not be blank")
+        return value
+
+
+def bare_key(key: str) -> ApiKey:
+    """A key given without a name (``EIF_API_KEYS=k1,k2``): an operator's, named by the
+    first 8 hex digits of its SHA-256 (the audit log names it so, never the key)."""
+    digest = hashlib.sha256(key.encode("utf-8", "surrogateescape")).hexdigest()[:8]
+    return ApiKey(name=f"operator-{digest}", key=key, role="operator")
+
+
+class Webhook(_Entry):
+    """A webhook: a JSON POST to ``url`` for each event of ``events`` (all if not given),
+    signed with ``secret`` (``X-EIF-Signature: sha256=<hex HMAC-SHA256 of the body>``)."""
+
+    url: HttpUrl
+    events: list[Topic] | None = Field(default=None, min_length=1)
+    secret: Annotated[str, Field(min_length=1, max_length=512)] | None = None
+
+
+def apprise_plugin(url: str) -> Any:
+    """Apprise's notifier for ``url`` (``None``: Apprise has none for it). Apprise is
+    imported here, on first use (0.7 s: only where notifications are set); its plugins'
+    loading warns of the ``imghdr`` it imports on Python 3.11 (a shim from 3.13), silenced."""
+    import apprise
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "'imghdr' is deprecated", DeprecationWarning)
+        return apprise.Apprise.instantiate(url)
+
+
+class NotifyTarget(_Entry):
+    """A service reached through Apprise (``mailto://``, ``slack://``, ``ntfy://``,
+    ``json://`` ...: its URL, https://github.com/caronc/apprise/wiki) for ``events``."""
+
+    url: Annotated[str, Field(min_length=3, max_length=2000)]
+    events: list[Topic] | None = Field(default=None, min_length=1)
+
+    @field_validator("url")
+    @classmethod
+    def _known(cls, value: str) -> str:
+        if apprise_plugin(value.strip()) is None:
+            scheme = value.split("://", 1)[0] if "://" in value else value[:20]
+            raise ValueError(f"Apprise cannot use this URL (scheme {scheme!r})")
+        return value.strip()
+
+
 class Settings(BaseSettings):
     """Everything ``create_app`` needs to know (see the module docstring for the sources)."""
 
@@ -47,8 +121,48 @@ class Settings(BaseSettings):
         "an SQLite file (default: eif.sqlite under data_dir); with neither sim nor "
         "cell_config the service is an API of the workers on a PostgreSQL store",
     )
-    api_keys: Annotated[list[str], NoDecode] = Field(
-        default_factory=list, description="keys accepted in X-API-Key for mutating calls"
+    api_keys: Annotated[list[ApiKey], NoDecode] = Field(
+        default_factory=list,
+        description="keys accepted in X-API-Key: `{name, key, role}` (roles viewer, operator, "
+        "admin); a bare key (EIF_API_KEYS=k1,k2) is an operator's",
+    )
+    protect_reads: bool = Field(
+        default=False,
+        description="with api_keys, every read (jobs, camera, recordings, defects, events, "
+        "metrics...) needs a key too, a viewer's at least (else only state changes do)",
+    )
+    webhooks: list[Webhook] = Field(
+        default_factory=list, description="`{url, events, secret}`: JSON POSTs of job events"
+    )
+    notify: Annotated[list[NotifyTarget], NoDecode] = Field(
+        default_factory=list,
+        description="Apprise URLs (mail, chat, push) told of job events, or `{url, events}` "
+        "(EIF_NOTIFY: comma-separated URLs)",
+    )
+    notify_attempts: Annotated[int, Field(ge=1, le=20)] = Field(
+        default=6, description="tries of each webhook or notify delivery before it is failed"
+    )
+    notify_retry_s: Annotated[float, Field(gt=0, le=600)] = Field(
+        default=2.0,
+        description="the wait after a delivery's first failed try, doubled after each, at "
+        "most notify_max_delay_s",
+    )
+    notify_max_delay_s: Annotated[float, Field(gt=0, le=3600)] = 120.0
+    notify_timeout_s: Annotated[float, Field(gt=0, le=120)] = Field(
+        default=10.0, description="one webhook POST's connect and read timeout"
+    )
+    retention_days: Annotated[float, Field(gt=0, le=100_000)] | None = Field(
+        default=None,
+        description="finished jobs (with their recordings and videos) are deleted this long "
+        "after they finished; audit entries and deliveries too (none: kept)",
+    )
+    retention_bytes: Annotated[int, Field(ge=0)] | None = Field(
+        default=None,
+        description="while the finished jobs' files under data_dir take more than this, the "
+        "longest finished job is deleted (none: no bound)",
+    )
+    retention_every_s: Annotated[float, Field(ge=1, le=86_400 * 7)] = Field(
+        default=3600.0, description="how often the retention runs (and once at start)"
     )
     allowed_hosts: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
@@ -120,7 +234,7 @@ class Settings(BaseSettings):
         "after it died (0: never; the cell's routes then answer 503 until a restart)",
     )
 
-    @field_validator("api_keys", "allowed_hosts", "allowed_origins", mode="before")
+    @field_validator("allowed_hosts", "allowed_origins", mode="before")
     @classmethod
     def _split_list(cls, value: Any) -> Any:
         """A comma-separated string (an environment variable) as a list."""
@@ -128,11 +242,45 @@ class Settings(BaseSettings):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
 
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _bare_keys(cls, value: Any) -> Any:
+        """A key given as a string is an operator's (``bare_key``); a string of them is
+        comma-separated (an environment variable)."""
+        if isinstance(value, str):
+            value = [k.strip() for k in value.split(",") if k.strip()]
+        if isinstance(value, list):
+            out: list[Any] = []
+            for k in value:
+                if isinstance(k, str):
+                    if not k.strip():
+                        raise ValueError("an API key may not be blank")
+                    out.append(bare_key(k.strip()))
+                else:
+                    out.append(k)
+            return out
+        return value
+
     @field_validator("api_keys")
     @classmethod
-    def _keys_not_blank(cls, value: list[str]) -> list[str]:
-        if any(not k.strip() for k in value):
-            raise ValueError("an API key may not be blank")
+    def _keys_unique(cls, value: list[ApiKey]) -> list[ApiKey]:
+        names = [k.name for k in value]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"API key names must differ: {', '.join(twice)} given twice")
+        keys = [k.key for k in value]
+        if len(set(keys)) != len(keys):
+            raise ValueError("the same key is given twice (each key has one name and role)")
+        return value
+
+    @field_validator("notify", mode="before")
+    @classmethod
+    def _bare_urls(cls, value: Any) -> Any:
+        """An Apprise URL given as a string is for every event."""
+        if isinstance(value, str):
+            value = [u.strip() for u in value.split(",") if u.strip()]
+        if isinstance(value, list):
+            return [{"url": u} if isinstance(u, str) else u for u in value]
         return value
 
     @field_validator("allowed_hosts")

@@ -19,6 +19,7 @@ from eif_exec.sources import PlanLibrary
 from eif_exec.store.base import JobStore
 
 if TYPE_CHECKING:
+    from api.notify import Notifier
     from sim.cell import SimCell
 
 
@@ -61,6 +62,8 @@ class ServiceState:
     hub: EventHub
     """The job events, handed to the loop once each, for the SSE streams."""
     sim: SimCell | None = None
+    notifier: Notifier | None = None
+    """The webhooks' and Apprise targets' deliveries (``None``: none set)."""
     closing: threading.Event = field(default_factory=threading.Event)
     resources: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
     """What ``close_state`` undoes after the service stops: the cell, the simulated cell,

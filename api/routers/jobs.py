@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import re
 import shutil
 import time
@@ -27,6 +28,7 @@ from api.errors import (
     StreamsFullError,
 )
 from api.plan_input import read_plan
+from api.retention import delete_job_and_files
 from api.routers._plan_body import PLAN_BODY, FormatQuery
 from api.routers.stock import refuse_unconfirmed
 from api.schemas import ErrorOut, JobListOut, JobPublic, QueueMoveIn, QueueOut, StepListOut
@@ -35,8 +37,10 @@ from eif_exec.core.errors import PlanError
 from eif_exec.events import TERMINAL_STATES, Event, JobState, JobStateChanged
 from eif_exec.executor.service import recording_path
 from eif_exec.recorder import complete_prefix
-from eif_exec.store.base import JobNotFoundError
+from eif_exec.sources import Format
+from eif_exec.store.base import JobNotFoundError, NotFinishedError
 
+log = logging.getLogger(__name__)
 router = APIRouter(prefix=API, tags=["jobs"])
 
 _JOB_ID = re.compile(r"[0-9a-z]{16}")
@@ -63,16 +67,24 @@ def check_disk(folder: Path, min_free_mb: int) -> None:
         )
 
 
+JOB_HEADERS = {
+    "Location": {"schema": {"type": "string"}, "description": "the (first) job"},
+    "X-EIF-Job-Ids": {"schema": {"type": "string"}, "description": "every job queued, by id"},
+}
+
+
 @router.post(
     "/jobs",
     status_code=201,
     dependencies=Guarded,
     summary="Submit a plan",
-    description="Validate and compile a plan for this cell, then queue it (FIFO). The plan is "
-    "the body (see the content types); `?format=` overrides the detection. 201 with the job "
-    "and its `Location`; 422 with every plan error at its file, line and column.",
+    description="Validate and compile a plan for this cell, then queue it: after the queued "
+    "jobs of its `priority` or higher, before those of lower priority (FIFO among equals); "
+    "`copies` queues that many jobs of it. The plan is the body (see the content types); "
+    "`?format=` overrides the detection. 201 with the (first) job and its `Location`, every "
+    "job's id in `X-EIF-Job-Ids`; 422 with every plan error at its file, line and column.",
     responses={
-        201: {"headers": {"Location": {"schema": {"type": "string"}, "description": "the job"}}},
+        201: {"headers": JOB_HEADERS},
         **INVALID,
         **BODY,
         **AUTH,
@@ -86,25 +98,61 @@ async def submit_job(
     response: Response,
     state: StateDep,
     fmt: FormatQuery = None,
-    cell: Annotated[
-        str | None,
-        Query(max_length=200, description="the cell to run it (GET /cells); default: any"),
-    ] = None,
+    cell: CellQuery = None,
+    priority: PriorityQuery = 0,
+    copies: CopiesQuery = 1,
 ) -> JobPublic:
     plan = await read_plan(request, state.settings.max_body_bytes, fmt)
+    options: dict[str, object] = {"source_name": plan.name}
+    return await _queue_jobs(state, response, plan.text, plan.name, plan.fmt, options, cell,
+                             priority, copies)  # fmt: skip
+
+
+CellQuery = Annotated[
+    str | None, Query(max_length=200, description="the cell to run it (GET /cells); default: any")
+]
+PriorityQuery = Annotated[
+    int,
+    Query(
+        ge=-1000, le=1000,
+        description="higher runs first; a job joins the queue after those of its priority or "
+        "higher (equal priorities run in submission order)",
+    ),
+]  # fmt: skip
+CopiesQuery = Annotated[
+    int, Query(ge=1, le=100, description="queue this many jobs of the plan, one after another")
+]
+JOB_IDS_HEADER = "X-EIF-Job-Ids"
+
+
+async def _queue_jobs(
+    state: StateDep,
+    response: Response,
+    text: str,
+    name: str,
+    fmt: Format,
+    options: dict[str, object],
+    cell: str | None,
+    priority: int,
+    copies: int,
+) -> JobPublic:
+    """Check the disk and the queue's room, queue ``copies`` jobs; the first (``Location``),
+    every id in ``X-EIF-Job-Ids``."""
     check_disk(state.settings.data_dir, state.settings.min_free_disk_mb)
     limit = state.settings.max_queued_jobs
     queued = (await read(state.store, state.store.count_jobs_by_state))["queued"]
-    if queued >= limit:
+    if queued + copies > limit:
+        more = f" (and {copies} copies asked)" if copies > 1 else ""
         raise QueueFullError(
-            f"the queue holds {queued} jobs, the limit (setting max_queued_jobs) is {limit}:"
-            " submit again once some have run"
+            f"the queue holds {queued} jobs{more}, the limit (setting max_queued_jobs) is "
+            f"{limit}: submit again once some have run"
         )
-    record = await run_in_threadpool(
-        state.service.submit, plan.text, plan.name, plan.fmt, {"source_name": plan.name}, cell
+    records = await run_in_threadpool(
+        state.service.submit_jobs, text, name, fmt, options, cell, priority, copies
     )
-    response.headers["Location"] = f"{API}/jobs/{record.id}"
-    return job_public(record)
+    response.headers["Location"] = f"{API}/jobs/{records[0].id}"
+    response.headers[JOB_IDS_HEADER] = ",".join(r.id for r in records)
+    return job_public(records[0])
 
 
 @router.get(
@@ -139,13 +187,27 @@ async def get_job(job_id: str, store: StoreDep) -> JobPublic:
     "/jobs/{job_id}",
     status_code=204,
     dependencies=Guarded,
-    summary="Remove a queued job",
-    description="Delete a job that has not started; 409 in any other state (cancel it).",
+    summary="Delete a queued or a finished job",
+    description="A job that has not started leaves the queue; a finished one (completed, "
+    "failed, cancelled) is deleted with its events, steps, defects and files (its recording "
+    "and its video). 409 in any other state (cancel it first).",
     responses={**NOT_FOUND, **CONFLICT, **AUTH, **INVALID},
 )
 def remove_job(job_id: str, state: StateDep) -> Response:
-    state.service.remove_queued(job_id)
+    record = state.store.get_job(job_id)
+    if record.state in TERMINAL_STATES:
+        delete_finished(state, record.id)
+    else:
+        state.service.remove_queued(job_id)
     return Response(status_code=204)
+
+
+def delete_finished(state: StateDep, job_id: str) -> None:
+    """A finished job's row, then its files (``api.retention``: the same deletion)."""
+    if not _JOB_ID.fullmatch(job_id):  # the files are found by the stored id only
+        raise JobNotFoundError(job_id)
+    size = delete_job_and_files(state.store, state.settings.data_dir, job_id)
+    log.info("job %s deleted with %d bytes of files", job_id, size)
 
 
 @router.get(
@@ -218,6 +280,39 @@ def resume_job(job_id: str, state: StateDep) -> JobPublic:
 def cancel_job(job_id: str, state: StateDep) -> JobPublic:
     state.service.cancel(job_id)
     return job_public(state.store.get_job(job_id))
+
+
+@router.post(
+    "/jobs/{job_id}/rerun",
+    status_code=201,
+    dependencies=Guarded,
+    summary="Run a finished job again",
+    description="Queue a new job of the plan a finished job (completed, failed, cancelled) "
+    "ran, as it was submitted (the same text, format and cell; compiled again against the "
+    "cell as it is now), at its priority unless `priority` is given; `copies` as for a "
+    "submission. 201 with the new job (its `options.rerun_of` names the old one); 409 if "
+    "the job has not finished.",
+    responses={201: {"headers": JOB_HEADERS}, **NOT_FOUND, **CONFLICT, **AUTH, **INVALID},
+)
+async def rerun_job(
+    job_id: str,
+    response: Response,
+    state: StateDep,
+    priority: Annotated[
+        int | None, Query(ge=-1000, le=1000, description="default: the job's")
+    ] = None,
+    copies: CopiesQuery = 1,
+) -> JobPublic:
+    record = await read(state.store, state.store.get_job, job_id)
+    if record.state not in TERMINAL_STATES:
+        raise NotFinishedError(record.id, record.state, "run again")
+    source = await read(state.store, state.store.job_source, record.id)
+    name = str(record.options.get("source_name") or record.plan)
+    options: dict[str, object] = {"source_name": name, "rerun_of": record.id}
+    return await _queue_jobs(
+        state, response, source.text, name, source.format, options, record.for_cell,
+        record.priority if priority is None else priority, copies,
+    )  # fmt: skip
 
 
 # -- the queue ---------------------------------------------------------------------------------

@@ -7,7 +7,7 @@ import asyncio
 from starlette.concurrency import run_in_threadpool
 
 from api._fastapi import APIRouter, Response
-from api.deps import StateDep, read
+from api.deps import Readers, StateDep, read
 from api.errors import UNAVAILABLE
 from api.metrics import CONTENT_TYPE
 from api.schemas import HealthOut
@@ -44,6 +44,7 @@ async def readyz(state: StateDep) -> HealthOut:
 
 @router.get(
     "/metrics",
+    dependencies=Readers,
     summary="Prometheus metrics",
     description="Text exposition: `eif_jobs{state}`, `eif_steps_total`, "
     "`eif_defects_total{kind}`, `eif_servo_iterations_total`, "

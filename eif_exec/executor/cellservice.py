@@ -487,8 +487,22 @@ class CellService:
         options: dict[str, object] | None = None,
         for_cell: str | None = None,
     ) -> JobRecord:
-        """Validate, compile and queue a plan; the queued job. ``for_cell`` must be this
-        cell's name (or ``None``): a ``PlanError`` at ``query.cell`` otherwise."""
+        """Validate, compile and queue a plan; the queued job (``submit_jobs``, one copy)."""
+        return self.submit_jobs(text, name, fmt, options, for_cell)[0]
+
+    def submit_jobs(
+        self,
+        text: str,
+        name: str,
+        fmt: Format,
+        options: dict[str, object] | None = None,
+        for_cell: str | None = None,
+        priority: int = 0,
+        copies: int = 1,
+    ) -> list[JobRecord]:
+        """Validate, compile and queue ``copies`` jobs of a plan at ``priority``
+        (``JobStore.create_jobs``). ``for_cell`` must be this cell's name (or ``None``): a
+        ``PlanError`` at ``query.cell`` otherwise."""
         if for_cell is not None and for_cell != self.cell.name:
             raise PlanError.at(
                 "query.cell",
@@ -498,12 +512,13 @@ class CellService:
             )
         rp, program = self.compile(text, name, fmt)
         with self._lock:
-            record = self.store.create_job(
+            records = self.store.create_jobs(
                 program=program, source_text=text, source_format=fmt, options=options or {},
-                cell=self.cell.name, plan_name=rp.name, for_cell=for_cell,
+                cell=self.cell.name, plan_name=rp.name, for_cell=for_cell, priority=priority,
+                copies=copies,
             )  # fmt: skip
             self._wake.notify_all()
-        return record
+        return records
 
     def pause(self, job_id: str) -> JobRecord:
         """Ask the running job to pause at its next safe point (its record as it is now)."""

@@ -117,10 +117,11 @@ class NotQueuedError(StoreError):
 
 
 class NotFinishedError(StoreError):
-    """A deletion of a job that is not finished (completed, failed or cancelled)."""
+    """A deletion (or a re-run) of a job that is not finished (completed, failed or
+    cancelled)."""
 
-    def __init__(self, job_id: str, state: str) -> None:
-        super().__init__(f"job {job_id} is {state}: only a finished job can be deleted")
+    def __init__(self, job_id: str, state: str, what: str = "deleted") -> None:
+        super().__init__(f"job {job_id} is {state}: only a finished job can be {what}")
         self.job_id, self.state = job_id, state
 
 

@@ -66,7 +66,7 @@ def test_settings_sources(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> No
     monkeypatch.setenv("EIF_API_KEYS", "a, b ,c")
     monkeypatch.setenv("EIF_PORT", "9100")
     s = load_settings(config, data_dir=tmp_path / "d", port=None)
-    assert s.api_keys == ["a", "b", "c"]
+    assert [(k.key, k.role) for k in s.api_keys] == [(k, "operator") for k in "abc"]
     assert s.port == 9100  # the environment over the file
     assert s.host == "0.0.0.0"  # the file over the default
     assert s.max_body_bytes == 4096
