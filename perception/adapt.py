@@ -43,6 +43,7 @@ from perception.labels import (
 )
 from perception.pair import locate_pair
 from perception.pipeline import Perception, annotate, read_frame
+from perception.quality import MAX_ACCEPTED_ERROR_PX
 from perception.segment.base import Image, Mask
 
 MIN_TRAINING_SOURCES = 1
@@ -172,6 +173,14 @@ class Readings:
         return sum(bool(r.accepted) for r in self.frames)
 
     @property
+    def false_accepts(self) -> int:
+        """Readings accepted more than the contract's ``MAX_ACCEPTED_ERROR_PX`` off."""
+        return sum(
+            bool(r.accepted) and r.error_px is not None and r.error_px > MAX_ACCEPTED_ERROR_PX
+            for r in self.frames
+        )
+
+    @property
     def worst_accepted_px(self) -> float | None:
         errors = [r.error_px for r in self.frames if r.accepted and r.error_px is not None]
         return max(errors) if errors else None
@@ -187,6 +196,10 @@ class Readings:
             "median_px": None if median is None else round(median, 3),
             "min_confidence": round(self.min_confidence, 4),
             "accepted": self.accepted,
+            "false_accepts": self.false_accepts,
+            "false_accept_rate": round(self.false_accepts / self.accepted, 4)
+            if self.accepted
+            else None,
             "worst_accepted_px": None if worst is None else round(worst, 3),
         }
 
@@ -196,7 +209,8 @@ class Readings:
         worst = "-" if s["worst_accepted_px"] is None else f"{s['worst_accepted_px']:.1f} px"
         return (
             f"pair found {s['found']}/{s['frames']}, median midpoint error {median}, "
-            f"accepted {s['accepted']} (at {s['min_confidence']:.2f}; worst {worst})"
+            f"accepted {s['accepted']} (at {s['min_confidence']:.2f}; worst {worst}, "
+            f"{s['false_accepts']} over {MAX_ACCEPTED_ERROR_PX:g} px)"
         )
 
 

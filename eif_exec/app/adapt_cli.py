@@ -1,12 +1,17 @@
 """``eif-exec adapt``: a cell-specific knob model from the shipped one.
 
 Few-labels mode (``--frames DIR --labels DIR``): fine-tune on a few labelled source frames
-of the cell's own camera (YOLO polygons or pose keypoints, detected from the files),
-calibrate the confidence threshold on them, and report before and after on labelled frames
-it did not train on (printed; JSON and PNG beside the model: ``perception.adapt``). The
-output is one ONNX file that ``perceive --model`` and a camera config's
-``segmentation.model`` take; the threshold and where the model came from are in its
-metadata.
+of the cell's own camera (YOLO polygons or pose keypoints, detected from the files). The
+robot's own labels (``--from-jogs``, with ``--cell CELL.yaml`` or ``--sim``): the jog
+protocol of ``perception.jog_labels`` on the cell's arm (``eif_exec.app.adapt_jogs``) or
+the simulated camera (``sim.adapt_sim``), every frame labelled from the known jogs and one
+pose of the pair solved over all of them. Either way the confidence threshold is
+calibrated on frames of the cell held out from training (``held_out_split``; the jog
+frames' every fourth), and the report is on frames neither trained nor calibrated on,
+before and after (printed; JSON and PNG beside the model: ``perception.adapt``), with the
+false accepts (readings accepted more than the contract's 8 px off). The output is one
+ONNX file that ``perceive --model`` and a camera config's ``segmentation.model`` take; the
+threshold and where the model came from are in its metadata.
 
 The fine-tune needs torch (the ``train`` extra); without it the command says how to get
 it and exits 1 before reading anything. Perception (OpenCV) is imported only when the
@@ -19,6 +24,7 @@ import argparse
 import importlib.util
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
@@ -72,10 +78,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
+        "--from-jogs",
+        action="store_true",
+        help="the robot labels its own frames: the jog protocol (83 frames of known jogs of "
+        "up to 2 mm and heights under three LED levels) from where the tool is, over a knob "
+        "pair at the peek height, labels from geometry (perception.jog_labels); with --cell "
+        "or --sim",
+    )
+    p.add_argument(
+        "--cell",
+        help="with --from-jogs: the cell config whose arm jogs and camera records (its "
+        "camera config unless --config)",
+    )
+    p.add_argument(
         "--sim",
         action="store_true",
-        help="the robot labels its own frames on the simulated camera (sim.adapt_sim: the "
-        "jog protocol at a known pair, labels from geometry) in --look; reported on a "
+        help="--from-jogs on the simulated camera in --look (sim.adapt_sim), reported on a "
         "rendered recording of that look (sim.experiments.new_look)",
     )
     p.add_argument(
@@ -94,15 +112,36 @@ def _bar(step: int, steps: int, loss: float, seconds: float) -> str:
     return f"[{'#' * done}{'.' * (20 - done)}] {step}/{steps} loss {loss:.3f} {seconds:.0f} s"
 
 
-def _split(
-    args: argparse.Namespace, config: CameraConfig
-) -> tuple[list[CellFrame], list[CellFrame]]:
+@dataclass
+class Split:
+    """The cell's frames for one adapt: trained on, the threshold calibrated on (held out
+    from training), reported on (held out from both)."""
+
+    train: list[CellFrame]
+    calibrate: list[CellFrame]
+    evaluate: list[CellFrame]
+    mode: str
+    images: list[Image] = field(default_factory=list)
+    """Every frame of the cell (the tool's opening is measured on them)."""
+
+
+def held_out_split(frames: list[CellFrame]) -> tuple[list[CellFrame], list[CellFrame]]:
+    """Labelled frames not trained on, as (calibrate, report): every other source frame
+    by name (the second, fourth, ...) calibrates; one source frame alone only reports."""
+    sources = sorted({f.source for f in frames})
+    if len(sources) < 2:
+        return [], frames
+    cal = set(sources[1::2])
+    return [f for f in frames if f.source in cal], [f for f in frames if f.source not in cal]
+
+
+def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
     from perception.adapt import load_cell_frames, training_sources
 
-    if args.sim:
-        return _sim_frames(args, config)
+    if args.from_jogs:
+        return _jog_split(args, config, out)
     if not args.frames or not args.labels:
-        raise PerceptionError("adapt needs --frames DIR and --labels DIR (or --sim)")
+        raise PerceptionError("adapt needs --frames DIR and --labels DIR (or --from-jogs)")
     frames = load_cell_frames(args.frames, args.labels, config)
     if args.eval_frames:
         if not args.eval_labels:
@@ -112,29 +151,74 @@ def _split(
             raise PerceptionError(
                 f"{args.frames}: {len(sources)} source frames; adapt trains on 1-10"
             )
-        return frames, load_cell_frames(args.eval_frames, args.eval_labels, config)
-    chosen = set(training_sources(frames, args.train))
-    return [f for f in frames if f.source in chosen], [f for f in frames if f.source not in chosen]
+        train, rest = frames, load_cell_frames(args.eval_frames, args.eval_labels, config)
+    else:
+        chosen = set(training_sources(frames, args.train))
+        train = [f for f in frames if f.source in chosen]
+        rest = [f for f in frames if f.source not in chosen]
+    calibrate, evaluate = held_out_split(rest)
+    return Split(train, calibrate, evaluate, "labels")
 
 
-def _sim_frames(
-    args: argparse.Namespace, config: CameraConfig
-) -> tuple[list[CellFrame], list[CellFrame]]:
-    """``--sim``: the jog protocol's frames to train on, a rendered recording of the look
-    (seeds of its own, written under the model's name) to report on."""
+def _jog_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
+    """``--from-jogs``: the protocol's frames (the simulated camera's with ``--sim``, else
+    the cell's arm and camera), labelled from geometry (``perception.jog_labels``): every
+    fourth calibrates; with ``--sim`` the rest train and a rendered recording of the look
+    (seeds of its own, written under the model's name) is reported on, on a cell every
+    fourth but one is reported on and the other half trains."""
     from perception.adapt import load_cell_frames
-    from sim.adapt_sim import jog_frames
-    from sim.eif_look import LOOKS
-    from sim.experiments.new_look import write_recording
+    from perception.jog_labels import JOG_PLAN, label_jog_frames
+    from perception.pipeline import Perception
 
-    if args.look not in LOOKS:
-        raise PerceptionError(f"--look {args.look}: not one of {', '.join(LOOKS)}")
-    look = LOOKS[args.look]
-    root = args.out.with_suffix(".eval")
-    write_recording(root, EVAL_FRAMES, seed=args.seed + 1, look=look)
-    return jog_frames(config, look, args.seed), load_cell_frames(
-        root / "images", root / "labels", config
+    base = Perception(config)
+    if args.sim:
+        from sim.adapt_sim import jog_images
+        from sim.eif_look import LOOKS
+        from sim.experiments.new_look import write_recording
+
+        if args.look not in LOOKS:
+            raise PerceptionError(f"--look {args.look}: not one of {', '.join(LOOKS)}")
+        images = jog_images(config, LOOKS[args.look], args.seed, JOG_PLAN)
+    else:
+        images = _cell_jogs(args, out)
+    frames, pose = label_jog_frames(images, JOG_PLAN, base, seed=args.seed)
+    out.write(
+        f"jog protocol: {len(frames)} frames; the pair's pose solved over the "
+        f"{len(pose.inliers)} readings that agree with the jogs (median "
+        f"{pose.residual_px:.2f} px off)\n"
     )
+    calibrate = frames[3::4]
+    if args.sim:
+        root = args.out.with_suffix(".eval")
+        write_recording(root, EVAL_FRAMES, seed=args.seed + 1, look=LOOKS[args.look])
+        train = [f for i, f in enumerate(frames) if i % 4 != 3]
+        evaluate = load_cell_frames(root / "images", root / "labels", config)
+        return Split(train, calibrate, evaluate, "robot-labels (sim)", images)
+    train = [f for i, f in enumerate(frames) if i % 2 == 0]
+    return Split(train, calibrate, frames[1::4], "robot-labels", images)
+
+
+def _cell_jogs(args: argparse.Namespace, out: TextIO) -> list[Image]:
+    """The jog protocol's frames on the cell of ``--cell`` (``eif_exec.app.adapt_jogs``)."""
+    from eif_exec.app.adapt_jogs import record_jogs
+    from eif_exec.cell.config import load_cell_config
+    from eif_exec.cell.devices import build_cell
+    from perception.jog_labels import JOG_PLAN
+
+    if not args.cell:
+        raise PerceptionError("--from-jogs needs --cell CELL.yaml (or --sim)")
+    cell = build_cell(load_cell_config(args.cell))
+
+    def progress(done: int, total: int) -> None:
+        if done % 15 == 0 or done == total:
+            out.write(f"jogs: {done}/{total} frames\n")
+            out.flush()
+
+    cell.connect()
+    try:
+        return record_jogs(cell, JOG_PLAN, progress)
+    finally:
+        cell.disconnect()
 
 
 def _opening(frames: list[Image], model: Path, out: TextIO) -> Path | None:
@@ -167,13 +251,11 @@ def _opening(frames: list[Image], model: Path, out: TextIO) -> Path | None:
     return path
 
 
-def _all_frames(
-    args: argparse.Namespace, config: CameraConfig, train: list[CellFrame]
-) -> list[Image]:
-    """Every frame of ``--frames`` (labelled or not) at the config's size; with ``--sim``
-    the frames trained on."""
-    if args.sim:
-        return [f.image for f in train]
+def _all_frames(args: argparse.Namespace, config: CameraConfig, split: Split) -> list[Image]:
+    """Every frame of ``--frames`` (labelled or not) at the config's size; with
+    ``--from-jogs`` the protocol's."""
+    if args.from_jogs:
+        return split.images
     from perception.frames import conform
     from perception.labels import IMAGE_SUFFIXES
     from perception.pipeline import read_frame
@@ -186,35 +268,50 @@ def _all_frames(
     ]
 
 
+def _camera_config(args: argparse.Namespace) -> CameraConfig:
+    from perception.camera import CameraConfig, load_camera_config
+
+    if args.config:
+        return load_camera_config(args.config)
+    if args.cell:
+        from eif_exec.cell.config import load_cell_config
+
+        return load_cell_config(args.cell).perception
+    if args.sim:
+        from sim.experiments.new_look import camera
+
+        return camera()
+    return CameraConfig()
+
+
 def adapt(args: argparse.Namespace, out: TextIO) -> int:
     if importlib.util.find_spec("torch") is None:
         print(NO_TORCH, file=sys.stderr)
         return 1
     from perception.adapt import calibration_readings, example_rows, read_frames, write_report
-    from perception.camera import CameraConfig, load_camera_config
     from perception.pipeline import Perception
     from perception.quality import MIN_CONFIDENCE_KEY, calibrated_threshold
     from perception.segment.onnx_model import default_model_path
 
     begin = time.perf_counter()
-    if args.config:
-        config = load_camera_config(args.config)
-    elif args.sim:
-        from sim.experiments.new_look import camera
-
-        config = camera()
-    else:
-        config = CameraConfig()
+    if args.sim:
+        args.from_jogs = True
+    config = _camera_config(args)
     base = Path(args.model or config.segmentation.model or default_model_path())
     if not base.is_file():
         raise PerceptionError(f"{base}: no such model")
-    train, evaluate = _split(args, config)
-    mode = "robot-labels (sim)" if args.sim else "labels"
+    split = _split(args, _with_model(config, base), out)
+    train, evaluate, mode = split.train, split.evaluate, split.mode
     fmt = train[0].label_format
     sources = sorted({f.source for f in train})
+    held = (
+        f"{len(split.calibrate)} held out to calibrate the threshold on"
+        if split.calibrate
+        else "none held out to calibrate on (the threshold: the frames trained on, changed)"
+    )
     out.write(
         f"adapt: {len(train)} frames of {len(sources)} source frames to train on ({fmt} "
-        f"labels), {len(evaluate)} frames to report on; from {base}\n"
+        f"labels), {held}, {len(evaluate)} frames to report on; from {base}\n"
     )
     before_p = Perception(_with_model(config, base))
     before = read_frames(evaluate, before_p, str(base))
@@ -240,10 +337,12 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         "eif.steps": str(args.steps),
     }
     export_adapted(model, args.out, train, metadata)
-    # the threshold: calibrated on the frames trained on (changed a little), never the others
+    # the threshold: calibrated on held-out frames of the cell (changed a little), never
+    # on those reported on
     unset = config.segmentation.model_copy(update={"min_confidence": None})
     raw = Perception(_with_model(config.model_copy(update={"segmentation": unset}), args.out))
-    threshold = calibrated_threshold(calibration_readings(train, raw))
+    cal = calibration_readings(split.calibrate or train, raw)
+    threshold = calibrated_threshold(cal)
     export_adapted(model, args.out, train, {**metadata, MIN_CONFIDENCE_KEY: f"{threshold:.4f}"})
     after_p = Perception(_with_model(config, args.out))
     after = read_frames(evaluate, after_p, str(args.out))
@@ -255,11 +354,13 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         "label_format": fmt,
         "train_sources": sources,
         "train_frames": [f.name for f in train],
+        "calibration_frames": [f.name for f in split.calibrate],
+        "calibration_readings": len(cal),
         "steps": args.steps,
         "seconds": round(time.perf_counter() - begin, 1),
         "calibrated_min_confidence": round(threshold, 4),
     }
-    opening = _opening(_all_frames(args, config, train), args.out, out)
+    opening = _opening(_all_frames(args, config, split), args.out, out)
     if opening is not None:
         extra["opening_mask"] = str(opening)
     json_path, png_path = write_report(

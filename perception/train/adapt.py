@@ -151,7 +151,7 @@ def fine_tune(
     lr: float = 1e-3,
     seed: int = 0,
     rendered: int = 48,
-    threads: int = 2,
+    threads: int = 1,
     progress: Callable[[int, int, float, float], None] | None = None,
 ) -> KnobUNet:
     """``base``'s model fine-tuned on ``frames`` (see the module) for ``steps`` steps;

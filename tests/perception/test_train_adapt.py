@@ -56,7 +56,10 @@ def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Pat
     ]  # fmt: skip
     assert main(args, out) == 0
     text = out.getvalue()
-    assert "2 source frames to train on (polygon labels), 2 frames to report on" in text
+    assert (
+        "2 source frames to train on (polygon labels), 1 held out to calibrate the "
+        "threshold on, 1 frames to report on" in text
+    )
     assert "[##########..........] 5/10" not in text  # every 10 steps
     assert "[####################] 10/10 loss" in text
     assert "before: pair found" in text
@@ -75,28 +78,39 @@ def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Pat
     report = json.loads(out_model.with_suffix(".report.json").read_text())
     assert report["train_sources"] == ["0000", "0003"]
     assert report["calibrated_min_confidence"] == pytest.approx(threshold, abs=1e-4)
-    assert report["before"]["frames"] == report["after"]["frames"] == 2
+    assert report["calibration_frames"] == ["0002.png"]  # the held-out sources' second
+    assert report["before"]["frames"] == report["after"]["frames"] == 1
     assert out_model.with_suffix(".report.png").stat().st_size > 1000
     assert report["opening_mask"] == str(out_model.with_suffix(".opening.png"))
     assert "tool opening measured from 4 frames" in text
 
 
-def test_adapt_sim_trains_on_geometry_labels_and_reports_on_a_rendered_recording(
+def test_adapt_from_jogs_on_the_sim_trains_on_geometry_labels_calibrates_on_held_out_jogs(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import eif_exec.app.adapt_cli as adapt_cli
-    import sim.adapt_sim as adapt_sim
+    import perception.jog_labels as jog_labels
 
-    monkeypatch.setattr(adapt_sim, "JOGS_MM", (0.0, 1.0))  # 4 jog frames, not 75
-    monkeypatch.setattr(adapt_sim, "HEIGHTS_MM", (0.0,))
+    # 13 jog frames at the peek height, not 75
+    monkeypatch.setattr(jog_labels, "JOG_PLAN", jog_labels.JOG_PLAN[25:50:2])
     monkeypatch.setattr(adapt_cli, "EVAL_FRAMES", 3)
     out_model = tmp_path / "sim.onnx"
     out = io.StringIO()
-    args = ["adapt", "--sim", "--out", str(out_model), "--steps", "10", "--rendered", "0"]
+    args = [
+        "adapt", "--from-jogs", "--sim", "--out", str(out_model), "--steps", "10",
+        "--rendered", "0",
+    ]  # fmt: skip
     assert main(args, out) == 0
     text = out.getvalue()
-    assert "4 frames of 4 source frames to train on (geometry labels), 3 frames" in text
+    assert "jog protocol: 13 frames; the pair's pose solved over the" in text
+    assert (
+        "10 frames of 10 source frames to train on (geometry labels), 3 held out to "
+        "calibrate the threshold on, 3 frames to report on" in text
+    )
     assert OnnxKnobSegmenter(out_model).metadata["eif.adapt_mode"] == "robot-labels (sim)"
     report = json.loads(out_model.with_suffix(".report.json").read_text())
     assert report["after"]["frames"] == report["before"]["frames"]
+    assert report["calibration_frames"] == ["jog-003", "jog-007", "jog-011"]
+    assert not set(report["calibration_frames"]) & set(report["train_frames"])
+    assert "false_accepts" in report["after"]
     assert (tmp_path / "sim.eval" / "labels").is_dir()
