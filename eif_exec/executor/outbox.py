@@ -60,6 +60,8 @@ class Outbox:
 
     def persist(self, event: Event) -> None:
         with self._cond:
+            if event.job_id in self.fenced_off:
+                return  # its story in the store stopped with the lease (see ``discard``)
             if self._kept:
                 self._keep(event)
                 return
@@ -94,7 +96,11 @@ class Outbox:
             log.warning("job %s: events from seq %d not written: %s", event.job_id, event.seq, exc)
 
     def discard(self) -> int:
-        """Drop every kept event (the lease is lost: they may not be written); how many."""
+        """Drop every kept event (the lease is lost: they may not be written); how many.
+        Their jobs' later events are dropped too (until ``fenced_off`` is cleared, when the
+        lease is taken again): written after a gap (the interruption of a job whose pause
+        was dropped), the store would refuse them, failing the job, when its story must
+        stop at what the store has, for the rescue to mark it interrupted."""
         with self._cond:
             n = len(self._kept)
             for event in self._kept:

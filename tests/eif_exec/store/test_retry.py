@@ -89,3 +89,30 @@ def test_the_outbox_keeps_events_while_the_store_is_busy_and_writes_them_once(
         box.persist(LogLine(job_id=job.id, seq=12, message="straight in"))
         assert store.last_seq(job.id) == 12
         box.stop.set()
+
+
+def test_after_the_lease_is_lost_a_jobs_later_events_are_not_written(tmp_path: Path) -> None:
+    """The kept events dropped (``discard``: the lease lost while the store was down, the
+    job's pause among them): the job's interruption, published after, is dropped too (its
+    story in the store stops at ``running``, for the rescue), not refused by the store
+    ("the event says it was 'paused'"), which would fail the job."""
+    path = tmp_path / "eif.sqlite"
+    with SqliteStore(path, busy_timeout_s=0.05) as store:
+        job, other_job = new_job(store, tower()), new_job(store, tower())
+        box = Outbox(store, policy=RetryPolicy(first_delay_s=0.01, max_delay_s=0.05))
+        box.persist(JobStateChanged(job_id=job.id, seq=1, state="running"))
+        with contextlib.closing(sqlite3.connect(path, isolation_level=None)) as other:
+            other.execute("BEGIN IMMEDIATE")
+            box.persist(JobStateChanged(job_id=job.id, seq=2, state="paused", previous="running"))
+            assert box.pending == 1
+            assert box.discard() == 1
+            other.execute("ROLLBACK")
+        box.persist(JobStateChanged(job_id=job.id, seq=3, state="interrupted", previous="paused"))
+        assert store.get_job(job.id).state == "running"
+        assert store.last_seq(job.id) == 1
+        box.persist(JobStateChanged(job_id=other_job.id, seq=1, state="running"))
+        assert store.get_job(other_job.id).state == "running"  # another job's: written
+        box.fenced_off.clear()  # the lease taken again: the job's events are written again
+        box.persist(LogLine(job_id=job.id, seq=2, message="resumed"))
+        assert store.last_seq(job.id) == 2
+        box.stop.set()
