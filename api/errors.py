@@ -55,6 +55,10 @@ class StreamsFullError(EifError):
     """``max_event_streams`` SSE streams are open: another waits until one closes."""
 
 
+class NoRecordingError(NotFoundError):
+    """A job has no recording (or no video of one) to serve: the message says why."""
+
+
 class DiskBudgetError(EifError):
     """The data folder's disk has less free space than ``min_free_disk_mb``: new jobs are
     refused before the disk is full (a running job's events and recording go on)."""

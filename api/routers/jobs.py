@@ -24,6 +24,7 @@ from api.errors import (
     NOT_FOUND,
     UNAVAILABLE,
     DiskBudgetError,
+    NoRecordingError,
     QueueFullError,
     StreamsFullError,
 )
@@ -38,7 +39,7 @@ from eif_exec.events import TERMINAL_STATES, Event, JobState, JobStateChanged
 from eif_exec.executor.service import recording_path
 from eif_exec.recorder import complete_prefix
 from eif_exec.sources import Format
-from eif_exec.store.base import JobNotFoundError, NotFinishedError
+from eif_exec.store.base import JobNotFoundError, JobRecord, NotFinishedError
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix=API, tags=["jobs"])
@@ -421,23 +422,36 @@ def _counted(state: StateDep, stream: AsyncIterator[bytes]) -> StreamingResponse
     )
 
 
+async def _replay(state: StateDep, job_id: str, after: int) -> AsyncIterator[Event]:
+    """The stored events past ``after``, a page at a time (a long job's replay does not hold
+    the loop), up to the one that ends the job."""
+    store = state.store
+    while True:
+        page = await read(store, store.events, job_id, after, REPLAY_PAGE)
+        for event in page:
+            yield event
+            after = event.seq
+            if _ends(event):
+                return
+        if len(page) < REPLAY_PAGE:
+            return
+
+
 async def _event_stream(state: StateDep, job_id: str, after: int) -> AsyncIterator[bytes]:
-    """Subscribe first, replay from the store (a page at a time, so that a long job's replay
-    does not hold the loop), then live events past the last one sent."""
+    """Subscribe first, replay from the store, then live events past the last one sent. The
+    stream ends with the job: at the event that ends it, even one at or before ``after``
+    (``?after=9999`` past a running job's last event still ends when the job does), and at
+    a keep-alive that finds the job finished (the store's word, its events sent first)."""
     loop = asyncio.get_running_loop()
     store = state.store
     heartbeat = state.settings.sse_heartbeat_s
     with state.hub.subscribe(job_id) as queue:
         last = after
-        while True:
-            page = await read(store, store.events, job_id, last, REPLAY_PAGE)
-            for event in page:
-                yield sse_message(event)
-                last = event.seq
-                if _ends(event):
-                    return
-            if len(page) < REPLAY_PAGE:
-                break
+        async for event in _replay(state, job_id, last):
+            yield sse_message(event)
+            last = event.seq
+            if _ends(event):
+                return
         record = await read(store, store.get_job, job_id)
         if record.state in TERMINAL_STATES:
             return
@@ -447,10 +461,17 @@ async def _event_stream(state: StateDep, job_id: str, after: int) -> AsyncIterat
                 event = await asyncio.wait_for(queue.get(), POLL_S)
             except TimeoutError:
                 if loop.time() - quiet_since >= heartbeat:
+                    record = await read(store, store.get_job, job_id)
+                    if record.state in TERMINAL_STATES:  # its end missed by the hub
+                        async for event in _replay(state, job_id, last):
+                            yield sse_message(event)
+                        return
                     yield b": keep-alive\n\n"
                     quiet_since = loop.time()
                 continue
             if event.seq <= last:
+                if _ends(event):
+                    return
                 continue
             yield sse_message(event)
             last, quiet_since = event.seq, loop.time()
@@ -459,6 +480,18 @@ async def _event_stream(state: StateDep, job_id: str, after: int) -> AsyncIterat
 
 
 # -- the recording -----------------------------------------------------------------------------
+
+
+def no_recording_reason(record: JobRecord, recording_on: bool) -> str:
+    """Why a job has no recording file, as its 404 says it."""
+    if record.state == "queued" and record.started_ns is None:
+        return f"job {record.id} has no recording: it has not started"
+    if not recording_on:
+        return f"job {record.id} has no recording: this service does not record (setting record)"
+    return (
+        f"job {record.id} has no recording: it ran with recording off, or its file "
+        "was removed from the data folder's recordings/"
+    )
 
 
 @router.get(
@@ -481,7 +514,7 @@ def job_recording(job_id: str, state: StateDep) -> StreamingResponse:
     try:
         f = path.open("rb")
     except OSError:
-        raise JobNotFoundError(f"{job_id} (no recording)") from None
+        raise NoRecordingError(no_recording_reason(record, state.settings.record)) from None
     try:
         size = complete_prefix(f)
     except BaseException:
@@ -489,7 +522,7 @@ def job_recording(job_id: str, state: StateDep) -> StreamingResponse:
         raise
     if size == 0:
         f.close()
-        raise JobNotFoundError(f"{job_id} (no recording yet)")
+        raise NoRecordingError(f"job {record.id} has no recording yet: nothing written so far")
 
     def chunks() -> Iterator[bytes]:
         with f:

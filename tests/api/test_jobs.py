@@ -6,13 +6,23 @@ from __future__ import annotations
 import csv
 import io
 import threading
+from collections.abc import Callable
 
 import httpx
 from prometheus_client.parser import text_string_to_metric_families
 
 from eif_exec.recorder import read_partial, read_recording
 
-from .support import PLANS, TERMINAL, Running, SseEvent, sse_events, submit, wait_state
+from .support import (
+    PLANS,
+    TERMINAL,
+    TWO_BRICKS,
+    Running,
+    SseEvent,
+    sse_events,
+    submit,
+    wait_state,
+)
 
 
 def test_every_example_plan_validates(server: Running) -> None:
@@ -188,3 +198,45 @@ def test_twenty_streams_follow_one_job(server: Running) -> None:
     stored = [e.seq for e in server.state.store.events(job_id)]
     assert len(results) == 20
     assert all(seqs == stored for seqs in results.values())
+
+
+def test_a_stream_resumed_past_the_last_event_ends_with_the_job(
+    make_server: Callable[..., Running],
+) -> None:
+    # `curl -N .../events?after=9999` opened while the job runs (paused here, so that the
+    # stream is surely in its live wait: its keep-alives come, every 0.3 s) must end when
+    # the job does, though the event that ends it is before 9999
+    server = make_server(sse_heartbeat_s=0.3)
+    client, other = server.client, server.new_client()
+    job = submit(client, TWO_BRICKS)
+    wait_state(client, job["id"], {"running"})
+    client.post(f"/api/v1/jobs/{job['id']}/pause")
+    wait_state(client, job["id"], {"paused"})
+    keep_alives_after_the_end = 0
+    with client.stream("GET", f"/api/v1/jobs/{job['id']}/events?after=9999") as r:
+        assert r.status_code == 200
+        resumed = False
+        for line in r.iter_lines():
+            assert not line.startswith("id:"), line  # nothing past 9999
+            if line != ": keep-alive":
+                continue
+            if not resumed:
+                assert other.post(f"/api/v1/jobs/{job['id']}/resume").status_code == 200
+                resumed = True
+            elif other.get(f"/api/v1/jobs/{job['id']}").json()["state"] in TERMINAL:
+                keep_alives_after_the_end += 1
+                assert keep_alives_after_the_end <= 1, "the stream goes on after the job ended"
+    assert other.get(f"/api/v1/jobs/{job['id']}").json()["state"] == "completed"
+    # a finished job's stream past its end: nothing, and it ends at once
+    with client.stream("GET", f"/api/v1/jobs/{job['id']}/events?after=9999") as r:
+        assert list(r.iter_lines()) == []
+
+
+def test_a_queued_jobs_recording_says_it_has_not_started(server: Running) -> None:
+    client = server.client
+    first, second = submit(client, TWO_BRICKS), submit(client, TWO_BRICKS)
+    r = client.get(f"/api/v1/jobs/{second['id']}/recording.mcap")
+    assert r.status_code == 404
+    assert r.json()["detail"] == f"job {second['id']} has no recording: it has not started"
+    for j in (first, second):
+        wait_state(client, j["id"], TERMINAL, 240)
