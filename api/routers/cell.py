@@ -190,7 +190,9 @@ _FEEDS: dict[int, FrameFeed] = {}
     dependencies=Guarded,
     summary="Jog the arm (teleoperation)",
     description="Move the TCP by a small step through the arm's driver (each of x, y at most "
-    "5 mm, yaw at most 10 deg); 409 while a job runs.",
+    "5 mm, yaw at most 10 deg), at its height. Allowed while the cell is idle and while its "
+    "job is paused (at a safe point, lifted to its travel height: on resume the next step "
+    "travels to its target from where the jog left the arm); 409 while a job moves.",
     responses={**CONFLICT, **UNAVAILABLE, **AUTH, **INVALID},
 )
 def jog(body: JogIn, service: ServiceDep) -> JogOut:

@@ -578,11 +578,32 @@ class CellService:
                 raise NotQueuedError(job_id, "running")
             self.store.remove_queued(job_id)
 
+    def _paused_at_safe_point(self) -> bool:
+        """The running job waits, paused, at a safe point: between steps, lifted to its
+        travel height, its thread idle until resumed (a resume or cancel takes ``_lock``,
+        so it waits for a jog or a capture holding it). Under ``_lock``."""
+        job_id = self.running
+        control = self._controls.get(job_id) if job_id is not None else None
+        if job_id is None or control is None:
+            return False
+        if not control.pause_requested or control.cancel_requested:
+            return False
+        if control.interrupt_requested or control.hold_reason is not None:
+            return False
+        return self.store.get_job(job_id).state == "paused"
+
     def jog(self, dx_mm: float = 0.0, dy_mm: float = 0.0, dyaw_deg: float = 0.0) -> Pose:
-        """Move the arm by a small step (teleoperation); ``CellBusyError`` while a job runs."""
+        """Move the arm by a small step (teleoperation) in x, y and yaw at its height, by
+        the arm's own linear move (the driver's watched motion, as every job move); allowed
+        while idle and while the running job is paused at a safe point (lifted to its
+        travel height: a jog stays there, and the next step travels to its target from
+        wherever the jog left the arm), ``CellBusyError`` while a job moves."""
         with self._lock:
-            if self.running is not None:
-                raise CellBusyError(f"job {self.running} is running: jog refused")
+            if self.running is not None and not self._paused_at_safe_point():
+                raise CellBusyError(
+                    f"job {self.running} is running: jog refused (pause it first: a paused "
+                    "job's arm can be jogged)"
+                )
             here = self.cell.arm.tcp_pose()
             pose = here.model_copy(update={
                 "x_mm": here.x_mm + dx_mm, "y_mm": here.y_mm + dy_mm,
@@ -603,7 +624,12 @@ class CellService:
         """A frame for the live view: the executor's latest while a job runs, else a fresh
         capture (measured, so the overlay shows the offset)."""
         with self._lock:
-            if self.running is not None and self.live is not None:
+            # paused, the camera is idle and a jog may have moved it: a fresh frame then
+            if (
+                self.running is not None
+                and self.live is not None
+                and not self._paused_at_safe_point()
+            ):
                 return self.live
             import cv2
 

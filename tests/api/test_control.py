@@ -1,5 +1,5 @@
 """Pause, resume and cancel in every state; the queue (reorder, remove); jog refused while a
-job runs; an interrupted job after a restart."""
+job moves, allowed while it is paused; an interrupted job after a restart."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable
 
 import httpx
+import pytest
 
 from .support import PLANS, TWO_BRICKS, Running, sse_events, submit, wait_state
 
@@ -56,10 +57,19 @@ def test_controls_in_every_state(server: Running) -> None:
     assert c.put(f"/api/v1/queue/{a}", json={"position": 0}).status_code == 409
     jog = c.post("/api/v1/cell/jog", json={"dx_mm": 1.0})
     assert jog.status_code == 409
+    assert jog.json()["detail"] == (
+        f"job {a} is running: jog refused (pause it first: a paused job's arm can be jogged)"
+    )
     assert _post(c, a, "pause").status_code == 200
     wait_state(c, a, {"paused"})
     _refused(c, a, "pause", "paused")
-    assert c.post("/api/v1/cell/jog", json={"dx_mm": 1.0}).status_code == 409
+    # paused: the arm waits at its travel height, and jogs there (OctoPrint's and
+    # Moonraker's jog while paused too)
+    here = c.get("/api/v1/cell").json()["tcp_pose"]
+    jog = c.post("/api/v1/cell/jog", json={"dx_mm": 1.0})
+    assert jog.status_code == 200, jog.text
+    assert jog.json()["tcp_pose"]["x_mm"] == pytest.approx(here["x_mm"] + 1.0, abs=0.05)
+    assert jog.json()["tcp_pose"]["z_mm"] == pytest.approx(here["z_mm"], abs=0.05)
     assert _post(c, a, "resume").status_code == 200
     wait_state(c, a, {"running"})
     assert _post(c, a, "cancel").status_code == 200
@@ -125,3 +135,26 @@ def test_an_interrupted_job_resumes_through_the_api_and_completes(
     assert steps[: len(before)] == before
     assert len(steps) == len(set(steps)) == 24
     assert job["progress"]["bricks_done"] == 6
+
+
+def test_a_job_jogged_while_paused_resumes_and_builds_right(server: Running) -> None:
+    # the jog moves the arm off where the pause left it; the next step travels to its own
+    # target from there, so the job still places every brick, none defective
+    c = server.client
+    job_id = submit(c, TWO_BRICKS)["id"]
+    wait_state(c, job_id, {"running"})
+    assert _post(c, job_id, "pause").status_code == 200
+    paused = wait_state(c, job_id, {"paused", "completed"})
+    assert paused["state"] == "paused", "the job ended before its pause"
+    here = c.get("/api/v1/cell").json()["tcp_pose"]
+    for move in ({"dx_mm": 5.0}, {"dy_mm": -5.0}, {"dyaw_deg": 10.0}):
+        assert c.post("/api/v1/cell/jog", json=move).status_code == 200
+    moved = c.get("/api/v1/cell").json()["tcp_pose"]
+    assert moved["x_mm"] == pytest.approx(here["x_mm"] + 5.0, abs=0.05)
+    assert moved["y_mm"] == pytest.approx(here["y_mm"] - 5.0, abs=0.05)
+    assert moved["z_mm"] == pytest.approx(here["z_mm"], abs=0.05)
+    assert _post(c, job_id, "resume").status_code == 200
+    done = wait_state(c, job_id, {"completed", "failed", "cancelled"}, 240)
+    assert done["state"] == "completed", done
+    assert done["progress"]["bricks_done"] == done["progress"]["bricks_total"] == 2
+    assert c.get(f"/api/v1/jobs/{job_id}/defects").json()["items"] == []
