@@ -31,7 +31,7 @@ from api.metrics import Metrics
 from api.notify import Notifier, StoreNotices
 from api.origin import SameOriginPolicy
 from api.retention import Retention
-from api.routers import admin, calibration, cell, defects, jobs, plans, stock, system
+from api.routers import admin, calibration, cell, defects, jobs, plans, stock, system, timelapse
 from api.settings import Settings
 from api.state import ServiceState
 from eif_exec import __version__
@@ -293,7 +293,7 @@ def create_app(settings: Settings) -> FastAPI:
     )
     app.state.eif = None
     errors.install(app)
-    for module in (jobs, stock, calibration, defects, cell, plans, admin):
+    for module in (jobs, timelapse, stock, calibration, defects, cell, plans, admin):
         # every route's rule is at least a reader's (a key with protect_reads); state
         # changes need an operator's, the audit log an admin's (api.deps)
         app.include_router(module.router, dependencies=Readers)

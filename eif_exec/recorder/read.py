@@ -187,6 +187,40 @@ class _Prefix(io.RawIOBase):
         return len(data)
 
 
+def stream_messages(path: str | os.PathLike[str], topics: set[str]) -> Iterator[RecordedMessage]:
+    """The messages of ``topics`` in file order, streamed (one chunk in memory at a time)
+    from the whole records of the file at ``path``, finished or not; a record that does not
+    decode or fails its CRC ends the stream, as :func:`read_partial`'s read."""
+    channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
+    with open(path, "rb") as f:
+        end = _complete_prefix(f)
+        f.seek(0)
+        records = StreamReader(_Prefix(f, end), validate_crcs=True).records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except Exception:  # EndOfFile at the cut, or a damaged record: the rest is lost
+                return
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is not None and channel.topic in topics:
+                    yield RecordedMessage(
+                        topic=channel.topic,
+                        schema=_schema_name(schemas.get(channel.schema_id)),
+                        log_time_ns=record.log_time,
+                        publish_time_ns=record.publish_time,
+                        sequence=record.sequence,
+                        data=record.data,
+                    )
+
+
 def read_partial(source: Source) -> Recording:
     """Everything readable in ``source``, which may be truncated anywhere, never raising for
     a truncated or corrupt file (``OSError`` when it cannot be opened at all).
