@@ -191,8 +191,51 @@ class BrickLoad(_Out):
     needs_support: bool = Field(description="the press needs the support arm's hold below")
 
 
+class StepEstimateOut(_Out):
+    step: str
+    kind: str
+    brick: str
+    seconds: float
+    bound_seconds: float
+    phases: dict[str, float] = Field(description="``seconds`` by phase (docs/api.md)")
+
+
+class KindEstimateOut(_Out):
+    seconds: float
+    bound_seconds: float
+
+
+class EstimateOut(_Out):
+    """The program's time under the cell's motion limits (``executor.estimate``)."""
+
+    seconds: float = Field(description="the executor's moves, each from rest to rest")
+    bound_seconds: float = Field(description="the motion-limited lower bound (blended moves)")
+    per_brick_s: float
+    bound_per_brick_s: float
+    by_kind: dict[str, KindEstimateOut]
+    per_step: list[StepEstimateOut]
+
+
+class ReachProblemOut(_Out):
+    step: str
+    brick: str
+    kind: str
+    distance_mm: float
+    reach_mm: float
+    message: str
+
+
+class ReachOut(_Out):
+    """Whether the arm reaches every pose of the program (``executor.estimate.reach``)."""
+
+    ok: bool
+    reach_mm: float
+    problems: list[ReachProblemOut]
+
+
 class ValidateOut(_Out):
-    """A plan that compiles: its name, the program's size and each brick's load."""
+    """A plan that compiles: its name, the program's size and each brick's load, its time
+    estimate and whether the arm reaches it."""
 
     ok: Literal[True] = True
     plan: str
@@ -204,6 +247,8 @@ class ValidateOut(_Out):
         description="each brick placed, in build order: its stud load and whether its press "
         "needs a hold (empty for a disassembly)",
     )
+    estimate: EstimateOut
+    reach: ReachOut
 
 
 # -- the cell ----------------------------------------------------------------------------------

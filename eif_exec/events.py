@@ -100,6 +100,10 @@ class StepFinished(_Event):
     measured: dict[str, float] = Field(default_factory=dict)
     error: str | None = None
     cursor: int
+    timing: dict[str, float] = Field(
+        default_factory=dict,
+        description="the step's wall time by phase, seconds (executor.timing.PHASES)",
+    )
 
 
 class ServoIteration(_Event):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 from starlette.concurrency import run_in_threadpool
 
 from api._fastapi import APIRouter, Request
@@ -9,10 +11,15 @@ from api.convert import API
 from api.deps import Guarded, StateDep
 from api.errors import AUTH, BODY, INVALID
 from api.plan_input import read_plan
+from api.routers import timing
 from api.routers._plan_body import PLAN_BODY, FormatQuery
-from api.schemas import BrickLoad, ValidateOut
+from api.schemas import BrickLoad, EstimateOut, ReachOut, ReachProblemOut, ValidateOut
+from eif_exec.executor.config import MotionConfig
+from eif_exec.executor.estimate import estimate, reach
+from perception.camera import CameraConfig
 
 router = APIRouter(prefix=API, tags=["plans"])
+router.include_router(timing.router)  # a job's timing beside its plan's estimate
 
 
 @router.post(
@@ -32,7 +39,14 @@ async def validate_plan(request: Request, state: StateDep, fmt: FormatQuery = No
         for s in program.steps
         if s.kind == "place" and s.load is not None
     ]
+    # the default motion limits and peek height (a cell config's own are the worker's)
+    motion, peek = MotionConfig(), CameraConfig().peek_height_mm
+    timed = await run_in_threadpool(estimate, program, motion, peek)
+    problems = reach(program, motion, peek)
     return ValidateOut(
         plan=rp.name, bricks=program.bricks, steps=len(program.steps),
         travel_mm=program.travel_mm, loads=loads,
+        estimate=EstimateOut.model_validate(timed.to_json()),
+        reach=ReachOut(ok=not problems, reach_mm=motion.reach_mm,
+                       problems=[ReachProblemOut.model_validate(asdict(p)) for p in problems]),
     )  # fmt: skip

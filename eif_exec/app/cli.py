@@ -7,7 +7,7 @@ import json
 import os
 import sys
 from collections.abc import Sequence
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from eif_exec import __version__
 from eif_exec.app.source_args import add_source_arguments
@@ -21,6 +21,10 @@ from eif_exec.plan.loader import LoadedPlan, read_plan_text
 from eif_exec.plan.model import Plan
 from eif_exec.program import Program, program_json
 from eif_exec.sources import load_source
+
+if TYPE_CHECKING:  # the estimate's imports load with the commands that use them
+    from eif_exec.executor.config import MotionConfig
+    from eif_exec.executor.estimate import Estimate
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -40,6 +44,7 @@ def _parser() -> argparse.ArgumentParser:
         "FILE:LINE:COL: message line per problem; exit 1 if any plan has one.",
     )
     v.add_argument("plans", nargs="+", metavar="PLAN")
+    _cell_argument(v)
     _camera_argument(v)
     _support_argument(v)
     source_args(v)
@@ -52,6 +57,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     c.add_argument("plan", metavar="PLAN")
     c.add_argument("--json", action="store_true", help="print the program as JSON")
+    c.add_argument(
+        "--estimate",
+        action="store_true",
+        help="print the program's time under the default motion limits (or --cell's) instead: "
+        "the executor's moves and the motion-limited bound, by step kind (with --json: one "
+        "JSON object, every step)",
+    )
+    _cell_argument(c)
     _camera_argument(c)
     _support_argument(c)
     source_args(c)
@@ -405,6 +418,60 @@ def _view(args: argparse.Namespace) -> PeekView | None:
     return load_camera_config(args.camera).peek_view()
 
 
+def _cell_argument(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument(
+        "--cell",
+        metavar="FILE",
+        help="a cell config: compile against its plates and camera, time and check reach with "
+        "its motion limits (default: the plan's own poses and the default limits)",
+    )
+
+
+def _compile(args: argparse.Namespace, path: str) -> Program:
+    rp = _resolved(args, path)
+    if getattr(args, "cell", None) is None:
+        return compile_plan(rp, view=_view(args), support_arm=args.support_arm)
+    from eif_exec.cell.config import load_cell_config
+
+    cell = load_cell_config(args.cell)
+    view = _view(args) or cell.perception.peek_view()
+    return compile_plan(rp, cell.board.pose, cell.stock.pose, view, support_arm=args.support_arm)
+
+
+def _motion(args: argparse.Namespace) -> tuple[MotionConfig, float]:
+    """The motion limits and the peek height the estimate and the reach check use."""
+    from eif_exec.executor.config import MotionConfig
+
+    if getattr(args, "cell", None) is not None:
+        from eif_exec.cell.config import load_cell_config
+
+        cell = load_cell_config(args.cell)
+        return cell.executor.motion, cell.perception.peek_height_mm
+    if args.camera is not None:
+        from perception.camera import load_camera_config
+
+        return MotionConfig(), load_camera_config(args.camera).peek_height_mm
+    from perception.camera import CameraConfig
+
+    return MotionConfig(), CameraConfig().peek_height_mm
+
+
+def format_estimate(timed: Estimate) -> str:
+    """The estimate as a table a person reads: by step kind, then the total."""
+    from eif_exec.executor.estimate import by_kind as _by_kind
+
+    lines = [f"{'kind':8} {'seconds':>9} {'bound':>9}"]
+    for kind, k in _by_kind(timed.per_step).items():
+        lines.append(f"{kind:8} {k['seconds']:9.2f} {k['bound_seconds']:9.2f}")
+    lines.append(f"{'total':8} {timed.seconds:9.2f} {timed.bound_seconds:9.2f}")
+    per = max(timed.bricks, 1)
+    lines.append(
+        f"{timed.bricks} bricks: {timed.seconds / per:.2f} s a brick, bound "
+        f"{timed.bound_per_brick_s:.2f} s (motion only: no frames, perception or round trips)"
+    )
+    return "\n".join(lines) + "\n"
+
+
 def _resolved(args: argparse.Namespace, path: str) -> ResolvedPlan:
     return resolve(_loaded(args, path))
 
@@ -427,22 +494,42 @@ def _run(args: argparse.Namespace, out: TextIO) -> int:
         out.write(json.dumps(Plan.model_json_schema(), indent=2) + "\n")
         return 0
     if args.command == "validate":
+        from eif_exec.executor.estimate import estimate, reach
+
         status = 0
         for path in args.plans:
             try:
-                program = compile_plan(
-                    _resolved(args, path), view=_view(args), support_arm=args.support_arm
-                )
+                program = _compile(args, path)
             except PlanError as exc:
                 print(str(exc), file=sys.stderr)
                 status = 1
                 continue
-            out.write(f"{path}: ok, {program.bricks} bricks, {len(program.steps)} steps\n")
+            motion, peek = _motion(args)
+            problems = reach(program, motion, peek)
+            for problem in problems:
+                print(f"{path}: {problem.message}", file=sys.stderr)
+            if problems:
+                status = 1
+                continue
+            timed = estimate(program, motion, peek)
+            out.write(
+                f"{path}: ok, {program.bricks} bricks, {len(program.steps)} steps, est. "
+                f"{timed.seconds:.1f} s (bound {timed.bound_seconds:.1f} s, "
+                f"{timed.bound_per_brick_s:.2f} s a brick)\n"
+            )
         return status
     if args.command == "compile":
-        program = compile_plan(
-            _resolved(args, args.plan), view=_view(args), support_arm=args.support_arm
-        )
+        program = _compile(args, args.plan)
+        if args.estimate:
+            from eif_exec.executor.estimate import estimate
+
+            motion, peek = _motion(args)
+            timed = estimate(program, motion, peek)
+            if args.json:
+                out.write(json.dumps(timed.to_json()) + "\n")
+            else:
+                out.write(format_estimate(timed))
+            return 0
         if args.json:
             out.write(program_json(program, indent=2) + "\n")
         else:

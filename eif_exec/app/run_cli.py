@@ -25,8 +25,10 @@ from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import Event, FrameEvent, StepFinished
 from eif_exec.executor.calibration import job_calibration
-from eif_exec.executor.config import ExecutorConfig, stability_model
+from eif_exec.executor.config import ExecutorConfig, MotionConfig, stability_model
+from eif_exec.executor.estimate import estimate
 from eif_exec.executor.service import recording_path, run_stored_job
+from eif_exec.executor.timing import job_timing
 from eif_exec.plan.dump import dump_plan
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import read_plan_text
@@ -156,9 +158,20 @@ def _plan(args: argparse.Namespace) -> tuple[ResolvedPlan, str, Format]:
 
 
 def summary(
-    store: SqliteStore, record: JobRecord, recording: Path | None, elapsed_s: float
+    store: SqliteStore,
+    record: JobRecord,
+    recording: Path | None,
+    elapsed_s: float,
+    motion: MotionConfig | None = None,
+    peek_height_mm: float | None = None,
 ) -> dict[str, Any]:
     steps = store.steps(record.id)
+    finished = [e for e in store.events(record.id, kinds=["step_finished"])
+                if isinstance(e, StepFinished)]  # fmt: skip
+    bound = None
+    if motion is not None and peek_height_mm is not None:
+        timed = estimate(store.job_program(record.id), motion, peek_height_mm)
+        bound = {s.step_id: s.bound_seconds for s in timed.per_step}
     defects = store.defects(job_id=record.id, limit=10_000)
     peeks = [s.iterations for s in steps if s.kind == "peek" and s.iterations > 0]
     bricks = max(record.bricks_done, 1)
@@ -178,6 +191,7 @@ def summary(
         "calibration": job_calibration(store.events(record.id, kinds=["calibration"])),
         "median_servo_iterations_per_peek": statistics.median(peeks) if peeks else None,
         "cycle_time_s_per_brick": round(elapsed_s / bricks, 3),
+        "timing": job_timing(finished, bound),
         "elapsed_s": round(elapsed_s, 3),
         "recording": str(recording) if recording else None,
         "recording_error": record.options.get("recording_error"),
@@ -198,6 +212,18 @@ def format_summary(s: dict[str, Any]) -> str:
             else ""
         ),
     ]
+    t = s["timing"]
+    if t["by_phase"]:
+        lines.append(
+            "time by phase "
+            + ", ".join(f"{p} {v:.1f}" for p, v in t["by_phase"].items())
+            + f" s; perception {100 * (t['perception_share'] or 0):.1f} % of it"
+            + (
+                f"; bound {t['bound_seconds']:.1f} s, measured/bound {t['ratio']:.2f}"
+                if t["ratio"] is not None
+                else ""
+            )
+        )
     for plate, c in s["calibration"].items():
         lines.append(
             f"{plate} calibration off by dx {c['dx_mm']:+.3f} dy {c['dy_mm']:+.3f} mm "
@@ -324,7 +350,10 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             progress.end()
             return _lost_before_start(store, job_id, exc)
         progress.end()
-        s = summary(store, record, recording, time.monotonic() - t0)
+        s = summary(
+            store, record, recording, time.monotonic() - t0, cell_config.executor.motion,
+            cell_config.perception.peek_height_mm,
+        )  # fmt: skip
         out.write(json.dumps(s) + "\n" if args.json else format_summary(s))
     if record.state == "completed" and record.options.get("recording_error"):
         return 4

@@ -68,8 +68,45 @@ class ServoConfig(StrictModel):
 
 
 class MotionConfig(StrictModel):
-    speed_mm_s: Positive = 150.0
-    accel_mm_s2: Positive = 800.0
+    """How fast the arm may move (UR5e-class defaults): fast travel at the travel height,
+    slow watched moves near the structure and the stock (every move down to them, the
+    servo's corrections, the lift off them), the press and the twist. The same limits give
+    the motion-limited bound of a program (``executor.estimate``)."""
+
+    speed_mm_s: Positive = Field(
+        default=250.0,
+        description="the approach speed: every move near the structure or the stock (down to "
+        "it, the servo's corrections, up off it)",
+    )
+    accel_mm_s2: Positive = Field(default=2500.0, description="the approach's acceleration")
+    travel_speed_mm_s: Positive = Field(
+        default=1000.0,
+        description="the speed of the moves at the travel height (a UR5e's typical TCP speed, "
+        "under its default 1.5 m/s tool speed limit)",
+    )
+    travel_accel_mm_s2: Positive = Field(
+        default=2500.0, description="the acceleration of the moves at the travel height"
+    )
+    hop_mm: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+        default=40.0,
+        description="an empty tool moves this far or less between two views straight (at the "
+        "higher view, if that is hop_clearance_mm over every brick placed) instead of by way "
+        "of the travel height; 0: always by way of the travel height",
+    )
+    hop_clearance_mm: Positive = Field(
+        default=10.0,
+        description="a hop's height above the highest brick placed (the empty tool's tip)",
+    )
+    twist_speed_mm_s: Positive = Field(
+        default=200.0,
+        description="the twist's tilt and back (a re-orientation is timed as a point 0.1 m "
+        "from the TCP moving at this speed: 200 mm/s, about 115 deg/s)",
+    )
+    reach_mm: Positive = Field(
+        default=850.0,
+        description="the arm's reach from its base (the robot frame's origin; a UR5e: 850 mm): "
+        "a program with a pose farther is refused before motion",
+    )
     clearance_mm: Positive = Field(
         default=25.0, description="travel height above the highest target plus a brick"
     )

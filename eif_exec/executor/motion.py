@@ -23,11 +23,14 @@ from eif_exec.core.geometry import KNOB_HEIGHT_MM, Pose, tilted_about_tool_y, wr
 from eif_exec.events import Offset
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import MotionConfig
+from eif_exec.executor.timing import Phase, StepClock
 from eif_exec.program import RobotPose
 
 PRESS_START_MM = 3.0
 """The press starts this far above seated: clear of the knobs (1.7 mm) with a margin."""
 SAME_PLACE_MM = 1.0
+STILL_MM = 1e-3
+"""A move shorter than this (path length, mm) is not sent: the TCP is there."""
 
 
 def image_to_robot(offset_mm: tuple[float, float], tool_yaw_deg: float) -> tuple[float, float]:
@@ -76,42 +79,128 @@ class PressResult:
         return self.z_mm - self.seated_z_mm
 
 
+ROTATION_RADIUS_MM = 100.0
+"""A re-orientation is timed as a point this far from the TCP moving at the move's speed
+(the controller's: ``sim.ur.motion.ROTATION_RADIUS_M``)."""
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One straight move of a path: to ``pose``, as ``phase``, at the speed and acceleration
+    of that phase (``Motion.limits``)."""
+
+    pose: Pose
+    phase: Phase
+
+
+def path_mm(a: Pose, b: Pose) -> float:
+    """The controller's path length of a straight move from ``a`` to ``b`` (mm): the TCP's
+    distance, or its turn timed at ``ROTATION_RADIUS_MM`` when that is longer."""
+    lin = math.dist((a.x_mm, a.y_mm, a.z_mm), (b.x_mm, b.y_mm, b.z_mm))
+    turn = max(
+        abs(wrap_deg(b.roll_deg - a.roll_deg)),
+        abs(wrap_deg(b.pitch_deg - a.pitch_deg)),
+        abs(wrap_deg(b.yaw_deg - a.yaw_deg)),
+    )
+    return max(lin, math.radians(turn) * ROTATION_RADIUS_MM)
+
+
+def profile_s(length_mm: float, speed_mm_s: float, accel_mm_s2: float) -> float:
+    """The time-optimal trapezoid over ``length_mm`` from rest to rest (a triangle when the
+    move is too short to reach ``speed_mm_s``)."""
+    if length_mm <= 0.0:
+        return 0.0
+    if accel_mm_s2 * length_mm < speed_mm_s * speed_mm_s:
+        return 2.0 * math.sqrt(length_mm / accel_mm_s2)
+    return length_mm / speed_mm_s + speed_mm_s / accel_mm_s2
+
+
+def travel_legs(
+    config: MotionConfig, safe_z_mm: float, here: Pose, pose: Pose, floor_mm: float | None = None
+) -> list[Leg]:
+    """The moves from ``here`` to ``pose``: straight if it is right above or below us; a hop
+    (``hop_mm`` or less away, ``floor_mm`` given: the empty tool at the higher of the two
+    heights, when that clears ``floor_mm``) over the structure; else up to the travel height
+    (``lift``), across at it (``travel``) and down (``approach``)."""
+    if math.hypot(pose.x_mm - here.x_mm, pose.y_mm - here.y_mm) <= SAME_PLACE_MM:
+        return [Leg(pose, "approach" if pose.z_mm <= here.z_mm else "lift")]
+    legs: list[Leg] = []
+    high = max(here.z_mm, pose.z_mm)
+    near = math.hypot(pose.x_mm - here.x_mm, pose.y_mm - here.y_mm) <= config.hop_mm
+    if floor_mm is not None and near and high >= floor_mm:
+        if here.z_mm < high:
+            legs.append(Leg(here.model_copy(update={"z_mm": high}), "lift"))
+        legs.append(Leg(pose.model_copy(update={"z_mm": high}), "approach"))
+        if pose.z_mm < high:
+            legs.append(Leg(pose, "approach"))
+        return legs
+    top = max(safe_z_mm, pose.z_mm)
+    if here.z_mm < top:
+        legs.append(Leg(here.model_copy(update={"z_mm": top}), "lift"))
+    legs.append(Leg(pose.model_copy(update={"z_mm": top}), "travel"))
+    if pose.z_mm < top:
+        legs.append(Leg(pose, "approach"))
+    return legs
+
+
 class Motion:
     """The cell's moves with the job's travel height (``safe_z_mm``, robot frame). Before
     its first move the cell's pre-job checks run (``Cell.check_ready``): a cell that is not
     ready (local control, a safety stop, the speed slider at 0...) raises
-    ``NotReadyError`` with what the operator must do, and nothing moves."""
+    ``NotReadyError`` with what the operator must do, and nothing moves.
 
-    def __init__(self, cell: Cell, config: MotionConfig, safe_z_mm: float) -> None:
+    Every move is timed on ``clock`` as its phase, the part of its wall time beyond its
+    time-optimal profile as ``controller`` (``executor.timing``)."""
+
+    def __init__(
+        self, cell: Cell, config: MotionConfig, safe_z_mm: float, clock: StepClock | None = None
+    ) -> None:
         self.cell = cell
         self.config = config
         self.safe_z_mm = safe_z_mm
+        self.travel_z_mm = safe_z_mm
+        """The travel height of the running step (``StepRunner``: over the structure as it
+        is then, never above ``safe_z_mm``), which ``clear`` does not lower."""
+        self.clock = clock or StepClock()
         self._checked = False
 
-    def move(self, pose: Pose, speed_mm_s: float | None = None) -> None:
+    def limits(self, phase: Phase) -> tuple[float, float]:
+        """The speed (mm/s) and acceleration (mm/s2) of a move of ``phase``."""
+        cfg = self.config
+        if phase == "travel":
+            return cfg.travel_speed_mm_s, cfg.travel_accel_mm_s2
+        if phase == "twist":
+            return cfg.twist_speed_mm_s, cfg.accel_mm_s2
+        return cfg.speed_mm_s, cfg.accel_mm_s2
+
+    def move(self, pose: Pose, phase: Phase = "approach") -> None:
+        """A straight move to ``pose`` at ``phase``'s limits (``limits``), waited for."""
         if not self._checked:
             self.cell.check_ready()
             self._checked = True
-        self.cell.arm.move_linear(
-            pose,
-            speed_mm_s=speed_mm_s or self.config.speed_mm_s,
-            accel_mm_s2=self.config.accel_mm_s2,
-        )
+        speed, accel = self.limits(phase)
+        arm = self.cell.arm
+        length = path_mm(arm.tcp_pose(), pose)
+        if length < STILL_MM:
+            return  # there already: no program to send
+        ideal = profile_s(length, speed, accel)
+        t0 = time.perf_counter()
+        with self.clock.phase(phase):
+            arm.move_linear(pose, speed_mm_s=speed, accel_mm_s2=accel)
+        self.clock.shift(phase, "controller", time.perf_counter() - t0 - ideal)
 
-    def travel_to(self, pose: Pose) -> None:
-        """Go to ``pose`` by way of the travel height unless it is right above us."""
-        here = self.cell.arm.tcp_pose()
-        if math.hypot(pose.x_mm - here.x_mm, pose.y_mm - here.y_mm) > SAME_PLACE_MM:
-            if here.z_mm < self.safe_z_mm:
-                self.move(here.model_copy(update={"z_mm": self.safe_z_mm}))
-            self.move(pose.model_copy(update={"z_mm": max(self.safe_z_mm, pose.z_mm)}))
-        self.move(pose)
+    def travel_to(self, pose: Pose, floor_mm: float | None = None) -> None:
+        """Go to ``pose`` by way of the travel height unless it is right above us or a hop
+        away (``travel_legs``)."""
+        for leg in travel_legs(self.config, self.travel_z_mm, self.cell.arm.tcp_pose(), pose,
+                               floor_mm):  # fmt: skip
+            self.move(leg.pose, leg.phase)
 
     def clear(self) -> None:
         """Lift straight up to the travel height (a safe point: clear of the structure)."""
         here = self.cell.arm.tcp_pose()
         if here.z_mm < self.safe_z_mm:
-            self.move(here.model_copy(update={"z_mm": self.safe_z_mm}))
+            self.move(here.model_copy(update={"z_mm": self.safe_z_mm}), "lift")
 
     def press(self, over: Pose, target: RobotPose, *, knobs: int = 2) -> PressResult:
         """Press down at ``over`` (x, y, yaw) onto ``target``'s knobs until the press force:
@@ -124,9 +213,13 @@ class Motion:
         ``force_poll_s`` and stops the arm if it reaches the force first. A tool that fails
         mid-press (no answer, garbage, a fault) stops the arm before the error goes on (the
         job then lifts clear), so nothing is left pressing."""
-        seated = target.z_mm - KNOB_HEIGHT_MM
-        start = over.model_copy(update={"z_mm": seated + PRESS_START_MM})
+        start = press_start(over, target)
+        seated = start.z_mm - PRESS_START_MM
         self.move(start)
+        with self.clock.phase("press"):
+            return self._press(seated, knobs)
+
+    def _press(self, seated: float, knobs: int) -> PressResult:
         cfg, arm = self.config, self.cell.arm
         limit = cfg.press_force_n if knobs == 2 else cfg.press_force_single_n
         arm.press(
@@ -172,10 +265,14 @@ class Motion:
     def twist(self) -> None:
         """Tilt the pressed tool and back: frees the brick under it, or releases the held one."""
         here = self.cell.arm.tcp_pose()
-        self.move(
-            tilted_about_tool_y(here, self.config.twist_deg), self.config.press_speed_mm_s * 4
-        )
-        self.move(here, self.config.press_speed_mm_s * 4)
+        self.move(tilted_about_tool_y(here, self.config.twist_deg), "twist")
+        self.move(here, "twist")
+
+
+def press_start(over: Pose, target: RobotPose) -> Pose:
+    """Where a press at ``over`` (x, y, yaw) onto ``target``'s knobs starts:
+    ``PRESS_START_MM`` above the tool seated on them."""
+    return over.model_copy(update={"z_mm": target.z_mm - KNOB_HEIGHT_MM + PRESS_START_MM})
 
 
 def arm_timeout(config: MotionConfig, travel_mm: float) -> float:

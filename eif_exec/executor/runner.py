@@ -132,6 +132,22 @@ class JobResult:
     offsets: dict[str, Offset] = field(default_factory=dict)
 
 
+def structure_tops(program: Program) -> list[float]:
+    """By step index, the highest surface (robot z) the structure may have while the step
+    runs: every target an assembly's steps touched so far and the step's own (a brick is
+    placed only on what the steps before it built or looked at); a disassembly's whole
+    structure is there from the start."""
+    stock = [s.target.robot.z_mm for s in program.steps if s.target.frame == "stock"]
+    tops: list[float] = []
+    top = max(stock) if program.mode == "assemble" and stock else 0.0  # the stock is full
+    for s in program.steps:
+        top = max(top, s.target.robot.z_mm, s.reflection.robot.z_mm if s.reflection else 0.0)
+        tops.append(top)
+    if program.mode != "assemble":
+        tops = [top] * len(tops)
+    return tops
+
+
 def safe_height_mm(program: Program, clearance_mm: float) -> float:
     """Travel height (robot z): over every target with a brick in the tool, plus clearance."""
     top = max((s.target.robot.z_mm for s in program.steps), default=0.0)
@@ -167,10 +183,19 @@ class Job:
             "board": (program.board_pose.x_mm, program.board_pose.y_mm),
             "stock": (program.stock_pose.x_mm, program.stock_pose.y_mm),
         }
-        self.steps = StepRunner(cell, bus, self.config, job_id, safe, offsets, peeks, origins)
+        self.steps = StepRunner(
+            cell, bus, self.config, job_id, safe, offsets, peeks, origins, structure_tops(program)
+        )
         self.steps.relearn(program.steps[:start])
 
     def _set_state(self, state: JobState, reason: str | None = None) -> None:
+        # the frames looked at so far go out before the change (and the publisher thread
+        # ends with the run: a resume starts another)
+        servo = self.steps.servo
+        if state == "running":
+            servo.flush()
+        else:
+            servo.close()
         previous, self.state = self.state, state
         self.bus.publish(
             JobStateChanged(job_id=self.job_id, state=state, previous=previous, reason=reason)
@@ -312,6 +337,7 @@ class Job:
             brick=step.brick,
         ))  # fmt: skip
         t0 = time.monotonic()
+        self.steps.clock.start()
         try:
             outcome = self._run_retrying(step)
         except (DeviceError, StoreError):
@@ -319,13 +345,14 @@ class Job:
         except EifError as exc:
             outcome = Outcome(ok=False, error=str(exc), then="fail")
         self.cursor = step.index if outcome.again else step.index + 1
+        duration = time.monotonic() - t0
         self.bus.publish(StepFinished(
             job_id=self.job_id, step_id=step.id, index=step.index, step_kind=step.kind,
             brick=step.brick, ok=outcome.ok, iterations=outcome.iterations,
-            duration_s=round(time.monotonic() - t0, 4), offset=outcome.offset,
+            duration_s=round(duration, 4), offset=outcome.offset,
             site=step.site if outcome.site_offset is not None else None,
             site_offset=outcome.site_offset, measured=outcome.measured, error=outcome.error,
-            cursor=self.cursor,
+            cursor=self.cursor, timing=self.steps.clock.take(duration),
         ))  # fmt: skip
         return outcome
 

@@ -11,8 +11,10 @@ and every measurement as a ``ServoIteration``.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -28,6 +30,8 @@ from eif_exec.executor.motion import Motion, image_to_robot
 from perception.knob_pose import KnobPose
 from perception.pair import PairPose
 from perception.pipeline import Measurement
+
+log = logging.getLogger(__name__)
 
 JPEG_QUALITY = 85
 
@@ -117,43 +121,100 @@ class Servo:
         self.config, self.job_id = config, job_id
         self.publish_frames = publish_frames
         """Publish every frame as a FrameEvent (else a frame is encoded only when asked)."""
+        self._publisher: ThreadPoolExecutor | None = None
+        self._pending: list[Future[None]] = []
 
     def look(
-        self, step_id: str | None, *, tilt: bool = False, knobs: int = 2, spacing: int = 1
+        self,
+        step_id: str | None,
+        *,
+        tilt: bool = False,
+        knobs: int = 2,
+        spacing: int = 1,
+        measure: bool = True,
     ) -> Look:
         """A frame taken after the arm came to rest, measured for a pair (``knobs`` 2,
         ``spacing`` studs apart) or a single knob (1), and published as a FrameEvent when
-        ``publish_frames``."""
+        ``publish_frames`` (encoded and sent on the publisher thread, off the step's path).
+        ``measure`` False (a check of the view only: is it blocked?): the frame is measured
+        for its FrameEvent on the publisher thread, while the arm moves on, and the Look's
+        measurement says only whether the view is blocked."""
+        clock = self.motion.clock
         settled = time.time_ns()
-        frame = self.cell.camera.capture_after(settled)
-        perception = self.cell.perception
-        grey = float(cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY).mean())
-        blocked = grey < self.config.blocked_below_gray
-        if blocked:
-            m = Measurement(image=step_id or "frame", error=f"view blocked (mean grey {grey:.0f})")
-        else:
-            m = perception.measure(
-                frame.image,
-                step_id or "frame",
-                tilt=tilt,
-                max_yaw_deg=self.config.max_pair_yaw_deg,
-                spacing_tolerance=self.config.pair_spacing_tolerance,
-                pitch_range=self.config.pitch_range,
-                refit_beyond=self.config.refit_beyond,
-                knobs=knobs,
-                spacing=spacing,
-            )
-        pair = m.pair
+        with clock.phase("frames"):
+            frame = self.cell.camera.capture_after(settled)
+        with clock.phase("perception"):
+            grey = float(cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY).mean())
+            blocked = grey < self.config.blocked_below_gray
+            if blocked:
+                m = Measurement(
+                    image=step_id or "frame", error=f"view blocked (mean grey {grey:.0f})"
+                )
+            elif not measure:
+                m = Measurement(image=step_id or "frame", error="not measured (a view check)")
+            else:
+                self.flush()  # perception measures one frame at a time
+                m = self._measure(frame, step_id, tilt, knobs, spacing)
+        look = Look(frame, m, m.pair, blocked)
+        if self.publish_frames:
+            later = not blocked and not measure
+            self._publish(look, step_id, (tilt, knobs, spacing) if later else None)
+        return look
+
+    def _measure(
+        self, frame: Frame, step_id: str | None, tilt: bool, knobs: int, spacing: int
+    ) -> Measurement:
+        m = self.cell.perception.measure(
+            frame.image,
+            step_id or "frame",
+            tilt=tilt,
+            max_yaw_deg=self.config.max_pair_yaw_deg,
+            spacing_tolerance=self.config.pair_spacing_tolerance,
+            pitch_range=self.config.pitch_range,
+            refit_beyond=self.config.refit_beyond,
+            knobs=knobs,
+            spacing=spacing,
+        )
         if m.target is None and m.error is None:
             m.error = "no knob pair in view" if knobs == 2 else "no knob in view"
-        look = Look(frame, m, pair, blocked)
-        if self.publish_frames:
-            h, w = frame.image.shape[:2]
+        return m
+
+    def _publish(
+        self, look: Look, step_id: str | None, measure: tuple[bool, int, int] | None
+    ) -> None:
+        """Encode ``look`` and publish it as a FrameEvent on the publisher thread (in the
+        order of the looks); ``measure``: measure it there first (tilt, knobs, spacing)."""
+
+        def send() -> None:
+            m = look.measurement
+            if measure is not None:
+                m = self._measure(look.frame, step_id, *measure)
+            h, w = look.frame.image.shape[:2]
             self.bus.publish(FrameEvent(
-                job_id=self.job_id, step_id=step_id, t_ns=frame.t_ns, jpeg=look.jpeg, width=w,
-                height=h, measurement=m.report(perception.config),
+                job_id=self.job_id, step_id=step_id, t_ns=look.frame.t_ns, jpeg=look.jpeg,
+                width=w, height=h, measurement=m.report(self.cell.perception.config),
             ))  # fmt: skip
-        return look
+
+        if self._publisher is None:
+            self._publisher = ThreadPoolExecutor(1, thread_name_prefix=f"frames-{self.job_id}")
+        self._pending.append(self._publisher.submit(send))
+
+    def flush(self) -> None:
+        """Wait until every frame looked at so far is published (a publish that failed is
+        logged: a frame lost to the recording does not stop the build)."""
+        pending, self._pending = self._pending, []
+        for future in pending:
+            try:
+                future.result()
+            except Exception:
+                log.exception("publishing a frame failed")
+
+    def close(self) -> None:
+        """Publish what is pending and stop the publisher thread."""
+        self.flush()
+        if self._publisher is not None:
+            self._publisher.shutdown(wait=True)
+            self._publisher = None
 
     def confident_look(self, step_id: str, *, knobs: int = 2, spacing: int = 1) -> Look:
         """A look whose reading is at least ``min_confidence`` (a pair's ``quality``; a

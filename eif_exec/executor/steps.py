@@ -35,8 +35,15 @@ from eif_exec.events import CalibrationUpdated, DefectFound, EventBus, LogLine, 
 from eif_exec.executor.calibration import PlateEstimator, Sample
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig, Policy
-from eif_exec.executor.motion import Motion, image_to_robot, offset_between, target_pose
+from eif_exec.executor.motion import (
+    Motion,
+    image_to_robot,
+    offset_between,
+    press_start,
+    target_pose,
+)
 from eif_exec.executor.servo import Look, Servo, ServoError, ServoResult, UnknownLookError
+from eif_exec.executor.timing import StepClock
 from eif_exec.program import RobotPose, Step, Target
 
 
@@ -77,9 +84,16 @@ class StepRunner:
         offsets: dict[str, Offset] | None = None,
         peek_targets: dict[str, RobotPose] | None = None,
         plate_origins: dict[str, tuple[float, float]] | None = None,
+        floors: Sequence[float] | None = None,
     ) -> None:
         self.cell, self.bus, self.config, self.job_id = cell, bus, config, job_id
-        self.motion = Motion(cell, config.motion, safe_z_mm)
+        self.clock = StepClock()
+        """The running step's time by phase (``executor.timing``)."""
+        self.motion = Motion(cell, config.motion, safe_z_mm, self.clock)
+        self.floors: Sequence[float] | None = floors
+        """By step index: the highest surface (robot z) the structure may have while that
+        step runs (``Job``); an empty tool hops between views only above it (None: never)."""
+        self._floor: float | None = None
         self.servo = Servo(
             cell, self.motion, bus, config.servo, job_id, publish_frames=config.record_frames
         )
@@ -105,6 +119,14 @@ class StepRunner:
         """Run ``step``. A servo that refused every reading (``UnknownLookError``: the
         model does not know the cell's look) pauses the job before anything is pressed on
         them; the step runs again on resume."""
+        floors = self.floors
+        gap = self.config.motion.hop_clearance_mm
+        known = floors is not None and step.index < len(floors)
+        self._floor = floors[step.index] + gap if floors and known else None
+        self.motion.travel_z_mm = self.motion.safe_z_mm
+        if floors and known:  # over the structure as it is (a held brick under the tool)
+            travel = floors[step.index] + BRICK_HEIGHT_MM + self.config.motion.clearance_mm
+            self.motion.travel_z_mm = min(self.motion.safe_z_mm, travel)
         try:
             return {
                 "peek": self.peek,
@@ -141,7 +163,7 @@ class StepRunner:
         if learned is not None and not turn:  # position only: the calibrated yaw stands
             learned = learned.model_copy(update={"yaw_deg": 0.0})
         start = self._view(step.target, offset or learned)
-        self.motion.travel_to(start)
+        self.motion.travel_to(start, self._floor)
         if not self.config.closed_loop:
             return start, None
         try:
@@ -315,8 +337,10 @@ class StepRunner:
                 self._learn(step, result, self.config.calibration.stock_pick_sd_mm)
             press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
             self.motion.twist()
-            self.motion.move(pose)
-            look = self.servo.look(step.id)
+            self.motion.move(pose, "lift")
+            # the check is the view's: blocked or not (measured for the recording off the
+            # step's path, while the arm moves on)
+            look = self.servo.look(step.id, measure=False)
             out.measured = {"press_high_mm": press.high_mm, "press_force_n": press.force_n}
             if look.blocked:  # the held brick blocks the view
                 out.measured["attempts"] = attempt
@@ -335,11 +359,13 @@ class StepRunner:
     def place(self, step: Step) -> Outcome:
         site_offset = self.site_offset(step.apply_offset, step.target.robot)
         pose = self._view(step.target, site_offset)
-        self.motion.travel_to(pose)
+        # nothing to see before the press (the held brick blocks the view): straight down to
+        # where it starts
+        self.motion.travel_to(press_start(pose, step.target.robot))
         press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
         self.motion.twist()
-        self.motion.move(pose)
-        look = self.servo.look(step.id)
+        self.motion.move(pose, "lift")
+        look = self.servo.look(step.id, measure=False)
         measured = {"press_high_mm": press.high_mm, "press_force_n": press.force_n}
         if look.blocked:
             cfg = self.config.defects
@@ -399,7 +425,8 @@ class StepRunner:
                 measured["sits_high_mm"] = seated - look.pair.height_mm
         if step.inspect == "full" and step.reflection is not None:
             self.motion.move(
-                self._view(step.reflection, offset_between(self._view(step.target), pose))
+                self._view(step.reflection, offset_between(self._view(step.target), pose)),
+                "inspect",
             )
             look = self.servo.look(step.id, tilt=True)
             tilt = look.measurement.tilt_deg
@@ -423,7 +450,7 @@ class StepRunner:
         pose = self._view(step.target, site_offset)
         self.motion.move(pose)
         self.motion.press(pose, step.target.robot, knobs=step.knobs)
-        self.motion.move(pose)
+        self.motion.move(pose, "lift")
 
 
 def combine_peeks(

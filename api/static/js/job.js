@@ -6,6 +6,7 @@ import { $, debounce, toast } from "./dom.js";
 import { fmtDuration, fmtTime, shortId } from "./format.js";
 import { refreshLists } from "./queue.js";
 import { state, TERMINAL } from "./state.js";
+import { renderTimingSoon } from "./timing.js";
 
 // Reloads state.job from GET /jobs/{id} and redraws; a 404 (the job deleted) is a toast.
 export async function refreshJob() {
@@ -62,6 +63,7 @@ export function renderJob() {
   $("#pause").disabled = job.state !== "running";
   $("#resume").disabled = !["paused", "interrupted"].includes(job.state);
   $("#cancel").disabled = !["queued", "running", "paused", "interrupted"].includes(job.state);
+  renderTimingSoon(job.id);
 }
 
 // POST /jobs/{id}/pause|resume|cancel (cancel asks first); a refusal is a toast.

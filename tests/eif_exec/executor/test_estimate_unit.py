@@ -1,0 +1,79 @@
+"""The estimate, its bound, the reach check and the step clock (issue 31)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from eif_exec.compiler import compile_plan
+from eif_exec.core.geometry import Pose
+from eif_exec.executor.config import MotionConfig
+from eif_exec.executor.estimate import blended_s, estimate, reach
+from eif_exec.executor.motion import profile_s
+from eif_exec.executor.timing import StepClock
+from eif_exec.plan.expand import resolve
+from eif_exec.sources import load_source
+
+TOWER = "plans/tower.yaml"
+
+
+def _program(stock: Pose | None = None):  # type: ignore[no-untyped-def]
+    with open(TOWER, encoding="utf-8") as f:
+        rp = resolve(load_source(f.read(), TOWER, "yaml"))
+    return compile_plan(rp, Pose(x_mm=300.0), stock or Pose(y_mm=-300.0))
+
+
+def test_profile_is_the_trapezoid_and_the_triangle() -> None:
+    assert profile_s(1000.0, 1000.0, 2500.0) == pytest.approx(1.0 + 0.4)
+    assert profile_s(10.0, 1000.0, 2500.0) == pytest.approx(2 * (10.0 / 2500.0) ** 0.5)
+
+
+def test_a_blend_is_no_slower_than_stopping_at_each_waypoint() -> None:
+    a, b, c = Pose(), Pose(x_mm=100.0), Pose(x_mm=100.0, y_mm=100.0)
+    stops = profile_s(100.0, 500.0, 2500.0) * 2
+    one = blended_s(a, [(b, 500.0, 2500.0), (c, 500.0, 2500.0)])
+    assert one < stops
+    # a straight line through a waypoint is the single move's profile
+    straight = blended_s(a, [(b, 500.0, 2500.0), (Pose(x_mm=200.0), 500.0, 2500.0)])
+    assert straight == pytest.approx(profile_s(200.0, 500.0, 2500.0), rel=0.01)
+
+
+def test_the_bound_is_below_the_estimate_and_faster_limits_lower_both() -> None:
+    program = _program()
+    fast, slow = MotionConfig(), MotionConfig(
+        speed_mm_s=150.0, accel_mm_s2=800.0, travel_speed_mm_s=150.0,
+        travel_accel_mm_s2=800.0, twist_speed_mm_s=32.0,
+    )  # fmt: skip
+    f, s = estimate(program, fast, 25.0), estimate(program, slow, 25.0)
+    assert 0 < f.bound_seconds <= f.seconds
+    assert s.bound_seconds > f.bound_seconds
+    assert s.seconds > f.seconds
+    assert [p.step_id for p in f.per_step] == [st.id for st in program.steps]
+    assert sum(p.seconds for p in f.per_step) == pytest.approx(f.seconds)
+    assert f.to_json()["per_brick_s"] == pytest.approx(f.seconds / 6, abs=1e-3)
+
+
+def test_a_stock_plate_out_of_reach_is_named_by_step() -> None:
+    assert reach(_program(), MotionConfig(), 25.0) == []
+    problems = reach(_program(Pose(y_mm=-1000.0)), MotionConfig(), 25.0)
+    assert {p.kind for p in problems} == {"pick"}
+    assert problems
+    assert "b1/pick" in problems[0].message
+    assert "850" in problems[0].message
+    assert problems[0].distance_mm > 850.0
+
+
+def test_the_clock_times_phases_exclusively_and_adds_up() -> None:
+    clock = StepClock()
+    t0 = time.perf_counter()
+    with clock.phase("approach"):
+        time.sleep(0.02)
+        with clock.phase("frames"):
+            time.sleep(0.02)
+    clock.shift("approach", "controller", 0.005)
+    phases = clock.take(time.perf_counter() - t0)
+    assert set(phases) >= {"approach", "frames", "controller"}
+    assert phases["frames"] >= 0.02 - 1e-3
+    assert sum(phases.values()) == pytest.approx(time.perf_counter() - t0, abs=0.01)
+    assert clock.take(0.0) == {}
