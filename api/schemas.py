@@ -298,6 +298,19 @@ class CheckOut(_Out):
     action: str | None = Field(description="what the operator must do (null when ok)")
 
 
+class PerceptionModelOut(_Out):
+    """The knob model the cell's perception reads with (``perception.model_info``)."""
+
+    backend: str = Field(description="onnx (the knob model), yolo or classical (no file)")
+    model: str | None = Field(description="the model file's name")
+    sha256: str | None = Field(description="the model file's sha256")
+    shipped: bool = Field(description="the model shipped with eif-exec")
+    adapted: bool = Field(description="made for this cell by eif-exec adapt")
+    adapted_from: str | None = Field(description="the sha256 of the model it was adapted from")
+    adapt_mode: str | None = Field(description="labels, robot-labels or robot-labels (sim)")
+    min_confidence: float = Field(description="the confidence a reading is accepted at")
+
+
 class CellOut(_Out):
     """The cell: its devices, the arm's pose, the tool's status, the last fault seen."""
 
@@ -321,6 +334,9 @@ class CellOut(_Out):
         default_factory=list,
         description="the pre-job checks, run now while no job runs (the payload only read "
         "back); a job runs them again before it moves and stops with their actions",
+    )
+    perception: PerceptionModelOut | None = Field(
+        default=None, description="the knob model the cell's perception reads with"
     )
 
 

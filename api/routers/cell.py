@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from api._fastapi import APIRouter, Response, StreamingResponse
@@ -20,6 +21,7 @@ from api.schemas import (
     DevicesOut,
     JogIn,
     JogOut,
+    PerceptionModelOut,
     RecoverIn,
     RecoverOut,
     iso,
@@ -69,6 +71,11 @@ def _cell_status(state: ServiceState) -> CellOut:
         checks=[
             CheckOut(name=c.name, ok=c.ok, detail=c.detail, action=c.action) for c in st.checks
         ],
+        perception=None
+        if st.perception is None
+        else PerceptionModelOut(
+            **{k: v for k, v in dataclasses.asdict(st.perception).items() if k != "path"}
+        ),
     )
 
 

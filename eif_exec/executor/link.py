@@ -50,6 +50,7 @@ from eif_exec.core.geometry import Pose
 from eif_exec.core.view import PeekView
 from eif_exec.events import DeviceFaulted, Event, FrameEvent
 from eif_exec.executor.cellservice import CellBusyError, CellService, LiveFrame
+from perception.model_info import ModelInfo, model_info
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +81,7 @@ class CellStatus:
     connection: Literal["connected", "reconnecting"]
     reconnect_attempts: int
     checks: tuple[Check, ...] = ()  # the pre-job checks (``Cell.preflight``), by device
+    perception: ModelInfo | None = None  # the knob model the cell reads with
 
 
 @dataclass(frozen=True)
@@ -145,6 +147,7 @@ class ServiceCell:
             connection=service.connection,
             reconnect_attempts=service.reconnect_attempts,
             checks=checks,
+            perception=model_info(cell.perception),
         )
 
     def capture(self) -> LiveFrame:

@@ -20,6 +20,15 @@ def test_cell_and_camera(server: Running) -> None:
     assert cell["devices"]["arm"]["type"] == "ur"
     assert set(cell["tcp_pose"]) >= {"x_mm", "y_mm", "z_mm", "yaw_deg"}
     assert cell["tool_status"]["ready"] in (True, False)
+    model = cell["perception"]  # the simulated cell reads with the shipped model
+    assert model["backend"] == "onnx"
+    assert model["model"] == "knobseg.onnx"
+    assert model["shipped"] is True
+    assert model["adapted"] is False
+    assert model["adapted_from"] is None
+    assert len(model["sha256"]) == 64
+    assert 0 < model["min_confidence"] <= 1
+    assert "path" not in model  # no file system paths over the API
 
     r = c.get("/api/v1/cell/camera.jpg")
     assert r.status_code == 200
