@@ -24,11 +24,11 @@ class Dashboard:
 
 
 @contextmanager
-def open_page(url: str) -> Iterator[Dashboard]:
-    """Chromium (headless) on ``url``; closed on leaving (``page.context.new_page()`` opens
-    another tab of the same browser)."""
+def open_page(url: str, args: list[str] | None = None) -> Iterator[Dashboard]:
+    """Chromium (headless, with command-line ``args``) on ``url``; closed on leaving
+    (``page.context.new_page()`` opens another tab of the same browser)."""
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True)
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=args or [])
         try:
             context = browser.new_context(viewport={"width": 1600, "height": 1100})
             page = context.new_page()

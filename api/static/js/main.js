@@ -7,15 +7,18 @@
 // from it.
 
 import { initKey } from "./api.js";
+import { board, initDefectClicks } from "./board.js";
 import { initCamera, initJog } from "./camera.js";
 import { refreshCell } from "./cell.js";
 import { refreshCells } from "./cells.js";
+import { $ } from "./dom.js";
 import { initEventLog } from "./events.js";
 import { initJobControls, refreshJob } from "./job.js";
 import { initQueue, refreshLists } from "./queue.js";
 import { selectJob } from "./selection.js";
 import { state, TERMINAL } from "./state.js";
 import { initPlanForm } from "./submit.js";
+import { View3D } from "./view3d.js";
 
 const POLL_LISTS_MS = 2000;
 const POLL_JOB_MS = 1000;
@@ -28,6 +31,8 @@ function init() {
   initJobControls();
   initQueue(selectJob);
   initEventLog();
+  initDefectClicks();
+  new View3D($("#view3d"), board()).start();
   refreshLists();
   refreshCell();
   refreshCells();

@@ -13,6 +13,7 @@ import { shortId } from "./format.js";
 import { renderJob, refreshJobSoon } from "./job.js";
 import { markSelected, refreshLists } from "./queue.js";
 import { closeStream, isStreaming, openStream } from "./sse.js";
+import { clearStock, loadStockSheet, stockJobState } from "./stock.js";
 import { selectedJobFinished, state, TERMINAL } from "./state.js";
 
 // Shows job id in every panel; selecting the job already followed does nothing.
@@ -24,6 +25,7 @@ export async function selectJob(id) {
   resetBoard();
   clearLog();
   clearDefects();
+  clearStock();
   $("#job-title").textContent = shortId(id);
   markSelected(id);
   try {
@@ -39,6 +41,7 @@ export async function selectJob(id) {
       onEvent,
     });
     refreshDefects();
+    loadStockSheet(id).then(() => stockJobState(state.job));
   } catch (err) {
     toast(`Could not load job ${shortId(id)}: ${err.message}`);
   }
@@ -68,6 +71,7 @@ function onEvent(kind, d, seq) {
       break;
     case "job_state":
       if (state.job) state.job = { ...state.job, state: d.state, reason: d.reason ?? state.job.reason };
+      stockJobState(state.job);
       if (TERMINAL.has(d.state)) {
         setCurrentBrick(null);
         renderBoardSoon();
