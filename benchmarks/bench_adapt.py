@@ -1,0 +1,135 @@
+"""``eif-exec adapt`` on the simulator's other-cell look: each mode's before/after report on
+frames it neither trained nor calibrated on, and picks at 2.4 mm of calibration error with
+each model at its own threshold. Needs torch (the train extra):
+
+    nice -n 10 /tmp/vtrain/bin/python benchmarks/bench_adapt.py [--steps 150] [--trials 50]
+        [--modes jogs,labels] [--out /tmp/bench-adapt]
+
+- ``jogs``: ``eif-exec adapt --from-jogs --sim`` (the robot's own labels: the jog protocol
+  on the simulated camera, the pair's pose solved over the shipped model's readings; every
+  fourth jog frame calibrates the threshold), reported on a rendered recording of the look
+  (``sim.experiments.new_look``, seeds of its own).
+- ``labels``: a rendered recording of 40 frames, 4 source frames labelled and trained on,
+  every other one of the rest calibrates, the others are reported on.
+
+For each: the pair found, the median midpoint error, the readings accepted at the model's
+threshold and the false accepts (accepted, more than 8 px off). Then the paper's
+calibration-error pick trials (``sim.experiments.calibration``: closed loop, 2.4 mm, the
+other-cell look and camera) with the shipped model and each adapted one, each at its own
+threshold (the shipped model's default, the adapted model's calibrated one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from results import write_result
+
+from eif_exec.app.cli import main as cli
+from sim.experiments.calibration import SweepConfig, run_sweep
+from sim.experiments.new_look import camera, write_recording
+
+MAGNITUDE_MM = 2.4
+
+
+def _adapt(args: list[str]) -> dict[str, Any]:
+    out = io.StringIO()
+    code = cli(["adapt", *args], out)
+    sys.stdout.write(out.getvalue())
+    if code != 0:
+        raise SystemExit(f"adapt {' '.join(args)}: exit {code}")
+    model = Path(args[args.index("--out") + 1])
+    report: dict[str, Any] = json.loads(model.with_suffix(".report.json").read_text())
+    return report
+
+
+def _row(mode: str, report: dict[str, Any]) -> dict[str, Any]:
+    b, a = report["before"], report["after"]
+    return {
+        "mode": mode,
+        "trained on": len(report["train_frames"]),
+        "calibrated on": len(report["calibration_frames"]),
+        "reported on": a["frames"],
+        "found before": f"{b['found']}/{b['frames']}",
+        "median px before": b["median_px"],
+        "false accepts before": f"{b['false_accepts']}/{b['accepted']}",
+        "found after": f"{a['found']}/{a['frames']}",
+        "found share after": a["found_share"],
+        "median px after": a["median_px"],
+        "threshold": a["min_confidence"],
+        "false accepts after": f"{a['false_accepts']}/{a['accepted']}",
+        "worst accepted px after": a["worst_accepted_px"],
+        "seconds": report["seconds"],
+    }
+
+
+def _picks(model: Path | None, trials: int) -> dict[str, Any]:
+    cam = camera()
+    if model is not None:
+        seg = cam.segmentation.model_copy(update={"model": str(model), "backend": "onnx"})
+        cam = cam.model_copy(update={"segmentation": seg})
+    config = SweepConfig(
+        magnitudes_mm=(MAGNITUDE_MM,), trials=trials, kinds=("pick",), loops=("closed",),
+        camera=cam, look="other-cell",
+    )  # fmt: skip
+    report = run_sweep(config, lambda line: print(line, flush=True))
+    point = report.summary()[0]
+    paused = sum(1 for t in report.trials if t.error and "does not know" in t.error)
+    return {
+        "model": "shipped" if model is None else model.stem,
+        "picks": f"{point.successes}/{point.trials}",
+        "pick rate": round(point.rate, 4),
+        "paused (refused)": paused,
+        "median peek iterations": point.median_peek_iterations,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=150)
+    p.add_argument("--trials", type=int, default=50)
+    p.add_argument("--modes", default="jogs,labels")
+    p.add_argument("--out", type=Path, default=Path("/tmp/bench-adapt"))
+    args = p.parse_args()
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    steps = ["--steps", str(args.steps)]
+    modes = args.modes.split(",")
+    rows, models = [], []
+    if "jogs" in modes:
+        model = out / "jogs.onnx"
+        rows.append(
+            _row("from jogs (sim)", _adapt(["--from-jogs", "--sim", "--out", str(model), *steps]))
+        )
+        models.append(model)
+    if "labels" in modes:
+        rec = out / "recording"
+        write_recording(rec, 40)
+        model = out / "labels.onnx"
+        report = _adapt([
+            "--frames", str(rec / "images"), "--labels", str(rec / "labels"),
+            "--config", str(rec / "camera.yaml"), "--train", "4", "--out", str(model), *steps,
+        ])  # fmt: skip
+        rows.append(_row("4 labelled frames", report))
+        models.append(model)
+    picks = [_picks(None, args.trials)] + [_picks(m, args.trials) for m in models]
+    figures: dict[str, Any] = {"modes": rows, "picks": picks}
+    for row in rows:
+        key = row["mode"]
+        figures[f"found share after ({key})"] = row["found share after"]
+        figures[f"median px after ({key})"] = row["median px after"]
+    for row in picks[1:]:
+        figures[f"pick rate at 2.4 mm ({row['model']})"] = row["pick rate"]
+    targets = {k: ">= 0.95" for k in figures if k.startswith("found share")}
+    targets |= {k: "<= 3" for k in figures if k.startswith("median px")}
+    targets |= {k: ">= 0.99" for k in figures if k.startswith("pick rate")}
+    write_result("adapt", figures, targets=targets)
+
+
+if __name__ == "__main__":
+    main()
