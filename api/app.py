@@ -222,15 +222,9 @@ CSP = (
     " connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self';"
     " frame-ancestors 'none'"
 )
-"""The dashboard's Content-Security-Policy: its own scripts and styles only, never framed."""
-DOCS_CSP = (
-    "default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net;"
-    " style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; img-src 'self' data:"
-    " https://fastapi.tiangolo.com; object-src 'none'; base-uri 'none'; frame-ancestors 'none'"
-)
-"""The OpenAPI pages' (``/docs``, ``/redoc``: FastAPI loads Swagger UI and ReDoc from a CDN
-with an inline start-up script); never framed either."""
-DOCS_PATHS = ("/docs", "/redoc")
+"""The Content-Security-Policy of every page (the dashboard and ``/docs``, whose Swagger UI
+is served from ``static/vendor/`` with its start-up in a file): own scripts and styles
+only, never framed."""
 
 
 class SecurityHeaders:
@@ -246,11 +240,9 @@ class SecurityHeaders:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        path = str(scope.get("path", ""))
-        csp = DOCS_CSP if path.startswith(DOCS_PATHS) else CSP
         extra = [
             (b"x-frame-options", b"DENY"),
-            (b"content-security-policy", csp.encode()),
+            (b"content-security-policy", CSP.encode()),
             (b"x-content-type-options", b"nosniff"),
             (b"referrer-policy", b"same-origin"),
         ]
@@ -290,6 +282,8 @@ def create_app(settings: Settings) -> FastAPI:
         "and is refused (403) when a page of another origin sends it; a `Host` the service "
         "does not answer to is a 400. See docs/api.md.",
         lifespan=lifespan,
+        docs_url=None,  # api.routers.system serves /docs from static/vendor/ (offline)
+        redoc_url=None,  # FastAPI's ReDoc page loads ReDoc from a CDN: not offered
     )
     app.state.eif = None
     errors.install(app)

@@ -1,10 +1,12 @@
-"""``/healthz``, ``/readyz`` and ``/metrics`` (at the root, outside ``/api/v1``)."""
+"""``/healthz``, ``/readyz``, ``/metrics`` and the API's browsable page ``/docs`` (at the
+root, outside ``/api/v1``)."""
 
 from __future__ import annotations
 
 import asyncio
 
 from starlette.concurrency import run_in_threadpool
+from starlette.responses import HTMLResponse
 
 from api._fastapi import APIRouter, Response
 from api.deps import Readers, StateDep, read
@@ -55,3 +57,28 @@ async def readyz(state: StateDep) -> HealthOut:
 async def metrics(state: StateDep) -> Response:
     text = await read(state.store, state.metrics.render)  # the collectors read the store
     return Response(text, media_type=CONTENT_TYPE)
+
+
+DOCS_HTML = """<!doctype html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>eif-exec API</title>
+<link rel="stylesheet" href="/vendor/swagger-ui/swagger-ui.css">
+</head>
+<body>
+<div id="swagger-ui"></div>
+<script src="/vendor/swagger-ui/swagger-ui-bundle.js"></script>
+<script src="/js/docs.js"></script>
+</body>
+</html>
+"""
+"""Swagger UI from the service itself (``api/static/vendor/swagger-ui/``, from npm) and its
+start-up in a file (``js/docs.js``): the page works offline and under the service's own
+Content-Security-Policy, with no inline script and nothing from a CDN."""
+
+
+@router.get("/docs", include_in_schema=False)
+async def docs() -> HTMLResponse:
+    return HTMLResponse(DOCS_HTML)
