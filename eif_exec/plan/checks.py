@@ -145,8 +145,14 @@ class _Structure:
         return list(found.values())
 
 
+def _where(b: PlacedBrick) -> str:
+    """Where ``b`` is written, file and line: the brick may be in another file than the one
+    the error is reported at (an included part, a lab task's ``--existing``)."""
+    return f"{b.pos.file}:{b.pos.line}"
+
+
 def _names(bricks: Sequence[PlacedBrick]) -> str:
-    shown = ", ".join(f"{b.id} (line {b.pos.line})" for b in bricks[:4])
+    shown = ", ".join(f"{b.id} ({_where(b)})" for b in bricks[:4])
     return shown + (f" and {len(bricks) - 4} more" if len(bricks) > 4 else "")
 
 
@@ -167,7 +173,7 @@ class _Checker:
         ok = True
         first = self.ids.setdefault(b.id, b)
         if first is not b:
-            self.fail(b, f"duplicate id {b.id!r} (first used at line {first.pos.line})")
+            self.fail(b, f"duplicate id {b.id!r} (first used at {_where(first)})")
             ok = False
         (x0, y0), (x1, y1) = b.cells[0], b.cells[-1]  # the footprint's opposite corners
         if x0 < 0 or y0 < 0 or x1 >= self.w or y1 >= self.h:

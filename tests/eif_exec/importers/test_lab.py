@@ -149,7 +149,9 @@ def test_apex_mr_fields_are_kept_and_a_brick_pressed_up_from_below_is_rejected(
         compile_plan(rp)
     (issue,) = info.value.issues
     assert issue.pos.line == 5
-    assert issue.message.startswith("brick b4 (2x4 at [0, 6, 2]): hangs from b3 (line 4) above it")
+    assert issue.message.startswith(
+        f"brick b4 (2x4 at [0, 6, 2]): hangs from b3 ({task}:4) above it"
+    )
     assert "pressing up from below" in issue.message
 
 
@@ -176,3 +178,23 @@ def test_stations_are_picked_from_again_and_again(tmp_path: Path) -> None:
     picks = [s.slot for s in compile_plan(rp).steps if s.kind == "pick"]
     assert len(picks) == 258
     assert set(picks) == {"b2_station1"}  # the first station of the type, every time
+
+
+def test_an_error_names_the_file_of_an_existing_brick_it_points_at(datasets: Path) -> None:
+    # `validate bridge_top.json --existing bridge.json`: the bricks it overlaps are in
+    # bridge.json, so each reference says so (it said "(line 170)", naming no file)
+    top, bridge = str(task_path(datasets, "bridge_top")), str(task_path(datasets, "bridge"))
+    with pytest.raises(PlanError) as info:
+        compile_plan(load_file(top, existing=[bridge]))
+    issues = info.value.issues
+    assert issues
+    for issue in issues:
+        assert issue.pos.file == top
+        assert f"({bridge}:" in issue.message, issue.message
+    first = issues[0].message
+    line = int(first.rsplit(":", 1)[1].rstrip(")"))
+    brick = first.split("overlaps ", 1)[1].split(" ", 1)[0]
+    # the line named is the existing brick's step in bridge.json: e15 is its step "15"
+    text = Path(bridge).read_text().splitlines()
+    assert brick.startswith("e")
+    assert text[line - 1].strip() == f'"{brick[1:]}":', text[line - 1]

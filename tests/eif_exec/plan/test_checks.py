@@ -30,7 +30,7 @@ def test_off_plate_below_plate_duplicate_ids() -> None:
     assert errs == [
         "plan.yaml:4:5: brick a (2x4 at [7, 0, 1]): off the plate: it covers studs x 7..8, y 0..3 "
         "but the board has x 0..7, y 0..7",
-        "plan.yaml:5:5: brick a (2x4 at [0, 0, 1]): duplicate id 'a' (first used at line 4)",
+        "plan.yaml:5:5: brick a (2x4 at [0, 0, 1]): duplicate id 'a' (first used at plan.yaml:4)",
         "plan.yaml:6:5: brick b1 (2x4 at [4, 0, 0]): layer 0 is below the plate (layer 1 stands "
         "on the plate)",
     ]
@@ -40,7 +40,7 @@ def test_overlap_names_the_other_brick() -> None:
     (err,) = rejection(
         "version: 1\nbricks:\n  - {type: 2x4, at: [0, 0, 1]}\n  - {type: 1x2, at: [1, 3, 1]}\n"
     )
-    assert err == "plan.yaml:4:5: brick b2 (1x2 at [1, 3, 1]): overlaps b1 (line 3)"
+    assert err == "plan.yaml:4:5: brick b2 (1x2 at [1, 3, 1]): overlaps b1 (plan.yaml:3)"
 
 
 def test_floating_brick_and_plan_order() -> None:
@@ -54,7 +54,8 @@ def test_floating_brick_and_plan_order() -> None:
     floats, blocked = rejection(text.format(order=""))
     assert "brick b1 (2x4 at [0, 0, 2]): floats when it is placed" in floats
     assert (
-        "b2 (line 5) below it come later in the plan: place them first or use order: auto" in floats
+        "b2 (plan.yaml:5) below it come later in the plan: place them first or use order: auto"
+        in floats
     )
     assert "brick b2 (2x4 at [0, 0, 1]): cannot be pressed into place under b1" in blocked
     program = compile_text(text.format(order="order: auto"))
@@ -74,7 +75,7 @@ def test_brick_hanging_from_above_needs_pressing_up() -> None:
     )
     assert errs == [
         "plan.yaml:5:5: brick under (2x2 at [0, 5, 1]): cannot be pressed into place under b2 "
-        "(line 4), already in place above",
+        "(plan.yaml:4), already in place above",
         "plan.yaml:6:5: brick hang (2x2 at [0, 7, 2]): floats when it is placed: nothing on "
         "layer 1 under it, and nothing ever will be: a plan that continues a structure needs "
         "that structure as existing bricks, or its lowest layer on the plate",
@@ -89,7 +90,9 @@ def test_brick_hanging_from_above_needs_pressing_up() -> None:
           - {type: 2x2, at: [0, 4, 2], id: hang}
         """
     )
-    assert err.startswith("plan.yaml:6:5: brick hang (2x2 at [0, 4, 2]): hangs from b3 (line 5)")
+    assert err.startswith(
+        "plan.yaml:6:5: brick hang (2x2 at [0, 4, 2]): hangs from b3 (plan.yaml:5)"
+    )
     assert "needs pressing up from below" in err
 
 
@@ -105,7 +108,7 @@ def test_floats_until_bricks_above_are_added() -> None:
         """
     )
     assert "brick hanging (2x2 at [0, 4, 2]): floats when it is placed" in err
-    assert "it only hangs from b3 (line 6) added later above it" in err
+    assert "it only hangs from b3 (plan.yaml:6) added later above it" in err
     assert "needs pressing up from below, which a tool that presses down cannot do" in err
 
 
@@ -205,7 +208,10 @@ def test_a_1x1_beside_a_wall_is_taken_from_the_free_side() -> None:
     (err,) = rejection(enclosed)
     assert err.startswith("plan.yaml:12:5: brick boxed (1x1 at [2, 2, 1]): the tool takes a 1x1's")
     assert "its other half has no room on any side" in err
-    assert "above layer 1: c (line 10), d (line 11), a (line 8), b (line 9) beside it" in err
+    assert (
+        "above layer 1: c (plan.yaml:10), d (plan.yaml:11), a (plan.yaml:8), "
+        "b (plan.yaml:9) beside it" in err
+    )
     # beside bricks on its own layer only, their knobs go into the tool's empty cavity
     alongside = compile_text(enclosed.split("          - {type: 2x4, at: [0, 0, 2]")[0]
                              + "          - {type: 1x1, at: [2, 2, 1], id: boxed}\n")  # fmt: skip
@@ -241,7 +247,7 @@ def test_existing_structure_must_be_sound() -> None:
         """
     )
     assert errs == [
-        "plan.yaml:4:5: brick e2 (2x4 at [0, 0, 1]): overlaps e1 (line 3)",
+        "plan.yaml:4:5: brick e2 (2x4 at [0, 0, 1]): overlaps e1 (plan.yaml:3)",
         "plan.yaml:5:5: brick e3 (2x2 at [9, 9, 3]): is not connected to the plate through the "
         "bricks of the existing structure",
     ]
@@ -262,8 +268,8 @@ def test_disassembly_order_and_rules() -> None:
         """
     (err,) = rejection(base.format(order=""))
     assert err == (
-        "plan.yaml:9:5: brick e1 (2x4 at [0, 0, 1]): cannot be removed while e2 (line 6) above it "
-        "is in place"
+        "plan.yaml:9:5: brick e1 (2x4 at [0, 0, 1]): cannot be removed while e2 (plan.yaml:6) "
+        "above it is in place"
     )
     program = compile_text(base.format(order="order: auto").replace("1x1", "1x2"))
     assert [s.id for s in program.steps] == [
