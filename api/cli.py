@@ -10,7 +10,11 @@ from typing import TextIO
 def add_arguments(sp: argparse.ArgumentParser) -> None:
     where = sp.add_mutually_exclusive_group()
     where.add_argument(
-        "--sim", action="store_true", default=None, help="run the simulated cell in-process"
+        "--sim",
+        action="store_true",
+        default=None,
+        help="drive the simulated cell (run, with its simulated devices, in the worker process "
+        "the service starts; --one-process: in this one)",
     )
     where.add_argument("--cell", metavar="FILE", help="cell config YAML of the cell to drive")
     sp.add_argument("--host", help="address to bind (default 127.0.0.1; others need API keys)")

@@ -113,7 +113,10 @@ class Settings(BaseSettings):
     host: str = Field(default=DEFAULT_HOST, description="address to bind (loopback unless keys)")
     port: Annotated[int, Field(ge=0, le=65535)] = DEFAULT_PORT
     data_dir: Path = Field(default=Path("eif-data"), description="store and recordings")
-    sim: bool = Field(default=False, description="run the simulated cell in-process")
+    sim: bool = Field(
+        default=False,
+        description="drive the simulated cell (in the worker process; one_process: in this one)",
+    )
     cell_config: Path | None = Field(default=None, description="cell config YAML (not --sim)")
     store: str | None = Field(
         default=None,

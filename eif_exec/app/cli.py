@@ -234,9 +234,10 @@ def _parser() -> argparse.ArgumentParser:
         "serve",
         help="serve the HTTP API and the dashboard",
         description="Run the HTTP service: submit plans, follow and control jobs, audit "
-        "defects, watch the cell (see docs/api.md). --sim brings the simulated cell up "
-        "in-process; --cell FILE drives a cell. Binds 127.0.0.1 unless API keys are set "
-        "(EIF_API_KEYS).",
+        "defects, watch the cell (see docs/api.md). --sim drives the simulated cell, --cell "
+        "FILE a real one: the cell (and with --sim its simulated devices) runs in a worker "
+        "process the service starts and stops (eif-exec worker), or in this process with "
+        "--one-process. Binds 127.0.0.1 unless API keys are set (EIF_API_KEYS).",
     )
     from api.cli import add_arguments as serve_arguments
 
