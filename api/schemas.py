@@ -249,6 +249,11 @@ class ValidateOut(_Out):
     )
     estimate: EstimateOut
     reach: ReachOut
+    program: dict[str, Any] | None = Field(
+        default=None,
+        description="with `?program=true`: the compiled program, as `GET /jobs/{id}/program` "
+        "would give it (the dashboard's preview)",
+    )
 
 
 # -- the cell ----------------------------------------------------------------------------------

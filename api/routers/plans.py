@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict
+from typing import Annotated
 
 from starlette.concurrency import run_in_threadpool
 
-from api._fastapi import APIRouter, Request
+from api._fastapi import APIRouter, Query, Request
 from api.convert import API
 from api.deps import Guarded, StateDep
 from api.errors import AUTH, BODY, INVALID
@@ -16,6 +18,7 @@ from api.routers._plan_body import PLAN_BODY, FormatQuery
 from api.schemas import BrickLoad, EstimateOut, ReachOut, ReachProblemOut, ValidateOut
 from eif_exec.executor.config import MotionConfig
 from eif_exec.executor.estimate import estimate, reach
+from eif_exec.program import program_json
 from perception.camera import CameraConfig
 
 router = APIRouter(prefix=API, tags=["plans"])
@@ -31,7 +34,14 @@ router.include_router(timing.router)  # a job's timing beside its plan's estimat
     responses={**INVALID, **BODY, **AUTH},
     openapi_extra=PLAN_BODY,
 )
-async def validate_plan(request: Request, state: StateDep, fmt: FormatQuery = None) -> ValidateOut:
+async def validate_plan(
+    request: Request,
+    state: StateDep,
+    fmt: FormatQuery = None,
+    with_program: Annotated[
+        bool, Query(alias="program", description="include the compiled program")
+    ] = False,
+) -> ValidateOut:
     plan = await read_plan(request, state.settings.max_body_bytes, fmt)
     rp, program = await run_in_threadpool(state.service.compile, plan.text, plan.name, plan.fmt)
     loads = [
@@ -49,4 +59,5 @@ async def validate_plan(request: Request, state: StateDep, fmt: FormatQuery = No
         estimate=EstimateOut.model_validate(timed.to_json()),
         reach=ReachOut(ok=not problems, reach_mm=motion.reach_mm,
                        problems=[ReachProblemOut.model_validate(asdict(p)) for p in problems]),
+        program=json.loads(program_json(program)) if with_program else None,
     )  # fmt: skip

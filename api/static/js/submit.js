@@ -6,6 +6,7 @@ import { api } from "./api.js";
 import { cellQuery } from "./cells.js";
 import { $, el, toast } from "./dom.js";
 import { shortId } from "./format.js";
+import { hidePreview, showPreview } from "./preview.js";
 import { refreshLists } from "./queue.js";
 import { selectJob } from "./selection.js";
 
@@ -29,6 +30,7 @@ function clearPlanResult() {
   $("#plan-errors").hidden = true;
   $("#error-list").replaceChildren();
   $("#plan-lines").replaceChildren();
+  hidePreview();
 }
 
 // errors are the 422 body's [{file, line, column, message}] (line 0 or absent: no position).
@@ -108,11 +110,12 @@ async function validatePlan() {
     return;
   }
   try {
-    const r = await api("/plans/validate", { method: "POST", body: p.body, headers: p.headers });
+    const r = await api("/plans/validate?program=true", { method: "POST", body: p.body, headers: p.headers });
     const box = $("#plan-result");
     box.className = "result ok";
     const travel = typeof r.travel_mm === "number" ? `, travel ${(r.travel_mm / 1000).toFixed(2)} m` : "";
     box.textContent = `Valid: plan ${r.plan}, ${r.bricks} bricks, ${r.steps} steps${travel}.`;
+    showPreview(r); // the board and 3D views of the plan, its estimate and reach (preview.js)
   } catch (err) {
     handlePlanError(err, p.text);
   }
