@@ -292,6 +292,7 @@ def create_app(settings: Settings) -> FastAPI:
         # changes need an operator's, the audit log an admin's (api.deps)
         app.include_router(module.router, dependencies=Readers)
     app.include_router(system.router)  # the probes are open; /metrics has its own rule
+    app.include_router(admin.session_router)  # PUT checks the key it is given
     policy = SameOriginPolicy.build(settings.host, settings.allowed_hosts, settings.allowed_origins)
     app.add_middleware(SameOriginGuard, policy=policy)
     app.add_middleware(AuditLog)  # refused state changes are logged too

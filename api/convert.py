@@ -53,7 +53,7 @@ def job_public(r: JobRecord, now_ns: int | None = None) -> JobPublic:
         created_at=iso(r.created_ns) or "", started_at=iso(r.started_ns),
         finished_at=iso(r.finished_ns), queue_position=r.queue_position,
         progress=progress(r, now), defects=DefectCountsOut(**counts), reason=r.reason,
-        options=public_options(r.options),
+        options=public_options(r.options), priority=r.priority,
     )  # fmt: skip
 
 

@@ -161,7 +161,7 @@ class AppriseTarget(Target):
         # dispatch through process-wide thread pools of its own that never end)
         self._plugin = plugin
         # the URL as Apprise shows it with its secrets masked, without its options
-        self.name = str(plugin.url(privacy=True)).split("?", 1)[0]  # type: ignore[no-untyped-call]
+        self.name = str(plugin.url(privacy=True)).split("?", 1)[0]
         self.topics = frozenset(target.events or TOPICS)
 
     def send(

@@ -107,6 +107,7 @@ class JobPublic(_Out):
     defects: DefectCountsOut
     reason: str | None
     options: dict[str, Any]
+    priority: int = Field(default=0, description="higher runs first (`?priority=` of the submit)")
 
 
 class JobListOut(_Out):

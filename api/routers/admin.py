@@ -13,6 +13,8 @@ from api.schemas import _Out, iso
 from eif_exec.store.base import DeliveryState
 
 router = APIRouter(prefix=API, tags=["admin"])
+session_router = APIRouter(prefix=API, tags=["admin"])
+"""``/session``: included without the readers' rule (``PUT`` checks the key it is given)."""
 
 
 class AuditOut(_Out):
@@ -127,7 +129,7 @@ async def deliveries(
     )
 
 
-@router.put(
+@session_router.put(
     "/session",
     status_code=204,
     summary="Keep the key for the browser's reads",
@@ -158,7 +160,7 @@ async def open_session(
     return response
 
 
-@router.delete(
+@session_router.delete(
     "/session",
     status_code=204,
     summary="Forget the browser's key",
