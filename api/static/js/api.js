@@ -35,10 +35,11 @@ function apiKey() {
 }
 
 // A request to API + path: the parsed JSON (or text) on success, an ApiError otherwise. Every
-// method but GET and HEAD carries X-API-Key when a key is saved.
+// request carries X-API-Key when a key is saved (reads need one where the service has
+// protect_reads on).
 export async function api(path, { method = "GET", body, headers = {} } = {}) {
   const h = { Accept: "application/json", ...headers };
-  if (method !== "GET" && method !== "HEAD" && apiKey()) h["X-API-Key"] = apiKey();
+  if (apiKey()) h["X-API-Key"] = apiKey();
   let res;
   try {
     res = await fetch(API + path, { method, body, headers: h, cache: "no-store" });
@@ -58,17 +59,28 @@ export function postJson(path, obj) {
   });
 }
 
+// The key also as the service's HttpOnly read cookie (PUT /session): what the page reads
+// without a header of its own (the camera's <img>, EventSource) carries it; an empty key
+// forgets the cookie. Best effort: a service without keys answers 204 all the same.
+function syncSession() {
+  const key = apiKey();
+  const init = key ? { method: "PUT", headers: { "X-API-Key": key } } : { method: "DELETE" };
+  return fetch(`${API}/session`, { ...init, cache: "no-store" }).catch(() => undefined);
+}
+
 // The header's key field: saved on change (an empty field forgets the key).
 export function initKey() {
   const input = $("#api-key");
   input.value = apiKey();
   const show = () => { $("#key-state").textContent = apiKey() ? "saved" : ""; };
   show();
+  if (apiKey()) syncSession();
   input.addEventListener("change", () => {
     const v = input.value.trim();
     if (v) localStorage.setItem(KEY_STORAGE, v);
     else localStorage.removeItem(KEY_STORAGE);
     show();
+    syncSession();
   });
   $("#key-form").addEventListener("submit", (e) => { e.preventDefault(); input.blur(); });
 }
