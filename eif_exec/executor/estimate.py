@@ -178,12 +178,18 @@ class _Walk:
         self.bound += seconds
         self.phases[phase] = self.phases.get(phase, 0.0) + seconds
 
+    def travel_z(self) -> float:
+        """The running step's travel height (``StepRunner``: over the structure as it is)."""
+        return min(self.safe_z, self.top + BRICK_HEIGHT_MM + self.cfg.clearance_mm)
+
     def travel(self, pose: Pose, floor: float | None) -> None:
-        travel_z = min(self.safe_z, self.top + BRICK_HEIGHT_MM + self.cfg.clearance_mm)
-        for leg in travel_legs(self.cfg, travel_z, self.here, pose, floor):
+        for leg in travel_legs(self.cfg, self.travel_z(), self.here, pose, floor):
             self.leg(leg)
 
-    def press_twist_lift(self, view: Pose, step: Step) -> None:
+    def press_twist_lift(self, view: Pose, step: Step, up_to: float | None = None) -> None:
+        """Down from the view to the press, the press, the twist and the lift: back to the
+        view, where the arm stops for the check, or (``up_to``: a pick's travel height)
+        straight on up, the check taken on the way."""
         start = press_start(view, step.target.robot)
         self.leg(Leg(start, "approach"))
         self.stop()
@@ -196,6 +202,9 @@ class _Walk:
             speed, accel = self.limits("twist")
             self.dwell("twist", profile_s(path_mm(self.here, pose), speed, accel))
             self.here = pose
+        if up_to is not None and up_to > view.z_mm:
+            self.leg(Leg(view.model_copy(update={"z_mm": up_to}), "lift"))
+            return
         self.leg(Leg(view, "lift"))
         self.stop()  # the view's check
 
@@ -209,7 +218,7 @@ class _Walk:
         elif step.kind == "pick":
             self.travel(view, floor)
             self.stop()  # the servo's frame
-            self.press_twist_lift(view, step)
+            self.press_twist_lift(view, step, self.travel_z())
         elif step.kind == "place":
             self.travel(press_start(view, step.target.robot), None)
             self.here = press_start(view, step.target.robot)

@@ -15,7 +15,10 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TypeVar
 
 from drivers.errors import DeviceFault, DeviceTimeoutError
 from eif_exec.core.errors import EifError
@@ -28,6 +31,7 @@ from eif_exec.program import RobotPose
 
 PRESS_START_MM = 3.0
 """The press starts this far above seated: clear of the knobs (1.7 mm) with a margin."""
+T = TypeVar("T")
 SAME_PLACE_MM = 1.0
 STILL_MM = 1e-3
 """A move shorter than this (path length, mm) is not sent: the TCP is there."""
@@ -162,6 +166,9 @@ class Motion:
         """The travel height of the running step (``StepRunner``: over the structure as it
         is then, never above ``safe_z_mm``), which ``clear`` does not lower."""
         self.clock = clock or StepClock()
+        self.moves = 0
+        """Moves sent so far (``move``; the press is one): a look is of where the arm is as
+        long as this has not changed since."""
         self._checked = False
 
     def limits(self, phase: Phase) -> tuple[float, float]:
@@ -183,11 +190,43 @@ class Motion:
         length = path_mm(arm.tcp_pose(), pose)
         if length < STILL_MM:
             return  # there already: no program to send
+        self.moves += 1
         ideal = profile_s(length, speed, accel)
         t0 = time.perf_counter()
         with self.clock.phase(phase):
             arm.move_linear(pose, speed_mm_s=speed, accel_mm_s2=accel)
         self.clock.shift(phase, "controller", time.perf_counter() - t0 - ideal)
+
+    def lift_while(self, pose: Pose, past_z_mm: float, work: Callable[[], T]) -> T:
+        """Lift straight up to ``pose`` and, once the TCP has passed ``past_z_mm``, run
+        ``work`` (a camera check: a frame of the view) on another thread while the arm
+        goes on; the arm is watched (polled, which keeps this process's heartbeat) until
+        both are done. What ``work`` raises is raised once the arm is at rest; a device
+        error of the lift stops the arm first."""
+        if not self._checked:
+            self.cell.check_ready()
+            self._checked = True
+        arm, clock = self.cell.arm, self.clock
+        speed, accel = self.limits("lift")
+        ideal = profile_s(path_mm(arm.tcp_pose(), pose), speed, accel)
+        t0 = time.perf_counter()
+        self.moves += 1
+        with clock.phase("lift"):
+            arm.move_linear(pose, speed_mm_s=speed, accel_mm_s2=accel, wait=False)
+            while arm.tcp_pose().z_mm < past_z_mm and arm.is_moving():
+                time.sleep(self.config.force_poll_s)
+            with ThreadPoolExecutor(1, thread_name_prefix="view-check") as pool:
+                done = pool.submit(work)
+                while arm.is_moving():
+                    time.sleep(self.config.force_poll_s)
+                arm.wait_motion()
+                moved = time.perf_counter() - t0
+                with clock.phase("frames"):
+                    while not done.done():  # the frame outlasted the lift: wait, watching
+                        arm.is_moving()
+                        time.sleep(self.config.force_poll_s)
+        clock.shift("lift", "controller", moved - ideal)
+        return done.result()
 
     def travel_to(self, pose: Pose, floor_mm: float | None = None) -> None:
         """Go to ``pose`` by way of the travel height unless it is right above us or a hop
@@ -222,6 +261,7 @@ class Motion:
     def _press(self, seated: float, knobs: int) -> PressResult:
         cfg, arm = self.config, self.cell.arm
         limit = cfg.press_force_n if knobs == 2 else cfg.press_force_single_n
+        self.moves += 1
         arm.press(
             seated - cfg.press_overshoot_mm,
             force_n=limit,

@@ -15,6 +15,7 @@ import logging
 import math
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -27,6 +28,7 @@ from eif_exec.events import EventBus, FrameEvent, ServoIteration
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ServoConfig
 from eif_exec.executor.motion import Motion, image_to_robot
+from eif_exec.executor.timing import Phase
 from perception.knob_pose import KnobPose
 from perception.pair import PairPose
 from perception.pipeline import Measurement
@@ -132,18 +134,24 @@ class Servo:
         knobs: int = 2,
         spacing: int = 1,
         measure: bool = True,
+        timed: bool = True,
     ) -> Look:
         """A frame taken after the arm came to rest, measured for a pair (``knobs`` 2,
         ``spacing`` studs apart) or a single knob (1), and published as a FrameEvent when
         ``publish_frames`` (encoded and sent on the publisher thread, off the step's path).
         ``measure`` False (a check of the view only: is it blocked?): the frame is measured
         for its FrameEvent on the publisher thread, while the arm moves on, and the Look's
-        measurement says only whether the view is blocked."""
+        measurement says only whether the view is blocked. ``timed`` False: not on the
+        step's clock (a look on another thread: ``Motion.lift_while``)."""
         clock = self.motion.clock
+
+        def phase(name: Phase) -> AbstractContextManager[None]:
+            return clock.phase(name) if timed else nullcontext()
+
         settled = time.time_ns()
-        with clock.phase("frames"):
+        with phase("frames"):
             frame = self.cell.camera.capture_after(settled)
-        with clock.phase("perception"):
+        with phase("perception"):
             grey = float(cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY).mean())
             blocked = grey < self.config.blocked_below_gray
             if blocked:
@@ -216,6 +224,14 @@ class Servo:
             self._publisher.shutdown(wait=True)
             self._publisher = None
 
+    def _confident(self, look: Look) -> bool:
+        """Whether ``look`` read its target confidently enough to move on."""
+        if look.target is None:
+            return False
+        q = look.measurement.quality
+        threshold = max(self.config.min_confidence, self.cell.perception.min_confidence)
+        return q is None or q.confidence >= threshold
+
     def confident_look(self, step_id: str, *, knobs: int = 2, spacing: int = 1) -> Look:
         """A look whose reading is at least ``min_confidence`` (a pair's ``quality``; a
         single knob's reading has none) and the camera config's threshold
@@ -243,19 +259,32 @@ class Servo:
         )
 
     def run(
-        self, step_id: str, start: Pose, *, knobs: int = 2, turn: bool = True, spacing: int = 1
+        self,
+        step_id: str,
+        start: Pose,
+        *,
+        knobs: int = 2,
+        turn: bool = True,
+        spacing: int = 1,
+        first: Look | None = None,
     ) -> ServoResult:
         """Servo from ``start`` on a pair (``knobs`` 2) or a single knob (1); ``ServoError``
         if it is not in view at some iteration, or no reading of it is confident. ``turn``
         False: position only, the yaw is measured and recorded but the tool is not turned
-        (a 1x1 sits at any yaw). ``spacing``: a pair's knobs are that many studs apart."""
+        (a 1x1 sits at any yaw). ``spacing``: a pair's knobs are that many studs apart.
+        ``first``: a look already taken at ``start`` since the arm came to rest there (the
+        place's check of its release, measured for this servo: the same knobs), used as
+        the first iteration's when it read its target confidently."""
         pose = start
         cfg = self.config
         yaw_knobs: int | None = None
         last_yaw: tuple[float, float] | None = None  # (the tool's yaw, the reading there)
         for i in range(1, cfg.max_iterations + 1):
             self.motion.move(pose)
-            look = self.confident_look(step_id, knobs=knobs, spacing=spacing)
+            if i == 1 and first is not None and self._confident(first):
+                look = first
+            else:
+                look = self.confident_look(step_id, knobs=knobs, spacing=spacing)
             target = look.target
             assert target is not None
             ou, ov = target.offset_mm

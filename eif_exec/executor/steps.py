@@ -94,6 +94,10 @@ class StepRunner:
         """By step index: the highest surface (robot z) the structure may have while that
         step runs (``Job``); an empty tool hops between views only above it (None: never)."""
         self._floor: float | None = None
+        self._released: tuple[int, Pose, Look] | None = None
+        """The last place's check of its release: the motion's move count then, where the
+        camera was and what it saw (measured for the inspect that follows, which servos on
+        it from there if the arm has not moved since)."""
         self.servo = Servo(
             cell, self.motion, bus, config.servo, job_id, publish_frames=config.record_frames
         )
@@ -166,9 +170,18 @@ class StepRunner:
         self.motion.travel_to(start, self._floor)
         if not self.config.closed_loop:
             return start, None
+        released, self._released = self._released, None
+        first = None
+        if (
+            released is not None
+            and step.kind == "inspect"
+            and released[0] == self.motion.moves
+            and same_pose(released[1], start)
+        ):
+            first = released[2]  # the place's frame, at rest here since: no second one
         try:
             result = self.servo.run(
-                step.id, start, knobs=step.knobs, turn=turn, spacing=step.spacing
+                step.id, start, knobs=step.knobs, turn=turn, spacing=step.spacing, first=first
             )
         except ServoError as exc:
             if learned is None:
@@ -337,10 +350,7 @@ class StepRunner:
                 self._learn(step, result, self.config.calibration.stock_pick_sd_mm)
             press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
             self.motion.twist()
-            self.motion.move(pose, "lift")
-            # the check is the view's: blocked or not (measured for the recording off the
-            # step's path, while the arm moves on)
-            look = self.servo.look(step.id, measure=False)
+            look = self._lift_checking(step, pose)
             out.measured = {"press_high_mm": press.high_mm, "press_force_n": press.force_n}
             if look.blocked:  # the held brick blocks the view
                 out.measured["attempts"] = attempt
@@ -356,6 +366,18 @@ class StepRunner:
         return Outcome(False, out.iterations, out.offset, None, defect.values, defect.message,
                        cfg.on_pick_failed)  # fmt: skip
 
+    def _lift_checking(self, step: Step, view: Pose) -> Look:
+        """Lift off a pick to the travel height, the view checked on the way (blocked: the
+        brick came along) once the camera is past the view's height, while the arm goes
+        on; the frame is measured for the recording off the step's path."""
+        up = view.model_copy(update={"z_mm": self.motion.travel_z_mm})
+        if up.z_mm <= view.z_mm:  # no travel height above the view: check it at rest there
+            self.motion.move(view, "lift")
+            return self.servo.look(step.id, measure=False)
+        return self.motion.lift_while(
+            up, view.z_mm, lambda: self.servo.look(step.id, measure=False, timed=False)
+        )
+
     def place(self, step: Step) -> Outcome:
         site_offset = self.site_offset(step.apply_offset, step.target.robot)
         pose = self._view(step.target, site_offset)
@@ -365,7 +387,10 @@ class StepRunner:
         press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
         self.motion.twist()
         self.motion.move(pose, "lift")
-        look = self.servo.look(step.id, measure=False)
+        # the check of the release, measured as the inspect's servo will read it from here
+        look = self.servo.look(step.id, knobs=step.knobs, spacing=step.spacing)
+        if not look.blocked:
+            self._released = (self.motion.moves, pose, look)
         measured = {"press_high_mm": press.high_mm, "press_force_n": press.force_n}
         if look.blocked:
             cfg = self.config.defects
@@ -451,6 +476,17 @@ class StepRunner:
         self.motion.move(pose)
         self.motion.press(pose, step.target.robot, knobs=step.knobs)
         self.motion.move(pose, "lift")
+
+
+def same_pose(a: Pose, b: Pose, tol_mm: float = 1e-3) -> bool:
+    """Whether two tool poses are the same (within ``tol_mm``, and a thousandth of a
+    degree)."""
+    return (
+        math.dist((a.x_mm, a.y_mm, a.z_mm), (b.x_mm, b.y_mm, b.z_mm)) <= tol_mm
+        and abs(wrap_deg(a.yaw_deg - b.yaw_deg)) <= 1e-3
+        and abs(wrap_deg(a.roll_deg - b.roll_deg)) <= 1e-3
+        and abs(wrap_deg(a.pitch_deg - b.pitch_deg)) <= 1e-3
+    )
 
 
 def combine_peeks(

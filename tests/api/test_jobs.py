@@ -240,3 +240,37 @@ def test_a_queued_jobs_recording_says_it_has_not_started(server: Running) -> Non
     assert r.json()["detail"] == f"job {second['id']} has no recording: it has not started"
     for j in (first, second):
         wait_state(client, j["id"], TERMINAL, 240)
+
+
+def test_validate_times_the_plan_and_checks_its_reach(server: Running) -> None:
+    yaml = {"content-type": "application/yaml"}
+    r = server.client.post(
+        "/api/v1/plans/validate", content=(PLANS / "tower.yaml").read_bytes(), headers=yaml
+    )
+    assert r.status_code == 200, r.text
+    body = r.json()
+    estimate, reach = body["estimate"], body["reach"]
+    assert reach == {"ok": True, "reach_mm": 850.0, "problems": []}
+    assert 0 < estimate["bound_seconds"] <= estimate["seconds"]
+    assert len(estimate["per_step"]) == body["steps"]
+    assert set(estimate["by_kind"]) == {"peek", "pick", "place", "inspect"}
+    total = sum(s["seconds"] for s in estimate["per_step"])
+    assert abs(total - estimate["seconds"]) < 0.01
+
+
+def test_a_jobs_timing_adds_up_to_its_steps(server: Running) -> None:
+    client = server.client
+    job = submit(client, TWO_BRICKS)
+    done = wait_state(client, job["id"], TERMINAL)
+    assert done["state"] == "completed", done
+    timing = client.get(f"/api/v1/jobs/{job['id']}/timing").json()
+    steps = client.get(f"/api/v1/jobs/{job['id']}/steps").json()["items"]
+    assert timing["bricks"] == 2
+    assert abs(timing["elapsed_s"] - sum(s["duration_s"] for s in steps)) < 0.01
+    assert abs(sum(timing["by_phase"].values()) - timing["elapsed_s"]) < 0.01
+    assert [b["brick"] for b in timing["per_brick"]] == sorted({s["brick"] for s in steps})
+    for phase in ("press", "twist", "frames", "perception"):
+        assert timing["by_phase"][phase] > 0, phase
+    assert timing["bound_seconds"] > 0
+    assert timing["ratio"] == round(timing["elapsed_s"] / timing["bound_seconds"], 3)
+    assert client.get("/api/v1/jobs/nope/timing").status_code == 404

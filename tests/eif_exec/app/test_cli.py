@@ -69,7 +69,7 @@ def test_validate_reports_each_error_and_exits_1(
     bad.write_text("version: 1\nbricks:\n  - {type: 2x5, at: [0, 0, 1]}\n  - {type: 2x4}\n")
     status, out = run("validate", str(PLANS / "tower.yaml"), str(bad))
     assert status == 1
-    assert out == f"{PLANS / 'tower.yaml'}: ok, 6 bricks, 24 steps\n"
+    assert out.startswith(f"{PLANS / 'tower.yaml'}: ok, 6 bricks, 24 steps, est. ")
     err = capsys.readouterr().err.splitlines()
     assert err[0].startswith(f"{bad}:3:12: brick type '2x5' is unknown; known types: ")
     assert err[1] == f"{bad}:4:5: missing required key 'at'"
@@ -105,7 +105,8 @@ def test_export_ldraw_by_format_or_extension_reimports_to_the_same_bricks(
     assert ldr_file.read_text().splitlines()[1] == "0 Name: h.ldr"
     for model in (mpd, ldr_file):
         status, out = run("validate", str(model))
-        assert (status, out) == (0, f"{model}: ok, 26 bricks, 104 steps\n")
+        assert status == 0
+        assert out.startswith(f"{model}: ok, 26 bricks, 104 steps, est. ")
     # a plan with a 1x3 has no lab form: the .json extension still means lab
     assert run("export", plan, "-o", str(json_file))[0] == 1
     assert not json_file.exists()
@@ -174,3 +175,49 @@ def test_the_readme_cell_config_is_valid() -> None:
     config = parse_cell_config(block, "README.md")
     assert (config.arm.type, config.tool.type, config.camera.type) == ("ur", "modbus", "opencv")
     assert config.executor.defects.on_misplaced == "pause"
+
+
+CELL = """\
+version: 1
+arm: {type: ur, host: 127.0.0.1}
+tool: {type: modbus, host: 127.0.0.1}
+camera: {type: http, url: "http://127.0.0.1:8081/snapshot.jpg"}
+board: {pose: {x_mm: 300.0}}
+stock: {pose: {y_mm: %s}}
+"""
+
+
+def test_validate_refuses_a_stock_plate_out_of_the_arms_reach(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    plan = str(PLANS / "tower.yaml")
+    near, far = tmp_path / "near.yaml", tmp_path / "far.yaml"
+    near.write_text(CELL % "-300.0")
+    far.write_text(CELL % "-1000.0")
+    assert run("validate", plan, "--cell", str(near))[0] == 0
+    status, out = run("validate", plan, "--cell", str(far))
+    assert (status, out) == (1, "")
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith(f"{plan}: b1/pick: the stock target at robot (8, -996, 11) mm is ")
+    assert "beyond its reach of 850 mm (executor.motion.reach_mm)" in err[0]
+
+
+def test_compile_estimate_times_every_step_under_the_cells_limits(tmp_path: Path) -> None:
+    cell = tmp_path / "cell.yaml"
+    cell.write_text(CELL % "-300.0")
+    plan = str(PLANS / "tower.yaml")
+    status, out = run("compile", plan, "--estimate", "--json", "--cell", str(cell))
+    assert status == 0
+    fast = json.loads(out)
+    assert len(fast["per_step"]) == 24
+    assert 0 < fast["bound_seconds"] <= fast["seconds"]
+    slow_cell = tmp_path / "slow.yaml"
+    slow_cell.write_text(
+        CELL % "-300.0" + "executor: {motion: {travel_speed_mm_s: 150.0, speed_mm_s: 100.0}}\n"
+    )
+    slow = json.loads(run("compile", plan, "--estimate", "--json", "--cell", str(slow_cell))[1])
+    assert slow["bound_seconds"] > fast["bound_seconds"]
+    status, table = run("compile", plan, "--estimate")
+    assert status == 0
+    assert table.splitlines()[0].split() == ["kind", "seconds", "bound"]
+    assert "6 bricks:" in table.splitlines()[-1]

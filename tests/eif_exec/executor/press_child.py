@@ -29,14 +29,17 @@ from eif_exec.plan.loader import parse_plan
 from tests.eif_exec.executor.conftest import TWO
 
 PRESS = MotionConfig(press_speed_mm_s=0.5, press_force_n=100.0)
-TRAVEL = MotionConfig(speed_mm_s=20.0)
-TWIST = MotionConfig(press_speed_mm_s=0.5)  # the twist moves at 4 x the press speed
+# the moves under test decelerate (stopl) at their own acceleration: 0.8 m/s2, as slow as a
+# loaded host's control cycles resolve
+TRAVEL = MotionConfig(speed_mm_s=20.0, accel_mm_s2=800.0)
+TWIST = MotionConfig(twist_speed_mm_s=2.0, accel_mm_s2=800.0)
+MODES = {"press": PRESS, "travel": TRAVEL, "twist": TWIST}
 
 
 def main(config_path: str, mode: str = "press") -> None:
     program = compile_plan(resolve(parse_plan(textwrap.dedent(TWO), "plan.yaml")))
     step = next(s for s in program.steps if s.kind == "pick")
-    config = {"press": PRESS, "travel": TRAVEL, "twist": TWIST}[mode]
+    config = MODES[mode]
     with build_cell(load_cell_config(config_path)) as cell:
         motion = Motion(cell, config, safe_height_mm(program, config.clearance_mm))
         over = target_pose(step.target.robot, 10.0)

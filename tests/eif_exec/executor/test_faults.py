@@ -40,6 +40,7 @@ from sim.ur.controller import watchdog_cycles
 from sim.world import World
 from tests.conftest import REPO
 from tests.eif_exec.executor.conftest import TWO, Rig, rig
+from tests.eif_exec.executor.press_child import MODES
 
 PRESS_FORCE_N = 15.0  # MotionConfig's default
 CHILD = "tests.eif_exec.executor.press_child"
@@ -326,7 +327,7 @@ def test_an_executor_killed_or_stopped_mid_move_stops_the_tcp_within_the_watchdo
         assert quiet == watchdog_cycles(watchdog_s), f"stopped {quiet} cycles after the last feed"
         assert move.stopped_at is not None
         assert move.still_at is not None
-        accel = MotionConfig().accel_mm_s2 / 1000.0
+        accel = MODES[mode].accel_mm_s2 / 1000.0  # the child's moves'
         assert move.still_at - move.stopped_at <= move.speed_m_s / accel + 0.01  # the stopl
         if mode == "travel":
             assert rest.y_mm < start.y_mm + 300.0 - 100.0, f"went on to y {rest.y_mm:.1f}"
