@@ -263,3 +263,55 @@ def test_bad_notification_settings_say_where(tmp_path: Path) -> None:
     assert "URL scheme should be 'http' or 'https'" in text
     assert "eif.yaml:4" in text
     assert "Apprise cannot use this URL (scheme 'nosuch')" in text
+
+
+def test_two_fleet_apis_on_one_postgresql_store_deliver_each_event_once(
+    tmp_path: Path, pg_url: str, make_receiver: Callable[..., Receiver]
+) -> None:
+    """Two API processes of a fleet hear every stored event (``StoreNotices``); the
+    deliveries table lets one of them deliver it."""
+    from api.notify import StoreNotices
+    from eif_exec.compiler import compile_plan
+    from eif_exec.events import DefectFound, LogLine
+    from eif_exec.store.postgres import PostgresStore
+
+    from ..conftest import resolve_text
+
+    hook = make_receiver()
+    settings = Settings(data_dir=tmp_path, webhooks=[{"url": hook.url, "secret": SECRET}])
+    program = compile_plan(resolve_text(TWO_BRICKS, "two.yaml"))
+    with PostgresStore(pg_url) as worker, PostgresStore(pg_url) as a, PostgresStore(pg_url) as b:
+        notifiers = [Notifier.from_settings(settings, s) for s in (a, b)]
+        stops = []
+        try:
+            for store, notifier in zip((a, b), notifiers, strict=True):
+                assert notifier is not None
+                stop = store.listen(StoreNotices(store, notifier.on_event))
+                assert stop is not None
+                stops.append(stop)
+            job = worker.create_job(program=program, source_text=TWO_BRICKS, source_format="yaml")
+            worker.persist(JobStateChanged(job_id=job.id, seq=1, state="running"))
+            worker.persist(LogLine(job_id=job.id, seq=2, message="not news"))
+            worker.persist(
+                DefectFound(
+                    job_id=job.id, seq=3, defect_id="d1", defect_kind="loose", brick="b1",
+                    step_id="s1", values={"press_high_mm": 0.4}, action="repress",
+                    message="b1 is loose",
+                )
+            )  # fmt: skip
+            worker.persist(JobStateChanged(job_id=job.id, seq=4, state="completed"))
+            got = hook.wait_for(3)
+            time.sleep(1.0)  # time for a second delivery of any of them, were there one
+        finally:
+            for stop in stops:
+                stop()
+            for n in notifiers:
+                if n is not None:
+                    n.close()
+        assert sorted((r.json["topic"], r.json["seq"]) for r in hook.received) == [
+            ("defect", 3), ("job_state", 1), ("job_state", 4)
+        ]  # fmt: skip
+        for r in got:
+            check_signature(r)
+        assert {d.state for d in worker.deliveries()} == {"delivered"}
+        assert len(worker.deliveries()) == 3
