@@ -156,6 +156,18 @@ class Arm(Device):
         default does nothing."""
         return []
 
+    def check_state(self) -> None:
+        """Raise the ``DeviceError`` that says why the arm could not move now (a protective
+        stop, not running, a lost connection), from what its controller last reported;
+        nothing if it could. Sends nothing (cheap enough for every poll of a watched
+        motion). The default checks the connection."""
+        self.require_connected()
+
+    def tcp_force_n(self) -> float | None:
+        """The controller's own TCP force reading (N, the norm of its force), as it last
+        reported it; None where the arm has no such reading (the default)."""
+        return None
+
     def heartbeat(self) -> None:
         """Say that the caller (the executor's step loop) is working. An arm whose
         controller watches a watchdog (``UrArm``) stops feeding it, so stops every motion,

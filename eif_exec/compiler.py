@@ -184,6 +184,7 @@ def _compile(
 ) -> Program:
     sites, slots = layout(rp, view)
     holds: dict[int, tuple[int, int, int]] = {}
+    entries: dict[int, Cell] = {}
     loads: dict[int, tuple[float, bool]] = {}
     if support_arm is not None:
         issues, rows = support_issues(rp, sites, support_arm, stability)
@@ -199,13 +200,15 @@ def _compile(
         if rp.mode == "assemble":  # with a support arm: where it holds for each press
             holds = {i: r.hold for i, r in enumerate(rows) if r.needs_support and r.hold}
             loads = {i: _as_built(r) for i, r in enumerate(rows)}
+            entries, blocked = _hold_entries(rp, sites, holds)
+            if blocked:
+                raise PlanError(blocked)
     board, stock = _Frame("board", board_pose), _Frame("stock", stock_pose)
     steps: list[Step] = []
     for i, (site, slot) in enumerate(zip(sites, slots, strict=True)):
         if rp.mode == "assemble":
-            steps.extend(
-                _assembly_steps(site, slot, board, stock, len(steps), holds.get(i), loads.get(i))
-            )
+            held = None if i not in holds else (holds[i], entries[i])
+            steps.extend(_assembly_steps(site, slot, board, stock, len(steps), held, loads.get(i)))
         else:
             steps.extend(_disassembly_steps(site, slot, board, stock, len(steps)))
     return Program(
@@ -219,6 +222,52 @@ def _compile(
         travel_mm=round(_travel_mm(steps), 1),
         steps=tuple(steps),
     )
+
+
+HOLD_ENTRY_STUDS = 3
+"""The support arm's pusher enters under a hold from this many studs beyond the board's edge."""
+
+
+def _hold_entries(
+    rp: ResolvedPlan, sites: Sequence[Site], holds: dict[int, tuple[int, int, int]]
+) -> tuple[dict[int, Cell], list[SourceIssue]]:
+    """For each hold, where the support arm's pusher comes in from (a cell beyond the
+    board's edge): of the four ways along the board's axes from under the hold stud, the
+    shortest with no brick, when that step is pressed, at the height the pusher travels in
+    (the layer under the hold's brick: its tip stays under that brick's underside). A hold
+    no way reaches is an issue at its brick."""
+    studs_x, studs_y = rp.board.studs
+    taken = {(*c, b.layer) for b in rp.existing for c in b.cells}
+    entries: dict[int, Cell] = {}
+    issues: list[SourceIssue] = []
+    for i, site in enumerate(sites):
+        if i in holds:
+            hx, hy, layer = holds[i]
+            ways = (
+                [(x, hy) for x in range(hx - 1, -1, -1)],
+                [(x, hy) for x in range(hx + 1, studs_x)],
+                [(hx, y) for y in range(hy - 1, -1, -1)],
+                [(hx, y) for y in range(hy + 1, studs_y)],
+            )
+            ends = ((-HOLD_ENTRY_STUDS, hy), (studs_x - 1 + HOLD_ENTRY_STUDS, hy),
+                    (hx, -HOLD_ENTRY_STUDS), (hx, studs_y - 1 + HOLD_ENTRY_STUDS))  # fmt: skip
+            free = [
+                (len(way), end)
+                for way, end in zip(ways, ends, strict=True)
+                if (hx, hy, layer - 1) not in taken
+                and not any((*c, layer - 1) in taken for c in way)
+            ]
+            if free:
+                entries[i] = min(free)[1]
+            else:
+                b = site.brick
+                issues.append(SourceIssue(b.pos, f"{b.describe()}: its press needs the support "
+                    f"arm's hold under stud {hx},{hy} of layer {layer}, and no way along the "
+                    f"board's rows or columns on layer {layer - 1} is free for its pusher to "
+                    "come in: it needs another grasp or order"))  # fmt: skip
+        for c in site.brick.cells:
+            taken.add((*c, site.brick.layer))
+    return entries, issues
 
 
 def _as_built(r: StepStability) -> tuple[float, bool]:
@@ -496,12 +545,17 @@ def _stepper(b: PlacedBrick, first: int) -> Callable[..., Step]:
         spacing: int = 1,
         hold: Target | None = None,
         load: tuple[float, bool] | None = None,
+        entry: Target | None = None,
     ) -> Step:
-        return Step(
+        made = Step(
             f"{b.id}/{name or kind}", next(index), kind, b.id, b.type.name, at, b.rot, target,
             key or site, apply_offset, slot, inspect, reflection, knobs, relation, spacing,
-            hold, *(load or (None, False)),
+            hold,
         )  # fmt: skip
+        if load is not None:
+            made.load, made.needs_support = load
+        made.hold_entry = entry
+        return made
 
     return step
 
@@ -530,11 +584,12 @@ def _assembly_steps(
     board: _Frame,
     stock: _Frame,
     n: int,
-    hold: tuple[int, int, int] | None = None,
+    hold: tuple[tuple[int, int, int], Cell] | None = None,
     load: tuple[float, bool] | None = None,
 ) -> list[Step]:
-    """``hold`` (a stud x, y and the layer of the brick there): the support arm holds under
-    it through the place (the place step's ``hold``); ``load``: the place's stud load and
+    """``hold`` (a stud x, y and the layer of the brick there, and the cell beyond the
+    board's edge the pusher comes in from): the support arm holds under it through the place
+    (the place step's ``hold`` and ``hold_entry``); ``load``: the place's stud load and
     whether it needs the hold (``Step.load``)."""
     b, k = site.brick, site.grasp_pair
     peek_cells = list(site.peek_cells)
@@ -569,10 +624,22 @@ def _assembly_steps(
         for i, other in enumerate(others, 2)
     ]  # fmt: skip
     # the support arm's pusher under the stud, at the underside of its brick
-    under = None if hold is None else board.target([hold[:2]], _layer_top(hold[2] - 1), 0.0)
+    under = entry = None
+    if hold is not None:
+        (hx, hy, layer), cell = hold
+        under = board.target([(hx, hy)], _layer_top(layer - 1), 0.0)
+        entry = board.target([cell], _layer_top(layer - 1), 0.0)
     steps += [
         step("pick", pick, slot=slot.id, knobs=engaged),
-        step("place", place, apply_offset=_site_key(b), knobs=engaged, hold=under, load=load),
+        step(
+            "place",
+            place,
+            apply_offset=_site_key(b),
+            knobs=engaged,
+            hold=under,
+            load=load,
+            entry=entry,
+        ),
     ]
     if b.inspect != "none":
         full = b.inspect == "full"

@@ -79,6 +79,9 @@ class Step:
     stability: ``eif-exec compile``/``validate``/``run`` and the service's compiles): the
     highest stud load of the structure while the brick is pressed, as a share of the stud
     capacity (with the hold where there is one: 0 to 1), and whether its press needs the hold.
+    ``hold_entry`` (with ``hold``): where the pusher comes in from, beyond the board's edge at
+    the hold's height (its way in along a row or column of studs under the structure is
+    free of bricks on the layer under the held brick).
     """
 
     id: str
@@ -100,6 +103,7 @@ class Step:
     hold: Target | None = None
     load: float | None = None
     needs_support: bool = False
+    hold_entry: Target | None = None
 
 
 @dataclass(frozen=True)

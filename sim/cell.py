@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 from pathlib import Path
 from types import TracebackType
 from typing import Self
@@ -19,8 +20,8 @@ from drivers.asyncloop import LoopThread
 from drivers.camera.config import HttpCameraConfig
 from drivers.tool.config import CanopenToolConfig, ModbusToolConfig
 from drivers.ur.config import UrArmConfig
-from eif_exec.cell.config import CellConfig, PlateCalibration
-from eif_exec.core.geometry import Pose
+from eif_exec.cell.config import CellConfig, PlateCalibration, SupportArmConfig
+from eif_exec.core.geometry import STUD_PITCH_MM, Pose
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import load_plan_file
 from sim.camera_server import CameraServer
@@ -28,6 +29,7 @@ from sim.config import SimConfig
 from sim.eif_look import LOOKS
 from sim.physics import PhysicsConfig
 from sim.populate import apply_progress, world_from_plan
+from sim.support_arm import SupportPusher
 from sim.tool_modbus import ModbusToolServer
 from sim.ur import UrServer
 from sim.ur.pendant import PendantServer
@@ -83,6 +85,30 @@ def world_for(config: SimConfig, plan: ResolvedPlan | None = None) -> World:
     return world
 
 
+def support_poses(config: SimConfig, world: World) -> tuple[Pose, Pose]:
+    """The simulated support arm's base (main arm's frame) and park (its own frame): the
+    config's, or beyond the middle of the board's +y edge (``SimSupportArm``)."""
+    plate = world.plates["board"]
+    b, (sx, sy) = plate.nominal, plate.studs
+    w, h = sx * STUD_PITCH_MM, sy * STUD_PITCH_MM
+    c, s = math.cos(math.radians(b.yaw_deg)), math.sin(math.radians(b.yaw_deg))
+
+    def on_board(x: float, y: float, z: float) -> tuple[float, float, float]:
+        return (b.x_mm + c * x - s * y, b.y_mm + s * x + c * y, b.z_mm + z)
+
+    given = config.support_arm
+    bx, by, bz = on_board(w / 2, h + 300.0, -100.0)
+    base = given.base or Pose(x_mm=bx, y_mm=by, z_mm=bz, yaw_deg=b.yaw_deg - 90.0)
+    if given.park is not None:
+        return base, given.park
+    px, py, pz = on_board(w / 2, h + 60.0, 3.0)
+    cb, sb = math.cos(math.radians(base.yaw_deg)), math.sin(math.radians(base.yaw_deg))
+    dx, dy = px - base.x_mm, py - base.y_mm
+    park = Pose(x_mm=cb * dx + sb * dy, y_mm=-sb * dx + cb * dy, z_mm=pz - base.z_mm,
+                roll_deg=180.0)  # fmt: skip
+    return base, park
+
+
 class SimCell:
     """The simulated cell's peers; ``start()`` returns the bound ports."""
 
@@ -101,6 +127,18 @@ class SimCell:
             programs_dir=Path(cfg.programs_dir) if cfg.programs_dir is not None else None,
         )
         self.pendant = PendantServer(self.ur)
+        self.support: UrServer | None = None
+        """The support arm's controller (``SimConfig.support_arm``), moving its pusher."""
+        self.pusher: SupportPusher | None = None
+        if cfg.support_arm.enabled:
+            self.support_base, self.support_park = support_poses(cfg, self.world)
+            self.pusher = SupportPusher(self.world, self.support_base, self.support_park)
+            self.support = UrServer(
+                self.pusher,
+                time_scale=cfg.time_scale,
+                rtde_frequency_hz=cfg.rtde_frequency_hz,
+                force_limit_n=cfg.force_limit_n,
+            )
         self.modbus = ModbusToolServer(self.world)
         self.camera = CameraServer(
             self.render, jpeg_quality=cfg.jpeg_quality, mjpeg_fps=cfg.mjpeg_fps
@@ -158,6 +196,14 @@ class SimCell:
                 )
             )
             pendant = self._loop.run(self.pendant.start(cfg.host, ports.pendant))
+            support: dict[str, int] = {}
+            if self.support is not None:
+                sp = cfg.support_arm.ports
+                support = self._loop.run(
+                    self.support.start(
+                        cfg.host, sp.dashboard, sp.secondary, sp.rtde, sp.realtime, sp.primary
+                    )
+                )
             modbus = self._loop.run(self.modbus.start(cfg.host, ports.modbus))
             camera = self._loop.run(self.camera.start(cfg.host, ports.camera_http))
             if self.canopen is not None:
@@ -166,6 +212,7 @@ class SimCell:
             self.stop()
             raise
         self.ports = {**ur, "modbus": modbus, "camera_http": camera, "pendant": pendant}
+        self.ports.update({f"support_{name}": port for name, port in support.items()})
         return self.ports
 
     def stop(self) -> None:
@@ -176,7 +223,8 @@ class SimCell:
         try:
             if self.canopen is not None:
                 self.canopen.stop()
-            for server in (self.camera, self.modbus, self.pendant, self.ur):
+            servers = (self.camera, self.modbus, self.pendant, self.support, self.ur)
+            for server in [s for s in servers if s is not None]:
                 try:
                     loop.run(server.stop())
                 except Exception:  # stop the others whatever one does
@@ -190,6 +238,7 @@ class SimCell:
             raise RuntimeError("start the simulated cell first")
         cfg, host = self.config, self.config.host
         kind = tool or cfg.tool
+        arm = self._arm_config("")
         tool_config: ModbusToolConfig | CanopenToolConfig
         if kind == "canopen":
             tool_config = CanopenToolConfig(
@@ -199,17 +248,7 @@ class SimCell:
             tool_config = ModbusToolConfig(type="modbus", host=host, port=self.ports["modbus"])
         return CellConfig(
             name="simulated cell",
-            arm=UrArmConfig(
-                type="ur",
-                host=host,
-                dashboard_port=self.ports["dashboard"],
-                primary_port=self.ports["primary"],
-                rtde_port=self.ports["rtde"],
-                watchdog_s=cfg.watchdog_wall_s * cfg.time_scale,
-                # wall seconds without a heartbeat: as long as the watchdog, and at least the
-                # driver's default
-                liveness_s=max(cfg.watchdog_wall_s, DRIVER_LIVENESS_S),
-            ),
+            arm=arm,
             tool=tool_config,
             camera=HttpCameraConfig(
                 type="http",
@@ -219,6 +258,29 @@ class SimCell:
             board=PlateCalibration(pose=self.world.plates["board"].nominal),
             stock=PlateCalibration(pose=self.world.plates["stock"].nominal),
             perception=cfg.camera,
+            support_arm=None
+            if self.support is None
+            else SupportArmConfig(
+                arm=self._arm_config("support_"),
+                base=self.support_base,
+                park=self.support_park,
+            ),
+        )
+
+    def _arm_config(self, prefix: str) -> UrArmConfig:
+        """The driver's config of the main arm's controller (``prefix`` ``""``) or the
+        support arm's (``support_``)."""
+        cfg = self.config
+        return UrArmConfig(
+            type="ur",
+            host=cfg.host,
+            dashboard_port=self.ports[f"{prefix}dashboard"],
+            primary_port=self.ports[f"{prefix}primary"],
+            rtde_port=self.ports[f"{prefix}rtde"],
+            watchdog_s=cfg.watchdog_wall_s * cfg.time_scale,
+            # wall seconds without a heartbeat: as long as the watchdog, and at least the
+            # driver's default
+            liveness_s=max(cfg.watchdog_wall_s, DRIVER_LIVENESS_S),
         )
 
     def __enter__(self) -> Self:

@@ -11,6 +11,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
+from eif_exec.core.geometry import Pose
 from eif_exec.core.loading import StrictModel, load_model_file
 from perception.camera import CameraConfig
 from sim.physics import PhysicsConfig
@@ -31,6 +32,34 @@ class SimPorts(StrictModel):
     pendant: Port = Field(
         default=0, description="the simulator's pendant (eif-exec sim pendant): not a UR port"
     )
+
+
+class SimArmPorts(StrictModel):
+    """A second simulated UR controller's ports (the support arm's)."""
+
+    dashboard: Port = 0
+    primary: Port = 0
+    secondary: Port = 0
+    realtime: Port = 0
+    rtde: Port = 0
+
+
+class SimSupportArm(StrictModel):
+    """A second simulated UR with a pusher (``sim.support_arm``) that holds from below where
+    a press needs it: the cell config gets a ``support_arm`` section that drives it."""
+
+    enabled: bool = False
+    base: Pose | None = Field(
+        default=None,
+        description="its base in the main arm's robot frame (default: facing the board from "
+        "300 mm beyond the middle of its +y edge, 100 mm below its top)",
+    )
+    park: Pose | None = Field(
+        default=None,
+        description="where the pusher waits, in its own frame (default: 60 mm beyond the "
+        "middle of the board's +y edge, 3 mm over the plate's top)",
+    )
+    ports: SimArmPorts = Field(default_factory=SimArmPorts)
 
 
 class SimCanopen(StrictModel):
@@ -80,6 +109,7 @@ class SimConfig(StrictModel):
         default="modbus", description="which tool backend the written cell config uses"
     )
     canopen: SimCanopen = Field(default_factory=SimCanopen)
+    support_arm: SimSupportArm = Field(default_factory=SimSupportArm)
     jpeg_quality: Annotated[int, Field(ge=10, le=100)] = 90
     mjpeg_fps: Annotated[float, Field(gt=0, le=60)] = 10.0
     camera: CameraConfig = Field(

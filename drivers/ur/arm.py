@@ -153,7 +153,11 @@ class UrArm(Arm):
 
     name = "arm"
 
-    def __init__(self, config: UrArmConfig) -> None:
+    def __init__(self, config: UrArmConfig, *, name: str | None = None) -> None:
+        """``name``: the role its errors name (``DeviceError.device``; default ``arm``: a
+        cell's support arm is ``support_arm``)."""
+        if name is not None:
+            self.name = name
         self.config = config
         self.controller_version: rtde.ControllerVersion | None = None
         self.text_messages: list[rtde.TextMessage] = []  # what the controller said on RTDE
@@ -787,6 +791,17 @@ class UrArm(Arm):
         except DeviceError:
             return False
         return reply.startswith(dash.REPLY_ROBOTMODE)
+
+    def check_state(self) -> None:
+        """The latest RTDE package's robot mode and safety status, as a move checks them
+        (``ProtectiveStopError``, ``DeviceFault``), and the connection."""
+        self._raise_failure()
+        self._check_ready(self.latest_state())
+
+    def tcp_force_n(self) -> float | None:
+        """``actual_TCP_force`` of the latest RTDE package (its norm, N)."""
+        self._raise_failure()
+        return self.latest_state().force_n
 
     def tcp_pose(self) -> Pose:
         """The TCP pose of the latest RTDE package, converted to mm/deg."""

@@ -404,9 +404,10 @@ def _support_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--support-arm",
         action="store_true",
-        help="for a cell with a support arm: a press that needs a hold below gets one (its "
-        "place step's hold: where the pusher holds) instead of rejecting the plan (no "
-        "executor drives a support arm yet: eif-exec run rejects such a plan)",
+        help="for a cell with a support arm (a --cell config with a support_arm section "
+        "has one): a press that needs a hold below gets one (its place step's hold: where "
+        "the pusher holds) instead of rejecting the plan; eif-exec run --sim --support-arm "
+        "builds it",
     )
 
 
@@ -436,7 +437,8 @@ def _compile(args: argparse.Namespace, path: str) -> Program:
 
     cell = load_cell_config(args.cell)
     view = _view(args) or cell.perception.peek_view()
-    return compile_plan(rp, cell.board.pose, cell.stock.pose, view, support_arm=args.support_arm)
+    held = args.support_arm or cell.support_arm is not None
+    return compile_plan(rp, cell.board.pose, cell.stock.pose, view, support_arm=held)
 
 
 def _motion(args: argparse.Namespace) -> tuple[MotionConfig, float]:

@@ -70,6 +70,13 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
     )
     sp.add_argument("--seed", type=int, default=0, help="--sim: seed of the physics and error")
     sp.add_argument(
+        "--support-arm",
+        action="store_true",
+        help="--sim: the simulated cell has a support arm (a second simulated UR with a "
+        "pusher) that holds from below where a press needs it (a cell's own: its config's "
+        "support_arm section)",
+    )
+    sp.add_argument(
         "--stock-empty",
         action="append",
         default=[],
@@ -283,6 +290,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                     record.options.get("calibration_yaw_deg", args.calibration_yaw_deg)
                 )
                 args.seed = int(record.options.get("seed", args.seed))
+                args.support_arm = bool(record.options.get("support_arm", args.support_arm))
                 args.camera = args.camera or record.options.get("camera")
             rp = resolve(load_source(source.text, record.plan or "plan", source.format))
         else:
@@ -305,10 +313,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 return _lost_before_start(store, job_id, exc)
         if not args.resume:
             view = cell_config.perception.peek_view()
-            # no cell has a support arm yet: a press that needs a hold is rejected before
-            # motion (eif-exec stability), as is a step after which the structure falls
+            # a press that needs a hold gets one from the cell's support arm, or (none) is
+            # rejected before motion (eif-exec stability), as is a step after which the
+            # structure falls
             program = compile_plan(
-                rp, cell_config.board.pose, cell_config.stock.pose, view, support_arm=False,
+                rp, cell_config.board.pose, cell_config.stock.pose, view,
+                support_arm=cell_config.support_arm is not None,
                 stability=stability_model(cell_config.executor.motion),
             )  # fmt: skip
             options = {
@@ -316,6 +326,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 "calibration_z_mm": args.calibration_z,
                 "calibration_yaw_deg": args.calibration_yaw_deg,
                 "seed": args.seed,
+                "support_arm": cell_config.support_arm is not None,
                 "closed_loop": not args.open_loop,
                 "sim": args.sim,
                 "camera": args.camera,
@@ -354,10 +365,21 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             store, record, recording, time.monotonic() - t0, cell_config.executor.motion,
             cell_config.perception.peek_height_mm,
         )  # fmt: skip
+        if args.sim:
+            s["joints_broken"] = _joints_broken(opened.local)
         out.write(json.dumps(s) + "\n" if args.json else format_summary(s))
+        if args.sim and not args.json:
+            out.write(f"joints broken in the simulator: {len(s['joints_broken'])}\n")
     if record.state == "completed" and record.options.get("recording_error"):
         return 4
     return {"completed": 0, "paused": 3, "interrupted": 3}.get(record.state, 1)
+
+
+def _joints_broken(local: LocalCell | None) -> list[str]:
+    """The simulated cell's bricks whose joint a press broke (``sim.contact``), in order."""
+    world = getattr(local, "world", None)
+    events = getattr(world, "events", [])
+    return [e.brick for e in events if e.kind == "joint_broken"]
 
 
 def _stock_held(text: str) -> tuple[str, int]:
@@ -397,7 +419,7 @@ def _cell_source(args: argparse.Namespace, rp: ResolvedPlan, store: SqliteStore)
         return str(args.cell)
     from perception.camera import CameraConfig, load_camera_config
     from sim.cell import SimCell
-    from sim.config import SimConfig
+    from sim.config import SimConfig, SimSupportArm
     from sim.populate import apply_progress, world_from_plan
 
     world = world_from_plan(
@@ -412,4 +434,7 @@ def _cell_source(args: argparse.Namespace, rp: ResolvedPlan, store: SqliteStore)
         done = {s.step_id for s in store.steps(args.resume) if s.ok}
         apply_progress(world, rp, done)
     camera = CameraConfig() if args.camera is None else load_camera_config(args.camera)
-    return SimCell(SimConfig(time_scale=args.time_scale, seed=args.seed, camera=camera), world)
+    support = SimSupportArm(enabled=args.support_arm)
+    config = SimConfig(time_scale=args.time_scale, seed=args.seed, camera=camera,
+                       support_arm=support)  # fmt: skip
+    return SimCell(config, world)

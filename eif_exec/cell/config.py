@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import Field, ValidationInfo, field_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from drivers.camera.config import HttpCameraConfig, OpenCvCameraConfig
 from drivers.tool.config import CanopenToolConfig, ModbusToolConfig
@@ -24,6 +24,7 @@ from drivers.ur.config import UrArmConfig
 from eif_exec.core.geometry import Pose
 from eif_exec.core.loading import StrictModel, load_model, load_model_file
 from eif_exec.executor.config import ExecutorConfig
+from eif_exec.executor.support import SupportConfig
 from perception.camera import CameraConfig
 
 ArmConfig = Annotated[UrArmConfig, Field(discriminator="type")]
@@ -35,6 +36,14 @@ class PlateCalibration(StrictModel):
     pose: Pose = Field(
         default_factory=Pose, description="the plate's board frame in the robot frame (mm, deg)"
     )
+
+
+class SupportArmConfig(SupportConfig):
+    """A second arm with a plain pusher that holds from below where a press needs it
+    (``eif_exec.executor.support``): its driver and address like the main arm's, where it
+    stands and how it holds."""
+
+    arm: ArmConfig
 
 
 class CellConfig(StrictModel):
@@ -52,6 +61,23 @@ class CellConfig(StrictModel):
         default_factory=ExecutorConfig,
         description="servo thresholds, moves, presses, defect rules and their policies",
     )
+    support_arm: SupportArmConfig | None = Field(
+        default=None,
+        description="a second arm that holds the structure from below while a press needs it "
+        "(none: a plan whose press needs a hold is refused)",
+    )
+
+    @model_validator(mode="after")
+    def _hold_takes_the_press(self) -> CellConfig:
+        """The pusher under a held press may take the whole press."""
+        support, motion = self.support_arm, self.executor.motion
+        if support is not None and support.hold_force_n < motion.press_force_n:
+            raise ValueError(
+                f"support_arm.hold_force_n ({support.hold_force_n:g} N) is below "
+                f"executor.motion.press_force_n ({motion.press_force_n:g} N): the pusher under "
+                "a held press may take the whole press"
+            )
+        return self
 
     @field_validator("perception")
     @classmethod

@@ -14,6 +14,8 @@ from typing import Any
 from drivers.base import Arm, Camera, Tool
 from eif_exec.cell.config import ArmConfig, CameraSourceConfig, CellConfig, ToolConfig
 from eif_exec.executor.cell import Cell
+from eif_exec.executor.support import ROLE as SUPPORT_ROLE
+from eif_exec.executor.support import SupportArm
 from perception.pipeline import Perception
 
 ARMS = {"ur": "drivers.ur.arm:UrArm"}
@@ -26,8 +28,10 @@ def _build(table: dict[str, str], config: Any) -> object:
     return getattr(importlib.import_module(module), cls)(config)
 
 
-def make_arm(config: ArmConfig) -> Arm:
-    arm = _build(ARMS, config)
+def make_arm(config: ArmConfig, name: str | None = None) -> Arm:
+    """The arm ``config`` describes; ``name``: the role its errors name (default ``arm``)."""
+    module, _, cls = ARMS[config.type].partition(":")
+    arm = getattr(importlib.import_module(module), cls)(config, name=name)
     assert isinstance(arm, Arm)
     return arm
 
@@ -53,6 +57,10 @@ def build_cell(config: CellConfig) -> Cell:
     """The executor's cell for ``config``: its devices (not yet connected), a perception
     for its camera, its plates' calibration and executor settings."""
     arm, tool, camera = make_devices(config)
+    support = None
+    if config.support_arm is not None:
+        # the section is a SupportConfig with its driver's arm beside
+        support = SupportArm(make_arm(config.support_arm.arm, SUPPORT_ROLE), config.support_arm)
     return Cell(
         name=config.name,
         arm=arm,
@@ -66,5 +74,7 @@ def build_cell(config: CellConfig) -> Cell:
             "arm": config.arm.type,
             "tool": config.tool.type,
             "camera": config.camera.type,
+            **({SUPPORT_ROLE: config.support_arm.arm.type} if config.support_arm else {}),
         },
+        support=support,
     )

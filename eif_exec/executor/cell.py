@@ -13,13 +13,15 @@ from drivers.base import Arm, Camera, Check, Tool
 from drivers.errors import NotReadyError
 from eif_exec.core.geometry import Pose
 from eif_exec.executor.config import ExecutorConfig
+from eif_exec.executor.support import ROLE as SUPPORT_ROLE
+from eif_exec.executor.support import SupportArm
 from perception.pipeline import Perception
 
 
 @dataclass
 class Cell:
-    """The devices of one cell; ``connect`` opens all three (and closes what it opened if
-    one fails).
+    """The devices of one cell; ``connect`` opens all three, and the support arm if the cell
+    has one (and closes what it opened if one fails).
 
     ``board`` and ``stock`` are the plates' calibrated poses in the robot frame (mm, deg),
     which programs are compiled against; ``executor`` the cell's servo, motion and defect
@@ -35,11 +37,21 @@ class Cell:
     stock: Pose = field(default_factory=Pose)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     device_types: Mapping[str, str] = field(default_factory=dict)
+    support: SupportArm | None = None
+    """The support arm (``executor.support``), if the cell has one."""
+
+    def _devices(self) -> dict[str, Arm | Tool | Camera]:
+        devices: dict[str, Arm | Tool | Camera] = {
+            "arm": self.arm, "tool": self.tool, "camera": self.camera,
+        }  # fmt: skip
+        if self.support is not None:
+            devices[SUPPORT_ROLE] = self.support.arm
+        return devices
 
     def connect(self) -> None:
         opened: list[Arm | Tool | Camera] = []
         try:
-            for device in (self.arm, self.tool, self.camera):
+            for device in self._devices().values():
                 device.connect()
                 opened.append(device)
         except BaseException:
@@ -48,23 +60,25 @@ class Cell:
             raise
 
     def disconnect(self) -> None:
-        for device in (self.camera, self.tool, self.arm):
+        for device in reversed(self._devices().values()):
             device.disconnect()
 
     def reconnect(self, role: str | None = None) -> None:
         """Close and open the device a ``DeviceError.device`` names (``arm``, ``tool``,
-        ``camera``) or, for None or another name, every device of the cell; a device that
-        still cannot connect raises its ``DeviceError``."""
-        devices: dict[str, Arm | Tool | Camera] = {
-            "arm": self.arm, "tool": self.tool, "camera": self.camera,
-        }  # fmt: skip
+        ``camera``, ``support_arm``) or, for None or another name, every device of the cell;
+        a device that still cannot connect raises its ``DeviceError``."""
+        devices = self._devices()
         for device in [devices[role]] if role in devices else list(devices.values()):
             device.disconnect()
             device.connect()
 
     def preflight(self, *, set_payload: bool = True) -> list[tuple[str, Check]]:
         """Every device's pre-job checks (``Arm.preflight``), by device role."""
-        return [("arm", c) for c in self.arm.preflight(set_payload=set_payload)]
+        checks = [("arm", c) for c in self.arm.preflight(set_payload=set_payload)]
+        if self.support is not None:
+            # the pusher's payload is not the tool's: its own config says (or not)
+            checks += [(SUPPORT_ROLE, c) for c in self.support.arm.preflight(set_payload=False)]
+        return checks
 
     def check_ready(self) -> None:
         """Run the pre-job checks; ``NotReadyError`` naming each failed one and what the
@@ -77,11 +91,14 @@ class Cell:
 
     def recover(self) -> list[str]:
         """The arm's recovery after a stop (``Arm.recover``); what was done. Moves nothing."""
-        return [f"arm: {what}" for what in self.arm.recover()]
+        done = [f"arm: {what}" for what in self.arm.recover()]
+        if self.support is not None:
+            done += [f"{SUPPORT_ROLE}: {what}" for what in self.support.arm.recover()]
+        return done
 
     @property
     def is_connected(self) -> bool:
-        return all(d.is_connected for d in (self.arm, self.tool, self.camera))
+        return all(d.is_connected for d in self._devices().values())
 
     def __enter__(self) -> Self:
         self.connect()

@@ -471,11 +471,11 @@ class CellService:
 
     def _compile(self, rp: ResolvedPlan) -> Program:
         """``rp`` for this cell: its calibration, its camera's view, every press analysed at
-        its press force (no cell has a support arm yet: a press that needs a hold below is
-        rejected, as ``eif-exec validate`` and ``run`` do)."""
+        its press force (without a support arm a press that needs a hold below is rejected,
+        as ``eif-exec validate`` and ``run`` do; with one it gets the hold)."""
         view = self.cell.perception.config.peek_view()
         return compile_plan(
-            rp, self.cell.board, self.cell.stock, view, support_arm=False,
+            rp, self.cell.board, self.cell.stock, view, support_arm=self.cell.support is not None,
             stability=stability_model(self.executor.motion),
         )  # fmt: skip
 

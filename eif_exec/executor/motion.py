@@ -170,6 +170,9 @@ class Motion:
         """Moves sent so far (``move``; the press is one): a look is of where the arm is as
         long as this has not changed since."""
         self._checked = False
+        self.guard: Callable[[], None] | None = None
+        """Called every poll of a press (``executor.support``: the support arm still holds);
+        what it raises stops the press."""
 
     def limits(self, phase: Phase) -> tuple[float, float]:
         """The speed (mm/s) and acceleration (mm/s2) of a move of ``phase``."""
@@ -297,6 +300,8 @@ class Motion:
             if time.monotonic() > deadline:
                 arm.stop()
                 raise DeviceTimeoutError("arm", "press did not finish")
+            if self.guard is not None:
+                self.guard()
             time.sleep(cfg.force_poll_s)
             force = tool.force_n()
         arm.stop()

@@ -41,6 +41,7 @@ from eif_exec.events import (
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.steps import Outcome, StepRunner
+from eif_exec.executor.support import hold_problems
 from eif_exec.program import Program, Step
 from eif_exec.store.base import StoreError
 
@@ -187,6 +188,7 @@ class Job:
             cell, bus, self.config, job_id, safe, offsets, peeks, origins, structure_tops(program)
         )
         self.steps.relearn(program.steps[:start])
+        self.steps.support.board = (program.board_pose, program.board_studs)
 
     def _set_state(self, state: JobState, reason: str | None = None) -> None:
         # the frames looked at so far go out before the change (and the publisher thread
@@ -209,6 +211,10 @@ class Job:
         ``pause_on_pause_policy``); returns where it stopped."""
         resumed = self.cursor > 0
         self._set_state("running", "resumed" if resumed else None)
+        problems = hold_problems(self.program, self.cell.support)
+        if problems:  # before any motion: holds this cell cannot make
+            self._log("; ".join(problems), "error")
+            return self._stop("failed", "; ".join(problems))
         try:
             if resumed:
                 self._reconcile()
@@ -317,10 +323,17 @@ class Job:
         motion sent so far, so none runs later (a frozen controller's queued move included)."""
         if not self.cell.arm.abort():
             log.warning("the arm's controller did not confirm the stop after a failure")
+        self.steps.support.halt()  # a fault of either arm stops both
 
     def _lift_clear_if_responsive(self) -> None:
         """Lift clear of the structure, only if the controller answers (fresh state since
         the stop, a request answered); a lift that fails is revoked like the rest."""
+        try:
+            self._lift_tool_clear()
+        finally:  # the support arm is lowered only once the tool is clear (or stopped)
+            self.steps.support.retract()
+
+    def _lift_tool_clear(self) -> None:
         arm = self.cell.arm
         if not arm.responsive():
             log.warning("not lifting clear after a failure: the arm's controller does not respond")

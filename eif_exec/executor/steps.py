@@ -43,6 +43,7 @@ from eif_exec.executor.motion import (
     target_pose,
 )
 from eif_exec.executor.servo import Look, Servo, ServoError, ServoResult, UnknownLookError
+from eif_exec.executor.support import SupportSequencer
 from eif_exec.executor.timing import StepClock
 from eif_exec.program import RobotPose, Step, Target
 
@@ -90,6 +91,9 @@ class StepRunner:
         self.clock = StepClock()
         """The running step's time by phase (``executor.timing``)."""
         self.motion = Motion(cell, config.motion, safe_z_mm, self.clock)
+        self.support = SupportSequencer(cell.support)
+        """The support arm's holds (``executor.support``): a place with a hold presses held."""
+        self.motion.guard = self.support.guard
         self.floors: Sequence[float] | None = floors
         """By step index: the highest surface (robot z) the structure may have while that
         step runs (``Job``); an empty tool hops between views only above it (None: never)."""
@@ -384,9 +388,10 @@ class StepRunner:
         # nothing to see before the press (the held brick blocks the view): straight down to
         # where it starts
         self.motion.travel_to(press_start(pose, step.target.robot))
-        press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
-        self.motion.twist()
-        self.motion.move(pose, "lift")
+        with self.support.holding(step):  # a press that needs a hold is pressed held
+            press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
+            self.motion.twist()
+            self.motion.move(pose, "lift")
         # the check of the release, measured as the inspect's servo will read it from here
         look = self.servo.look(step.id, knobs=step.knobs, spacing=step.spacing)
         if not look.blocked:

@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from eif_exec.core.bricks import BrickType, Cell, to_board
+from eif_exec.core.cancel import checkpoint
 from eif_exec.core.errors import PlanError, SourceIssue
 from eif_exec.plan.checks import Site, assembly_report, check_disassembly
 from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
@@ -223,6 +224,7 @@ def _system(bodies: list[_Body]) -> _System:
         vals.extend((sign, sign * (x - b.cx), sign * (y - b.cy)))
 
     for i, body in enumerate(bodies):
+        checkpoint()
         b = body.brick
         for cell in b.cells:
             occ[(*cell, b.layer)] = i
@@ -568,6 +570,7 @@ def analyse_assembly(
     a.settle(first)
     out = []
     for i, site in enumerate(sites):
+        checkpoint()
         n = first + i + 1
         row = a.step(first + i, site.grasp_pair, n, n)
         b = site.brick
@@ -780,8 +783,9 @@ def support_reason(r: StepStability, b: PlacedBrick, model: StabilityModel) -> s
     return (
         f"its {force:g} N press loads the studs{joint}{stud} to {r.max_load * 100:.0f} % of "
         f"their {model.stud_capacity_n:g} N capacity: it needs support, a second arm{hold}, "
-        "which no cell has yet (eif-exec stability PLAN shows every step); or another grasp "
-        "or order"
+        "and this cell has no support arm (support_arm in its cell config; --support-arm "
+        "for a cell that has one; eif-exec stability PLAN shows every step); or another "
+        "grasp or order"
     )
 
 

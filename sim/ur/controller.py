@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -58,8 +59,8 @@ from drivers.ur.script import (
     rotvec_to_matrix,
 )
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
+from eif_exec.core.geometry import Pose
 from sim.ur.motion import ZERO6, Segment, Vec6
-from sim.world import World
 
 _log = logging.getLogger(__name__)
 
@@ -182,6 +183,17 @@ def _xyz(p: np.ndarray) -> tuple[float, float, float]:
     return (float(p[0]), float(p[1]), float(p[2]))
 
 
+class Body(Protocol):
+    """What the controller moves and reads: a ``sim.world.World`` (the main arm's TCP and
+    its tool's load cell) or a support arm's pusher (``sim.support_arm.SupportPusher``)."""
+
+    def tcp(self) -> Pose: ...
+
+    def set_tcp(self, pose: Pose) -> None: ...
+
+    def force_n(self) -> float: ...
+
+
 def watchdog_cycles(period_s: float) -> int:
     """``floor(period / get_steptime())``: the control cycles of a watchdog period."""
     return math.floor(period_s / STEP_S + 1e-9)
@@ -199,7 +211,7 @@ class Controller:
 
     def __init__(
         self,
-        world: World,
+        world: Body,
         *,
         time_scale: float = 1.0,
         force_limit_n: float = 150.0,

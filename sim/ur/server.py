@@ -23,12 +23,11 @@ from pathlib import Path
 from drivers.asyncloop import drain_pending_accepts
 from drivers.ur import rtde
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
-from sim.ur.controller import Controller, HoldRecord, MoveRecord, PressRecord
+from sim.ur.controller import Body, Controller, HoldRecord, MoveRecord, PressRecord
 from sim.ur.dashboard import DashboardServer
 from sim.ur.rtde import RtdeServer
 from sim.ur.rtde_values import OutputValues
 from sim.ur.secondary import STATE_PERIOD_S, SecondaryServer
-from sim.world import World
 
 TICK_S = 0.002  # wall-clock period of the motion loop
 HANDLER_EXIT_S = 1.0  # how long stop() waits for connection handlers to end
@@ -49,7 +48,7 @@ class UrServer:
 
     def __init__(
         self,
-        world: World,
+        world: Body,
         *,
         time_scale: float = 1.0,
         rtde_frequency_hz: float = 125.0,
@@ -209,7 +208,7 @@ class UrServer:
     # --- state (thread-safe) -------------------------------------------------------------
 
     @property
-    def world(self) -> World:
+    def world(self) -> Body:
         return self.controller.world
 
     @property
