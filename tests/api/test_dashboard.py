@@ -91,7 +91,8 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
     page.get_by_role("button", name="Validate", exact=True).click()
     expect(page.get_by_test_id("plan-result")).to_contain_text("3 bricks, 12 steps")
     page.get_by_role("button", name="Submit", exact=True).click()
-    expect(page.get_by_test_id("plan-result")).to_contain_text("Submitted: job")
+    submitted = page.get_by_test_id("plan-result")
+    expect(submitted).to_contain_text("Submitted: job")
 
     # the job runs; the loose first brick pauses it (the executor's policy after two
     # presses), with the defect in the table and the brick red on the board
@@ -111,12 +112,20 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
     expect(page.get_by_role("button", name="Pause", exact=True)).to_be_disabled()
     resume = page.get_by_role("button", name="Resume", exact=True)
     expect(resume).to_be_enabled()
+    # the paused job's arm waits lifted clear: it jogs (the service allows it, as OctoPrint
+    # does), and the job still completes
     jog = page.get_by_role("button", name="jog x plus")
-    expect(jog).to_be_disabled()  # the paused job still holds the cell
+    expect(jog).to_be_enabled()
+    expect(page.locator("#jog-msg")).to_contain_text("is paused: jogging moves the arm")
+    jog.click()
+    expect(page.locator("#jog-msg")).to_have_text(re.compile(r"^Moved x\+ by "))
+    # the "Submitted" line follows the job rather than keep saying it is queued
+    expect(submitted).to_have_text(re.compile(r"^Submitted: job \w+ \(dash-e2e\) is paused\.$"))
 
     # resumed from the dashboard, the job completes
     resume.click()
     expect(state).to_have_text("completed", timeout=JOB_TIMEOUT_MS)
+    expect(submitted).to_have_text(re.compile(r"^Submitted: job \w+ \(dash-e2e\) has completed\.$"))
     expect(page.locator("#bricks-text")).to_have_text("3 / 3")
     expect(page.locator("#steps-text")).to_have_text("12 / 12")
     for name in ("Pause", "Resume", "Cancel"):
@@ -127,7 +136,17 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
     first = rows.first
     expect(first.locator("td").nth(1)).to_have_text("loose")
     expect(first.locator("td").nth(2)).to_have_text(LOOSE_BRICK)
-    expect(first).to_contain_text("tilt_deg")
+    # measured values in words, and what each action did
+    expect(first.locator("td").nth(4)).to_contain_text(re.compile(r"tilt \d+\.\d\d°"))
+    expect(first).not_to_contain_text("tilt_deg")
+    outcomes = page.get_by_test_id("defect-outcome")
+    expect(outcomes).to_have_text(
+        [
+            "pressed again: still loose (next row)",
+            "pressed again: still loose (next row)",
+            "paused the job; resumed, the brick left as it is",
+        ]
+    )
     thumb = first.locator("img.thumb")
     expect(thumb).to_have_attribute("src", re.compile(r"/api/v1/defects/.+/frame\.jpg$"))
     expect(thumb).to_have_js_property("complete", True)
@@ -146,8 +165,33 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
     expect(log.locator("li").first).to_contain_text("running → completed")
     expect(log.locator("li[data-kind=defect]")).to_have_count(3)
 
-    # the job in the recent list; the live frame still shown, and the cell free to jog
-    expect(page.get_by_test_id("jobs").locator("[data-state=completed]")).to_have_count(1)
+    # the job in the recent list with the panel's bricks; the live frame still shown, and
+    # the cell free to jog
+    done = page.get_by_test_id("jobs").locator("[data-state=completed]")
+    expect(done).to_have_count(1)
+    expect(done.locator(".mini")).to_have_text("3 / 3 bricks")
+    # its files: the recording, the defects as CSV and, finished, its video
+    files = page.get_by_test_id("job-files")
+    expect(files.get_by_role("link")).to_have_text(
+        ["recording (MCAP)", "defects (CSV)", "video (WebM)"]
+    )
+    video = page.get_by_test_id("timelapse-link")
+    href = video.get_attribute("href")
+    assert href is not None
+    assert href.endswith("/timelapse")
+    played = page.evaluate(
+        """async (src) => {
+          const v = document.createElement("video");
+          v.muted = true; v.src = src;
+          await new Promise((ok, bad) => {
+            v.oncanplay = ok;
+            v.onerror = () => bad(new Error("the video does not play"));
+          });
+          return v.readyState;
+        }""",
+        href,
+    )
+    assert played >= 3  # HAVE_FUTURE_DATA: the linked video plays
     expect(page.get_by_test_id("camera")).to_have_attribute("src", re.compile(r"^blob:"))
     expect(jog).to_be_enabled()
 
@@ -172,6 +216,24 @@ def test_plan_errors_are_shown_at_their_lines(dashboard: Dashboard) -> None:
     expect(page.locator("#plan-lines .ln.bad .no")).to_have_text(["6", "7"])
     # nothing was queued
     expect(page.get_by_test_id("jobs")).to_contain_text("none yet")
+    assert dashboard.errors == []
+
+
+def test_a_plan_with_many_problems_lists_the_first_50(dashboard: Dashboard) -> None:
+    # 120 bricks off a 16x16 plate: 120 problems, of which the service sends the first 50
+    # ("invalid plan: the first 50 of 120 problems"), and the page says so and lists them
+    rows = "".join(f"  - {{type: 1x1, at: [{20 + i}, 0, 1]}}\n" for i in range(120))
+    plan = f"version: 1\nname: many\nboard: {{studs: [16, 16]}}\nbricks:\n{rows}"
+    page = dashboard.page
+    page.get_by_label("Plan (YAML)").fill(plan)
+    page.get_by_role("button", name="Validate", exact=True).click()
+    expect(page.get_by_test_id("plan-result")).to_have_text(
+        "invalid plan: the first 50 of 120 problems, listed below"
+    )
+    errors = page.get_by_test_id("plan-errors").locator("li")
+    expect(errors).to_have_count(50)
+    expect(errors.nth(0)).to_contain_text(":5:")
+    expect(page.locator("#plan-lines .ln.bad")).to_have_count(50)
     assert dashboard.errors == []
 
 

@@ -2,10 +2,11 @@
 // with the measured offset from its headers, or the MJPEG stream), the TCP readout and the jog
 // buttons, which are disabled while a job holds the cell.
 
-import { API, postJson } from "./api.js";
+import { API, api, postJson } from "./api.js";
 import { onCell, refreshCell } from "./cell.js";
 import { $ } from "./dom.js";
 import { fmtPose, shortId } from "./format.js";
+import { state } from "./state.js";
 
 const CAMERA_GAP_MS = 250;
 
@@ -19,7 +20,9 @@ function showCamMessage(text) {
   m.hidden = !text;
 }
 
-// The offset the perception measured in this frame: X-Offset-Mm "x,y" (mm), X-Yaw-Deg.
+// The offset the perception measured in this frame: X-Offset-Mm "x,y" (mm), X-Yaw-Deg, the
+// numbers the overlay writes on the frame (dx, dy, yaw: image axes, from its cyan tool-centre
+// crosshair); shown once the frame they belong to is.
 function readOffset(res) {
   const off = res.headers.get("X-Offset-Mm");
   const yaw = res.headers.get("X-Yaw-Deg");
@@ -36,11 +39,19 @@ async function grabFrame() {
   try {
     const res = await fetch(`${API}/cell/camera.jpg`, { cache: "no-store" });
     if (!res.ok) throw new Error(`camera: ${res.status}`);
-    readOffset(res);
     const blob = await res.blob();
     const url = URL.createObjectURL(blob);
-    const img = $("#cam-img");
-    img.src = url;
+    // decoded off the page first, then shown and its numbers written in one task: the
+    // readout never runs ahead of (or lags) the frame it was measured in
+    const next = new Image();
+    next.src = url;
+    try {
+      await next.decode();
+    } catch {
+      // a frame that does not decode: its numbers still say what was measured
+    }
+    $("#cam-img").src = url;
+    readOffset(res);
     if (camUrl) URL.revokeObjectURL(camUrl);
     camUrl = url;
     showCamMessage("");
@@ -93,15 +104,33 @@ export function initCamera() {
   });
 }
 
-// The TCP and the jog lock from a reading of GET /cell. The last jog's message stays
+// The running job's state, for the jog lock: the selected job's reading if it is that job,
+// else GET /jobs/{id}.
+async function runningJobState(id) {
+  if (state.job && state.job.id === id) return state.job.state;
+  try {
+    return (await api(`/jobs/${encodeURIComponent(id)}`)).state;
+  } catch {
+    return null;
+  }
+}
+
+// The TCP and the jog lock from a reading of GET /cell: jogging works while the cell is idle
+// and while its job is paused (the service allows it there: the arm waits lifted clear, and
+// the next step travels from wherever it is left). The last jog's message stays
 // (data-sticky) once the lock is lifted.
-function showCell(cell) {
+async function showCell(cell) {
   $("#tcp").textContent = fmtPose(cell.tcp_pose);
-  const busy = Boolean(cell.running_job);
+  const id = cell.running_job;
+  const paused = id ? (await runningJobState(id)) === "paused" : false;
+  const busy = Boolean(id) && !paused;
   $("#jog").disabled = busy;
+  $("#jog").dataset.lock = busy ? "running" : paused ? "paused" : "idle";
   $("#jog-msg").textContent = busy
-    ? `Jogging is disabled while job ${shortId(cell.running_job)} runs.`
-    : $("#jog-msg").dataset.sticky || "";
+    ? `Jogging is disabled while job ${shortId(id)} moves: pause it to jog.`
+    : paused && !$("#jog-msg").dataset.sticky
+      ? `Job ${shortId(id)} is paused: jogging moves the arm at its travel height; on resume the next step travels to its target from there.`
+      : $("#jog-msg").dataset.sticky || "";
 }
 
 function radioValue(name) {

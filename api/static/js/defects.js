@@ -1,11 +1,15 @@
 // The defect table of the selected job: one row per defect, with its frame as a thumbnail
-// that links to the full frame (GET /defects/{id}/frame.jpg).
+// that links to the full frame (GET /defects/{id}/frame.jpg), its measured values in words,
+// and what its action did (pressed again: seated or still loose, paused, ...: defect-text.js).
 
 import { api } from "./api.js";
 import { renderBoardSoon } from "./board.js";
 import { $, debounce, el } from "./dom.js";
-import { fmtTime, fmtValues } from "./format.js";
+import { defectOutcome, fmtMeasured } from "./defect-text.js";
+import { fmtTime } from "./format.js";
 import { state } from "./state.js";
+
+let pendingSteps = new Set(); // steps whose defect's action has no outcome yet
 
 function emptyDefectRow() {
   return el("tr", { class: "empty" }, el("td", { colspan: "8", class: "muted", text: "no defects" }));
@@ -19,14 +23,18 @@ export function clearDefects() {
 export async function refreshDefects() {
   const id = state.selected;
   if (!id) return;
-  let r;
+  let r, steps;
   try {
-    r = await api(`/jobs/${id}/defects`);
+    [r, steps] = await Promise.all([api(`/jobs/${id}/defects`), api(`/jobs/${id}/steps`)]);
   } catch {
     return;
   }
   if (state.selected !== id) return;
-  const rows = r.items.map((d) => {
+  const items = [...r.items].sort((a, b) => Date.parse(a.t) - Date.parse(b.t));
+  const outcomes = items.map((d, i) => defectOutcome(d, items.slice(i + 1), steps.items, state.job));
+  pendingSteps = new Set(items.filter((d, i) => outcomes[i].pending).map((d) => d.step_id));
+  const rows = items.map((d, i) => {
+    const outcome = outcomes[i];
     return el("tr", { class: `defect k-${d.kind}`, dataset: { defect: String(d.id), kind: d.kind, brick: d.brick } },
       el("td", {}, d.frame_url
         ? el("a", { href: d.frame_url, target: "_blank", rel: "noopener" },
@@ -35,8 +43,8 @@ export async function refreshDefects() {
       el("td", {}, el("span", { class: `badge d-${d.kind}`, text: d.kind.replace("_", " ") })),
       el("td", { text: d.brick }),
       el("td", { class: "mono", text: d.step_id ?? "–" }),
-      el("td", { class: "mono small", text: fmtValues(d.values) }),
-      el("td", { text: d.action ?? "–" }),
+      el("td", { class: "small", text: fmtMeasured(d.values), title: JSON.stringify(d.values) }),
+      el("td", { class: `outcome ${outcome.cls}`, "data-testid": "defect-outcome", text: outcome.text }),
       el("td", { text: d.message ?? "" }),
       el("td", { text: typeof d.t === "number" ? new Date(d.t * 1000).toLocaleTimeString() : fmtTime(d.t) }));
   });
@@ -44,3 +52,9 @@ export async function refreshDefects() {
   renderBoardSoon();
 }
 export const refreshDefectsSoon = debounce(refreshDefects, 250);
+
+// A step_finished event: the table again when it ends a step a defect row waits on (or any
+// step, after a pause: the job went on).
+export function defectsOnStepFinished() {
+  if (pendingSteps.size) refreshDefectsSoon();
+}

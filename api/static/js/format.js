@@ -18,10 +18,11 @@ export function fmtNum(v, digits = 2) {
   return typeof v === "number" ? v.toFixed(digits) : String(v);
 }
 
-// A defect's measured values ({tilt_deg: 3.2, ...}) as "tilt_deg 3.200, ...".
-export function fmtValues(values) {
-  if (!values || typeof values !== "object") return "";
-  return Object.entries(values).map(([k, v]) => `${k} ${fmtNum(v, 3)}`).join(", ");
+// "3 / 12": a job's bricks done of its bricks, as its panel and its row in the job lists show
+// it (for the selected job both from the panel's reading: job.js).
+export function bricksText(job) {
+  const p = (job && job.progress) || {};
+  return `${p.bricks_done ?? 0} / ${p.bricks_total ?? "?"}`;
 }
 
 // A pose with x_mm, y_mm, z_mm, yaw_deg (the TCP) as "x 1.00  y 2.00  z 3.00  yaw 4.00".

@@ -1,10 +1,13 @@
 // The selected job's panel head: state badge, Pause / Resume / Cancel (each enabled only in
-// the states it applies to), progress bars for bricks and steps, times and defect counts.
+// the states it applies to), progress bars for bricks and steps, times and defect counts, and
+// the job's files (its recording, its defects as CSV, its video once it has finished). The
+// bricks done shown here are the ones its row in the job lists shows (bricksText: one source).
 
-import { api, postJson } from "./api.js";
-import { $, debounce, toast } from "./dom.js";
-import { fmtDuration, fmtTime, shortId } from "./format.js";
+import { API, api, postJson } from "./api.js";
+import { $, debounce, el, toast } from "./dom.js";
+import { bricksText, fmtDuration, fmtTime, shortId } from "./format.js";
 import { refreshLists } from "./queue.js";
+import { showSubmitted } from "./submit.js";
 import { state, TERMINAL } from "./state.js";
 import { renderTimingSoon } from "./timing.js";
 
@@ -30,6 +33,32 @@ function setBar(bar, done, total) {
   bar.setAttribute("aria-valuetext", `${done} of ${total}`);
 }
 
+// The selected job's row in the job lists, redrawn with the panel's job.
+function syncListRows(job) {
+  for (const row of document.querySelectorAll(`.job-item[data-job="${CSS.escape(job.id)}"]`)) {
+    const mini = row.querySelector(".mini");
+    if (mini) mini.textContent = `${bricksText(job)} bricks`;
+  }
+}
+
+// Its recording, its defects (CSV) and, once it has finished, its video (GET .../timelapse:
+// made on the first request, kept after).
+function renderFiles(job) {
+  const base = `${API}/jobs/${encodeURIComponent(job.id)}`;
+  const links = [
+    el("a", { href: `${base}/recording.mcap`, download: `${job.id}.mcap`, text: "recording (MCAP)" }),
+    el("a", { href: `${base}/defects?format=csv`, download: `${job.id}-defects.csv`, text: "defects (CSV)" }),
+  ];
+  if (TERMINAL.has(job.state)) {
+    links.push(el("a", { href: `${base}/timelapse`, target: "_blank", rel: "noopener", "data-testid": "timelapse-link", text: "video (WebM)" }));
+  }
+  const box = $("#job-files");
+  if (box.dataset.for === `${job.id}:${job.state}`) return;
+  box.dataset.for = `${job.id}:${job.state}`;
+  box.replaceChildren("Files: ", ...links.flatMap((a, i) => (i ? [" · ", a] : [a])));
+  box.hidden = false;
+}
+
 // Draws state.job (nothing until it is loaded).
 export function renderJob() {
   const job = state.job;
@@ -46,7 +75,10 @@ export function renderJob() {
   if (job.finished_at) when.push(`finished ${fmtTime(job.finished_at)}`);
   if (job.queue_position) when.push(`queue position ${job.queue_position}`);
   $("#job-reason").textContent = (job.reason ? `${job.reason} · ` : "") + when.join(" · ");
-  $("#bricks-text").textContent = `${p.bricks_done ?? 0} / ${p.bricks_total ?? 0}`;
+  showSubmitted(job);
+  $("#bricks-text").textContent = bricksText(job);
+  syncListRows(job);
+  renderFiles(job);
   $("#steps-text").textContent = `${p.steps_done ?? 0} / ${p.steps_total ?? 0}`;
   setBar($("#bricks-bar"), p.bricks_done ?? 0, p.bricks_total ?? 0);
   setBar($("#steps-bar"), p.steps_done ?? 0, p.steps_total ?? 0);

@@ -4,7 +4,7 @@
 import { api } from "./api.js";
 import { setCellOffline } from "./cell.js";
 import { $, badge, el } from "./dom.js";
-import { fmtTime, shortId } from "./format.js";
+import { bricksText, fmtTime, shortId } from "./format.js";
 import { state } from "./state.js";
 
 // selection.js's selectJob, given by initQueue (selection.js draws on this module, so it is
@@ -12,8 +12,9 @@ import { state } from "./state.js";
 let selectJob = () => {};
 
 function jobItem(job, position) {
-  const p = job.progress || {};
   const selected = job.id === state.selected;
+  // the selected job's bricks as its panel shows them (job.js: one source)
+  const shown = selected && state.job && state.job.id === job.id ? state.job : job;
   return el("li", {},
     el("button", {
       type: "button", class: "job-item", "aria-current": selected ? "true" : null,
@@ -24,7 +25,7 @@ function jobItem(job, position) {
     el("span", { class: "name", text: job.plan || "(unnamed)" }),
     el("span", { class: "jid", text: shortId(job.id) }),
     badge(job.state),
-    el("span", { class: "mini", text: `${p.bricks_done ?? 0}/${p.bricks_total ?? "?"} bricks` }),
+    el("span", { class: "mini", text: `${bricksText(shown)} bricks` }),
     el("span", { class: "when", text: fmtTime(job.created_at) })));
 }
 

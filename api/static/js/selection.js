@@ -6,7 +6,7 @@ import {
   applyCalibration, applyStepFinished, loadProgram, markDefective, renderBoard, renderBoardSoon, resetBoard,
   setCurrentBrick,
 } from "./board.js";
-import { clearDefects, refreshDefects, refreshDefectsSoon } from "./defects.js";
+import { clearDefects, defectsOnStepFinished, refreshDefects, refreshDefectsSoon } from "./defects.js";
 import { $, toast } from "./dom.js";
 import { addLog, clearLog } from "./events.js";
 import { shortId } from "./format.js";
@@ -56,6 +56,7 @@ function onEvent(kind, d, seq) {
       break;
     case "step_finished":
       applyStepFinished(d);
+      defectsOnStepFinished();
       renderBoardSoon();
       refreshJobSoon();
       break;

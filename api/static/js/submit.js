@@ -24,7 +24,30 @@ function planBody() {
   return { body: text, headers: { "Content-Type": "application/yaml" }, text, name: null };
 }
 
+let submitted = null; // {id, plan, at}: the job this panel last submitted, while its line shows
+
+// The "Submitted: job ... is STATE" line, kept true: job.js calls it with every reading of the
+// selected job; for another job it says when the submitted one was sent, not a stale state.
+export function showSubmitted(job) {
+  if (!submitted) return;
+  const box = $("#plan-result");
+  const head = `Submitted: job ${shortId(submitted.id)} (${submitted.plan})`;
+  if (!job || job.id !== submitted.id) {
+    box.className = "result";
+    box.textContent = `${head} at ${submitted.at.toLocaleTimeString()}.`;
+    return;
+  }
+  const finished = ["completed", "failed", "cancelled"].includes(job.state);
+  box.className = job.state === "failed" ? "result bad" : "result ok";
+  const ended = { completed: "has completed", failed: "has failed", cancelled: "was cancelled" };
+  box.textContent = finished ? `${head} ${ended[job.state]}.`
+    : `${head} is ${job.state}` + (job.queue_position ? `, position ${job.queue_position} in the queue.` : ".");
+  box.dataset.job = job.id;
+  box.dataset.state = job.state;
+}
+
 function clearPlanResult() {
+  submitted = null;
   $("#plan-result").replaceChildren();
   $("#plan-result").className = "result";
   $("#plan-errors").hidden = true;
@@ -94,7 +117,10 @@ function handlePlanError(err, text) {
   box.className = "result bad";
   const body = err.body;
   if (err.status === 422 && body && Array.isArray(body.errors)) {
-    box.textContent = `${body.detail || "invalid plan"}: ${body.errors.length} error(s)`;
+    // the service lists at most 50 ("invalid plan: the first 50 of N problems"), so does this
+    const detail = body.detail || "invalid plan";
+    box.textContent = / of \d+ problems/.test(detail) ? `${detail}, listed below`
+      : `${detail}: ${body.errors.length} error(s)`;
     showPlanErrors(body.errors, text);
   } else {
     box.textContent = err.message;
@@ -133,10 +159,8 @@ async function submitPlan(e) {
   button.disabled = true;
   try {
     const job = await api(`/jobs${cellQuery()}`, { method: "POST", body: p.body, headers: p.headers });
-    const box = $("#plan-result");
-    box.className = "result ok";
-    box.textContent = `Submitted: job ${shortId(job.id)} (${job.plan}) is ${job.state}` +
-      (job.queue_position ? `, position ${job.queue_position} in the queue.` : ".");
+    submitted = { id: job.id, plan: job.plan, at: new Date() };
+    showSubmitted(job);
     await refreshLists();
     selectJob(job.id);
   } catch (err) {
