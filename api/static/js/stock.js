@@ -64,7 +64,7 @@ export function sheetView(s, mark = null) {
     if (slot.rot % 180 === 90) [w, h] = [h, w];
     const [x, y] = slot.at;
     const fill = cssColour(slot.color);
-    const g = svg("g", { class: `slot${slot.slot === mark ? " refill" : ""}${slot.station ? " station" : ""}`, "data-slot": slot.slot });
+    const g = svg("g", { class: `slot${slot.slot === mark ? " to-refill" : ""}${slot.station ? " station" : ""}`, "data-slot": slot.slot });
     g.append(svg("title", {}, `${slot.slot}: ${slotLabel(slot)} for ${slot.bricks.join(", ")}`));
     const rect = svg("rect", { x: x * U + 0.8, y: (H - y - h) * U + 0.8, width: w * U - 1.6, height: h * U - 1.6, rx: 1.5 });
     if (fill) rect.style.fill = fill; // CSSOM: the CSP refuses style attributes
@@ -74,7 +74,7 @@ export function sheetView(s, mark = null) {
   }
   const rows = s.slots.map((slot, i) => {
     const fill = cssColour(slot.color);
-    return el("tr", { class: slot.slot === mark ? "refill" : null, dataset: { slot: slot.slot } },
+    return el("tr", { class: slot.slot === mark ? "to-refill" : null, dataset: { slot: slot.slot } },
       el("td", { class: "num", text: String(i + 1) }),
       el("th", { scope: "row", class: "mono", text: slot.slot + (slot.station ? " (station)" : "") }),
       el("td", { class: "mono", text: `${slot.at[0]}, ${slot.at[1]}, layer ${slot.at[2]}${slot.rot ? `, rot ${slot.rot}` : ""}` }),
