@@ -16,6 +16,10 @@ Any other type is a 415, ``text/plain`` included: it is one of the types a page 
 origin may send without a CORS preflight, so a plan body never takes it (multipart, also
 such a type, is left to ``api.origin``'s check of the sender's origin).
 
+``plan_work`` runs the check and compile of a plan in a worker thread that stops
+(``eif_exec.core.cancel``, checked once a brick) when the client goes, and past
+``max_plan_cpu_s`` of CPU time (a 422 naming the setting).
+
 ``?format=`` overrides the detection. The uploaded file's name only chooses the format and
 the name errors show: it is reduced to its last component and never opened. Includes in a
 submitted plan resolve against the *plan library* (``Settings.plan_library``), read into
@@ -24,11 +28,16 @@ memory at start-up; any other include is a plan error.
 
 from __future__ import annotations
 
+import asyncio
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, get_args
+from typing import Any, ParamSpec, TypeVar, get_args
+
+from starlette.concurrency import run_in_threadpool
 
 from eif_exec.core import jsonsrc
+from eif_exec.core.cancel import Cancel, CancelledError, cancellable
 from eif_exec.core.errors import EifError, PlanError
 from eif_exec.sources import FORMATS, Format, detect_format
 
@@ -39,6 +48,11 @@ BODY_NAME = "request"
 MAX_NAME = 100
 _UNSAFE = re.compile(r"[^\w.\-+ ]")
 _JSON_PLAN_KEYS = frozenset({"version", "bricks", "name", "board", "existing", "mode", "order"})
+CPU_LIMIT_NAME = "max_plan_cpu_s"
+CLIENT_GONE = "the client went away"
+
+P = ParamSpec("P")
+T = TypeVar("T")
 
 
 class BodyTooLargeError(EifError):
@@ -180,3 +194,44 @@ async def _multipart(request: Any, body: bytes, limit: int, override: Format | N
     if chosen is None and name.lower().endswith(".json"):
         chosen = json_format(text, name)
     return PlanText(text, name, choose_format(text, name, chosen))
+
+
+async def plan_work(
+    request: Any,
+    name: str,
+    cpu_budget_s: float,
+    fn: Callable[P, T],
+    *args: P.args,
+    **kwargs: P.kwargs,
+) -> T:
+    """``fn(*args, **kwargs)`` (checking and compiling the plan ``name``) in a worker
+    thread, stopped at its next checkpoint when the client disconnects or once it has spent
+    ``cpu_budget_s`` of CPU time: then a ``PlanError`` at ``name`` naming the setting."""
+    cancel = Cancel(cpu_budget_s, CPU_LIMIT_NAME)
+
+    def run() -> T:
+        with cancellable(cancel):
+            return fn(*args, **kwargs)
+
+    work = asyncio.ensure_future(run_in_threadpool(run))
+    gone = asyncio.ensure_future(_disconnected(request))
+    try:
+        await asyncio.wait({work, gone}, return_when=asyncio.FIRST_COMPLETED)
+        if not work.done():
+            cancel.cancel(CLIENT_GONE)
+        return await work
+    except CancelledError as exc:
+        raise PlanError.at(name, 1, 1, str(exc)) from None
+    finally:
+        gone.cancel()
+        if not work.done():  # this request was cancelled itself: the thread stops too
+            cancel.cancel(CLIENT_GONE)
+
+
+async def _disconnected(request: Any) -> None:
+    """Returns when the client has gone (the body is read already: what ``receive`` gives
+    next is the disconnect)."""
+    while True:
+        message = await request.receive()
+        if message["type"] == "http.disconnect":
+            return

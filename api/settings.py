@@ -183,6 +183,11 @@ class Settings(BaseSettings):
         description="the most bricks a submitted plan may expand to (repeats multiplied, "
         "includes counted), refused before it is expanded (the lab's largest task has 258)",
     )
+    max_plan_cpu_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        default=5.0,
+        description="the CPU time checking and compiling one submitted plan may take: past "
+        "it a 422 naming this setting; the work also stops when the client goes",
+    )
     max_queued_jobs: Annotated[int, Field(ge=1, le=100_000)] = Field(
         default=100, description="jobs that may wait in the queue; a submit past it is a 429"
     )

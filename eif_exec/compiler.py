@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 from eif_exec.core.bricks import BrickType, Cell, brick_type, to_board
+from eif_exec.core.cancel import checkpoint
 from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
 from eif_exec.core.gcpause import paused_gc
 from eif_exec.core.geometry import (
@@ -591,6 +592,7 @@ def _assembly_steps(
     board's edge the pusher comes in from): the support arm holds under it through the place
     (the place step's ``hold`` and ``hold_entry``); ``load``: the place's stud load and
     whether it needs the hold (``Step.load``)."""
+    checkpoint()
     b, k = site.brick, site.grasp_pair
     peek_cells = list(site.peek_cells)
     step = _stepper(b, n)

@@ -28,7 +28,7 @@ from api.errors import (
     QueueFullError,
     StreamsFullError,
 )
-from api.plan_input import read_plan
+from api.plan_input import plan_work, read_plan
 from api.retention import delete_job_and_files
 from api.routers._plan_body import PLAN_BODY, FormatQuery
 from api.routers.stock import refuse_unconfirmed
@@ -106,7 +106,7 @@ async def submit_job(
     plan = await read_plan(request, state.settings.max_body_bytes, fmt)
     options: dict[str, object] = {"source_name": plan.name}
     return await _queue_jobs(state, response, plan.text, plan.name, plan.fmt, options, cell,
-                             priority, copies)  # fmt: skip
+                             priority, copies, request=request)  # fmt: skip
 
 
 CellQuery = Annotated[
@@ -136,9 +136,11 @@ async def _queue_jobs(
     cell: str | None,
     priority: int,
     copies: int,
+    request: Request | None = None,
 ) -> JobPublic:
     """Check the disk and the queue's room, queue ``copies`` jobs; the first (``Location``),
-    every id in ``X-EIF-Job-Ids``."""
+    every id in ``X-EIF-Job-Ids``. With the ``request`` that sent the plan, its check stops
+    when the client goes (``plan_work``)."""
     check_disk(state.settings.data_dir, state.settings.min_free_disk_mb)
     limit = state.settings.max_queued_jobs
     queued = (await read(state.store, state.store.count_jobs_by_state))["queued"]
@@ -148,9 +150,12 @@ async def _queue_jobs(
             f"the queue holds {queued} jobs{more}, the limit (setting max_queued_jobs) is "
             f"{limit}: submit again once some have run"
         )
-    records = await run_in_threadpool(
-        state.service.submit_jobs, text, name, fmt, options, cell, priority, copies
-    )
+    submit = state.service.submit_jobs
+    args = (text, name, fmt, options, cell, priority, copies)
+    if request is None:
+        records = await run_in_threadpool(submit, *args)
+    else:
+        records = await plan_work(request, name, state.settings.max_plan_cpu_s, submit, *args)
     response.headers["Location"] = f"{API}/jobs/{records[0].id}"
     response.headers[JOB_IDS_HEADER] = ",".join(r.id for r in records)
     return job_public(records[0])

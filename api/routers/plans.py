@@ -12,7 +12,7 @@ from api._fastapi import APIRouter, Query, Request
 from api.convert import API
 from api.deps import Guarded, StateDep
 from api.errors import AUTH, BODY, INVALID
-from api.plan_input import read_plan
+from api.plan_input import plan_work, read_plan
 from api.routers import timing
 from api.routers._plan_body import PLAN_BODY, FormatQuery
 from api.schemas import BrickLoad, EstimateOut, ReachOut, ReachProblemOut, ValidateOut
@@ -43,7 +43,10 @@ async def validate_plan(
     ] = False,
 ) -> ValidateOut:
     plan = await read_plan(request, state.settings.max_body_bytes, fmt)
-    rp, program = await run_in_threadpool(state.service.compile, plan.text, plan.name, plan.fmt)
+    rp, program = await plan_work(
+        request, plan.name, state.settings.max_plan_cpu_s, state.service.compile, plan.text,
+        plan.name, plan.fmt,
+    )  # fmt: skip
     loads = [
         BrickLoad(brick=s.brick, load=s.load, needs_support=s.needs_support)
         for s in program.steps

@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 from eif_exec.core.bricks import Cell
+from eif_exec.core.cancel import checkpoint
 from eif_exec.core.errors import PlanError, SourceIssue
 from eif_exec.plan.expand import PlacedBrick
 from eif_exec.program import PeekKind
@@ -263,6 +264,7 @@ def _assembly(
     sites: list[Site] = []
     floating: list[PlacedBrick] = []
     for b in bricks:
+        checkpoint()
         ok, k = c.grasp_pair(b)
         if not c.basic(b) or not ok:
             continue

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pydantic import JsonValue
 
 from eif_exec.core.bricks import BrickType, brick_type
+from eif_exec.core.cancel import checkpoint
 from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
 from eif_exec.core.gcpause import paused_gc
 from eif_exec.core.source import Path, SourceMap
@@ -204,6 +205,7 @@ class _Expander:
         for i, item in enumerate(items):
             here = (*path, i)
             if isinstance(item, Brick):
+                checkpoint()  # a client gone: stop (eif_exec.core.cancel)
                 self.count += 1
                 if self.count > MAX_BRICKS:
                     p = src.value(here)
