@@ -63,9 +63,13 @@ RECONNECT_S = 1.0
 a lost connection give up after it (the next request starts new ones at once, rather than
 waiting out the pool's own doubling backoff)."""
 PROBE_AFTER_S = 0.3
-"""No pooled connection within this: is the server reachable at all (``_probe``)?"""
-PROBE_CONNECT_S = 1
-"""The probe's connect timeout (libpq's, whole seconds)."""
+"""No pooled connection within this: a connection of its own (``_direct``) tells whether the
+server is reachable at all, and serves the call when it is."""
+PROBE_CONNECT_S = 2
+"""That connection's connect timeout (whole seconds; libpq and psycopg take 2 at least)."""
+DIRECT_MAX = 2
+"""Connections of their own open at once at most (beyond the pool's): more calls wait for
+the pool, as when it is merely busy."""
 DOWN_WAIT_S = 0.2
 """The wait for a pooled connection while the store is known to be unreachable."""
 _LOST = (pg_errors.AdminShutdown, pg_errors.CrashShutdown, pg_errors.CannotConnectNow,
@@ -161,11 +165,15 @@ class PostgresStore(SqlStore):
         self._listeners: list[_Listener] = []
         self._down_since: float | None = None
         self._checking = threading.Lock()
+        self._direct_slots = threading.BoundedSemaphore(DIRECT_MAX)
+        self._direct_conns: set[int] = set()
         lock_ms = round(busy_timeout_s * MS_PER_S)
 
         def configure(conn: psycopg.Connection[Any]) -> None:
             conn.execute(f"SET lock_timeout = {lock_ms}")
             conn.commit()
+
+        self._configure = configure
 
         self._pool = psycopg_pool.ConnectionPool(
             url, min_size=1, max_size=max_connections, open=False, configure=configure,
@@ -218,7 +226,7 @@ class PostgresStore(SqlStore):
                 raise self._translate(e, conn, committing) from e
             raise
         finally:
-            self._pool.putconn(conn)
+            self._give_back(conn)
         self._down_since = None
 
     def _translate(
@@ -237,9 +245,12 @@ class PostgresStore(SqlStore):
 
     def _connection(self) -> psycopg.Connection[Any]:
         """A pooled connection (checked by the pool as it is handed out). While the store is
-        known to be down, waits ``DOWN_WAIT_S`` at most; otherwise, if none comes within
-        ``PROBE_AFTER_S``, a connection of its own tells an unreachable server (then a
-        ``StoreUnavailableError`` at once) from a busy pool (waits the busy timeout)."""
+        known to be down, waits ``DOWN_WAIT_S`` at most; otherwise ``PROBE_AFTER_S``. None
+        by then: a connection of its own (``_direct``) either fails (the server is
+        unreachable: a ``StoreUnavailableError`` at once) or serves this call, so that a
+        pool still replacing the connections a restart cut (its attempts back off by a
+        second and more) does not hold the call. With ``DIRECT_MAX`` of those open already
+        (a busy pool), the call waits for the pool up to the busy timeout."""
         busy = self._busy_timeout_s
         first = min(busy, DOWN_WAIT_S if self._down_since is not None else PROBE_AFTER_S)
         t0 = time.monotonic()
@@ -250,14 +261,52 @@ class PostgresStore(SqlStore):
         except psycopg.Error as e:
             self._went_down()
             raise StoreUnavailableError(f"{self._name}: the store is unreachable: {e}") from e
-        problem = self._probe()
-        if problem is not None:
-            self._went_down()
-            raise StoreUnavailableError(f"{self._name}: the store is unreachable: {problem}")
+        direct = self._direct()
+        if direct is not None:
+            return direct
         try:
             return self._pool.getconn(timeout=max(0.0, busy - (time.monotonic() - t0)))
         except psycopg_pool.PoolTimeout as e:
             raise StoreBusyError(f"{self._name}: no connection free within {busy:g} s") from e
+
+    def _direct(self) -> psycopg.Connection[Any] | None:
+        """A connection of its own, configured as the pool's (``None``: ``DIRECT_MAX`` are
+        open, the server answers); ``StoreUnavailableError`` if the server cannot be
+        reached."""
+        if not self._direct_slots.acquire(blocking=False):
+            problem = self._probe()
+            if problem is not None:
+                self._went_down()
+                raise StoreUnavailableError(f"{self._name}: the store is unreachable: {problem}")
+            return None
+        try:
+            conn = psycopg.connect(self.url, connect_timeout=PROBE_CONNECT_S)
+            try:
+                self._configure(conn)
+            except BaseException:
+                conn.close()
+                raise
+        except psycopg.Error as e:
+            self._direct_slots.release()
+            self._went_down()
+            problem = str(e).strip() or type(e).__name__
+            raise StoreUnavailableError(f"{self._name}: the store is unreachable: {problem}") from e
+        except BaseException:
+            self._direct_slots.release()
+            raise
+        self._direct_conns.add(id(conn))
+        return conn
+
+    def _give_back(self, conn: psycopg.Connection[Any]) -> None:
+        """A connection back to the pool, or closed if it was one of its own."""
+        if id(conn) in self._direct_conns:
+            self._direct_conns.discard(id(conn))
+            try:
+                conn.close()
+            finally:
+                self._direct_slots.release()
+            return
+        self._pool.putconn(conn)
 
     def _probe(self) -> str | None:
         """Why the server cannot be reached now (``None``: it answers)."""

@@ -18,7 +18,7 @@ import pytest
 
 from eif_exec.events import DefectKind, JobState, JobStateChanged, LogLine
 from eif_exec.program import Program, StepKind
-from eif_exec.store import SchemaVersionError, StoreBusyError, StoreError, open_store
+from eif_exec.store import SchemaVersionError, StoreBusyError, StoreError, open_store, postgres
 from eif_exec.store.postgres import SCHEMA_VERSION, PostgresStore, schema_statements
 
 from ...conftest import REPO
@@ -230,3 +230,28 @@ def test_a_version_2_database_is_migrated_keeping_its_jobs(pg_url: str, program:
         assert store.add_delivery("http://a/hook", "job_state", job.id, 1) is not None
     with psycopg.connect(pg_url, autocommit=True) as raw:
         assert raw.execute("SELECT version FROM eif_schema").fetchone() == (SCHEMA_VERSION,)
+
+
+def test_a_call_the_pool_cannot_serve_at_once_gets_a_connection_of_its_own(pg_url: str) -> None:
+    """The pool's only connection taken (as when a restart cut them and the pool is still
+    backing off before replacing them): a call is served at once on a connection of its own,
+    not held until the pool has one; past ``DIRECT_MAX`` of those, calls wait for the pool
+    (a busy pool: ``StoreBusyError`` after the busy timeout), and the extra connections are
+    closed after their call."""
+    with PostgresStore(pg_url, busy_timeout_s=0.5, max_connections=1) as store:
+        job = new_job(store, tower())
+        taken = store._pool.getconn()  # the pool has nothing to give now
+        try:
+            assert store.get_job(job.id).state == "queued"  # served anyway
+            assert store._direct_conns == set()  # its own connection closed after the call
+            for _ in range(postgres.DIRECT_MAX):
+                assert store._direct_slots.acquire(blocking=False)
+            try:
+                with pytest.raises(StoreBusyError, match="no connection free"):
+                    store.get_job(job.id)
+            finally:
+                for _ in range(postgres.DIRECT_MAX):
+                    store._direct_slots.release()
+        finally:
+            store._pool.putconn(taken)
+        assert store.get_job(job.id).state == "queued"
