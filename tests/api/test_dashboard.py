@@ -128,6 +128,17 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
     expect(submitted).to_have_text(re.compile(r"^Submitted: job \w+ \(dash-e2e\) has completed\.$"))
     expect(page.locator("#bricks-text")).to_have_text("3 / 3")
     expect(page.locator("#steps-text")).to_have_text("12 / 12")
+    # where the time went: a bar per brick, split by phase, beside the bound
+    page.locator("#timing-details summary").click()
+    bars = page.get_by_test_id("timing-bars").locator("li")
+    expect(bars).to_have_count(3)
+    for brick in ("base", "side", "top"):
+        bar = page.get_by_test_id("timing-bars").locator(f"li[data-brick={brick}]")
+        expect(bar.locator("[data-phase=press]")).to_have_count(1)
+        expect(bar).to_have_attribute("title", re.compile(r"travel \d+\.\d\d s"))
+    expect(page.get_by_test_id("timing-summary")).to_have_text(
+        re.compile(r"^\d+\.\d\d s a brick · \d+\.\d\d\S the motion-limited bound · perception ")
+    )
     for name in ("Pause", "Resume", "Cancel"):
         expect(page.get_by_role("button", name=name, exact=True)).to_be_disabled()
 
