@@ -1,0 +1,316 @@
+"""The running job's pace under hostile clients (issue 32's targets), in one run: the service
+(``eif-exec serve --sim``, a process of its own, its worker process running tower jobs
+back to back) is measured through alternating phases:
+
+    quiet, slowloris, quiet, MJPEG viewers, quiet
+
+- **slowloris** (``--slowloris-s``, 60 s): 127.0.0.1 opens ``--attackers`` (21,000)
+  connections spread over the phase, each sending a request's headers a line at a time
+  every ``--trickle`` seconds and never ending them; a refused or closed one is closed on
+  this side too (the descriptors stay below the limit), the others are held;
+- **MJPEG viewers**: ``--viewers`` (200) ``camera.mjpg`` streams from 127.0.0.3-6 (the
+  per-address cap is 100), read and thrown away by one thread.
+
+Throughout, 127.0.0.2 asks ``GET /healthz`` twice a second. The pace is the steps the jobs
+finished per second (their ``StepFinished`` events' times, from the store after the run);
+each attack phase's pace is divided by the mean of the quiet phases around it (the machine
+may be shared: a ratio within one run). Prints and writes ``docs/results/hostile.json``.
+Targets only 127.0.0.x.
+
+    .venv/bin/python benchmarks/bench_hostile.py [--attackers 21000] [--viewers 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+from results import write_result
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from eif_exec.events import StepFinished  # noqa: E402
+from eif_exec.store import open_store  # noqa: E402
+
+TOWER = (REPO / "plans" / "tower.yaml").read_bytes()
+REQUEST = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+VIEWER_ADDRESSES = ("127.0.0.3", "127.0.0.4", "127.0.0.5", "127.0.0.6")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def start_service(data: Path, scale: float) -> tuple[subprocess.Popen[bytes], str]:
+    port = _free_port()
+    env = {**os.environ, "EIF_SIM_TIME_SCALE": str(scale), "EIF_RECORD": "false"}
+    with (data / "serve.log").open("wb") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "eif_exec", "serve", "--sim", "--port", str(port),
+             "--data", str(data / "svc")],
+            cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=err,
+        )  # fmt: skip
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 180
+    while True:
+        with contextlib.suppress(httpx.HTTPError):
+            if httpx.get(f"{base}/readyz", timeout=5).status_code == 200:
+                return proc, base
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"the service did not start: {(data / 'serve.log').read_text()}")
+        time.sleep(0.5)
+
+
+@dataclass
+class Other:
+    """127.0.0.2's ``GET /healthz`` twice a second: (time.time(), seconds, status)."""
+
+    port: int
+    answers: list[tuple[float, float, int]] = field(default_factory=list)
+    stop: threading.Event = field(default_factory=threading.Event)
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            t0 = time.monotonic()
+            wall = time.time()
+            try:
+                with socket.create_connection(("127.0.0.1", self.port), 10, ("127.0.0.2", 0)) as s:
+                    s.sendall(
+                        b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+                    )
+                    data = b""
+                    while chunk := s.recv(65536):
+                        data += chunk
+                status = int(data.split(b" ", 2)[1])
+            except (OSError, ValueError, IndexError):
+                status = 0
+            self.answers.append((wall, time.monotonic() - t0, status))
+            self.stop.wait(0.5)
+
+
+def slowloris(port: int, attackers: int, seconds: float, trickle: float) -> dict[str, int]:
+    """The attack phase; what became of the connections."""
+    out = {"opened": 0, "refused_503": 0, "closed_408": 0, "closed": 0, "connect_failed": 0}
+    held: dict[socket.socket, float] = {}
+    head = f"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n".encode()
+    t0 = time.monotonic()
+    end = t0 + seconds
+    sent = 0
+
+    def settle(s: socket.socket) -> bool:
+        """Whether ``s`` was answered or closed (then counted and closed here)."""
+        try:
+            got = s.recv(4096)
+        except BlockingIOError:
+            return False
+        except OSError:
+            got = b""
+        if got.startswith(b"HTTP/1.1 503"):
+            out["refused_503"] += 1
+        elif got.startswith(b"HTTP/1.1 408"):
+            out["closed_408"] += 1
+        else:
+            out["closed"] += 1
+        s.close()
+        return True
+
+    while (now := time.monotonic()) < end:
+        due = min(attackers, int((now - t0) / seconds * attackers) + 1)
+        while sent < due:
+            sent += 1
+            try:
+                s = socket.create_connection(("127.0.0.1", port), 2, ("127.0.0.1", 0))
+                s.sendall(head)
+                s.setblocking(False)
+            except OSError:
+                out["connect_failed"] += 1
+                continue
+            out["opened"] += 1
+            held[s] = time.monotonic()
+        for s, last in list(held.items()):
+            if settle(s):
+                del held[s]
+            elif now - last >= trickle:
+                with contextlib.suppress(OSError):
+                    s.send(b"X-a: b\r\n")
+                held[s] = now
+        time.sleep(0.01)
+    out["held_at_the_end"] = len(held)
+    for s in held:
+        s.close()
+    return out
+
+
+def viewers(port: int, count: int, seconds: float) -> dict[str, int]:
+    """The MJPEG phase: ``count`` streams read and thrown away for ``seconds``."""
+    sel = selectors.DefaultSelector()
+    out = {"streams": 0, "refused": 0, "bytes": 0}
+    socks: list[socket.socket] = []
+    for i in range(count):
+        addr = VIEWER_ADDRESSES[i % len(VIEWER_ADDRESSES)]
+        try:
+            s = socket.create_connection(("127.0.0.1", port), 10, (addr, 0))
+            s.sendall(b"GET /api/v1/cell/camera.mjpg HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+        except OSError:
+            out["refused"] += 1
+            continue
+        s.setblocking(False)
+        sel.register(s, selectors.EVENT_READ)
+        socks.append(s)
+    first: dict[socket.socket, bytes] = {}
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for key, _ in sel.select(0.5):
+            sock = key.fileobj
+            assert isinstance(sock, socket.socket)
+            try:
+                chunk = sock.recv(262144)
+            except BlockingIOError:
+                continue
+            except OSError:
+                chunk = b""
+            if not chunk:
+                sel.unregister(sock)
+                continue
+            out["bytes"] += len(chunk)
+            if sock not in first:
+                first[sock] = chunk
+    out["streams"] = sum(1 for c in first.values() if c.startswith(b"HTTP/1.1 200"))
+    out["refused"] += sum(1 for c in first.values() if not c.startswith(b"HTTP/1.1 200"))
+    for s in socks:
+        s.close()
+    return out
+
+
+def pace(step_times: list[float], start: float, end: float) -> float:
+    return sum(start <= t < end for t in step_times) / (end - start)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--attackers", type=int, default=21000)
+    p.add_argument("--slowloris-s", type=float, default=60.0)
+    p.add_argument("--trickle", type=float, default=5.0)
+    p.add_argument("--viewers", type=int, default=200)
+    p.add_argument("--viewers-s", type=float, default=60.0)
+    p.add_argument("--quiet-s", type=float, default=45.0)
+    p.add_argument("--time-scale", type=float, default=25.0)
+    p.add_argument("--jobs", type=int, default=30)
+    args = p.parse_args()
+    print(f"load average at the start: {os.getloadavg()}", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp)
+        proc, base = start_service(data, args.time_scale)
+        port = int(base.rsplit(":", 1)[1])
+        phases: list[tuple[str, float, float]] = []
+        outcome: dict[str, Any] = {}
+        other = Other(port)
+        try:
+            with httpx.Client(base_url=base, timeout=60) as c:
+                r = c.post("/api/v1/jobs", params={"copies": args.jobs}, content=TOWER,
+                           headers={"content-type": "application/yaml"})  # fmt: skip
+                r.raise_for_status()
+                ids = r.headers["X-EIF-Job-Ids"].split(",")
+                deadline = time.monotonic() + 300
+                while c.get(f"/api/v1/jobs/{ids[0]}").json()["progress"]["steps_done"] < 3:
+                    if time.monotonic() > deadline:
+                        raise RuntimeError("the first job never started")
+                    time.sleep(0.5)
+            thread = threading.Thread(target=other.run, daemon=True)
+            thread.start()
+
+            def phase(name: str, run: Any) -> None:
+                t0 = time.time()
+                result = run()
+                phases.append((name, t0, time.time()))
+                if result is not None:
+                    outcome[name] = result
+                print(f"{name}: {time.time() - t0:.0f} s {result or ''}", flush=True)
+
+            phase("quiet 1", lambda: time.sleep(args.quiet_s))
+            phase("slowloris", lambda: slowloris(port, args.attackers, args.slowloris_s,
+                                                 args.trickle))  # fmt: skip
+            phase("quiet 2", lambda: time.sleep(args.quiet_s))
+            phase("viewers", lambda: viewers(port, args.viewers, args.viewers_s))
+            phase("quiet 3", lambda: time.sleep(args.quiet_s))
+            other.stop.set()
+            thread.join(30)
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        with open_store(data / "svc" / "eif.sqlite") as store:
+            step_times = [
+                e.t_ns / 1e9
+                for job_id in ids
+                for e in store.events(job_id)
+                if isinstance(e, StepFinished) and e.ok
+            ]
+    rates = {name: pace(step_times, t0, t1) for name, t0, t1 in phases}
+    for name, rate in rates.items():
+        print(f"{name}: {rate:.3f} steps/s", flush=True)
+    slow_ratio = rates["slowloris"] / ((rates["quiet 1"] + rates["quiet 2"]) / 2)
+    view_ratio = rates["viewers"] / ((rates["quiet 2"] + rates["quiet 3"]) / 2)
+
+    def other_max(name: str) -> float:
+        _, t0, t1 = next(ph for ph in phases if ph[0] == name)
+        return max((a[1] for a in other.answers if t0 <= a[0] < t1), default=float("nan"))
+
+    other_ok = all(a[2] == 200 for a in other.answers)
+    sl, vw = outcome["slowloris"], outcome["viewers"]
+    figures: dict[str, Any] = {
+        "phases": [
+            {
+                "phase": name,
+                "seconds": round(t1 - t0, 1),
+                "steps/s": round(rates[name], 3),
+                "127.0.0.2 slowest /healthz (s)": round(other_max(name), 3),
+            }
+            for name, t0, t1 in phases
+        ],
+        "slowloris: connections opened": sl["opened"],
+        "slowloris: refused with a 503": sl["refused_503"],
+        "slowloris: closed with a 408": sl["closed_408"],
+        "slowloris: connect failed": sl["connect_failed"],
+        "slowloris: pace / quiet pace": round(slow_ratio, 3),
+        "slowloris: 127.0.0.2's slowest answer (s)": round(other_max("slowloris"), 3),
+        "viewers: streams served": vw["streams"],
+        "viewers: MiB sent": round(vw["bytes"] / 2**20, 1),
+        "viewers: pace / quiet pace": round(view_ratio, 3),
+        "127.0.0.2: every answer a 200": other_ok,
+        "time scale": args.time_scale,
+    }
+    write_result(
+        "hostile",
+        figures,
+        targets={
+            "slowloris: pace / quiet pace": "0.9 or more",
+            "slowloris: 127.0.0.2's slowest answer (s)": "under 1",
+            "viewers: pace / quiet pace": "0.9 or more",
+        },
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
