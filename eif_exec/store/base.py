@@ -382,7 +382,8 @@ class JobStore(ABC):
 
     @abstractmethod
     def queue(self) -> list[JobRecord]:
-        """The queued jobs in the order they will run (FIFO unless moved)."""
+        """The queued jobs in the order they will run: by priority, then submission,
+        unless moved (``create_jobs``, ``move_in_queue``)."""
 
     @abstractmethod
     def move_in_queue(self, job_id: str, position: int) -> list[JobRecord]:
