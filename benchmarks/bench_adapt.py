@@ -3,7 +3,7 @@ frames it neither trained nor calibrated on, and picks at 2.4 mm of calibration 
 each model at its own threshold. Needs torch (the train extra):
 
     nice -n 10 /tmp/vtrain/bin/python benchmarks/bench_adapt.py [--steps 150] [--trials 50]
-        [--modes jogs,labels] [--out /tmp/bench-adapt]
+        [--modes jogs,labels] [--out /tmp/bench-adapt] [--thresholds 0.15,...] [--name adapt]
 
 - ``jogs``: ``eif-exec adapt --from-jogs --sim`` (the robot's own labels: the jog protocol
   on the simulated camera, the pair's pose solved over the shipped model's readings; every
@@ -16,7 +16,8 @@ For each: the pair found, the median midpoint error, the readings accepted at th
 threshold and the false accepts (accepted, more than 8 px off). Then the paper's
 calibration-error pick trials (``sim.experiments.calibration``: closed loop, 2.4 mm, the
 other-cell look and camera) with the shipped model and each adapted one, each at its own
-threshold (the shipped model's default, the adapted model's calibrated one).
+threshold (the shipped model's default, the adapted model's calibrated one), and with
+``--thresholds`` each adapted model at those too.
 """
 
 from __future__ import annotations
@@ -68,10 +69,12 @@ def _row(mode: str, report: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _picks(model: Path | None, trials: int) -> dict[str, Any]:
+def _picks(model: Path | None, trials: int, threshold: float | None = None) -> dict[str, Any]:
     cam = camera()
     if model is not None:
-        seg = cam.segmentation.model_copy(update={"model": str(model), "backend": "onnx"})
+        seg = cam.segmentation.model_copy(
+            update={"model": str(model), "backend": "onnx", "min_confidence": threshold}
+        )
         cam = cam.model_copy(update={"segmentation": seg})
     config = SweepConfig(
         magnitudes_mm=(MAGNITUDE_MM,), trials=trials, kinds=("pick",), loops=("closed",),
@@ -80,8 +83,9 @@ def _picks(model: Path | None, trials: int) -> dict[str, Any]:
     report = run_sweep(config, lambda line: print(line, flush=True))
     point = report.summary()[0]
     paused = sum(1 for t in report.trials if t.error and "does not know" in t.error)
+    name = "shipped" if model is None else model.stem
     return {
-        "model": "shipped" if model is None else model.stem,
+        "model": name if threshold is None else f"{name} at {threshold:g}",
         "picks": f"{point.successes}/{point.trials}",
         "pick rate": round(point.rate, 4),
         "paused (refused)": paused,
@@ -95,6 +99,13 @@ def main() -> None:
     p.add_argument("--trials", type=int, default=50)
     p.add_argument("--modes", default="jogs,labels")
     p.add_argument("--out", type=Path, default=Path("/tmp/bench-adapt"))
+    p.add_argument(
+        "--thresholds",
+        default="",
+        help="also pick with each adapted model at these thresholds (comma-separated) instead "
+        "of its own: the trade-off between refusing and picking",
+    )
+    p.add_argument("--name", default="adapt", help="the result file (docs/results/NAME.json)")
     args = p.parse_args()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -117,7 +128,9 @@ def main() -> None:
         ])  # fmt: skip
         rows.append(_row("4 labelled frames", report))
         models.append(model)
+    fixed = [float(t) for t in args.thresholds.split(",") if t]
     picks = [_picks(None, args.trials)] + [_picks(m, args.trials) for m in models]
+    picks += [_picks(m, args.trials, t) for m in models for t in fixed]
     figures: dict[str, Any] = {"modes": rows, "picks": picks}
     for row in rows:
         key = row["mode"]
@@ -128,7 +141,7 @@ def main() -> None:
     targets = {k: ">= 0.95" for k in figures if k.startswith("found share")}
     targets |= {k: "<= 3" for k in figures if k.startswith("median px")}
     targets |= {k: ">= 0.99" for k in figures if k.startswith("pick rate")}
-    write_result("adapt", figures, targets=targets)
+    write_result(args.name, figures, targets=targets)
 
 
 if __name__ == "__main__":
