@@ -52,6 +52,9 @@ SIGNATURE_HEADER = "X-EIF-Signature"
 REFILL = re.compile(r"refill stock slot (\S+?):")
 """The reason of a refill pause (``executor.steps``: "refill stock slot SLOT: ...")."""
 WORKERS = 4
+MAX_WAITING = 10_000
+"""Deliveries that may wait (for their turn or their next try); past it new ones are
+dropped, logged (a dead receiver and a flood of events must not fill the memory)."""
 """Deliveries tried at once (a slow receiver holds one for up to ``notify_timeout_s``)."""
 
 
@@ -200,6 +203,8 @@ class Notifier:
         self._cond = threading.Condition()
         self._closed = False
         self._busy = 0
+        self.dropped = 0
+        """Deliveries dropped because ``MAX_WAITING`` waited already."""
         self._pool = ThreadPoolExecutor(WORKERS, thread_name_prefix="eif-notify")
         self._thread = threading.Thread(target=self._schedule, name="eif-notify", daemon=True)
         self._thread.start()
@@ -223,9 +228,17 @@ class Notifier:
         with self._cond:
             for topic in topics:
                 for target in self.targets:
-                    if target.wants(topic):
-                        self._n += 1
-                        heapq.heappush(self._due, _Due(0.0, self._n, "", target, topic, event))
+                    if not target.wants(topic):
+                        continue
+                    if len(self._due) >= MAX_WAITING:
+                        self.dropped += 1
+                        if self.dropped == 1 or self.dropped % 1000 == 0:
+                            log.warning("%d deliveries wait: %s of job %s to %s dropped (%d "
+                                        "so far)", MAX_WAITING, topic, event.job_id,
+                                        target.name, self.dropped)  # fmt: skip
+                        continue
+                    self._n += 1
+                    heapq.heappush(self._due, _Due(0.0, self._n, "", target, topic, event))
             self._cond.notify()
 
     def _schedule(self) -> None:

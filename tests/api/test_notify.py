@@ -315,3 +315,26 @@ def test_two_fleet_apis_on_one_postgresql_store_deliver_each_event_once(
             check_signature(r)
         assert {d.state for d in worker.deliveries()} == {"delivered"}
         assert len(worker.deliveries()) == 3
+
+
+def test_deliveries_waiting_are_bounded(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A dead receiver and a flood of events: past ``MAX_WAITING`` new ones are dropped."""
+    import api.notify
+
+    class Held(Notifier):
+        def _schedule(self) -> None:  # nothing is sent: every event waits
+            with self._cond:
+                while not self._closed:
+                    self._cond.wait()
+
+    monkeypatch.setattr(api.notify, "MAX_WAITING", 5)
+    settings = Settings(data_dir=tmp_path, webhooks=[{"url": "http://127.0.0.1:9/none"}])
+    with SqliteStore(tmp_path / "s.sqlite") as store:
+        notifier = Held(settings, store, [api.notify.WebhookTarget(settings.webhooks[0], 1.0)])
+        try:
+            for seq in range(1, 9):
+                notifier.on_event(JobStateChanged(job_id="j", seq=seq, state="running"))
+            assert (len(notifier._due), notifier.dropped) == (5, 3)
+        finally:
+            notifier.close()
+        assert store.deliveries() == []  # none was started
