@@ -1,4 +1,4 @@
-"""The estimate, its bound, the reach check and the step clock (issue 31)."""
+"""The estimate, its bound, the reach check, the step clock and the moves' legs (issue 31)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,9 @@ from eif_exec.compiler import compile_plan
 from eif_exec.core.geometry import Pose
 from eif_exec.executor.config import MotionConfig
 from eif_exec.executor.estimate import blended_s, estimate, reach
-from eif_exec.executor.motion import profile_s
+from eif_exec.executor.motion import profile_s, travel_legs
+from eif_exec.executor.runner import structure_tops
+from eif_exec.executor.steps import same_pose
 from eif_exec.executor.timing import StepClock
 from eif_exec.plan.expand import resolve
 from eif_exec.sources import load_source
@@ -77,3 +79,37 @@ def test_the_clock_times_phases_exclusively_and_adds_up() -> None:
     assert phases["frames"] >= 0.02 - 1e-3
     assert sum(phases.values()) == pytest.approx(time.perf_counter() - t0, abs=0.01)
     assert clock.take(0.0) == {}
+
+
+def test_an_empty_tool_hops_between_near_views_only_above_the_structure() -> None:
+    cfg = MotionConfig()
+    here, there = Pose(z_mm=30.0), Pose(x_mm=12.0, z_mm=40.0)
+    hop = travel_legs(cfg, 90.0, here, there, floor_mm=35.0)
+    assert [(leg.phase, leg.pose.z_mm) for leg in hop] == [("lift", 40.0), ("approach", 40.0)]
+    # the structure reaches above the higher view: by way of the travel height
+    over = travel_legs(cfg, 90.0, here, there, floor_mm=45.0)
+    assert [leg.phase for leg in over] == ["lift", "travel", "approach"]
+    assert over[1].pose.z_mm == 90.0
+    # too far for a hop, or no structure known
+    far = Pose(x_mm=cfg.hop_mm + 1.0, z_mm=40.0)
+    assert [leg.phase for leg in travel_legs(cfg, 90.0, here, far, 0.0)][1] == "travel"
+    assert [leg.phase for leg in travel_legs(cfg, 90.0, here, there, None)][1] == "travel"
+
+
+def test_the_structure_grows_step_by_step_and_a_disassembly_starts_whole() -> None:
+    program = _program()
+    tops = structure_tops(program)
+    stock = max(s.target.robot.z_mm for s in program.steps if s.target.frame == "stock")
+    assert tops[0] >= stock
+    assert tops == sorted(tops)  # an assembly's structure only grows
+    assert tops[-1] == max(s.target.robot.z_mm for s in program.steps)
+    first_place = next(s for s in program.steps if s.kind == "place")
+    assert tops[first_place.index] >= first_place.target.robot.z_mm
+
+
+def test_same_pose_is_within_a_micrometre_and_a_thousandth_of_a_degree() -> None:
+    a = Pose(x_mm=1.0, yaw_deg=179.9999)
+    assert same_pose(a, a.model_copy(update={"x_mm": 1.0005}))
+    assert same_pose(a, a.model_copy(update={"yaw_deg": -179.9999}))
+    assert not same_pose(a, a.model_copy(update={"z_mm": 0.01}))
+    assert not same_pose(a, a.model_copy(update={"yaw_deg": 179.99}))
