@@ -48,12 +48,15 @@ TASKS = {"bridge": False, "bridge_top": True, "stairs": False}
 (bench_builds.LAB_OPTIONS)."""
 
 
-def needed(name: str, ground: bool, regrasp: bool = True) -> list[tuple[str, float, bool]]:
+def needed(
+    name: str, ground: bool, regrasp: bool = True, inset: float = 0.0
+) -> list[tuple[str, float, bool]]:
     """Per step: brick, the clutch force its press needs (N), whether the lab held it;
     ``regrasp``: with the knob pair the compiler chooses where the plan's default needs a
-    hold (as compile does), else always the plan's default pair."""
+    hold (as compile does), else always the plan's default pair; ``inset``: the model's
+    ``push_inset_studs`` (StableLego's contact points: 0.25)."""
     rp = load_file(str(LAB / f"{name}.json"), ground=ground)
-    model = StabilityModel()
+    model = StabilityModel(push_inset_studs=inset)
     rows = analyse_plan(rp, model, regrasp=regrasp)
     held = {b.id: (b.meta or {}).get("sup_robot_id", 0) not in (0, None) for b in rp.bricks}
     return [(r.brick, (r.max_load or 0.0) * model.stud_capacity_n, held[r.brick]) for r in rows]
@@ -163,6 +166,25 @@ def main() -> None:
     print(f"always the plan's grasp (no regrasp): found {f3}/{s3}, flagged {g3}/{o3}")
     figures["no regrasp: supported steps found %"] = round(100 * rate(f3, s3), 1)
     figures["no regrasp: other steps flagged %"] = round(100 * rate(g3, o3), 1)
+    # StableLego's contact points (the push a quarter stud inside the contact face's edge):
+    # its own capacity chosen on the same tasks, and each task left out in turn
+    sl = {name: needed(name, ground, inset=0.25) for name, ground in TASKS.items()}
+    sl_pooled = [s for steps in sl.values() for s in steps]
+    sl_cap, sl_lo, sl_hi = choose(sl_pooled)
+    f4, s4, g4, o4 = score(sl_pooled, sl_cap)
+    held_out = [score(steps, choose([s for n, ss in sl.items() if n != name for s in ss])[0])
+                for name, steps in sl.items()]  # fmt: skip
+    f5, s5 = sum(h[0] for h in held_out), sum(h[1] for h in held_out)
+    g5, o5 = sum(h[2] for h in held_out), sum(h[3] for h in held_out)
+    print(f"StableLego's contact points: capacity {sl_cap:.2f} N ({sl_lo:.2f}..{sl_hi:.2f}): "
+          f"found {f4}/{s4}, flagged {g4}/{o4}; each task left out: found {f5}/{s5}, "
+          f"flagged {g5}/{o5}")  # fmt: skip
+    figures["StableLego contact points: chosen capacity N"] = round(sl_cap, 2)
+    figures["StableLego contact points: interval N"] = f"{sl_lo:.2f} to {sl_hi:.2f}"
+    figures["StableLego contact points: found %"] = round(100 * rate(f4, s4), 1)
+    figures["StableLego contact points: flagged %"] = round(100 * rate(g4, o4), 1)
+    figures["StableLego contact points, left out: found %"] = round(100 * rate(f5, s5), 1)
+    figures["StableLego contact points, left out: flagged %"] = round(100 * rate(g5, o5), 1)
     figures["tasks"] = rows
     write_result("stability", figures, targets=targets)
 

@@ -13,8 +13,7 @@ The reaction it reads: pushed up into a brick's underside, ``STIFFNESS_N_MM`` a 
 beyond contact; holding, under a press above, at most the press itself (the load cell's
 reading: the whole press, an upper bound of its share). A tip that goes into a brick (from
 below or the side) pushes as hard as it is deep, so the controller's force limit stops the
-arm (a protective stop); the pusher's path is otherwise not checked (the plate, the other
-arm): a cell's ``park`` must have a free line to every hold (``docs/stability.md``).
+arm (a protective stop). The pusher is its tip: its rod and the arms are not checked.
 """
 
 from __future__ import annotations

@@ -3,7 +3,8 @@ while the tool presses a brick whose press would otherwise pull studs out
 (``docs/stability.md``; the compiler puts the hold on the place step, ``Step.hold``).
 
 For a place with a ``hold`` the executor, before the press, moves the support arm from its
-``park`` pose straight to ``approach_mm`` under the hold point, then slowly up to the brick's
+``park`` pose around the board (outside it) to the step's ``hold_entry`` and in along the
+free row or column to ``approach_mm`` under the hold point, then slowly up to the brick's
 underside there (watched: a reaction over ``hold_force_n`` on the way, the pusher meeting
 something, stops it); the press is watched as well as the tool's load cell (``guard``,
 every poll of the press: the support arm connected, running, in no protective stop, where
@@ -57,8 +58,8 @@ class SupportConfig(StrictModel):
     )
     park: Pose = Field(
         default_factory=lambda: Pose(x_mm=300.0, z_mm=100.0, roll_deg=180.0),
-        description="where the pusher waits between holds, in the support arm's frame: a "
-        "straight line from it to every hold's approach must be free",
+        description="where the pusher waits between holds, in the support arm's frame: "
+        "beside the board (it goes around the board, outside, to each hold's entry)",
     )
     reach_mm: Positive = Field(
         default=850.0,

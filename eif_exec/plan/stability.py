@@ -89,12 +89,19 @@ class StabilityModel:
     press_force_n: float = PRESS_FORCE_N
     press_force_single_n: float = PRESS_FORCE_SINGLE_N
     gravity_m_s2: float = GRAVITY_M_S2
+    push_inset_studs: float = 0.0
+    """How far inside the edge of two bricks' contact face the lower one pushes (studs): 0
+    here, the face's corners; StableLego's contact points lie a quarter stud off each
+    stud's centre (0.25: the face's edge a quarter stud in), which ``bench_stability``
+    compares (``docs/stability.md``)."""
 
     def __post_init__(self) -> None:
         for name in ("stud_capacity_n", "press_force_n", "press_force_single_n"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number of newtons, not {value}")
+        if not 0 <= self.push_inset_studs < 0.5:
+            raise ValueError(f"push_inset_studs must be in [0, 0.5), not {self.push_inset_studs}")
 
 
 @dataclass(frozen=True)
@@ -201,7 +208,7 @@ class _System:
     """Per column, its index in ``clutch_col`` (-1: a push or ``lam``)."""
 
 
-def _system(bodies: list[_Body]) -> _System:
+def _system(bodies: list[_Body], inset: float = 0.0) -> _System:
     """Connections of each body to those before it (the later body of a connection owns it)."""
     from scipy import sparse
 
@@ -245,8 +252,9 @@ def _system(bodies: list[_Body]) -> _System:
             xs = [c[0] for c in cells]
             ys = [c[1] for c in cells]
             x0, x1, y0, y1 = min(xs), max(xs) + 1, min(ys), max(ys) + 1
-            below[upper].append((lower, x0, x1, y0, y1))
-            for x, y in ((x0, y0), (x1, y0), (x0, y1), (x1, y1)):
+            below[upper].append((lower, x0 + inset, x1 - inset, y0 + inset, y1 - inset))
+            for x, y in ((x0 + inset, y0 + inset), (x1 - inset, y0 + inset),
+                         (x0 + inset, y1 - inset), (x1 - inset, y1 - inset)):  # fmt: skip
                 add(upper, col, x, y, 1.0)  # the lower one pushes the upper one up
                 if lower >= 0:
                     add(lower, col, x, y, -1.0)
@@ -428,7 +436,7 @@ class _Analysis:
 
     def __init__(self, bodies: list[_Body], model: StabilityModel) -> None:
         self.model = model
-        self.s = _system(bodies)
+        self.s = _system(bodies, model.push_inset_studs)
         self.gravity = 0.0
         self.programs = 0
         """Linear programs solved."""
