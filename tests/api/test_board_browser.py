@@ -4,13 +4,15 @@ Chromium (Debian's, driven by Playwright; WebGL through its SwiftShader).
 The real service runs the simulated cell in-process (``one_process``) with a cell config that
 asks for the stock to be confirmed (``executor.confirm_stock``), and the simulated operator
 loads every slot of the house's stock but ``s5`` (``sim.populate.world_from_plan``'s
-``stock_held``, the simulator's way of a slot left empty). The test validates the plan (the
-preview), submits it, confirms the stock sheet, sees the job pause at ``s5`` with the refill
-prompt, puts the missing brick in the slot itself (the operator) and resumes from the prompt;
-then, on the completed job, it drives the layer slider and the one-layer view, checks the 3D
-view rendered (pixels of the canvas, not only its presence), and clicks the refill's defect
-row to highlight its brick in both views. A second test runs the page without WebGL and
-checks the 3D view says so while the top view works.
+``stock_held``, the simulator's way of a slot left empty); no brick is left loose
+(``sim.contact.loose_probability`` is 0), so the refill's is the job's one defect. The test
+validates the plan (the preview), submits it, confirms the stock sheet, sees the job pause at
+``s5`` with the refill prompt, puts the missing brick in the slot itself (the operator) and
+resumes from the prompt; then, on the completed job, it drives the layer slider and the
+one-layer view, checks the 3D view rendered (pixels of the canvas, not only its presence),
+and clicks the refill's defect row to highlight its brick in both views. A second test runs
+the page without WebGL and checks the 3D view says so while the top view works, and that a
+preview's bricks are coloured by their stud load.
 
 Screenshots go to ``tests/artifacts/`` (git-ignored); with ``EIF_DOCS_SCREENSHOTS=1`` they
 are also written to ``docs/images/`` for docs/dashboard.md.
@@ -30,6 +32,7 @@ import pytest
 from playwright.sync_api import Locator, Page, expect
 
 import sim.cell as sim_cell
+import sim.contact as sim_contact
 from eif_exec.plan.expand import ResolvedPlan
 from sim.populate import world_from_plan
 from sim.world import WorldBrick
@@ -76,6 +79,8 @@ class Operator:
 def operator(make_server: Callable[..., Running], monkeypatch: pytest.MonkeyPatch) -> Operator:
     op = Operator()
     monkeypatch.setattr(sim_cell, "world_from_plan", op.stage)
+    # no brick left loose: the refill's is the job's one defect, whatever the servo did
+    monkeypatch.setattr(sim_contact, "loose_probability", lambda *args, **kwargs: 0.0)
     server = make_server(one_process=True)
     local = server.state.local
     assert local is not None  # the cell config's executor: {confirm_stock: true}
@@ -184,6 +189,12 @@ def test_the_house_previewed_confirmed_refilled_built_and_read_on_the_board(
     expect(rows.filter(has_text=EMPTY_BRICK)).to_have_class("to-refill")
     expect(sheet.locator(f".slot.to-refill[data-slot={EMPTY_SLOT}]")).to_have_count(1)
     expect(page.locator("#bricks-text")).to_have_text("4 / 26")
+    # on the board the brick is still to place, marked where it goes (its pick failed)
+    board = page.get_by_test_id("board")
+    expect(board.locator(f"[data-brick={EMPTY_BRICK}]")).to_have_attribute("data-status", "pending")
+    expect(board.locator(f"[data-mark-brick={EMPTY_BRICK}][data-mark=pick-failed]")).to_have_count(
+        1
+    )
     shot(page.locator("#job"), "dashboard-refill.png")
     operator.refill()  # the operator puts the brick in the slot
     prompt.get_by_test_id("refilled").click()
@@ -191,9 +202,10 @@ def test_the_house_previewed_confirmed_refilled_built_and_read_on_the_board(
     expect(page.locator("#bricks-text")).to_have_text("26 / 26")
     expect(prompt).to_be_hidden()
 
-    # -- the board: zoomed to the house, every course placed
-    board = page.get_by_test_id("board")
+    # -- the board: zoomed to the house, every course placed, nothing left marked
     expect(board).to_have_attribute("data-placed", "26")
+    expect(board).to_have_attribute("data-defective", "0")
+    expect(board.locator(".mark")).to_have_count(0)
     x0, y0, x1, y1 = (int(v) for v in (board.get_attribute("data-window") or "").split(","))
     assert (x0, y0) == (8, 8)
     assert (x1, y1) == (24, 24)

@@ -105,9 +105,13 @@ export class Board {
     this.currentBrick = id;
   }
 
-  markDefective(id) {
+  // A defect event: its brick turns defective, but for a pick that failed before the brick
+  // reached the board (an empty stock slot), which is marked on the brick still to place.
+  markDefective(id, kind) {
     const brick = this.bricks.get(id);
-    if (brick) brick.status = "defective";
+    if (!brick) return;
+    if (kind === "pick_failed" && (brick.status === "pending" || brick.status === "planned")) brick.pickFailed = true;
+    else brick.status = "defective";
   }
 
   stepById(stepId, index) {
@@ -123,7 +127,10 @@ export class Board {
     if (!brick || !d.ok) return;
     const step = this.stepById(d.step_id, d.index);
     const onBoard = !step || !step.target || step.target.frame === "board";
-    if (d.step_kind === "place" && onBoard && brick.status !== "defective") brick.status = "placed";
+    if (d.step_kind === "place" && onBoard && brick.status !== "defective") {
+      brick.status = "placed";
+      brick.pickFailed = false; // picked again after all (a refilled slot)
+    }
     if (d.step_kind === "inspect" && brick.status === "defective") {
       brick.status = "placed";
       brick.repaired = true;
@@ -373,14 +380,16 @@ export class Board {
       g.append(group);
       // a defective or repaired brick stays visible under the layers above it: its outline
       // and a badge drawn over every layer
-      if (b.status === "defective" || b.repaired || b.id === this.highlighted) {
-        const kind = b.id === this.highlighted ? "highlight" : b.status === "defective" ? "defective" : "repaired";
+      if (b.status === "defective" || b.repaired || b.pickFailed || b.id === this.highlighted) {
+        const kind = b.id === this.highlighted ? "highlight"
+          : b.status === "defective" ? "defective" : b.repaired ? "repaired" : "pick-failed";
         const mark = svg("g", { class: `mark ${kind}`, "data-mark-brick": b.id, "data-mark": kind });
-        mark.append(svg("title", {}, `${b.id} (layer ${b.layer}): ${kind === "highlight" ? "selected" : kind}`));
+        const what = { highlight: "selected", "pick-failed": "its pick failed: not on the board yet" }[kind] || kind;
+        mark.append(svg("title", {}, `${b.id} (layer ${b.layer}): ${what}`));
         mark.append(svg("rect", { x: px - 1, y: py - 1, width: pw + 2, height: ph + 2, rx: 2 }));
         if (kind !== "highlight") {
           mark.append(svg("circle", { cx: px + pw, cy: py, r: 3.6 }));
-          mark.append(svg("text", { x: px + pw, y: py + 2.2, "text-anchor": "middle" }, kind === "defective" ? "!" : "✓"));
+          mark.append(svg("text", { x: px + pw, y: py + 2.2, "text-anchor": "middle" }, kind === "repaired" ? "✓" : "!"));
         }
         marks.append(mark);
       }
@@ -419,7 +428,7 @@ export const resetBoard = () => board().reset();
 export const applyCalibration = (d) => board().applyCalibration(d);
 export const loadProgram = (p) => board().loadProgram(p);
 export const setCurrentBrick = (id) => board().setCurrentBrick(id);
-export const markDefective = (id) => board().markDefective(id);
+export const markDefective = (id, kind) => board().markDefective(id, kind);
 export const applyStepFinished = (d) => board().applyStepFinished(d);
 export const renderBoardSoon = () => board().renderSoon();
 export const renderBoard = () => board().render();

@@ -65,7 +65,7 @@ function onEvent(kind, d, seq) {
       renderBoardSoon();
       break;
     case "defect":
-      markDefective(d.brick);
+      markDefective(d.brick, d.defect_kind);
       renderBoardSoon();
       refreshDefectsSoon();
       refreshJobSoon();
