@@ -203,9 +203,11 @@ class Motion:
     def lift_while(self, pose: Pose, past_z_mm: float, work: Callable[[], T]) -> T:
         """Lift straight up to ``pose`` and, once the TCP has passed ``past_z_mm``, run
         ``work`` (a camera check: a frame of the view) on another thread while the arm
-        goes on; the arm is watched (polled, which keeps this process's heartbeat) until
-        both are done. What ``work`` raises is raised once the arm is at rest; a device
-        error of the lift stops the arm first."""
+        goes on. The lift is a watched move like any other: this thread polls it (the
+        heartbeat) until it is at rest at ``pose`` (the travel height: a safe point), and
+        only then waits for ``work``, the arm still (bounded by the camera's own
+        deadline). What ``work`` raises is raised then; a device error of the lift goes on
+        once ``work`` returned (the job then stops and revokes every motion)."""
         if not self._checked:
             self.cell.check_ready()
             self._checked = True
@@ -218,6 +220,9 @@ class Motion:
             arm.move_linear(pose, speed_mm_s=speed, accel_mm_s2=accel, wait=False)
             while arm.tcp_pose().z_mm < past_z_mm and arm.is_moving():
                 time.sleep(self.config.force_poll_s)
+            if arm.tcp_pose().z_mm < past_z_mm:  # at rest below it: no frame from there
+                arm.wait_motion()
+                raise DeviceFault("arm", f"the lift stopped below {past_z_mm:.1f} mm")
             with ThreadPoolExecutor(1, thread_name_prefix="view-check") as pool:
                 done = pool.submit(work)
                 while arm.is_moving():
