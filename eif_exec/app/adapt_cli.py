@@ -64,7 +64,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=DEFAULT_TRAIN,
         help=f"source frames to train on (1-10, default {DEFAULT_TRAIN}), spread over the "
-        "recording; the other labelled frames are what the report measures",
+        "recording; of the other labelled source frames every other one calibrates the "
+        "threshold and the rest are what the report measures",
     )
     p.add_argument("--eval-frames", help="report on these frames instead (all of --frames train)")
     p.add_argument("--eval-labels", help="their labels (with --eval-frames)")
@@ -180,7 +181,7 @@ def _jog_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> S
             raise PerceptionError(f"--look {args.look}: not one of {', '.join(LOOKS)}")
         images = jog_images(config, LOOKS[args.look], args.seed, JOG_PLAN)
     else:
-        images = _cell_jogs(args, out)
+        images = _cell_jogs(args, config, out)
     frames, pose = label_jog_frames(images, JOG_PLAN, base, seed=args.seed)
     out.write(
         f"jog protocol: {len(frames)} frames; the pair's pose solved over the "
@@ -198,7 +199,7 @@ def _jog_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> S
     return Split(train, calibrate, frames[1::4], "robot-labels", images)
 
 
-def _cell_jogs(args: argparse.Namespace, out: TextIO) -> list[Image]:
+def _cell_jogs(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> list[Image]:
     """The jog protocol's frames on the cell of ``--cell`` (``eif_exec.app.adapt_jogs``)."""
     from eif_exec.app.adapt_jogs import record_jogs
     from eif_exec.cell.config import load_cell_config
@@ -216,7 +217,7 @@ def _cell_jogs(args: argparse.Namespace, out: TextIO) -> list[Image]:
 
     cell.connect()
     try:
-        return record_jogs(cell, JOG_PLAN, progress)
+        return record_jogs(cell, JOG_PLAN, progress, camera=config)
     finally:
         cell.disconnect()
 

@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 
 from eif_exec.core.geometry import Pose
 from eif_exec.executor.cell import Cell
+from perception.camera import CameraConfig
 from perception.frames import conform
 from perception.jog_labels import LED_LEVELS, Jog
 from perception.segment.base import Image
@@ -46,11 +47,15 @@ def record_jogs(
     cell: Cell,
     plan: Sequence[Jog],
     progress: Callable[[int, int], None] | None = None,
+    *,
+    camera: CameraConfig | None = None,
 ) -> list[Image]:
-    """The plan's frames on ``cell`` (connected), at its camera config's size (see the
-    module); ``progress(done, total)`` after each."""
-    arm, tool, camera = cell.arm, cell.tool, cell.camera
-    intr = cell.perception.config.intrinsics
+    """The plan's frames on ``cell`` (connected), at the size of ``camera`` (default: the
+    cell's camera config) by its ``frames`` policy (see the module); ``progress(done,
+    total)`` after each."""
+    arm, tool = cell.arm, cell.tool
+    config = camera if camera is not None else cell.perception.config
+    intr = config.intrinsics
     size = (intr.width, intr.height)
     taught = arm.tcp_pose()
     images: list[Image] = []
@@ -59,8 +64,8 @@ def record_jogs(
         for i, jog in enumerate(plan):
             tool.set_led(True, led_pct(jog))
             arm.move_linear(jogged(taught, jog), speed_mm_s=JOG_SPEED_MM_S)
-            frame = camera.capture_after(time.time_ns())
-            images.append(conform(frame.image, size, cell.perception.config.frames))
+            frame = cell.camera.capture_after(time.time_ns())
+            images.append(conform(frame.image, size, config.frames))
             if progress is not None:
                 progress(i + 1, len(plan))
         ok = True

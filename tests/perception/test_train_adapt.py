@@ -114,3 +114,45 @@ def test_adapt_from_jogs_on_the_sim_trains_on_geometry_labels_calibrates_on_held
     assert not set(report["calibration_frames"]) & set(report["train_frames"])
     assert "false_accepts" in report["after"]
     assert (tmp_path / "sim.eval" / "labels").is_dir()
+
+
+@pytest.mark.timeout(600)  # the arm's 13 jogs, a fine-tune and a calibration: minutes here
+def test_adapt_from_jogs_on_a_cell_moves_its_arm_and_leaves_it_where_it_was_taught(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The same command as on a real cell, on the simulated cell through its drivers: the
+    cell config's arm jogs, its camera records, the model is reported on held-out jogs."""
+    import math
+
+    import perception.jog_labels as jog_labels
+    from eif_exec.cell.config import dump_cell_config
+    from tests.eif_exec.app.test_adapt_jogs import _taught
+    from tests.eif_exec.executor.conftest import rig
+
+    monkeypatch.setattr(jog_labels, "JOG_PLAN", jog_labels.JOG_PLAN[25:50:2])
+    with rig() as r:
+        taught = _taught(r)
+        r.cell.disconnect()  # the command connects the cell itself, as on a real one
+        cell_yaml = tmp_path / "cell.yaml"
+        dump_cell_config(r.sim.cell_config(), cell_yaml)
+        out_model = tmp_path / "cell.onnx"
+        out = io.StringIO()
+        args = [
+            "adapt", "--from-jogs", "--cell", str(cell_yaml), "--out", str(out_model),
+            "--steps", "5", "--rendered", "0",
+        ]  # fmt: skip
+        assert main(args, out) == 0
+        text = out.getvalue()
+        assert "jogs: 13/13 frames" in text
+        assert "7 frames of 7 source frames to train on (geometry labels), 3 held out" in text
+        assert OnnxKnobSegmenter(out_model).metadata["eif.adapt_mode"] == "robot-labels"
+        report = json.loads(out_model.with_suffix(".report.json").read_text())
+        assert [f["name"] for f in report["after"]["frames_read"]] == [
+            "jog-001", "jog-005", "jog-009",
+        ]  # fmt: skip
+        r.cell.connect()
+        pose = r.cell.arm.tcp_pose()
+        assert (
+            math.dist((pose.x_mm, pose.y_mm, pose.z_mm), (taught.x_mm, taught.y_mm, taught.z_mm))
+            < 0.05
+        )
