@@ -41,7 +41,7 @@ from eif_exec.executor.cellservice import CellService
 from eif_exec.executor.link import ServiceCell
 from eif_exec.sources import PlanLibrary
 from eif_exec.store import open_store
-from eif_exec.store.retry import API_RETRY, retrying
+from eif_exec.store.retry import API_RETRY, API_WAIT_S, retrying
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ def build_state(settings: Settings, hub: EventHub) -> ServiceState:
     heard through the store's notifications."""
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as undo:
-        raw = open_store(settings.store or settings.data_dir / STORE_FILE)
+        raw = open_store(settings.store or settings.data_dir / STORE_FILE, wait_s=API_WAIT_S)
         undo.callback(raw.close)
         store = retrying(raw, API_RETRY)  # a cut connection retried, an outage a 503 at once
         notifier = Notifier.from_settings(settings, store)

@@ -30,14 +30,15 @@ from eif_exec.store.base import (
 from eif_exec.store.sqlite import SqliteStore
 
 
-def open_store(where: str | Path) -> JobStore:
+def open_store(where: str | Path, *, wait_s: float | None = None) -> JobStore:
     """The store at ``where``: a ``postgresql://`` (or ``postgres://``) URL is a
-    ``PostgresStore``; anything else an SQLite file (a path, or ``sqlite:///path``)."""
+    ``PostgresStore`` (``wait_s``: the most a call waits for a connection, the API's);
+    anything else an SQLite file (a path, or ``sqlite:///path``)."""
     text = str(where)
     if text.startswith(("postgresql://", "postgres://")):
         from eif_exec.store.postgres import PostgresStore
 
-        return PostgresStore(text)
+        return PostgresStore(text, wait_s=wait_s)
     if text.startswith("sqlite:///"):
         text = text.removeprefix("sqlite:///")  # SQLAlchemy's form: 4 slashes for /abs
     elif "://" in text:

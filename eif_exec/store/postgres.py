@@ -66,7 +66,8 @@ PROBE_AFTER_S = 0.3
 """No pooled connection within this: a connection of its own (``_direct``) tells whether the
 server is reachable at all, and serves the call when it is."""
 PROBE_CONNECT_S = 2
-"""That connection's connect timeout (whole seconds; libpq and psycopg take 2 at least)."""
+"""That connection's connect timeout (whole seconds; libpq and psycopg take 2 at least; a
+call with less time left gives it up sooner: ``_connect``)."""
 DIRECT_MAX = 2
 """Connections of their own open at once at most (beyond the pool's): more calls wait for
 the pool, as when it is merely busy."""
@@ -157,9 +158,13 @@ class PostgresStore(SqlStore):
         busy_timeout_s: float = 10.0,
         connect_timeout_s: float = 10.0,
         max_connections: int = 8,
+        wait_s: float | None = None,
     ) -> None:
         self.url = url
         self._name = _safe_url(url)
+        self._wait_s = busy_timeout_s if wait_s is None else min(wait_s, busy_timeout_s)
+        """The most a call waits for a connection (``wait_s``: the API's, well under a
+        second; the busy timeout otherwise)."""
         self._busy_timeout_s = busy_timeout_s
         self._closed = False
         self._listeners: list[_Listener] = []
@@ -245,15 +250,18 @@ class PostgresStore(SqlStore):
 
     def _connection(self) -> psycopg.Connection[Any]:
         """A pooled connection (checked by the pool as it is handed out). While the store is
-        known to be down, waits ``DOWN_WAIT_S`` at most; otherwise ``PROBE_AFTER_S``. None
-        by then: a connection of its own (``_direct``) either fails (the server is
-        unreachable: a ``StoreUnavailableError`` at once) or serves this call, so that a
+        known to be down, waits ``DOWN_WAIT_S`` at most; otherwise ``PROBE_AFTER_S`` (half
+        of ``wait_s`` at most). None by then: a connection of its own (``_direct``) either
+        fails (the server is unreachable: a ``StoreUnavailableError`` at once) or serves
+        this call, so that a
         pool still replacing the connections a restart cut (its attempts back off by a
         second and more) does not hold the call. With ``DIRECT_MAX`` of those open already
-        (a busy pool), the call waits for the pool up to the busy timeout."""
-        busy = self._busy_timeout_s
-        first = min(busy, DOWN_WAIT_S if self._down_since is not None else PROBE_AFTER_S)
-        t0 = time.monotonic()
+        (a busy pool), the call waits for the pool. In all, a call waits ``wait_s`` at most
+        (then ``StoreBusyError``, or ``StoreUnavailableError`` if the server did not answer
+        a connection in that time)."""
+        wait = self._wait_s
+        first = min(wait / 2, DOWN_WAIT_S if self._down_since is not None else PROBE_AFTER_S)
+        deadline = time.monotonic() + wait
         try:
             return self._pool.getconn(timeout=first)
         except psycopg_pool.PoolTimeout:
@@ -261,41 +269,79 @@ class PostgresStore(SqlStore):
         except psycopg.Error as e:
             self._went_down()
             raise StoreUnavailableError(f"{self._name}: the store is unreachable: {e}") from e
-        direct = self._direct()
+        direct = self._direct(deadline)
         if direct is not None:
             return direct
         try:
-            return self._pool.getconn(timeout=max(0.0, busy - (time.monotonic() - t0)))
+            return self._pool.getconn(timeout=max(0.0, deadline - time.monotonic()))
         except psycopg_pool.PoolTimeout as e:
-            raise StoreBusyError(f"{self._name}: no connection free within {busy:g} s") from e
+            raise StoreBusyError(f"{self._name}: no connection free within {wait:g} s") from e
 
-    def _direct(self) -> psycopg.Connection[Any] | None:
+    def _direct(self, deadline: float) -> psycopg.Connection[Any] | None:
         """A connection of its own, configured as the pool's (``None``: ``DIRECT_MAX`` are
         open, the server answers); ``StoreUnavailableError`` if the server cannot be
-        reached."""
+        reached (or does not answer by ``deadline``)."""
         if not self._direct_slots.acquire(blocking=False):
-            problem = self._probe()
-            if problem is not None:
-                self._went_down()
-                raise StoreUnavailableError(f"{self._name}: the store is unreachable: {problem}")
+            self._connect(deadline).close()  # a probe: is the server there at all?
             return None
         try:
-            conn = psycopg.connect(self.url, connect_timeout=PROBE_CONNECT_S)
-            try:
-                self._configure(conn)
-            except BaseException:
-                conn.close()
-                raise
-        except psycopg.Error as e:
-            self._direct_slots.release()
-            self._went_down()
-            problem = str(e).strip() or type(e).__name__
-            raise StoreUnavailableError(f"{self._name}: the store is unreachable: {problem}") from e
+            conn = self._connect(deadline)
         except BaseException:
             self._direct_slots.release()
             raise
         self._direct_conns.add(id(conn))
         return conn
+
+    def _connect(self, deadline: float) -> psycopg.Connection[Any]:
+        """A new connection configured as the pool's, by ``deadline`` at the latest:
+        psycopg's connect timeout is 2 s at least, and a server starting up may hold a
+        connection that long; a connect still going at the deadline is left to finish (and
+        close what it made) in its thread. ``StoreUnavailableError`` if there is none."""
+        lock = threading.Lock()
+        done = threading.Event()
+        box: list[psycopg.Connection[Any] | BaseException] = []
+        gave_up = False
+
+        def run() -> None:
+            out: psycopg.Connection[Any] | BaseException
+            try:
+                out = psycopg.connect(self.url, connect_timeout=PROBE_CONNECT_S)
+                try:
+                    self._configure(out)
+                except BaseException:
+                    out.close()
+                    raise
+            except BaseException as e:
+                out = e
+            with lock:
+                if gave_up:
+                    if isinstance(out, psycopg.Connection):
+                        out.close()
+                    return
+                box.append(out)
+            done.set()
+
+        threading.Thread(target=run, name="store-connect", daemon=True).start()
+        done.wait(max(0.0, deadline - time.monotonic()))
+        with lock:
+            if not box:
+                gave_up = True
+        if not box:
+            self._went_down()
+            raise StoreUnavailableError(
+                f"{self._name}: the store is unreachable: it did not answer a connection "
+                f"within {self._wait_s:g} s"
+            )
+        out = box[0]
+        if isinstance(out, psycopg.Error):
+            self._went_down()
+            problem = str(out).strip() or type(out).__name__
+            raise StoreUnavailableError(
+                f"{self._name}: the store is unreachable: {problem}"
+            ) from out
+        if isinstance(out, BaseException):
+            raise out
+        return out
 
     def _give_back(self, conn: psycopg.Connection[Any]) -> None:
         """A connection back to the pool, or closed if it was one of its own."""
@@ -307,15 +353,6 @@ class PostgresStore(SqlStore):
                 self._direct_slots.release()
             return
         self._pool.putconn(conn)
-
-    def _probe(self) -> str | None:
-        """Why the server cannot be reached now (``None``: it answers)."""
-        try:
-            with psycopg.connect(self.url, connect_timeout=PROBE_CONNECT_S, autocommit=True) as c:
-                c.execute("SELECT 1")
-        except psycopg.Error as e:
-            return str(e).strip() or type(e).__name__
-        return None
 
     def _went_down(self) -> None:
         """A connection was lost: the store may be down; the pool's idle connections are

@@ -117,6 +117,9 @@ WORKER_RETRY = RetryPolicy(first_delay_s=0.1, max_delay_s=2.0)
 """A worker's: until the store is back (or the worker stops)."""
 API_RETRY = RetryPolicy(first_delay_s=0.05, max_delay_s=0.2, budget_s=0.4)
 """The API's: a cut connection is retried on a fresh one, an outage answered at once."""
+API_WAIT_S = 0.5
+"""The most an API call waits for a connection (``open_store(wait_s=)``): with the retry
+budget, a request during an outage is answered within a second."""
 
 
 class _Retrying:

@@ -19,6 +19,7 @@ import pytest
 from eif_exec.events import DefectKind, JobState, JobStateChanged, LogLine
 from eif_exec.program import Program, StepKind
 from eif_exec.store import SchemaVersionError, StoreBusyError, StoreError, open_store, postgres
+from eif_exec.store.base import StoreUnavailableError
 from eif_exec.store.postgres import SCHEMA_VERSION, PostgresStore, schema_statements
 
 from ...conftest import REPO
@@ -255,3 +256,21 @@ def test_a_call_the_pool_cannot_serve_at_once_gets_a_connection_of_its_own(pg_ur
         finally:
             store._pool.putconn(taken)
         assert store.get_job(job.id).state == "queued"
+
+
+def test_wait_s_bounds_a_calls_wait_for_a_connection(pg_url: str) -> None:
+    """The API's store (``wait_s``): with nothing to give, a call gives up after ``wait_s``,
+    not after the busy timeout (here 60 s: a hang would fail the test's own timeout)."""
+    with PostgresStore(pg_url, busy_timeout_s=60, max_connections=1, wait_s=0.2) as store:
+        job = new_job(store, tower())
+        taken = store._pool.getconn()
+        for _ in range(postgres.DIRECT_MAX):
+            assert store._direct_slots.acquire(blocking=False)
+        try:
+            # busy, or (the probe not answered in the time left) unreachable: a 503 either way
+            with pytest.raises((StoreBusyError, StoreUnavailableError), match=r"within 0\.2 s"):
+                store.get_job(job.id)
+        finally:
+            for _ in range(postgres.DIRECT_MAX):
+                store._direct_slots.release()
+            store._pool.putconn(taken)
