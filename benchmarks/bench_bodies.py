@@ -103,28 +103,36 @@ def _kb(pid: int, key: str) -> int:
 
 def main() -> int:
     print(f"load average at the start: {os.getloadavg()}", flush=True)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "EIF_RECORD": "false"}
-        with (Path(tmp) / "serve.log").open("wb") as err:
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "eif_exec", "serve", "--sim", "--port", str(port),
-                 "--data", str(Path(tmp) / "svc")],
-                cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=err,
-            )  # fmt: skip
-        base = f"http://127.0.0.1:{port}"
         rows: list[dict[str, Any]] = []
-        try:
-            deadline = time.monotonic() + 180
-            while True:
+        for _ in range(3):  # a free port may be taken by another process before the bind
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", 0))
+                port = s.getsockname()[1]
+            with (Path(tmp) / "serve.log").open("wb") as err:
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "eif_exec", "serve", "--sim", "--port", str(port),
+                     "--data", str(Path(tmp) / "svc")],
+                    cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=err,
+                )  # fmt: skip
+            base = f"http://127.0.0.1:{port}"
+            deadline = time.monotonic() + 300
+            while proc.poll() is None and time.monotonic() < deadline:
                 with contextlib.suppress(httpx.HTTPError):
                     if httpx.get(f"{base}/readyz", timeout=5).status_code == 200:
                         break
-                if time.monotonic() > deadline:
-                    raise RuntimeError("the service did not start")
                 time.sleep(0.5)
+            else:
+                if proc.poll() is None:
+                    proc.kill()
+                proc.wait()
+                continue
+            break
+        else:
+            log = (Path(tmp) / "serve.log").read_text()
+            raise RuntimeError(f"the service did not start: {log}")
+        try:
             with httpx.Client(base_url=base, timeout=600) as c:
                 c.post("/api/v1/plans/validate", content=BODIES[-1][2],
                        headers={"content-type": "application/yaml"})  # fmt: skip

@@ -95,20 +95,26 @@ class Processes:
         )  # fmt: skip
 
     def api(self) -> str:
-        port = _free_port()
-        self._start("serve", "--store", self.url, "--port", str(port),
-                    "--data", str(self.data / "api"), log="api.log")  # fmt: skip
-        base = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(f"{base}/healthz", timeout=5).status_code == 200:
-                    return base
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"the API did not start: {(self.data / 'api.log').read_text()}")
-            time.sleep(0.2)
+        for _ in range(3):  # a free port may be taken by another process before the bind
+            port = _free_port()
+            proc = self._start("serve", "--store", self.url, "--port", str(port),
+                               "--data", str(self.data / "api"), log="api.log")  # fmt: skip
+            base = f"http://127.0.0.1:{port}"
+            deadline = time.monotonic() + 300
+            while proc.poll() is None:
+                try:
+                    if httpx.get(f"{base}/healthz", timeout=5).status_code == 200:
+                        return base
+                except httpx.HTTPError:
+                    pass
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.2)
+            self.procs.remove(proc)
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        raise RuntimeError(f"the API did not start: {(self.data / 'api.log').read_text()}")
 
     def alive(self) -> bool:
         return all(p.poll() is None for p in self.procs)
