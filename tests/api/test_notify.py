@@ -260,7 +260,7 @@ def test_bad_notification_settings_say_where(tmp_path: Path) -> None:
         load_settings(config)
     text = str(info.value)
     assert "eif.yaml:2" in text
-    assert "URL scheme should be 'http' or 'https'" in text
+    assert "scheme should be 'http' or 'https'" in text
     assert "eif.yaml:4" in text
     assert "Apprise cannot use this URL (scheme 'nosuch')" in text
 
