@@ -338,3 +338,46 @@ def test_deliveries_waiting_are_bounded(tmp_path: Path, monkeypatch: pytest.Monk
         finally:
             notifier.close()
         assert store.deliveries() == []  # none was started
+
+
+def test_a_refill_pause_of_a_running_job_reaches_the_webhook(
+    make_server: Callable[..., Running], make_receiver: Callable[..., Receiver]
+) -> None:
+    """The simulated operator takes a brick out of its stock slot before its pick: the
+    executor pauses the job for a refill, the webhook hears the slot, a resume after the
+    brick is put back finishes the job."""
+    hook = make_receiver()
+    running = make_server(
+        one_process=True, webhooks=[{"url": hook.url, "secret": SECRET, "events": ["refill"]}]
+    )
+    c = running.client
+    job = submit(c, TWO_BRICKS)["id"]
+    wait_state(c, job, {"running"})
+    assert c.post(f"/api/v1/jobs/{job}/pause").status_code == 200
+    wait_state(c, job, {"paused"})
+    sim = running.state.sim
+    assert sim is not None
+    world = sim.world
+    with world.lock:
+        taken = world.brick("b2")
+        assert taken.plate == "stock"
+        world.bricks.remove(taken)
+        world.reindex()
+    assert c.post(f"/api/v1/jobs/{job}/resume").status_code == 200
+    deadline = time.monotonic() + 120
+    while (paused := c.get(f"/api/v1/jobs/{job}").json())["state"] != "paused":
+        assert paused["state"] == "running", paused
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    assert paused["reason"].startswith("refill stock slot ")
+    (r,) = hook.wait_for(1)
+    check_signature(r)
+    assert r.json["topic"] == "refill"
+    assert paused["reason"].startswith(f"refill stock slot {r.json['slot']}: it is empty")
+    assert r.json["event"]["reason"] == paused["reason"]
+    with world.lock:
+        world.bricks.append(taken)  # refilled
+        world.reindex()
+    assert c.post(f"/api/v1/jobs/{job}/resume").status_code == 200
+    wait_state(c, job, {"completed"}, timeout_s=120)
+    assert len(hook.received) == 1  # the other state changes are not this webhook's
