@@ -78,12 +78,11 @@ def test_controls_in_every_state(server: Running) -> None:
     for verb in ("pause", "resume", "cancel"):
         _refused(c, a, verb, "cancelled")
 
-    # completed: nothing is allowed
+    # completed: no control (a finished job may be deleted: tests/api/test_job_admin.py)
     done = wait_state(c, b, {"completed", "failed", "cancelled"})
     assert done["state"] == "completed", done
     for verb in ("pause", "resume", "cancel"):
         _refused(c, b, verb, "completed")
-    assert c.delete(f"/api/v1/jobs/{b}").status_code == 409
     assert _post(c, "no-such-job", "pause").status_code == 404
 
     listed = c.get("/api/v1/jobs", params={"state": ["cancelled", "completed"]}).json()
