@@ -10,9 +10,10 @@ recording without camera frames gives one video frame per scene update.
 
 The video is VP8 in WebM: royalty free, played by every Chromium build (H.264 depends on
 the build), and written by OpenCV's ``VideoWriter`` through the FFmpeg it bundles (libvpx;
-its H.264 encoder wants a hardware device here), so no dependency is added. :func:`cached_timelapse` builds it once,
-beside the recording (``timelapse_path``), into a temporary file renamed into place when
-whole: a reader never sees half a video, and two builds of one file wait for each other.
+its H.264 encoder wants a hardware device here), so no dependency is added.
+:func:`cached_timelapse` builds it once, beside the recording (``timelapse_path``), into a
+temporary file renamed into place when whole: a reader never sees half a video, and two
+builds of one file wait for each other.
 See ``docs/recording.md``.
 """
 
