@@ -268,6 +268,18 @@ def test_the_house_previewed_confirmed_refilled_built_and_read_on_the_board(
     expect(view).to_have_attribute("data-highlight", EMPTY_BRICK)
     after = pixels(canvas)
     assert highlighted(after) > 50  # the brick drawn in the highlight colour
+    # a drag turns the view: another picture of the same house
+    box = canvas.bounding_box()
+    assert box is not None
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(cx + 120, cy + 30, steps=6)
+    page.mouse.up()
+    turned = pixels(canvas)
+    assert turned.shape == after.shape
+    assert float((np.abs(turned.astype(int) - after.astype(int)).sum(axis=2) > 24).mean()) > 0.05
+    assert drawn_share(turned) > 0.10
     shot(page.locator(".board-fig"), "dashboard-highlight.png")
     shot(page, "dashboard-house.png")
     assert dashboard.errors == []
