@@ -106,31 +106,16 @@ class Other:
 
 
 def slowloris(port: int, attackers: int, seconds: float, trickle: float) -> dict[str, int]:
-    """The attack phase; what became of the connections."""
+    """The attack phase; what became of the connections. A selector tells which ones the
+    service answered or closed (counted and closed here); the held ones get a header line
+    every ``trickle`` seconds."""
     out = {"opened": 0, "refused_503": 0, "closed_408": 0, "closed": 0, "connect_failed": 0}
-    held: dict[socket.socket, float] = {}
+    sel = selectors.DefaultSelector()
     head = f"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n".encode()
     t0 = time.monotonic()
     end = t0 + seconds
     sent = 0
-
-    def settle(s: socket.socket) -> bool:
-        """Whether ``s`` was answered or closed (then counted and closed here)."""
-        try:
-            got = s.recv(4096)
-        except BlockingIOError:
-            return False
-        except OSError:
-            got = b""
-        if got.startswith(b"HTTP/1.1 503"):
-            out["refused_503"] += 1
-        elif got.startswith(b"HTTP/1.1 408"):
-            out["closed_408"] += 1
-        else:
-            out["closed"] += 1
-        s.close()
-        return True
-
+    trickled = t0
     while (now := time.monotonic()) < end:
         due = min(attackers, int((now - t0) / seconds * attackers) + 1)
         while sent < due:
@@ -143,18 +128,36 @@ def slowloris(port: int, attackers: int, seconds: float, trickle: float) -> dict
                 out["connect_failed"] += 1
                 continue
             out["opened"] += 1
-            held[s] = time.monotonic()
-        for s, last in list(held.items()):
-            if settle(s):
-                del held[s]
-            elif now - last >= trickle:
+            sel.register(s, selectors.EVENT_READ)
+        for key, _ in sel.select(0.01):
+            conn = key.fileobj
+            assert isinstance(conn, socket.socket)
+            try:
+                got = conn.recv(4096)
+            except BlockingIOError:
+                continue
+            except OSError:
+                got = b""
+            if got.startswith(b"HTTP/1.1 503"):
+                out["refused_503"] += 1
+            elif got.startswith(b"HTTP/1.1 408"):
+                out["closed_408"] += 1
+            else:
+                out["closed"] += 1
+            sel.unregister(conn)
+            conn.close()
+        if now - trickled >= trickle:
+            trickled = now
+            for key in list(sel.get_map().values()):
+                conn = key.fileobj
+                assert isinstance(conn, socket.socket)
                 with contextlib.suppress(OSError):
-                    s.send(b"X-a: b\r\n")
-                held[s] = now
-        time.sleep(0.01)
+                    conn.send(b"X-a: b\r\n")
+    held = [key.fileobj for key in sel.get_map().values()]
     out["held_at_the_end"] = len(held)
-    for s in held:
-        s.close()
+    for conn in held:
+        assert isinstance(conn, socket.socket)
+        conn.close()
     return out
 
 
@@ -276,6 +279,10 @@ def main() -> int:
         _, t0, t1 = next(ph for ph in phases if ph[0] == name)
         return max((a[1] for a in other.answers if t0 <= a[0] < t1), default=float("nan"))
 
+    def unanswered(name: str) -> int:
+        _, t0, t1 = next(ph for ph in phases if ph[0] == name)
+        return sum(1 for a in other.answers if t0 <= a[0] < t1 and a[2] != 200)
+
     other_ok = all(a[2] == 200 for a in other.answers)
     sl, vw = outcome["slowloris"], outcome["viewers"]
     figures: dict[str, Any] = {
@@ -285,6 +292,7 @@ def main() -> int:
                 "seconds": round(t1 - t0, 1),
                 "steps/s": round(rates[name], 3),
                 "127.0.0.2 slowest /healthz (s)": round(other_max(name), 3),
+                "127.0.0.2 unanswered": unanswered(name),
             }
             for name, t0, t1 in phases
         ],
