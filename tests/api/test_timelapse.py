@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from eif_exec.recorder import read_recording
-from eif_exec.recorder.timelapse import PANE_PX, timelapse_path
+from eif_exec.recorder.timelapse import CAPTION_PX, PANE_PX, timelapse_path
 
 from .browser import needs_chromium, open_page
 from .support import TWO_BRICKS, Running, submit, wait_state
@@ -151,7 +151,7 @@ def test_chromium_plays_the_video(server: Running) -> None:
         )
         assert d.errors == []
     assert played["readyState"] >= 2  # HAVE_CURRENT_DATA: a frame decoded
-    assert played["height"] == PANE_PX + 28
+    assert played["height"] == PANE_PX + CAPTION_PX
     assert played["width"] > PANE_PX
     assert played["frames"] == sorted(played["frames"])
     assert played["frames"][-1] > played["frames"][0]  # presented frames advance
