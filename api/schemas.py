@@ -269,6 +269,9 @@ class DevicesOut(_Out):
     arm: DeviceOut
     tool: DeviceOut
     camera: DeviceOut
+    support_arm: DeviceOut | None = Field(
+        default=None, description="the support arm, where the cell has one (docs/stability.md)"
+    )
 
 
 class PoseOut(_Out):

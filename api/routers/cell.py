@@ -60,6 +60,9 @@ def _cell_status(state: ServiceState) -> CellOut:
             arm=_device(types["arm"], connected["arm"]),
             tool=_device(types["tool"], connected["tool"]),
             camera=_device(types["camera"], connected["camera"]),
+            support_arm=_device(types["support_arm"], connected.get("support_arm", False))
+            if "support_arm" in types
+            else None,
         ),
         tcp_pose=None if st.tcp_pose is None else pose_out(st.tcp_pose),
         tool_status=st.tool_status,

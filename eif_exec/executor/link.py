@@ -135,6 +135,8 @@ class ServiceCell:
             except DeviceError as exc:
                 fault = str(exc)
         devices = {"arm": cell.arm, "tool": cell.tool, "camera": cell.camera}
+        if cell.support is not None:
+            devices["support_arm"] = cell.support.arm
         return CellStatus(
             name=cell.name,
             simulated=self.simulated,

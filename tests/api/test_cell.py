@@ -16,7 +16,8 @@ def test_cell_and_camera(server: Running) -> None:
     cell = c.get("/api/v1/cell").json()
     assert cell["simulated"] is True
     assert cell["running_job"] is None
-    assert all(d["connected"] for d in cell["devices"].values())
+    assert cell["devices"]["support_arm"] is None  # this simulated cell has none
+    assert all(d["connected"] for d in cell["devices"].values() if d is not None)
     assert cell["devices"]["arm"]["type"] == "ur"
     assert set(cell["tcp_pose"]) >= {"x_mm", "y_mm", "z_mm", "yaw_deg"}
     assert cell["tool_status"]["ready"] in (True, False)
