@@ -204,7 +204,12 @@ def test_a_program_refused_in_a_protective_stop_is_a_protective_stop(
     )
     with pytest.raises(ProtectiveStopError, match="protective stop"):
         arm._await_start(pid, seen)
-    assert len(arm.runtime_exceptions) > seen  # it was the controller's refusal
+    # it was the controller's refusal: its runtime exception comes on the primary interface,
+    # which may be read after the RTDE state that already said "protective stop"
+    deadline = time.monotonic() + 30.0
+    while len(arm.runtime_exceptions) <= seen and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(arm.runtime_exceptions) > seen
     arm.unlock_protective_stop()
     arm.move_linear(TARGET)
 
