@@ -254,8 +254,10 @@ def test_controls_reach_the_worker_and_come_back_with_their_status(server: Runni
     wait_state(c, job["id"], {"running"})
     assert c.post(f"/api/v1/jobs/{job['id']}/pause").status_code == 200
     wait_state(c, job["id"], {"paused"})
-    jog = c.post("/api/v1/cell/jog", json={"dx_mm": 1.0})
-    assert jog.status_code == 409, jog.text  # the paused job holds the cell: CellBusyError
+    before = c.get("/api/v1/cell").json()
+    jog = c.post("/api/v1/cell/jog", json={"dx_mm": 1.0})  # a paused job lets the arm jog
+    assert jog.status_code == 200, jog.text
+    assert jog.json()["tcp_pose"]["x_mm"] != before["tcp_pose"]["x_mm"], (before, jog.json())
     r = c.post(f"/api/v1/jobs/{job['id']}/pause")
     assert r.status_code == 409
     assert r.json()["state"] == "paused"
