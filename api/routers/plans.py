@@ -6,8 +6,6 @@ import json
 from dataclasses import asdict
 from typing import Annotated
 
-from starlette.concurrency import run_in_threadpool
-
 from api._fastapi import APIRouter, Query, Request
 from api.convert import API
 from api.deps import Guarded, StateDep
@@ -54,7 +52,9 @@ async def validate_plan(
     ]
     # the default motion limits and peek height (a cell config's own are the worker's)
     motion, peek = MotionConfig(), CameraConfig().peek_height_mm
-    timed = await run_in_threadpool(estimate, program, motion, peek)
+    timed = await plan_work(
+        request, plan.name, state.settings.max_plan_cpu_s, estimate, program, motion, peek
+    )
     problems = reach(program, motion, peek)
     return ValidateOut(
         plan=rp.name, bricks=program.bricks, steps=len(program.steps),

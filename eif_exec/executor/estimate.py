@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from eif_exec.core.cancel import checkpoint
 from eif_exec.core.geometry import BRICK_HEIGHT_MM, KNOB_HEIGHT_MM, Pose, tilted_about_tool_y
 from eif_exec.executor.config import MotionConfig
 from eif_exec.executor.motion import (
@@ -237,6 +238,7 @@ def estimate(program: Program, config: MotionConfig, peek_height_mm: float) -> E
     walk = _Walk(program, config, peek_height_mm)
     per_step: list[StepEstimate] = []
     for step in program.steps:
+        checkpoint()  # the API's check of a plan stops when its client goes
         s0, b0 = walk.seconds, walk.bound
         walk.phases = {}
         walk.step(step)

@@ -66,3 +66,17 @@ def test_the_expansion_checks_once_a_brick() -> None:
     with cancellable(cancel), pytest.raises(CancelledError, match="stop"):
         resolve(load_source(PLAN, "grid.yaml"))  # stopped at its 5th brick
     assert cancel.checks == 6
+
+
+def test_the_estimate_checks_once_a_step() -> None:
+    """``/plans/validate``'s estimate (quadratic in the steps: minutes of CPU for a plan near
+    ``max_bricks``) stops too."""
+    from eif_exec.compiler import compile_plan
+    from eif_exec.executor.config import MotionConfig
+    from eif_exec.executor.estimate import estimate
+
+    program = compile_plan(resolve(load_source(PLAN, "grid.yaml")), support_arm=False)
+    cancel = _StopAfter(4)
+    with cancellable(cancel), pytest.raises(CancelledError, match="stop"):
+        estimate(program, MotionConfig(), 50.0)
+    assert cancel.checks == 4
