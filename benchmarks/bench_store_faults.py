@@ -260,12 +260,15 @@ def main() -> int:
             ]
     finally:
         server.stop()
-    worst = max(r["API max (s)"] for r in rows if r["fault"] != "none")
+    faults = [r for r in rows if r["fault"] != "none"]
+    worst = max((r["API max (s)"] for r in faults), default=float("nan"))
     ok = all(
         r["jobs completed"] == "6/6" and r["steps finished twice"] == 0 and r["workers alive"]
         for r in rows
     )
-    latest = max(r["last job ended after the store's return (s)"] for r in rows)
+    latest = max(
+        (r["last job ended after the store's return (s)"] for r in faults), default=float("nan")
+    )
     write_result(
         "store_faults",
         {
