@@ -275,7 +275,9 @@ class PostgresStore(SqlStore):
         try:
             return self._pool.getconn(timeout=max(0.0, deadline - time.monotonic()))
         except psycopg_pool.PoolTimeout as e:
-            raise StoreBusyError(f"{self._name}: no connection free within {wait:g} s") from e
+            raise StoreBusyError(
+                f"{self._name}: the store is busy: no connection free within {wait:g} s"
+            ) from e
 
     def _direct(self, deadline: float) -> psycopg.Connection[Any] | None:
         """A connection of its own, configured as the pool's (``None``: ``DIRECT_MAX`` are
