@@ -35,7 +35,7 @@ function checksTag(checks) {
 export async function refreshCell() {
   try {
     const cell = await api("/cell");
-    const devices = Object.entries(cell.devices || {}).map(([name, dev]) =>
+    const devices = Object.entries(cell.devices || {}).filter(([, dev]) => dev).map(([name, dev]) => // a cell without a support arm has none (null)
       el("span", { class: "dev", title: dev.type || "" },
         el("span", { class: `dot ${dev.connected ? "on" : "off"}`, "aria-hidden": "true" }),
         `${name} ${dev.connected ? "" : "(disconnected)"}`));
