@@ -456,10 +456,18 @@ class _Analysis:
 
     def _straight_down(self, i: int, x: float, y: float) -> bool:
         """A vertical load on body ``i`` at (x, y) reaches the plate through pushes alone:
-        (x, y) lies in a contact face under it, and so on down to the plate."""
-        for lower, x0, x1, y0, y1 in self.s.below[i]:
-            if x0 <= x <= x1 and y0 <= y <= y1 and (lower < 0 or self._straight_down(lower, x, y)):
-                return True
+        (x, y) lies in a contact face under it, and so on down to the plate. A search over
+        the bodies below, not a recursion: a column of thousands of bricks is a plan too."""
+        todo, seen = [i], {i}
+        while todo:
+            for lower, x0, x1, y0, y1 in self.s.below[todo.pop()]:
+                if not (x0 <= x <= x1 and y0 <= y <= y1):
+                    continue
+                if lower < 0:
+                    return True
+                if lower not in seen:
+                    seen.add(lower)
+                    todo.append(lower)
         return False
 
     def _near_below(self, body: int, px: float, py: float, n: int) -> np.ndarray:

@@ -133,6 +133,20 @@ def test_a_structure_too_weak_for_its_own_weight_is_unstable() -> None:
     assert rows[1].gravity_load > 1
 
 
+def test_a_column_taller_than_the_recursion_limit_is_analysed() -> None:
+    """A load's way straight down is searched, not recursed: 2,000 bricks stacked (far fewer
+    than max_bricks) each stand on the one below."""
+    plan = _plan("""\
+        bricks:
+          - repeat: 2000
+            offset: [0, 0, 1]
+            items: [{type: 2x2, at: [4, 4, 1]}]
+        """)
+    rows = analyse_plan(plan)
+    assert len(rows) == 2000
+    assert all(r.stable and not r.needs_support for r in rows)
+
+
 def test_a_plan_the_checks_reject_gives_every_brick_a_row() -> None:
     plan = _plan("""\
         bricks:
