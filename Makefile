@@ -36,8 +36,10 @@ lint: $(VENV)/.installed
 typecheck: $(VENV)/.installed
 	$(VENV)/bin/mypy $(MYPY_FLAGS)
 
+# every core (pytest-xdist), a test file per worker at a time: its module fixtures are set up once
+PYTEST_FLAGS ?= -n auto --dist loadfile
 pytest: $(VENV)/.installed
-	$(VENV)/bin/pytest
+	$(VENV)/bin/pytest $(PYTEST_FLAGS)
 
 # Drift found on purpose: no lock, the newest allowed releases, the newest Python, every check.
 test-latest:
