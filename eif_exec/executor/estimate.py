@@ -27,8 +27,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from eif_exec.core.cancel import checkpoint
 from eif_exec.core.geometry import BRICK_HEIGHT_MM, KNOB_HEIGHT_MM, Pose, tilted_about_tool_y
 from eif_exec.executor.config import MotionConfig
@@ -44,9 +42,6 @@ from eif_exec.executor.motion import (
 from eif_exec.executor.runner import safe_height_mm, structure_tops
 from eif_exec.executor.timing import Phase
 from eif_exec.program import Program, Step
-
-BLEND_STEP_MM = 0.5
-"""The path resolution of the bound's forward-backward pass."""
 
 
 @dataclass
@@ -106,32 +101,40 @@ def by_kind(steps: Sequence[StepEstimate]) -> dict[str, dict[str, float]]:
 def blended_s(start: Pose, legs: Sequence[tuple[Pose, float, float]]) -> float:
     """The time-optimal profile along the polyline from ``start`` through each leg's pose
     (from rest to rest), each leg under its own speed limit (mm/s) and the lowest of the
-    legs' accelerations (mm/s2): no stop at the waypoints (a blend through each corner)."""
-    if not legs:
-        return 0.0
-    accel = min(a for _, _, a in legs)
-    caps: list[np.ndarray] = []
-    steps: list[np.ndarray] = []
+    legs' accelerations (mm/s2): no stop at the waypoints (a blend through each corner).
+
+    Exact and linear in the legs (not in the path's length: a tall tower's travel is
+    metres): a forward pass caps each waypoint's speed by what can be reached from rest,
+    a backward one by what can still stop, each waypoint also under both its legs' limits;
+    then each leg accelerates from its entry speed towards its limit, cruises, and slows to
+    its exit speed, each part timed in closed form."""
+    accel = min((a for _, _, a in legs), default=0.0)
+    lengths: list[float] = []
+    caps: list[float] = []
     here = start
     for pose, speed, _ in legs:
         length = path_mm(here, pose)
         if length > 0.0:
-            n = max(1, math.ceil(length / BLEND_STEP_MM))
-            caps.append(np.full(n, speed))
-            steps.append(np.full(n, length / n))
+            lengths.append(length)
+            caps.append(speed)
         here = pose
-    if not caps:
+    n = len(lengths)
+    if n == 0 or accel <= 0.0:
         return 0.0
-    cap, ds = np.concatenate(caps), np.concatenate(steps)
-    n = len(cap)
-    v = np.zeros(n + 1)  # speeds at the n+1 path nodes, at rest at both ends
+    v = [0.0] * (n + 1)  # speeds at the waypoints, at rest at both ends
     for i in range(n):  # forward: accelerate from rest
-        v[i + 1] = min(cap[i], math.sqrt(v[i] ** 2 + 2 * accel * ds[i]))
-    v[n] = 0.0
+        node_cap = min(caps[i], caps[i + 1]) if i + 1 < n else 0.0
+        v[i + 1] = min(node_cap, math.sqrt(v[i] ** 2 + 2 * accel * lengths[i]))
     for i in range(n - 1, -1, -1):  # backward: decelerate to rest
-        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2 * accel * ds[i]))
-    mean = (v[:-1] + v[1:]) / 2
-    return float(np.sum(ds / np.maximum(mean, 1e-9)))
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2 * accel * lengths[i]))
+    total = 0.0
+    for i in range(n):
+        v0, v1, cap, length = v[i], v[i + 1], caps[i], lengths[i]
+        peak = min(cap, math.sqrt(accel * length + (v0 * v0 + v1 * v1) / 2))
+        ramps = (2 * peak * peak - v0 * v0 - v1 * v1) / (2 * accel)
+        cruise = max(length - ramps, 0.0)
+        total += (2 * peak - v0 - v1) / accel + (cruise / peak if peak > 0.0 else 0.0)
+    return total
 
 
 class _Walk:

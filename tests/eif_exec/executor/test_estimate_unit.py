@@ -38,7 +38,22 @@ def test_a_blend_is_no_slower_than_stopping_at_each_waypoint() -> None:
     assert one < stops
     # a straight line through a waypoint is the single move's profile
     straight = blended_s(a, [(b, 500.0, 2500.0), (Pose(x_mm=200.0), 500.0, 2500.0)])
-    assert straight == pytest.approx(profile_s(200.0, 500.0, 2500.0), rel=0.01)
+    assert straight == pytest.approx(profile_s(200.0, 500.0, 2500.0), rel=1e-9)
+
+
+def test_the_blend_is_exact_and_does_not_grow_with_the_path_length() -> None:
+    """Closed form per leg (a tall tower's travel is metres): a 10 km straight line through
+    a waypoint is the one trapezoid; a slow leg after a fast one is reached at its limit."""
+    far = Pose(x_mm=1e7)
+    through = [(Pose(x_mm=5e6), 1000.0, 2500.0), (far, 1000.0, 2500.0)]
+    assert blended_s(Pose(), through) == pytest.approx(profile_s(1e7, 1000.0, 2500.0), rel=1e-12)
+    # 1000 mm at 1000 mm/s, then 100 mm at 100 mm/s (2500 mm/s2): the fast leg ramps up
+    # (0.4 s, 200 mm), cruises, slows to 100 mm/s (0.36 s, 198 mm); the slow leg cruises,
+    # then stops (0.04 s, 2 mm)
+    legs = [(Pose(x_mm=1000.0), 1000.0, 2500.0), (Pose(x_mm=1100.0), 100.0, 2500.0)]
+    fast = 0.4 + (1000.0 - 200.0 - 198.0) / 1000.0 + 0.36
+    slow = (100.0 - 2.0) / 100.0 + 0.04
+    assert blended_s(Pose(), legs) == pytest.approx(fast + slow, rel=1e-9)
 
 
 def test_the_bound_is_below_the_estimate_and_faster_limits_lower_both() -> None:
