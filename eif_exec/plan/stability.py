@@ -440,6 +440,8 @@ class _Analysis:
         self.gravity = 0.0
         self.programs = 0
         """Linear programs solved."""
+        self._down: dict[tuple[int, float, float], bool] = {}
+        """``_straight_down``'s answers by (body, x, y)."""
 
     def settle(self, n: int) -> None:
         """The structure of the first ``n`` bodies under gravity, exactly (the start)."""
@@ -457,18 +459,25 @@ class _Analysis:
     def _straight_down(self, i: int, x: float, y: float) -> bool:
         """A vertical load on body ``i`` at (x, y) reaches the plate through pushes alone:
         (x, y) lies in a contact face under it, and so on down to the plate. A search over
-        the bodies below, not a recursion: a column of thousands of bricks is a plan too."""
-        todo, seen = [i], {i}
-        while todo:
+        the bodies below, not a recursion: a column of thousands of bricks is a plan too.
+        Each answer is kept (the contacts never change), so the next brick up stops at the
+        one below instead of walking the column again."""
+        known = self._down
+        if (i, x, y) in known:
+            return known[i, x, y]
+        todo, seen, found = [i], {i}, False
+        while todo and not found:
             for lower, x0, x1, y0, y1 in self.s.below[todo.pop()]:
                 if not (x0 <= x <= x1 and y0 <= y <= y1):
                     continue
-                if lower < 0:
-                    return True
-                if lower not in seen:
+                if lower < 0 or known.get((lower, x, y)):
+                    found = True
+                    break
+                if lower not in seen and (lower, x, y) not in known:  # known False: no way
                     seen.add(lower)
                     todo.append(lower)
-        return False
+        known[i, x, y] = found
+        return found
 
     def _near_below(self, body: int, px: float, py: float, n: int) -> np.ndarray:
         """``body`` and the bodies under it (through connections down) whose footprint
