@@ -171,7 +171,10 @@ def summary(
     elapsed_s: float,
     motion: MotionConfig | None = None,
     peek_height_mm: float | None = None,
+    time_scale: float = 1.0,
 ) -> dict[str, Any]:
+    """The job's account. The bound is the motion at the arm's real speed: a simulated run
+    at another ``time_scale`` reports it with the scale but no measured/bound ratio."""
     steps = store.steps(record.id)
     finished = [e for e in store.events(record.id, kinds=["step_finished"])
                 if isinstance(e, StepFinished)]  # fmt: skip
@@ -182,6 +185,9 @@ def summary(
     defects = store.defects(job_id=record.id, limit=10_000)
     peeks = [s.iterations for s in steps if s.kind == "peek" and s.iterations > 0]
     bricks = max(record.bricks_done, 1)
+    timing = job_timing(finished, bound)
+    if time_scale != 1.0:
+        timing.update(ratio=None, time_scale=time_scale)
     return {
         "job_id": record.id,
         "state": record.state,
@@ -198,7 +204,7 @@ def summary(
         "calibration": job_calibration(store.events(record.id, kinds=["calibration"])),
         "median_servo_iterations_per_peek": statistics.median(peeks) if peeks else None,
         "cycle_time_s_per_brick": round(elapsed_s / bricks, 3),
-        "timing": job_timing(finished, bound),
+        "timing": timing,
         "elapsed_s": round(elapsed_s, 3),
         "recording": str(recording) if recording else None,
         "recording_error": record.options.get("recording_error"),
@@ -228,6 +234,9 @@ def format_summary(s: dict[str, Any]) -> str:
             + (
                 f"; bound {t['bound_seconds']:.1f} s, measured/bound {t['ratio']:.2f}"
                 if t["ratio"] is not None
+                else f"; bound {t['bound_seconds']:.1f} s at the arm's real speed (this run at"
+                f" time scale {t['time_scale']:g}: measured/bound at --time-scale 1)"
+                if t.get("time_scale") and t["bound_seconds"] is not None
                 else ""
             )
         )
@@ -363,7 +372,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         progress.end()
         s = summary(
             store, record, recording, time.monotonic() - t0, cell_config.executor.motion,
-            cell_config.perception.peek_height_mm,
+            cell_config.perception.peek_height_mm, args.time_scale if args.sim else 1.0,
         )  # fmt: skip
         if args.sim:
             s["joints_broken"] = _joints_broken(opened.local)

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from eif_exec.app.cli import main
+from eif_exec.app.run_cli import format_summary
 from eif_exec.cell.config import dump_cell_config
 from eif_exec.recorder import read_recording
 from eif_exec.store.sqlite import SqliteStore
@@ -38,6 +39,10 @@ def test_run_sim_builds_and_summarises(tmp_path: Path) -> None:
     assert summary["failures"] == []
     assert summary["defects"] == []
     assert summary["median_servo_iterations_per_peek"] <= 3
+    # the bound is the motion at the arm's real speed: at time scale 50 no ratio to it
+    assert summary["timing"]["bound_seconds"] > 0
+    assert (summary["timing"]["ratio"], summary["timing"]["time_scale"]) == (None, 50)
+    assert "time scale 50: measured/bound at --time-scale 1" in format_summary(summary)
     recording = read_recording(summary["recording"])
     assert recording.complete
     assert [e.seq for e in recording.events()] == list(range(1, len(recording.events()) + 1))
