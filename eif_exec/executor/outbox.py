@@ -46,6 +46,9 @@ class Outbox:
         self._cond = threading.Condition()
         self._kept: deque[Event] = deque()
         self._flusher: threading.Thread | None = None
+        self._writing = threading.Lock()
+        """Held through each attempt to write a kept event, and by ``discard``: once it
+        returns, no event it dropped is written by an attempt already under way."""
         self.down_reason: str | None = None
         """Why events are being kept (``None``: the store takes them)."""
         self.fenced_off: set[str] = set()
@@ -101,7 +104,7 @@ class Outbox:
         lease is taken again): written after a gap (the interruption of a job whose pause
         was dropped), the store would refuse them, failing the job, when its story must
         stop at what the store has, for the rescue to mark it interrupted."""
-        with self._cond:
+        with self._writing, self._cond:
             n = len(self._kept)
             for event in self._kept:
                 self.fenced_off.add(event.job_id)
@@ -149,6 +152,13 @@ class Outbox:
         self.on_up()
 
     def _write(self, event: Event) -> None:
+        with self._writing:
+            with self._cond:
+                if not (self._kept and self._kept[0] is event):
+                    return  # dropped while this retry waited (``discard``, ``_drop``)
+            self._write_kept(event)
+
+    def _write_kept(self, event: Event) -> None:
         if self.store.last_seq(event.job_id) >= event.seq:
             stored = self.store.events(event.job_id, after_seq=event.seq - 1, limit=1)
             if stored and (stored[0].kind, stored[0].t_ns) == (event.kind, event.t_ns):
