@@ -9,6 +9,7 @@ import threading
 from collections.abc import Callable
 
 import httpx
+import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from eif_exec.recorder import read_partial, read_recording
@@ -272,5 +273,6 @@ def test_a_jobs_timing_adds_up_to_its_steps(server: Running) -> None:
     for phase in ("press", "twist", "frames", "perception"):
         assert timing["by_phase"][phase] > 0, phase
     assert timing["bound_seconds"] > 0
-    assert timing["ratio"] == round(timing["elapsed_s"] / timing["bound_seconds"], 3)
+    # both sides rounded to the millisecond: the ratio to within its own rounding
+    assert timing["ratio"] == pytest.approx(timing["elapsed_s"] / timing["bound_seconds"], abs=2e-3)
     assert client.get("/api/v1/jobs/nope/timing").status_code == 404
