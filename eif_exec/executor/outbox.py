@@ -2,15 +2,15 @@
 when it is back.
 
 It is the ``EventBus.persist`` of a ``CellService``. An event the store takes is stored as
-before; one it cannot take for now (``StoreUnavailableError``, ``StoreBusyError``: see
-``store.retry.transient``) is kept, and so is every event after it (their order is the
-stream's), and ``on_down(reason)`` tells the service, which holds its running job at the
-next safe point. A thread writes the kept events, oldest first, under the worker's retry
-policy; an event the store already has (its commit was lost with the connection: the
-job's ``last_seq`` has reached it) is not written twice. When the last is written,
-``on_up()``. An error that is not transient (the store refuses the event) drops the job's
-kept events, logged: they cannot be written, and the job's story in the store stops at
-what it has (a resume runs the unfinished steps again).
+before; one it cannot take for now (``StoreUnavailableError``, even one lost while
+committing, and ``StoreBusyError``: see ``store.retry.transient``) is kept, and so is
+every event after it (their order is the stream's), and ``on_down(reason)`` tells the
+service, which holds its running job at the next safe point. A thread writes the kept
+events, oldest first, under the worker's retry policy; an event the store already has (its
+commit was lost with the connection: the job's ``last_seq`` has reached it) is not written
+twice. When the last is written, ``on_up()``. An error that is not transient (the store
+refuses the event) drops the job's kept events, logged: they cannot be written, and the
+job's story in the store stops at what it has (a resume runs the unfinished steps again).
 """
 
 from __future__ import annotations
@@ -74,8 +74,8 @@ class Outbox:
             self._fenced_off(event, exc)
             return
         except StoreError as exc:
-            if not transient(exc, "persist"):
-                raise
+            if not transient(exc, "persist_kept"):  # a commit lost with its connection
+                raise  # is kept too: the flusher writes it only if the store has not got it
             with self._cond:
                 self._keep(event)
                 first = self.down_reason is None
@@ -129,7 +129,7 @@ class Outbox:
                 event = self._kept[0]
             try:
                 self.policy.call(partial(self._write, event), "store: a kept event",
-                                 stop=self.stop, call="persist")  # fmt: skip
+                                 stop=self.stop, call="persist_kept")  # fmt: skip
             except LeaseLostError as exc:
                 with self._cond:
                     if self._kept and self._kept[0] is event:

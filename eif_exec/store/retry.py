@@ -32,10 +32,11 @@ LOG_EVERY_S = 10.0
 """How often a wait that goes on is logged again."""
 
 IDEMPOTENT = frozenset({
-    "cell_seen", "mark_interrupted", "set_program", "claim", "ping", "renew_cell",
+    "cell_seen", "persist_kept", "mark_interrupted", "set_program", "claim", "ping", "renew_cell",
     "rescue_orphans", "set_option", "update_delivery", "prune_logs",
 })  # fmt: skip
-"""Writes that give the same store when run twice (besides every read)."""
+"""Writes that give the same store when run twice (besides every read). ``persist_kept`` is
+the outbox's write of an event, which first checks whether the store has it already."""
 
 READS = frozenset({
     "get_job", "job_source", "job_program", "job_program_text", "list_jobs", "queue",

@@ -116,3 +116,46 @@ def test_after_the_lease_is_lost_a_jobs_later_events_are_not_written(tmp_path: P
         box.persist(LogLine(job_id=job.id, seq=2, message="resumed"))
         assert store.last_seq(job.id) == 2
         box.stop.set()
+
+
+class _LostAtCommit:
+    """``store`` whose next ``persist`` calls lose their connection while committing: the
+    first after its transaction committed (the event is in), the second before (it is not);
+    both raise ``StoreUnavailableError(maybe_committed=True)``, as a server restarted or a
+    backend terminated mid-commit does."""
+
+    def __init__(self, store: SqliteStore) -> None:
+        self.inner, self.faults = store, ["after", "before"]
+
+    def persist(self, event: JobStateChanged | LogLine) -> None:
+        fault = self.faults.pop(0) if self.faults else None
+        if fault == "after":
+            self.inner.persist(event)
+        if fault is not None:
+            raise StoreUnavailableError("terminating connection", maybe_committed=True)
+        self.inner.persist(event)
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self.inner, name)
+
+
+def test_an_event_whose_commit_was_lost_is_kept_and_written_once(tmp_path: Path) -> None:
+    """A commit lost with its connection (CI: a fast PostgreSQL restart mid-job) is not the
+    job's failure: the event is kept like any other, and the flusher writes it only if the
+    store has not got it (``last_seq``), so each event is stored once, in order."""
+    with SqliteStore(tmp_path / "eif.sqlite") as store:
+        job = new_job(store, tower())
+        downs: list[str] = []
+        box = Outbox(
+            _LostAtCommit(store),  # type: ignore[arg-type]
+            on_down=downs.append, policy=RetryPolicy(first_delay_s=0.01, max_delay_s=0.05),
+        )  # fmt: skip
+        box.persist(JobStateChanged(job_id=job.id, seq=1, state="running"))  # in, then lost
+        box.persist(LogLine(job_id=job.id, seq=2, message="kept behind the first"))
+        assert downs
+        assert "terminating connection" in downs[0]
+        assert box.wait_empty(HANG_GUARD_S)
+        box.persist(LogLine(job_id=job.id, seq=3, message="straight in"))
+        assert [e.seq for e in store.events(job.id)] == [1, 2, 3]
+        assert store.get_job(job.id).state == "running"
+        box.stop.set()
