@@ -232,6 +232,11 @@ class SimCell:
         finally:
             loop.close()
 
+    @property
+    def time_scale(self) -> float:
+        """How much faster than real time the simulated controllers run."""
+        return self.config.time_scale
+
     def cell_config(self, tool: str | None = None) -> CellConfig:
         """The cell config that drives this cell through the real drivers."""
         if not self.ports:

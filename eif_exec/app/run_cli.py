@@ -25,10 +25,10 @@ from eif_exec.cell.open import LocalCell, open_cell
 from eif_exec.compiler import compile_plan
 from eif_exec.events import Event, FrameEvent, StepFinished
 from eif_exec.executor.calibration import job_calibration
-from eif_exec.executor.config import ExecutorConfig, MotionConfig, stability_model
-from eif_exec.executor.estimate import estimate
+from eif_exec.executor.config import ExecutorConfig, stability_model
 from eif_exec.executor.service import recording_path, run_stored_job
 from eif_exec.executor.timing import job_timing
+from eif_exec.executor.timing_basis import TimingBasis, timing_with_bound
 from eif_exec.plan.dump import dump_plan
 from eif_exec.plan.expand import ResolvedPlan, resolve
 from eif_exec.plan.loader import read_plan_text
@@ -165,29 +165,22 @@ def _plan(args: argparse.Namespace) -> tuple[ResolvedPlan, str, Format]:
 
 
 def summary(
-    store: SqliteStore,
-    record: JobRecord,
-    recording: Path | None,
-    elapsed_s: float,
-    motion: MotionConfig | None = None,
-    peek_height_mm: float | None = None,
-    time_scale: float = 1.0,
+    store: SqliteStore, record: JobRecord, recording: Path | None, elapsed_s: float
 ) -> dict[str, Any]:
-    """The job's account. The bound is the motion at the arm's real speed: a simulated run
-    at another ``time_scale`` reports it with the scale but no measured/bound ratio."""
+    """The job's account; its timing beside the bound of the cell that ran it
+    (``executor.timing_basis``: at another time scale, no measured/bound ratio)."""
     steps = store.steps(record.id)
     finished = [e for e in store.events(record.id, kinds=["step_finished"])
                 if isinstance(e, StepFinished)]  # fmt: skip
-    bound = None
-    if motion is not None and peek_height_mm is not None:
-        timed = estimate(store.job_program(record.id), motion, peek_height_mm)
-        bound = {s.step_id: s.bound_seconds for s in timed.per_step}
+    basis = TimingBasis.from_options(record.options)
+    timing = (
+        timing_with_bound(finished, store.job_program(record.id), basis)
+        if basis is not None
+        else job_timing(finished)
+    )
     defects = store.defects(job_id=record.id, limit=10_000)
     peeks = [s.iterations for s in steps if s.kind == "peek" and s.iterations > 0]
     bricks = max(record.bricks_done, 1)
-    timing = job_timing(finished, bound)
-    if time_scale != 1.0:
-        timing.update(ratio=None, time_scale=time_scale)
     return {
         "job_id": record.id,
         "state": record.state,
@@ -370,10 +363,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             progress.end()
             return _lost_before_start(store, job_id, exc)
         progress.end()
-        s = summary(
-            store, record, recording, time.monotonic() - t0, cell_config.executor.motion,
-            cell_config.perception.peek_height_mm, args.time_scale if args.sim else 1.0,
-        )  # fmt: skip
+        s = summary(store, record, recording, time.monotonic() - t0)
         if args.sim:
             s["joints_broken"] = _joints_broken(opened.local)
         out.write(json.dumps(s) + "\n" if args.json else format_summary(s))

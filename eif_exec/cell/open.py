@@ -76,6 +76,8 @@ def open_cell(
             undo.callback(local.stop)
             config = local.cell_config()
         cell = build_cell(config)
+        if local is not None:
+            cell.time_scale = getattr(local, "time_scale", 1.0)
         fault = None
         try:
             cell.connect()

@@ -39,6 +39,9 @@ class Cell:
     device_types: Mapping[str, str] = field(default_factory=dict)
     support: SupportArm | None = None
     """The support arm (``executor.support``), if the cell has one."""
+    time_scale: float = 1.0
+    """How much faster than the real arm its motion runs: a simulated cell's
+    ``SimConfig.time_scale`` (the motion-limited bound is the real arm's), 1 for a real one."""
 
     def _devices(self) -> dict[str, Arm | Tool | Camera]:
         devices: dict[str, Arm | Tool | Camera] = {

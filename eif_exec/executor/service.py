@@ -3,7 +3,8 @@
 ``run_stored_job`` is what ``eif-exec run`` and the service do with a job in the store: it
 wires the bus (store first, so nothing is fanned out that is not persisted; then the
 recorder and any listener), resumes an interrupted job at its cursor with its offsets,
-continues its recording in the same file, and returns the job's record when it stops.
+continues its recording in the same file, and returns the job's record when it stops. The
+job's options keep the cell's timing basis (``executor.timing_basis``: its bound's limits).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from eif_exec.events import Event, EventBus, FrameEvent, JobStateChanged, LogLin
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ExecutorConfig
 from eif_exec.executor.runner import Job, JobControl
+from eif_exec.executor.timing_basis import OPTION, TimingBasis
 from eif_exec.program import Program
 from eif_exec.recorder import McapRecorder, read_any
 from eif_exec.store.base import IllegalTransitionError, JobRecord, JobStore
@@ -59,6 +61,10 @@ def run_stored_job(
         )
     program = store.job_program(job_id)
     cursor, offsets = store.resume_point(job_id)
+    basis = TimingBasis(
+        (config or cell.executor).motion, cell.perception.config.peek_height_mm, cell.time_scale
+    )
+    store.set_option(job_id, OPTION, basis.to_option())  # the bound is this cell's
     if bus is None:
         bus = EventBus()
         bus.persist = store.persist

@@ -9,14 +9,17 @@ import threading
 from collections.abc import Callable
 
 import httpx
-import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
+from eif_exec.executor.config import MotionConfig
+from eif_exec.executor.timing_basis import TimingBasis
 from eif_exec.recorder import read_partial, read_recording
+from perception.camera import CameraConfig
 
 from .support import (
     PLANS,
     TERMINAL,
+    TIME_SCALE,
     TWO_BRICKS,
     Running,
     SseEvent,
@@ -273,6 +276,9 @@ def test_a_jobs_timing_adds_up_to_its_steps(server: Running) -> None:
     for phase in ("press", "twist", "frames", "perception"):
         assert timing["by_phase"][phase] > 0, phase
     assert timing["bound_seconds"] > 0
-    # both sides rounded to the millisecond: the ratio to within its own rounding
-    assert timing["ratio"] == pytest.approx(timing["elapsed_s"] / timing["bound_seconds"], abs=2e-3)
+    # the bound is the real arm's: the simulated cell runs TIME_SCALE times faster, so no
+    # measured/bound ratio (executor.timing_basis; its ratio at scale 1 is tested there)
+    assert (timing["ratio"], timing["time_scale"]) == (None, TIME_SCALE)
+    basis = TimingBasis.from_options(client.get(f"/api/v1/jobs/{job['id']}").json()["options"])
+    assert basis == TimingBasis(MotionConfig(), CameraConfig().peek_height_mm, TIME_SCALE)
     assert client.get("/api/v1/jobs/nope/timing").status_code == 404
