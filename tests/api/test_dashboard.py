@@ -30,7 +30,7 @@ import sim.contact as sim_contact
 from sim.physics import Curve, PhysicsConfig
 
 from .browser import Dashboard, needs_chromium, open_dashboard
-from .support import Running
+from .support import TIME_SCALE, Running
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 
@@ -137,7 +137,11 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
         expect(bar.locator("[data-phase=press]")).to_have_count(1)
         expect(bar).to_have_attribute("title", re.compile(r"travel \d+\.\d\d s"))
     expect(page.get_by_test_id("timing-summary")).to_have_text(
-        re.compile(r"^\d+\.\d\d s a brick · \d+\.\d\d\S the motion-limited bound · perception ")
+        # the test's cell runs at TIME_SCALE: the bound is the real arm's, no ratio to it
+        re.compile(
+            rf"^\d+\.\d\d s a brick · simulated at {TIME_SCALE:g}\S speed \(the bound, "
+            r"\d+\.\d s, is at 1\S\) · perception "
+        )
     )
     for name in ("Pause", "Resume", "Cancel"):
         expect(page.get_by_role("button", name=name, exact=True)).to_be_disabled()

@@ -36,7 +36,11 @@ export async function renderTiming(id) {
     return;
   }
   const perBrick = t.per_brick_s === null ? "–" : `${t.per_brick_s.toFixed(2)} s a brick`;
-  const bound = t.ratio === null ? "" : ` · ${t.ratio.toFixed(2)}× the motion-limited bound`;
+  // a simulated cell at another time scale: its bound is the real arm's, so no ratio to it
+  const bound = t.ratio !== null ? ` · ${t.ratio.toFixed(2)}× the motion-limited bound`
+    : t.time_scale && t.bound_seconds !== null
+      ? ` · simulated at ${t.time_scale}× speed (the bound, ${t.bound_seconds.toFixed(1)} s, is at 1×)`
+      : "";
   const share = t.perception_share === null ? ""
     : ` · perception ${(100 * t.perception_share).toFixed(1)} %`;
   box.append(el("p", { class: "small", "data-testid": "timing-summary" },
