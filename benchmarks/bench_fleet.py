@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from procs import stop_processes
 from results import write_result
 
 REPO = Path(__file__).resolve().parents[1]
@@ -58,15 +59,7 @@ class Workers:
         return proc
 
     def stop(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(60)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(self.procs)
 
 
 def submit(store: JobStore, cell: str | None) -> JobRecord:
