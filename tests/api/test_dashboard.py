@@ -162,6 +162,12 @@ def test_submit_follow_resume_and_audit_a_job_in_the_dashboard(dashboard: Dashbo
             "paused the job; resumed, the brick left as it is",
         ]
     )
+    # a row is reached with the keyboard, and Enter shows its brick as a click does
+    rows.nth(2).focus()
+    page.keyboard.press("Enter")
+    expect(rows.nth(2)).to_have_class(re.compile(r"\bselected\b"))
+    expect(board).to_have_attribute("data-highlight", LOOSE_BRICK)
+    expect(rows.nth(2)).to_have_attribute("tabindex", "0")
     thumb = first.locator("img.thumb")
     expect(thumb).to_have_attribute("src", re.compile(r"/api/v1/defects/.+/frame\.jpg$"))
     expect(thumb).to_have_js_property("complete", True)

@@ -433,14 +433,24 @@ export const applyStepFinished = (d) => board().applyStepFinished(d);
 export const renderBoardSoon = () => board().renderSoon();
 export const renderBoard = () => board().render();
 
-// A click on a defect row highlights its brick on the board and in the 3D view.
+// A click on a defect row, or Enter or Space on the focused row, highlights its brick on
+// the board and in the 3D view.
 export function initDefectClicks() {
-  $("#defect-rows").addEventListener("click", (e) => {
-    if (e.target.closest("a")) return; // the frame's link opens the frame
-    const row = e.target.closest("tr.defect");
+  const rows = $("#defect-rows");
+  const select = (row) => {
     if (!row || !row.dataset.brick) return;
     for (const r of document.querySelectorAll("#defect-rows tr.selected")) r.classList.remove("selected");
     row.classList.add("selected");
     if (board().focus(row.dataset.brick)) $("#board").scrollIntoView({ block: "nearest" });
+  };
+  rows.addEventListener("click", (e) => {
+    if (e.target.closest("a")) return; // the frame's link opens the frame
+    select(e.target.closest("tr.defect"));
+  });
+  rows.addEventListener("keydown", (e) => {
+    if (e.key !== "Enter" && e.key !== " ") return;
+    if (!e.target.matches("tr.defect")) return; // the frame's link keeps its own Enter
+    e.preventDefault(); // Space would scroll the page
+    select(e.target);
   });
 }

@@ -35,7 +35,8 @@ export async function refreshDefects() {
   pendingSteps = new Set(items.filter((d, i) => outcomes[i].pending).map((d) => d.step_id));
   const rows = items.map((d, i) => {
     const outcome = outcomes[i];
-    return el("tr", { class: `defect k-${d.kind}`, dataset: { defect: String(d.id), kind: d.kind, brick: d.brick } },
+    // focusable: Enter or Space on a row does what its click does (board.initDefectClicks)
+    return el("tr", { class: `defect k-${d.kind}`, tabindex: "0", title: "click or Enter: show this brick on the board", dataset: { defect: String(d.id), kind: d.kind, brick: d.brick } },
       el("td", {}, d.frame_url
         ? el("a", { href: d.frame_url, target: "_blank", rel: "noopener" },
           el("img", { src: d.frame_url, alt: `frame showing the ${d.kind} brick ${d.brick}`, loading: "lazy", class: "thumb" }))
