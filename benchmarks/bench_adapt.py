@@ -17,7 +17,14 @@ threshold and the false accepts (accepted, more than 8 px off). Then the paper's
 calibration-error pick trials (``sim.experiments.calibration``: closed loop, 2.4 mm, the
 other-cell look and camera) with the shipped model and each adapted one, each at its own
 threshold (the shipped model's default, the adapted model's calibrated one), and with
-``--thresholds`` each adapted model at those too.
+``--thresholds`` each adapted model at those too. Every pick row runs the servo as shipped
+(a refused reading: a cautious move part of the way towards it and another look,
+``ServoConfig.cautious_moves``); ``--no-cautious`` adds each model's picks without those
+moves (every frame from the same pose, as before them).
+
+``--reuse``: the models (and their reports) already in ``--out`` from an earlier run of
+the same ``--steps`` are taken as they are, not adapted again (the training is most of the
+time; the frames they were reported on are the same seeds).
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from typing import Any
 from results import write_result
 
 from eif_exec.app.cli import main as cli
+from eif_exec.executor.config import ServoConfig
 from sim.experiments.calibration import SweepConfig, run_sweep
 from sim.experiments.new_look import camera, write_recording
 
@@ -69,23 +77,38 @@ def _row(mode: str, report: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _picks(model: Path | None, trials: int, threshold: float | None = None) -> dict[str, Any]:
+def _adapted(model: Path, reuse: bool, args: list[str]) -> dict[str, Any]:
+    """``model``'s report: read from beside it with ``reuse`` (if it is there), else adapted."""
+    report = model.with_suffix(".report.json")
+    if reuse and model.is_file() and report.is_file():
+        print(f"reusing {model} ({report})", flush=True)
+        loaded: dict[str, Any] = json.loads(report.read_text())
+        return loaded
+    return _adapt(args)
+
+
+def _picks(
+    model: Path | None, trials: int, threshold: float | None = None, *, cautious: bool = True
+) -> dict[str, Any]:
     cam = camera()
     if model is not None:
         seg = cam.segmentation.model_copy(
             update={"model": str(model), "backend": "onnx", "min_confidence": threshold}
         )
         cam = cam.model_copy(update={"segmentation": seg})
+    servo = ServoConfig() if cautious else ServoConfig(cautious_moves=0)
     config = SweepConfig(
         magnitudes_mm=(MAGNITUDE_MM,), trials=trials, kinds=("pick",), loops=("closed",),
-        camera=cam, look="other-cell",
+        camera=cam, look="other-cell", servo=servo,
     )  # fmt: skip
     report = run_sweep(config, lambda line: print(line, flush=True))
     point = report.summary()[0]
     paused = sum(1 for t in report.trials if t.error and "does not know" in t.error)
     name = "shipped" if model is None else model.stem
+    name = name if threshold is None else f"{name} at {threshold:g}"
     return {
-        "model": name if threshold is None else f"{name} at {threshold:g}",
+        "model": name if cautious else f"{name}, no cautious moves",
+        "cautious moves": servo.cautious_moves,
         "picks": f"{point.successes}/{point.trials}",
         "pick rate": round(point.rate, 4),
         "paused (refused)": paused,
@@ -106,6 +129,16 @@ def main() -> None:
         "of its own: the trade-off between refusing and picking",
     )
     p.add_argument("--name", default="adapt", help="the result file (docs/results/NAME.json)")
+    p.add_argument(
+        "--reuse",
+        action="store_true",
+        help="take the models already in --out (adapted by an earlier run) instead of adapting",
+    )
+    p.add_argument(
+        "--no-cautious",
+        action="store_true",
+        help="also pick with each model without the servo's cautious moves (as before them)",
+    )
     args = p.parse_args()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -114,15 +147,14 @@ def main() -> None:
     rows, models = [], []
     if "jogs" in modes:
         model = out / "jogs.onnx"
-        rows.append(
-            _row("from jogs (sim)", _adapt(["--from-jogs", "--sim", "--out", str(model), *steps]))
-        )
+        report = _adapted(model, args.reuse, ["--from-jogs", "--sim", "--out", str(model), *steps])
+        rows.append(_row("from jogs (sim)", report))
         models.append(model)
     if "labels" in modes:
         rec = out / "recording"
         write_recording(rec, 40)
         model = out / "labels.onnx"
-        report = _adapt([
+        report = _adapted(model, args.reuse, [
             "--frames", str(rec / "images"), "--labels", str(rec / "labels"),
             "--config", str(rec / "camera.yaml"), "--train", "4", "--out", str(model), *steps,
         ])  # fmt: skip
@@ -131,13 +163,16 @@ def main() -> None:
     fixed = [float(t) for t in args.thresholds.split(",") if t]
     picks = [_picks(None, args.trials)] + [_picks(m, args.trials) for m in models]
     picks += [_picks(m, args.trials, t) for m in models for t in fixed]
+    if args.no_cautious:
+        picks += [_picks(m, args.trials, cautious=False) for m in [None, *models]]
     figures: dict[str, Any] = {"modes": rows, "picks": picks}
     for row in rows:
         key = row["mode"]
         figures[f"found share after ({key})"] = row["found share after"]
         figures[f"median px after ({key})"] = row["median px after"]
     for row in picks[1:]:
-        figures[f"pick rate at 2.4 mm ({row['model']})"] = row["pick rate"]
+        if row["cautious moves"]:  # the servo as shipped: the figure the target is for
+            figures[f"pick rate at 2.4 mm ({row['model']})"] = row["pick rate"]
     targets = {k: ">= 0.95" for k in figures if k.startswith("found share")}
     targets |= {k: "<= 3" for k in figures if k.startswith("median px")}
     targets |= {k: ">= 0.99" for k in figures if k.startswith("pick rate")}

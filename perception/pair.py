@@ -280,22 +280,27 @@ def _refitted(
 class PairOutOfRangeError(PerceptionError):
     """A knob pair in view, but at a height outside the range searched: ``height_mm`` is
     how far above its knob tops it puts the camera (an empty stock slot shows the knobs
-    under it, a brick's height farther than the brick's own)."""
+    under it, a brick's height farther than the brick's own). ``pair``: that pair as it
+    was measured (where it is in view: what the servo may move a little towards)."""
 
-    def __init__(self, height_mm: float, heights: tuple[float, float]) -> None:
+    def __init__(
+        self, height_mm: float, heights: tuple[float, float], pair: PairPose | None = None
+    ) -> None:
         near, far = heights
         super().__init__(
             f"no knob pair in view: the nearest pair puts the camera {height_mm:.1f} mm "
             f"above its knob tops, outside {near:.1f}-{far:.1f} mm (pitch_range)"
         )
         self.height_mm = height_mm
+        self.heights = heights
+        self.pair = pair
 
 
 def _within(pair: PairPose, heights: tuple[float, float]) -> None:
     """``PairOutOfRangeError`` for a pair measured outside the height range searched."""
     near, far = heights
     if not near <= pair.height_mm <= far:
-        raise PairOutOfRangeError(pair.height_mm, heights)
+        raise PairOutOfRangeError(pair.height_mm, heights, pair)
 
 
 def _same_sides(

@@ -85,6 +85,9 @@ class Measurement:
     masks: list[Mask] = field(default_factory=list, repr=False)
     nearest_height_mm: float | None = None
     """No pair within the heights searched, but one at this camera height (``error`` says)."""
+    nearer_pair: PairPose | None = None
+    """That pair, when it puts the camera nearer than the heights searched (not the knobs
+    of a brick lower, such as an empty stock slot's: a misread pitch), as measured."""
     accepted: bool | None = None
     """The reading is confident enough to move and press on (``Perception.min_confidence``;
     a single knob's reading, which has no quality, always is); None: nothing read."""
@@ -221,6 +224,8 @@ class Perception:
             m.error = str(exc)
             if isinstance(exc, PairOutOfRangeError):
                 m.nearest_height_mm = exc.height_mm
+                if exc.height_mm < exc.heights[0]:
+                    m.nearer_pair = exc.pair
         t3 = time.perf_counter()
         m.timings_ms = {"segment": (t1 - t0) * 1e3, "fit": (t2 - t1) * 1e3, "pair": (t3 - t2) * 1e3}
         if tilt:

@@ -58,7 +58,25 @@ class ServoConfig(StrictModel):
         "on: another frame is taken",
     )
     confident_frames: Annotated[int, Field(ge=1, le=10)] = Field(
-        default=3, description="frames tried for a confident reading before the servo stops"
+        default=3,
+        description="frames tried for a confident reading before the servo stops, besides "
+        "the cautious moves' (cautious_moves)",
+    )
+    cautious_moves: Annotated[int, Field(ge=0, le=10)] = Field(
+        default=3,
+        description="a refused reading (less confident than the threshold) of a target in "
+        "view is not moved on in full: the tool moves part of the way towards it "
+        "(cautious_fraction, at most cautious_step_mm, never farther than max_step_mm from "
+        "where the servo started) and looks again, at most this many times; nothing is "
+        "pressed on a refused reading; 0: another frame from the same pose, as before",
+    )
+    cautious_fraction: Annotated[float, Field(gt=0, le=1)] = Field(
+        default=0.5, description="the share of a refused reading's offset a cautious move takes"
+    )
+    cautious_step_mm: Positive = Field(
+        default=1.5,
+        description="a cautious move's longest step (a refused reading may be wrong: a "
+        "fraction of the 4 mm error budget, max_step_mm)",
     )
     blocked_below_gray: Annotated[float, Field(ge=0, le=255)] = Field(
         default=60.0,

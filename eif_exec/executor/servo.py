@@ -24,7 +24,7 @@ import cv2
 from drivers.base import Frame
 from eif_exec.core.errors import PerceptionError
 from eif_exec.core.geometry import Pose, wrap_deg
-from eif_exec.events import EventBus, FrameEvent, ServoIteration
+from eif_exec.events import EventBus, FrameEvent, LogLine, ServoIteration
 from eif_exec.executor.cell import Cell
 from eif_exec.executor.config import ServoConfig
 from eif_exec.executor.motion import Motion, image_to_robot
@@ -233,30 +233,105 @@ class Servo:
         return q is None or q.confidence >= threshold
 
     def confident_look(self, step_id: str, *, knobs: int = 2, spacing: int = 1) -> Look:
+        """A look from where the tool is whose reading is confident (``accepted_look``
+        without cautious moves)."""
+        look, _ = self.accepted_look(step_id, None, knobs=knobs, spacing=spacing)
+        return look
+
+    def accepted_look(
+        self,
+        step_id: str,
+        at: Pose | None,
+        origin: Pose | None = None,
+        *,
+        knobs: int = 2,
+        spacing: int = 1,
+    ) -> tuple[Look, Pose | None]:
         """A look whose reading is at least ``min_confidence`` (a pair's ``quality``; a
         single knob's reading has none) and the camera config's threshold
-        (``Perception.min_confidence``: what ``accepted`` says), in at most
-        ``confident_frames`` frames; ``ServoError`` when the target is not in view,
-        ``UnknownLookError`` when no reading of it is confident."""
+        (``Perception.min_confidence``: what ``accepted`` says), and the pose it was taken
+        from. The tool is at ``at``: a refused reading of the target (one within
+        ``max_step_mm``) is not moved on in full, but the tool moves ``cautious_fraction``
+        of the way towards it, at most ``cautious_step_mm`` and never beyond ``max_step_mm``
+        from ``origin`` (where the servo started), and looks again, up to
+        ``cautious_moves`` times (``at`` None: no moves, every frame from here). A reading
+        nearer the centre of the view is often one the model knows (the other-cell look:
+        a pair 2.4 mm off read at 0.3-0.6 with the adapted model, within 0.4 mm at 0.85).
+        Nothing is pressed on a refused reading: the servo moves on only the accepted one.
+        ``ServoError`` when the target is not in view (before any reading of it),
+        ``UnknownLookError`` when none of ``confident_frames`` frames, and the cautious
+        moves' ones, reads it confidently."""
         cfg = self.config
         threshold = max(cfg.min_confidence, self.cell.perception.min_confidence)
-        best = 0.0
-        for _ in range(cfg.confident_frames):
+        origin = origin or at
+        moves = cfg.cautious_moves if at is not None else 0
+        frames, moved, best, seen = cfg.confident_frames + moves, 0, 0.0, False
+        for _ in range(frames):
             look = self.look(step_id, knobs=knobs, spacing=spacing)
             m = look.measurement
-            if look.target is None:
-                raise ServoError(f"{step_id}: {m.error}", m.nearest_height_mm)
-            confidence = 1.0 if m.quality is None else m.quality.confidence
-            if confidence >= threshold:
-                return look
-            best = max(best, confidence)
+            reading = look.target or m.nearer_pair
+            if look.target is not None:
+                seen = True
+                confidence = 1.0 if m.quality is None else m.quality.confidence
+                if confidence >= threshold:
+                    return look, at
+                best = max(best, confidence)
+                why = f"refused (confidence {confidence:.2f}, below {threshold:g})"
+            else:  # a pitch misread, or a pair too near to be the one looked for
+                why = f"read nearer than the heights searched ({m.nearest_height_mm or 0:.1f} mm)"
+            step = None
+            if reading is not None and moved < moves and at is not None and origin is not None:
+                step = self._cautious(at, origin, reading.offset_mm)
+            if step is None:
+                if not seen:  # not in view (or only too near), no move: as without moves
+                    raise ServoError(f"{step_id}: {m.error}", m.nearest_height_mm)
+                continue  # another frame from here
+            assert reading is not None
+            assert at is not None
+            moved += 1
+            self.bus.publish(LogLine(job_id=self.job_id, level="info", message=(
+                f"{step_id}: a pair {math.hypot(*reading.offset_mm):.2f} mm off {why}: "
+                f"moving {math.dist((at.x_mm, at.y_mm), (step.x_mm, step.y_mm)):.2f} mm "
+                f"towards it to look again ({moved} of {moves})"
+            )))  # fmt: skip
+            at = step
+            self.motion.move(at)
+        if not seen:  # only pairs too near in view: not a look it does not know
+            raise ServoError(f"{step_id}: {m.error}", m.nearest_height_mm)
         q = m.quality
         parts = "" if q is None else ", ".join(f"{k} {v:g}" for k, v in q.parts().items())
+        views = f" from {moved + 1} views" if moved else ""
         raise UnknownLookError(
             f"{step_id}: {UNKNOWN_LOOK} (no confident reading of the knob pair in "
-            f"{cfg.confident_frames} frames: best confidence {best:.2f}, below "
+            f"{frames} frames{views}: best confidence {best:.2f}, below "
             f"{threshold:g}; last: {parts})"
         )
+
+    def _cautious(self, at: Pose, origin: Pose, offset_mm: tuple[float, float]) -> Pose | None:
+        """Where a cautious move on a refused reading (``offset_mm`` seen from ``at``) takes
+        the tool: ``cautious_fraction`` of the way, at most ``cautious_step_mm``, cut short
+        at ``max_step_mm`` from ``origin``; None when the reading is beyond ``max_step_mm``
+        (not the target the program means) or the move would be too short to matter."""
+        cfg = self.config
+        dist = math.hypot(*offset_mm)
+        if dist > cfg.max_step_mm or dist <= cfg.threshold_mm:
+            return None
+        dx, dy = image_to_robot(offset_mm, at.yaw_deg)
+        scale = min(cfg.cautious_fraction, cfg.cautious_step_mm / dist)
+        x, y = at.x_mm + scale * dx, at.y_mm + scale * dy
+        ox, oy = x - origin.x_mm, y - origin.y_mm
+        ax, ay = at.x_mm - origin.x_mm, at.y_mm - origin.y_mm
+        if math.hypot(ax, ay) >= cfg.max_step_mm:  # the budget is spent
+            return None
+        if math.hypot(ox, oy) > cfg.max_step_mm:  # cut short on the budget's circle
+            sx, sy = x - at.x_mm, y - at.y_mm
+            # |a + t s| = max_step: the root in [0, 1]
+            a2, b, c = sx * sx + sy * sy, ax * sx + ay * sy, ax * ax + ay * ay
+            t = (-b + math.sqrt(max(0.0, b * b - a2 * (c - cfg.max_step_mm**2)))) / a2
+            x, y = at.x_mm + t * sx, at.y_mm + t * sy
+        if math.dist((x, y), (at.x_mm, at.y_mm)) < cfg.threshold_mm:
+            return None
+        return at.model_copy(update={"x_mm": x, "y_mm": y})
 
     def run(
         self,
@@ -284,7 +359,8 @@ class Servo:
             if i == 1 and first is not None and self._confident(first):
                 look = first
             else:
-                look = self.confident_look(step_id, knobs=knobs, spacing=spacing)
+                look, at = self.accepted_look(step_id, pose, start, knobs=knobs, spacing=spacing)
+                pose = at or pose  # where a cautious move left the tool
             target = look.target
             assert target is not None
             ou, ov = target.offset_mm

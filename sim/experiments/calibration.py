@@ -50,7 +50,7 @@ import numpy as np
 
 from drivers.ur.arm import UrArm
 from eif_exec.events import DefectFound, DeviceFaulted, Event, EventBus, FrameEvent, StepFinished
-from eif_exec.executor.config import DefectConfig, ExecutorConfig
+from eif_exec.executor.config import DefectConfig, ExecutorConfig, ServoConfig
 from eif_exec.executor.runner import Job
 from eif_exec.program import Program
 from perception.camera import CameraConfig
@@ -121,6 +121,8 @@ class SweepConfig:
     look: str = "default"
     """Every trial's frames in this look of ``sim.eif_look.LOOKS`` (``other-cell``: a cell
     the shipped model does not know; its camera, nearer, is the ``--camera`` config's)."""
+    servo: ServoConfig | None = None
+    """The servo's settings (None: the executor's defaults)."""
 
 
 @dataclass(frozen=True)
@@ -242,10 +244,15 @@ class CalibrationSweep:
     """Trials on one running experiment cell (see the module docstring)."""
 
     def __init__(
-        self, cell: ExperimentCell, z_error_mm: float = 0.0, random_looks: bool = False
+        self,
+        cell: ExperimentCell,
+        z_error_mm: float = 0.0,
+        random_looks: bool = False,
+        servo: ServoConfig | None = None,
     ) -> None:
         self.z_error_mm = z_error_mm
         self.random_looks = random_looks
+        self.servo = servo or ServoConfig()
         if cell.program is None or cell.cell is None:
             raise RuntimeError("enter the experiment cell first")
         self.ec = cell
@@ -291,7 +298,9 @@ class CalibrationSweep:
 
         bus = EventBus()
         bus.subscribe(listen)
-        config = ExecutorConfig(closed_loop=loop == "closed", defects=TRIAL_DEFECTS)
+        config = ExecutorConfig(
+            closed_loop=loop == "closed", defects=TRIAL_DEFECTS, servo=self.servo
+        )
         job_id = f"{kind}-{loop}-{magnitude_mm:g}-{index}"
         t0 = time.monotonic()
         result = Job(
@@ -392,7 +401,7 @@ def run_sweep(config: SweepConfig, progress: Callable[[str], None] | None = None
     report = SweepReport(config)
     t0 = time.monotonic()
     with ExperimentCell(config.time_scale, config.seed, config.camera, config.brick) as ec:
-        sweep = CalibrationSweep(ec, config.z_error_mm, config.random_looks)
+        sweep = CalibrationSweep(ec, config.z_error_mm, config.random_looks, config.servo)
         if config.look != "default":
             ec.sim.world.look = LOOKS[config.look]
         for kind in config.kinds:

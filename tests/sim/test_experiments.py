@@ -213,3 +213,25 @@ def test_the_sweeps_look_reaches_the_simulated_camera(monkeypatch: pytest.Monkey
     report = run_sweep(config)
     assert len(report.trials) == 1
     assert looks == [OTHER_CELL_LOOK]
+
+
+def test_the_sweeps_servo_settings_reach_the_job(monkeypatch: pytest.MonkeyPatch) -> None:
+    from eif_exec.executor.config import ServoConfig
+    from eif_exec.executor.runner import Job
+
+    servos = []
+    original = Job.__init__
+
+    def init(self: Any, *args: Any, **kw: Any) -> None:
+        original(self, *args, **kw)
+        servos.append(self.config.servo)
+
+    monkeypatch.setattr(Job, "__init__", init)
+    servo = ServoConfig(cautious_moves=0)
+    config = SweepConfig(
+        magnitudes_mm=(0.0,), trials=1, kinds=("pick",), loops=("closed",), servo=servo
+    )
+    assert len(run_sweep(config).trials) == 1
+    assert servos == [servo]
+    run_sweep(SweepConfig(magnitudes_mm=(0.0,), trials=1, kinds=("pick",), loops=("closed",)))
+    assert servos[1] == ServoConfig()  # the executor's defaults

@@ -4,26 +4,38 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import math
 from types import SimpleNamespace
 from typing import Any
 
 import pytest
 
 from eif_exec.core.geometry import Pose
-from eif_exec.events import DefectFound, EventBus, StepFinished
+from eif_exec.events import DefectFound, EventBus, LogLine, ServoIteration, StepFinished
 from eif_exec.executor.config import DefectConfig, ExecutorConfig, ServoConfig
-from eif_exec.executor.servo import UNKNOWN_LOOK, Servo, bracketed_yaw
+from eif_exec.executor.servo import (
+    UNKNOWN_LOOK,
+    Servo,
+    ServoError,
+    UnknownLookError,
+    bracketed_yaw,
+)
 from perception.camera import CameraConfig
+from perception.pipeline import Measurement
 from perception.segment.base import Image
 from sim.world import World
 from sim.world_view import capture_view, render_view
 from tests.eif_exec.executor import fakes
-from tests.eif_exec.executor.bench import bench
+from tests.eif_exec.executor.bench import Bench, bench
 from tests.eif_exec.executor.conftest import TWO, misplaced_bricks
 
 
 def test_no_confident_reading_pauses_the_job_after_the_configured_frames() -> None:
-    strict = ExecutorConfig(servo=ServoConfig(min_confidence=0.999, confident_frames=3))
+    """Without cautious moves (``cautious_moves`` 0): every frame from the first pose."""
+    strict = ExecutorConfig(
+        servo=ServoConfig(min_confidence=0.999, confident_frames=3, cautious_moves=0)
+    )
     b = bench(error_mm=1.0, seed=2, executor=strict)
     result = b.job(pause_on_pause_policy=False).run()
     assert result.state == "paused"
@@ -35,6 +47,115 @@ def test_no_confident_reading_pauses_the_job_after_the_configured_frames() -> No
     assert b.world.events == []  # nothing picked or pressed
     ok = bench(error_mm=1.0, seed=2).job().run()
     assert ok.state == "completed"
+
+
+def test_refused_readings_move_the_tool_a_little_towards_them_and_never_press() -> None:
+    """Every reading refused: the tool moves part of the way towards each (half, at most
+    ``cautious_step_mm``) at the peek's height, looks again, and after ``cautious_moves``
+    moves and ``confident_frames`` frames from the last pose the job pauses as before,
+    nothing picked or pressed."""
+    strict = ExecutorConfig(servo=ServoConfig(min_confidence=0.999))
+    cfg = strict.servo
+    b = bench(error_mm=1.0, seed=2, executor=strict)
+    result = b.job(pause_on_pause_policy=False).run()
+    assert result.state == "paused"
+    assert result.error is not None
+    assert UNKNOWN_LOOK in result.error
+    assert "in 6 frames from 4 views" in result.error
+    assert result.cursor == 0
+    assert b.world.events == []  # nothing picked or pressed
+    assert b.camera.frames == cfg.cautious_moves + cfg.confident_frames
+    moves = [m.message for m in b.of(LogLine) if "towards it to look again" in m.message]
+    assert len(moves) == cfg.cautious_moves
+    start = b.arm.moves[1]  # over the peek's target (after the travel above it)
+    servo = b.arm.moves[1 : 2 + cfg.cautious_moves]
+    assert {round(p.z_mm, 6) for p in servo} == {round(start.z_mm, 6)}  # none lower: no press
+    steps = [math.dist((a.x_mm, a.y_mm), (c.x_mm, c.y_mm)) for a, c in itertools.pairwise(servo)]
+    assert steps[0] == pytest.approx(0.5, abs=0.05)  # half of the 1 mm reading
+    assert all(0 < s <= cfg.cautious_step_mm for s in steps)
+    assert b.arm.moves[-1].z_mm > start.z_mm  # lifted clear
+
+
+def _refusing_far(b: Bench, beyond_mm: float, confidence: float) -> None:
+    """The cell's perception reads every pair more than ``beyond_mm`` off the centre at
+    ``confidence`` (as the adapted model reads the other-cell look: 0.3-0.6 at 2.4 mm,
+    0.85 within 0.4 mm), its readings otherwise unchanged."""
+    measure = b.cell.perception.measure
+
+    def refusing(*args: Any, **kwargs: Any) -> Measurement:
+        m = measure(*args, **kwargs)
+        far = m.pair is not None and math.hypot(*m.pair.offset_mm) > beyond_mm
+        if far and m.quality is not None:
+            m.quality = dataclasses.replace(m.quality, confidence=confidence)
+        return m
+
+    b.cell.perception.measure = refusing  # type: ignore[method-assign]
+
+
+def test_a_model_that_refuses_far_readings_still_places_by_looking_again_nearer() -> None:
+    """Readings refused more than 1 mm off the centre (the servo starts 2.4 mm off): with
+    cautious moves the brick is picked and placed where the plan says, every press on a
+    confident reading; without them the job pauses before any press."""
+    cautious = bench(error_mm=2.4, seed=3)
+    _refusing_far(cautious, 1.0, 0.05)
+    assert cautious.job().run().state == "completed"
+    assert misplaced_bricks(cautious.plan, cautious.world) == []
+    assert any("towards it to look again" in m.message for m in cautious.of(LogLine))
+    iterations = [e for e in cautious.of(ServoIteration) if e.step_id.endswith("/peek")]
+    assert iterations[0].x_mm ** 2 + iterations[0].y_mm ** 2 <= 1.0  # moved on a confident one
+    without = ExecutorConfig(servo=ServoConfig(cautious_moves=0))
+    b = bench(error_mm=2.4, seed=3, executor=without)
+    _refusing_far(b, 1.0, 0.05)
+    result = b.job(pause_on_pause_policy=False).run()
+    assert result.state == "paused"
+    assert b.world.events == []
+
+
+class _Scripted(Servo):
+    """A servo on fakes whose every look reads the target ``offset(pose)`` mm off (the
+    tool at ``pose``) at confidence 0.3, below the cell's threshold 0.5; ``nearer``: the
+    pair only ever read too near (no target, a ``nearer_pair``)."""
+
+    def __init__(
+        self, offset: Any, config: ServoConfig | None = None, *, nearer: bool = False
+    ) -> None:
+        self.at = Pose()
+        motion = SimpleNamespace(move=lambda pose: setattr(self, "at", pose))
+        cell = SimpleNamespace(perception=SimpleNamespace(min_confidence=0.5))
+        super().__init__(cell, motion, EventBus(), config or ServoConfig(), "job")  # type: ignore[arg-type]
+        self.offset, self.nearer, self.frames = offset, nearer, 0
+
+    def look(self, step_id: str | None, **kwargs: Any) -> Any:
+        self.frames += 1
+        pair = SimpleNamespace(offset_mm=self.offset(self.at), yaw_deg=0.0)
+        q = SimpleNamespace(confidence=0.3, parts=dict)
+        m = SimpleNamespace(
+            quality=None if self.nearer else q, error="no knob pair in view: too near",
+            nearest_height_mm=15.0, nearer_pair=pair if self.nearer else None,
+        )  # fmt: skip
+        return SimpleNamespace(target=None if self.nearer else pair, measurement=m)
+
+
+def test_cautious_moves_stay_within_the_error_budget_and_never_follow_a_far_reading() -> None:
+    cfg = ServoConfig()
+    # a reading that always says 3.5 mm further along u (a wrong one: it moves with the tool)
+    away = _Scripted(lambda pose: (3.5, 0.0))
+    with pytest.raises(UnknownLookError, match="from 4 views"):
+        away.run("s/peek", Pose())
+    assert math.hypot(away.at.x_mm, away.at.y_mm) == pytest.approx(cfg.max_step_mm)
+    assert away.frames == cfg.cautious_moves + cfg.confident_frames
+    # a reading beyond max_step_mm (not the pair the program means) is never moved on
+    far = _Scripted(lambda pose: (cfg.max_step_mm + 0.5, 0.0))
+    with pytest.raises(UnknownLookError, match="in 6 frames:"):
+        far.run("s/peek", Pose())
+    assert far.at == Pose()
+    # a pair only ever read too near: the moves towards it, then the error as without them
+    near = _Scripted(lambda pose: (2.0 - pose.x_mm, 0.0), nearer=True)
+    with pytest.raises(ServoError, match="too near") as exc:
+        near.run("s/peek", Pose())
+    assert not isinstance(exc.value, UnknownLookError)
+    assert 0 < math.hypot(near.at.x_mm, near.at.y_mm) <= cfg.max_step_mm
+    assert near.frames == cfg.cautious_moves + 1  # the last pose's reading: no move left
 
 
 def test_the_camera_configs_threshold_refuses_readings_as_perceive_reports_them() -> None:
@@ -104,10 +225,10 @@ class _Overstating(Servo):
 
     TRUE_YAW = 10.0
 
-    def confident_look(self, step_id: str, *, knobs: int = 2, spacing: int = 1) -> Any:
+    def accepted_look(self, step_id: str, at: Pose | None, *args: Any, **kwargs: Any) -> Any:
         yaw = self.motion.at.yaw_deg  # type: ignore[attr-defined]
         target = SimpleNamespace(offset_mm=(0.0, 0.0), yaw_deg=2.0 * (yaw - self.TRUE_YAW))
-        return SimpleNamespace(target=target, frame=SimpleNamespace(t_ns=0))
+        return SimpleNamespace(target=target, frame=SimpleNamespace(t_ns=0)), at
 
 
 def test_a_reading_that_overstates_the_yaw_converges_instead_of_swinging() -> None:
