@@ -3,7 +3,8 @@ frames it neither trained nor calibrated on, and picks at 2.4 mm of calibration 
 each model at its own threshold. Needs torch (the train extra):
 
     nice -n 10 /tmp/vtrain/bin/python benchmarks/bench_adapt.py [--steps 150] [--trials 50]
-        [--modes jogs,labels] [--out /tmp/bench-adapt] [--thresholds 0.15,...] [--name adapt]
+        [--modes jogs,labels,nolabels] [--out /tmp/bench-adapt] [--thresholds 0.15,...]
+        [--name adapt] [--reuse] [--no-cautious]
 
 - ``jogs``: ``eif-exec adapt --from-jogs --sim`` (the robot's own labels: the jog protocol
   on the simulated camera, the pair's pose solved over the shipped model's readings; every
@@ -11,6 +12,10 @@ each model at its own threshold. Needs torch (the train extra):
   (``sim.experiments.new_look``, seeds of its own).
 - ``labels``: a rendered recording of 40 frames, 4 source frames labelled and trained on,
   every other one of the rest calibrates, the others are reported on.
+- ``nolabels``: no labels: 120 unlabelled frames of the look (a recording of seeds of its
+  own, its label files deleted before adapt reads the folder), labelled by the readings
+  that pass ``perception.pseudo_labels``' checks; every fourth kept calibrates; reported on
+  all 40 frames of the ``labels`` recording (none trained on).
 
 For each: the pair found, the median midpoint error, the readings accepted at the model's
 threshold and the false accepts (accepted, more than 8 px off). Then the paper's
@@ -32,6 +37,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -44,6 +50,9 @@ from sim.experiments.calibration import SweepConfig, run_sweep
 from sim.experiments.new_look import camera, write_recording
 
 MAGNITUDE_MM = 2.4
+UNLABELLED = 120
+UNLABELLED_SEED = 2
+"""The unlabelled recording's seed (the jog mode's report renders seed 1, labels' 0)."""
 
 
 def _adapt(args: list[str]) -> dict[str, Any]:
@@ -120,7 +129,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=150)
     p.add_argument("--trials", type=int, default=50)
-    p.add_argument("--modes", default="jogs,labels")
+    p.add_argument("--modes", default="jogs,labels,nolabels")
     p.add_argument("--out", type=Path, default=Path("/tmp/bench-adapt"))
     p.add_argument(
         "--thresholds",
@@ -159,6 +168,20 @@ def main() -> None:
             "--config", str(rec / "camera.yaml"), "--train", "4", "--out", str(model), *steps,
         ])  # fmt: skip
         rows.append(_row("4 labelled frames", report))
+        models.append(model)
+    if "nolabels" in modes:
+        rec = out / "recording"
+        write_recording(rec, 40)
+        unlabelled = out / "unlabelled"
+        write_recording(unlabelled, UNLABELLED, seed=UNLABELLED_SEED)
+        shutil.rmtree(unlabelled / "labels")  # no labels: adapt never sees them
+        model = out / "nolabels.onnx"
+        report = _adapted(model, args.reuse, [
+            "--frames", str(unlabelled / "images"), "--eval-frames", str(rec / "images"),
+            "--eval-labels", str(rec / "labels"), "--config", str(rec / "camera.yaml"),
+            "--out", str(model), *steps,
+        ])  # fmt: skip
+        rows.append(_row("no labels", report))
         models.append(model)
     fixed = [float(t) for t in args.thresholds.split(",") if t]
     picks = [_picks(None, args.trials)] + [_picks(m, args.trials) for m in models]

@@ -5,7 +5,9 @@ of the cell's own camera (YOLO polygons or pose keypoints, detected from the fil
 robot's own labels (``--from-jogs``, with ``--cell CELL.yaml`` or ``--sim``): the jog
 protocol of ``perception.jog_labels`` on the cell's arm (``eif_exec.app.adapt_jogs``) or
 the simulated camera (``sim.adapt_sim``), every frame labelled from the known jogs and one
-pose of the pair solved over all of them. Either way the confidence threshold is
+pose of the pair solved over all of them. No labels (``--frames DIR_OR_VIDEO`` alone): the
+frames whose readings fit the geometry and agree with themselves under small changes
+(``perception.pseudo_labels``), labelled by them. Each way the confidence threshold is
 calibrated on frames of the cell held out from training (``held_out_split``; the jog
 frames' every fourth), and the report is on frames neither trained nor calibrated on,
 before and after (printed; JSON and PNG beside the model: ``perception.adapt``), with the
@@ -49,7 +51,11 @@ EVAL_FRAMES = 30
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", help="folder of the cell's camera frames")
+    p.add_argument(
+        "--frames",
+        help="folder of the cell's camera frames; without --labels (no labels) a folder or a "
+        "video, its frames labelled by the readings that pass geometry and agreement checks",
+    )
     p.add_argument(
         "--labels",
         help="folder of YOLO label files named like the frames (STEM.txt): segmentation "
@@ -141,8 +147,10 @@ def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split
 
     if args.from_jogs:
         return _jog_split(args, config, out)
-    if not args.frames or not args.labels:
-        raise PerceptionError("adapt needs --frames DIR and --labels DIR (or --from-jogs)")
+    if not args.frames:
+        raise PerceptionError("adapt needs --frames (with --labels DIR, or none) or --from-jogs")
+    if not args.labels:
+        return _pseudo_split(args, config, out)
     frames = load_cell_frames(args.frames, args.labels, config)
     if args.eval_frames:
         if not args.eval_labels:
@@ -159,6 +167,39 @@ def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split
         rest = [f for f in frames if f.source not in chosen]
     calibrate, evaluate = held_out_split(rest)
     return Split(train, calibrate, evaluate, "labels")
+
+
+def _pseudo_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
+    """No labels (``--frames DIR_OR_VIDEO`` alone): the frames whose readings pass the
+    geometry and agreement checks (``perception.pseudo_labels``), labelled by them; every
+    fourth kept calibrates, the rest train; the report is on ``--eval-frames`` (labelled)
+    or else on every fourth kept but one, against the readings themselves."""
+    from perception.adapt import load_cell_frames
+    from perception.pipeline import Perception
+    from perception.pseudo_labels import pseudo_labels, read_unlabelled
+
+    images = read_unlabelled(args.frames, config)
+    kept, reasons = pseudo_labels(list(images), Perception(config))
+    dropped = ", ".join(f"{n} {why}" for why, n in reasons.most_common() if why != "kept")
+    out.write(
+        f"no labels: {len(kept)} of {len(images)} frames kept (their readings fit the "
+        f"geometry and agree under every change); dropped: {dropped or 'none'}\n"
+    )
+    if len(kept) < 2:
+        raise PerceptionError(
+            f"{args.frames}: {len(kept)} frame(s) whose readings pass the checks: too few to "
+            "adapt from; label a few frames (--labels) or record the knobs nearer the middle"
+        )
+    calibrate = kept[3::4]
+    if args.eval_frames:
+        if not args.eval_labels:
+            raise PerceptionError("--eval-frames needs --eval-labels")
+        train = [f for i, f in enumerate(kept) if i % 4 != 3]
+        evaluate = load_cell_frames(args.eval_frames, args.eval_labels, config)
+        return Split(train, calibrate, evaluate, "no labels", [im for _, im in images])
+    train = [f for i, f in enumerate(kept) if i % 4 in (0, 2)]
+    evaluate = kept[1::4]
+    return Split(train, calibrate, evaluate, "no labels", [im for _, im in images])
 
 
 def _jog_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
@@ -254,8 +295,8 @@ def _opening(frames: list[Image], model: Path, out: TextIO) -> Path | None:
 
 def _all_frames(args: argparse.Namespace, config: CameraConfig, split: Split) -> list[Image]:
     """Every frame of ``--frames`` (labelled or not) at the config's size; with
-    ``--from-jogs`` the protocol's."""
-    if args.from_jogs:
+    ``--from-jogs`` the protocol's, with no labels those read."""
+    if args.from_jogs or split.images:
         return split.images
     from perception.frames import conform
     from perception.labels import IMAGE_SUFFIXES

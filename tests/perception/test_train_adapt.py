@@ -85,6 +85,39 @@ def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Pat
     assert "tool opening measured from 4 frames" in text
 
 
+def test_a_tiny_adapt_without_labels_trains_on_the_readings_that_pass_its_checks(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No labels: the frames of a folder without label files, labelled by the shipped
+    model's readings that pass the geometry and agreement checks; reported on a labelled
+    recording of other seeds (``--eval-frames``)."""
+    import perception.pseudo_labels as pseudo_labels
+
+    monkeypatch.setattr(pseudo_labels, "AGREEMENT_CHANGES", pseudo_labels.AGREEMENT_CHANGES[:2])
+    unlabelled, rec = tmp_path / "unlabelled", tmp_path / "rec"
+    write_recording(unlabelled, 16, seed=2)
+    for label in (unlabelled / "labels").iterdir():
+        label.unlink()
+    write_recording(rec, 3)
+    out_model = tmp_path / "cell.onnx"
+    out = io.StringIO()
+    args = [
+        "adapt", "--frames", str(unlabelled / "images"), "--eval-frames", str(rec / "images"),
+        "--eval-labels", str(rec / "labels"), "--config", str(rec / "camera.yaml"),
+        "--out", str(out_model), "--steps", "5", "--rendered", "0",
+    ]  # fmt: skip
+    assert main(args, out) == 0
+    text = out.getvalue()
+    report = json.loads(out_model.with_suffix(".report.json").read_text())
+    kept = len(report["train_frames"]) + len(report["calibration_frames"])
+    assert f"no labels: {kept} of 16 frames kept" in text
+    assert 2 <= kept < 16  # some readings of the new look fail the checks
+    assert "(pseudo labels)" in text
+    assert not set(report["calibration_frames"]) & set(report["train_frames"])
+    assert report["after"]["frames"] == report["before"]["frames"] == 3  # the labelled ones
+    assert OnnxKnobSegmenter(out_model).metadata["eif.adapt_mode"] == "no labels"
+
+
 def test_adapt_from_jogs_on_the_sim_trains_on_geometry_labels_calibrates_on_held_out_jogs(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -1,0 +1,101 @@
+"""No labels (``perception.pseudo_labels``): the shipped model's readings of another
+cell's look labelled only where they pass the geometry and agreement checks; frames read
+from a folder or a video."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from eif_exec.core.errors import PerceptionError
+from perception.pipeline import Perception
+from perception.pseudo_labels import check_reading, pair_label, pseudo_labels, read_unlabelled
+from sim.experiments.new_look import camera, write_recording
+
+Truths = dict[str, tuple[float, float] | None]
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Truths]:
+    root = tmp_path_factory.mktemp("unlabelled")
+    truths = dict(write_recording(root, 30, seed=2))
+    return root, truths
+
+
+def test_the_checks_keep_right_readings_and_drop_wrong_ones(
+    recording: tuple[Path, Truths],
+) -> None:
+    """On the other-cell look the shipped model misreads many frames (tens of px off);
+    the kept ones are within the contract's 8 px of the renderer's truth, and some that the
+    checks drop were more than 8 px off."""
+    root, truths = recording
+    config = camera()
+    perception = Perception(config)
+    frames = read_unlabelled(root / "images", config)
+    assert [n for n, _ in frames] == sorted(f"{s}.png" for s in truths)
+    kept, reasons = pseudo_labels(frames, perception)
+    assert reasons["kept"] == len(kept) >= 3
+    assert sum(reasons.values()) == len(frames)
+    for f in kept:
+        truth = truths[Path(f.name).stem]
+        assert truth is not None
+        assert f.truth is not None
+        assert math.dist(f.truth, truth) <= 8.0, f.name
+        assert f.region is not None
+        assert f.label_format == "pseudo"
+    dropped_wrong = 0
+    names = {f.name for f in kept}
+    for name, image in frames:
+        truth = truths[Path(name).stem]
+        if name in names or truth is None:
+            continue
+        m = perception.measure(image, name, tilt=False)
+        if m.pair is not None and math.dist(m.pair.midpoint_px, truth) > 8.0:
+            dropped_wrong += 1
+    assert dropped_wrong >= 3
+
+
+def test_a_frame_without_knobs_is_not_kept() -> None:
+    config = camera()
+    grey = np.full((config.intrinsics.height, config.intrinsics.width, 3), 90, np.uint8)
+    pair, why = check_reading(Perception(config), grey, "grey")
+    assert pair is None
+    assert why == "no pair that fits the geometry"
+
+
+def test_a_kept_readings_label_is_its_pair(recording: tuple[Path, Truths]) -> None:
+    """The pose-form discs sit on the pair's knobs: their centres' midpoint is the pair's."""
+    root, _ = recording
+    config = camera()
+    perception = Perception(config)
+    for name, image in read_unlabelled(root / "images", config):
+        m = perception.measure(image, name, tilt=False)
+        if m.pair is None:
+            continue
+        h, w = image.shape[:2]
+        masks, region = pair_label(m.pair, w, h)
+        centres = [np.argwhere(mask).mean(axis=0)[::-1] for mask in masks]
+        mid = (centres[0] + centres[1]) / 2
+        assert math.dist(tuple(mid), m.pair.midpoint_px) < 1.0
+        assert all(bool(region[mask].all()) for mask in masks)
+        return
+    pytest.fail("no pair read in the recording")
+
+
+def test_frames_come_from_a_video_spread_over_it(tmp_path: Path) -> None:
+    config = camera()
+    w, h = config.intrinsics.width, config.intrinsics.height
+    path = tmp_path / "knobs.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 10, (w // 2, h // 2))
+    for i in range(5):
+        writer.write(np.full((h // 2, w // 2, 3), 40 * i, np.uint8))
+    writer.release()
+    frames = read_unlabelled(path, config.model_copy(update={"frames": "stretch"}))
+    assert [n for n, _ in frames] == [f"knobs-{i:05d}" for i in range(5)]
+    assert all(im.shape == (h, w, 3) for _, im in frames)
+    with pytest.raises(PerceptionError, match="not a folder of frames or a video"):
+        read_unlabelled(tmp_path / "none.txt", config)
