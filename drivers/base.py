@@ -86,10 +86,24 @@ class Check:
     action: str | None = None
 
 
+@dataclass(frozen=True)
+class PathPoint:
+    """A waypoint of ``Arm.move_path``: the TCP straight to ``pose`` at ``speed_mm_s`` and
+    ``accel_mm_s2``, then on to the next without stopping, through a corner rounded within
+    ``blend_mm`` of ``pose`` (0: at rest there)."""
+
+    pose: Pose
+    speed_mm_s: float
+    accel_mm_s2: float
+    blend_mm: float = 0.0
+
+
 class Arm(Device):
     """A robot arm that moves its TCP linearly and reports where it is."""
 
     name = "arm"
+    blends = False
+    """Whether ``move_path`` blends its corners (else it stops at each waypoint)."""
 
     @abc.abstractmethod
     def move_linear(
@@ -105,6 +119,21 @@ class Arm(Device):
         when the arm reports the move complete; otherwise return once the controller took
         it, and follow with ``wait_motion`` (or ``stop``). ``ProtectiveStopError`` if the
         controller stops the arm, ``DeviceTimeoutError`` if the move outlasts the timeout."""
+
+    def move_path(
+        self, points: list[PathPoint], *, wait: bool = True, timeout_s: float | None = None
+    ) -> None:
+        """Move the TCP along straight lines through ``points``, each corner blended by its
+        ``blend_mm`` (the last point's is 0: the path ends at rest there), as one watched
+        motion: errors as ``move_linear``, and a fault anywhere on the path stops the arm.
+        This default, for an arm that cannot blend (``blends`` False), moves to each point
+        in turn with ``move_linear``, stopping at each."""
+        for i, p in enumerate(points):
+            last = i == len(points) - 1
+            self.move_linear(
+                p.pose, speed_mm_s=p.speed_mm_s, accel_mm_s2=p.accel_mm_s2,
+                wait=wait or not last, timeout_s=timeout_s,
+            )  # fmt: skip
 
     @abc.abstractmethod
     def wait_motion(self, timeout_s: float | None = None) -> None:
@@ -174,6 +203,22 @@ class Arm(Device):
         once its caller has neither called this nor waited on a motion for its liveness
         window: a hung step loop stops the arm, even in a process that lives on. The
         default does nothing."""
+
+    def stand(
+        self, *, away_mm: float, after_s: float, speed_mm_s: float, accel_mm_s2: float
+    ) -> None:
+        """Hold still where the TCP is (at rest), watched on the controller: should this
+        process stop feeding its watchdog (it died, hung, or its link went quiet), the
+        controller itself moves the TCP ``away_mm`` along base z (negative: down) once
+        ``after_s`` controller seconds beyond its watchdog period have passed; ``stop``,
+        ``abort`` or the next motion ends the watch. A support arm's pusher holds so
+        (``eif_exec.executor.support``). The default does nothing (an arm whose controller
+        watches no watchdog)."""
+
+    def state_age_s(self) -> float | None:
+        """Wall seconds since the controller last reported its state (a frozen controller,
+        a silent link: it grows); None where the arm does not know (the default)."""
+        return None
 
     @abc.abstractmethod
     def wait_press(self, timeout_s: float | None = None) -> PressStop:

@@ -42,15 +42,16 @@ during the 5 s after the stop), ``power_on()``, ``release_brakes()``, ``ensure_r
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import select
 import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from drivers.base import Arm, Check, PressReason, PressStop
+from drivers.base import Arm, Check, PathPoint, PressReason, PressStop
 from drivers.deadline import Deadline
 from drivers.errors import (
     DeviceError,
@@ -67,7 +68,9 @@ from drivers.ur.config import UrArmConfig
 from drivers.ur.script import (
     Registers,
     StopReason,
+    Waypoint,
     guarded_move_program,
+    guarded_path_program,
     hold_program,
     payload_program,
     pose_from_ur,
@@ -620,6 +623,47 @@ class UrArm(Arm):
         if wait:
             self.wait_motion(timeout_s)
 
+    blends = True
+
+    def move_path(
+        self, points: list[PathPoint], *, wait: bool = True, timeout_s: float | None = None
+    ) -> None:
+        """The TCP through ``points`` in one guarded path program
+        (``drivers.ur.script.guarded_path_program``: one ``movel`` a point with its blend
+        radius, in a mover thread the program watches every control cycle, so the
+        watchdog, the epoch and ``stop``/``abort`` stop it as they stop a move). A blend is
+        cut to half of the shorter line it joins (the first line from where the TCP is
+        now), so no two overlap (a controller would skip the waypoint); the last point's is
+        0. The handshake, the errors and the wait are ``move_linear``'s."""
+        if not points:
+            return
+        self.heartbeat()
+        self._raise_failure()
+        self._check_ready(self._past_safeguard(timeout_s))
+        here = self.tcp_pose()
+        corners = [here, *(p.pose for p in points)]
+        lengths = [
+            math.dist((a.x_mm, a.y_mm, a.z_mm), (b.x_mm, b.y_mm, b.z_mm))
+            for a, b in itertools.pairwise(corners)
+        ]
+        waypoints = []
+        for i, p in enumerate(points):
+            if not (p.speed_mm_s > 0 and p.accel_mm_s2 > 0 and p.blend_mm >= 0):
+                raise ValueError("speed and acceleration must be positive, a blend not negative")
+            blend = 0.0
+            if i < len(points) - 1:
+                blend = min(p.blend_mm, 0.5 * lengths[i], 0.5 * lengths[i + 1])
+            waypoints.append(Waypoint(pose_to_ur(p.pose), p.accel_mm_s2 / MM_PER_M,
+                                      p.speed_mm_s / MM_PER_M, blend / MM_PER_M))  # fmt: skip
+        stop_accel = max(p.accel_mm_s2 for p in points) / MM_PER_M
+        regs = self.registers
+        pid, seen = self._send_program(
+            lambda i: guarded_path_program(i, waypoints, stop_accel, regs), move=True
+        )
+        self._await_start(pid, seen)
+        if wait:
+            self.wait_motion(timeout_s)
+
     def press(
         self,
         bottom_z_mm: float,
@@ -791,6 +835,39 @@ class UrArm(Arm):
         except DeviceError:
             return False
         return reply.startswith(dash.REPLY_ROBOTMODE)
+
+    def stand(
+        self, *, away_mm: float, after_s: float, speed_mm_s: float, accel_mm_s2: float
+    ) -> None:
+        """``Arm.stand``: the watching hold (``hold_program``: ``stopl``, then the watch, its
+        period ``watchdog_s`` + ``after_s``; stale: a move by ``away_mm`` along base z, after
+        which the program ends; revoked: it ends without moving), waited for until it holds
+        (done = id, the TCP still). The epoch is its id, so ``stop`` and ``abort`` end it."""
+        self.heartbeat()
+        self._raise_failure()
+        self._check_ready(self.latest_state())
+        if not (after_s >= 0 and speed_mm_s > 0 and accel_mm_s2 > 0 and away_mm != 0):
+            raise ValueError("stand: after_s >= 0, speed and acceleration > 0, away_mm not 0")
+        regs = replace(self.registers, watchdog_s=self.registers.watchdog_s + after_s)
+        accel, speed, away = accel_mm_s2 / MM_PER_M, speed_mm_s / MM_PER_M, away_mm / MM_PER_M
+
+        def make(i: int) -> str:
+            return hold_program(i, accel_m_s2=accel, speed_m_s=speed, backoff_m=away, regs=regs)
+
+        pid, seen = self._send_program(make, move=False, watch=True)
+        self._await_start(pid, seen)
+
+        def holding(s: ArmState) -> bool:
+            self._check_safety(s)
+            return s.done_register == pid and s.still
+
+        self._wait(holding, self.config.timeout_s, f"hold {pid} did not start", beat=True)
+
+    def state_age_s(self) -> float | None:
+        """Wall seconds since the latest RTDE package arrived (None before the first)."""
+        self._raise_failure()
+        state = self._state
+        return None if state is None else time.monotonic() - state.received_at
 
     def check_state(self) -> None:
         """The latest RTDE package's robot mode and safety status, as a move checks them

@@ -20,13 +20,17 @@ The programs the driver sends, and the only forms the simulated controller runs
       write_output_integer_register(0, 18)
     end
 
-and the two guarded forms the driver sends (``guarded_move_program``, ``press_program``):
+and the guarded forms the driver sends (``guarded_move_program``, ``guarded_path_program``,
+``press_program``):
 a move or a press that starts only once the driver's watchdog register has changed within
 the watchdog period and its epoch register holds the program's id, and then watches both
 every control cycle while it moves: a move runs its ``movel`` in a thread that the
 program's own thread kills (then ``stopl``) once the watchdog goes stale or the epoch is
-revoked; a press descends with ``speedl`` one control cycle at a time until the force, the
-bottom, the watchdog or the epoch stops it (``GUARD_LINES``, ``MOVE_LINES``,
+revoked; a path is the same watched move with several ``movel``s in its mover thread, each
+but the last with a blend radius ``r`` (metres: the arm leaves a waypoint's line once
+within ``r`` of it and joins the next line ``r`` past it, without stopping); a press
+descends with ``speedl`` one control cycle at a time until the force, the bottom, the
+watchdog or the epoch stops it (``GUARD_LINES``, ``MOVE_LINES``, ``PATH_LINES``,
 ``PRESS_LINES``; ``docs/protocols/ur.md``, "Guarded programs").
 """
 
@@ -271,6 +275,21 @@ thread_move`` then ``stopl``/``stopj``): a ``movel`` cannot be interrupted from 
 thread, and only one thread moves the arm at a time. The thread assigns ``eif_moved``, a
 variable of the program's scope, so it is the program's global (URScript's scoping rules:
 a free variable is looked up in the globals first)."""
+PATH_MOVEL = "    movel(p[{x}, {y}, {z}, {rx}, {ry}, {rz}], a={accel}, v={speed}, r={blend})"
+PATH_LINES = (
+    "  thread eif_mover():",
+    "{path}",
+    *MOVE_LINES[2:],
+)
+"""The guarded path: ``MOVE_LINES`` with the mover thread running one ``PATH_MOVEL`` per
+waypoint (``{path}``), each but the last blended into the next (``r`` > 0, metres; the
+last ``r=0``: the path ends at rest on its last waypoint), the stop after a kill at
+``{accel}``. This is what ``external_control.urscript``'s trajectory thread does with a
+trajectory's Cartesian points (``movel(p[...], t=..., r=blend_radius)``, the last point's
+radius 0) in a thread its main thread kills. A blend must not overlap its neighbours (``r``
+at most half of each line it joins: a controller skips a waypoint whose blend overlaps
+another's), which ``guarded_path_program`` cannot check (the first line starts wherever the
+TCP is): the caller keeps to it."""
 _BACKOFF = (
     "movel(pose_add(get_actual_tcp_pose(), p[0, 0, {backoff}, 0, 0, 0]), a={accel}, v={speed})"
 )
@@ -341,7 +360,10 @@ HOLD_LINES = (
 """The stop the driver sends in place of a press (its client stopped it first: the tool's
 load cell read the force before the controller's sensor did): ``stopl``, done = id, then
 the press's watching hold, so a tool left engaged is still lifted off (``backoff``) once
-the watchdog goes stale; a revoked epoch ends it without moving."""
+the watchdog goes stale; a revoked epoch ends it without moving. The same program, with a
+negative ``backoff`` (down) and a longer period, is how a support arm's pusher holds still
+under a brick (``UrArm.stand``): should its client stop feeding the watchdog, its
+controller lowers the pusher off the brick on its own."""
 
 
 def _program(name: str, lines: tuple[str, ...], values: dict[str, str]) -> str:
@@ -371,6 +393,43 @@ def guarded_move_program(
     values = {**_guard_values(move_id, regs), **coords}
     values.update(accel=_num(accel_m_s2), speed=_num(speed_m_s))
     return _program(f"eif_move_{move_id}", MOVE_LINES, values)
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """One ``movel`` of a path: to ``target`` at ``accel_m_s2``/``speed_m_s``, blended into
+    the next by ``blend_m`` (metres; 0: stop there)."""
+
+    target: UrPose
+    accel_m_s2: float
+    speed_m_s: float
+    blend_m: float = 0.0
+
+
+def guarded_path_program(
+    move_id: int, waypoints: list[Waypoint], stop_accel_m_s2: float, regs: Registers
+) -> str:
+    """The guarded path (``PATH_LINES``): the guard, then the waypoints' ``movel``s in one
+    mover thread watched every control cycle (a stale watchdog or a revoked epoch: killed,
+    ``stopl`` at ``stop_accel_m_s2``), done = id once the last is reached. The last
+    waypoint's blend must be 0 (the path ends at rest)."""
+    if not waypoints:
+        raise ValueError("a path needs a waypoint")
+    if waypoints[-1].blend_m != 0.0:
+        raise ValueError("the last waypoint of a path must not blend (r=0)")
+    lines = []
+    for w in waypoints:
+        if not (w.accel_m_s2 > 0 and w.speed_m_s > 0 and w.blend_m >= 0):
+            raise ValueError("a waypoint needs a > 0, v > 0 and r >= 0")
+        coords = dict(zip(("x", "y", "z", "rx", "ry", "rz"), (_num(c) for c in w.target),
+                          strict=True))  # fmt: skip
+        lines.append(PATH_MOVEL.format(**coords, accel=_num(w.accel_m_s2),
+                                       speed=_num(w.speed_m_s), blend=_num(w.blend_m)))  # fmt: skip
+    if not stop_accel_m_s2 > 0:
+        raise ValueError("the stop's deceleration must be positive")
+    values = {**_guard_values(move_id, regs), "accel": _num(stop_accel_m_s2)}
+    values["path"] = "\n".join(lines)
+    return _program(f"eif_move_{move_id}", PATH_LINES, values)
 
 
 def press_program(
@@ -403,9 +462,11 @@ def press_program(
 def hold_program(
     hold_id: int, *, accel_m_s2: float, speed_m_s: float, backoff_m: float, regs: Registers
 ) -> str:
-    """The stop that keeps watching (``HOLD_LINES``), for a press the client stops."""
-    if not (speed_m_s > 0 and accel_m_s2 > 0 and backoff_m > 0):
-        raise ValueError("speed, acceleration and backoff must be positive")
+    """The stop that keeps watching (``HOLD_LINES``), for a press the client stops (and, with
+    ``backoff_m`` negative, a pusher's hold from below: ``UrArm.stand``). ``backoff_m``: the
+    move along base z once the watchdog goes stale (up: +, down: -)."""
+    if not (speed_m_s > 0 and accel_m_s2 > 0 and backoff_m != 0 and math.isfinite(backoff_m)):
+        raise ValueError("speed and acceleration must be positive, the backoff not zero")
     values = _guard_values(hold_id, regs)
     values.update(accel=_num(accel_m_s2), speed=_num(speed_m_s), backoff=_num(backoff_m))
     return _program(f"eif_hold_{hold_id}", HOLD_LINES, values)
@@ -443,6 +504,7 @@ class MoveL:
     target: UrPose
     accel_m_s2: float
     speed_m_s: float
+    blend_m: float = 0.0  # r: only a path's moves blend (``WatchedPath``)
 
 
 @dataclass(frozen=True)
@@ -505,9 +567,22 @@ class WatchedMove:
 
 
 @dataclass(frozen=True)
+class WatchedPath:
+    """The guarded path after its guard (``PATH_LINES``): ``moves`` in the mover thread,
+    each blended into the next by its ``blend_m`` (the last's 0), watched as a
+    ``WatchedMove`` is (stale or revoked: killed, ``stopl`` at ``stop_accel_m_s2``)."""
+
+    guard: Guard
+    moves: tuple[MoveL, ...]
+    stop_accel_m_s2: float
+    done: int
+
+
+@dataclass(frozen=True)
 class Hold:
     """The watching hold of ``HOLD_LINES`` (after its ``stopl`` and done = id): stale for
-    ``watchdog_s``: result = 3 and lift by ``backoff_m``; epoch != ``program_id``: end."""
+    ``watchdog_s``: result = 3 and a move by ``backoff_m`` along base z (a lift; negative:
+    down, a pusher's); epoch != ``program_id``: end."""
 
     watchdog: int
     epoch: int
@@ -519,7 +594,9 @@ class Hold:
     speed_m_s: float
 
 
-Statement = MoveL | WriteIntRegister | StopL | Guard | Press | WatchedMove | Hold | SetPayload
+Statement = (
+    MoveL | WriteIntRegister | StopL | Guard | Press | WatchedMove | WatchedPath | Hold | SetPayload
+)
 
 
 @dataclass(frozen=True)
@@ -596,6 +673,9 @@ def _line_pattern(template: str) -> tuple[re.Pattern[str], list[str]]:
 _MOVE_PATTERNS = [_line_pattern(t) for t in MOVE_LINES]
 _PRESS_PATTERNS = [_line_pattern(t) for t in PRESS_LINES]
 _HOLD_PATTERNS = [_line_pattern(t) for t in HOLD_LINES]
+_PATH_MOVEL_PATTERN = _line_pattern(PATH_MOVEL)
+_PATH_TAIL_PATTERNS = [_line_pattern(t) for t in PATH_LINES[2:]]
+MAX_PATH_MOVES = 16
 
 
 def _match_lines(
@@ -616,8 +696,44 @@ def _match_lines(
     return values
 
 
+def _parse_path(lines: list[str]) -> tuple[Statement, ...] | None:
+    """The statements of a guarded path's body (``PATH_LINES``), or None if it is not one:
+    1 to ``MAX_PATH_MOVES`` ``movel``s with a > 0, v > 0, r >= 0 and the last r = 0."""
+    if not lines or lines[0].strip() != PATH_LINES[0].strip():
+        return None
+    moves: list[MoveL] = []
+    pattern, names = _PATH_MOVEL_PATTERN
+    for line in lines[1 : 1 + MAX_PATH_MOVES + 1]:
+        m = pattern.fullmatch(line.strip())
+        if m is None:
+            break
+        v = dict(zip(names, (float(g) for g in m.groups()), strict=True))
+        if not (v["accel"] > 0 and v["speed"] > 0 and v["blend"] >= 0):
+            return None
+        target = (v["x"], v["y"], v["z"], v["rx"], v["ry"], v["rz"])
+        moves.append(MoveL(target, v["accel"], v["speed"], v["blend"]))
+    if not 1 <= len(moves) <= MAX_PATH_MOVES or moves[-1].blend_m != 0.0:
+        return None
+    tail = _match_lines(lines[1 + len(moves) :], _PATH_TAIL_PATTERNS)
+    if tail is None:
+        return None
+    ints = ("id", "done", "result", "wd", "epoch")
+    if any(not tail[k].is_integer() for k in ints):
+        return None
+    pid, done, result, wd, epoch = (int(tail[k]) for k in ints)
+    regs_ok = all(r in OUTPUT_INT_REGISTERS for r in (done, result, wd, epoch))
+    if not (regs_ok and 0 < pid <= INT32_MAX and tail["period"] > 0 and tail["accel"] > 0):
+        return None
+    guard = Guard(wd, epoch, pid, tail["period"], result)
+    head = (WriteIntRegister(done, -pid), WriteIntRegister(result, 0), guard)
+    return (*head, WatchedPath(guard, tuple(moves), tail["accel"], done))
+
+
 def _parse_guarded(lines: list[str]) -> tuple[Statement, ...] | None:
-    """The statements of a guarded move or press body, or None if it is neither."""
+    """The statements of a guarded move, path or press body, or None if it is none."""
+    path = _parse_path(lines)
+    if path is not None:
+        return path
     for patterns in (_MOVE_PATTERNS, _PRESS_PATTERNS, _HOLD_PATTERNS):
         v = _match_lines(lines, patterns)
         if v is None:
@@ -632,7 +748,7 @@ def _parse_guarded(lines: list[str]) -> tuple[Statement, ...] | None:
         if not v["speed"] > 0:
             return None
         if patterns is _HOLD_PATTERNS:
-            if not v["backoff"] > 0:
+            if v["backoff"] == 0:
                 return None
             hold = Hold(wd, epoch, pid, v["period"], result, v["backoff"], v["accel"], v["speed"])
             stop = StopL(v["accel"])

@@ -115,6 +115,13 @@ class MotionConfig(StrictModel):
         default=10.0,
         description="a hop's height above the highest brick placed (the empty tool's tip)",
     )
+    blend_mm: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+        default=12.5,
+        description="the blend radius of the corners of a move by way of the travel height "
+        "(up to it, across, down: one controller program that does not stop at the corners), "
+        "at most half of clearance_mm (a corner cut by r dips at most r under the travel "
+        "height) and of the lines it joins; 0: stop at every corner",
+    )
     twist_speed_mm_s: Positive = Field(
         default=200.0,
         description="the twist's tilt and back (a re-orientation is timed as a point 0.1 m "

@@ -3,10 +3,11 @@
 A worker whose lease on its cell is lost (or about to be: it could not renew it in time)
 must not drive the arm any more, since the lease may pass to another worker. ``lose``
 stops the arm through the controller's stop path (``Arm.abort``: the motion stopped and
-every motion sent revoked) and from then on every ``move_linear`` and ``press`` raises
-``LeaseLostDeviceError`` (a ``DeviceError`` the executor does not retry), so a step in
-progress ends rather than sending its next motion. ``regain`` lets motion through again
-(the worker holds the lease once more). Everything else is the arm's own.
+every motion sent revoked) and from then on every ``move_linear``, ``move_path`` and
+``press`` raises ``LeaseLostDeviceError`` (a ``DeviceError`` the executor does not
+retry), so a step in progress ends rather than sending its next motion. ``regain`` lets
+motion through again (the worker holds the lease once more). Everything else is the arm's
+own.
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ class FencedArm:
     def move_linear(self, *args: Any, **kwargs: Any) -> Any:
         self._check()
         return self._arm.move_linear(*args, **kwargs)
+
+    def move_path(self, *args: Any, **kwargs: Any) -> Any:
+        self._check()
+        return self._arm.move_path(*args, **kwargs)
 
     def press(self, *args: Any, **kwargs: Any) -> Any:
         self._check()

@@ -20,6 +20,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TypeVar
 
+from drivers.base import PathPoint
 from drivers.errors import DeviceFault, DeviceTimeoutError
 from eif_exec.core.errors import EifError
 from eif_exec.core.geometry import KNOB_HEIGHT_MM, Pose, tilted_about_tool_y, wrap_deg
@@ -101,6 +102,8 @@ def path_mm(a: Pose, b: Pose) -> float:
     """The controller's path length of a straight move from ``a`` to ``b`` (mm): the TCP's
     distance, or its turn timed at ``ROTATION_RADIUS_MM`` when that is longer."""
     lin = math.dist((a.x_mm, a.y_mm, a.z_mm), (b.x_mm, b.y_mm, b.z_mm))
+    if a.roll_deg == b.roll_deg and a.pitch_deg == b.pitch_deg and a.yaw_deg == b.yaw_deg:
+        return lin  # no turn (most moves: the estimate of a tall plan calls this 300,000 times)
     turn = max(
         abs(wrap_deg(b.roll_deg - a.roll_deg)),
         abs(wrap_deg(b.pitch_deg - a.pitch_deg)),
@@ -238,10 +241,57 @@ class Motion:
 
     def travel_to(self, pose: Pose, floor_mm: float | None = None) -> None:
         """Go to ``pose`` by way of the travel height unless it is right above us or a hop
-        away (``travel_legs``)."""
-        for leg in travel_legs(self.config, self.travel_z_mm, self.cell.arm.tcp_pose(), pose,
-                               floor_mm):  # fmt: skip
+        away (``travel_legs``). By way of the travel height, on an arm that blends, the
+        legs are one path (``path``) that stops only at ``pose``."""
+        legs = travel_legs(self.config, self.travel_z_mm, self.cell.arm.tcp_pose(), pose,
+                           floor_mm)  # fmt: skip
+        if len(legs) > 1 and any(leg.phase == "travel" for leg in legs) and self.blend_mm() > 0:
+            self.path(legs)
+            return
+        for leg in legs:
             self.move(leg.pose, leg.phase)
+
+    def blend_mm(self) -> float:
+        """The blend radius of a travel path's corners: ``blend_mm``, at most half the
+        clearance above the structure (a corner rounded by r runs at most r under the
+        travel height), 0 on an arm that does not blend."""
+        if not self.cell.arm.blends:
+            return 0.0
+        return min(self.config.blend_mm, 0.5 * self.config.clearance_mm)
+
+    def path(self, legs: list[Leg]) -> None:
+        """The legs as one watched path (``Arm.move_path``), each corner blended by
+        ``blend_mm`` (the driver cuts it to half the shorter line), at rest only at the
+        last leg's pose. Timed as a whole: the legs' phases share the path's time-optimal
+        profile (``estimate.blended_s``) in proportion to their own profiles from rest to
+        rest, the rest of its wall time is ``controller``."""
+        from eif_exec.executor.estimate import blended_s  # the estimate walks these moves
+
+        if not self._checked:
+            self.cell.check_ready()
+            self._checked = True
+        arm, clock = self.cell.arm, self.clock
+        here = arm.tcp_pose()
+        blend = self.blend_mm()
+        points, limits, alone = [], [], []
+        prev = here
+        for i, leg in enumerate(legs):
+            speed, accel = self.limits(leg.phase)
+            last = i == len(legs) - 1
+            points.append(PathPoint(leg.pose, speed, accel, 0.0 if last else blend))
+            limits.append((leg.pose, speed, accel))
+            alone.append(profile_s(path_mm(prev, leg.pose), speed, accel))
+            prev = leg.pose
+        ideal = blended_s(here, limits)
+        self.moves += 1
+        t0 = time.perf_counter()
+        with clock.phase("controller"):
+            arm.move_path(points)
+        wall = time.perf_counter() - t0
+        total = sum(alone)
+        for leg, own in zip(legs, alone, strict=True):
+            if total > 0.0:
+                clock.shift("controller", leg.phase, min(wall, ideal) * own / total)
 
     def clear(self) -> None:
         """Lift straight up to the travel height (a safe point: clear of the structure)."""

@@ -51,6 +51,7 @@ from drivers.ur.script import (
     StopL,
     StopReason,
     WatchedMove,
+    WatchedPath,
     WriteIntRegister,
     parse_program,
     pose_from_matrix,
@@ -60,7 +61,7 @@ from drivers.ur.script import (
 )
 from drivers.ur.states import RobotMode, RuntimeState, SafetyStatus
 from eif_exec.core.geometry import Pose
-from sim.ur.motion import ZERO6, Segment, Vec6
+from sim.ur.motion import ZERO6, BlendedPath, Segment, Vec6
 
 _log = logging.getLogger(__name__)
 
@@ -120,7 +121,7 @@ class MoveRecord:
 class _MoveRun:
     """A watched move in progress: ``phase`` moving or stopping (``stopl`` after the kill)."""
 
-    move: WatchedMove
+    move: WatchedMove | WatchedPath
     record: MoveRecord
     wd: int
     quiet: int = 0
@@ -131,7 +132,8 @@ class _MoveRun:
 @dataclass
 class HoldRecord:
     """What the simulator saw of one watching hold (``HOLD_LINES``): why it ended
-    (``reason`` None: replaced or aborted), whether it lifted."""
+    (``reason`` None: replaced or aborted), whether it moved off (``lifted``: its backoff,
+    up for a tool, down for a pusher's ``UrArm.stand``)."""
 
     program_id: int
     started_at: float
@@ -235,7 +237,7 @@ class Controller:
         self._safeguard_paused = False  # a safeguard stop paused the running program
         self.runtime = RuntimeState.STOPPED
         self._program: _Running | None = None
-        self.segment: Segment | None = None
+        self.segment: Segment | BlendedPath | None = None
         self.speed: Vec6 = ZERO6
         self.int_registers = [0] * rtde.REGISTER_COUNT
         self.inputs: dict[str, rtde.Value] = {}
@@ -507,7 +509,7 @@ class Controller:
             if old is not None and isinstance(old.active, _PressRun):
                 old.active.record.ended_at = self.sim_time()  # replaced (the twist, a lift)
                 self.speed = ZERO6  # its speedl ends with it (a slow press: at once)
-            if old is not None and isinstance(old.active, _MoveRun):
+            if old is not None and isinstance(old.active, (_MoveRun, _HoldRun)):
                 old.active.record.ended_at = self.sim_time()  # replaced: its watch ends
             self._program = _Running(program)
             self.runtime = RuntimeState.PLAYING
@@ -585,7 +587,7 @@ class Controller:
     def _abort_program_locked(self) -> None:
         run = self._program
         active = run.active if run is not None else None
-        if isinstance(active, (_PressRun, _MoveRun)) and active.record.ended_at is None:
+        if isinstance(active, (_PressRun, _MoveRun, _HoldRun)) and active.record.ended_at is None:
             active.record.ended_at = self.sim_time()
         self._program = None
         self.segment = None
@@ -663,6 +665,24 @@ class Controller:
                 if new is not None:
                     new.owner = run
                 self.segment, self.speed = new, ZERO6
+                moved = MoveRecord(st.guard.program_id, now)
+                self.moves.append(moved)
+                run.active = _MoveRun(st, moved, self._input_int(st.guard.watchdog))
+                self._cycle_t = now
+            elif isinstance(st, WatchedPath):
+                p0, r0 = self._current_ur()
+                points = [
+                    (np.array(mv.target[:3]), rotvec_to_matrix(mv.target[3:]), mv.speed_m_s,
+                     mv.accel_m_s2, mv.blend_m)
+                    for mv in st.moves
+                ]  # fmt: skip
+                path = BlendedPath.through(p0, r0, points, self._mtime(now))
+                if path is not None:
+                    path.owner = run
+                    cut = [r for r, mv in zip(path.radii, st.moves, strict=False) if r < mv.blend_m]
+                    if cut:
+                        self.add_log(f"blend radius cut to half a line: {len(cut)} waypoint(s)")
+                self.segment, self.speed = path, ZERO6
                 moved = MoveRecord(st.guard.program_id, now)
                 self.moves.append(moved)
                 run.active = _MoveRun(st, moved, self._input_int(st.guard.watchdog))
@@ -762,8 +782,10 @@ class Controller:
         record.reason, record.stopped_at = StopReason(mr.why), t
         record.stopped_cycle = record.cycles
         record.stopped_at_m = _xyz(seg.sample(m)[0])
-        record.speed_m_s = seg.profile.sample(m - seg.t0)[1]
-        self.segment = seg.stopping(m, mr.move.move.accel_m_s2, run)
+        record.speed_m_s = seg.speed_at(m)
+        mv = mr.move
+        decel = mv.stop_accel_m_s2 if isinstance(mv, WatchedPath) else mv.move.accel_m_s2
+        self.segment = seg.stopping(m, decel, run)
 
     def _hold_cycle(self, run: _Running, h: _HoldRun) -> None:
         """One cycle of ``HOLD_LINES``' loop: stale for the period: result = 3 and the lift

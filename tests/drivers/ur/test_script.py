@@ -236,3 +236,59 @@ def test_only_the_exact_press_form_runs(old: str, new: str) -> None:
     assert old in text
     with pytest.raises(ScriptError, match="unsupported statement"):
         parse_program(text.replace(old, new, 1))
+
+
+def _path_program(blends: tuple[float, ...]) -> str:
+    from drivers.ur.script import Waypoint, guarded_path_program
+
+    regs = Registers(done=0, result=1, watchdog=0, epoch=1, watchdog_s=0.1)
+    points = [
+        Waypoint((0.1 * (i + 1), 0.2, 0.3, math.pi, 0.0, 0.0), 2.5, 0.25 + i, r)
+        for i, r in enumerate(blends)
+    ]
+    return guarded_path_program(9, points, 2.5, regs)
+
+
+def test_a_guarded_path_parses_to_its_moves_and_blends() -> None:
+    from drivers.ur.script import WatchedPath
+
+    program = parse_program(_path_program((0.0125, 0.0125, 0.0)))
+    path = program.statements[-1]
+    assert isinstance(path, WatchedPath)
+    assert [m.blend_m for m in path.moves] == [0.0125, 0.0125, 0.0]
+    assert [m.speed_m_s for m in path.moves] == [0.25, 1.25, 2.25]
+    assert path.stop_accel_m_s2 == 2.5
+    assert path.guard.program_id == 9
+    assert "movel(p[" in _path_program((0.0,))
+    assert ", r=0.0000000000000000)" in _path_program((0.0,))
+
+
+def test_a_path_must_end_at_rest_and_keep_its_form() -> None:
+    with pytest.raises(ValueError, match="last waypoint"):
+        _path_program((0.01, 0.01))
+    text = _path_program((0.01, 0.0))
+    ended_blending = text.replace("r=0.0000000000000000)", "r=0.0100000000000000)")
+    with pytest.raises(ScriptError):
+        parse_program(ended_blending)  # the last movel blends into nothing: refused
+    watch_gone = text.replace("      kill eif_mover_t\n", "")
+    with pytest.raises(ScriptError):
+        parse_program(watch_gone)
+    with pytest.raises(ScriptError):  # a bare movel never blends
+        parse_program("movel(p[0.1, 0.2, 0.3, 3.14, 0, 0], a=1.2, v=0.25, r=0.01)")
+
+
+def test_a_hold_that_moves_down_parses_back_and_a_still_one_is_refused() -> None:
+    """A support arm's pusher stands on the watching hold with a negative backoff (down,
+    ``UrArm.stand``); a hold that would not move off at all is not a form the driver
+    sends."""
+    from drivers.ur.script import Hold, hold_program
+
+    text = hold_program(7, accel_m_s2=0.8, speed_m_s=0.01, backoff_m=-0.005, regs=REGS)
+    assert "pose_add(get_actual_tcp_pose(), p[0, 0, -0.0050000000000000, 0, 0, 0])" in text
+    *_, hold = parse_program(text).statements
+    assert hold == Hold(24, 25, 7, 0.1, 1, -0.005, 0.8, 0.01)
+    with pytest.raises(ValueError, match="backoff"):
+        hold_program(7, accel_m_s2=0.8, speed_m_s=0.01, backoff_m=0.0, regs=REGS)
+    still = text.replace("-0.0050000000000000", "0.0000000000000000")
+    with pytest.raises(ScriptError):
+        parse_program(still)
