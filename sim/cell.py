@@ -201,9 +201,10 @@ class SimCell:
                 sp = cfg.support_arm.ports
                 support = self._loop.run(
                     self.support.start(
-                        cfg.host, sp.dashboard, sp.secondary, sp.rtde, sp.realtime, sp.primary
+                        self.support_host, sp.dashboard, sp.secondary, sp.rtde, sp.realtime,
+                        sp.primary,
                     )
-                )
+                )  # fmt: skip
             modbus = self._loop.run(self.modbus.start(cfg.host, ports.modbus))
             camera = self._loop.run(self.camera.start(cfg.host, ports.camera_http))
             if self.canopen is not None:
@@ -269,8 +270,17 @@ class SimCell:
                 arm=self._arm_config("support_"),
                 base=self.support_base,
                 park=self.support_park,
+                # silent for a watchdog period mid-hold: a fault; lowered by its controller
+                # a watchdog period after its own lapsed (both in the client's wall seconds)
+                silence_s=cfg.watchdog_wall_s,
+                retract_after_s=cfg.watchdog_wall_s * cfg.time_scale,
             ),
         )
+
+    @property
+    def support_host(self) -> str:
+        """The address the support arm's controller binds (``SimSupportArm.host``)."""
+        return self.config.support_arm.host or self.config.host
 
     def _arm_config(self, prefix: str) -> UrArmConfig:
         """The driver's config of the main arm's controller (``prefix`` ``""``) or the
@@ -278,7 +288,7 @@ class SimCell:
         cfg = self.config
         return UrArmConfig(
             type="ur",
-            host=cfg.host,
+            host=self.support_host if prefix else cfg.host,
             dashboard_port=self.ports[f"{prefix}dashboard"],
             primary_port=self.ports[f"{prefix}primary"],
             rtde_port=self.ports[f"{prefix}rtde"],

@@ -60,6 +60,12 @@ class SimSupportArm(StrictModel):
         "middle of the board's +y edge, 3 mm over the plate's top)",
     )
     ports: SimArmPorts = Field(default_factory=SimArmPorts)
+    host: str | None = Field(
+        default=None,
+        description="the address its controller binds (default: the cell's host): a second "
+        "UR has an address of its own, so on 127.0.0.2, say, it can take the standard ports "
+        "beside the main arm's (ur_rtde reaches RTDE on 30004 only)",
+    )
 
 
 class SimCanopen(StrictModel):

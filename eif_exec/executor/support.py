@@ -15,7 +15,18 @@ A fault of either arm stops both: a support-arm fault mid-press raises from the 
 watch (``DeviceFault``, device ``support_arm``), which stops the main arm's press there;
 the job then aborts every motion of both arms (``halt``), lifts the tool clear if its
 controller answers and only then lowers the pusher (``retract``), so neither arm is left
-pressing and the structure is never pressed unheld.
+pressing and the structure is never pressed unheld. A support arm that goes silent mid-hold
+(no state for ``silence_s``: its controller frozen, its link cut) is such a fault too; it
+is not aborted (its Dashboard may not answer, and the tool must be lifted first) but left to
+its controller's own watch.
+
+The controller-side line of defence: once up at the hold the pusher stands on a watching
+program (``Arm.stand``, ``drivers.ur.script.HOLD_LINES`` with a move down), so should this
+process die, hang or lose the link mid-hold, the support arm's controller lowers the pusher
+``approach_mm`` off the brick on its own, ``retract_after_s`` after its watchdog lapsed:
+the tool's own controller lifts the tool off first (the press program's backoff on the
+same lapsed watchdog), so the structure is not pressed unheld then either
+(``docs/faults.md``, "The support arm").
 
 Poses: ``base`` is the support arm's base in the main arm's robot frame (x, y, z and yaw;
 a planar mount), ``park`` in the support arm's own frame. The pusher points up (roll 180).
@@ -83,6 +94,20 @@ class SupportConfig(StrictModel):
         default=0.5,
         description="the pusher farther than this from where it holds, during the press, is a "
         "fault",
+    )
+    silence_s: Positive = Field(
+        default=0.1,
+        description="wall seconds without a state from the support arm's controller, mid-hold, "
+        "that stop the press (a frozen controller, a silent link): at most its watchdog period "
+        "(a real cell's 0.1 s)",
+    )
+    retract_after_s: Positive = Field(
+        default=1.0,
+        description="controller seconds the pusher goes on holding once its watchdog went "
+        "stale (this process dead, hung or cut off from it) before its controller lowers it "
+        "approach_mm on its own: long enough for the tool to be lifted off first (by its own "
+        "controller's watchdog, press_backoff_mm at the press speed, or by this process "
+        "within silence_s and a lift)",
     )
 
     @field_validator("base")
@@ -153,9 +178,9 @@ class SupportSequencer:
     @contextlib.contextmanager
     def holding(self, step: Step) -> Iterator[None]:
         """Hold under ``step.hold`` for what runs inside (the press, twist and lift), then
-        release; nothing for a step without a hold. On an error inside, the support arm is
-        stopped where it is (the job's ``halt``/``retract`` lower it once the tool is
-        clear): it is never lowered under a tool that may still press."""
+        release; nothing for a step without a hold. On an error inside, the support arm
+        stays where it holds, standing still (the job's ``halt``/``retract`` lower it once
+        the tool is clear): it is never lowered under a tool that may still press."""
         if step.hold is None:
             yield
             return
@@ -164,13 +189,10 @@ class SupportSequencer:
         contact = self.support.to_support(step.hold.robot)
         self._path = self._way_in(step, contact)
         self._hold(contact)
-        try:
-            yield
-        except BaseException:
-            self._holding = None
-            with contextlib.suppress(EifError):
-                self.support.arm.stop()
-            raise
+        # an error inside leaves the pusher standing where it holds, still, on its watching
+        # program (``_hold``): the job's ``halt`` stops it, or leaves a silent one to its
+        # controller's watch, and ``retract`` lowers it once the tool is clear
+        yield
         self._holding = None
         self._release(contact)
 
@@ -182,6 +204,12 @@ class SupportSequencer:
             return
         arm, cfg = self.support.arm, self.support.config
         arm.heartbeat()
+        age = arm.state_age_s()  # what follows reads its last state: is it current?
+        if age is not None and age > cfg.silence_s:
+            raise DeviceFault(
+                ROLE, f"the support arm's controller has been silent for {age:.2f} s mid-hold "
+                f"(over support_arm.silence_s, {cfg.silence_s:g} s): frozen, or its link cut",
+            )  # fmt: skip
         arm.check_state()  # a protective stop, not running, the connection lost
         here = arm.tcp_pose()
         off = math.dist(
@@ -223,6 +251,9 @@ class SupportSequencer:
                     )  # fmt: skip
                 time.sleep(0.002)
             arm.wait_motion()
+            # it holds on the controller's watch: lowered by it should this process go
+            arm.stand(away_mm=-cfg.approach_mm, after_s=cfg.retract_after_s,
+                      speed_mm_s=cfg.hold_speed_mm_s, accel_mm_s2=cfg.accel_mm_s2)  # fmt: skip
         except BaseException:
             with contextlib.suppress(EifError):
                 arm.stop()
@@ -270,17 +301,39 @@ class SupportSequencer:
         return [over_park, *ways, approach]
 
     def halt(self) -> None:
-        """After a failure of either arm: stop the support arm and revoke its motions.
-        Never raises."""
-        self._holding = None
-        if self.support is not None and not self.support.arm.abort():
+        """After a failure of either arm: stop the support arm and revoke its motions; but a
+        support arm silent while it holds (no state for ``silence_s``) is left standing on
+        its watching program, which its controller ends by lowering the pusher once this
+        process stops feeding it (its Dashboard's stop could block the tool's lift, and a
+        revoke would end that watch). Never raises."""
+        holding, self._holding = self._holding, None
+        if self.support is None:
+            return
+        if holding is not None and self._silent():
+            log.warning("the support arm's controller is silent mid-hold: left to its own "
+                        "watch, which lowers the pusher once its watchdog lapses")  # fmt: skip
+            return
+        if not self.support.arm.abort():
             log.warning("the support arm's controller did not confirm the stop after a failure")
+
+    def _silent(self) -> bool:
+        """Connected, but no state from the support arm's controller for ``silence_s``."""
+        assert self.support is not None
+        arm = self.support.arm
+        try:
+            age = arm.state_age_s()
+        except DeviceError:
+            return False  # the connection lost: abort has nothing to wait for
+        return age is not None and age > self.support.config.silence_s
 
     def retract(self) -> None:
         """Once the tool is clear (or cannot move): lower the pusher to its approach and
-        park, if its controller answers. Never raises."""
+        park, if its controller answers; one silent for ``silence_s`` is left to its own
+        watch (``halt``), whatever its Dashboard says. Never raises."""
         support = self.support
-        if support is None or not support.arm.is_connected or not support.arm.responsive():
+        if support is None or not support.arm.is_connected or self._silent():
+            return
+        if not support.arm.responsive():
             return
         cfg = support.config
         try:

@@ -25,7 +25,7 @@ import pytest
 from drivers.ur.script import pose_to_ur, rotvec_to_matrix
 from eif_exec.core.geometry import Pose
 from sim.cell import SimCell
-from sim.config import SimConfig, SimPorts
+from sim.config import SimArmPorts, SimConfig, SimPorts, SimSupportArm
 from sim.ur import kinematics
 
 pytest.importorskip("rtde_receive", reason="ur_rtde is not installed (pip install -e .[dev])")
@@ -266,3 +266,81 @@ print(json.dumps({"second": second, "third": ok}))
     assert got["second"] is not None
     assert "input registers are already in use" in got["second"]
     assert got["third"] is True
+
+
+SUPPORT_HOST = "127.0.0.2"
+"""The support arm's controller: a second UR at an address of its own, on the same standard
+ports (ur_rtde reaches RTDE on 30004 only)."""
+
+
+def _ports_free_at(host: str) -> bool:
+    for port in PORTS.values():
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind((host, port))
+            except OSError:
+                return False
+    return True
+
+
+@pytest.fixture
+def two_arms() -> Iterator[SimCell]:
+    if not (_ports_free() and _ports_free_at(SUPPORT_HOST)):
+        pytest.skip(f"the UR standard ports are taken on 127.0.0.1 or {SUPPORT_HOST}")
+    support = SimSupportArm(enabled=True, host=SUPPORT_HOST, ports=SimArmPorts(**PORTS))
+    config = SimConfig(ports=SimPorts(**PORTS), time_scale=1.0, support_arm=support)
+    with SimCell(config) as sim:
+        yield sim
+
+
+def test_both_controllers_answer_ur_rtde_at_once(two_arms: SimCell) -> None:
+    """The main arm's controller and the support arm's, served at once on the standard
+    ports of two addresses: ur_rtde's receive, IO and dashboard clients of each, connected
+    together, read each its own arm (the tool's TCP, the pusher's) and act on it alone."""
+    sim = two_arms
+    assert sim.support is not None
+    assert sim.pusher is not None
+    sim.world.set_tcp(REACHABLE)
+    assert sim.ports["support_rtde"] == PORTS["rtde"]
+    got = run_client(
+        f"""
+import json, time, dashboard_client, rtde_io, rtde_receive
+hosts = {{"main": "127.0.0.1", "support": "{SUPPORT_HOST}"}}
+recv = {{k: rtde_receive.RTDEReceiveInterface(h) for k, h in hosts.items()}}
+dash = {{k: dashboard_client.DashboardClient(h) for k, h in hosts.items()}}
+for d in dash.values():
+    d.connect()
+io = {{k: rtde_io.RTDEIOInterface(h) for k, h in hosts.items()}}
+out = {{"pose": {{k: r.getActualTCPPose() for k, r in recv.items()}},
+        "mode0": {{k: d.robotmode() for k, d in dash.items()}}}}
+dash["support"].powerOn()
+dash["support"].brakeRelease()
+for _ in range(100):
+    if dash["support"].robotmode() == "Robotmode: RUNNING":
+        break
+    time.sleep(0.05)
+out["mode"] = {{k: d.robotmode() for k, d in dash.items()}}
+out["rtde_mode"] = {{k: r.getRobotMode() for k, r in recv.items()}}
+out["io"] = io["support"].setStandardDigitalOut(5, True)
+for _ in range(100):
+    if recv["support"].getDigitalOutState(5):
+        break
+    time.sleep(0.02)
+out["bits"] = {{k: r.getActualDigitalOutputBits() for k, r in recv.items()}}
+for d in dash.values():
+    d.disconnect()
+print(json.dumps(out))
+"""
+    )
+    assert np.allclose(got["pose"]["main"], pose_to_ur(REACHABLE), atol=1e-9)
+    assert np.allclose(got["pose"]["support"], pose_to_ur(sim.pusher.tcp()), atol=1e-9)
+    assert not np.allclose(got["pose"]["main"], got["pose"]["support"], atol=1e-3)
+    assert got["mode0"] == {"main": "Robotmode: POWER_OFF", "support": "Robotmode: POWER_OFF"}
+    # powered on and released through the support arm's Dashboard: that arm alone
+    assert got["mode"] == {"main": "Robotmode: POWER_OFF", "support": "Robotmode: RUNNING"}
+    assert got["rtde_mode"] == {"main": 3, "support": 7}  # POWER_OFF, RUNNING
+    assert got["io"] is True
+    assert got["bits"] == {"main": 0, "support": 1 << 5}
+    assert sim.support.controller.digital_outputs == 1 << 5
+    assert sim.ur.controller.digital_outputs == 0
