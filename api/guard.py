@@ -23,6 +23,7 @@ import asyncio
 import json
 import logging
 import resource
+import time
 from collections import Counter
 from typing import Any
 
@@ -33,6 +34,8 @@ log = logging.getLogger(__name__)
 
 LINGER_S = 1.0
 """A refused connection stays open this long for its request to be read and dropped."""
+LOG_EVERY_S = 10.0
+"""Refused connections are logged at most once this often (with their count)."""
 DESCRIPTOR_RESERVE = 64
 """Descriptors kept free of connections (the store, the cell, logs, the worker link)."""
 
@@ -56,6 +59,30 @@ def _raw_response(status: int, reason: str, detail: str, retry_after: int | None
     return ("\r\n".join(head) + "\r\n\r\n").encode() + body
 
 
+class _RefusalLog:
+    """The refused connections logged without a line each (a flood of them would cost more
+    in logging than in refusing): the first of each setting, then at most one line each
+    ``LOG_EVERY_S`` with how many were refused since the last."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, float] = {}
+        self._since: Counter[str] = Counter()
+
+    def note(self, setting: str, why: str) -> None:
+        now = time.monotonic()
+        last = self._last.get(setting)
+        if last is not None and now - last < LOG_EVERY_S:
+            self._since[setting] += 1
+            return
+        more = self._since.pop(setting, 0)
+        self._last[setting] = now
+        if more:
+            log.warning("connection refused: %s; %d more refused in the last %.0f s",
+                        why, more, now - last if last is not None else 0.0)  # fmt: skip
+        else:
+            log.warning("connection refused: %s", why)
+
+
 def guarded_protocol(
     *, header_timeout_s: float, body_timeout_s: float, per_address: int, total: int
 ) -> type[H11Protocol]:
@@ -68,38 +95,50 @@ def guarded_protocol(
     counts: Counter[str] = Counter()
     open_total = [0]
 
+    refusals = _RefusalLog()
+
     class GuardedH11Protocol(H11Protocol):
         _counted: str | None = None
         _refused = False
+        _set_up = False
         _deadline: asyncio.TimerHandle | None = None
 
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            # uvicorn's set-up (an h11 connection, the server's bookkeeping) is made only
+            # for a connection that is let in: a refused one costs its accept, the 503
+            # and its close (a flood of them is what a slowloris from one address is)
+            self._args, self._kwargs = args, kwargs
+
         def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-            super().connection_made(transport)
-            address = str(self.client[0]) if self.client else "?"
+            peer = transport.get_extra_info("peername")
+            address = str(peer[0]) if peer else "?"
             if open_total[0] >= total:
-                self._refuse(f"the service holds {total} connections (setting max_connections)")
+                self._refuse(transport, "max_connections",
+                             f"the service holds {total} connections")  # fmt: skip
                 return
             if counts[address] >= per_address:
-                self._refuse(
-                    f"{address} holds {per_address} connections (setting "
-                    "max_connections_per_address)"
-                )
+                self._refuse(transport, "max_connections_per_address",
+                             f"{address} holds {per_address} connections")  # fmt: skip
                 return
+            super().__init__(*self._args, **self._kwargs)
+            self._set_up = True
+            super().connection_made(transport)
             counts[address] += 1
             open_total[0] += 1
             self._counted = address
             self._arm(header_timeout_s, "request headers")
 
-        def _refuse(self, why: str) -> None:
+        def _refuse(self, transport: asyncio.Transport, setting: str, why: str) -> None:
             """The 503, then our end closed for writing: the request the client sends
             meanwhile is read and dropped (closing at once would reset the connection and
             lose the answer), and the connection closed after ``LINGER_S``."""
-            log.warning("connection refused: %s", why)
+            why = f"{why} (setting {setting})"
+            refusals.note(setting, why)
             self._refused = True
-            self.transport.write(_raw_response(503, "Service Unavailable", why, 5))
-            if self.transport.can_write_eof():
-                self.transport.write_eof()
-            self.loop.call_later(LINGER_S, self.transport.close)
+            transport.write(_raw_response(503, "Service Unavailable", why, 5))
+            if transport.can_write_eof():
+                transport.write_eof()
+            asyncio.get_running_loop().call_later(LINGER_S, transport.close)
 
         def _arm(self, seconds: float, what: str) -> None:
             self._disarm()
@@ -158,6 +197,8 @@ def guarded_protocol(
                 self._arm(header_timeout_s, "request headers")
 
         def connection_lost(self, exc: Exception | None) -> None:
+            if not self._set_up:
+                return  # refused before uvicorn's set-up: nothing of it to undo
             self._disarm()
             if self._counted is not None:
                 counts[self._counted] -= 1

@@ -7,10 +7,13 @@ deadlines in the waits only guard against hangs."""
 from __future__ import annotations
 
 import contextlib
+import logging
 import socket
 import time
 from collections.abc import Callable, Iterator
 from urllib.parse import urlsplit
+
+import pytest
 
 from .support import PLANS, Running
 
@@ -73,6 +76,28 @@ def test_one_address_holding_its_cap_does_not_starve_another(
     while get(server, "/healthz")[0] != 200:  # the closed ones are counted out
         assert time.monotonic() < deadline
         time.sleep(0.05)
+
+
+REFUSED = 30
+
+
+def test_a_flood_of_refused_connections_is_logged_in_a_line_or_two(
+    make_server: Callable[..., Running], caplog: pytest.LogCaptureFixture
+) -> None:
+    """Past its cap an address's connections each get their 503, but the log gets one line
+    for the first and then a count (``LOG_EVERY_S``), not a line each: a slowloris flood
+    would otherwise cost the service more in logging than in refusing."""
+    server = make_server(max_connections_per_address=5, header_timeout_s=60)
+    with (
+        caplog.at_level(logging.WARNING, logger="api.guard"),
+        sockets([half_sent(server) for _ in range(5)]),
+    ):
+        answers = [get(server, "/healthz") for _ in range(REFUSED)]
+    assert all(status == 503 for status, _ in answers)
+    assert all(b"(setting max_connections_per_address)" in data for _, data in answers)
+    lines = [r for r in caplog.records if "connection refused" in r.getMessage()]
+    assert 1 <= len(lines) < REFUSED // 10, [r.getMessage() for r in lines]
+    assert "setting max_connections_per_address" in lines[0].getMessage()
 
 
 def test_half_sent_headers_and_bodies_are_closed_after_their_deadlines(
