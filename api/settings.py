@@ -184,9 +184,10 @@ class Settings(BaseSettings):
         "includes counted), refused before it is expanded (the lab's largest task has 258)",
     )
     max_plan_cpu_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        default=5.0,
-        description="the CPU time checking and compiling one submitted plan may take: past "
-        "it a 422 naming this setting; the work also stops when the client goes",
+        default=2.0,
+        description="the CPU time checking one submitted plan may take (loading, compiling "
+        "and, for /plans/validate, its estimate and reach, together): past it a 422 naming "
+        "this setting; the work also stops when the client goes",
     )
     max_queued_jobs: Annotated[int, Field(ge=1, le=100_000)] = Field(
         default=100, description="jobs that may wait in the queue; a submit past it is a 429"
@@ -200,9 +201,10 @@ class Settings(BaseSettings):
         default=200, description="open SSE streams (GET /jobs/{id}/events) in all; 503 past it"
     )
     max_camera_streams: Annotated[int, Field(ge=1, le=100_000)] = Field(
-        default=200,
+        default=20,
         description="open MJPEG streams (GET /cell/camera.mjpg) in all; 503 past it (each "
-        "frame is made once for all of them)",
+        "frame is made once for all of them, but each viewer is sent its own copy, about "
+        "140 KB/s at 4 frames/s: a lab's screens, not an audience)",
     )
     header_timeout_s: Annotated[float, Field(ge=0.1, le=600)] = Field(
         default=10.0, description="a request's headers must arrive within this (else 408, closed)"

@@ -267,12 +267,16 @@ def reach(program: Program, config: MotionConfig, peek_height_mm: float) -> list
     ``reach_mm`` from its base (the robot frame's origin), one problem per step."""
     safe_z = safe_height_mm(program, config.clearance_mm)
     problems = []
+    reach2 = config.reach_mm**2
     for s in program.steps:
+        checkpoint()  # the API's check of a plan stops when its client goes
         t = s.target.robot
-        view = target_pose(t, peek_height_mm)
-        seated_z = t.z_mm - KNOB_HEIGHT_MM
-        points = [(t.x_mm, t.y_mm, seated_z), (view.x_mm, view.y_mm, view.z_mm),
-                  (t.x_mm, t.y_mm, safe_z)]  # fmt: skip
+        # the view is ``target_pose(t, peek_height_mm)``: straight above the target
+        x2y2 = t.x_mm**2 + t.y_mm**2
+        zs = (t.z_mm - KNOB_HEIGHT_MM, t.z_mm + peek_height_mm, safe_z)
+        if x2y2 + max(z * z for z in zs) <= reach2:
+            continue
+        points = [(t.x_mm, t.y_mm, z) for z in zs]
         far = max(math.dist((0.0, 0.0, 0.0), p) for p in points)
         if far > config.reach_mm:
             problems.append(ReachProblem(

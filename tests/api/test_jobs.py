@@ -11,6 +11,7 @@ from collections.abc import Callable
 import httpx
 from prometheus_client.parser import text_string_to_metric_families
 
+from api.schemas import ValidateOut
 from eif_exec.executor.config import MotionConfig
 from eif_exec.executor.timing_basis import TimingBasis
 from eif_exec.recorder import read_partial, read_recording
@@ -253,6 +254,7 @@ def test_validate_times_the_plan_and_checks_its_reach(server: Running) -> None:
     )
     assert r.status_code == 200, r.text
     body = r.json()
+    ValidateOut.model_validate(body)  # written without the model (api/routers/plans.py)
     estimate, reach = body["estimate"], body["reach"]
     assert reach == {"ok": True, "reach_mm": 850.0, "problems": []}
     assert 0 < estimate["bound_seconds"] <= estimate["seconds"]

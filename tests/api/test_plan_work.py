@@ -16,7 +16,8 @@ from urllib.parse import urlsplit
 
 import pytest
 
-from eif_exec.core.cancel import CancelledError
+import api.routers.plans as plans_routes
+from eif_exec.core.cancel import CancelledError, checkpoint
 
 from .support import TWO_BRICKS, YAML, Running
 
@@ -89,3 +90,41 @@ def test_a_client_gone_mid_check_stops_the_check(
     r = server.client.post("/api/v1/plans/validate", content=TWO_BRICKS, headers=YAML)
     assert r.status_code == 200, r.text  # a client that waits: its plan checked whole
     assert outcomes[-1] == "compiled"
+
+
+def _burn(cpu_s: float) -> None:
+    """``cpu_s`` of this thread's CPU time, a checkpoint every little while (as the
+    estimate and the reach check have one a step)."""
+    start = time.thread_time()
+    while time.thread_time() - start < cpu_s:
+        checkpoint()
+        sum(range(2000))
+
+
+def test_validate_spends_one_budget_on_the_compile_its_estimate_and_reach(
+    make_server: Callable[..., Running], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The estimate and the reach check each take 60 % of ``max_plan_cpu_s``: each alone is
+    within it, together they are not, and the answer is the 422 (with a budget each, or
+    the reach check outside it, the plan would have passed)."""
+    budget = 1.0
+    server = make_server(max_plan_cpu_s=budget)
+    real_estimate, real_reach = plans_routes.estimate, plans_routes.reach
+    r = server.client.post("/api/v1/plans/validate", content=TWO_BRICKS, headers=YAML)
+    assert r.status_code == 200, r.text  # (the first check imports what it needs)
+
+    def slow_estimate(*args: Any) -> Any:
+        _burn(0.6 * budget)
+        return real_estimate(*args)
+
+    def slow_reach(*args: Any) -> Any:
+        _burn(0.6 * budget)
+        return real_reach(*args)
+
+    monkeypatch.setattr(plans_routes, "estimate", slow_estimate)
+    r = server.client.post("/api/v1/plans/validate", content=TWO_BRICKS, headers=YAML)
+    assert r.status_code == 200, r.text  # the estimate alone: within the budget
+    monkeypatch.setattr(plans_routes, "reach", slow_reach)
+    r = server.client.post("/api/v1/plans/validate", content=TWO_BRICKS, headers=YAML)
+    assert r.status_code == 422, r.text
+    assert "setting max_plan_cpu_s" in r.text, r.text
