@@ -75,6 +75,7 @@ bricks:
     offset: [0, 0, 0]
     items:
       - repeat: 100
+        offset: [0, 0, 0]
         items:
           - {type: 1x1, at: [1, 1, 1]}
 """
@@ -99,6 +100,17 @@ def _kb(pid: int, key: str) -> int:
         if line.startswith(key + ":"):
             return int(line.split()[1])
     raise KeyError(key)
+
+
+def _answer(body: dict[str, Any]) -> str:
+    """An error answer as the user reads it: its first problem where and what (a 422's
+    ``errors``), else its ``detail``."""
+    errors = body.get("errors") or []
+    if errors:
+        e = errors[0]
+        more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
+        return f"{e['file']}:{e['line']}:{e['column']}: {e['message']}"[:140] + more
+    return str(body.get("detail", ""))[:140]
 
 
 def main() -> int:
@@ -143,11 +155,11 @@ def main() -> int:
                                headers={"content-type": kind})  # fmt: skip
                     took, cpu = time.monotonic() - t0, _cpu_s(proc.pid) - cpu0
                     peak = (_kb(proc.pid, "VmHWM") - rss0) / 1024
-                    detail = r.json().get("detail", "") if r.status_code != 200 else "ok"
+                    detail = "ok" if r.status_code == 200 else _answer(r.json())
                     row = {
                         "body": name, "bytes": len(body), "status": r.status_code,
                         "seconds": round(took, 2), "server CPU (s)": round(cpu, 2),
-                        "server peak over start (MB)": round(peak), "answer": str(detail)[:90],
+                        "server peak over start (MB)": round(peak), "answer": detail,
                     }  # fmt: skip
                     print(row, flush=True)
                     rows.append(row)

@@ -1,23 +1,32 @@
 """The running job's pace under hostile clients (issue 32's targets), in one run: the service
 (``eif-exec serve --sim``, a process of its own, its worker process running tower jobs
-back to back) is measured through alternating phases:
+back to back) is measured through interleaved phases, ``--rounds`` (3) of
 
-    quiet, slowloris, quiet, MJPEG viewers, quiet
+    quiet, slowloris, quiet, MJPEG viewers
 
-- **slowloris** (``--slowloris-s``, 60 s): 127.0.0.1 opens ``--attackers`` (21,000)
-  connections spread over the phase, each sending a request's headers a line at a time
-  every ``--trickle`` seconds and never ending them; a refused or closed one is closed on
-  this side too (the descriptors stay below the limit), the others are held;
-- **MJPEG viewers**: ``--viewers`` (200) ``camera.mjpg`` streams from 127.0.0.3-6 (the
-  per-address cap is 100), read and thrown away by one thread.
+and a last quiet one:
+
+- **slowloris** (``--slowloris-s``, 60 s over the rounds): 127.0.0.1 opens ``--attackers``
+  (21,000 over the rounds, 350 a second) connections, each sending a request's headers a
+  line at a time every ``--trickle`` seconds and never ending them; a refused or closed
+  one is closed on this side too (the descriptors stay below the limit), the others held;
+- **MJPEG viewers** (``--viewers-s``, 60 s over the rounds): ``--viewers`` (200)
+  ``camera.mjpg`` streams asked from 127.0.0.3-6 (the per-address cap is 100), read and
+  thrown away by one thread; past ``max_camera_streams`` (``--camera-streams``, default
+  the service's own) they are refused.
 
 Throughout, 127.0.0.2 asks ``GET /healthz`` twice a second. The pace is the steps the jobs
 finished per second (their ``StepFinished`` events' times, from the store after the run);
-each attack phase's pace is divided by the mean of the quiet phases around it (the machine
-may be shared: a ratio within one run). Prints and writes ``docs/results/hostile.json``.
-Targets only 127.0.0.x.
+each attack's pace over all its phases is divided by the pace over all the quiet phases
+(the machine is shared: short interleaved phases, so that the other work's drift falls on
+both alike). Beside each: the CPU the worker, the API process and this harness used (the
+harness, the attacker included, shares the cores: a real attacker would not), the worker's
+CPU a step, and the share of the time the worker waited for a core (``schedstat``): a job
+slowed by the cores' contention, not by the service, keeps its CPU a step and waits more.
+Prints and writes ``docs/results/hostile.json``. Targets only 127.0.0.x.
 
     .venv/bin/python benchmarks/bench_hostile.py [--attackers 21000] [--viewers 200]
+        [--camera-streams 200]
 """
 
 from __future__ import annotations
@@ -58,9 +67,11 @@ def _free_port() -> int:
         return port
 
 
-def start_service(data: Path, scale: float) -> tuple[subprocess.Popen[bytes], str]:
+def start_service(
+    data: Path, scale: float, extra: dict[str, str]
+) -> tuple[subprocess.Popen[bytes], str]:
     port = _free_port()
-    env = {**os.environ, "EIF_SIM_TIME_SCALE": str(scale), "EIF_RECORD": "false"}
+    env = {**os.environ, "EIF_SIM_TIME_SCALE": str(scale), "EIF_RECORD": "false", **extra}
     with (data / "serve.log").open("wb") as err:
         proc = subprocess.Popen(
             [sys.executable, "-m", "eif_exec", "serve", "--sim", "--port", str(port),
@@ -202,28 +213,78 @@ def viewers(port: int, count: int, seconds: float) -> dict[str, int]:
     return out
 
 
-def pace(step_times: list[float], start: float, end: float) -> float:
-    return sum(start <= t < end for t in step_times) / (end - start)
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_s(pid: int) -> float:
+    """A process's CPU time so far (user and system, ``/proc/PID/stat``); 0 once gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
+def _children(pid: int) -> list[int]:
+    """The child processes of ``pid`` (the worker is started by one of its threads)."""
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        with contextlib.suppress(OSError):
+            out += [int(x) for x in (task / "children").read_text().split()]
+    return out
+
+
+def _wait_s(pid: int) -> float:
+    """Seconds the threads of ``pid`` have spent runnable but waiting for a core
+    (``/proc/PID/task/*/schedstat``, second field)."""
+    total = 0
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            total += int((task / "schedstat").read_text().split()[1])
+    return total / 1e9
+
+
+def cpu_now(service: int) -> dict[str, float]:
+    """CPU seconds so far of the API process, its worker process(es) and this harness
+    (the attacker, the viewers and 127.0.0.2's client: they share the cores), and the
+    seconds the worker waited for a core."""
+    workers = _children(service)
+    return {
+        "api": _cpu_s(service),
+        "worker": sum(_cpu_s(c) for c in workers),
+        "harness": time.process_time(),
+        "worker_wait": sum(_wait_s(c) for c in workers),
+    }
+
+
+KINDS = ("quiet", "slowloris", "viewers")
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--attackers", type=int, default=21000)
-    p.add_argument("--slowloris-s", type=float, default=60.0)
+    p.add_argument("--attackers", type=int, default=21000, help="in all, over the rounds")
+    p.add_argument("--slowloris-s", type=float, default=60.0, help="in all, over the rounds")
     p.add_argument("--trickle", type=float, default=5.0)
     p.add_argument("--viewers", type=int, default=200)
-    p.add_argument("--viewers-s", type=float, default=60.0)
-    p.add_argument("--quiet-s", type=float, default=45.0)
+    p.add_argument("--viewers-s", type=float, default=60.0, help="in all, over the rounds")
+    p.add_argument("--quiet-s", type=float, default=15.0, help="each quiet phase")
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--camera-streams", type=int, default=None,
+                   help="the service's max_camera_streams (default: its own)")  # fmt: skip
     p.add_argument("--time-scale", type=float, default=25.0)
     p.add_argument("--jobs", type=int, default=30)
     args = p.parse_args()
     print(f"load average at the start: {os.getloadavg()}", flush=True)
+    streams = args.camera_streams
+    env = {} if streams is None else {"EIF_MAX_CAMERA_STREAMS": str(streams)}
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp)
-        proc, base = start_service(data, args.time_scale)
+        proc, base = start_service(data, args.time_scale, env)
         port = int(base.rsplit(":", 1)[1])
         phases: list[tuple[str, float, float]] = []
-        outcome: dict[str, Any] = {}
+        outcome: dict[str, list[dict[str, int]]] = {"slowloris": [], "viewers": []}
+        cpu: list[dict[str, float]] = []
+        loads: list[float] = []
         other = Other(port)
         try:
             with httpx.Client(base_url=base, timeout=60) as c:
@@ -239,20 +300,28 @@ def main() -> int:
             thread = threading.Thread(target=other.run, daemon=True)
             thread.start()
 
-            def phase(name: str, run: Any) -> None:
-                t0 = time.time()
+            def phase(kind: str, run: Any) -> None:
+                t0, cpu0 = time.time(), cpu_now(proc.pid)
                 result = run()
-                phases.append((name, t0, time.time()))
+                t1 = time.time()
+                phases.append((kind, t0, t1))
+                cpu1 = cpu_now(proc.pid)
+                cpu.append({k: cpu1[k] - cpu0[k] for k in cpu0})
+                loads.append(os.getloadavg()[0])
                 if result is not None:
-                    outcome[name] = result
-                print(f"{name}: {time.time() - t0:.0f} s {result or ''}", flush=True)
+                    outcome[kind].append(result)
+                used = {k: round(v / (t1 - t0), 3) for k, v in cpu[-1].items()}
+                print(f"{kind}: {t1 - t0:.0f} s {result or ''} cores {used} "
+                      f"load {loads[-1]:.2f}", flush=True)  # fmt: skip
 
-            phase("quiet 1", lambda: time.sleep(args.quiet_s))
-            phase("slowloris", lambda: slowloris(port, args.attackers, args.slowloris_s,
-                                                 args.trickle))  # fmt: skip
-            phase("quiet 2", lambda: time.sleep(args.quiet_s))
-            phase("viewers", lambda: viewers(port, args.viewers, args.viewers_s))
-            phase("quiet 3", lambda: time.sleep(args.quiet_s))
+            n = args.rounds
+            attack = (port, args.attackers // n, args.slowloris_s / n, args.trickle)
+            for _ in range(n):
+                phase("quiet", lambda: time.sleep(args.quiet_s))
+                phase("slowloris", lambda: slowloris(*attack))
+                phase("quiet", lambda: time.sleep(args.quiet_s))
+                phase("viewers", lambda: viewers(port, args.viewers, args.viewers_s / n))
+            phase("quiet", lambda: time.sleep(args.quiet_s))
             other.stop.set()
             thread.join(30)
         finally:
@@ -269,45 +338,57 @@ def main() -> int:
                 for e in store.events(job_id)
                 if isinstance(e, StepFinished) and e.ok
             ]
-    rates = {name: pace(step_times, t0, t1) for name, t0, t1 in phases}
-    for name, rate in rates.items():
-        print(f"{name}: {rate:.3f} steps/s", flush=True)
-    slow_ratio = rates["slowloris"] / ((rates["quiet 1"] + rates["quiet 2"]) / 2)
-    view_ratio = rates["viewers"] / ((rates["quiet 2"] + rates["quiet 3"]) / 2)
 
-    def other_max(name: str) -> float:
-        _, t0, t1 = next(ph for ph in phases if ph[0] == name)
-        return max((a[1] for a in other.answers if t0 <= a[0] < t1), default=float("nan"))
+    def of(kind: str) -> list[int]:
+        return [i for i, ph in enumerate(phases) if ph[0] == kind]
 
-    def unanswered(name: str) -> int:
-        _, t0, t1 = next(ph for ph in phases if ph[0] == name)
-        return sum(1 for a in other.answers if t0 <= a[0] < t1 and a[2] != 200)
-
-    other_ok = all(a[2] == 200 for a in other.answers)
-    sl, vw = outcome["slowloris"], outcome["viewers"]
+    summary: dict[str, dict[str, Any]] = {}
+    for kind in KINDS:
+        idx = of(kind)
+        seconds = sum(phases[i][2] - phases[i][1] for i in idx)
+        steps = sum(sum(phases[i][1] <= t < phases[i][2] for t in step_times) for i in idx)
+        used = {k: sum(cpu[i][k] for i in idx) for k in cpu[0]}
+        answers = [a for a in other.answers for i in idx if phases[i][1] <= a[0] < phases[i][2]]
+        summary[kind] = {
+            "phase": kind,
+            "phases": len(idx),
+            "seconds": round(seconds, 1),
+            "steps": steps,
+            "steps/s": round(steps / seconds, 3),
+            "worker CPU (cores)": round(used["worker"] / seconds, 3),
+            "worker CPU s a step": round(used["worker"] / max(steps, 1), 3),
+            "worker waiting for a core (share)": round(used["worker_wait"] / seconds, 3),
+            "API CPU (cores)": round(used["api"] / seconds, 3),
+            "harness CPU (cores)": round(used["harness"] / seconds, 3),
+            "127.0.0.2 slowest /healthz (s)": round(max((a[1] for a in answers), default=0), 3),
+            "127.0.0.2 unanswered": sum(1 for a in answers if a[2] != 200),
+            "load average": f"{min(loads[i] for i in idx):.1f}-{max(loads[i] for i in idx):.1f}",
+        }
+    quiet = summary["quiet"]["steps/s"]
+    for kind in KINDS:
+        print(summary[kind], flush=True)
+    sl = {k: sum(o[k] for o in outcome["slowloris"]) for k in outcome["slowloris"][0]}
+    vw = {k: sum(o[k] for o in outcome["viewers"]) for k in outcome["viewers"][0]}
     figures: dict[str, Any] = {
-        "phases": [
-            {
-                "phase": name,
-                "seconds": round(t1 - t0, 1),
-                "steps/s": round(rates[name], 3),
-                "127.0.0.2 slowest /healthz (s)": round(other_max(name), 3),
-                "127.0.0.2 unanswered": unanswered(name),
-            }
-            for name, t0, t1 in phases
-        ],
+        "phases": [summary[k] for k in KINDS],
+        "rounds": n,
         "slowloris: connections opened": sl["opened"],
         "slowloris: refused with a 503": sl["refused_503"],
         "slowloris: closed with a 408": sl["closed_408"],
         "slowloris: connect failed": sl["connect_failed"],
-        "slowloris: pace / quiet pace": round(slow_ratio, 3),
-        "slowloris: 127.0.0.2's slowest answer (s)": round(other_max("slowloris"), 3),
-        "viewers: streams served": vw["streams"],
+        "slowloris: pace / quiet pace": round(summary["slowloris"]["steps/s"] / quiet, 3),
+        "slowloris: 127.0.0.2's slowest answer (s)":
+            summary["slowloris"]["127.0.0.2 slowest /healthz (s)"],
+        "viewers: streams asked (each round)": args.viewers,
+        "viewers: streams served (each round)": vw["streams"] // n,
+        "viewers: refused (each round)": vw["refused"] // n,
         "viewers: MiB sent": round(vw["bytes"] / 2**20, 1),
-        "viewers: pace / quiet pace": round(view_ratio, 3),
-        "127.0.0.2: every answer a 200": other_ok,
+        "viewers: pace / quiet pace": round(summary["viewers"]["steps/s"] / quiet, 3),
+        "quiet: 127.0.0.2's slowest answer (s)": summary["quiet"]["127.0.0.2 slowest /healthz (s)"],
+        "127.0.0.2: every answer a 200": all(a[2] == 200 for a in other.answers),
         "time scale": args.time_scale,
-    }
+        "max_camera_streams": args.camera_streams or "default",
+    }  # fmt: skip
     write_result(
         "hostile",
         figures,
