@@ -184,10 +184,11 @@ class Settings(BaseSettings):
         "includes counted), refused before it is expanded (the lab's largest task has 258)",
     )
     max_plan_cpu_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        default=2.0,
+        default=1.5,
         description="the CPU time checking one submitted plan may take (loading, compiling "
         "and, for /plans/validate, its estimate and reach, together): past it a 422 naming "
-        "this setting; the work also stops when the client goes",
+        "this setting, so that any plan is answered within 2 s (parsing and the answer "
+        "besides) on an idle machine; the work also stops when the client goes",
     )
     max_queued_jobs: Annotated[int, Field(ge=1, le=100_000)] = Field(
         default=100, description="jobs that may wait in the queue; a submit past it is a 429"
