@@ -189,6 +189,7 @@ class Job:
         )
         self.steps.relearn(program.steps[:start])
         self.steps.support.board = (program.board_pose, program.board_studs)
+        self.steps.support.held = [s for s in program.steps if s.hold is not None]
 
     def _set_state(self, state: JobState, reason: str | None = None) -> None:
         # the frames looked at so far go out before the change (and the publisher thread

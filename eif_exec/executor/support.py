@@ -174,6 +174,9 @@ class SupportSequencer:
         self._path: list[Pose] = []
         """The way in of the hold under way (support frame), from over the park to under
         the hold: the way out is its reverse."""
+        self.held: list[Step] = []
+        """The program's steps with a hold (``Job`` sets them): a pusher a fault left under
+        one of them goes out the way that step's hold came in (``_from_where_it_is``)."""
 
     @contextlib.contextmanager
     def holding(self, step: Step) -> Iterator[None]:
@@ -186,6 +189,7 @@ class SupportSequencer:
             return
         if self.support is None:
             raise EifError(hold_problems_for(step))
+        self._from_where_it_is(step)
         contact = self.support.to_support(step.hold.robot)
         self._path = self._way_in(step, contact)
         self._hold(contact)
@@ -224,6 +228,37 @@ class SupportSequencer:
                 ROLE, f"the support arm takes {force:.1f} N, over its {cfg.hold_force_n:g} N "
                 "(support_arm.hold_force_n)",
             )  # fmt: skip
+
+    def _from_where_it_is(self, step: Step) -> None:
+        """Before a hold's way in (which starts over the park): a pusher not at its park
+        (a fault mid-hold left it under that hold, stopped or lowered by its own watch: a
+        resumed job) goes down to the approach and out the way that hold came in, the
+        latest held step up to ``step`` whose hold it is under (the structure has not grown
+        since that step's press: its way was free then). Anywhere else: a ``DeviceFault``
+        saying to park it; nothing moves."""
+        assert self.support is not None
+        cfg, support = self.support.config, self.support
+        here, park = support.arm.tcp_pose(), cfg.park
+        if _dist(here, park) < PARKED_MM:
+            return
+        tol = cfg.tolerance_mm
+        for s in reversed([h for h in self.held if h.index <= step.index]):
+            assert s.hold is not None
+            contact = support.to_support(s.hold.robot)
+            under = math.dist((here.x_mm, here.y_mm), (contact.x_mm, contact.y_mm)) <= tol
+            if under and contact.z_mm - cfg.approach_mm - tol <= here.z_mm <= contact.z_mm + tol:
+                log.warning("the support arm is under %s's hold, not parked: out its way in",
+                            s.id)  # fmt: skip
+                self._path = self._way_in(s, contact)
+                down = here.model_copy(update={"z_mm": contact.z_mm - cfg.approach_mm})
+                self._move(down, cfg.hold_speed_mm_s)
+                self._way_out()
+                return
+        raise DeviceFault(
+            ROLE, f"the support arm is not at its park (it is {_dist(here, park):.1f} mm from "
+            "it, under no hold of this program): move it to its park clear of the structure "
+            "(on its pendant), then resume",
+        )  # fmt: skip
 
     def _move(self, pose: Pose, speed: float) -> None:
         assert self.support is not None
@@ -338,8 +373,7 @@ class SupportSequencer:
         cfg = support.config
         try:
             here = support.arm.tcp_pose()
-            if math.dist((here.x_mm, here.y_mm, here.z_mm),
-                         (cfg.park.x_mm, cfg.park.y_mm, cfg.park.z_mm)) < 0.1:  # fmt: skip
+            if _dist(here, cfg.park) < PARKED_MM:
                 return
             if self._path:  # down from the hold, then the way it came in, reversed
                 self._move(here.model_copy(update={"z_mm": here.z_mm - cfg.approach_mm}),
@@ -350,6 +384,14 @@ class SupportSequencer:
         except (EifError, DeviceError):
             log.warning("could not lower the support arm after a failure", exc_info=True)
             support.arm.abort()
+
+
+PARKED_MM = 1.0
+"""The pusher this close to its park is parked (a jog on its pendant may leave it near)."""
+
+
+def _dist(a: Pose, b: Pose) -> float:
+    return math.dist((a.x_mm, a.y_mm, a.z_mm), (b.x_mm, b.y_mm, b.z_mm))
 
 
 def _to_board(board: Pose, p: RobotPose) -> tuple[float, float]:

@@ -51,8 +51,15 @@ from sim.populate import world_from_plan
 from sim.support_arm import SupportPusher
 from sim.world import World
 from tests.conftest import REPO
+from tests.eif_exec.executor.conftest import misplaced_bricks
 from tests.eif_exec.executor.test_overhang_press import OVERHANG
 
+POSTED = OVERHANG.replace(
+    "  - {id: base", "  - {id: post, type: 1x1, at: [5, 11, 1]}\n  - {id: base"
+)
+"""``OVERHANG`` (top's press held under mid's stud (4, 8), the pusher in along row 8 from
+the board's -x edge) and a post on the plate between that hold and the pusher's park (beyond
+the +y edge): a pusher left under the hold cannot go straight back to its park."""
 SCALE = 5.0
 """Simulated seconds per wall second: the slow press below lasts about a wall second."""
 SLOW = ExecutorConfig(motion=MotionConfig(press_speed_mm_s=0.5))
@@ -163,8 +170,8 @@ def wait_until(what: str, done: Callable[[], object], limit_s: float = 60.0) -> 
 
 
 @contextmanager
-def held_sim() -> Iterator[tuple[SimCell, World, SupportPusher]]:
-    rp = resolve(parse_plan(textwrap.dedent(OVERHANG), "plan.yaml"))
+def held_sim(text: str = OVERHANG) -> Iterator[tuple[SimCell, World, SupportPusher]]:
+    rp = resolve(parse_plan(textwrap.dedent(text), "plan.yaml"))
     world = world_from_plan(rp, seed=3)
     config = SimConfig(time_scale=SCALE, support_arm=SimSupportArm(enabled=True))
     with SimCell(config, world) as sim:
@@ -176,9 +183,9 @@ def held_sim() -> Iterator[tuple[SimCell, World, SupportPusher]]:
 def test_a_support_arm_gone_silent_mid_hold_stops_the_press_then_its_watch_lowers_it(
     fault: str,
 ) -> None:
-    rp = resolve(parse_plan(textwrap.dedent(OVERHANG), "plan.yaml"))
+    rp = resolve(parse_plan(textwrap.dedent(POSTED), "plan.yaml"))
     program = compile_plan(rp, support_arm=True)
-    with held_sim() as (sim, world, pusher), LoopThread("support-link") as loop:
+    with held_sim(POSTED) as (sim, world, pusher), LoopThread("support-link") as loop:
         assert sim.support is not None
         support = sim.support
         proxy = LinkProxy(sim.ports["support_rtde"])
@@ -238,8 +245,27 @@ def test_a_support_arm_gone_silent_mid_hold_stops_the_press_then_its_watch_lower
                 assert pusher.tcp() == rest
                 assert pusher.force_n() == 0.0
                 assert not [e for e in world.events if e.kind == "joint_broken"]
+            # resumed once the support arm answers again: the pusher, under the hold and
+            # not parked, goes out the way it came in before the hold starts again (not
+            # straight to its park: through the post)
+            support_config = sim.cell_config().support_arm
+            assert support_config is not None
+            park = _xyz(support_config.park)
+            assert math.dist(_xyz(pusher.tcp()), park) > 1.0
+            with build_cell(sim.cell_config()) as cell:
+                cell.tool.set_led(True)
+                again = Job("j", program, cell, bus, SLOW, start=result.cursor,
+                            offsets=result.offsets).run()  # fmt: skip
+            assert again.state == "completed", again
+            assert not [e for e in world.events if e.kind == "joint_broken"]
+            assert misplaced_bricks(rp, world) == []
+            assert math.dist(_xyz(pusher.tcp()), park) < 0.01
         finally:
             loop.run(proxy.stop())
+
+
+def _xyz(p: Pose) -> tuple[float, float, float]:
+    return (p.x_mm, p.y_mm, p.z_mm)
 
 
 def test_an_executor_killed_mid_hold_leaves_both_arms_stopped_off_the_brick(
