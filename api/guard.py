@@ -196,6 +196,14 @@ def guarded_protocol(
             if not self.transport.is_closing():
                 self._arm(header_timeout_s, "request headers")
 
+        def pause_writing(self) -> None:
+            if self._set_up:  # a refused one writes its 503 only
+                super().pause_writing()
+
+        def resume_writing(self) -> None:
+            if self._set_up:
+                super().resume_writing()
+
         def connection_lost(self, exc: Exception | None) -> None:
             if not self._set_up:
                 return  # refused before uvicorn's set-up: nothing of it to undo
