@@ -26,7 +26,7 @@ slowed by the cores' contention, not by the service, keeps its CPU a step and wa
 Prints and writes ``docs/results/hostile.json``. Targets only 127.0.0.x.
 
     .venv/bin/python benchmarks/bench_hostile.py [--attackers 21000] [--viewers 200]
-        [--camera-streams 200]
+        [--camera-streams 200 --result hostile_200]
 """
 
 from __future__ import annotations
@@ -271,6 +271,8 @@ def main() -> int:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--camera-streams", type=int, default=None,
                    help="the service's max_camera_streams (default: its own)")  # fmt: skip
+    p.add_argument("--result", default="hostile",
+                   help="the result file's name (docs/results/NAME.json)")  # fmt: skip
     p.add_argument("--time-scale", type=float, default=25.0)
     p.add_argument("--jobs", type=int, default=30)
     args = p.parse_args()
@@ -390,7 +392,7 @@ def main() -> int:
         "max_camera_streams": args.camera_streams or "default",
     }  # fmt: skip
     write_result(
-        "hostile",
+        args.result,
         figures,
         targets={
             "slowloris: pace / quiet pace": "0.9 or more",
