@@ -61,14 +61,15 @@ POSTED = OVERHANG.replace(
 the board's -x edge) and a post on the plate between that hold and the pusher's park (beyond
 the +y edge): a pusher left under the hold cannot go straight back to its park."""
 SCALE = 5.0
-"""Simulated seconds per wall second: the slow press below lasts about a wall second."""
-SLOW = ExecutorConfig(motion=MotionConfig(press_speed_mm_s=0.5))
-"""The press 3 mm down to the knobs at 0.5 mm/s (1.2 wall seconds): the fault lands in it."""
+"""Simulated seconds per wall second: the slow press below lasts 2 wall seconds."""
+SLOW = ExecutorConfig(motion=MotionConfig(press_speed_mm_s=0.3))
+"""The press 3 mm down to the knobs at 0.3 mm/s (2 wall seconds): the fault lands in it."""
 SILENCE_S = 0.4
 """The guard's silence (wall seconds) in these tests, well inside that press."""
-FREEZE_S = 6.0
-"""The support arm's controller frozen this long (wall): the job ends before it thaws (its
-retract waits the driver's 2 s for a state that does not come)."""
+FREEZE_S = 10.0
+"""The support arm's controller frozen this long (wall): the job ends before it thaws (the
+guard's 0.4 s, the lift, and its retract's wait of the driver's 2 s for a state that does not
+come: about 3 s)."""
 CHILD = "tests.eif_exec.executor.held_child"
 
 
