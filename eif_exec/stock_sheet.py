@@ -7,8 +7,10 @@ which depends on nothing else) and the plan's colours. A station (a dispenser re
 is used) is one line with every brick it feeds.
 
 ``confirm_stock`` (``ExecutorConfig``) makes a job wait for the operator's confirmation of the
-sheet before its first step: the job pauses with ``STOCK_WAIT_REASON`` and the confirmation
-(``POST /api/v1/jobs/{id}/stock-sheet/confirm``) resumes it.
+sheet before its first step, and again before an interrupted job goes on (after a restart, a
+lost device or a lost lease the stock may have been touched): the job pauses with
+``STOCK_WAIT_REASON`` and the confirmation (``POST /api/v1/jobs/{id}/stock-sheet/confirm``)
+resumes it.
 """
 
 from __future__ import annotations

@@ -841,8 +841,10 @@ class CellService:
             source = store.job_source(job_id)
             done = {s.step_id for s in store.steps(job_id) if s.ok} if resumed else set()
             self.stage(loader(source.text, record.plan, source.format), done)
-        if self.executor.confirm_stock and not resumed:
-            control.pause(STOCK_WAIT_REASON)  # before its first step, until confirmed
+        if self.executor.confirm_stock:
+            # before its first step, until confirmed; and again before an interrupted job goes
+            # on (a restart, a lost device or lease: the stock may have been touched meanwhile)
+            control.pause(STOCK_WAIT_REASON)
         recording = recording_path(self.data_dir / "recordings", job_id) if self.record else None
         t0 = time.monotonic()
         run_stored_job(

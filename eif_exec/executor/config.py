@@ -219,7 +219,8 @@ class ExecutorConfig(StrictModel):
         default=False,
         description="a job waits before its first step, paused, until the operator confirms "
         "its stock sheet (which brick goes in which slot: POST /api/v1/jobs/{id}/stock-sheet/"
-        "confirm, the dashboard's Confirm stock loaded)",
+        "confirm, the dashboard's Confirm stock loaded); an interrupted job waits again before "
+        "it goes on",
     )
 
 

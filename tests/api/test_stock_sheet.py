@@ -4,6 +4,7 @@ resume is refused, the confirmation starts it and it completes."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 from eif_exec.stock_sheet import STOCK_WAIT_REASON
@@ -105,3 +106,32 @@ def test_the_confirmation_needs_the_api_key(make_server: Callable[..., Running])
         f"/api/v1/jobs/{job['id']}/stock-sheet/confirm", headers={"X-API-Key": "k"}
     )
     assert r.status_code == 409
+
+
+def test_an_interrupted_job_waits_for_the_confirmation_again(
+    make_server: Callable[..., Running],
+) -> None:
+    """The service stopped mid-job (the stock may be touched while the cell is down): the
+    resumed job pauses again before it goes on, until the sheet is confirmed again."""
+    first = _confirming(make_server)
+    job_id = submit(first.client, STATIONS)["id"]
+    wait_state(first.client, job_id, {"paused"})
+    assert first.client.post(f"/api/v1/jobs/{job_id}/stock-sheet/confirm").status_code == 200
+    deadline = time.monotonic() + 120
+    while first.client.get(f"/api/v1/jobs/{job_id}").json()["progress"]["steps_done"] < 1:
+        assert time.monotonic() < deadline, "no step finished"
+        time.sleep(0.05)
+    first.close()  # interrupted at its next safe point
+    second = _confirming(make_server)
+    c = second.client
+    assert c.get(f"/api/v1/jobs/{job_id}").json()["state"] == "interrupted"
+    assert c.post(f"/api/v1/jobs/{job_id}/resume").status_code == 200
+    waiting = wait_state(c, job_id, {"paused", "completed", "failed"}, timeout_s=120)
+    assert (waiting["state"], waiting["reason"]) == ("paused", STOCK_WAIT_REASON), waiting
+    done_before = waiting["progress"]["steps_done"]
+    assert done_before >= 1
+    assert c.post(f"/api/v1/jobs/{job_id}/resume").status_code == 409  # confirm, not resume
+    assert c.post(f"/api/v1/jobs/{job_id}/stock-sheet/confirm").status_code == 200
+    done = wait_state(c, job_id, {"completed", "failed"}, timeout_s=300)
+    assert done["state"] == "completed", done
+    assert done["progress"]["bricks_done"] == 3
