@@ -69,13 +69,26 @@ class CellConfig(StrictModel):
 
     @model_validator(mode="after")
     def _hold_takes_the_press(self) -> CellConfig:
-        """The pusher under a held press may take the whole press."""
+        """The pusher under a held press may take the whole press, and holds on (after a
+        lapsed watchdog) until the tool has lifted off."""
         support, motion = self.support_arm, self.executor.motion
         if support is not None and support.hold_force_n < motion.press_force_n:
             raise ValueError(
                 f"support_arm.hold_force_n ({support.hold_force_n:g} N) is below "
                 f"executor.motion.press_force_n ({motion.press_force_n:g} N): the pusher under "
                 "a held press may take the whole press"
+            )
+        # should the executor go mid-hold, both controllers' watchdogs lapse together: the
+        # tool's press program lifts it press_backoff_mm at the press speed, and the pusher's
+        # watching hold lowers it retract_after_s later, which must not be sooner
+        lift_s = self.arm.press_backoff_mm / motion.press_speed_mm_s
+        if support is not None and support.retract_after_s < lift_s:
+            raise ValueError(
+                f"support_arm.retract_after_s ({support.retract_after_s:g} s) is shorter than "
+                f"the tool's lift off after a lapsed watchdog (arm.press_backoff_mm, "
+                f"{self.arm.press_backoff_mm:g} mm, at executor.motion.press_speed_mm_s, "
+                f"{motion.press_speed_mm_s:g} mm/s: {lift_s:.2f} s): the pusher could leave "
+                "the brick under a tool still on it"
             )
         return self
 

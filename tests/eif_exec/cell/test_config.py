@@ -47,3 +47,10 @@ def test_a_support_arm_is_its_own_arm_and_its_hold_takes_the_press() -> None:
     )
     with pytest.raises(ConfigError, match="planar mount"):
         parse_cell_config(text.replace("yaw_deg: -90", "yaw_deg: -90, roll_deg: 5"), "c.yaml")
+    # the pusher lowered by its own controller no sooner than the tool's lift off (2 mm at
+    # the press's 8 mm/s: 0.25 s), should the executor go mid-hold
+    assert config.support_arm.retract_after_s == 1.0
+    late = text.replace("hold_force_n: 40", "hold_force_n: 40\n  retract_after_s: 0.25")
+    assert parse_cell_config(late, "c.yaml").support_arm is not None
+    with pytest.raises(ConfigError, match=r"retract_after_s \(0.2 s\) is shorter than"):
+        parse_cell_config(late.replace("0.25", "0.2"), "c.yaml")
