@@ -26,7 +26,7 @@ slowed by the cores' contention, not by the service, keeps its CPU a step and wa
 Prints and writes ``docs/results/hostile.json``. Targets only 127.0.0.x.
 
     .venv/bin/python benchmarks/bench_hostile.py [--attackers 21000] [--viewers 200]
-        [--camera-streams 200 --result hostile_200]
+        [--camera-streams 200 --result hostile_200] [--attacker-nice 19 --result ...]
 """
 
 from __future__ import annotations
@@ -260,6 +260,20 @@ def cpu_now(service: int) -> dict[str, float]:
 KINDS = ("quiet", "slowloris", "viewers")
 
 
+def niced(nice: int, run: Any) -> Any:
+    """``run()`` in a thread of its own at ``nice`` (Linux: a thread's own nice value)."""
+    out: list[Any] = []
+
+    def target() -> None:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+        out.append(run())
+
+    thread = threading.Thread(target=target, name="attacker")
+    thread.start()
+    thread.join()
+    return out[0]
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--attackers", type=int, default=21000, help="in all, over the rounds")
@@ -271,6 +285,10 @@ def main() -> int:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--camera-streams", type=int, default=None,
                    help="the service's max_camera_streams (default: its own)")  # fmt: skip
+    p.add_argument("--attacker-nice", type=int, default=None,
+                   help="run the slowloris at this nice value, below the service's: a "
+                   "stand-in for an attacker on another machine (the viewers read as "
+                   "before: a starved reader would be a slower client)")  # fmt: skip
     p.add_argument("--result", default="hostile",
                    help="the result file's name (docs/results/NAME.json)")  # fmt: skip
     p.add_argument("--time-scale", type=float, default=25.0)
@@ -304,7 +322,10 @@ def main() -> int:
 
             def phase(kind: str, run: Any) -> None:
                 t0, cpu0 = time.time(), cpu_now(proc.pid)
-                result = run()
+                if kind != "slowloris" or args.attacker_nice is None:
+                    result = run()
+                else:
+                    result = niced(args.attacker_nice, run)
                 t1 = time.time()
                 phases.append((kind, t0, t1))
                 cpu1 = cpu_now(proc.pid)
@@ -390,6 +411,7 @@ def main() -> int:
         "127.0.0.2: every answer a 200": all(a[2] == 200 for a in other.answers),
         "time scale": args.time_scale,
         "max_camera_streams": args.camera_streams or "default",
+        "attacker's nice": args.attacker_nice if args.attacker_nice is not None else "harness's",
     }  # fmt: skip
     write_result(
         args.result,
