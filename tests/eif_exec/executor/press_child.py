@@ -1,5 +1,5 @@
 """An executor that moves and then waits to be killed: ``python -m
-tests.eif_exec.executor.press_child CELL.yaml [press|travel|twist]``. It connects to the
+tests.eif_exec.executor.press_child CELL.yaml [press|travel|twist|path]``. It connects to the
 cell the config describes, compiles ``conftest.TWO`` and goes over the first pick's brick;
 then, by mode:
 
@@ -9,7 +9,9 @@ then, by mode:
 * ``travel``: lifts to the travel height, prints ``travelling`` and travels slowly
   (20 mm/s) 300 mm along y;
 * ``twist``: presses the brick (at the usual force), prints ``twisting`` and twists slowly
-  (2 mm/s of path: the 10 degree tilt takes about 9 s).
+  (2 mm/s of path: the 10 degree tilt takes about 9 s);
+* ``path``: prints ``pathing`` and travels slowly (20 mm/s) to 300 mm along y by way of the
+  travel height, one blended path (``Motion.path``: up, across, down).
 
 The test kills (SIGKILL) or stops (SIGSTOP) it mid-motion."""
 
@@ -33,7 +35,10 @@ PRESS = MotionConfig(press_speed_mm_s=0.5, press_force_n=100.0)
 # loaded host's control cycles resolve
 TRAVEL = MotionConfig(speed_mm_s=20.0, accel_mm_s2=800.0)
 TWIST = MotionConfig(twist_speed_mm_s=2.0, accel_mm_s2=800.0)
-MODES = {"press": PRESS, "travel": TRAVEL, "twist": TWIST}
+PATH = MotionConfig(speed_mm_s=20.0, accel_mm_s2=800.0, travel_speed_mm_s=20.0,
+                    travel_accel_mm_s2=800.0)  # fmt: skip
+MODES = {"press": PRESS, "travel": TRAVEL, "twist": TWIST, "path": PATH}
+SAYS = {"press": "pressing", "travel": "travelling", "twist": "twisting", "path": "pathing"}
 
 
 def main(config_path: str, mode: str = "press") -> None:
@@ -49,6 +54,9 @@ def main(config_path: str, mode: str = "press") -> None:
             here = cell.arm.tcp_pose()
             print("travelling", flush=True)
             motion.move(here.model_copy(update={"y_mm": here.y_mm + 300.0}))
+        elif mode == "path":
+            print("pathing", flush=True)
+            motion.travel_to(over.model_copy(update={"y_mm": over.y_mm + 300.0}))
         elif mode == "twist":
             motion.press(over, step.target.robot)
             print("twisting", flush=True)

@@ -26,6 +26,7 @@ from drivers.ur.script import StopReason
 from drivers.ur.states import RuntimeState
 from eif_exec.cell.config import dump_cell_config
 from eif_exec.cell.devices import build_cell
+from eif_exec.compiler import compile_plan
 from eif_exec.core.geometry import Pose
 from eif_exec.events import Event, FrameEvent, JobStateChanged, StepStarted
 from eif_exec.executor.config import MotionConfig
@@ -40,7 +41,7 @@ from sim.ur.controller import watchdog_cycles
 from sim.world import World
 from tests.conftest import REPO
 from tests.eif_exec.executor.conftest import TWO, Rig, rig
-from tests.eif_exec.executor.press_child import MODES
+from tests.eif_exec.executor.press_child import MODES, SAYS
 
 PRESS_FORCE_N = 15.0  # MotionConfig's default
 CHILD = "tests.eif_exec.executor.press_child"
@@ -267,7 +268,7 @@ def _tilt_deg(p: Pose) -> float:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["SIGKILL", "SIGSTOP"])
-@pytest.mark.parametrize("mode", ["travel", "twist"])
+@pytest.mark.parametrize("mode", ["travel", "twist", "path"])
 def test_an_executor_killed_or_stopped_mid_move_stops_the_tcp_within_the_watchdog_period(
     tmp_path: Path, mode: str, sig: signal.Signals
 ) -> None:
@@ -276,8 +277,10 @@ def test_an_executor_killed_or_stopped_mid_move_stops_the_tcp_within_the_watchdo
     watch sees the watchdog go stale: it stops within the watchdog period (control cycles of
     simulated time) and comes to rest within the deceleration (``stopl`` at the move's
     acceleration), short of the target; the TCP then stays where it came to rest. Before
-    issue 27 the move went on to its target."""
+    issue 27 the move went on to its target. ``path``: killed on the first blend of a
+    blended travel (off the lift's line, not yet on the travel's)."""
     rp = resolve(parse_plan(textwrap.dedent(TWO), "plan.yaml"))
+    top = safe_height_mm(compile_plan(rp), MODES[mode].clearance_mm)  # the child's
     world = world_from_plan(rp, seed=0)
     with SimCell(SimConfig(time_scale=1.0), world) as sim:
         config = sim.cell_config()
@@ -291,9 +294,7 @@ def test_an_executor_killed_or_stopped_mid_move_stops_the_tcp_within_the_watchdo
         )
         try:
             assert child.stdout is not None
-            assert child.stdout.readline().strip() == (
-                "travelling" if mode == "travel" else "twisting"
-            )
+            assert child.stdout.readline().strip() == SAYS[mode]
             start = world.tcp()
             deadline = time.monotonic() + 60.0
 
@@ -301,6 +302,8 @@ def test_an_executor_killed_or_stopped_mid_move_stops_the_tcp_within_the_watchdo
                 here = world.tcp()
                 if mode == "travel":
                     return abs(here.y_mm - start.y_mm) > 5.0
+                if mode == "path":  # on the arc: along y, still under the travel height
+                    return here.y_mm - start.y_mm > 0.5 and here.z_mm < top - 0.5
                 return abs(_tilt_deg(here) - _tilt_deg(start)) > 1.0
 
             while not moved():  # until the TCP is under way
@@ -329,7 +332,7 @@ def test_an_executor_killed_or_stopped_mid_move_stops_the_tcp_within_the_watchdo
         assert move.still_at is not None
         accel = MODES[mode].accel_mm_s2 / 1000.0  # the child's moves'
         assert move.still_at - move.stopped_at <= move.speed_m_s / accel + 0.01  # the stopl
-        if mode == "travel":
+        if mode in ("travel", "path"):
             assert rest.y_mm < start.y_mm + 300.0 - 100.0, f"went on to y {rest.y_mm:.1f}"
         else:
             assert _tilt_deg(rest) < MotionConfig().twist_deg - 1.0, "tilted on to the end"
