@@ -263,8 +263,9 @@ class Motion:
         """The legs as one watched path (``Arm.move_path``), each corner blended by
         ``blend_mm`` (the driver cuts it to half the shorter line), at rest only at the
         last leg's pose. Timed as a whole: the legs' phases share the path's time-optimal
-        profile (``estimate.blended_s``) in proportion to their own profiles from rest to
-        rest, the rest of its wall time is ``controller``."""
+        profile with its corners rounded (``rounded``, ``estimate.blended_s``) in
+        proportion to their own profiles from rest to rest, the rest of its wall time is
+        ``controller``."""
         from eif_exec.executor.estimate import blended_s  # the estimate walks these moves
 
         if not self._checked:
@@ -282,7 +283,7 @@ class Motion:
             limits.append((leg.pose, speed, accel))
             alone.append(profile_s(path_mm(prev, leg.pose), speed, accel))
             prev = leg.pose
-        ideal = blended_s(here, limits)
+        ideal = blended_s(here, rounded(here, limits, blend))
         self.moves += 1
         t0 = time.perf_counter()
         with clock.phase("controller"):
@@ -367,6 +368,49 @@ class Motion:
         here = self.cell.arm.tcp_pose()
         self.move(tilted_about_tool_y(here, self.config.twist_deg), "twist")
         self.move(here, "twist")
+
+
+def _xyz(p: list[float]) -> dict[str, float]:
+    return {"x_mm": p[0], "y_mm": p[1], "z_mm": p[2]}
+
+
+def rounded(
+    start: Pose, legs: list[tuple[Pose, float, float]], blend_mm: float
+) -> list[tuple[Pose, float, float]]:
+    """``legs`` (pose, speed, acceleration) from ``start`` with each corner rounded as a
+    controller rounds it (``docs/protocols/ur.md``, "The path"): the arc tangent to both
+    lines ``r`` from the corner (``blend_mm``, at most half of either line), at the speed
+    its radius allows under the lower acceleration (``sqrt(a * rho)``, ``rho = r /
+    tan(turn / 2)``), as a chord timed as the arc: for the profile of a blended path."""
+    pts = [start, *(p for p, _, _ in legs)]
+    xyz = [(p.x_mm, p.y_mm, p.z_mm) for p in pts]
+    out: list[tuple[Pose, float, float]] = []
+    for i, (pose, speed, accel) in enumerate(legs):
+        if i == len(legs) - 1:
+            out.append((pose, speed, accel))
+            break
+        a, c, b = xyz[i], xyz[i + 1], xyz[i + 2]
+        l1, l2 = math.dist(a, c), math.dist(c, b)
+        r = min(blend_mm, 0.5 * l1, 0.5 * l2)
+        if r <= 0.0:
+            out.append((pose, speed, accel))
+            continue
+        u1 = [(c[k] - a[k]) / l1 for k in range(3)]
+        u2 = [(b[k] - c[k]) / l2 for k in range(3)]
+        turn = math.acos(max(-1.0, min(1.0, sum(x * y for x, y in zip(u1, u2, strict=True)))))
+        if turn < 1e-6:
+            out.append((pose, speed, accel))
+            continue
+        nxt_speed, nxt_accel = legs[i + 1][1], legs[i + 1][2]
+        acc = min(accel, nxt_accel)
+        rho = r / math.tan(turn / 2.0)
+        chord = 2.0 * r * math.cos(turn / 2.0)
+        v = min(speed, nxt_speed, math.sqrt(acc * rho)) * chord / (rho * turn)
+        enter = [c[k] - r * u1[k] for k in range(3)]
+        leave = [c[k] + r * u2[k] for k in range(3)]
+        out.append((pose.model_copy(update=_xyz(enter)), speed, accel))
+        out.append((pose.model_copy(update=_xyz(leave)), v, acc))
+    return out
 
 
 def press_start(over: Pose, target: RobotPose) -> Pose:

@@ -16,7 +16,7 @@ import pytest
 from drivers.ur.script import pose_rotation_ur
 from eif_exec.core.geometry import Pose
 from eif_exec.executor.estimate import blended_s
-from eif_exec.executor.motion import profile_s
+from eif_exec.executor.motion import profile_s, rounded
 from sim.ur.motion import BlendedPath
 
 DOWN = pose_rotation_ur(Pose())
@@ -116,3 +116,15 @@ def test_a_stop_mid_arc_decelerates_along_the_path() -> None:
     rest = stop.sample(stop.duration + 1.0)
     assert rest[2] == (0.0,) * 6
     assert np.allclose(rest[0], stop.p1)
+
+
+def test_the_executor_times_a_path_as_the_controller_rounds_it() -> None:
+    """``executor.motion.rounded`` (the profile the executor sets a path's phases against)
+    agrees with the simulated controller's rounded path to within 3 %, well apart from the
+    sharp-cornered bound."""
+    path = _path()
+    legs = [(p, v, a) for p, v, a, _ in LEGS]
+    timed = blended_s(START, rounded(START, legs, 12.5))
+    assert timed == pytest.approx(path.duration, rel=0.03)
+    assert blended_s(START, legs) < 0.97 * path.duration
+    assert blended_s(START, rounded(START, legs, 0.0)) == blended_s(START, legs)
