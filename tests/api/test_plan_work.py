@@ -18,6 +18,7 @@ import pytest
 
 import api.routers.plans as plans_routes
 from eif_exec.core.cancel import CancelledError, checkpoint
+from eif_exec.executor.estimate import estimate, reach
 
 from .support import TWO_BRICKS, YAML, Running
 
@@ -109,17 +110,16 @@ def test_validate_spends_one_budget_on_the_compile_its_estimate_and_reach(
     the reach check outside it, the plan would have passed)."""
     budget = 1.0
     server = make_server(max_plan_cpu_s=budget)
-    real_estimate, real_reach = plans_routes.estimate, plans_routes.reach
     r = server.client.post("/api/v1/plans/validate", content=TWO_BRICKS, headers=YAML)
     assert r.status_code == 200, r.text  # (the first check imports what it needs)
 
     def slow_estimate(*args: Any) -> Any:
         _burn(0.6 * budget)
-        return real_estimate(*args)
+        return estimate(*args)
 
     def slow_reach(*args: Any) -> Any:
         _burn(0.6 * budget)
-        return real_reach(*args)
+        return reach(*args)
 
     monkeypatch.setattr(plans_routes, "estimate", slow_estimate)
     r = server.client.post("/api/v1/plans/validate", content=TWO_BRICKS, headers=YAML)
