@@ -7,7 +7,8 @@ servo converged at its first frame and perception took no time:
 * ``seconds``: each leg a time-optimal trapezoid from rest to rest under its phase's limits
   (``Motion.limits``), the press its ``PRESS_START_MM`` at the press speed (the contact
   model seats a brick within them), the twist its tilt and back: what the executor's moves
-  take with a stop at every waypoint;
+  take with a stop at every waypoint (its moves by way of the travel height are blended
+  paths on an arm that blends, ``Motion.path``: between this and the bound);
 * ``bound_seconds``: the motion-limited lower bound: the same path, each run of legs
   between two required stops (a frame, a press, a twist: where the arm must be still)
   blended into one time-optimal profile under the legs' speed limits (a forward-backward
