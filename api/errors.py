@@ -22,6 +22,7 @@ any other ``EifError``                                        500
 from __future__ import annotations
 
 import logging
+import time
 from typing import Any
 
 from api._fastapi import FastAPI, JSONResponse, Request, RequestValidationError
@@ -127,12 +128,36 @@ def error_body(exc: EifError) -> dict[str, Any]:
     return ErrorOut(detail=str(exc)).model_dump()
 
 
+RETRY_LOG_EVERY_S = 10.0
+"""A 503 the client should send again (``RETRY_AFTER_S``: streams full, the store away) is
+logged once, then counted in one line this often: 180 viewers refused at once, or every
+request while the store is down, are not a line each."""
+
+_retry_logged: dict[type[EifError], tuple[float, int]] = {}
+"""Of each kind of such 503: when it was last logged and how many since."""
+
+
+def _log_retry_later(request: Request, exc: EifError) -> None:
+    kind = type(exc)
+    now = time.monotonic()
+    last, since = _retry_logged.get(kind, (float("-inf"), 0))
+    if now - last < RETRY_LOG_EVERY_S:
+        _retry_logged[kind] = (last, since + 1)
+        return
+    _retry_logged[kind] = (now, 0)
+    more = f" ({since} more like it in the last {now - last:.0f} s)" if since else ""
+    log.warning("%s %s: %s%s", request.method, request.url.path, exc, more)
+
+
 async def _eif_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, EifError)
     status = status_of(exc)
-    if status >= 500:
+    headers = retry_after(exc)
+    if headers:
+        _log_retry_later(request, exc)
+    elif status >= 500:
         log.error("%s %s: %s", request.method, request.url.path, exc)
-    return JSONResponse(error_body(exc), status_code=status, headers=retry_after(exc))
+    return JSONResponse(error_body(exc), status_code=status, headers=headers)
 
 
 async def _validation_error(request: Request, exc: Exception) -> JSONResponse:

@@ -15,6 +15,8 @@ from urllib.parse import urlsplit
 
 import pytest
 
+from api import errors
+
 from .support import PLANS, Running
 
 HANG_GUARD_S = 30.0
@@ -136,9 +138,12 @@ def test_half_sent_headers_and_bodies_are_closed_after_their_deadlines(
     assert get(server, "/healthz")[0] == 200
 
 
-def test_event_streams_are_capped(make_server: Callable[..., Running]) -> None:
-    """Past ``max_event_streams`` open SSE streams a new one is a 503 naming the setting;
-    once one closes, a new one is served."""
+def test_event_streams_are_capped(
+    make_server: Callable[..., Running], caplog: pytest.LogCaptureFixture
+) -> None:
+    """Past ``max_event_streams`` open SSE streams a new one is a 503 naming the setting
+    (logged once, not a line each); once one closes, a new one is served."""
+    errors._retry_logged.clear()
     server = make_server(max_event_streams=2)
     c = server.client
     job = c.post(
@@ -149,10 +154,14 @@ def test_event_streams_are_capped(make_server: Callable[..., Running]) -> None:
     with server.new_client() as a, server.new_client() as b:
         with a.stream("GET", path) as first, b.stream("GET", path) as second:
             assert (first.status_code, second.status_code) == (200, 200)
-            r = c.get(path)
-            assert r.status_code == 503, r.text
+            with caplog.at_level(logging.INFO, logger="api.errors"):
+                for _ in range(5):
+                    r = c.get(path)
+                    assert r.status_code == 503, r.text
             assert "setting max_event_streams" in r.json()["detail"]
             assert r.headers["retry-after"] == "5"
+            refused = [x for x in caplog.records if "max_event_streams" in x.getMessage()]
+            assert [x.levelname for x in refused] == ["WARNING"]  # the first; then counted
         deadline = time.monotonic() + HANG_GUARD_S
         while True:  # the closed streams are counted out
             with c.stream("GET", path) as again:
