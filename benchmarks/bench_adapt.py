@@ -25,7 +25,8 @@ threshold (the shipped model's default, the adapted model's calibrated one), and
 ``--thresholds`` each adapted model at those too. Every pick row runs the servo as shipped
 (a refused reading: a cautious move part of the way towards it and another look,
 ``ServoConfig.cautious_moves``); ``--no-cautious`` adds each model's picks without those
-moves (every frame from the same pose, as before them).
+moves (every frame from the same pose, as before them). ``--kind place``: place trials
+instead (the error on the board, the peek measuring it, ``peek, pick, place, inspect``).
 
 ``--reuse``: the models (and their reports) already in ``--out`` from an earlier run of
 the same ``--steps`` are taken as they are, not adapted again (the training is most of the
@@ -46,7 +47,7 @@ from results import write_result
 
 from eif_exec.app.cli import main as cli
 from eif_exec.executor.config import ServoConfig
-from sim.experiments.calibration import SweepConfig, run_sweep
+from sim.experiments.calibration import Kind, SweepConfig, run_sweep
 from sim.experiments.new_look import camera, write_recording
 
 MAGNITUDE_MM = 2.4
@@ -97,7 +98,12 @@ def _adapted(model: Path, reuse: bool, args: list[str]) -> dict[str, Any]:
 
 
 def _picks(
-    model: Path | None, trials: int, threshold: float | None = None, *, cautious: bool = True
+    model: Path | None,
+    trials: int,
+    threshold: float | None = None,
+    *,
+    cautious: bool = True,
+    kind: Kind = "pick",
 ) -> dict[str, Any]:
     cam = camera()
     if model is not None:
@@ -107,7 +113,7 @@ def _picks(
         cam = cam.model_copy(update={"segmentation": seg})
     servo = ServoConfig() if cautious else ServoConfig(cautious_moves=0)
     config = SweepConfig(
-        magnitudes_mm=(MAGNITUDE_MM,), trials=trials, kinds=("pick",), loops=("closed",),
+        magnitudes_mm=(MAGNITUDE_MM,), trials=trials, kinds=(kind,), loops=("closed",),
         camera=cam, look="other-cell", servo=servo,
     )  # fmt: skip
     report = run_sweep(config, lambda line: print(line, flush=True))
@@ -118,8 +124,8 @@ def _picks(
     return {
         "model": name if cautious else f"{name}, no cautious moves",
         "cautious moves": servo.cautious_moves,
-        "picks": f"{point.successes}/{point.trials}",
-        "pick rate": round(point.rate, 4),
+        f"{kind}s": f"{point.successes}/{point.trials}",
+        f"{kind} rate": round(point.rate, 4),
         "paused (refused)": paused,
         "median peek iterations": point.median_peek_iterations,
     }
@@ -137,6 +143,7 @@ def main() -> None:
         help="also pick with each adapted model at these thresholds (comma-separated) instead "
         "of its own: the trade-off between refusing and picking",
     )
+    p.add_argument("--kind", choices=("pick", "place"), default="pick", help="the trials")
     p.add_argument("--name", default="adapt", help="the result file (docs/results/NAME.json)")
     p.add_argument(
         "--reuse",
@@ -184,21 +191,22 @@ def main() -> None:
         rows.append(_row("no labels", report))
         models.append(model)
     fixed = [float(t) for t in args.thresholds.split(",") if t]
-    picks = [_picks(None, args.trials)] + [_picks(m, args.trials) for m in models]
-    picks += [_picks(m, args.trials, t) for m in models for t in fixed]
+    kind = args.kind
+    picks = [_picks(m, args.trials, kind=kind) for m in [None, *models]]
+    picks += [_picks(m, args.trials, t, kind=kind) for m in models for t in fixed]
     if args.no_cautious:
-        picks += [_picks(m, args.trials, cautious=False) for m in [None, *models]]
-    figures: dict[str, Any] = {"modes": rows, "picks": picks}
+        picks += [_picks(m, args.trials, cautious=False, kind=kind) for m in [None, *models]]
+    figures: dict[str, Any] = {"modes": rows, f"{kind}s": picks}
     for row in rows:
         key = row["mode"]
         figures[f"found share after ({key})"] = row["found share after"]
         figures[f"median px after ({key})"] = row["median px after"]
     for row in picks[1:]:
         if row["cautious moves"]:  # the servo as shipped: the figure the target is for
-            figures[f"pick rate at 2.4 mm ({row['model']})"] = row["pick rate"]
+            figures[f"{kind} rate at 2.4 mm ({row['model']})"] = row[f"{kind} rate"]
     targets = {k: ">= 0.95" for k in figures if k.startswith("found share")}
     targets |= {k: "<= 3" for k in figures if k.startswith("median px")}
-    targets |= {k: ">= 0.99" for k in figures if k.startswith("pick rate")}
+    targets |= {k: ">= 0.99" for k in figures if k.startswith(f"{kind} rate")}
     write_result(args.name, figures, targets=targets)
 
 
