@@ -146,7 +146,9 @@ def _parser() -> argparse.ArgumentParser:
         "before and after on the labelled frames it did not train on (printed, and "
         "MODEL.report.json + MODEL.report.png beside --out). The model's threshold and "
         "origin go in its ONNX metadata; use it with perceive --model or a camera config's "
-        "segmentation.model. Needs torch: make train-env.",
+        "segmentation.model. The robot's own labels: --from-jogs with --cell or --sim. No "
+        "labels: --frames DIR_OR_VIDEO alone, labelled by the readings that pass geometry "
+        "and agreement checks. Needs torch: make train-env.",
     )
     from eif_exec.app.adapt_cli import add_arguments as adapt_arguments
 
