@@ -58,7 +58,7 @@ def test_no_blend_on_an_arm_that_cannot_or_with_blend_0(monkeypatch: pytest.Monk
         b = bench()
         monkeypatch.setattr(type(b.arm), "blends", blends)
         calls: list[object] = []
-        monkeypatch.setattr(type(b.arm), "move_path", lambda self, *a, **k: calls.append(a))
+        monkeypatch.setattr(type(b.arm), "move_path", lambda self, *a, _c=calls, **k: _c.append(a))
         motion = Motion(b.cell, MotionConfig(blend_mm=blend_mm), safe_height_mm(b.program, 25.0))
         motion.travel_to(_far_view(b))
         assert calls == []
