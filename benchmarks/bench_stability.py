@@ -18,6 +18,12 @@ score, found rate minus flagged rate) and reported on the same tasks: with three
 there is no held-out set, so each task is also left out in turn (chosen on the other two,
 reported on it alone).
 
+The import gives each brick the knob pair the lab's tool pressed (its ``press_side``,
+``eif_exec.importers.lab.press_grasp``) where a pair of ours lies on those knobs; the model
+is also given pressing at the centre of the very knobs the lab's tool engaged (``lab's own
+press points``), also where our tool cannot press there (the end knob of a 1xN, the long
+face of a 2-wide brick): the model against the lab's decisions at the lab's press.
+
     .venv/bin/python benchmarks/bench_stability.py [--repeat 3]
 """
 
@@ -30,7 +36,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +45,9 @@ from bench_compile import generated_plan
 from results import write_result
 
 from eif_exec.app.cli import main as cli
+from eif_exec.importers.lab import lab_pressed_studs
+from eif_exec.plan import stability as st
+from eif_exec.plan.expand import PlacedBrick
 from eif_exec.plan.stability import STUD_CAPACITY_N, StabilityModel, analyse_plan
 from eif_exec.sources import load_file
 
@@ -60,6 +70,34 @@ def needed(
     rows = analyse_plan(rp, model, regrasp=regrasp)
     held = {b.id: (b.meta or {}).get("sup_robot_id", 0) not in (0, None) for b in rp.bricks}
     return [(r.brick, (r.max_load or 0.0) * model.stud_capacity_n, held[r.brick]) for r in rows]
+
+
+@contextmanager
+def lab_press_points() -> Iterator[None]:
+    """The analysis pressing a brick with a ``press_side`` at the centre of the knobs the
+    lab's tool engaged (``lab_pressed_studs``; the shared library's shapes all have base
+    rot 0, so its ori is ``rot // 90``), whatever pair the plan gives."""
+    real = st.press_point
+
+    def point(b: PlacedBrick, pair: int | None) -> tuple[float, float]:
+        meta = b.meta or {}
+        side, offset = meta.get("press_side"), meta.get("press_offset")
+        if side not in (1, 2, 3, 4) or b.type.pair_count == 0:
+            return real(b, pair)
+        h, w = b.type.size(0)
+        studs = lab_pressed_studs(h, w, b.rot // 90, int(side), offset)  # type: ignore[arg-type]
+        if not studs:
+            return real(b, pair)
+        return (
+            b.x + sum(x for x, _ in studs) / len(studs) + 0.5,
+            b.y + sum(y for _, y in studs) / len(studs) + 0.5,
+        )
+
+    st.press_point = point
+    try:
+        yield
+    finally:
+        st.press_point = real
 
 
 def score(steps: list[tuple[str, float, bool]], capacity: float) -> tuple[int, int, int, int]:
@@ -166,6 +204,25 @@ def main() -> None:
     print(f"always the plan's grasp (no regrasp): found {f3}/{s3}, flagged {g3}/{o3}")
     figures["no regrasp: supported steps found %"] = round(100 * rate(f3, s3), 1)
     figures["no regrasp: other steps flagged %"] = round(100 * rate(g3, o3), 1)
+    with lab_press_points():
+        at_lab = {name: needed(name, ground, regrasp=False) for name, ground in TASKS.items()}
+    lab_pooled = [s for steps in at_lab.values() for s in steps]
+    f6, s6, g6, o6 = score(lab_pooled, STUD_CAPACITY_N)
+    lab_cap, lab_lo, lab_hi = choose(lab_pooled)
+    lab_out = [score(steps, choose([s for n, ss in at_lab.items() if n != name for s in ss])[0])
+               for name, steps in at_lab.items()]  # fmt: skip
+    f7, s7 = sum(h[0] for h in lab_out), sum(h[1] for h in lab_out)
+    g7, o7 = sum(h[2] for h in lab_out), sum(h[3] for h in lab_out)
+    lab_missed = [b for _, ss in at_lab.items() for b, f, h in ss if h and f <= STUD_CAPACITY_N]
+    print(f"at the lab's own press points: found {f6}/{s6}, flagged {g6}/{o6} at "
+          f"{STUD_CAPACITY_N} N (missed: {' '.join(lab_missed)}); capacity chosen there "
+          f"{lab_cap:.2f} N ({lab_lo:.2f}..{lab_hi:.2f}); each task left out: found "
+          f"{f7}/{s7}, flagged {g7}/{o7}")  # fmt: skip
+    figures["lab's own press points: found %"] = round(100 * rate(f6, s6), 1)
+    figures["lab's own press points: flagged %"] = round(100 * rate(g6, o6), 1)
+    figures["lab's own press points: chosen interval N"] = f"{lab_lo:.2f} to {lab_hi:.2f}"
+    figures["lab's own press points, left out: found %"] = round(100 * rate(f7, s7), 1)
+    figures["lab's own press points, left out: flagged %"] = round(100 * rate(g7, o7), 1)
     # StableLego's contact points (the push a quarter stud inside the contact face's edge):
     # its own capacity chosen on the same tasks, and each task left out in turn
     sl = {name: needed(name, ground, inset=0.25) for name, ground in TASKS.items()}

@@ -34,13 +34,14 @@ class ImportedBrick:
     color: Color | None = None
     id: str | None = None
     stock: str | None = None
+    grasp: int | None = None
     meta: dict[str, JsonValue] | None = None
 
     def as_item(self) -> dict[str, Any]:
         item: dict[str, Any] = {"type": self.type, "at": [self.x, self.y, self.layer]}
         if self.rot:
             item["rot"] = self.rot
-        for key in ("id", "color", "stock", "meta"):
+        for key in ("id", "color", "stock", "grasp", "meta"):
             value = getattr(self, key)
             if value is not None:
                 item[key] = value

@@ -16,6 +16,9 @@ the plan's ``meta.lab_layer_offset`` so export writes the original z again.
 the stock bricks ``b{brick_id}_{seq}``; a task brick picks the slot named by its
 ``brick_id`` and ``brick_seq``, else any slot or station of its shape. ``b{brick_id}_station{k}``
 is a station, a dispenser refilled as it is used: the plan's ``stock.stations``.
+
+``press_side`` (1-4, and APEX-MR's ``press_offset``) says where the lab's tool pressed the
+brick; the import gives the brick the ``grasp`` that presses there (``press_grasp``).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from eif_exec.core import jsonsrc
-from eif_exec.core.bricks import BrickType, by_lab_id, by_size
+from eif_exec.core.bricks import BrickType, Cell, by_lab_id, by_size
 from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
 from eif_exec.core.geometry import STUD_PITCH_MM, Pose
 from eif_exec.core.source import SourceMap
@@ -199,6 +202,9 @@ def _task_bricks(src: LabSource, shapes: SHAPES) -> list[tuple[ImportedBrick, in
         stock = None
         if "brick_seq" in entry:
             stock = f"b{lab_id}_{entry['brick_seq']}"
+        grasp = press_grasp(
+            t, base, entry["ori"], entry.get("press_side"), entry.get("press_offset")
+        )
         brick = ImportedBrick(
             type=t.name,
             x=entry["x"],
@@ -208,12 +214,68 @@ def _task_bricks(src: LabSource, shapes: SHAPES) -> list[tuple[ImportedBrick, in
             pos=pos,
             color=color,
             stock=stock,
+            grasp=grasp,
             meta=meta or None,
         )
         out.append((brick, entry["z"]))
     if issues:
         raise PlanError(issues)
     return out
+
+
+def lab_pressed_studs(h: int, w: int, ori: int, side: int, offset: int | None = None) -> set[Cell]:
+    """The studs (from the brick's minimum corner, board x, y) the lab's tool engages on a
+    ``h`` x ``w`` brick (``lego_library``'s height along the brick's own x, width along its
+    y) at ``ori``, pressed at ``press_side`` ``side``.
+
+    From the lab's code, ``Lego::calc_brick_grab_pose`` (the place on the assemble plate;
+    ``intelligent-control-lab/Robotic_Lego_Manipulation`` ``src/Lego.cpp``, whose tasks
+    carry no ``press_offset``; with one, APEX-MR's ``src/lego/Lego.cpp``): the tool's frame
+    sits at the middle of one face of the brick, in the brick's frame (``calc_brick_loc``:
+    its centre, x along the height, y along the width, turned 90 degrees about z at ori 1):
+    side 1 the -x face, 4 the +x face, 2 the +y face, 3 the -y face. Along the face it is
+    centred (an even count of studs there), or half a stud off the middle stud (odd: +y on
+    side 1, -y on 4, +x on 2, -x on 3); with ``press_offset`` k it is between the face's
+    studs k and k+1, counted from -y (sides 1, 4) or -x (2, 3). The tool spans two knobs
+    along the face, one stud deep (APEX-MR places it as on a 1x2, ``assemble_pose_from_top``):
+    it engages the face's row of studs at the two knob positions beside its frame, one of
+    them off the brick where the face has one stud (the end of a 1xN).
+    """
+    on_x_face = side in (1, 4)  # the face's studs run along the brick's y
+    row = {1: 0, 4: h - 1, 2: w - 1, 3: 0}[side]
+    n = w if on_x_face else h
+    if offset is not None:
+        first = offset
+    elif n % 2 == 0:
+        first = n // 2 - 1
+    else:  # odd: the tool's middle half a stud to +y (side 1), -y (4), +x (2), -x (3)
+        first = (n - 1) // 2 if side in (1, 2) else (n - 3) // 2
+    along = [k for k in (first, first + 1) if 0 <= k < n]
+    local = [(row, k) if on_x_face else (k, row) for k in along]
+    # brick frame (i along its x from -x, j along its y from -y) to board studs
+    return {(i, j) if ori == 0 else (w - 1 - j, i) for i, j in local}
+
+
+def press_grasp(t: BrickType, base: int, ori: int, side: Any, offset: Any = None) -> int | None:
+    """The knob pair of ours that presses where the lab's tool pressed (``press_side``
+    ``side``, ``press_offset`` ``offset``): the pair on the studs the lab's tool engaged
+    (``lab_pressed_studs``), or, where it engaged one (the end of a 1xN: its tool half off
+    the brick), the one pair holding that stud. None: no press side, a 1x1 (one knob), or
+    no pair of ours on those studs (a 2-wide brick pressed on its long face: the lab's tool
+    takes two studs along the length, our pairs lie across the width).
+    """
+    if not _is_int(side) or side not in (1, 2, 3, 4) or t.pair_count == 0:
+        return None
+    if offset is not None and not (_is_int(offset) and offset >= 0):
+        return None
+    h, w = t.size(base)
+    studs = lab_pressed_studs(h, w, ori, side, offset)
+    rot = (base + 90 * ori) % 180
+    pairs = [set(p) for p in t.pair_offsets[rot]]
+    if studs in pairs:
+        return pairs.index(studs)
+    holding = [k for k, p in enumerate(pairs) if len(studs) == 1 and studs <= p]
+    return holding[0] if len(holding) == 1 else None
 
 
 def _is_int(v: Any) -> bool:
@@ -256,7 +318,7 @@ def load_lab(
 
     bricks = place(raw, keep_stock=True)
     prior_bricks = [
-        replace(b, id=f"e{i + 1}") for i, b in enumerate(place(prior, keep_stock=False))
+        replace(b, id=f"e{i + 1}", grasp=None) for i, b in enumerate(place(prior, keep_stock=False))
     ]
     if offset:
         header["meta"] = {LAYER_OFFSET_KEY: offset}

@@ -164,6 +164,12 @@ class StepStability:
         return row
 
 
+def _load(r: StepStability) -> float:
+    """Its ``max_load``, none (no balance) the highest: a pair whose press goes straight down
+    (0) is the least loaded, not the most."""
+    return math.inf if r.max_load is None else r.max_load
+
+
 def _held(r: StepStability) -> float:
     return math.inf if r.held_load is None else r.held_load
 
@@ -601,7 +607,7 @@ def analyse_assembly(
         b = site.brick
         if regrasp and row.needs_support and not b.grasp_given and site.grasp_pair is not None:
             tried = [a.step(first + i, k, n, n) for k in range(b.type.pair_count)]
-            k = min(range(len(tried)), key=lambda j: tried[j].max_load or math.inf)
+            k = min(range(len(tried)), key=lambda j: _load(tried[j]))
             if not tried[k].needs_support:
                 site.grasp_pair = k
                 row = replace(tried[k], grasp=k)

@@ -167,16 +167,24 @@ def test_a_plan_the_checks_reject_gives_every_brick_a_row() -> None:
     assert rows["b"].needs_support
 
 
-def test_the_lab_stairs_need_support_where_the_lab_held(datasets: Path) -> None:
+def test_the_lab_stairs_are_pressed_where_the_lab_pressed(datasets: Path) -> None:
     rp = load_file(str(datasets / "lab-tasks" / "assembly_tasks" / "stairs.json"))
-    rows = analyse_plan(rp, regrasp=False)  # pressed at each brick's first pair
-    held = [(b.meta or {}).get("sup_robot_id", 0) != 0 for b in rp.bricks]
-    assert [r.needs_support for r in rows] == held
+    sides = [(b.meta or {}).get("press_side") for b in rp.bricks]
+    # side 2, a 2x4's +y end: its last row; side 1, its long face: no row of ours lies
+    # there, the compiler chooses
+    assert [(b.grasp, b.grasp_given) for b in rp.bricks] == [
+        (3, True) if s == 2 else ("start", False) for s in sides
+    ]
+    rows = analyse_plan(rp)
     assert all(r.stable for r in rows)
-    # b9 pressed at its last row instead needs no hold; b10 needs one at every row
-    chosen = analyse_plan(rp)
-    assert [r.brick for r in chosen if r.needs_support] == ["b10"]
-    assert [r.brick for r in chosen if r.grasp is not None] == ["b9"]
+    assert all(r.grasp is None for r in rows)  # none pressed at another pair
+    held = [b.id for b in rp.bricks if (b.meta or {}).get("sup_robot_id", 0) != 0]
+    assert held == ["b9", "b10"]
+    # the lab held b9 too, pressed at the same row: there the model finds no need
+    # (docs/stability.md, "Where we disagree")
+    assert [r.brick for r in rows if r.needs_support] == ["b10"]
+    assert rows[8].max_load is not None
+    assert 0.2 < rows[8].max_load < 0.4
 
 
 def test_the_command_prints_one_object_per_brick(tmp_path: Path) -> None:
