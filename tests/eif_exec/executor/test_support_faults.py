@@ -231,7 +231,15 @@ def test_a_support_arm_gone_silent_mid_hold_stops_the_press_then_its_watch_lower
                     assert world.support is not None  # a frozen controller cannot move
                 # its own watch lowers it off the brick once its watchdog lapsed: no client
                 # beats it (after the freeze: its reader's feeds are held)
-                wait_until("the pusher was not lowered", lambda: world.support is None)
+                deadline = time.monotonic() + 60.0  # only keeps a hang from running on
+                while world.support is not None:
+                    c = support.controller
+                    assert time.monotonic() < deadline, (
+                        f"the pusher was not lowered: its controller's log {c.log[-8:]}, holds "
+                        f"{support.holds[-2:]}, mode {c.mode}, safety {c.safety}, segment "
+                        f"{c.segment}"
+                    )  # what ended its watch, should this fail again (it did once in CI)
+                    time.sleep(0.01)
                 wait_until("the pusher's hold did not end", lambda: support.holds[-1].ended_at)
                 hold = support.holds[-1]
                 assert hold.reason == StopReason.WATCHDOG, hold
