@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import pytest
@@ -10,6 +12,8 @@ import pytest
 from drivers.asyncloop import LoopThread
 from drivers.ur.arm import UrArm
 from drivers.ur.config import UrArmConfig
+from drivers.ur.states import RobotMode
+from eif_exec.core.geometry import Pose
 from sim.ur import UrServer
 from tests.conftest import ForceWorld
 
@@ -57,3 +61,33 @@ def arm(cell: Cell) -> Iterator[UrArm]:
         yield arm
     finally:
         arm.disconnect()
+
+
+@contextmanager
+def watched_rig(
+    start: Pose, *, time_scale: float, watchdog_s: float, speed_mm_s: float
+) -> Iterator[tuple[Cell, UrArm]]:
+    """The watched-motion tests' rig (``test_watch``, ``test_path``): a running controller
+    with its TCP at ``start`` and a driver connected to it, the watchdog and the approach
+    speed as given."""
+    world = ForceWorld()
+    world.set_tcp(start)
+    with LoopThread("ur-sim") as loop:
+        server = UrServer(world, time_scale=time_scale, robot_mode=RobotMode.RUNNING)
+        ports = loop.run(server.start())
+        cell = Cell(loop, world, server, ports)
+        arm = UrArm(cell.config(watchdog_s=watchdog_s, speed_mm_s=speed_mm_s))
+        try:
+            arm.connect()
+            yield cell, arm
+        finally:
+            arm.disconnect()
+            loop.run(server.stop())
+
+
+def wait_until(predicate: Callable[[], object], timeout_s: float = 60.0) -> None:
+    """Until ``predicate()`` (the limit only keeps a hang from running on)."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.001)

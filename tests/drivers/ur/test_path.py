@@ -11,19 +11,16 @@ from collections.abc import Iterator
 
 import pytest
 
-from drivers.asyncloop import LoopThread
 from drivers.base import PathPoint
 from drivers.errors import DeviceFault, ProtectiveStopError
 from drivers.ur.arm import UrArm
 from drivers.ur.script import StopReason, WatchedPath, parse_program
-from drivers.ur.states import RobotMode, RuntimeState
+from drivers.ur.states import RuntimeState
 from eif_exec.core.geometry import Pose
-from sim.ur import UrServer
 from sim.ur.controller import STEP_S, MoveRecord, watchdog_cycles
 from sim.ur.motion import BlendedPath
-from tests.conftest import ForceWorld
 
-from .conftest import Cell
+from .conftest import Cell, wait_until, watched_rig
 
 TIME_SCALE = 2.0
 WATCHDOG_S = 0.3 * TIME_SCALE
@@ -32,7 +29,6 @@ START = Pose(z_mm=200.0)
 UP = Pose(z_mm=260.0)  # lift 60 mm
 ACROSS = Pose(x_mm=300.0, z_mm=260.0)  # travel 300 mm
 DOWN = Pose(x_mm=300.0, z_mm=200.0)  # approach 60 mm
-HANG_S = 60.0
 
 
 def points(blend_mm: float = BLEND_MM) -> list[PathPoint]:
@@ -45,26 +41,10 @@ def points(blend_mm: float = BLEND_MM) -> list[PathPoint]:
 
 @pytest.fixture
 def rig() -> Iterator[tuple[Cell, UrArm]]:
-    world = ForceWorld()
-    world.set_tcp(START)
-    with LoopThread("ur-sim") as loop:
-        server = UrServer(world, time_scale=TIME_SCALE, robot_mode=RobotMode.RUNNING)
-        ports = loop.run(server.start())
-        cell = Cell(loop, world, server, ports)
-        arm = UrArm(cell.config(watchdog_s=WATCHDOG_S, speed_mm_s=SPEED_MM_S))
-        try:
-            arm.connect()
-            yield cell, arm
-        finally:
-            arm.disconnect()
-            loop.run(server.stop())
-
-
-def wait_until(predicate: object, timeout_s: float = HANG_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():  # type: ignore[operator]
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.001)
+    with watched_rig(
+        START, time_scale=TIME_SCALE, watchdog_s=WATCHDOG_S, speed_mm_s=SPEED_MM_S
+    ) as rig:
+        yield rig
 
 
 def in_first_blend(cell: Cell) -> bool:

@@ -12,47 +12,27 @@ from collections.abc import Iterator
 
 import pytest
 
-from drivers.asyncloop import LoopThread
 from drivers.errors import DeviceFault
 from drivers.ur.arm import UrArm
 from drivers.ur.script import StopReason
-from drivers.ur.states import RobotMode, RuntimeState
+from drivers.ur.states import RuntimeState
 from eif_exec.core.geometry import Pose
-from sim.ur import UrServer
 from sim.ur.controller import STEP_S, MoveRecord, watchdog_cycles
-from tests.conftest import ForceWorld
 
-from .conftest import Cell
+from .conftest import Cell, wait_until, watched_rig
 
 TIME_SCALE = 2.0
 WATCHDOG_S = 0.3 * TIME_SCALE  # controller seconds: 0.3 s of the client's wall time
 SPEED_MM_S, ACCEL_MM_S2 = 100.0, 500.0
 TARGET = Pose(x_mm=300.0, z_mm=200.0)  # 300 mm at 100 mm/s: a 3 s move
-HANG_S = 60.0  # deadlines that only keep a hang from running on
 
 
 @pytest.fixture
 def rig() -> Iterator[tuple[Cell, UrArm]]:
-    world = ForceWorld()
-    world.set_tcp(Pose(z_mm=200.0))
-    with LoopThread("ur-sim") as loop:
-        server = UrServer(world, time_scale=TIME_SCALE, robot_mode=RobotMode.RUNNING)
-        ports = loop.run(server.start())
-        cell = Cell(loop, world, server, ports)
-        arm = UrArm(cell.config(watchdog_s=WATCHDOG_S, speed_mm_s=SPEED_MM_S))
-        try:
-            arm.connect()
-            yield cell, arm
-        finally:
-            arm.disconnect()
-            loop.run(server.stop())
-
-
-def wait_until(predicate: object, timeout_s: float = HANG_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():  # type: ignore[operator]
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.002)
+    with watched_rig(
+        Pose(z_mm=200.0), time_scale=TIME_SCALE, watchdog_s=WATCHDOG_S, speed_mm_s=SPEED_MM_S
+    ) as rig:
+        yield rig
 
 
 def _mm(p: tuple[float, float, float] | None) -> tuple[float, float, float]:
