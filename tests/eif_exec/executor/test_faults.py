@@ -5,7 +5,6 @@ clear, and nothing may move after the job has ended."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import signal
 import subprocess
@@ -42,6 +41,7 @@ from sim.world import World
 from tests.conftest import REPO
 from tests.eif_exec.executor.conftest import TWO, Rig, rig
 from tests.eif_exec.executor.press_child import MODES, SAYS
+from tests.tcpproxy import TcpProxy
 
 PRESS_FORCE_N = 15.0  # MotionConfig's default
 CHILD = "tests.eif_exec.executor.press_child"
@@ -64,54 +64,29 @@ def record_peak_force(world: World) -> list[float]:
     return peak
 
 
-class ToolProxy:
+class ToolProxy(TcpProxy):
     """A TCP proxy to the simulated tool's Modbus server that, once the tool touches
     something (the world's force above zero), stops answering (``silent``) or answers every
     request with bytes that are not Modbus (``garbage``)."""
 
     def __init__(self, world: World, upstream_port: int, mode: str) -> None:
-        self.world, self.upstream_port, self.mode = world, upstream_port, mode
+        super().__init__(upstream_port)
+        self.world, self.mode = world, mode
         self.tripped = False
-        self._writers: list[asyncio.StreamWriter] = []
 
-    async def start(self) -> int:
-        self._server = await asyncio.start_server(self._handle, "127.0.0.1", 0)
-        port: int = self._server.sockets[0].getsockname()[1]
-        return port
+    def upstream(
+        self, data: bytes, client: asyncio.StreamWriter, server: asyncio.StreamWriter
+    ) -> None:
+        if self.world.force_n() > 0.0:
+            self.tripped = True
+        if not self.tripped:
+            server.write(data)
+        elif self.mode == "garbage":
+            client.write(b"\xff\xfe\x00\x07garbage")
 
-    async def stop(self) -> None:
-        self._server.close()
-        for w in self._writers:
-            w.transport.abort()
-        await self._server.wait_closed()
-        await asyncio.sleep(0.01)
-
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        up_reader, up_writer = await asyncio.open_connection("127.0.0.1", self.upstream_port)
-        self._writers += [writer, up_writer]
-
-        async def down() -> None:
-            while data := await up_reader.read(4096):
-                if not self.tripped:
-                    writer.write(data)
-
-        task = asyncio.ensure_future(down())
-        try:
-            while data := await reader.read(4096):
-                if self.world.force_n() > 0.0:
-                    self.tripped = True
-                if not self.tripped:
-                    up_writer.write(data)
-                elif self.mode == "garbage":
-                    writer.write(b"\xff\xfe\x00\x07garbage")
-        except ConnectionError:
-            pass
-        finally:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
-                await task
-            for w in (writer, up_writer):
-                w.close()
+    def downstream(self, data: bytes, client: asyncio.StreamWriter) -> None:
+        if not self.tripped:
+            client.write(data)
 
 
 @contextmanager

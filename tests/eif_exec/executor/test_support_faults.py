@@ -19,7 +19,6 @@ without the pusher's watching hold it stays under the brick after its client is 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import signal
 import subprocess
@@ -53,6 +52,7 @@ from sim.world import World
 from tests.conftest import REPO
 from tests.eif_exec.executor.conftest import misplaced_bricks
 from tests.eif_exec.executor.test_overhang_press import OVERHANG
+from tests.tcpproxy import TcpProxy
 
 POSTED = OVERHANG.replace(
     "  - {id: base", "  - {id: post, type: 1x1, at: [5, 11, 1]}\n  - {id: base"
@@ -109,45 +109,23 @@ def trace(world: World, pusher: SupportPusher) -> Trace:
     return t
 
 
-class LinkProxy:
+class LinkProxy(TcpProxy):
     """A TCP proxy in front of one port that, once ``cut``, drops every byte both ways and
     keeps the connections open: a link gone silent."""
 
     def __init__(self, upstream_port: int) -> None:
-        self.upstream_port = upstream_port
+        super().__init__(upstream_port)
         self.cut = False
-        self._writers: list[asyncio.StreamWriter] = []
 
-    async def start(self) -> int:
-        self._server = await asyncio.start_server(self._handle, "127.0.0.1", 0)
-        port: int = self._server.sockets[0].getsockname()[1]
-        return port
+    def upstream(
+        self, data: bytes, client: asyncio.StreamWriter, server: asyncio.StreamWriter
+    ) -> None:
+        if not self.cut:
+            server.write(data)
 
-    async def stop(self) -> None:
-        self._server.close()
-        for w in self._writers:
-            w.transport.abort()
-        await self._server.wait_closed()
-        await asyncio.sleep(0.01)
-
-    async def _pipe(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        with contextlib.suppress(ConnectionError):
-            while data := await reader.read(4096):
-                if not self.cut:
-                    writer.write(data)
-
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        up_reader, up_writer = await asyncio.open_connection("127.0.0.1", self.upstream_port)
-        self._writers += [writer, up_writer]
-        down = asyncio.ensure_future(self._pipe(up_reader, writer))
-        try:
-            await self._pipe(reader, up_writer)
-        finally:
-            down.cancel()
-            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
-                await down
-            for w in (writer, up_writer):
-                w.close()
+    def downstream(self, data: bytes, client: asyncio.StreamWriter) -> None:
+        if not self.cut:
+            client.write(data)
 
 
 def held_config(sim: SimCell, rtde_port: int | None = None) -> CellConfig:
