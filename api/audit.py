@@ -39,7 +39,9 @@ def audited(scope: Scope) -> bool:
 
 
 class AuditLog:
-    """ASGI middleware writing one audit entry per state change, after its answer is sent."""
+    """ASGI middleware writing one audit entry per state change. The entry is stored before
+    the last part of its answer is sent, so a client that has its answer finds the entry in
+    ``GET /api/v1/audit`` (an answer that never finishes is logged when its handler ends)."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -49,34 +51,48 @@ class AuditLog:
             await self.app(scope, receive, send)
             return
         status = 500
+        written = False
+
+        async def write() -> None:
+            nonlocal written
+            if written:
+                return
+            written = True
+            await _store(scope, status)
 
         async def watched(message: Message) -> None:
             nonlocal status
             if message["type"] == "http.response.start":
                 status = int(message["status"])
+            elif message["type"] == "http.response.body" and not message.get("more_body"):
+                await write()
             await send(message)
 
         try:
             await self.app(scope, receive, watched)
         finally:
-            state = getattr(scope["app"].state, "eif", None) if "app" in scope else None
-            if state is not None:
-                key = scope.get("state", {}).get("eif_key")
-                client = scope.get("client")
-                record = AuditRecord(
-                    t_ns=time.time_ns(),
-                    key_name=key.name if isinstance(key, ApiKey) else None,
-                    role=key.role if isinstance(key, ApiKey) else NO_KEY,
-                    method=scope["method"],
-                    path=str(scope.get("path", ""))[:2000],
-                    status=status,
-                    client=str(client[0]) if client else None,
-                )
-                log.info("%s %s %s by %s (%s) from %s", record.status, record.method,
-                         record.path, record.key_name or "-", record.role,
-                         record.client or "?")  # fmt: skip
-                try:
-                    await run_in_threadpool(state.store.add_audit, record)
-                except StoreError as exc:
-                    log.warning("audit entry not stored (%s %s): %s", record.method,
-                                record.path, exc)  # fmt: skip
+            await write()
+
+
+async def _store(scope: Scope, status: int) -> None:
+    state = getattr(scope["app"].state, "eif", None) if "app" in scope else None
+    if state is None:
+        return
+    key = scope.get("state", {}).get("eif_key")
+    client = scope.get("client")
+    record = AuditRecord(
+        t_ns=time.time_ns(),
+        key_name=key.name if isinstance(key, ApiKey) else None,
+        role=key.role if isinstance(key, ApiKey) else NO_KEY,
+        method=scope["method"],
+        path=str(scope.get("path", ""))[:2000],
+        status=status,
+        client=str(client[0]) if client else None,
+    )
+    log.info("%s %s %s by %s (%s) from %s", record.status, record.method, record.path,
+             record.key_name or "-", record.role, record.client or "?")  # fmt: skip
+    try:
+        await run_in_threadpool(state.store.add_audit, record)
+    except StoreError as exc:
+        log.warning("audit entry not stored (%s %s): %s", record.method, record.path,
+                    exc)  # fmt: skip

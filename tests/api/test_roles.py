@@ -5,6 +5,7 @@ with ``protect_reads`` on and off; the read cookie; the audit log naming the key
 from __future__ import annotations
 
 import re
+import time
 from collections.abc import Callable, Iterator
 from typing import Literal
 
@@ -208,3 +209,25 @@ def test_keys_given_as_bare_strings_are_operators(make_server: Callable[..., Run
     assert entry.key_name is not None
     assert entry.key_name.startswith("operator-")  # named by its hash, never the key
     assert "k" * 20 not in entry.key_name
+
+
+def test_a_state_change_is_in_the_audit_log_once_its_answer_is_in(
+    make_server: Callable[..., Running], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The entry is stored before the answer's last byte: a store slow to write it delays
+    the answer, never the entry (read-your-writes for an admin's script)."""
+    running = make_server(api_keys=KEYS, protect_reads=True)
+    store = running.state.store
+    add_audit = store.add_audit
+
+    def slow(record: object) -> None:
+        time.sleep(0.3)
+        add_audit(record)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(store, "add_audit", slow)
+    c = running.client
+    assert c.post("/api/v1/cell/jog", json={"dx_mm": 1}).status_code == 401
+    log = c.get("/api/v1/audit", headers={"X-API-Key": ADMIN}).json()["items"]
+    assert [(e["method"], e["path"], e["status"]) for e in log] == [
+        ("POST", "/api/v1/cell/jog", 401)
+    ]
