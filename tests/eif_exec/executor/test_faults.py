@@ -36,7 +36,7 @@ from eif_exec.plan.loader import parse_plan
 from sim.cell import SimCell
 from sim.config import SimConfig
 from sim.populate import world_from_plan
-from sim.ur.controller import watchdog_cycles
+from sim.ur.controller import STEP_S, watchdog_cycles
 from sim.world import World
 from tests.conftest import REPO
 from tests.eif_exec.executor.conftest import TWO, Rig, rig
@@ -303,10 +303,15 @@ def test_an_executor_killed_or_stopped_mid_move_stops_the_tcp_within_the_watchdo
         assert move.stopped_cycle is not None
         quiet = move.stopped_cycle - move.last_feed_cycle
         assert quiet == watchdog_cycles(watchdog_s), f"stopped {quiet} cycles after the last feed"
-        assert move.stopped_at is not None
-        assert move.still_at is not None
+        assert move.stopped_at_m is not None
+        assert move.rest_at_m is not None
         accel = MODES[mode].accel_mm_s2 / 1000.0  # the child's moves'
-        assert move.still_at - move.stopped_at <= move.speed_m_s / accel + 0.01  # the stopl
+        # the stopl: at rest within v^2 / 2a of where the watch stopped it (a distance, not
+        # the cycles' clock, which jumps when this machine stalls the simulator)
+        coast_m = math.dist(move.stopped_at_m, move.rest_at_m)
+        assert coast_m <= move.speed_m_s**2 / (2 * accel) * 1.05 + 1e-5, f"coasted {coast_m} m"
+        stopping_s = (move.cycles - move.stopped_cycle) * STEP_S  # the cycles it ran
+        assert stopping_s <= move.speed_m_s / accel + 0.01, f"stopping for {stopping_s} s"
         if mode in ("travel", "path"):
             assert rest.y_mm < start.y_mm + 300.0 - 100.0, f"went on to y {rest.y_mm:.1f}"
         else:
