@@ -23,7 +23,12 @@ both alike). Beside each: the CPU the worker, the API process and this harness u
 harness, the attacker included, shares the cores: a real attacker would not), the worker's
 CPU a step, and the share of the time the worker waited for a core (``schedstat``): a job
 slowed by the cores' contention, not by the service, keeps its CPU a step and waits more.
-Prints and writes ``docs/results/hostile.json``. Targets only 127.0.0.x.
+The worker is kept busy throughout: before each phase (outside its timing) the queue is
+topped up to ``--queued`` jobs, and after the run the jobs' ``running`` intervals (their
+state events in the store) must cover every phase but for the moves from one job to the
+next (``MAX_IDLE_S``) and the queue must never have been empty at a phase's end: else the
+run fails with the phases that were not covered (a pace without a running job means
+nothing). Prints and writes ``docs/results/hostile.json``. Targets only 127.0.0.x.
 
     .venv/bin/python benchmarks/bench_hostile.py [--attackers 21000] [--viewers 200]
         [--camera-streams 200 --result hostile_200] [--attacker-nice 19 --result ...]
@@ -52,12 +57,70 @@ from results import write_result
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from eif_exec.events import StepFinished  # noqa: E402
+from eif_exec.events import TERMINAL_STATES, JobStateChanged, StepFinished  # noqa: E402
 from eif_exec.store import open_store  # noqa: E402
 
 TOWER = (REPO / "plans" / "tower.yaml").read_bytes()
 REQUEST = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
 VIEWER_ADDRESSES = ("127.0.0.3", "127.0.0.4", "127.0.0.5", "127.0.0.6")
+MAX_IDLE_S = 5.0
+"""The longest a phase may go without a running job (one job's end to the next's start
+takes about a second; a loaded machine, a few): longer, and the run fails."""
+
+
+class NotBusyError(RuntimeError):
+    """The worker was not running a job throughout every phase."""
+
+
+def top_up(c: httpx.Client, queued: int) -> tuple[int, list[str]]:
+    """Submit tower jobs until ``queued`` wait; how many waited before, and the new ids."""
+    waiting = int(c.get("/api/v1/jobs", params={"state": "queued", "limit": 1}).json()["total"])
+    if waiting >= queued:
+        return waiting, []
+    r = c.post("/api/v1/jobs", params={"copies": queued - waiting}, content=TOWER,
+               headers={"content-type": "application/yaml"})  # fmt: skip
+    r.raise_for_status()
+    return waiting, r.headers["X-EIF-Job-Ids"].split(",")
+
+
+def running_intervals(events: list[Any]) -> list[tuple[float, float]]:
+    """A job's stretches in ``running`` (time.time() seconds), from its state events; one
+    still running at the end runs to infinity."""
+    out: list[tuple[float, float]] = []
+    since: float | None = None
+    for e in events:
+        if not isinstance(e, JobStateChanged):
+            continue
+        t = e.t_ns / 1e9
+        if e.state == "running" and since is None:
+            since = t
+        elif e.state != "running" and since is not None:
+            out.append((since, t))
+            since = None
+    if since is not None:
+        out.append((since, float("inf")))
+    return out
+
+
+def idle_stretches(
+    intervals: list[tuple[float, float]], t0: float, t1: float
+) -> list[tuple[float, float]]:
+    """The stretches of ``[t0, t1]`` that no interval covers."""
+    out: list[tuple[float, float]] = []
+    at = t0
+    for a, b in sorted(intervals):
+        if b <= at:
+            continue
+        if a >= t1:
+            break
+        if a > at:
+            out.append((at, a))
+        at = max(at, b)
+        if at >= t1:
+            break
+    if at < t1:
+        out.append((at, t1))
+    return out
 
 
 def _free_port() -> int:
@@ -292,7 +355,8 @@ def main() -> int:
     p.add_argument("--result", default="hostile",
                    help="the result file's name (docs/results/NAME.json)")  # fmt: skip
     p.add_argument("--time-scale", type=float, default=25.0)
-    p.add_argument("--jobs", type=int, default=30)
+    p.add_argument("--queued", type=int, default=12,
+                   help="jobs kept queued: topped up to this before each phase")  # fmt: skip
     args = p.parse_args()
     print(f"load average at the start: {os.getloadavg()}", flush=True)
     streams = args.camera_streams
@@ -305,22 +369,26 @@ def main() -> int:
         outcome: dict[str, list[dict[str, int]]] = {"slowloris": [], "viewers": []}
         cpu: list[dict[str, float]] = []
         loads: list[float] = []
+        waiting: list[int] = []
+        """How many jobs were queued after each phase (before its top-up)."""
         other = Other(port)
+        ids: list[str] = []
+        client = httpx.Client(base_url=base, timeout=60)
         try:
-            with httpx.Client(base_url=base, timeout=60) as c:
-                r = c.post("/api/v1/jobs", params={"copies": args.jobs}, content=TOWER,
-                           headers={"content-type": "application/yaml"})  # fmt: skip
-                r.raise_for_status()
-                ids = r.headers["X-EIF-Job-Ids"].split(",")
-                deadline = time.monotonic() + 300
-                while c.get(f"/api/v1/jobs/{ids[0]}").json()["progress"]["steps_done"] < 3:
-                    if time.monotonic() > deadline:
-                        raise RuntimeError("the first job never started")
-                    time.sleep(0.5)
+            ids += top_up(client, args.queued)[1]
+            deadline = time.monotonic() + 300
+            while client.get(f"/api/v1/jobs/{ids[0]}").json()["progress"]["steps_done"] < 3:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the first job never started")
+                time.sleep(0.5)
             thread = threading.Thread(target=other.run, daemon=True)
             thread.start()
 
             def phase(kind: str, run: Any) -> None:
+                if phases:
+                    before, new = top_up(client, args.queued)
+                    waiting.append(before)
+                    ids.extend(new)
                 t0, cpu0 = time.time(), cpu_now(proc.pid)
                 if kind != "slowloris" or args.attacker_nice is None:
                     result = run()
@@ -345,9 +413,11 @@ def main() -> int:
                 phase("quiet", lambda: time.sleep(args.quiet_s))
                 phase("viewers", lambda: viewers(port, args.viewers, args.viewers_s / n))
             phase("quiet", lambda: time.sleep(args.quiet_s))
+            waiting.append(top_up(client, 0)[0])
             other.stop.set()
             thread.join(30)
         finally:
+            client.close()
             proc.send_signal(signal.SIGTERM)
             try:
                 proc.wait(60)
@@ -355,12 +425,31 @@ def main() -> int:
                 proc.kill()
                 proc.wait()
         with open_store(data / "svc" / "eif.sqlite") as store:
-            step_times = [
-                e.t_ns / 1e9
-                for job_id in ids
-                for e in store.events(job_id)
-                if isinstance(e, StepFinished) and e.ok
-            ]
+            events = {job_id: list(store.events(job_id)) for job_id in ids}
+        step_times = [
+            e.t_ns / 1e9
+            for evs in events.values()
+            for e in evs
+            if isinstance(e, StepFinished) and e.ok
+        ]
+        running = [iv for evs in events.values() for iv in running_intervals(evs)]
+        ended = [e.state for evs in events.values() for e in evs
+                 if isinstance(e, JobStateChanged) and e.state in TERMINAL_STATES]  # fmt: skip
+    idle = [idle_stretches(running, t0, t1) for _, t0, t1 in phases]
+    print(f"jobs: {len(ids)} submitted, {ended.count('completed')} completed, "
+          f"{len(ended) - ended.count('completed')} ended otherwise; queued at each phase's "
+          f"end: {waiting}", flush=True)  # fmt: skip
+    bad = [
+        f"{kind} phase {i} ({t1 - t0:.0f} s): queued at its end {waiting[i]}, without a job "
+        f"{sum(b - a for a, b in idle[i]):.1f} s, longest {max(b - a for a, b in idle[i]):.1f} s"
+        for i, (kind, t0, t1) in enumerate(phases)
+        if waiting[i] == 0 or any(b - a > MAX_IDLE_S for a, b in idle[i])
+    ]
+    if bad or len(ended) != ended.count("completed"):
+        raise NotBusyError(
+            "the worker was not kept busy (or a job did not complete): the pace ratios mean "
+            f"nothing; ended: {ended}; phases: " + "; ".join(bad)
+        )
 
     def of(kind: str) -> list[int]:
         return [i for i, ph in enumerate(phases) if ph[0] == kind]
@@ -381,6 +470,7 @@ def main() -> int:
             "worker CPU (cores)": round(used["worker"] / seconds, 3),
             "worker CPU s a step": round(used["worker"] / max(steps, 1), 3),
             "worker waiting for a core (share)": round(used["worker_wait"] / seconds, 3),
+            "no job running (s)": round(sum(b - a for i in idx for a, b in idle[i]), 1),
             "API CPU (cores)": round(used["api"] / seconds, 3),
             "harness CPU (cores)": round(used["harness"] / seconds, 3),
             "127.0.0.2 slowest /healthz (s)": round(max((a[1] for a in answers), default=0), 3),
@@ -410,6 +500,7 @@ def main() -> int:
         "quiet: 127.0.0.2's slowest answer (s)": summary["quiet"]["127.0.0.2 slowest /healthz (s)"],
         "127.0.0.2: every answer a 200": all(a[2] == 200 for a in other.answers),
         "time scale": args.time_scale,
+        "jobs run": ended.count("completed"),
         "max_camera_streams": args.camera_streams or "default",
         "attacker's nice": args.attacker_nice if args.attacker_nice is not None else "harness's",
     }  # fmt: skip
