@@ -39,6 +39,8 @@ log = logging.getLogger(__name__)
 RESTART_DELAYS_S = (1.0, 2.0, 5.0, 10.0, 30.0)
 """How long the API waits before it starts a dead worker again, by restarts so far."""
 RESTART_WINDOW_S = 600.0
+SUPERVISOR_THREAD = "worker-supervisor"
+"""The name of the thread that starts the worker processes (``api_nice`` spares it)."""
 WORKER_START_S = 180.0
 """How long the API waits for its worker's cell to come up (imports, the simulator, the
 devices' connections; a loaded machine is slow)."""
@@ -118,7 +120,7 @@ class WorkerSupervisor:
         self._first: Future[None] = Future()
         # Every worker is started from this one thread, which outlives them: a worker
         # takes its parent *thread*'s end for the API's death (PR_SET_PDEATHSIG).
-        self._thread = threading.Thread(target=self._run, name="worker-supervisor", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=SUPERVISOR_THREAD, daemon=True)
         self._thread.start()
         self._first.result()  # the first worker's hello, or why it did not start
 

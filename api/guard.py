@@ -3,8 +3,9 @@ caps, so that half-sent requests from one address cannot hold the service.
 
 uvicorn has no deadline for receiving a request (its keep-alive timer is cancelled by any
 byte, so a header line every few seconds holds a connection for good) and no cap per
-client. ``guarded_protocol(...)`` is the protocol class to serve with (``http=`` of
-``uvicorn.Config``):
+client. ``Guard`` holds one server's counts: ``guard.protocol`` is the protocol class to
+serve with (``http=`` of ``uvicorn.Config``) and ``guard.listener(sock)`` the listening
+socket to serve on (``sockets=`` of ``uvicorn.Server.run``):
 
 - **Headers deadline.** A connection's request headers must be complete within
   ``header_timeout_s`` of its opening (or of the previous response's end, on a kept-alive
@@ -15,14 +16,28 @@ client. ``guarded_protocol(...)`` is the protocol class to serve with (``http=``
   all (below the process's descriptor limit: ``accept`` never fails for want of one): a
   connection past either gets a 503 at once, naming the setting, and is closed. Open
   streams (SSE, MJPEG) count: they are connections.
+
+**Refused at the accept.** A flood of refused connections is what a slowloris from one
+address becomes once its cap is reached, so refusing one must cost little. The listener's
+``accept`` (asyncio's accept loop calls it) counts a connection in, or refuses it there: the
+503 written on the bare socket, its writing end shut, the socket closed a second later with
+whatever the client sent meanwhile read and dropped (closing with unread data would reset
+the connection and could lose the answer), every refused one of that second closed by one
+timer. A refused connection thus never gets asyncio's transport, its task, its selector
+registration or a protocol: about 3 times less of the service's CPU than a refusal by the
+protocol (``benchmarks/bench_refusal.py``). The protocol checks the caps too for a
+connection that did not come through the listener (an event loop that accepts by itself,
+as uvloop does), and refuses it through its transport.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import json
 import logging
 import resource
+import socket
 import time
 from collections import Counter
 from typing import Any
@@ -38,6 +53,14 @@ LOG_EVERY_S = 10.0
 """Refused connections are logged at most once this often (with their count)."""
 DESCRIPTOR_RESERVE = 64
 """Descriptors kept free of connections (the store, the cell, logs, the worker link)."""
+FLOOD_PAUSE_S = 0.02
+"""After refusing, once no more connections wait, the listener is not watched for this
+long: a flood's connections are then accepted (and refused) together, a turn of the event
+loop for many, not one each; a connection let in meanwhile waits this long at most."""
+REFUSALS_A_CALL = 64
+"""At most this many connections refused by one ``accept`` call before it hands the event
+loop back (a flood cannot hold the loop: the listener stays readable, the rest wait for
+the loop's next turn)."""
 
 
 def descriptor_limit() -> int:
@@ -83,19 +106,170 @@ class _RefusalLog:
             log.warning("connection refused: %s", why)
 
 
-def guarded_protocol(
-    *, header_timeout_s: float, body_timeout_s: float, per_address: int, total: int
-) -> type[H11Protocol]:
-    """The protocol class for one server (its counts are its own)."""
-    limit = descriptor_limit() - DESCRIPTOR_RESERVE
-    if total > limit:
-        log.warning("max_connections %d is over the descriptor limit less %d: %d used",
-                    total, DESCRIPTOR_RESERVE, limit)  # fmt: skip
-        total = max(1, limit)
-    counts: Counter[str] = Counter()
-    open_total = [0]
+class Guard:
+    """The connection caps and deadlines of one server: its counts, its protocol class
+    (``protocol``) and its listening sockets (``listener``)."""
 
-    refusals = _RefusalLog()
+    def __init__(
+        self, *, header_timeout_s: float, body_timeout_s: float, per_address: int, total: int
+    ) -> None:
+        limit = descriptor_limit() - DESCRIPTOR_RESERVE
+        if total > limit:
+            log.warning("max_connections %d is over the descriptor limit less %d: %d used",
+                        total, DESCRIPTOR_RESERVE, limit)  # fmt: skip
+            total = max(1, limit)
+        self.per_address, self.total = per_address, total
+        self.counts: Counter[str] = Counter()
+        """Open connections by address (let in: counted at the accept or by the protocol)."""
+        self.open_total = 0
+        self.accepted: Counter[str] = Counter()
+        """Connections the listener let in whose protocol has not taken them up yet."""
+        self.refusals = _RefusalLog()
+        self.lingering: collections.deque[tuple[float, socket.socket]] = collections.deque()
+        """Refused sockets and when to close them, oldest first."""
+        self.linger_max = max(0, limit - total)
+        """Refused sockets held at most (the descriptors the connections leave): past it a
+        refused one is closed at once."""
+        self._sweep: asyncio.TimerHandle | None = None
+        self.protocol = _protocol_class(self, header_timeout_s, body_timeout_s)
+
+    def listener(self, sock: socket.socket, flood_pause_s: float = FLOOD_PAUSE_S) -> socket.socket:
+        """``sock`` (listening, bound) as the guard's listener: the same socket, whose
+        ``accept`` refuses past the caps (``sock`` itself is detached: use the result)."""
+        out = _Listener(sock.family, sock.type, sock.proto, fileno=sock.detach())
+        out.guard = self
+        out.flood_pause_s = flood_pause_s
+        return out
+
+    def admit(self, address: str) -> tuple[str, str] | None:
+        """Count a connection from ``address`` in; or the setting and the reason that refuse
+        it."""
+        if self.open_total >= self.total:
+            return "max_connections", f"the service holds {self.total} connections"
+        if self.counts[address] >= self.per_address:
+            return (
+                "max_connections_per_address",
+                f"{address} holds {self.per_address} connections",
+            )
+        self.counts[address] += 1
+        self.open_total += 1
+        return None
+
+    def release(self, address: str) -> None:
+        self.counts[address] -= 1
+        if self.counts[address] <= 0:
+            del self.counts[address]
+        self.open_total -= 1
+
+    def refusal(self, setting: str, why: str) -> bytes:
+        """The 503 of a connection refused by ``setting`` (noted in the log)."""
+        why = f"{why} (setting {setting})"
+        self.refusals.note(setting, why)
+        return _raw_response(503, "Service Unavailable", why, 5)
+
+    def refuse_socket(self, conn: socket.socket, answer: bytes) -> None:
+        """The listener's refusal: the 503 on the bare socket, its writing end shut, and
+        the socket closed after ``LINGER_S`` by the sweep (at once when ``linger_max`` are
+        held already)."""
+        try:
+            conn.send(answer, socket.MSG_DONTWAIT)
+            conn.shutdown(socket.SHUT_WR)
+        except OSError:
+            conn.close()
+            return
+        if len(self.lingering) >= self.linger_max:
+            _drain_and_close(conn)
+            return
+        self.lingering.append((time.monotonic() + LINGER_S, conn))
+        if self._sweep is None:
+            self._sweep = asyncio.get_running_loop().call_later(LINGER_S, self._close_lingering)
+
+    def _close_lingering(self) -> None:
+        now = time.monotonic()
+        held = self.lingering
+        while held and held[0][0] <= now:
+            _drain_and_close(held.popleft()[1])
+        self._sweep = None
+        if held:
+            self._sweep = asyncio.get_running_loop().call_later(
+                max(held[0][0] - now, 0.05), self._close_lingering
+            )
+
+    def close(self) -> None:
+        """Close the refused sockets still held (the server's end)."""
+        if self._sweep is not None:
+            self._sweep.cancel()
+            self._sweep = None
+        while self.lingering:
+            _drain_and_close(self.lingering.popleft()[1])
+
+
+def _drain_and_close(conn: socket.socket) -> None:
+    """Read what the client sent (so that the close is a FIN, not a reset), then close."""
+    try:
+        while conn.recv(65536, socket.MSG_DONTWAIT):
+            pass
+    except OSError:
+        pass
+    conn.close()
+
+
+class _Listener(socket.socket):
+    """A listening socket whose ``accept`` returns only the connections its guard lets in,
+    refusing the others itself (see the module's docstring)."""
+
+    guard: Guard
+    flood_pause_s: float = FLOOD_PAUSE_S
+    _refusing = False
+    """A connection was refused since the listener last paused."""
+
+    def accept(self) -> tuple[socket.socket, Any]:
+        guard = self.guard
+        for _ in range(REFUSALS_A_CALL):
+            try:
+                fd, addr = self._accept()  # type: ignore[attr-defined]
+            except BlockingIOError:
+                if self._refusing:  # a flood: the next ones taken together
+                    self._refusing = False
+                    self._pause()
+                raise
+            conn = socket.socket(self.family, self.type, self.proto, fileno=fd)
+            address = str(addr[0]) if isinstance(addr, tuple) else "?"
+            refused = guard.admit(address)
+            if refused is None:
+                guard.accepted[address] += 1
+                return conn, addr
+            guard.refuse_socket(conn, guard.refusal(*refused))
+            self._refusing = True
+        raise BlockingIOError  # the loop's next turn takes up the rest
+
+    def _pause(self) -> None:
+        """The event loop stops watching this socket for ``flood_pause_s``, then watches it
+        again with its own accept callback. Only on asyncio's selector loops (the
+        callback is read from the selector's key); elsewhere, nothing."""
+        if self.flood_pause_s <= 0:
+            return
+        loop = asyncio.get_running_loop()
+        fd = self.fileno()
+        try:
+            handle = loop._selector.get_key(fd).data[0]  # type: ignore[attr-defined]
+            callback, args = handle._callback, handle._args
+        except (AttributeError, KeyError, ValueError, IndexError, TypeError):
+            return
+        if callback is None or handle.cancelled():
+            return
+        loop.remove_reader(fd)
+        loop.call_later(self.flood_pause_s, self._resume, loop, callback, args)
+
+    def _resume(self, loop: asyncio.AbstractEventLoop, callback: Any, args: Any) -> None:
+        if self.fileno() >= 0 and not loop.is_closed():  # not closed meanwhile (shut down)
+            loop.add_reader(self.fileno(), callback, *args)
+
+
+def _protocol_class(
+    guard: Guard, header_timeout_s: float, body_timeout_s: float
+) -> type[H11Protocol]:
+    """The protocol class of ``guard``'s server."""
 
     class GuardedH11Protocol(H11Protocol):
         _counted: str | None = None
@@ -105,37 +279,31 @@ def guarded_protocol(
 
         def __init__(self, *args: Any, **kwargs: Any) -> None:
             # uvicorn's set-up (an h11 connection, the server's bookkeeping) is made only
-            # for a connection that is let in: a refused one costs its accept, the 503
-            # and its close (a flood of them is what a slowloris from one address is)
+            # for a connection that is let in
             self._args, self._kwargs = args, kwargs
 
         def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
             peer = transport.get_extra_info("peername")
-            address = str(peer[0]) if peer else "?"
-            if open_total[0] >= total:
-                self._refuse(transport, "max_connections",
-                             f"the service holds {total} connections")  # fmt: skip
-                return
-            if counts[address] >= per_address:
-                self._refuse(transport, "max_connections_per_address",
-                             f"{address} holds {per_address} connections")  # fmt: skip
+            address = str(peer[0]) if isinstance(peer, tuple) else "?"
+            if guard.accepted[address] > 0:  # counted in by the listener
+                guard.accepted[address] -= 1
+                if guard.accepted[address] <= 0:
+                    del guard.accepted[address]
+            elif (refused := guard.admit(address)) is not None:
+                self._refuse(transport, guard.refusal(*refused))
                 return
             super().__init__(*self._args, **self._kwargs)
             self._set_up = True
-            super().connection_made(transport)
-            counts[address] += 1
-            open_total[0] += 1
             self._counted = address
+            super().connection_made(transport)
             self._arm(header_timeout_s, "request headers")
 
-        def _refuse(self, transport: asyncio.Transport, setting: str, why: str) -> None:
-            """The 503, then our end closed for writing: the request the client sends
-            meanwhile is read and dropped (closing at once would reset the connection and
-            lose the answer), and the connection closed after ``LINGER_S``."""
-            why = f"{why} (setting {setting})"
-            refusals.note(setting, why)
+        def _refuse(self, transport: asyncio.Transport, answer: bytes) -> None:
+            """The 503 through the transport (a connection the listener did not see), then
+            our end closed for writing: the request the client sends meanwhile is read and
+            dropped, and the connection closed after ``LINGER_S``."""
             self._refused = True
-            transport.write(_raw_response(503, "Service Unavailable", why, 5))
+            transport.write(answer)
             if transport.can_write_eof():
                 transport.write_eof()
             asyncio.get_running_loop().call_later(LINGER_S, transport.close)
@@ -209,19 +377,16 @@ def guarded_protocol(
                 return  # refused before uvicorn's set-up: nothing of it to undo
             self._disarm()
             if self._counted is not None:
-                counts[self._counted] -= 1
-                if counts[self._counted] <= 0:
-                    del counts[self._counted]
-                open_total[0] -= 1
+                guard.release(self._counted)
                 self._counted = None
             super().connection_lost(exc)
 
     return GuardedH11Protocol
 
 
-def protocol_for(settings: Any) -> type[H11Protocol]:
-    """``guarded_protocol`` with the service's settings."""
-    return guarded_protocol(
+def guard_for(settings: Any) -> Guard:
+    """The ``Guard`` of a server with the service's settings."""
+    return Guard(
         header_timeout_s=settings.header_timeout_s,
         body_timeout_s=settings.body_timeout_s,
         per_address=settings.max_connections_per_address,

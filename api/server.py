@@ -1,30 +1,46 @@
 """Serving the app: the bind rule, ``serve`` (the CLI's ``eif-exec serve``), and
 ``BackgroundServer`` (uvicorn in a thread on an ephemeral port: tests and benchmarks).
+Both serve on a listening socket of their own through the app's ``Guard``
+(``api/guard.py``: connection caps and deadlines, refusals at the accept).
 
 The bind rule: the service listens on a loopback address unless API keys are configured;
 anywhere else it refuses to start (``BindRefusedError``), since without keys anyone who
 can reach the port could move the arm.
+
+The API's priority (``api_nice``): once ``serve`` has started the cell's worker process,
+every thread of the API process but the one that starts the workers (restarts included)
+runs at ``api_nice`` above the nice value it had: on contended cores the worker, which
+drives the arm, keeps its share and the requests wait for theirs (the arm's protective
+stops are the controller's and the worker's own, not the API's).
 """
 
 from __future__ import annotations
 
 import contextlib
 import ipaddress
+import logging
+import os
 import socket
+import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import uvicorn
 
 from api.app import create_app
-from api.guard import protocol_for
+from api.embedded import SUPERVISOR_THREAD
+from api.guard import guard_for
 from api.settings import Settings
 from eif_exec.core.errors import EifError
 
 STARTUP_TIMEOUT_S = 240.0  # the lifespan waits for the worker process's cell
 GRACEFUL_SHUTDOWN_S = 3
+STARTUP_FAILURE = 3  # uvicorn's exit status when the lifespan failed
+
+log = logging.getLogger(__name__)
 
 
 class BindRefusedError(EifError):
@@ -50,18 +66,67 @@ def check_bind(settings: Settings) -> None:
         )
 
 
+def lower_api_priority(by: int) -> list[int]:
+    """Every thread of this process but the workers' supervisor at ``by`` above the
+    supervisor's nice value (none lowered below where it is); the threads lowered. Nothing
+    when no worker supervisor runs (no worker process of this one to make room for).
+    Threads started later inherit their starter's value."""
+    keep = {t.native_id for t in threading.enumerate() if t.name == SUPERVISOR_THREAD}
+    tasks = Path("/proc/self/task")  # Linux: a thread's own nice value
+    if by <= 0 or not keep or None in keep or not tasks.is_dir():
+        return []
+    base = min(os.getpriority(os.PRIO_PROCESS, tid) for tid in keep if tid is not None)
+    target = min(19, base + by)
+    lowered = []
+    for task in tasks.iterdir():
+        tid = int(task.name)
+        if tid in keep:
+            continue
+        with contextlib.suppress(OSError):  # a thread that just ended
+            if os.getpriority(os.PRIO_PROCESS, tid) < target:
+                os.setpriority(os.PRIO_PROCESS, tid, target)
+                lowered.append(tid)
+    return lowered
+
+
+class _ServiceServer(uvicorn.Server):
+    """``serve``'s server: once started (the lifespan has started the worker process), the
+    API's threads at ``api_nice``."""
+
+    def __init__(self, config: uvicorn.Config, api_nice: int) -> None:
+        super().__init__(config)
+        self.api_nice = api_nice
+
+    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+        await super().startup(sockets)
+        if self.started and (lowered := lower_api_priority(self.api_nice)):
+            log.info("the API's %d threads run at nice +%d of its worker's (api_nice)",
+                     len(lowered), self.api_nice)  # fmt: skip
+
+
 def serve(settings: Settings) -> None:
     """Run the service in the foreground until SIGINT/SIGTERM (``BindRefusedError`` first)."""
     check_bind(settings)
-    uvicorn.run(
+    guard = guard_for(settings)
+    config = uvicorn.Config(
         create_app(settings),
         host=settings.host,
         port=settings.port,
-        http=protocol_for(settings),
+        http=guard.protocol,
         lifespan="on",
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
         log_level="info",
     )
+    sock = guard.listener(listen_socket(settings.host, settings.port))
+    server = _ServiceServer(config, settings.api_nice)
+    try:
+        log.info("serving on %s:%d", settings.host, sock.getsockname()[1])
+        server.run(sockets=[sock])
+    finally:
+        guard.close()
+        sock.close()
+    if not server.started:
+        sys.exit(STARTUP_FAILURE)
 
 
 def listen_socket(host: str, port: int) -> socket.socket:
@@ -107,15 +172,16 @@ class BackgroundServer:
         self._server: _QuietServer | None = None
         self._thread: threading.Thread | None = None
         self._sock: socket.socket | None = None
+        self.guard = guard_for(settings)
         self.port: int | None = None
 
     def start(self) -> str:
         host = self.settings.host
-        sock = listen_socket(host, self.settings.port)
+        sock = self.guard.listener(listen_socket(host, self.settings.port))
         self._sock = sock
         self.port = sock.getsockname()[1]
         config = uvicorn.Config(
-            self.app, host=host, port=self.port, lifespan="on", http=protocol_for(self.settings),
+            self.app, host=host, port=self.port, lifespan="on", http=self.guard.protocol,
             ws="none",
             log_config=None, log_level="warning", access_log=False,
             timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
@@ -154,6 +220,7 @@ class BackgroundServer:
             thread.join(60)
         if sock is not None:
             sock.close()
+        self.guard.close()
 
     def __enter__(self) -> BackgroundServer:
         self.start()

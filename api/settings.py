@@ -239,6 +239,12 @@ class Settings(BaseSettings):
         "API then competes with the executor for the GIL)",
     )
 
+    api_nice: Annotated[int, Field(ge=0, le=19)] = Field(
+        default=5,
+        description="how much lower than its worker process's the API process runs its CPU "
+        "priority (nice, added to the one it was started at) once it has started the worker: "
+        "on contended cores the arm's job keeps its pace and the requests wait; 0: the same",
+    )
     worker_restarts: Annotated[int, Field(ge=0, le=100)] = Field(
         default=5,
         description="how many times in ten minutes the API starts its worker process again "
