@@ -52,6 +52,20 @@ REFINE_SPAN = 0.6
 REFINE_MIN_ROWS = 8
 ARC_SPAN = 0.95
 """Rows within this fraction of the radius from the centre row read the visible arc."""
+ARC_DISAGREE = 0.08
+"""A cut knob's circle whose visible edge lies farther from it than this fraction of its
+radius (the median over the edge) is not that knob's circle: ``from_visible_edge`` fits
+it to the edge instead. (Segmentation noise and a radius a little off the height's leave
+a real knob's edge 3-5 px off at 80 px on the legoscope-studs frames; a sliver at the
+bore placed by the bore's lines, 9-17 px at 95 px on the simulated other cell.)"""
+ARC_AGREE_PX = 1.5
+"""The circle fitted to a cut knob's visible edge is taken only if the edge lies within
+this of it (the median), and the knob's mask inside it."""
+ARC_MIN_POINTS = 20
+"""A visible edge of fewer boundary pixels than this fixes no circle."""
+ARC_INSIDE = 0.95
+"""The share of the mask the edge's circle must hold (a circle of the radius through the
+arc lies on either side of it: the knob's is the one around its mask)."""
 
 
 Box = tuple[int, int, int, int]
@@ -380,13 +394,71 @@ def from_visible_edge(mask: Mask, knob: Knob, blocked: Mask | None = None) -> Kn
     if blocked is None:
         blocked = opening.border((h, w))
     u, v = knob.u, knob.v
-    if _is_blocked(blocked, knob.u - knob.su * knob.r, knob.v):
+    cut_u = _is_blocked(blocked, knob.u - knob.su * knob.r, knob.v)
+    cut_v = _is_blocked(blocked, knob.u, knob.v - knob.sv * knob.r)
+    if cut_u:
         u = _centre_from_arc(mask, blocked, v, knob.r, knob.su, u)
-    if _is_blocked(blocked, knob.u, knob.v - knob.sv * knob.r):
+    if cut_v:
         v = _centre_from_arc(mask.T, blocked.T, knob.u, knob.r, knob.sv, v)
+    if cut_u or cut_v:
+        u, v = _circle_of_edge(mask, blocked, (u, v), knob.r)
     if (u, v) == (knob.u, knob.v):
         return knob
     return replace(knob, u=u, v=v)
+
+
+def _circle_of_edge(
+    mask: Mask, blocked: Mask, centre: tuple[float, float], r: float
+) -> tuple[float, float]:
+    """``centre``, or where a circle of radius ``r`` lies on the mask's visible edge when
+    the circle at ``centre`` does not (a sliver of a knob at the tool's bore: its trusted
+    lines, and the rows or columns of their arcs, are the bore's, and the centre follows
+    them by up to a radius; the knob's own arc, facing away from the trusted corner, fixes
+    it).
+
+    The visible edge: the mask's outer boundary pixels that are not ``blocked``. When their
+    median distance from the circle at ``centre`` exceeds ``ARC_DISAGREE`` r, a circle of
+    the same radius (the camera's, at the height the knob was fitted at) is fitted to them
+    (least squares from ``centre``, the pixels more than three times the median off left
+    out after three rounds) and taken if they lie within ``ARC_AGREE_PX`` of it (median)
+    and it holds ``ARC_INSIDE`` of the mask; else ``centre`` stands."""
+    m8 = mask.view(np.uint8)
+    contours, _ = cv2.findContours(m8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return centre
+    pts = np.vstack([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    pts = pts[~blocked[pts[:, 1].astype(np.intp), pts[:, 0].astype(np.intp)]]
+    if len(pts) < ARC_MIN_POINTS:
+        return centre
+    edge_r = r - 0.5  # boundary pixels' centres lie half a pixel inside the edge
+    c = np.array(centre, dtype=np.float64)
+    if _edge_residual(pts, c, edge_r) <= ARC_DISAGREE * r:
+        return centre
+    keep = np.ones(len(pts), dtype=bool)
+    for i in range(20):
+        d = pts[keep] - c
+        dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+        jac = -d / dist[:, None]
+        step = np.linalg.lstsq(jac, -(dist - edge_r), rcond=None)[0]
+        c = c + step
+        if i >= 2:
+            res = np.abs(np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) - edge_r)
+            keep = res <= max(1.0, 3 * float(np.median(res)))
+            if np.count_nonzero(keep) < ARC_MIN_POINTS:
+                return centre
+        if math.hypot(step[0], step[1]) < 1e-3:
+            break
+    if not np.all(np.isfinite(c)) or _edge_residual(pts, c, edge_r) > ARC_AGREE_PX:
+        return centre
+    ys, xs = np.nonzero(m8)
+    inside = np.count_nonzero(np.hypot(xs - c[0], ys - c[1]) <= r + 0.5)
+    if inside < ARC_INSIDE * len(xs):
+        return centre
+    return (float(c[0]), float(c[1]))
+
+
+def _edge_residual(pts: NDArray[np.float64], c: NDArray[np.float64], r: float) -> float:
+    return float(np.median(np.abs(np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) - r)))
 
 
 def _is_blocked(blocked: Mask, u: float, v: float) -> bool:

@@ -11,13 +11,17 @@ import numpy as np
 import pytest
 
 from eif_exec.core.errors import PerceptionError
-from perception import opening
+from perception import knob_fit, opening
 from perception.camera import CameraConfig, Intrinsics
 from perception.knob_fit import fit_knob, fit_knobs, from_visible_edge, refine_lines
 from perception.pair import locate_pair
 from perception.pipeline import Perception
-from sim.eif_render import render
+from perception.train.data import MIN_RENDERED_KNOB_PX, peek_view
+from sim.eif_look import OTHER_CELL_LOOK, OTHER_CELL_PEEK_HEIGHT_MM
+from sim.eif_render import RenderedFrame, render
 from sim.eif_scene import BRICK_COLOURS, EifScene, SceneBrick, ToolView
+from sim.experiments.new_look import SEED_BASE
+from sim.experiments.new_look import camera as new_look_camera
 
 CAMERA = CameraConfig()
 
@@ -133,3 +137,58 @@ def test_a_mask_ending_a_few_pixels_short_of_the_tool_is_not_read_as_the_knobs_e
     assert knob.v == pytest.approx(v, abs=0.6)
     monkeypatch.setattr(opening, "TOOL_MARGIN_PX", 0)
     assert abs(fit_knobs([mask], config)[0].v - v) > 2.0
+
+
+def _other_cell_frame(index: int) -> RenderedFrame:
+    """Frame ``index`` of ``sim.experiments.new_look``'s recording (seed 0): the other
+    cell's look at its peek height, a ``peek_view`` scene."""
+    rng = np.random.default_rng([SEED_BASE, 0, index])
+    scene, view, _ = peek_view(rng, SEED_BASE + index)
+    view = ToolView(
+        view.x_mm, view.y_mm, yaw_deg=view.yaw_deg, height_mm=OTHER_CELL_PEEK_HEIGHT_MM,
+        exposure=view.exposure, seed=view.seed,
+    )  # fmt: skip
+    return render(scene, view, new_look_camera(), OTHER_CELL_LOOK)
+
+
+@pytest.mark.parametrize("index", [2, 4, 8])
+def test_a_sliver_at_the_bore_is_fitted_to_its_own_arc(index: int) -> None:
+    """A knob of the target pair of which the bore leaves a sliver (10-15 % of its top):
+    its trusted corner (the sides facing the tool centre) is the bore's edge, and the
+    bounding lines put its centre 85-105 px off; the circle of the height's radius through
+    its own visible arc puts it within 2 px. Through the pair, the labelled masks give the
+    renderer's target midpoint (they gave one 45-53 px off: the report's truth)."""
+    frame = _other_cell_frame(index)
+    config = new_look_camera()
+    assert frame.target is not None
+    target = [frame.knobs[i] for i in frame.target.knobs]
+    sliver = min(target, key=lambda k: int(k.mask.sum()))
+    assert int(sliver.mask.sum()) < 0.15 * math.pi * sliver.radius_px**2
+    knob = fit_knobs([sliver.mask], config)[0]
+    assert math.dist((knob.u, knob.v), sliver.centre_px) < 2.0
+    centre = config.pair_reference_px
+    area = config.expected_knob_area_px()
+    raw = refine_lines(sliver.mask, fit_knob(sliver.mask, centre, area), centre)
+    assert math.dist((raw.u, raw.v), sliver.centre_px) > 50.0
+    masks = [k.mask for k in frame.knobs if int(k.mask.sum()) >= MIN_RENDERED_KNOB_PX]
+    pair, _ = locate_pair(masks, fit_knobs(masks, config), config)
+    assert math.dist(pair.midpoint_px, frame.target.midpoint_px) < 2.0
+
+
+def test_knobs_whose_visible_edge_lies_on_their_circle_are_not_refitted(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The edge's circle replaces only a centre its visible edge lies far from: the
+    recording's second frame (its pair whole, two knobs cut by the bore, one of them a
+    sliver of a lower knob) fits exactly as without it."""
+    frame = _other_cell_frame(1)
+    config = new_look_camera()
+    masks = [k.mask for k in frame.knobs if int(k.mask.sum()) >= MIN_RENDERED_KNOB_PX]
+    blocked = opening.blocked_within(config, (480, 640), opening.TOOL_MARGIN_PX)
+    with_circle = fit_knobs(masks, config)
+    tangents = [((k.u - k.su * k.r, k.v), (k.u, k.v - k.sv * k.r)) for k in with_circle]
+    cut = [t for t in tangents if any(knob_fit._is_blocked(blocked, u, v) for u, v in t)]
+    assert len(cut) >= 2  # knobs the bore cuts, whose centres the arcs read
+    assert min(int(m.sum()) for m in masks) < 0.15 * math.pi * config.knob_radius_px() ** 2
+    monkeypatch.setattr(knob_fit, "_circle_of_edge", lambda mask, blocked, centre, r: centre)
+    assert fit_knobs(masks, config) == with_circle
