@@ -15,9 +15,18 @@ within ``PITCH_RANGE`` of the peek height. A reading is kept only when
 A kept frame's label is its pair's two knobs as discs, in the pose labels' form
 (``perception.labels.pose_masks``): training is supervised only around the pair, where the
 reading was checked, and the rest of the frame (other knobs, read unchecked) is left out.
-Its truth is the reading's midpoint: the threshold calibrated on held-out kept frames is
-calibrated on what the checks let through, and the report on labelled frames (``adapt
+Its truth is the reading's midpoint, and the report on labelled frames (``adapt
 --eval-frames --eval-labels``) is the only measure of the labels' own error.
+
+The threshold (``agreement_readings``): with no labels to measure readings against, the
+adapted model's readings are judged by the same checks, on every frame not trained on (the
+kept ones held out and all those the checks dropped): a reading is taken as more than the
+contract's 8 px off when the servo's geometry does not find it (no pair within its height
+range, knobs whose radius disagrees with it, or another pair) or when the frame's readings
+under ``AGREEMENT_CHANGES`` agree on a midpoint more than that from it; the threshold is
+the lowest that accepts none of those (``perception.quality.calibrated_threshold``). A
+misreading that fits the geometry and agrees with itself under every change is not seen:
+no labels cannot tell it from a right one.
 
 Numpy and OpenCV only (torch is the fine-tune's, ``perception.train.adapt``).
 """
@@ -40,6 +49,7 @@ from perception.frames import conform
 from perception.labels import IMAGE_SUFFIXES, pose_masks
 from perception.pair import PairPose
 from perception.pipeline import Perception, read_frame
+from perception.quality import MAX_ACCEPTED_ERROR_PX
 from perception.segment.base import Image
 
 T = TypeVar("T")
@@ -177,3 +187,39 @@ def pseudo_labels(
         masks, region = pair_label(pair, w, h)
         kept.append(CellFrame(name, name, image, masks, region, pair.midpoint_px, "pseudo"))
     return kept, reasons
+
+
+def agreement_readings(
+    frames: Sequence[tuple[str, Image]], perception: Perception
+) -> list[tuple[float, float]]:
+    """(confidence, estimated error px) of ``perception``'s reading of each of ``frames``
+    as the report and ``accepted`` read it (``Perception.measure``'s own geometry), for
+    ``perception.quality.calibrated_threshold`` without labels (see the module): the
+    error is infinite when the servo's geometry finds no such pair (``_read``: none, or
+    one more than ``MAX_ACCEPTED_ERROR_PX`` from it) or no changed frame of
+    ``AGREEMENT_CHANGES`` gives a pair, else the distance of its midpoint from the changed
+    frames' consensus (the median of their midpoints, mapped back: one change that
+    misreads, a saturating exposure, does not make a right reading wrong). Frames with no
+    pair read give nothing."""
+    out: list[tuple[float, float]] = []
+    for name, image in frames:
+        m = perception.measure(image, name, tilt=False)
+        if m.pair is None or m.quality is None:
+            continue
+        u, v = m.pair.midpoint_px
+        checked = _read(perception, image, name)
+        if checked is None or math.dist(checked.midpoint_px, (u, v)) > MAX_ACCEPTED_ERROR_PX:
+            out.append((m.quality.confidence, math.inf))
+            continue
+        seen = []
+        for _, du, dv, gain, g, blur in AGREEMENT_CHANGES:
+            changed = _changed(image, du, dv, gain, g, blur)
+            again = perception.measure(changed, name, tilt=False).pair
+            if again is not None:
+                seen.append((again.midpoint_px[0] - du, again.midpoint_px[1] - dv))
+        if not seen:
+            out.append((m.quality.confidence, math.inf))
+            continue
+        cu, cv = np.median(np.array(seen), axis=0)
+        out.append((m.quality.confidence, math.hypot(float(cu) - u, float(cv) - v)))
+    return out

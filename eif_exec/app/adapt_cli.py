@@ -130,6 +130,10 @@ class Split:
     mode: str
     images: list[Image] = field(default_factory=list)
     """Every frame of the cell (the tool's opening is measured on them)."""
+    unlabelled: list[tuple[str, Image]] = field(default_factory=list)
+    """No labels: the frames not trained on (named), on which the threshold is calibrated
+    by the checks' agreement (``perception.pseudo_labels.agreement_readings``) instead of
+    ``calibrate``'s readings against their labels."""
 
 
 def held_out_split(frames: list[CellFrame]) -> tuple[list[CellFrame], list[CellFrame]]:
@@ -172,8 +176,10 @@ def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split
 def _pseudo_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
     """No labels (``--frames DIR_OR_VIDEO`` alone): the frames whose readings pass the
     geometry and agreement checks (``perception.pseudo_labels``), labelled by them; every
-    fourth kept calibrates, the rest train; the report is on ``--eval-frames`` (labelled)
-    or else on every fourth kept but one, against the readings themselves."""
+    fourth kept is held out, the rest train; the threshold is calibrated on every frame
+    not trained on by the checks (``agreement_readings``); the report is on
+    ``--eval-frames`` (labelled) or else on every fourth kept but one, against the readings
+    themselves."""
     from perception.adapt import load_cell_frames
     from perception.pipeline import Perception
     from perception.pseudo_labels import pseudo_labels, read_unlabelled
@@ -196,10 +202,14 @@ def _pseudo_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -
             raise PerceptionError("--eval-frames needs --eval-labels")
         train = [f for i, f in enumerate(kept) if i % 4 != 3]
         evaluate = load_cell_frames(args.eval_frames, args.eval_labels, config)
-        return Split(train, calibrate, evaluate, "no labels", [im for _, im in images])
-    train = [f for i, f in enumerate(kept) if i % 4 in (0, 2)]
-    evaluate = kept[1::4]
-    return Split(train, calibrate, evaluate, "no labels", [im for _, im in images])
+    else:
+        train = [f for i, f in enumerate(kept) if i % 4 in (0, 2)]
+        evaluate = kept[1::4]
+    trained = {f.name for f in train}
+    # the report's own frames (kept[1::4] without --eval-frames) are not calibrated on
+    reported = {f.name for f in evaluate} if not args.eval_frames else set()
+    rest = [(n, im) for n, im in images if n not in trained and n not in reported]
+    return Split(train, calibrate, evaluate, "no labels", [im for _, im in images], rest)
 
 
 def _jog_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
@@ -347,7 +357,10 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
     fmt = train[0].label_format
     sources = sorted({f.source for f in train})
     held = (
-        f"{len(split.calibrate)} held out to calibrate the threshold on"
+        f"{len(split.unlabelled)} not trained on to calibrate the threshold on (by the "
+        "checks' agreement)"
+        if split.unlabelled
+        else f"{len(split.calibrate)} held out to calibrate the threshold on"
         if split.calibrate
         else "none held out to calibrate on (the threshold: the frames trained on, changed)"
     )
@@ -383,7 +396,14 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
     # on those reported on
     unset = config.segmentation.model_copy(update={"min_confidence": None})
     raw = Perception(_with_model(config.model_copy(update={"segmentation": unset}), args.out))
-    cal = calibration_readings(split.calibrate or train, raw)
+    if split.unlabelled:
+        from perception.pseudo_labels import agreement_readings
+
+        cal = agreement_readings(split.unlabelled, raw)
+        calibrated_on = [n for n, _ in split.unlabelled]
+    else:
+        cal = calibration_readings(split.calibrate or train, raw)
+        calibrated_on = [f.name for f in split.calibrate]
     threshold = calibrated_threshold(cal)
     export_adapted(model, args.out, train, {**metadata, MIN_CONFIDENCE_KEY: f"{threshold:.4f}"})
     after_p = Perception(_with_model(config, args.out))
@@ -396,7 +416,7 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         "label_format": fmt,
         "train_sources": sources,
         "train_frames": [f.name for f in train],
-        "calibration_frames": [f.name for f in split.calibrate],
+        "calibration_frames": calibrated_on,
         "calibration_readings": len(cal),
         "steps": args.steps,
         "seconds": round(time.perf_counter() - begin, 1),

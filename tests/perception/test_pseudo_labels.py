@@ -14,7 +14,14 @@ import pytest
 
 from eif_exec.core.errors import PerceptionError
 from perception.pipeline import Perception
-from perception.pseudo_labels import check_reading, pair_label, pseudo_labels, read_unlabelled
+from perception.pseudo_labels import (
+    agreement_readings,
+    check_reading,
+    pair_label,
+    pseudo_labels,
+    read_unlabelled,
+)
+from perception.quality import DEFAULT_MIN_CONFIDENCE, MAX_ACCEPTED_ERROR_PX, calibrated_threshold
 from sim.experiments.new_look import camera, write_recording
 
 Truths = dict[str, tuple[float, float] | None]
@@ -62,6 +69,41 @@ def test_the_checks_keep_right_readings_and_drop_wrong_ones(
         if m.pair is not None and math.dist(m.pair.midpoint_px, truth) > 8.0:
             dropped_wrong += 1
     assert dropped_wrong >= 3
+
+
+def test_the_no_labels_threshold_refuses_what_the_checks_flag_on_frames_it_did_not_see(
+    recording: tuple[Path, Truths],
+) -> None:
+    """The threshold without labels: calibrated by the checks' agreement on the first half
+    of the recording (``agreement_readings``: a reading the servo's geometry does not find,
+    or that its changed frames agree is elsewhere, counts as too far off), then on the
+    other half, against the renderer's truth: it accepts fewer of the shipped model's
+    readings more than 8 px off than the default threshold does, at most one (a
+    misreading that fits the geometry and agrees with itself is not seen: 10.4 px here),
+    and still accepts most right ones."""
+    root, truths = recording
+    config = camera()
+    perception = Perception(config)
+    frames = read_unlabelled(root / "images", config)
+    readings = agreement_readings(frames[:15], perception)
+    assert len(readings) >= 10
+    assert any(e == math.inf for _, e in readings)  # the geometry flags some
+    threshold = calibrated_threshold(readings)
+    assert threshold > DEFAULT_MIN_CONFIDENCE
+    off = {DEFAULT_MIN_CONFIDENCE: 0, threshold: 0}
+    right_accepted = 0
+    for name, image in frames[15:]:
+        truth = truths[Path(name).stem]
+        m = perception.measure(image, name, tilt=False)
+        if m.pair is None or m.quality is None or truth is None:
+            continue
+        error = math.dist(m.pair.midpoint_px, truth)
+        for t in off:
+            off[t] += m.quality.confidence >= t and error > MAX_ACCEPTED_ERROR_PX
+        right_accepted += m.quality.confidence >= threshold and error <= MAX_ACCEPTED_ERROR_PX
+    assert off[threshold] < off[DEFAULT_MIN_CONFIDENCE]
+    assert off[threshold] <= 1
+    assert right_accepted >= 4
 
 
 def test_a_frame_without_knobs_is_not_kept() -> None:

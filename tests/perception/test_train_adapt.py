@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -109,11 +110,16 @@ def test_a_tiny_adapt_without_labels_trains_on_the_readings_that_pass_its_checks
     assert main(args, out) == 0
     text = out.getvalue()
     report = json.loads(out_model.with_suffix(".report.json").read_text())
-    kept = len(report["train_frames"]) + len(report["calibration_frames"])
-    assert f"no labels: {kept} of 16 frames kept" in text
+    found = re.search(r"no labels: (\d+) of 16 frames kept", text)
+    assert found is not None
+    kept = int(found.group(1))
     assert 2 <= kept < 16  # some readings of the new look fail the checks
+    assert len(report["train_frames"]) == kept - len(range(3, kept, 4))  # every 4th held out
     assert "(pseudo labels)" in text
+    # the threshold: calibrated by the checks' agreement on every frame not trained on
     assert not set(report["calibration_frames"]) & set(report["train_frames"])
+    assert len(report["calibration_frames"]) == 16 - len(report["train_frames"])
+    assert f"{16 - len(report['train_frames'])} not trained on to calibrate" in text
     assert report["after"]["frames"] == report["before"]["frames"] == 3  # the labelled ones
     assert OnnxKnobSegmenter(out_model).metadata["eif.adapt_mode"] == "no labels"
 
