@@ -89,10 +89,13 @@ def test_the_clock_times_phases_exclusively_and_adds_up() -> None:
         with clock.phase("frames"):
             time.sleep(0.02)
     clock.shift("approach", "controller", 0.005)
-    phases = clock.take(time.perf_counter() - t0)
+    duration_s = time.perf_counter() - t0
+    phases = clock.take(duration_s)
     assert set(phases) >= {"approach", "frames", "controller"}
     assert phases["frames"] >= 0.02 - 1e-3
-    assert sum(phases.values()) == pytest.approx(time.perf_counter() - t0, abs=0.01)
+    # the step's duration exactly, to the phases' rounding (0.05 ms each): the same figure,
+    # not a second reading of the clock (a loaded machine may pause between the two)
+    assert sum(phases.values()) == pytest.approx(duration_s, abs=len(phases) * 5e-5 + 1e-9)
     assert clock.take(0.0) == {}
 
 
