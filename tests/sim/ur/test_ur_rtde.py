@@ -135,9 +135,8 @@ out = {"connected": d.isConnected(), "serial": d.getSerialNumber(),
        "loaded0": d.getLoadedProgram(), "saved0": d.isProgramSaved()}
 d.powerOn()
 d.brakeRelease()
-for _ in range(100):
-    if d.robotmode() == "Robotmode: RUNNING":
-        break
+deadline = time.monotonic() + 30  # 1 s of the controller's: generous for a loaded machine
+while d.robotmode() != "Robotmode: RUNNING" and time.monotonic() < deadline:
     time.sleep(0.05)
 out["mode"] = d.robotmode()
 out["safety"] = d.safetystatus()
@@ -152,9 +151,8 @@ out["loaded"] = d.getLoadedProgram()
 out["state"] = d.programState()
 d.play()
 out["playing"] = d.programState()
-for _ in range(200):
-    if d.programState() == "STOPPED pick.urp":
-        break
+deadline = time.monotonic() + 30
+while d.programState() != "STOPPED pick.urp" and time.monotonic() < deadline:
     time.sleep(0.05)
 out["played"] = d.programState()
 d.isProgramSaved()  # ur_rtde 1.6.5 answers False to the documented "true <name>" reply
@@ -204,11 +202,13 @@ r = rtde_receive.RTDEReceiveInterface("127.0.0.1")
 before = r.getDigitalOutState(3)
 ok = io.setStandardDigitalOut(3, True) and io.setConfigurableDigitalOut(1, True)
 io.setSpeedSlider(0.25)
-for _ in range(100):
-    if r.getDigitalOutState(3):
-        break
+deadline = time.monotonic() + 30  # each write is a package of its own: until all are in
+while time.monotonic() < deadline and not (
+    r.getActualDigitalOutputBits() == (1 << 3) | (1 << 9)
+    and abs(r.getTargetSpeedFraction() - 0.25) < 1e-9
+    and abs(r.getSpeedScaling() - 0.25) < 1e-9
+):
     time.sleep(0.02)
-time.sleep(0.1)
 print(json.dumps({"ok": ok, "before": before, "after": r.getDigitalOutState(3),
                   "bits": r.getActualDigitalOutputBits(),
                   "fraction": r.getTargetSpeedFraction(),
@@ -316,16 +316,16 @@ out = {{"pose": {{k: r.getActualTCPPose() for k, r in recv.items()}},
         "mode0": {{k: d.robotmode() for k, d in dash.items()}}}}
 dash["support"].powerOn()
 dash["support"].brakeRelease()
-for _ in range(100):
-    if dash["support"].robotmode() == "Robotmode: RUNNING":
-        break
+deadline = time.monotonic() + 30
+while dash["support"].robotmode() != "Robotmode: RUNNING" and time.monotonic() < deadline:
     time.sleep(0.05)
 out["mode"] = {{k: d.robotmode() for k, d in dash.items()}}
+while recv["support"].getRobotMode() != 7 and time.monotonic() < deadline:
+    time.sleep(0.02)  # RTDE's next package after the dashboard's answer: not at once
 out["rtde_mode"] = {{k: r.getRobotMode() for k, r in recv.items()}}
 out["io"] = io["support"].setStandardDigitalOut(5, True)
-for _ in range(100):
-    if recv["support"].getDigitalOutState(5):
-        break
+deadline = time.monotonic() + 30
+while not recv["support"].getDigitalOutState(5) and time.monotonic() < deadline:
     time.sleep(0.02)
 out["bits"] = {{k: r.getActualDigitalOutputBits() for k, r in recv.items()}}
 for d in dash.values():
