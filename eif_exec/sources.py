@@ -77,6 +77,7 @@ def load_source(
     library: str | None = None,
     existing: Sequence[str] = (),
     ground: bool = False,
+    env_base: bool = False,
 ) -> LoadedPlan:
     """Parse a source of any format. Lab imports look for ``env_setup_<task>.json`` and
     ``lego_library.json`` beside the task (or one folder up) unless given."""
@@ -97,6 +98,7 @@ def load_source(
             library=LabSource.read(library) if library else None,
             existing=[LabSource.read(p) for p in existing],
             ground=ground,
+            env_base=env_base,
         )
 
 
@@ -108,13 +110,15 @@ def load_file(
     library: str | None = None,
     existing: Sequence[str] = (),
     ground: bool = False,
+    env_base: bool = False,
     reader: IncludeReader = filesystem_reader,
 ) -> ResolvedPlan:
     """Read, parse and flatten a plan file of any format (``PlanError`` on any problem)."""
     text = read_plan_text(path)
     loaded = load_source(
-        text, path, fmt, env=env, library=library, existing=existing, ground=ground
-    )
+        text, path, fmt, env=env, library=library, existing=existing, ground=ground,
+        env_base=env_base,
+    )  # fmt: skip
     return resolve(loaded, reader)
 
 

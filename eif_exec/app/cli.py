@@ -90,6 +90,12 @@ def _parser() -> argparse.ArgumentParser:
         metavar="N",
         help="one stud's clutch capacity (default: the calibrated 6.5 N)",
     )
+    st.add_argument(
+        "--stablelego",
+        action="store_true",
+        help="StableLego's contact model instead: push and clutch at its 3 or 4 points a "
+        "stud, each clutch at most 0.98 N (its 100 g; docs/stability.md)",
+    )
     source_args(st)
 
     i = sub.add_parser(
@@ -359,7 +365,12 @@ def format_program(program: Program) -> str:
 def _stability(args: argparse.Namespace, out: TextIO) -> int:
     from dataclasses import replace
 
-    from eif_exec.plan.stability import StabilityModel, analyse_plan, format_stability
+    from eif_exec.plan.stability import (
+        POINT_CAPACITY_N,
+        StabilityModel,
+        analyse_plan,
+        format_stability,
+    )
 
     model = StabilityModel()
     try:
@@ -367,6 +378,8 @@ def _stability(args: argparse.Namespace, out: TextIO) -> int:
             model = replace(model, press_force_n=args.press_force)
         if args.stud_capacity is not None:
             model = replace(model, stud_capacity_n=args.stud_capacity)
+        if args.stablelego:
+            model = replace(model, point_capacity_n=POINT_CAPACITY_N)
     except ValueError as exc:
         print(f"eif-exec stability: {exc}", file=sys.stderr)
         return 2
@@ -390,6 +403,7 @@ def _loaded(args: argparse.Namespace, path: str) -> LoadedPlan:
         library=getattr(args, "library", None),
         existing=getattr(args, "existing", ()),
         ground=getattr(args, "ground", False),
+        env_base=getattr(args, "env_base", False),
     )
 
 

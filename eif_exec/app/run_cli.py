@@ -153,10 +153,10 @@ def _plan(args: argparse.Namespace) -> tuple[ResolvedPlan, str, Format]:
     path = args.plan
     text = read_plan_text(path)
     fmt = args.format or detect_format(path, text)
-    shaped = args.env or args.library or args.existing or args.ground
+    shaped = args.env or args.library or args.existing or args.ground or args.env_base
     loaded = load_source(
         text, path, fmt, env=args.env, library=args.library, existing=args.existing,
-        ground=args.ground,
+        ground=args.ground, env_base=args.env_base,
     )  # fmt: skip
     rp = resolve(loaded)
     if shaped:

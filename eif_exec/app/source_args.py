@@ -21,3 +21,8 @@ def add_source_arguments(sp: argparse.ArgumentParser) -> None:
         help="lab task whose bricks are already in place (repeatable)",
     )
     sp.add_argument("--ground", action="store_true", help="rebase the lowest layer onto the plate")
+    sp.add_argument(
+        "--env-base",
+        action="store_true",
+        help="the env's bricks the task stands on (on the assemble plate) are already in place",
+    )

@@ -9,8 +9,10 @@ so task -> plan -> task round-trips exactly.
 
 Layers: a task whose lowest z is 0 counts layers from 0; otherwise z is the plan layer.
 ``ground`` rebases the lowest layer onto the plate; ``existing`` puts other tasks' bricks in
-place first (for ``*_top`` tasks that continue a structure). The shift applied is stored in
-the plan's ``meta.lab_layer_offset`` so export writes the original z again.
+place first (for ``*_top`` tasks that continue a structure); ``env_base`` takes the env's
+bricks that the task stands on (``env_base_bricks``: bridge_top's pillars) as the structure
+in place. The shift applied is stored in the plan's ``meta.lab_layer_offset`` so export
+writes the original z again.
 
 ``env_setup*.json`` gives the plates (metres and radians, pose of the plate's centre) and
 the stock bricks ``b{brick_id}_{seq}``; a task brick picks the slot named by its
@@ -31,7 +33,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from eif_exec.core import jsonsrc
-from eif_exec.core.bricks import BrickType, Cell, by_lab_id, by_size
+from eif_exec.core.bricks import BrickType, Cell, brick_type, by_lab_id, by_size
 from eif_exec.core.errors import PlanError, SourceIssue, SourcePos
 from eif_exec.core.geometry import STUD_PITCH_MM, Pose
 from eif_exec.core.source import SourceMap
@@ -286,6 +288,51 @@ def _is_rgb(v: Any) -> bool:
     return isinstance(v, list) and len(v) in (3, 4) and all(isinstance(c, int | float) for c in v)
 
 
+def env_base_bricks(
+    header: dict[str, Any], task: Sequence[ImportedBrick], file: str
+) -> list[dict[str, Any]]:
+    """The env's stock bricks the task's bricks stand on, directly or through each other.
+
+    A lab env file places its bricks on the storage plate; where that is the assemble plate
+    (the same pose and size: ``env_setup_bridge_top.json``), a brick there under a task brick
+    is not stock but the structure the task continues (bridge_top's 2x4 pillars b2_1 to b2_14
+    under its corbels). The lab's planner analyses each step with every env brick at its
+    place (APEX-MR ``lego_assignment.cpp`` ``checkStability``: the task's bricks so far plus
+    ``get_init_brick_xyzo`` of each env brick), so its support decisions are for the task on
+    them. Raises ``PlanError`` where the env's stock lies on another plate.
+    """
+    board, stock = header.get("board"), header.get("stock", {})
+    if (
+        board is None
+        or board.get("pose") != stock.get("pose")
+        or board.get("studs") != stock.get("studs")
+    ):
+        raise PlanError.at(
+            file, 1, 1, "env base: the env's storage plate is not its assemble plate"
+        )
+
+    def cells(type_name: str, x: int, y: int, rot: int) -> set[Cell]:
+        sx, sy = brick_type(type_name).size(rot)
+        return {(x + i, y + j) for i in range(sx) for j in range(sy)}
+
+    above: list[tuple[int, set[Cell]]] = [(b.layer, cells(b.type, b.x, b.y, b.rot)) for b in task]
+    slots = list(stock.get("slots", []))
+    base: list[dict[str, Any]] = []
+    grew = True
+    while grew:
+        grew = False
+        for s in slots:
+            if any(s is b for b in base):
+                continue
+            x, y, z = s["at"]
+            foot = cells(s["type"], x, y, s["rot"])
+            if any(layer == z + 1 and foot & c for layer, c in above):
+                base.append(s)
+                above.append((z, foot))
+                grew = True
+    return sorted(base, key=lambda s: (s["at"][2], slots.index(s)))
+
+
 def _layer_offset(zs: Sequence[int], ground: bool) -> int:
     low = min(zs)
     if ground:
@@ -300,13 +347,32 @@ def load_lab(
     library: LabSource | None = None,
     existing: Sequence[LabSource] = (),
     ground: bool = False,
+    env_base: bool = False,
 ) -> LoadedPlan:
-    """A plan from a lab task (plus optional env_setup, library and prior tasks)."""
+    """A plan from a lab task (plus optional env_setup, library and prior tasks; with
+    ``env_base`` the env's bricks the task stands on in place, ``env_base_bricks``)."""
     shapes = library_shapes(library)
     header = _env_header(env, shapes) if env is not None else {}
-    slot_ids = {s["id"] for s in header.get("stock", {}).get("slots", [])}
     raw = _task_bricks(task, shapes)
     prior = [b for src in existing for b in _task_bricks(src, shapes)]
+    if env_base:
+        if env is None:
+            raise PlanError.at(task.file, 1, 1, "env base: no env_setup file for this task")
+        base = env_base_bricks(header, [b for b, _ in raw], env.file)
+        taken = {id(s) for s in base}
+        header["stock"]["slots"] = [s for s in header["stock"]["slots"] if id(s) not in taken]
+        _, env_map = parse_json(env)
+        prior += [
+            (
+                ImportedBrick(
+                    type=s["type"], x=s["at"][0], y=s["at"][1], layer=s["at"][2], rot=s["rot"],
+                    pos=env_map.key((s["id"],)), meta={"env": s["id"]},
+                ),
+                s["at"][2],
+            )
+            for s in base
+        ]  # fmt: skip
+    slot_ids = {s["id"] for s in header.get("stock", {}).get("slots", [])}
     offset = _layer_offset([z for _, z in raw + prior], ground)
 
     def place(items: list[tuple[ImportedBrick, int]], keep_stock: bool) -> list[ImportedBrick]:

@@ -13,6 +13,7 @@ from eif_exec.importers.lab import LabSource, dump_lab, export_lab, load_lab
 from eif_exec.plan.dump import dump_plan
 from eif_exec.plan.expand import resolve
 from eif_exec.plan.loader import parse_plan
+from eif_exec.plan.stability import analyse_plan
 from eif_exec.sources import load_file
 
 COMPILES = {
@@ -89,6 +90,44 @@ def test_layers_from_zero_and_the_ground_and_existing_options(datasets: Path) ->
     assert len(continued.existing) == 36
     with pytest.raises(PlanError, match="overlaps e"):
         compile_plan(continued)
+
+
+def test_env_base_stands_bridge_top_on_the_pillars_its_env_places(datasets: Path) -> None:
+    top = task_path(datasets, "bridge_top")
+    rp = load_file(str(top), env_base=True)  # env_setup_bridge_top.json is found
+    # the env's 2x4s b2_1..b2_14 stand under the corbels on the assemble plate: in place
+    assert len(rp.existing) == 14
+    assert {(b.type.name, b.rot, b.layer) for b in rp.existing} == {
+        ("2x4", 90, z) for z in range(1, 8)
+    }
+    assert sorted({str((b.meta or {})["env"]) for b in rp.existing}) == sorted(
+        f"b2_{k}" for k in range(1, 15)
+    )
+    assert rp.stock.slots is not None
+    assert not {s.id for s in rp.stock.slots} & {f"b2_{k}" for k in range(1, 15)}
+    assert [b.layer for b in rp.bricks] == [b["z"] for b in json.loads(top.read_text()).values()]
+    assert export_lab(rp) == json.loads(top.read_text())
+    rows = analyse_plan(rp)
+    assert all(r.stable and r.error is None for r in rows)
+    # on its pillars each corbel's second 1x4 is pressed two studs beyond the first one's
+    # support and needs a hold, as the lab held it; on the plate (--ground) it goes straight
+    # down through the first one
+    held = [b.id for b in rp.bricks if (b.meta or {}).get("sup_robot_id")]
+    assert [r.brick for r in rows if r.needs_support] == held
+    grounded = analyse_plan(load_file(str(top), ground=True))
+    assert {r.brick for r in rows if r.needs_support} - {
+        r.brick for r in grounded if r.needs_support
+    } == {"b2", "b7", "b12", "b17"}
+
+
+def test_env_base_needs_the_env_on_the_assemble_plate(datasets: Path) -> None:
+    stairs = str(task_path(datasets, "stairs"))
+    with pytest.raises(PlanError, match="storage plate is not its assemble plate"):
+        load_file(stairs, env=str(datasets / "lab-tasks" / "env_setup.json"), env_base=True)
+    with pytest.raises(PlanError, match="no env_setup file"):
+        load_lab(LabSource.read(stairs), env_base=True)
+    # a task that starts on the plate stands on no env brick
+    assert load_file(stairs, env_base=True).existing == []
 
 
 def test_env_setup_gives_plates_and_stock(datasets: Path) -> None:
