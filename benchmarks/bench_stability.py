@@ -7,16 +7,23 @@ two studs at one edge, 49 presses that need a linear program), in-process throug
 command's ``main`` from the file on disk (parse, checks, every step analysed, the JSON
 printed), best of ``--repeat``; and once as a subprocess (with Python's and scipy's start).
 
-Agreement: per step of each task, the clutch force its press needs (the analysis's
-``max_load`` times the capacity: the decisions at capacity C are "needed > C"; with the knob
-pair the compiler presses, which is another than the plan's default where that one needs a
-hold and another does not; also given with the default always), swept over
-the capacity at the configured press force (15 N). A task's supported steps are those the
-lab's planner gave a ``sup_robot_id``; found = supported steps we flag, flagged = the others
-we flag. The capacity is chosen on the tasks (the middle of the widest interval of the best
-score, found rate minus flagged rate) and reported on the same tasks: with three tasks
-there is no held-out set, so each task is also left out in turn (chosen on the other two,
-reported on it alone).
+Agreement: a task's supported steps are those the lab's planner gave a ``sup_robot_id``;
+found = supported steps a rule flags (its press needs a hold), flagged = the others it
+flags. bridge_top is analysed on the pillars its env file places under it (``--env-base``),
+as the lab's planner analyses its steps (APEX-MR ``checkStability``: the task's bricks so
+far and every env brick in place). ``rules``: decision rules whose constants come from our
+tool and from StableLego's and the lab planner's code, none chosen on the labels (ours; ours
+with bridge_top on the plate, ``--ground``, as the builds run it; StableLego's per-point
+capacity and contact points at our press and at the lab planner's), per task.
+
+For our model also: per step, the clutch force its press needs (the analysis's ``max_load``
+times the capacity: the decisions at capacity C are "needed > C"; with the knob pair the
+compiler presses, which is another than the plan's default where that one needs a hold and
+another does not; also given with the default always), swept over the capacity at the
+configured press force (15 N): the interval of capacities that would score best on these
+tasks and, with each task left out in turn, the capacity the other two would choose and
+its decisions on the one left out (there is no held-out task). The capacity is not chosen
+from these: it is reported to show how well the labels determine it.
 
 The import gives each brick the knob pair the lab's tool pressed (its ``press_side``,
 ``eif_exec.importers.lab.press_grasp``) where a pair of ours lies on those knobs; the model
@@ -47,29 +54,69 @@ from results import write_result
 from eif_exec.app.cli import main as cli
 from eif_exec.importers.lab import lab_pressed_studs
 from eif_exec.plan import stability as st
-from eif_exec.plan.expand import PlacedBrick
-from eif_exec.plan.stability import STUD_CAPACITY_N, StabilityModel, analyse_plan
+from eif_exec.plan.expand import PlacedBrick, ResolvedPlan
+from eif_exec.plan.stability import (
+    LAB_PRESS_FORCE_N,
+    POINT_CAPACITY_N,
+    STUD_CAPACITY_N,
+    StabilityModel,
+    analyse_plan,
+)
 from eif_exec.sources import load_file
 
 REPO = Path(__file__).resolve().parents[1]
 LAB = REPO.parent / "shared" / "datasets" / "lab-tasks" / "assembly_tasks"
-TASKS = {"bridge": False, "bridge_top": True, "stairs": False}
-"""The tasks with support decisions, and whether the benchmarks import them with --ground
-(bench_builds.LAB_OPTIONS)."""
+TASKS: dict[str, dict[str, bool]] = {"bridge": {}, "bridge_top": {"env_base": True}, "stairs": {}}
+"""The tasks with support decisions and their import options: bridge_top on the pillars its
+env file places under it (``--env-base``), as the lab's planner analyses it (APEX-MR
+``checkStability``: the task's bricks so far and every env brick at its place)."""
+
+RULES: dict[str, tuple[StabilityModel, dict[str, dict[str, bool]]]] = {
+    "ours: 6.5 N a stud, pushes at the contact face's corners, 15 N press": (
+        StabilityModel(), TASKS),
+    "ours, bridge_top on the plate (--ground, its pillars left out)": (
+        StabilityModel(), {**TASKS, "bridge_top": {"ground": True}}),
+    "StableLego's contact points, 0.98 N a point, 15 N press": (
+        StabilityModel(point_capacity_n=POINT_CAPACITY_N), TASKS),
+    "StableLego's, at the lab planner's press (2.2 kg: 21.6 N)": (
+        StabilityModel(point_capacity_n=POINT_CAPACITY_N, press_force_n=LAB_PRESS_FORCE_N),
+        TASKS),
+}  # fmt: skip
+"""Decision rules whose constants come from our tool and StableLego's and the lab planner's
+code (``docs/stability.md``), none chosen on the labels; their agreement, per task."""
+
+
+def _load(name: str, options: dict[str, bool]) -> ResolvedPlan:
+    return load_file(
+        str(LAB / f"{name}.json"),
+        ground=options.get("ground", False),
+        env_base=options.get("env_base", False),
+    )
 
 
 def needed(
-    name: str, ground: bool, regrasp: bool = True, inset: float = 0.0
+    name: str, options: dict[str, bool], regrasp: bool = True, inset: float = 0.0
 ) -> list[tuple[str, float, bool]]:
     """Per step: brick, the clutch force its press needs (N), whether the lab held it;
     ``regrasp``: with the knob pair the compiler chooses where the plan's default needs a
     hold (as compile does), else always the plan's default pair; ``inset``: the model's
     ``push_inset_studs`` (StableLego's contact points: 0.25)."""
-    rp = load_file(str(LAB / f"{name}.json"), ground=ground)
+    rp = _load(name, options)
     model = StabilityModel(push_inset_studs=inset)
     rows = analyse_plan(rp, model, regrasp=regrasp)
     held = {b.id: (b.meta or {}).get("sup_robot_id", 0) not in (0, None) for b in rp.bricks}
     return [(r.brick, (r.max_load or 0.0) * model.stud_capacity_n, held[r.brick]) for r in rows]
+
+
+def decisions(
+    name: str, options: dict[str, bool], model: StabilityModel
+) -> list[tuple[str, bool, bool]]:
+    """Per step: brick, whether ``model`` says its press needs a hold (or it falls), whether
+    the lab held it (the pair the compiler presses, as compile does)."""
+    rp = _load(name, options)
+    held = {b.id: (b.meta or {}).get("sup_robot_id", 0) not in (0, None) for b in rp.bricks}
+    rows = analyse_plan(rp, model, regrasp=True)
+    return [(r.brick, r.needs_support or not r.stable, held[r.brick]) for r in rows]
 
 
 @contextmanager
@@ -172,7 +219,7 @@ def main() -> None:
         print("no shared lab tasks: agreement not measured")
         write_result("stability", figures, targets=targets)
         return
-    per_task = {name: needed(name, ground) for name, ground in TASKS.items()}
+    per_task = {name: needed(name, options) for name, options in TASKS.items()}
     pooled = [s for steps in per_task.values() for s in steps]
     cap, lo, hi = choose(pooled)
     rows: list[dict[str, object]] = []
@@ -199,13 +246,13 @@ def main() -> None:
     figures["other steps flagged %"] = round(100 * rate(flagged, other), 1)
     targets["supported steps found %"] = ">= 90 (issue 29; chosen and reported on the same tasks)"
     targets["other steps flagged %"] = "<= 10 (issue 29; chosen and reported on the same tasks)"
-    fixed = [s for name, ground in TASKS.items() for s in needed(name, ground, regrasp=False)]
+    fixed = [s for name, options in TASKS.items() for s in needed(name, options, regrasp=False)]
     f3, s3, g3, o3 = score(fixed, STUD_CAPACITY_N)
     print(f"always the plan's grasp (no regrasp): found {f3}/{s3}, flagged {g3}/{o3}")
     figures["no regrasp: supported steps found %"] = round(100 * rate(f3, s3), 1)
     figures["no regrasp: other steps flagged %"] = round(100 * rate(g3, o3), 1)
     with lab_press_points():
-        at_lab = {name: needed(name, ground, regrasp=False) for name, ground in TASKS.items()}
+        at_lab = {name: needed(name, options, regrasp=False) for name, options in TASKS.items()}
     lab_pooled = [s for steps in at_lab.values() for s in steps]
     f6, s6, g6, o6 = score(lab_pooled, STUD_CAPACITY_N)
     lab_cap, lab_lo, lab_hi = choose(lab_pooled)
@@ -223,25 +270,29 @@ def main() -> None:
     figures["lab's own press points: chosen interval N"] = f"{lab_lo:.2f} to {lab_hi:.2f}"
     figures["lab's own press points, left out: found %"] = round(100 * rate(f7, s7), 1)
     figures["lab's own press points, left out: flagged %"] = round(100 * rate(g7, o7), 1)
-    # StableLego's contact points (the push a quarter stud inside the contact face's edge):
-    # its own capacity chosen on the same tasks, and each task left out in turn
-    sl = {name: needed(name, ground, inset=0.25) for name, ground in TASKS.items()}
-    sl_pooled = [s for steps in sl.values() for s in steps]
-    sl_cap, sl_lo, sl_hi = choose(sl_pooled)
-    f4, s4, g4, o4 = score(sl_pooled, sl_cap)
-    held_out = [score(steps, choose([s for n, ss in sl.items() if n != name for s in ss])[0])
-                for name, steps in sl.items()]  # fmt: skip
-    f5, s5 = sum(h[0] for h in held_out), sum(h[1] for h in held_out)
-    g5, o5 = sum(h[2] for h in held_out), sum(h[3] for h in held_out)
-    print(f"StableLego's contact points: capacity {sl_cap:.2f} N ({sl_lo:.2f}..{sl_hi:.2f}): "
-          f"found {f4}/{s4}, flagged {g4}/{o4}; each task left out: found {f5}/{s5}, "
-          f"flagged {g5}/{o5}")  # fmt: skip
-    figures["StableLego contact points: chosen capacity N"] = round(sl_cap, 2)
-    figures["StableLego contact points: interval N"] = f"{sl_lo:.2f} to {sl_hi:.2f}"
-    figures["StableLego contact points: found %"] = round(100 * rate(f4, s4), 1)
-    figures["StableLego contact points: flagged %"] = round(100 * rate(g4, o4), 1)
-    figures["StableLego contact points, left out: found %"] = round(100 * rate(f5, s5), 1)
-    figures["StableLego contact points, left out: flagged %"] = round(100 * rate(g5, o5), 1)
+    rule_rows: list[dict[str, object]] = []
+    for rule, (model, options) in RULES.items():
+        pooled_found = pooled_sup = pooled_flagged = pooled_other = 0
+        for name, opts in options.items():
+            ruled = decisions(name, opts, model)
+            missed = [b for b, flag, h in ruled if h and not flag]
+            extra = [b for b, flag, h in ruled if flag and not h]
+            sup = sum(h for _, _, h in ruled)
+            rule_rows.append({
+                "rule": rule, "task": name, "found": f"{sup - len(missed)}/{sup}",
+                "flagged": f"{len(extra)}/{len(ruled) - sup}",
+                "missed": " ".join(missed) or "-", "flagged bricks": " ".join(extra) or "-",
+            })  # fmt: skip
+            pooled_found += sup - len(missed)
+            pooled_sup += sup
+            pooled_flagged += len(extra)
+            pooled_other += len(ruled) - sup
+            print(*rule_rows[-1].values(), sep="  ")
+        rule_rows.append({
+            "rule": rule, "task": "all three", "found": f"{pooled_found}/{pooled_sup}",
+            "flagged": f"{pooled_flagged}/{pooled_other}", "missed": "", "flagged bricks": "",
+        })  # fmt: skip
+    figures["rules"] = rule_rows
     figures["tasks"] = rows
     write_result("stability", figures, targets=targets)
 

@@ -94,14 +94,45 @@ class StabilityModel:
     here, the face's corners; StableLego's contact points lie a quarter stud off each
     stud's centre (0.25: the face's edge a quarter stud in), which ``bench_stability``
     compares (``docs/stability.md``)."""
+    point_capacity_n: float | None = None
+    """StableLego's contact model instead: the lower brick pushes and the stud clutches at
+    each of StableLego's contact points (``stablelego_points``: three or four a stud), each
+    clutch at most this (StableLego's ``T``, 100 g-force: ``POINT_CAPACITY_N``, as in the
+    lab's planner, APEX-MR ``src/python/config.json``); ``push_inset_studs`` and
+    ``stud_capacity_n`` do not apply. None: ours (the contact face's corners and one
+    clutch a stud of ``stud_capacity_n``)."""
 
     def __post_init__(self) -> None:
-        for name in ("stud_capacity_n", "press_force_n", "press_force_single_n"):
+        names = ["stud_capacity_n", "press_force_n", "press_force_single_n"]
+        if self.point_capacity_n is not None:
+            names.append("point_capacity_n")
+        for name in names:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number of newtons, not {value}")
         if not 0 <= self.push_inset_studs < 0.5:
             raise ValueError(f"push_inset_studs must be in [0, 0.5), not {self.push_inset_studs}")
+
+    @property
+    def unit_n(self) -> float:
+        """The force the program counts loads in: one clutch force's capacity."""
+        return self.stud_capacity_n if self.point_capacity_n is None else self.point_capacity_n
+
+    @property
+    def capacity_text(self) -> str:
+        if self.point_capacity_n is None:
+            return f"{self.stud_capacity_n:g} N"
+        return f"{self.point_capacity_n:.2f} N a contact point (StableLego's, 3 or 4 a stud)"
+
+
+POINT_CAPACITY_N = 0.1 * GRAVITY_M_S2
+"""StableLego's clutch capacity at one contact point: 100 g-force (its ``T``, in grams;
+APEX-MR's ``src/python/config.json`` ``"T": 100``, ``T_ = T / 1000 * g``)."""
+
+LAB_PRESS_FORCE_N = 2.2 * GRAVITY_M_S2
+"""The press the lab's planner checks each step under (APEX-MR ``lego_assignment.cpp``
+``checkStability``): a 1x2 "press brick" (``brick_id`` 90, mass 2.2 kg in its
+``src/python/lego_library.json``) on the pressed brick's top at its press point."""
 
 
 @dataclass(frozen=True)
@@ -214,8 +245,20 @@ class _System:
     """Per column, its index in ``clutch_col`` (-1: a push or ``lam``)."""
 
 
-def _system(bodies: list[_Body], inset: float = 0.0) -> _System:
-    """Connections of each body to those before it (the later body of a connection owns it)."""
+def stablelego_points(upper: BrickType) -> tuple[tuple[float, float], ...]:
+    """StableLego's contact points of a stud, from its centre (board x, y in studs), by the
+    brick the stud holds (``stabiliy_analysis.py``, the lab planner's
+    ``stability_analysis_graph_input.py``): four a quarter stud out along x and y under a
+    1-wide brick; under a 2-wide one three, (+1/8, -1/8), (-1/4, 0), (+1/8, +1/8)."""
+    if min(upper.size(0)) < 2:
+        return ((0.0, -0.25), (-0.25, 0.0), (0.0, 0.25), (0.25, 0.0))
+    return ((0.125, -0.125), (-0.25, 0.0), (0.125, 0.125))
+
+
+def _system(bodies: list[_Body], inset: float = 0.0, points: bool = False) -> _System:
+    """Connections of each body to those before it (the later body of a connection owns it);
+    ``points``: StableLego's contact points (``stablelego_points``) instead of the contact
+    face's corners (pushed in by ``inset``) and the studs' centres."""
     from scipy import sparse
 
     occ: dict[tuple[int, int, int], int] = {}
@@ -258,6 +301,25 @@ def _system(bodies: list[_Body], inset: float = 0.0) -> _System:
             xs = [c[0] for c in cells]
             ys = [c[1] for c in cells]
             x0, x1, y0, y1 = min(xs), max(xs) + 1, min(ys), max(ys) + 1
+            if points:  # StableLego's: push and clutch at each of its points of each stud
+                # (the stud centres' rectangle lies inside their hull: for the shortcut)
+                below[upper].append((lower, x0 + 0.5, x1 - 0.5, y0 + 0.5, y1 - 0.5))
+                offsets = stablelego_points(bodies[upper].brick.type)
+                for cx, cy in cells:
+                    for dx, dy in offsets:
+                        x, y = cx + 0.5 + dx, cy + 0.5 + dy
+                        add(upper, col, x, y, 1.0)
+                        if lower >= 0:
+                            add(lower, col, x, y, -1.0)
+                        owners.append((upper, lower))
+                        add(upper, col + 1, x, y, -1.0)
+                        if lower >= 0:
+                            add(lower, col + 1, x, y, 1.0)
+                        clutch_col.append(col + 1)
+                        clutch_joint.append((upper, lower, (cx, cy)))
+                        owners.append((upper, lower))
+                        col += 2
+                continue
             below[upper].append((lower, x0 + inset, x1 - inset, y0 + inset, y1 - inset))
             for x, y in ((x0 + inset, y0 + inset), (x1 - inset, y0 + inset),
                          (x0 + inset, y1 - inset), (x1 - inset, y1 - inset)):  # fmt: skip
@@ -410,7 +472,7 @@ LAMBDA_MAX = 1e4
 def _body(b: PlacedBrick, model: StabilityModel) -> _Body:
     sx, sy = b.type.size(b.rot)
     weight_n = MASS_G.get(b.type.name, 0.3 * sx * sy) / 1000 * model.gravity_m_s2
-    return _Body(b, b.x + sx / 2, b.y + sy / 2, weight_n / model.stud_capacity_n)
+    return _Body(b, b.x + sx / 2, b.y + sy / 2, weight_n / model.unit_n)
 
 
 def press_point(b: PlacedBrick, pair: int | None) -> tuple[float, float]:
@@ -442,7 +504,7 @@ class _Analysis:
 
     def __init__(self, bodies: list[_Body], model: StabilityModel) -> None:
         self.model = model
-        self.s = _system(bodies, model.push_inset_studs)
+        self.s = _system(bodies, model.push_inset_studs, model.point_capacity_n is not None)
         self.gravity = 0.0
         self.programs = 0
         """Linear programs solved."""
@@ -513,7 +575,7 @@ class _Analysis:
         s, model = self.s, self.model
         b = s.bodies[body].brick
         px, py = press_point(b, pair)
-        force = press_force_n(b.type, model) / model.stud_capacity_n
+        force = press_force_n(b.type, model) / model.unit_n
         if after_n < pressed_n:  # a removal: the structure after it, from scratch
             self.gravity = self._solve(after_n, None).t if after_n else 0.0
         elif not self._straight_down(body, *self._centre(body)):
@@ -813,7 +875,7 @@ def support_reason(r: StepStability, b: PlacedBrick, model: StabilityModel) -> s
     hold = f" holding under stud {r.hold[0]},{r.hold[1]} of layer {r.hold[2]}" if r.hold else ""
     return (
         f"its {force:g} N press loads the studs{joint}{stud} to {r.max_load * 100:.0f} % of "
-        f"their {model.stud_capacity_n:g} N capacity: it needs support, a second arm{hold}, "
+        f"their {model.capacity_text} capacity: it needs support, a second arm{hold}, "
         "and this cell has no support arm (support_arm in its cell config; --support-arm "
         "for a cell that has one; eif-exec stability PLAN shows every step); or another "
         "grasp or order"
@@ -823,7 +885,7 @@ def support_reason(r: StepStability, b: PlacedBrick, model: StabilityModel) -> s
 def format_stability(rows: Sequence[StepStability], model: StabilityModel) -> str:
     """The steps as a table a person reads, with a summary line."""
     head = (
-        f"{len(rows)} steps; stud capacity {model.stud_capacity_n:g} N, press "
+        f"{len(rows)} steps; stud capacity {model.capacity_text}, press "
         f"{model.press_force_n:g} N (a 1x1: {model.press_force_single_n:g} N)"
     )
     table: list[tuple[str, ...]] = [("#", "brick", "stable", "support", "max load", "joint", "")]
@@ -875,7 +937,7 @@ def press_load(
     if a._straight_down(pressed, *at) and all(a._straight_down(i, *a._centre(i)) for i in range(n)):
         return 0.0, None
     a.programs += 1
-    sol = _solve(a.s, n, (pressed, at[0], at[1], force_n / model.stud_capacity_n), holds)
+    sol = _solve(a.s, n, (pressed, at[0], at[1], force_n / model.unit_n), holds)
     if sol.critical is None:
         return sol.t, None
     upper, lower, _ = a.s.clutch_joint[sol.critical]

@@ -89,6 +89,28 @@ def test_a_wide_brick_on_four_studs_and_a_second_level_of_overhang() -> None:
     assert kept[2].grasp is None
 
 
+def test_stablelegos_contact_points_and_capacity() -> None:
+    # StableLego's contact model: push and clutch at its points, each clutch at most its
+    # T (100 g-force). Under the 1-wide "over" four points a stud, a quarter stud out along
+    # x and y: it tips about y 7.75 (stud 7's outer point); the press at y 9.0, 1.25 out:
+    # 15 N * 1.25 = c * (1.5 + 1.25 + 1.25 + 1 + 0.5 + 0.25 + 0.25 + 0), c = 3.125 N a point
+    cap = stability.POINT_CAPACITY_N
+    model = StabilityModel(point_capacity_n=cap)
+    over = analyse_plan(_plan(CORBEL), model)[1]
+    assert over.max_load == pytest.approx(3.125 / cap, rel=1e-3)  # and the weights
+    assert over.joint == ("over", "base")
+    # under the 2-wide s1 three, at y -1/8, 0, +1/8 of each stud's centre: it tips about
+    # y 15.375, the press (y 13.5) 1.875 out; per x column the levers of rows 15 and 16 sum
+    # to 0 + 1/8 + 1/4 + 1 + 9/8 + 5/4 = 3.75: 15 N * 1.875 = 2 * 3.75 c, c = 3.75 N a point.
+    # It needs a hold, where 6.5 N studs take its 5.6 N (the test above)
+    s1 = analyse_plan(_plan(STAIRS), model, regrasp=False)[1]
+    assert s1.max_load == pytest.approx(3.75 / cap, rel=1e-3)
+    assert s1.needs_support
+    assert model.unit_n == cap
+    with pytest.raises(ValueError, match="point_capacity_n"):
+        StabilityModel(point_capacity_n=0.0)
+
+
 def test_the_straight_down_shortcut_agrees_with_the_full_program(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
