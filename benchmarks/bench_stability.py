@@ -244,8 +244,9 @@ def main() -> None:
     figures["chosen interval N"] = f"{lo:.2f} to {hi:.2f}"
     figures["supported steps found %"] = round(100 * rate(found, sup), 1)
     figures["other steps flagged %"] = round(100 * rate(flagged, other), 1)
-    targets["supported steps found %"] = ">= 90 (issue 29; chosen and reported on the same tasks)"
-    targets["other steps flagged %"] = "<= 10 (issue 29; chosen and reported on the same tasks)"
+    chosen = "the 6.5 N were chosen on these tasks, before bridge_top stood on its pillars"
+    targets["supported steps found %"] = f">= 90 (issue 29; {chosen})"
+    targets["other steps flagged %"] = f"<= 10 (issue 29; {chosen})"
     fixed = [s for name, options in TASKS.items() for s in needed(name, options, regrasp=False)]
     f3, s3, g3, o3 = score(fixed, STUD_CAPACITY_N)
     print(f"always the plan's grasp (no regrasp): found {f3}/{s3}, flagged {g3}/{o3}")

@@ -202,11 +202,14 @@ def test_the_lab_stairs_are_pressed_where_the_lab_pressed(datasets: Path) -> Non
     assert all(r.grasp is None for r in rows)  # none pressed at another pair
     held = [b.id for b in rp.bricks if (b.meta or {}).get("sup_robot_id", 0) != 0]
     assert held == ["b9", "b10"]
-    # the lab held b9 too, pressed at the same row: there the model finds no need
-    # (docs/stability.md, "Where we disagree")
+    # the lab held b9 too, pressed at the same row: there our model finds no need
+    # (docs/stability.md, "Where our default model and the lab disagree"); StableLego's
+    # contact points, inside the contact face, and its 0.98 N a point do
     assert [r.brick for r in rows if r.needs_support] == ["b10"]
     assert rows[8].max_load is not None
     assert 0.2 < rows[8].max_load < 0.4
+    points = StabilityModel(point_capacity_n=stability.POINT_CAPACITY_N)
+    assert [r.brick for r in analyse_plan(rp, points) if r.needs_support] == held
 
 
 def test_the_command_prints_one_object_per_brick(tmp_path: Path) -> None:
