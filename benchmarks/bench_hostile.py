@@ -352,6 +352,9 @@ def main() -> int:
                    help="run the slowloris at this nice value, below the service's: a "
                    "stand-in for an attacker on another machine (the viewers read as "
                    "before: a starved reader would be a slower client)")  # fmt: skip
+    p.add_argument("--api-nice", type=int, default=None,
+                   help="the service's api_nice (default: its own); the API's and the "
+                   "worker's nice values are recorded")  # fmt: skip
     p.add_argument("--result", default="hostile",
                    help="the result file's name (docs/results/NAME.json)")  # fmt: skip
     p.add_argument("--time-scale", type=float, default=25.0)
@@ -361,6 +364,8 @@ def main() -> int:
     print(f"load average at the start: {os.getloadavg()}", flush=True)
     streams = args.camera_streams
     env = {} if streams is None else {"EIF_MAX_CAMERA_STREAMS": str(streams)}
+    if args.api_nice is not None:
+        env["EIF_API_NICE"] = str(args.api_nice)
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp)
         proc, base = start_service(data, args.time_scale, env)
@@ -381,6 +386,8 @@ def main() -> int:
                 if time.monotonic() > deadline:
                     raise RuntimeError("the first job never started")
                 time.sleep(0.5)
+            nices = [os.getpriority(os.PRIO_PROCESS, x) for x in [proc.pid, *_children(proc.pid)]]
+            print(f"nice: the API's {nices[0]}, its worker's {nices[1:]}", flush=True)
             thread = threading.Thread(target=other.run, daemon=True)
             thread.start()
 
@@ -502,6 +509,7 @@ def main() -> int:
         "time scale": args.time_scale,
         "jobs run": ended.count("completed"),
         "max_camera_streams": args.camera_streams or "default",
+        "nice: the API's, its worker's": f"{nices[0]}, {', '.join(map(str, nices[1:]))}",
         "attacker's nice": args.attacker_nice if args.attacker_nice is not None else "harness's",
     }  # fmt: skip
     write_result(
