@@ -14,8 +14,10 @@ returns): each tick runs the cycles that fell due since the last, each reading t
 registers, the world's force and moving the TCP by one cycle of ``speedl``. A tick late by
 more than ``MAX_CATCH_UP_WALL_S`` of wall time (the simulator's own process stalled) drops
 the cycles beyond that, so a stall of the simulator is not counted against the client's
-watchdog. ``freeze`` stops the controller outright: no tick, no protocol processing (the
-servers wait on ``thawed``), and its clock stands still until it thaws.
+watchdog, and the motion clock stands still for them, so the TCP moves no further along its
+trajectory than the cycles that watch it (a real controller moves nothing between cycles).
+``freeze`` stops the controller outright: no tick, no protocol processing (the servers wait
+on ``thawed``), and its clock stands still until it thaws.
 
 The speed slider (RTDE ``speed_slider_mask``/``speed_slider_fraction``) scales motion as
 a controller's does, by time: the trajectories run on a motion clock that advances
@@ -605,6 +607,7 @@ class Controller:
             if self._frozen():
                 return
             now = self.sim_time()
+            self._skip_stall_locked(now)
             self._advance_motion(now)
             while self._mode_queue and self._mode_queue[0][0] <= now:
                 self.mode = self._mode_queue.pop(0)[1]
@@ -617,6 +620,9 @@ class Controller:
             seg = self.segment
             if seg is not None:
                 m = self._mtime(now)
+                if isinstance(seg, BlendedPath):  # where it rested since the last tick, first
+                    for at, r in seg.rests_passed(m):
+                        self.world.set_tcp(pose_from_matrix(at, r))
                 pos, rot, speed = seg.sample(m)
                 self.speed = self._scaled(speed)
                 self.world.set_tcp(pose_from_matrix(pos, rot))
@@ -702,11 +708,23 @@ class Controller:
 
     # --- control cycles (the guard and the press) --------------------------------------
 
-    def _run_cycles_locked(self, now: float) -> None:
+    def _skip_stall_locked(self, now: float) -> None:
+        """While control cycles run, a tick with more than ``_max_cycles`` due (the
+        simulator stalled: not the client's time) skips the cycles beyond those, and the
+        motion clock stands still for the time they skip: the trajectory the next cycles
+        sample goes on from where the last cycle left it, so no motion goes unwatched (the
+        TCP had moved on by the stall, past the watchdog period's travel, with no cycle)."""
+        run = self._program
+        if run is None or run.active is None or self.runtime != RuntimeState.PLAYING:
+            return
         due = math.floor((now - self._cycle_t) / STEP_S + 1e-9)
-        if due > self._max_cycles:  # the simulator stalled: not the client's time
-            self._cycle_t = now - self._max_cycles * STEP_S
-            due = self._max_cycles
+        if due > self._max_cycles:
+            skipped = now - self._max_cycles * STEP_S - self._cycle_t
+            self._cycle_t += skipped
+            self._motion_at = min(now, self._motion_at + skipped)
+
+    def _run_cycles_locked(self, now: float) -> None:
+        due = min(math.floor((now - self._cycle_t) / STEP_S + 1e-9), self._max_cycles)
         while due > 0 and self.runtime == RuntimeState.PLAYING:
             run = self._program
             if run is None or run.active is None:

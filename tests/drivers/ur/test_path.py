@@ -86,13 +86,16 @@ def test_a_path_rounds_its_corners_in_one_program_and_ends_at_rest(
         nearest = min(math.dist((p.x_mm, p.z_mm), (corner.x_mm, corner.z_mm)) for p in seen)
         assert BLEND_MM * (math.sqrt(2) - 1) * 0.9 < nearest <= BLEND_MM
     assert min(p.z_mm for p in seen if 1.0 < p.x_mm < 299.0) >= UP.z_mm - BLEND_MM
-    # the same lines with a stop at each corner
+    # the same lines with a stop at each corner take more of the controller's cycles (its
+    # motion's clock: a stall of this machine stands it still, the sim time runs on)
     arm.move_linear(START, speed_mm_s=SPEED_MM_S, accel_mm_s2=ACCEL_MM_S2)
-    t0 = cell.server.sim_time()
+    before = len(cell.server.moves)
     for p in points():
         arm.move_linear(p.pose, speed_mm_s=SPEED_MM_S, accel_mm_s2=ACCEL_MM_S2)
-    stops = cell.server.sim_time() - t0
-    assert record.ended_at - record.started_at < stops
+    lines = cell.server.moves[before:]
+    assert len(lines) == 3
+    assert all(m.reason is None and m.ended_at is not None for m in lines)
+    assert record.cycles < sum(m.cycles for m in lines)
 
 
 def test_a_path_program_is_the_driver_s_and_its_blends_never_overlap(
