@@ -15,7 +15,7 @@ import pytest
 from drivers.errors import DeviceFault
 from drivers.ur.arm import UrArm
 from drivers.ur.script import StopReason
-from drivers.ur.states import RuntimeState
+from drivers.ur.states import RuntimeState, SafetyStatus
 from eif_exec.core.geometry import Pose
 from sim.ur.controller import STEP_S, MoveRecord, watchdog_cycles
 
@@ -169,6 +169,9 @@ def test_a_safeguard_stop_pauses_a_move_and_its_clearing_resumes_it(
     clear.join()
     assert cell.world.tcp().x_mm == pytest.approx(TARGET.x_mm)
     ctl.safeguard_stop()
+    # sent once the driver knows of the stop: a package the controller sent before it may
+    # still be on its way, and a move sent on it is refused (it failed so at load 20)
+    wait_until(lambda: arm.latest_state().safety_status == SafetyStatus.SAFEGUARD_STOP)
     clear = threading.Timer(0.5, ctl.safeguard_clear)
     clear.start()
     arm.move_linear(Pose(z_mm=200.0), accel_mm_s2=ACCEL_MM_S2)
