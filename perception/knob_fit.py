@@ -423,11 +423,7 @@ def _circle_of_edge(
     out after three rounds) and taken if they lie within ``ARC_AGREE_PX`` of it (median)
     and it holds ``ARC_INSIDE`` of the mask; else ``centre`` stands."""
     m8 = mask.view(np.uint8)
-    contours, _ = cv2.findContours(m8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not contours:
-        return centre
-    pts = np.vstack([c.reshape(-1, 2) for c in contours]).astype(np.float64)
-    pts = pts[~blocked[pts[:, 1].astype(np.intp), pts[:, 0].astype(np.intp)]]
+    pts = visible_edge(mask, blocked)
     if len(pts) < ARC_MIN_POINTS:
         return centre
     edge_r = r - 0.5  # boundary pixels' centres lie half a pixel inside the edge
@@ -459,6 +455,27 @@ def _circle_of_edge(
 
 def _edge_residual(pts: NDArray[np.float64], c: NDArray[np.float64], r: float) -> float:
     return float(np.median(np.abs(np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) - r)))
+
+
+def visible_edge(mask: Mask, blocked: Mask) -> NDArray[np.float64]:
+    """The (u, v) px of the mask's outer boundary pixels that are not ``blocked`` (the
+    knob's own edge, not the frame's or the tool's); (0, 2) for an empty mask."""
+    contours, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros((0, 2), dtype=np.float64)
+    pts = np.vstack([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    return pts[~blocked[pts[:, 1].astype(np.intp), pts[:, 0].astype(np.intp)]]
+
+
+def edge_residual_px(mask: Mask, knob: Knob, blocked: Mask) -> float | None:
+    """How far the knob's visible edge (``visible_edge``) lies from its circle: the median
+    distance, px; None when fewer than ``ARC_MIN_POINTS`` of it are visible. A mask that
+    runs past the knob (into a shadow, the bore's edge) and a centre read off it leave
+    its edge off the circle, whatever the share of the mask inside it."""
+    pts = visible_edge(mask, blocked)
+    if len(pts) < ARC_MIN_POINTS:
+        return None
+    return _edge_residual(pts, np.array((knob.u, knob.v)), knob.r - 0.5)
 
 
 def _is_blocked(blocked: Mask, u: float, v: float) -> bool:

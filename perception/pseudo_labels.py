@@ -7,6 +7,9 @@ within ``PITCH_RANGE`` of the peek height. A reading is kept only when
 
 - each knob's radius agrees with the measured height (``Quality.radius_error`` at most
   ``MAX_RADIUS_ERROR``: a knob fitted to a part of a mask, or to two, does not);
+- each knob's visible edge lies on its circle (``knob_fit.edge_residual_px`` at most
+  ``MAX_EDGE_PX``: a mask that runs past the knob, into a shadow or the bore's edge, and a
+  centre read off it, do not);
 - it agrees with itself under ``AGREEMENT_CHANGES`` (another exposure, gamma, a blur, the
   frame shifted under the tool): each changed frame's pair midpoint, mapped back, within
   ``AGREE_PX`` of the frame's own. A reading the model is unsure of moves when the frame
@@ -22,7 +25,8 @@ The threshold (``agreement_readings``): with no labels to measure readings again
 adapted model's readings are judged by the same checks, on every frame not trained on (the
 kept ones held out and all those the checks dropped): a reading is taken as more than the
 contract's 8 px off when the servo's geometry does not find it (no pair within its height
-range, knobs whose radius disagrees with it, or another pair) or when the frame's readings
+range, knobs whose radius disagrees with it or whose edge lies off their circle, or another
+pair) or when the frame's readings
 under ``AGREEMENT_CHANGES`` agree on a midpoint more than that from it; the threshold is
 the lowest that accepts none of those (``perception.quality.calibrated_threshold``). A
 misreading that fits the geometry and agrees with itself under every change is not seen:
@@ -43,9 +47,11 @@ import cv2
 import numpy as np
 
 from eif_exec.core.errors import PerceptionError
+from perception import opening
 from perception.adapt import CellFrame
 from perception.camera import CameraConfig
 from perception.frames import conform
+from perception.knob_fit import edge_residual_px
 from perception.labels import IMAGE_SUFFIXES, pose_masks
 from perception.pair import PairPose
 from perception.pipeline import Perception, read_frame
@@ -63,6 +69,11 @@ MAX_YAW_DEG = 40.0
 """As the servo's ``refit_beyond`` and ``max_pair_yaw_deg``."""
 MAX_RADIUS_ERROR = 0.1
 """A kept reading's knobs' radii within this fraction of the measured height's."""
+MAX_EDGE_PX = 4.0
+"""A kept reading's knobs' visible edges within this of their circles (the median): one
+pixel of the model's input at 640 px wide, its masks' resolution. (On the other cell's
+120 unlabelled frames the kept readings' knobs were 0.2-1.3 px off, but for the three
+readings 5.8-11.8 px off the renderer's truth: 6.6-16.1 px.)"""
 AGREE_PX = 1.5
 """A kept reading's midpoint moves at most this far under each of ``AGREEMENT_CHANGES``."""
 AGREEMENT_CHANGES: tuple[tuple[str, float, float, float, float, float], ...] = (
@@ -129,6 +140,13 @@ def _read(perception: Perception, image: Image, name: str) -> PairPose | None:
     )
     if m.pair is None or m.quality is None or m.quality.radius_error > MAX_RADIUS_ERROR:
         return None
+    blocked = opening.blocked_within(perception.config, image.shape[:2], opening.TOOL_MARGIN_PX)
+    for k in m.pair.knobs:
+        if not 0 <= k.mask_index < len(m.masks):
+            continue
+        edge = edge_residual_px(m.masks[k.mask_index], k, blocked)
+        if edge is not None and edge > MAX_EDGE_PX:
+            return None
     return m.pair
 
 
