@@ -23,6 +23,11 @@ both alike). Beside each: the CPU the worker, the API process and this harness u
 harness, the attacker included, shares the cores: a real attacker would not), the worker's
 CPU a step, and the share of the time the worker waited for a core (``schedstat``): a job
 slowed by the cores' contention, not by the service, keeps its CPU a step and waits more.
+With the kernel's autogroup scheduling the cores are shared between sessions first and by
+nice values only within one: the harness and the service are one session, so what the
+attacker uses comes out of the worker's share (``--attacker-nice`` changes its part of
+that share only); ``--attacker-session`` runs it in a session of its own, as an attacker
+on another machine would be.
 The worker is kept busy throughout: before each phase (outside its timing) the queue is
 topped up to ``--queued`` jobs, and after the run the jobs' ``running`` intervals (their
 state events in the store) must cover every phase but for the moves from one job to the
@@ -32,12 +37,14 @@ nothing). Prints and writes ``docs/results/hostile.json``. Targets only 127.0.0.
 
     .venv/bin/python benchmarks/bench_hostile.py [--attackers 21000] [--viewers 200]
         [--camera-streams 200 --result hostile_200] [--attacker-nice 19 --result ...]
+        [--attacker-session --result hostile_apart] [--api-nice 0 --result ...]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import selectors
 import signal
@@ -337,6 +344,24 @@ def niced(nice: int, run: Any) -> Any:
     return out[0]
 
 
+def in_session(attack: tuple[int, int, float, float]) -> tuple[dict[str, int], float]:
+    """The slowloris in a process of its own, in a session of its own: with the kernel's
+    autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``) the cores are
+    shared between sessions first, so its CPU comes out of another share than the
+    service's, as an attacker's on another machine would; its outcome and CPU seconds."""
+    child = subprocess.Popen(
+        [sys.executable, __file__, "--attack", *map(str, attack)],
+        stdout=subprocess.PIPE, start_new_session=True, cwd=REPO,
+    )  # fmt: skip
+    assert child.stdout is not None
+    out = json.loads(child.stdout.read())
+    _, status, usage = os.wait4(child.pid, 0)
+    child.returncode = os.waitstatus_to_exitcode(status)
+    if child.returncode != 0:
+        raise RuntimeError(f"the attacker's process exited with {child.returncode}")
+    return out, usage.ru_utime + usage.ru_stime
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--attackers", type=int, default=21000, help="in all, over the rounds")
@@ -352,6 +377,12 @@ def main() -> int:
                    help="run the slowloris at this nice value, below the service's: a "
                    "stand-in for an attacker on another machine (the viewers read as "
                    "before: a starved reader would be a slower client)")  # fmt: skip
+    p.add_argument("--attacker-session", action="store_true",
+                   help="run the slowloris in a process of its own in a session of its own "
+                   "(its own autogroup: a stand-in for an attacker on another machine; its "
+                   "CPU counted in the harness's)")  # fmt: skip
+    p.add_argument("--attack", nargs=4, default=None, metavar=("PORT", "N", "S", "TRICKLE"),
+                   help=argparse.SUPPRESS)  # fmt: skip
     p.add_argument("--api-nice", type=int, default=None,
                    help="the service's api_nice (default: its own); the API's and the "
                    "worker's nice values are recorded")  # fmt: skip
@@ -361,6 +392,10 @@ def main() -> int:
     p.add_argument("--queued", type=int, default=12,
                    help="jobs kept queued: topped up to this before each phase")  # fmt: skip
     args = p.parse_args()
+    if args.attack is not None:  # the attacker's process of --attacker-session
+        port, count, seconds, trickle = args.attack
+        print(json.dumps(slowloris(int(port), int(count), float(seconds), float(trickle))))
+        return 0
     print(f"load average at the start: {os.getloadavg()}", flush=True)
     streams = args.camera_streams
     env = {} if streams is None else {"EIF_MAX_CAMERA_STREAMS": str(streams)}
@@ -397,14 +432,18 @@ def main() -> int:
                     waiting.append(before)
                     ids.extend(new)
                 t0, cpu0 = time.time(), cpu_now(proc.pid)
-                if kind != "slowloris" or args.attacker_nice is None:
-                    result = run()
-                else:
+                elsewhere = 0.0  # the attacker's CPU in its own process
+                if kind == "slowloris" and args.attacker_session:
+                    result, elsewhere = in_session(attack)
+                elif kind == "slowloris" and args.attacker_nice is not None:
                     result = niced(args.attacker_nice, run)
+                else:
+                    result = run()
                 t1 = time.time()
                 phases.append((kind, t0, t1))
                 cpu1 = cpu_now(proc.pid)
                 cpu.append({k: cpu1[k] - cpu0[k] for k in cpu0})
+                cpu[-1]["harness"] += elsewhere
                 loads.append(os.getloadavg()[0])
                 if result is not None:
                     outcome[kind].append(result)
@@ -511,6 +550,7 @@ def main() -> int:
         "max_camera_streams": args.camera_streams or "default",
         "nice: the API's, its worker's": f"{nices[0]}, {', '.join(map(str, nices[1:]))}",
         "attacker's nice": args.attacker_nice if args.attacker_nice is not None else "harness's",
+        "attacker's session": "its own" if args.attacker_session else "the harness's",
     }  # fmt: skip
     write_result(
         args.result,
