@@ -24,8 +24,11 @@ address becomes once its cap is reached, so refusing one must cost little. The l
 whatever the client sent meanwhile read and dropped (closing with unread data would reset
 the connection and could lose the answer), every refused one of that second closed by one
 timer. A refused connection thus never gets asyncio's transport, its task, its selector
-registration or a protocol: about 3 times less of the service's CPU than a refusal by the
-protocol (``benchmarks/bench_refusal.py``). The protocol checks the caps too for a
+registration or a protocol. After a refusal, once no more connections wait, the listener is
+unwatched for ``FLOOD_PAUSE_S``: a flood's connections are then taken a batch a turn of the
+event loop, not a turn each. At 350 refusals a second that is about 130 µs of the service's
+CPU a refusal, 210 µs without the pause and 340 µs refused by the protocol
+(``benchmarks/bench_refusal.py``, docs/security.md). The protocol checks the caps too for a
 connection that did not come through the listener (an event loop that accepts by itself,
 as uvloop does), and refuses it through its transport.
 """

@@ -7,11 +7,14 @@ The bind rule: the service listens on a loopback address unless API keys are con
 anywhere else it refuses to start (``BindRefusedError``), since without keys anyone who
 can reach the port could move the arm.
 
-The API's priority (``api_nice``): once ``serve`` has started the cell's worker process,
-every thread of the API process but the one that starts the workers (restarts included)
-runs at ``api_nice`` above the nice value it had: on contended cores the worker, which
-drives the arm, keeps its share and the requests wait for theirs (the arm's protective
-stops are the controller's and the worker's own, not the API's).
+The API's priority (``api_nice``, default 0: off): once ``serve`` has started the cell's
+worker process, every thread of the API process but the one that starts the workers
+(restarts included) runs at ``api_nice`` above the nice value it had: on contended cores
+the worker, which drives the arm, is served first and the requests wait (the arm's
+protective stops are the controller's and the worker's own, not the API's). Off by
+default: under a slowloris on oversubscribed cores it gained no measurable pace (the API's
+part is a few hundredths of a core, below its share anyway) and made another address's
+answers ten times slower (docs/security.md).
 """
 
 from __future__ import annotations

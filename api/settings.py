@@ -240,10 +240,11 @@ class Settings(BaseSettings):
     )
 
     api_nice: Annotated[int, Field(ge=0, le=19)] = Field(
-        default=5,
+        default=0,
         description="how much lower than its worker process's the API process runs its CPU "
         "priority (nice, added to the one it was started at) once it has started the worker: "
-        "on contended cores the arm's job keeps its pace and the requests wait; 0: the same",
+        "on contended cores the requests wait for the job (measured: no pace gained under a "
+        "slowloris, another address's answers 10 times slower; docs/security.md); 0: the same",
     )
     worker_restarts: Annotated[int, Field(ge=0, le=100)] = Field(
         default=5,

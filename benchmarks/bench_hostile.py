@@ -80,12 +80,25 @@ class NotBusyError(RuntimeError):
 
 
 def top_up(c: httpx.Client, queued: int) -> tuple[int, list[str]]:
-    """Submit tower jobs until ``queued`` wait; how many waited before, and the new ids."""
-    waiting = int(c.get("/api/v1/jobs", params={"state": "queued", "limit": 1}).json()["total"])
+    """Submit tower jobs until ``queued`` wait; how many waited before, and the new ids.
+    A 503 (the store busy on a loaded machine: the service says so) is asked again for up
+    to a minute: this is between the phases, outside their timing."""
+    deadline = time.monotonic() + 60
+    while True:
+        r = c.get("/api/v1/jobs", params={"state": "queued", "limit": 1})
+        if r.status_code != 503 or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    r.raise_for_status()
+    waiting = int(r.json()["total"])
     if waiting >= queued:
         return waiting, []
-    r = c.post("/api/v1/jobs", params={"copies": queued - waiting}, content=TOWER,
-               headers={"content-type": "application/yaml"})  # fmt: skip
+    while True:
+        r = c.post("/api/v1/jobs", params={"copies": queued - waiting}, content=TOWER,
+                   headers={"content-type": "application/yaml"})  # fmt: skip
+        if r.status_code != 503 or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
     r.raise_for_status()
     return waiting, r.headers["X-EIF-Job-Ids"].split(",")
 
