@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import TypeVar, overload
 
 from drivers.base import PathPoint
 from drivers.errors import DeviceFault, DeviceTimeoutError
@@ -211,16 +211,19 @@ class Motion:
         only then waits for ``work``, the arm still (bounded by the camera's own
         deadline). What ``work`` raises is raised then; a device error of the lift goes on
         once ``work`` returned (the job then stops and revokes every motion)."""
+        return self._lift_checking([Leg(pose, "lift")], past_z_mm, work)
+
+    def _lift_checking(self, legs: list[Leg], past_z_mm: float, work: Callable[[], T]) -> T:
+        """``legs`` (ending in a lift past ``past_z_mm``) as one watched motion, ``work``
+        run as ``lift_while`` says once the TCP is past ``past_z_mm``: one move, or, for
+        more legs, one path program at rest at each point (``_send_legs``)."""
         if not self._checked:
             self.cell.check_ready()
             self._checked = True
         arm, clock = self.cell.arm, self.clock
-        speed, accel = self.limits("lift")
-        ideal = profile_s(path_mm(arm.tcp_pose(), pose), speed, accel)
         t0 = time.perf_counter()
-        self.moves += 1
-        with clock.phase("lift"):
-            arm.move_linear(pose, speed_mm_s=speed, accel_mm_s2=accel, wait=False)
+        with clock.phase("controller"):
+            own = self._send_legs(legs)
             while arm.tcp_pose().z_mm < past_z_mm and arm.is_moving():
                 time.sleep(self.config.force_poll_s)
             if arm.tcp_pose().z_mm < past_z_mm:  # at rest below it: no frame from there
@@ -236,8 +239,46 @@ class Motion:
                     while not done.done():  # the frame outlasted the lift: wait, watching
                         arm.is_moving()
                         time.sleep(self.config.force_poll_s)
-        clock.shift("lift", "controller", moved - ideal)
+        self._share(own, moved)
         return done.result()
+
+    def _send_legs(self, legs: list[Leg], *, wait: bool = False) -> list[tuple[Phase, float]]:
+        """Send ``legs`` as one controller program: a move for one leg, else one path at
+        rest at each of its points (``Arm.move_path`` with no blend: each leg from rest to
+        rest, as the moves one by one, without the programs' round trips between them);
+        each leg's phase and its time-optimal profile from rest to rest. Legs shorter than
+        ``STILL_MM`` are left out."""
+        arm = self.cell.arm
+        prev = arm.tcp_pose()
+        points: list[PathPoint] = []
+        own: list[tuple[Phase, float]] = []
+        for leg in legs:
+            length = path_mm(prev, leg.pose)
+            if length < STILL_MM:
+                continue
+            speed, accel = self.limits(leg.phase)
+            points.append(PathPoint(leg.pose, speed, accel, 0.0))
+            own.append((leg.phase, profile_s(length, speed, accel)))
+            prev = leg.pose
+        if not points:
+            return own
+        self.moves += 1
+        if len(points) == 1:
+            p = points[0]
+            arm.move_linear(p.pose, speed_mm_s=p.speed_mm_s, accel_mm_s2=p.accel_mm_s2,
+                            wait=wait)  # fmt: skip
+        else:
+            arm.move_path(points, wait=wait)
+        return own
+
+    def _share(self, own: list[tuple[Phase, float]], wall_s: float) -> None:
+        """A program's ``controller`` time (``wall_s`` of it on the clock) to its legs'
+        phases, each its own profile (all of them in proportion when the program took
+        less): the rest stays ``controller``."""
+        total = sum(t for _, t in own)
+        for phase, t in own:
+            if total > 0.0:
+                self.clock.shift("controller", phase, min(wall_s, total) * t / total)
 
     def travel_to(self, pose: Pose, floor_mm: float | None = None) -> None:
         """Go to ``pose`` by way of the travel height unless it is right above us or a hop
@@ -363,11 +404,44 @@ class Motion:
         arm.stop()
         return force, False
 
-    def twist(self) -> None:
-        """Tilt the pressed tool and back: frees the brick under it, or releases the held one."""
+    @overload
+    def twist(self, up: Pose | None = None) -> None: ...
+
+    @overload
+    def twist(self, up: Pose, *, past_z_mm: float, work: Callable[[], T]) -> T: ...
+
+    def twist(
+        self,
+        up: Pose | None = None,
+        *,
+        past_z_mm: float | None = None,
+        work: Callable[[], T] | None = None,
+    ) -> T | None:
+        """Tilt the pressed tool and back: frees the brick under it, or releases the held
+        one; with ``up``, then the lift straight up to it (and with ``work``, a check of the
+        view on the way past ``past_z_mm``, as ``lift_while``). On an arm that blends (one
+        controller program a path) the tilt, the way back and the lift are one program at
+        rest at each point (``_send_legs``: none blended, the tool is upright before it
+        lifts), watched as a move is; else one move each, as before."""
         here = self.cell.arm.tcp_pose()
-        self.move(tilted_about_tool_y(here, self.config.twist_deg), "twist")
-        self.move(here, "twist")
+        legs = [Leg(tilted_about_tool_y(here, self.config.twist_deg), "twist"), Leg(here, "twist")]
+        if up is not None:
+            legs.append(Leg(up, "lift"))
+        if not self.cell.arm.blends:
+            for leg in legs[:2]:
+                self.move(leg.pose, leg.phase)
+            legs = legs[2:]
+        if work is not None:
+            assert past_z_mm is not None
+            return self._lift_checking(legs, past_z_mm, work)
+        if not self._checked:
+            self.cell.check_ready()
+            self._checked = True
+        t0 = time.perf_counter()
+        with self.clock.phase("controller"):
+            own = self._send_legs(legs, wait=True)
+        self._share(own, time.perf_counter() - t0)
+        return None
 
 
 def _xyz(p: list[float]) -> dict[str, float]:

@@ -353,8 +353,7 @@ class StepRunner:
                 # knobs' play (a disassembly's pick off the structure is not one)
                 self._learn(step, result, self.config.calibration.stock_pick_sd_mm)
             press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
-            self.motion.twist()
-            look = self._lift_checking(step, pose)
+            look = self._twist_lift_checking(step, pose)
             out.measured = {"press_high_mm": press.high_mm, "press_force_n": press.force_n}
             if look.blocked:  # the held brick blocks the view
                 out.measured["attempts"] = attempt
@@ -370,16 +369,19 @@ class StepRunner:
         return Outcome(False, out.iterations, out.offset, None, defect.values, defect.message,
                        cfg.on_pick_failed)  # fmt: skip
 
-    def _lift_checking(self, step: Step, view: Pose) -> Look:
-        """Lift off a pick to the travel height, the view checked on the way (blocked: the
-        brick came along) once the camera is past the view's height, while the arm goes
-        on; the frame is measured for the recording off the step's path."""
+    def _twist_lift_checking(self, step: Step, view: Pose) -> Look:
+        """Twist the pressed brick free and lift off a pick to the travel height (one
+        program, ``Motion.twist``), the view checked on the way (blocked: the brick came
+        along) once the camera is past the view's height, while the arm goes on; the frame
+        is measured for the recording off the step's path."""
         up = view.model_copy(update={"z_mm": self.motion.travel_z_mm})
         if up.z_mm <= view.z_mm:  # no travel height above the view: check it at rest there
-            self.motion.move(view, "lift")
+            self.motion.twist(view)
             return self.servo.look(step.id, measure=False)
-        return self.motion.lift_while(
-            up, view.z_mm, lambda: self.servo.look(step.id, measure=False, timed=False)
+        return self.motion.twist(
+            up,
+            past_z_mm=view.z_mm,
+            work=lambda: self.servo.look(step.id, measure=False, timed=False),
         )
 
     def place(self, step: Step) -> Outcome:
@@ -390,8 +392,7 @@ class StepRunner:
         self.motion.travel_to(press_start(pose, step.target.robot))
         with self.support.holding(step):  # a press that needs a hold is pressed held
             press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
-            self.motion.twist()
-            self.motion.move(pose, "lift")
+            self.motion.twist(pose)  # and up to the view: one program
         # the check of the release, measured as the inspect's servo will read it from here
         look = self.servo.look(step.id, knobs=step.knobs, spacing=step.spacing)
         if not look.blocked:

@@ -620,6 +620,9 @@ class Controller:
             seg = self.segment
             if seg is not None:
                 m = self._mtime(now)
+                if isinstance(seg, BlendedPath):  # where it rested since the last tick, first
+                    for at, r in seg.rests_passed(m):
+                        self.world.set_tcp(pose_from_matrix(at, r))
                 pos, rot, speed = seg.sample(m)
                 self.speed = self._scaled(speed)
                 self.world.set_tcp(pose_from_matrix(pos, rot))

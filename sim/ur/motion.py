@@ -234,6 +234,7 @@ class BlendedPath:
         self.duration = float(t_grid[-1])
         self.radii: list[float] = []
         """The blend radius used at each inner waypoint (m), after the overlap cut."""
+        self._passed_s = float(s_grid[0])
 
     @staticmethod
     def through(
@@ -401,6 +402,19 @@ class BlendedPath:
         speed: Vec6 = (float(lin[0]), float(lin[1]), float(lin[2]),
                        float(ang[0]), float(ang[1]), float(ang[2]))  # fmt: skip
         return pos, rot, speed
+
+    def rests_passed(self, t: float) -> list[tuple[Matrix, Matrix]]:
+        """The points the path comes to rest at on its way (each inner waypoint not
+        blended: a line that starts from rest) that it has reached by time ``t`` since the
+        last call, in order (position, rotation). A controller's samples fall wherever its
+        cycles do; the world must still see the arm at each of these, as it sees a move's
+        end (a twist's tilt: the tool at rest, tilted, before it turns back)."""
+        s = self.progress(t)[0]
+        out = [
+            (pc.p0, pc.r0) for pc in self.pieces if pc.rest_at_start and self._passed_s < pc.s0 <= s
+        ]
+        self._passed_s = max(self._passed_s, s)
+        return out
 
     def speed_at(self, t: float) -> float:
         return self.progress(t)[1]

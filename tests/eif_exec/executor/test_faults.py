@@ -337,7 +337,7 @@ def test_a_hung_step_loop_stops_the_arm(monkeypatch: pytest.MonkeyPatch) -> None
     watching hold after the press sees it stale and lifts off the brick."""
     release = threading.Event()
 
-    def hung_twist(self: Motion) -> None:
+    def hung_twist(self: Motion, *_: object, **__: object) -> None:
         assert release.wait(120.0)
         raise DeviceFault("arm", "the hung step was released")
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from drivers.ur.script import pose_rotation_ur
-from eif_exec.core.geometry import Pose
+from eif_exec.core.geometry import Pose, tilted_about_tool_y
 from eif_exec.executor.estimate import blended_s
 from eif_exec.executor.motion import profile_s, rounded
 from sim.ur.motion import BlendedPath
@@ -128,3 +128,32 @@ def test_the_executor_times_a_path_as_the_controller_rounds_it() -> None:
     assert timed == pytest.approx(path.duration, rel=0.03)
     assert blended_s(START, legs) < 0.97 * path.duration
     assert blended_s(START, rounded(START, legs, 0.0)) == blended_s(START, legs)
+
+
+def test_the_rests_of_a_path_are_passed_on_however_coarse_the_ticks() -> None:
+    """A path at rest at its waypoints (the twist: tilt, back, then the lift, none blended)
+    sampled by two ticks only, at its start and its end (a controller's cycles at a high
+    time scale): ``rests_passed`` gives every point it rested at on the way, in order, once,
+    so the world sees the tool tilted as it sees a move's end."""
+    here = START
+    tilted = tilted_about_tool_y(here, 10.0)
+    up = here.model_copy(update={"z_mm": here.z_mm + 20.0})
+    path = _path(
+        [(tilted, 200.0, 2500.0, 0.0), (here, 200.0, 2500.0, 0.0), (up, 250.0, 2500.0, 0.0)]
+    )
+    assert path.rests_passed(path.t0) == []
+    rests = path.rests_passed(path.t0 + path.duration)
+    assert len(rests) == 2  # tilted, then upright again (the end is the sample's own)
+    tilt = np.degrees(np.arccos(np.clip((DOWN.T @ rests[0][1])[2, 2], -1.0, 1.0)))
+    assert tilt == pytest.approx(10.0, abs=1e-6)
+    assert np.allclose(rests[1][1], DOWN)
+    assert np.allclose(rests[1][0] * 1000.0, [here.x_mm, here.y_mm, here.z_mm])
+    assert path.rests_passed(path.t0 + path.duration) == []  # each once
+    # sampled finely instead, the same rests (each as the path reaches it)
+    fine = _path(
+        [(tilted, 200.0, 2500.0, 0.0), (here, 200.0, 2500.0, 0.0), (up, 250.0, 2500.0, 0.0)]
+    )
+    seen = [
+        r for t in np.arange(0.0, fine.duration + DT, DT) for r in fine.rests_passed(fine.t0 + t)
+    ]
+    assert len(seen) == 2
