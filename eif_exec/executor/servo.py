@@ -18,6 +18,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import cv2
 
@@ -124,7 +125,7 @@ class Servo:
         self.publish_frames = publish_frames
         """Publish every frame as a FrameEvent (else a frame is encoded only when asked)."""
         self._publisher: ThreadPoolExecutor | None = None
-        self._pending: list[Future[None]] = []
+        self._pending: list[Future[Any]] = []
 
     def look(
         self,
@@ -135,6 +136,7 @@ class Servo:
         spacing: int = 1,
         measure: bool = True,
         timed: bool = True,
+        publish: bool = True,
     ) -> Look:
         """A frame taken after the arm came to rest, measured for a pair (``knobs`` 2,
         ``spacing`` studs apart) or a single knob (1), and published as a FrameEvent when
@@ -142,7 +144,8 @@ class Servo:
         ``measure`` False (a check of the view only: is it blocked?): the frame is measured
         for its FrameEvent on the publisher thread, while the arm moves on, and the Look's
         measurement says only whether the view is blocked. ``timed`` False: not on the
-        step's clock (a look on another thread: ``Motion.lift_while``)."""
+        step's clock (a look on another thread: ``Motion.lift_while``). ``publish`` False:
+        no FrameEvent (the caller publishes it: ``look_measured_later``)."""
         clock = self.motion.clock
 
         def phase(name: Phase) -> AbstractContextManager[None]:
@@ -164,10 +167,39 @@ class Servo:
                 self.flush()  # perception measures one frame at a time
                 m = self._measure(frame, step_id, tilt, knobs, spacing)
         look = Look(frame, m, m.pair, blocked)
-        if self.publish_frames:
+        if self.publish_frames and publish:
             later = not blocked and not measure
             self._publish(look, step_id, (tilt, knobs, spacing) if later else None)
         return look
+
+    def look_measured_later(
+        self, step_id: str | None, *, knobs: int = 2, spacing: int = 1
+    ) -> tuple[Look, Future[Look]]:
+        """A frame taken after the arm came to rest, as ``look``, checked on the step's path
+        only for whether the view is blocked; its measurement (a pair, or a single knob) is
+        made on the publisher thread, in the order of the looks, while the step goes on
+        (the place's check of its release: measured for the inspect's first servo frame
+        while the arm goes on to the reflection target). The look as taken, and the
+        measured one to come (the blocked look itself, at once, if the view is blocked);
+        the FrameEvent carries the measurement."""
+        look = self.look(step_id, measure=False, publish=False)
+        if look.blocked:
+            if self.publish_frames:
+                self._publish(look, step_id, None)
+            done: Future[Look] = Future()
+            done.set_result(look)
+            return look, done
+
+        def measured() -> Look:
+            m = self._measure(look.frame, step_id, False, knobs, spacing)
+            full = Look(look.frame, m, m.pair, False)
+            if self.publish_frames:
+                self._send(full, step_id, None)
+            return full
+
+        later = self._pool().submit(measured)
+        self._pending.append(later)  # a look's own measuring waits for it (``flush``)
+        return look, later
 
     def _measure(
         self, frame: Frame, step_id: str | None, tilt: bool, knobs: int, spacing: int
@@ -194,18 +226,28 @@ class Servo:
         order of the looks); ``measure``: measure it there first (tilt, knobs, spacing)."""
 
         def send() -> None:
-            m = look.measurement
-            if measure is not None:
-                m = self._measure(look.frame, step_id, *measure)
-            h, w = look.frame.image.shape[:2]
-            self.bus.publish(FrameEvent(
-                job_id=self.job_id, step_id=step_id, t_ns=look.frame.t_ns, jpeg=look.jpeg,
-                width=w, height=h, measurement=m.report(self.cell.perception.config),
-            ))  # fmt: skip
+            self._send(look, step_id, measure)
 
+        self._pending.append(self._pool().submit(send))
+
+    def _send(self, look: Look, step_id: str | None, measure: tuple[bool, int, int] | None) -> None:
+        """Publish ``look`` as a FrameEvent (on the publisher thread), measured first when
+        ``measure`` says how (tilt, knobs, spacing)."""
+        m = look.measurement
+        if measure is not None:
+            m = self._measure(look.frame, step_id, *measure)
+        h, w = look.frame.image.shape[:2]
+        self.bus.publish(FrameEvent(
+            job_id=self.job_id, step_id=step_id, t_ns=look.frame.t_ns, jpeg=look.jpeg,
+            width=w, height=h, measurement=m.report(self.cell.perception.config),
+        ))  # fmt: skip
+
+    def _pool(self) -> ThreadPoolExecutor:
+        """The publisher thread (one: the frames are published, and measured there, in the
+        order of the looks; perception measures one frame at a time)."""
         if self._publisher is None:
             self._publisher = ThreadPoolExecutor(1, thread_name_prefix=f"frames-{self.job_id}")
-        self._pending.append(self._publisher.submit(send))
+        return self._publisher
 
     def flush(self) -> None:
         """Wait until every frame looked at so far is published (a publish that failed is
@@ -332,6 +374,26 @@ class Servo:
         if math.dist((x, y), (at.x_mm, at.y_mm)) < cfg.threshold_mm:
             return None
         return at.model_copy(update={"x_mm": x, "y_mm": y})
+
+    def converged_at(self, step_id: str, start: Pose, first: Look, *, turn: bool = True
+                     ) -> ServoResult | None:  # fmt: skip
+        """The servo's result from ``start`` if its first iteration converges on ``first``
+        (a look taken there at rest, read confidently within the thresholds: ``run`` would
+        stop there without moving), its ``ServoIteration`` published; None when ``run``
+        would move (or look again)."""
+        cfg, target = self.config, first.target
+        if target is None or not self._confident(first):
+            return None
+        ou, ov = target.offset_mm
+        dist, yaw = math.hypot(ou, ov), (target.yaw_deg or 0.0) if turn else 0.0
+        if dist > cfg.threshold_mm or abs(yaw) > cfg.yaw_threshold_deg:
+            return None
+        yaw_knobs = len(target.neighbours) if isinstance(target, KnobPose) else None
+        self.bus.publish(ServoIteration(
+            job_id=self.job_id, step_id=step_id, iteration=1, x_mm=ou, y_mm=ov, yaw_deg=yaw,
+            frame_t_ns=first.frame.t_ns,
+        ))  # fmt: skip
+        return ServoResult(start, 1, True, first, dist, yaw, yaw_knobs)
 
     def run(
         self,

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import uuid
 from collections.abc import Sequence
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 from eif_exec.core.bricks import brick_type
@@ -98,10 +99,10 @@ class StepRunner:
         """By step index: the highest surface (robot z) the structure may have while that
         step runs (``Job``); an empty tool hops between views only above it (None: never)."""
         self._floor: float | None = None
-        self._released: tuple[int, Pose, Look] | None = None
+        self._released: tuple[int, Pose, Future[Look]] | None = None
         """The last place's check of its release: the motion's move count then, where the
-        camera was and what it saw (measured for the inspect that follows, which servos on
-        it from there if the arm has not moved since)."""
+        camera was and what it saw, being measured (for the inspect that follows, which
+        servos on it from there if the arm has not moved since)."""
         self.servo = Servo(
             cell, self.motion, bus, config.servo, job_id, publish_frames=config.record_frames
         )
@@ -182,7 +183,19 @@ class StepRunner:
             and released[0] == self.motion.moves
             and same_pose(released[1], start)
         ):
-            first = released[2]  # the place's frame, at rest here since: no second one
+            # the place's frame, at rest here since: no second one. A full inspect goes on
+            # to its reflection target while it is measured, as it will once its servo
+            # converged here at the first iteration (no move): it mostly does
+            ahead = None
+            if step.inspect == "full" and step.reflection is not None:
+                ahead = self._view(step.reflection, offset_between(self._view(step.target), start))
+                self.motion.move(ahead, "inspect")
+            with self.motion.clock.phase("perception"):
+                first = released[2].result()
+            if ahead is not None:
+                done = self.servo.converged_at(step.id, start, first, turn=turn)
+                if done is not None:
+                    return done.pose, done
         try:
             result = self.servo.run(
                 step.id, start, knobs=step.knobs, turn=turn, spacing=step.spacing, first=first
@@ -393,10 +406,13 @@ class StepRunner:
         with self.support.holding(step):  # a press that needs a hold is pressed held
             press = self.motion.press(pose, step.target.robot, knobs=step.knobs)
             self.motion.twist(pose)  # and up to the view: one program
-        # the check of the release, measured as the inspect's servo will read it from here
-        look = self.servo.look(step.id, knobs=step.knobs, spacing=step.spacing)
+        # the check of the release: blocked or not here; measured as the inspect's servo
+        # will read it from here, off the step's path (``_align``)
+        look, reading = self.servo.look_measured_later(
+            step.id, knobs=step.knobs, spacing=step.spacing
+        )
         if not look.blocked:
-            self._released = (self.motion.moves, pose, look)
+            self._released = (self.motion.moves, pose, reading)
         measured = {"press_high_mm": press.high_mm, "press_force_n": press.force_n}
         if look.blocked:
             cfg = self.config.defects
