@@ -8,11 +8,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from playwright.sync_api import Page, sync_playwright
+from playwright.sync_api import Page, expect, sync_playwright
 
 CHROMIUM = Path("/usr/bin/chromium")
-UI_TIMEOUT_MS = 15_000
-"""The default wait of a page's actions: an upper bound (they proceed once the page shows it)."""
+UI_TIMEOUT_MS = 60_000
+"""The default wait of a page's actions and of ``expect``'s assertions (Playwright's own are
+30 s and 5 s): an upper bound only, they proceed once the page shows it (15 s was not enough
+for Swagger UI's first render at load 25-30: the CI run of 06:16 UTC, Dec 25)."""
+expect.set_options(timeout=UI_TIMEOUT_MS)
 
 needs_chromium = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is absent")
 

@@ -20,6 +20,10 @@ import pytest
 from ..conftest import REPO
 from .support import TERMINAL, TWO_BRICKS, YAML, sse_events
 
+pytestmark = pytest.mark.timeout(600)
+"""Four processes and their jobs: longer than the suite's 120 s on a loaded machine (it ran
+out at load 25-30 in the CI run of 06:16 UTC, Dec 25), and its deadlines run to 240 s."""
+
 
 def _free_port() -> int:
     with socket.socket() as s:
