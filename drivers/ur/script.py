@@ -353,14 +353,35 @@ HOLD_LINES = (
     "  write_output_integer_register({done}, {id})",
     "  eif_wd = read_input_integer_register({wd})",
     "  eif_quiet = 0",
+    "  eif_fresh = False",
     "  eif_why = 0",
     "  while eif_why == 0:",
-    *_WATCHING,
+    "    if read_input_integer_register({wd}) == eif_wd:",
+    "      eif_quiet = eif_quiet + 1",
+    "    else:",
+    "      eif_wd = read_input_integer_register({wd})",
+    "      eif_quiet = 0",
+    "      eif_fresh = True",
+    "    end",
+    "    if eif_quiet >= floor({period} / get_steptime()):",
+    "      write_output_integer_register({result}, 3)",
+    "      " + _BACKOFF,
+    "      eif_why = 3",
+    "    elif eif_fresh and read_input_integer_register({epoch}) != {id}:",
+    "      eif_why = 4",
+    "    end",
+    "    sync()",
+    "  end",
 )
 """The stop the driver sends in place of a press (its client stopped it first: the tool's
 load cell read the force before the controller's sensor did): ``stopl``, done = id, then
 the press's watching hold, so a tool left engaged is still lifted off (``backoff``) once
-the watchdog goes stale; a revoked epoch ends it without moving. The same program, with a
+the watchdog goes stale; a revoked epoch ends it without moving, once the watchdog has
+changed since it started (``eif_fresh``): it has no guard to wait for that, and the epoch
+the driver wrote just before sending it travels on the RTDE connection, the program on
+another, so it may start before its epoch arrives; the watchdog's next change comes after
+the epoch on that connection (a hold that took the old epoch for a revoke ended at once and
+left the pusher standing unwatched, which a loaded machine did). The same program, with a
 negative ``backoff`` (down) and a longer period, is how a support arm's pusher holds still
 under a brick (``UrArm.stand``): should its client stop feeding the watchdog, its
 controller lowers the pusher off the brick on its own."""
@@ -582,7 +603,8 @@ class WatchedPath:
 class Hold:
     """The watching hold of ``HOLD_LINES`` (after its ``stopl`` and done = id): stale for
     ``watchdog_s``: result = 3 and a move by ``backoff_m`` along base z (a lift; negative:
-    down, a pusher's); epoch != ``program_id``: end."""
+    down, a pusher's); epoch != ``program_id`` once the watchdog has changed since it
+    started: end."""
 
     watchdog: int
     epoch: int

@@ -150,6 +150,7 @@ class _HoldRun:
     record: HoldRecord
     wd: int
     quiet: int = 0
+    fresh: bool = False  # the watchdog changed since it started: its epoch has arrived
 
 
 @dataclass
@@ -807,13 +808,14 @@ class Controller:
 
     def _hold_cycle(self, run: _Running, h: _HoldRun) -> None:
         """One cycle of ``HOLD_LINES``' loop: stale for the period: result = 3 and the lift
-        (a ``movel`` up by ``backoff``, after which the program ends); revoked: it ends."""
+        (a ``movel`` up by ``backoff``, after which the program ends); revoked (once the
+        watchdog changed since it started, ``eif_fresh``): it ends."""
         hold, t = h.hold, self._cycle_t
         wd = self._input_int(hold.watchdog)
         if wd == h.wd:
             h.quiet += 1
         else:
-            h.wd, h.quiet = wd, 0
+            h.wd, h.quiet, h.fresh = wd, 0, True
         if h.quiet >= watchdog_cycles(hold.watchdog_s):
             self.int_registers[hold.result] = int(StopReason.WATCHDOG)
             p0, r0 = self._current_ur()
@@ -823,7 +825,7 @@ class Controller:
                 seg.owner = run
             self.segment = seg
             h.record.reason, h.record.lifted = StopReason.WATCHDOG, True
-        elif self._input_int(hold.epoch) != hold.program_id:
+        elif h.fresh and self._input_int(hold.epoch) != hold.program_id:
             h.record.reason = StopReason.REVOKED
         else:
             return
