@@ -8,8 +8,10 @@ has its connections cut) with six jobs, two of them mid-job when the store fails
 
 Each time: the six jobs complete, no step finished twice, the workers live on; the API
 answers throughout, a 503 with ``Retry-After`` naming the store while it is down (``/readyz``
-too, ``/healthz`` a 200). No wall-clock threshold: the deadlines only guard against hangs
-(an API request held for the 10 s pool wait, as before, fails them).
+too, ``/healthz`` a 200). No wall-clock threshold: the deadlines only guard against hangs;
+what held a request before (the pool's 10 s wait for a connection, or its wait while it
+backed off before replacing the connections a restart cut) is checked where it happens:
+every wait of the API's store for a pooled connection is ``API_WAIT_S`` at most.
 """
 
 from __future__ import annotations
@@ -19,14 +21,17 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
 
+from api import app as api_app
 from api.server import BackgroundServer
 from api.settings import Settings
 from eif_exec.events import JobStateChanged, StepFinished
 from eif_exec.store import JobStore, open_store
+from eif_exec.store.retry import API_WAIT_S
 
 from ...conftest import PLANS
 from ...pgserver import NOT_INSTALLED, PgServer, find_bin
@@ -34,8 +39,35 @@ from .test_worker_cli import TERMINAL, TWO, Workers, submit, wait
 
 pytestmark = pytest.mark.timeout(600)
 
-REQUEST_DEADLINE_S = 5.0
-"""Guards against a request held for the pool's 10 s wait (the fault this suite is for)."""
+REQUEST_DEADLINE_S = 60.0
+"""The probe's requests: only against a hang (a 5 s deadline, meant against the pool's 10 s
+wait, failed at load 25-30: the machine, not the store)."""
+
+POOL_WAITS: list[float | None] = []
+"""Each timeout the API's store gave its pool's ``getconn`` (``api_pool_waits``)."""
+
+
+@pytest.fixture(autouse=True)
+def api_pool_waits(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[float | None]]:
+    """The API's store with its pool's waits for a connection recorded (``POOL_WAITS``)."""
+
+    def recorded(where: str | Path, *, wait_s: float | None = None) -> JobStore:
+        store = open_store(where, wait_s=wait_s)
+        pool = getattr(store, "_pool", None)
+        if pool is not None:
+            getconn = pool.getconn
+
+            def waited(timeout: float | None = None) -> Any:
+                POOL_WAITS.append(timeout)
+                return getconn(timeout=timeout)
+
+            monkeypatch.setattr(pool, "getconn", waited)
+        return store
+
+    monkeypatch.setattr(api_app, "open_store", recorded)
+    POOL_WAITS.clear()
+    yield POOL_WAITS
+    POOL_WAITS.clear()
 
 
 @pytest.fixture
@@ -67,7 +99,7 @@ class ApiProbe:
 
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
-        self._thread.join(30)
+        self._thread.join(3 * REQUEST_DEADLINE_S + 10)  # a round of its three requests
 
     def _run(self) -> None:
         with httpx.Client(base_url=self.url, timeout=REQUEST_DEADLINE_S) as c:
@@ -139,6 +171,12 @@ def run_fault(
     finally:
         workers.stop_all()
     assert not probe.failures, probe.failures[:5]
+    # no request waited for the pool longer than the API's wait (then a 503 or a connection
+    # of its own), through the fault and the pool's replacing its connections
+    assert POOL_WAITS, "the API's store never asked its pool for a connection"
+    assert all(w is not None and w <= API_WAIT_S for w in POOL_WAITS), max(
+        POOL_WAITS, key=lambda w: float("inf") if w is None else w
+    )
     if down:
         unavailable = [a for a in probe.answers if a[1] == 503]
         assert unavailable, "no 503 while the store was down"
