@@ -71,6 +71,10 @@ FREEZE_S = 10.0
 guard's 0.4 s, the lift, and its retract's wait of the driver's 2 s for a state that does not
 come: about 3 s)."""
 CHILD = "tests.eif_exec.executor.held_child"
+pytestmark = pytest.mark.timeout(600)
+"""Two simulated arms and a held job (two, for the silent link): past the suite's 120 s at
+load 20-28 (both cases ran out, in the job and in its resumption), and the deadlines inside
+run to 120 s on their own."""
 
 
 @dataclass
