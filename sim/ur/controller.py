@@ -305,6 +305,13 @@ class Controller:
                 self._frozen_at = now
             self._frozen_until = max(self._frozen_until or now, now + seconds)
 
+    def thaw(self) -> None:
+        """End a freeze now (thread-safe; nothing if it is not frozen)."""
+        with self.lock:
+            if self._frozen_until is not None:
+                self._frozen_until = min(self._frozen_until, self._clock())
+            self._frozen()
+
     def _frozen(self) -> bool:
         with self.lock:
             until = self._frozen_until

@@ -276,6 +276,10 @@ class UrServer:
         and does not move; its clock stands still, and on thawing it takes up what queued."""
         self.controller.freeze(seconds)
 
+    def thaw(self) -> None:
+        """End a freeze now (a test's freeze "until told", not a race with its length)."""
+        self.controller.thaw()
+
     @property
     def frozen(self) -> bool:
         return self.controller.frozen

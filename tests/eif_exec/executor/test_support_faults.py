@@ -66,10 +66,10 @@ SLOW = ExecutorConfig(motion=MotionConfig(press_speed_mm_s=0.3))
 """The press 3 mm down to the knobs at 0.3 mm/s (2 wall seconds): the fault lands in it."""
 SILENCE_S = 0.4
 """The guard's silence (wall seconds) in these tests, well inside that press."""
-FREEZE_S = 10.0
-"""The support arm's controller frozen this long (wall): the job ends before it thaws (the
+FREEZE_S = 600.0
+"""The support arm's controller frozen until the test thaws it, once the job has ended (the
 guard's 0.4 s, the lift, and its retract's wait of the driver's 2 s for a state that does not
-come: about 3 s)."""
+come: about 3 s unloaded; a freeze of 10 s ran out first on a loaded machine)."""
 CHILD = "tests.eif_exec.executor.held_child"
 pytestmark = pytest.mark.timeout(600)
 """Two simulated arms and a held job (two, for the silent link): past the suite's 120 s at
@@ -211,6 +211,7 @@ def test_a_support_arm_gone_silent_mid_hold_stops_the_press_then_its_watch_lower
                 if fault == "frozen":
                     assert support.frozen, "the job should end while it is frozen"
                     assert world.support is not None  # a frozen controller cannot move
+                    support.thaw()
                 # its own watch lowers it off the brick once its watchdog lapsed: no client
                 # beats it (after the freeze: its reader's feeds are held)
                 deadline = time.monotonic() + 60.0  # only keeps a hang from running on
@@ -252,6 +253,7 @@ def test_a_support_arm_gone_silent_mid_hold_stops_the_press_then_its_watch_lower
             assert misplaced_bricks(rp, world) == []
             assert math.dist(_xyz(pusher.tcp()), park) < 0.01
         finally:
+            support.thaw()  # should an assertion above have left it frozen
             loop.run(proxy.stop())
 
 
