@@ -14,8 +14,10 @@ each model at its own threshold. Needs torch (the train extra):
   every other one of the rest calibrates, the others are reported on.
 - ``nolabels``: no labels: 120 unlabelled frames of the look (a recording of seeds of its
   own, its label files deleted before adapt reads the folder), labelled by the readings
-  that pass ``perception.pseudo_labels``' checks; every fourth kept calibrates; reported on
-  all 40 frames of the ``labels`` recording (none trained on).
+  that pass ``perception.pseudo_labels``' checks; every fourth kept is held out, and the
+  threshold is calibrated by the checks' agreement on every frame not trained on
+  (``agreement_readings``); reported on all 40 frames of the ``labels`` recording (none
+  trained on).
 
 For each: the pair found, the median midpoint error, the readings accepted at the model's
 threshold and the false accepts (accepted, more than 8 px off). Then the paper's
