@@ -2,7 +2,9 @@
 
 Runs ``eif-exec run SOURCE --sim --calibration-error MM --json`` for each plan in ``plans/``
 and each task in ``../shared/datasets/lab-tasks/assembly_tasks`` (with the options of
-``LAB_OPTIONS``: the tasks that continue a structure start on the plate with ``--ground``),
+``LAB_OPTIONS``: bridge_top stands on the pillars its env file places, ``--env-base``, as the
+lab's planner analyses it; stairs_top, whose env holds no base, starts on the plate with
+``--ground``),
 and prints one row per source: the job's state, bricks placed, defects, failures and wall
 time. A source the compiler rejects is listed as rejected with the bricks it names and its
 first reason (rejected before any motion: handled).
@@ -34,8 +36,9 @@ REPO = Path(__file__).resolve().parents[1]
 LAB = REPO.parent / "shared" / "datasets" / "lab-tasks" / "assembly_tasks"
 LAB_OPTIONS = {
     # the top of a bridge and of a staircase: their lowest layer is 7 or 8, over a base the
-    # task does not hold (bridge.json already holds its top, so --existing overlaps it)
-    "bridge_top.json": ["--ground"],
+    # task does not hold (bridge.json already holds its top, so --existing overlaps it);
+    # bridge_top's env file places the 2x4 pillars it stands on (b2_1..b2_14)
+    "bridge_top.json": ["--env-base"],
     "stairs_top.json": ["--ground"],
 }
 
