@@ -31,7 +31,7 @@ SUPPORT = {
     # task: the bricks whose press needs a hold below (eif_exec.plan.stability): rejected
     # before motion naming each and "support"; they compile when the analysis is not asked
     # (after the compiler's choice of another knob pair where one needs no hold)
-    "bridge": 18, "bridge_top": 12, "stairs": 1, "stairs_rotated": 2, "stairs_top": 1,
+    "bridge": 18, "bridge_top": 16, "stairs": 1, "stairs_rotated": 2, "stairs_top": 1,
 }  # fmt: skip
 REJECTED = {
     # task: (bricks named, the physical reason every one of them is given)
@@ -43,7 +43,7 @@ REJECTED = {
 def _load(datasets: Path, name: str) -> ResolvedPlan:
     path = datasets / "lab-tasks" / "assembly_tasks" / f"{name}.json"
     options = LAB_OPTIONS.get(path.name, [])
-    return load_file(str(path), ground="--ground" in options)
+    return load_file(str(path), ground="--ground" in options, env_base="--env-base" in options)
 
 
 def test_the_outcomes_cover_the_whole_task_set(datasets: Path) -> None:
