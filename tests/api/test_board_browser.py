@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
-from playwright.sync_api import Locator, Page, expect
+from playwright.sync_api import FloatRect, Locator, Page, expect
 
 import sim.cell as sim_cell
 import sim.contact as sim_contact
@@ -109,6 +110,16 @@ def shot(target: Page | Locator, name: str) -> Path:
         DOCS_IMAGES.mkdir(parents=True, exist_ok=True)
         shutil.copy(path, DOCS_IMAGES / name)
     return path
+
+
+def drawn_box(target: Locator) -> FloatRect:
+    """The element's box once it is drawn: the board redraws its SVG on each update (a
+    late event after the job's end too), and an element replaced meanwhile has none."""
+    deadline = time.monotonic() + 60.0  # an upper bound only
+    while (got := target.bounding_box()) is None:
+        assert time.monotonic() < deadline, f"{target} was never drawn"
+        time.sleep(0.05)
+    return got
 
 
 def pixels(canvas: Locator) -> np.ndarray:
@@ -220,10 +231,8 @@ def test_the_house_previewed_confirmed_refilled_built_and_read_on_the_board(
         for b in boxes[i + 1 :]:
             assert a[2] <= b[0] or b[2] <= a[0] or a[3] <= b[1] or b[3] <= a[1], (a, b)
     # courses offset from each other: the same footprint one layer up is drawn elsewhere
-    first = board.locator("[data-brick=front-1a] rect").bounding_box()
-    third = board.locator("[data-brick=front-3a] rect").bounding_box()
-    assert first is not None
-    assert third is not None
+    first = drawn_box(board.locator("[data-brick=front-1a] rect"))
+    third = drawn_box(board.locator("[data-brick=front-3a] rect"))
     assert third["x"] > first["x"]
     assert third["y"] < first["y"]
     view = page.get_by_test_id("view3d")
