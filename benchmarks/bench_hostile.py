@@ -59,6 +59,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from answers import answered
 from results import write_result
 
 REPO = Path(__file__).resolve().parents[1]
@@ -223,23 +224,13 @@ def slowloris(port: int, attackers: int, seconds: float, trickle: float) -> dict
                 continue
             out["opened"] += 1
             sel.register(s, selectors.EVENT_READ)
-        for key, _ in sel.select(0.01):
-            conn = key.fileobj
-            assert isinstance(conn, socket.socket)
-            try:
-                got = conn.recv(4096)
-            except BlockingIOError:
-                continue
-            except OSError:
-                got = b""
+        for got in answered(sel, 0.01):
             if got.startswith(b"HTTP/1.1 503"):
                 out["refused_503"] += 1
             elif got.startswith(b"HTTP/1.1 408"):
                 out["closed_408"] += 1
             else:
                 out["closed"] += 1
-            sel.unregister(conn)
-            conn.close()
         if now - trickled >= trickle:
             trickled = now
             for key in list(sel.get_map().values()):

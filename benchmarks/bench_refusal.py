@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from answers import answered
 from results import write_result
 
 REPO = Path(__file__).resolve().parents[1]
@@ -95,18 +96,8 @@ def one(variant: str, connections: int, rate: float) -> dict[str, float]:
                 s.setblocking(False)
                 sel.register(s, selectors.EVENT_READ)
                 sent += 1
-            for key, _ in sel.select(0.002 if rate > 0 else 1.0):
-                conn = key.fileobj
-                assert isinstance(conn, socket.socket)
-                try:
-                    got = conn.recv(4096)
-                except BlockingIOError:
-                    continue
-                except OSError:
-                    got = b""
+            for got in answered(sel, 0.002 if rate > 0 else 1.0):
                 refused += got.startswith(b"HTTP/1.1 503")
-                sel.unregister(conn)
-                conn.close()
                 done += 1
         seconds = time.monotonic() - t0
         cpu, mine = _cpu_s(proc.pid) - cpu0, time.process_time() - mine0
