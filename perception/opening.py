@@ -117,6 +117,8 @@ def read_opening(path: str | Path) -> Mask:
     return np.asarray(image > 0, dtype=bool)
 
 
+STILL_SPREAD = 1e-3
+"""Frames whose brightness (each over its median) varies less than this nowhere change."""
 OPENING_MIN_FRAMES = 4
 """``measure_opening`` needs at least this many frames of different views."""
 
@@ -140,7 +142,12 @@ def measure_opening(images: list[np.ndarray]) -> Mask:
     grey = np.stack(
         [cv2.GaussianBlur(cv2.cvtColor(i, cv2.COLOR_BGR2GRAY), (0, 0), 2.0) for i in images]
     ).astype(np.float32)
+    # each frame at one brightness: a change of exposure or LED level between frames
+    # changes the tool's pixels too, and is not the scene moving
+    grey /= np.maximum(np.median(grey, axis=(1, 2), keepdims=True), 1.0)
     spread = grey.std(axis=0)
+    if float(spread.max()) < STILL_SPREAD:
+        raise PerceptionError("nothing changes across the frames: no opening measured")
     scaled = np.asarray(np.clip(spread / max(float(spread.max()), 1e-6) * 255, 0, 255), np.uint8)
     _, moving = cv2.threshold(scaled, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))

@@ -26,6 +26,7 @@ import argparse
 import importlib.util
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
@@ -33,6 +34,9 @@ from typing import TYPE_CHECKING, TextIO
 from eif_exec.core.errors import PerceptionError
 
 if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
     from perception.adapt import CellFrame
     from perception.camera import CameraConfig
     from perception.segment.base import Image
@@ -281,10 +285,13 @@ def _cell_jogs(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> l
         cell.disconnect()
 
 
-def _opening(frames: list[Image], model: Path, out: TextIO) -> Path | None:
+def _opening(
+    frames: list[Image], model: Path, out: TextIO, labelled: Sequence[CellFrame] = ()
+) -> Path | None:
     """The tool's opening measured from ``frames``, written beside ``model`` as
     ``M.opening.png`` for the camera config's ``opening_mask``; None (and a line saying
-    why) when it cannot be measured."""
+    why) when it cannot be measured, or when it contradicts the ``labelled`` frames
+    (``opening_contradicts``)."""
     import cv2
 
     from perception.opening import measure_opening
@@ -302,6 +309,14 @@ def _opening(frames: list[Image], model: Path, out: TextIO) -> Path | None:
             "(the tool too: the LED level changed between them)\n"
         )
         return None
+    wrong = opening_contradicts(mask, labelled)
+    if wrong is not None:
+        out.write(
+            f"tool opening not measured: the opening measured from {len(images)} frames "
+            f"({share:.0%} of the frame) {wrong}: too few views, or the scene alike in them; "
+            "the camera config keeps its own opening_mask\n"
+        )
+        return None
     path = model.with_suffix(".opening.png")
     cv2.imwrite(str(path), mask.astype("uint8") * 255)
     out.write(
@@ -309,6 +324,39 @@ def _opening(frames: list[Image], model: Path, out: TextIO) -> Path | None:
         f"{path} (the camera config's opening_mask)\n"
     )
     return path
+
+
+OPENING_MAX_LABELLED_OUTSIDE = 0.05
+"""A measured opening that leaves more than this share of the labelled knob pixels outside
+it is not the tool's: a labelled knob top is seen, so it is inside the opening."""
+
+
+def opening_contradicts(mask: NDArray[np.bool_], labelled: Sequence[CellFrame]) -> str | None:
+    """How a measured opening ``mask`` contradicts what the ``labelled`` frames show (None:
+    it does not): the image centre (the tool's axis) outside it, a labelled pair midpoint
+    outside it, or more than ``OPENING_MAX_LABELLED_OUTSIDE`` of the labelled knob pixels
+    (polygon labels: the visible knob tops) outside it."""
+    import numpy as np
+
+    h, w = mask.shape
+    if not mask[h // 2, w // 2]:
+        return "leaves the image centre out"
+    for f in labelled:
+        if f.truth is not None:
+            u, v = round(f.truth[0]), round(f.truth[1])
+            if 0 <= u < w and 0 <= v < h and not mask[v, u]:
+                return f"leaves {f.name}'s labelled pair midpoint out"
+    knobs = outside = 0
+    for f in labelled:
+        if f.label_format != "polygon":
+            continue  # a pose label's discs are whole knobs, hidden parts too
+        for m in f.masks:
+            if m.shape == mask.shape:
+                knobs += int(np.count_nonzero(m))
+                outside += int(np.count_nonzero(m & ~mask))
+    if knobs and outside / knobs > OPENING_MAX_LABELLED_OUTSIDE:
+        return f"leaves {outside / knobs:.0%} of the labelled knob pixels out"
+    return None
 
 
 def _all_frames(args: argparse.Namespace, config: CameraConfig, split: Split) -> list[Image]:
@@ -391,7 +439,7 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
     # the tool's opening first: the fine-tune draws the bore's edge over labelled knobs
     args.out.parent.mkdir(parents=True, exist_ok=True)
     images = _all_frames(args, config, split)
-    opening = _opening(images, args.out, out)
+    opening = _opening(images, args.out, out, [*train, *split.calibrate])
     from perception.opening import read_opening
     from perception.train.data import bore_shading
 
