@@ -2,7 +2,7 @@
 frames it neither trained nor calibrated on, and picks at 2.4 mm of calibration error with
 each model at its own threshold. Needs torch (the train extra):
 
-    nice -n 10 /tmp/vtrain/bin/python benchmarks/bench_adapt.py [--steps 150] [--trials 50]
+    nice -n 10 /tmp/vtrain/bin/python benchmarks/bench_adapt.py [--steps N] [--trials 50]
         [--modes jogs,labels,nolabels] [--out /tmp/bench-adapt] [--thresholds 0.15,...]
         [--name adapt] [--reuse] [--no-cautious] [--bore-cuts SHARE]
 
@@ -135,7 +135,7 @@ def _picks(
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=150)
+    p.add_argument("--steps", type=int, help="training steps (default: adapt's own choice)")
     p.add_argument("--trials", type=int, default=50)
     p.add_argument("--modes", default="jogs,labels,nolabels")
     p.add_argument("--out", type=Path, default=Path("/tmp/bench-adapt"))
@@ -165,7 +165,7 @@ def main() -> None:
     args = p.parse_args()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    steps = ["--steps", str(args.steps)]
+    steps = [] if args.steps is None else ["--steps", str(args.steps)]
     if args.bore_cuts:
         steps += ["--bore-cuts", args.bore_cuts]
     modes = args.modes.split(",")

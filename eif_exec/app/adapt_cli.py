@@ -24,12 +24,13 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from eif_exec.core.errors import PerceptionError
 
@@ -46,7 +47,12 @@ NO_TORCH = (
     "make train-env (or pip install -r requirements/train.lock), then run it from that venv"
 )
 DEFAULT_TRAIN = 4
-DEFAULT_STEPS = 150
+STEPS_TRIED = (150, 300)
+"""The training lengths ``adapt`` tries without ``--steps``, keeping the model that reads the
+held-out calibration frames best (more pairs found, then the lower median error): on the
+simulator's other-cell look 150 steps found one calibration frame's pair more than 300
+(16 and 15 of 18, 1.05 and 1.06 px); on a real recording in a new look 300 read them at
+2.67 px against 150's 3.73 (2.92 and 3.56 with another seed; docs/performance.md)."""
 DEFAULT_RENDERED = 48
 OPENING_MAX_SHARE = 0.95
 """A measured opening of more of the frame than this is no opening (everything changed)."""
@@ -79,7 +85,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--eval-frames", help="report on these frames instead (all of --frames train)")
     p.add_argument("--eval-labels", help="their labels (with --eval-frames)")
-    p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps")
+    p.add_argument(
+        "--steps",
+        type=int,
+        help="training steps (default: each of "
+        + ", ".join(map(str, STEPS_TRIED))
+        + ", the model that reads the calibration frames best kept)",
+    )
     p.add_argument(
         "--rendered",
         type=int,
@@ -444,26 +456,49 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
     from perception.train.data import bore_shading
 
     mask = None if opening is None else read_opening(opening)
-    model = fine_tune(
-        train,
-        base,
-        steps=args.steps,
-        seed=args.seed,
-        rendered=args.rendered,
-        progress=progress,
-        opening=mask,
-        shading=None if mask is None or args.bore_cuts <= 0 else bore_shading(images, mask),
-        bore_cuts=args.bore_cuts,
-    )
+    shading = None if mask is None or args.bore_cuts <= 0 else bore_shading(images, mask)
     metadata = {
         "eif.adapt_mode": mode,
         "eif.adapted_from": sha256(base),
         "eif.label_format": fmt,
         "eif.train_sources": ",".join(sources),
-        "eif.steps": str(args.steps),
     }
     if args.bore_cuts > 0:
         metadata["eif.bore_cuts"] = f"{args.bore_cuts:g}"
+    # the training's length: --steps, else each of STEPS_TRIED, the one that reads the
+    # held-out calibration frames best kept (labelled ones: not the no-labels readings)
+    tried = (args.steps,) if args.steps is not None else STEPS_TRIED
+    choose = len(tried) > 1 and bool(split.calibrate) and not split.unlabelled
+    chosen: tuple[tuple[int, float], int, Any] | None = None
+    selection: list[dict[str, Any]] = []
+    for steps in tried if choose else tried[:1]:
+        model = fine_tune(
+            train,
+            base,
+            steps=steps,
+            seed=args.seed,
+            rendered=args.rendered,
+            progress=progress,
+            opening=mask,
+            shading=shading,
+            bore_cuts=args.bore_cuts,
+        )
+        if not choose:
+            chosen = ((0, 0.0), steps, model)
+            break
+        export_adapted(model, args.out, train, {**metadata, "eif.steps": str(steps)})
+        read = read_frames(split.calibrate, Perception(_with_model(config, args.out)), "")
+        median = read.median_px
+        key = (-read.found, math.inf if median is None else median)
+        out.write(f"{steps} steps, the calibration frames: {read.line()}\n")
+        selection.append({"steps": steps, "found": read.found, "median_px": median})
+        if chosen is None or key < chosen[0]:
+            chosen = (key, steps, model)
+    assert chosen is not None
+    _, steps, model = chosen
+    if choose:
+        out.write(f"kept the {steps} steps' model (the calibration frames read best)\n")
+    metadata["eif.steps"] = str(steps)
     export_adapted(model, args.out, train, metadata)
     # the threshold: calibrated on held-out frames of the cell (changed a little), never
     # on those reported on
@@ -491,7 +526,8 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         "train_frames": [f.name for f in train],
         "calibration_frames": calibrated_on,
         "calibration_readings": len(cal),
-        "steps": args.steps,
+        "steps": steps,
+        "steps_tried": selection,
         "bore_cuts": args.bore_cuts,
         "seconds": round(time.perf_counter() - begin, 1),
         "calibrated_min_confidence": round(threshold, 4),

@@ -86,6 +86,40 @@ def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Pat
     assert "tool opening measured from 4 frames" in text
 
 
+def test_without_steps_adapt_keeps_the_training_length_that_reads_the_calibration_frames_best(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from eif_exec.app import adapt_cli
+
+    monkeypatch.setattr(adapt_cli, "STEPS_TRIED", (2, 6))
+    rec = tmp_path / "rec"
+    write_recording(rec, 4)
+    out_model = tmp_path / "cell.onnx"
+    out = io.StringIO()
+    args = [
+        "adapt", "--frames", str(rec / "images"), "--labels", str(rec / "labels"),
+        "--config", str(rec / "camera.yaml"), "--out", str(out_model), "--train", "2",
+        "--rendered", "0",
+    ]  # fmt: skip
+    assert main(args, out) == 0
+    text = out.getvalue()
+    assert "2 steps, the calibration frames: pair found" in text
+    assert "6 steps, the calibration frames: pair found" in text
+    report = json.loads(out_model.with_suffix(".report.json").read_text())
+    tried = report["steps_tried"]
+    assert [t["steps"] for t in tried] == [2, 6]
+    best = min(tried, key=lambda t: (-t["found"], t["median_px"] or float("inf")))
+    assert report["steps"] == best["steps"]
+    assert f"kept the {best['steps']} steps' model" in text
+    assert OnnxKnobSegmenter(out_model).metadata["eif.steps"] == str(best["steps"])
+    # --steps: that one length, nothing chosen
+    out = io.StringIO()
+    assert main([*args, "--steps", "2"], out) == 0
+    assert "calibration frames: pair found" not in out.getvalue()
+    report = json.loads(out_model.with_suffix(".report.json").read_text())
+    assert (report["steps"], report["steps_tried"]) == (2, [])
+
+
 def test_a_tiny_adapt_without_labels_trains_on_the_readings_that_pass_its_checks(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

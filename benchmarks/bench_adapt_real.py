@@ -1,0 +1,150 @@
+"""``eif-exec adapt`` from 4 labelled source frames on a real recording in a new look.
+
+The real frames are ``legoscope-studs`` (at 640x542, as ``bench_robust.py`` measures them),
+changed into another cell's look as issue 28 describes its second session's recording
+(``NEW_LOOK``: the tool 1.36x nearer, the plastic more saturated, the bore around the knobs
+darker, the LED ring's eight dots in view); each frame and its labelled masks changed alike,
+the labels written as YOLO polygons. The split is by source frame:
+
+- trained on: 4 source frames (both of the dataset's copies of each) of the shipped model's
+  training split (``split_by_source(frames, 0.25, 0)``), spread evenly over it;
+- calibrated on and reported on: the held-out split (9 source frames that neither the
+  shipped model nor the fine-tune trained on), ``adapt --eval-frames``: every other source
+  frame calibrates the threshold, the others are reported on.
+
+The camera config is ``legoscope_config`` at the nearer tool's height (25 mm / 1.36).
+Writes ``docs/results/adapt-real.json``: the shipped model's and the adapted model's pair
+found, median midpoint error and false accepts on the report's frames. Needs torch:
+
+    nice -n 10 /tmp/vtrain/bin/python benchmarks/bench_adapt_real.py [--steps N]
+        [--out /tmp/bench-adapt-real] [--reuse]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_adapt import _adapted, _row
+from bench_robust import DATASET, _saturation, chain, scale, uint8
+from results import write_result
+
+from perception.evaluate import Transform, legoscope_config
+from perception.frames import conform
+from perception.labels import LabelledFrame, list_labelled, load_yolo_polygons, split_by_source
+from perception.pipeline import read_frame
+from perception.segment.base import Image, Mask
+from sim.experiments.new_look import polygon_line
+
+NEARER = 1.36
+"""How much nearer the new look's tool is (the issue's second session: about 1.36x)."""
+TRAIN_SOURCES = 4
+
+
+def dark_bore(strength: float = 0.55) -> Transform:
+    """The bore around the knobs darker: a radial fall-off outside the labelled knob tops
+    (dilated a little, the edge smoothed), to ``1 - strength`` at the frame's rim."""
+
+    def apply(image: Image, masks: list[Mask]) -> tuple[Image, list[Mask]]:
+        h, w = image.shape[:2]
+        yy, xx = np.mgrid[0:h, 0:w]
+        r = np.hypot((xx - w / 2) / (w / 2), (yy - h / 2) / (h / 2))
+        fall = 1.0 - strength * np.clip((r - 0.35) / 0.6, 0.0, 1.0)
+        knob = np.zeros((h, w), np.uint8)
+        for k in masks:
+            knob |= k.view(np.uint8)
+        grown = cv2.dilate(knob, np.ones((9, 9), np.uint8))
+        gain = cv2.GaussianBlur(np.where(grown > 0, 1.0, fall).astype(np.float32), (0, 0), 6)
+        out = image.astype(np.float32) * gain[..., None]
+        return np.asarray(np.clip(out, 0, 255), np.uint8), masks
+
+    return apply
+
+
+def led_dots(n: int = 8, radius: float = 0.16) -> Transform:
+    """The LED ring's ``n`` dots in view: small saturated spots on a ring ``radius`` of the
+    frame's width about its centre."""
+
+    def apply(image: Image, masks: list[Mask]) -> tuple[Image, list[Mask]]:
+        h, w = image.shape[:2]
+        light = np.zeros((h, w), np.float32)
+        for i in range(n):
+            a = 2 * math.pi * i / n + 0.3
+            centre = (
+                round(w / 2 + radius * w * math.cos(a)),
+                round(h / 2 + radius * w * math.sin(a)),
+            )
+            cv2.circle(light, centre, 9, 1.0, -1)
+        light = cv2.GaussianBlur(light, (0, 0), 4) * 1.6
+        out = image.astype(np.float32) + 255 * light[..., None]
+        return np.asarray(np.clip(out, 0, 255), np.uint8), masks
+
+    return apply
+
+
+NEW_LOOK: Transform = chain(scale(NEARER), uint8(_saturation(1.7)), dark_bore(), led_dots())
+
+
+def write_look(frames: list[LabelledFrame], out: Path) -> None:
+    """``frames`` in ``NEW_LOOK`` at 640x542 into ``out/images`` and ``out/labels``."""
+    config = legoscope_config()
+    size = (config.intrinsics.width, config.intrinsics.height)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    (out / "labels").mkdir(parents=True, exist_ok=True)
+    for f in frames:
+        image = conform(read_frame(f.image), size, "stretch")
+        image, masks = NEW_LOOK(image, load_yolo_polygons(f.label, *size))
+        lines = [line for m in masks if (line := polygon_line(m, *size)) is not None]
+        cv2.imwrite(str(out / "images" / f"{f.image.stem}.png"), image)
+        (out / "labels" / f"{f.image.stem}.txt").write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, help="training steps (default: adapt's own)")
+    p.add_argument("--out", type=Path, default=Path("/tmp/bench-adapt-real"))
+    p.add_argument("--reuse", action="store_true", help="the model already in --out")
+    args = p.parse_args()
+    out: Path = args.out
+    train, held = split_by_source(list_labelled(DATASET), 0.25, 0)
+    sources = sorted({f.source for f in train})
+    step = (len(sources) - 1) / (TRAIN_SOURCES - 1)
+    chosen = {sources[round(i * step)] for i in range(TRAIN_SOURCES)}
+    write_look([f for f in train if f.source in chosen], out / "train")
+    write_look(held, out / "held")
+    config = legoscope_config()
+    intr = config.intrinsics
+    (out / "camera.yaml").write_text(
+        f"peek_height_mm: {config.peek_height_mm / NEARER:.2f}\n"
+        f"intrinsics: {{width: {intr.width}, height: {intr.height}}}\n"
+    )
+    model = out / "real.onnx"
+    train_dir, held_dir = out / "train", out / "held"
+    report = _adapted(model, args.reuse, [
+        "--frames", str(train_dir / "images"), "--labels", str(train_dir / "labels"),
+        "--eval-frames", str(held_dir / "images"), "--eval-labels", str(held_dir / "labels"),
+        "--config", str(out / "camera.yaml"), "--out", str(model),
+        *([] if args.steps is None else ["--steps", str(args.steps)]),
+    ])  # fmt: skip
+    row = _row("4 labelled source frames (real, new look)", report)
+    figures = {
+        "modes": [row],
+        "found share before": round(report["before"]["found"] / report["before"]["frames"], 4),
+        "median px before": report["before"]["median_px"],
+        "found share after": row["found share after"],
+        "median px after": row["median px after"],
+        "false accepts after": row["false accepts after"],
+    }
+    targets = {"found share after": ">= 0.95", "median px after": "<= 3"}
+    write_result("adapt-real", figures, targets=targets)
+
+
+if __name__ == "__main__":
+    main()
