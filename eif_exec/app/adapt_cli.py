@@ -48,11 +48,15 @@ NO_TORCH = (
 )
 DEFAULT_TRAIN = 4
 STEPS_TRIED = (150, 300)
-"""The training lengths ``adapt`` tries without ``--steps``, keeping the model that reads the
-held-out calibration frames best (more pairs found, then the lower median error): on the
+"""The training lengths ``adapt`` tries without ``--steps``, in order, a longer one kept only
+where it reads the held-out calibration frames better (``_reads_better``): on the
 simulator's other-cell look 150 steps found one calibration frame's pair more than 300
 (16 and 15 of 18, 1.05 and 1.06 px); on a real recording in a new look 300 read them at
 2.67 px against 150's 3.73 (2.92 and 3.56 with another seed; docs/performance.md)."""
+SELECTION_MARGIN = 0.1
+"""A longer training's median error on the calibration frames must be this share lower to
+be kept (with as many pairs found): the spread between two seeds of one training was 5-9 %
+on the real recording's calibration frames, so a smaller gain is not told from chance."""
 DEFAULT_RENDERED = 48
 OPENING_MAX_SHARE = 0.95
 """A measured opening of more of the frame than this is no opening (everything changed)."""
@@ -136,6 +140,15 @@ def _with_model(config: CameraConfig, model: str | Path) -> CameraConfig:
     """``config`` with the onnx backend and ``model``."""
     seg = config.segmentation.model_copy(update={"model": str(model), "backend": "onnx"})
     return config.model_copy(update={"segmentation": seg})
+
+
+def _reads_better(key: tuple[int, float], than: tuple[int, float]) -> bool:
+    """Whether calibration frames read as ``key`` (minus the pairs found, the median error)
+    are read better than ``than``: more pairs found, or as many and a median at least
+    ``SELECTION_MARGIN`` lower."""
+    if key[0] != than[0]:
+        return key[0] < than[0]
+    return key[1] < (1 - SELECTION_MARGIN) * than[1]
 
 
 def _bar(step: int, steps: int, loss: float, seconds: float) -> str:
@@ -492,7 +505,7 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         key = (-read.found, math.inf if median is None else median)
         out.write(f"{steps} steps, the calibration frames: {read.line()}\n")
         selection.append({"steps": steps, "found": read.found, "median_px": median})
-        if chosen is None or key < chosen[0]:
+        if chosen is None or _reads_better(key, chosen[0]):
             chosen = (key, steps, model)
     assert chosen is not None
     _, steps, model = chosen

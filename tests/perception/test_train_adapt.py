@@ -108,7 +108,8 @@ def test_without_steps_adapt_keeps_the_training_length_that_reads_the_calibratio
     report = json.loads(out_model.with_suffix(".report.json").read_text())
     tried = report["steps_tried"]
     assert [t["steps"] for t in tried] == [2, 6]
-    best = min(tried, key=lambda t: (-t["found"], t["median_px"] or float("inf")))
+    keys = [(-t["found"], t["median_px"] or float("inf")) for t in tried]
+    best = tried[1] if adapt_cli._reads_better(keys[1], keys[0]) else tried[0]
     assert report["steps"] == best["steps"]
     assert f"kept the {best['steps']} steps' model" in text
     assert OnnxKnobSegmenter(out_model).metadata["eif.steps"] == str(best["steps"])
