@@ -358,23 +358,16 @@ it is not the tool's: a labelled knob top is seen, so it is inside the opening."
 
 def opening_contradicts(mask: NDArray[np.bool_], labelled: Sequence[CellFrame]) -> str | None:
     """How a measured opening ``mask`` contradicts what the ``labelled`` frames show (None:
-    it does not): the image centre (the tool's axis) outside it, a labelled pair midpoint
-    outside it, or more than ``OPENING_MAX_LABELLED_OUTSIDE`` of the labelled knob pixels
-    (polygon labels: the visible knob tops) outside it."""
+    it does not): more than ``OPENING_MAX_LABELLED_OUTSIDE`` of the labelled knob pixels
+    outside it. Only polygon labels say which pixels are seen (a knob's visible top); pose
+    and geometry labels are whole discs, parts of them hidden by the tool, and a pair's
+    midpoint may lie behind the tool's tooth."""
     import numpy as np
 
-    h, w = mask.shape
-    if not mask[h // 2, w // 2]:
-        return "leaves the image centre out"
-    for f in labelled:
-        if f.truth is not None:
-            u, v = round(f.truth[0]), round(f.truth[1])
-            if 0 <= u < w and 0 <= v < h and not mask[v, u]:
-                return f"leaves {f.name}'s labelled pair midpoint out"
     knobs = outside = 0
     for f in labelled:
         if f.label_format != "polygon":
-            continue  # a pose label's discs are whole knobs, hidden parts too
+            continue
         for m in f.masks:
             if m.shape == mask.shape:
                 knobs += int(np.count_nonzero(m))

@@ -5,6 +5,7 @@ contradicts the labelled frames (``opening_contradicts``)."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -58,17 +59,17 @@ def test_an_opening_that_contradicts_the_labels_is_refused(tmp_path: Path) -> No
     opening = measure_opening([f.image for f in frames])
     assert opening_contradicts(opening, frames) is None
     h, w = opening.shape
-    off_centre = opening.copy()
-    off_centre[h // 2 - 5 : h // 2 + 5, w // 2 - 5 : w // 2 + 5] = False
-    assert opening_contradicts(off_centre, frames) == "leaves the image centre out"
     # the frames' labelled knob tops cut off: a measured opening too small for them
     small = np.zeros_like(opening)
     small[h // 2 - 20 : h // 2 + 20, w // 2 - 20 : w // 2 + 20] = True
     why = opening_contradicts(small, frames)
     assert why is not None
-    assert "midpoint out" in why or "knob pixels out" in why
+    assert "of the labelled knob pixels out" in why
     labelled = next(f for f in frames if f.truth is not None)
     without_knobs = opening & ~np.any(np.stack(labelled.masks), axis=0)
     why = opening_contradicts(without_knobs, [labelled])
     assert why is not None
     assert "of the labelled knob pixels out" in why
+    # pose and geometry labels are whole discs, parts of them behind the tool: not checked
+    discs = dataclasses.replace(labelled, label_format="pose")
+    assert opening_contradicts(without_knobs, [discs]) is None
