@@ -17,7 +17,10 @@ Writes ``docs/results/adapt-real.json``: the shipped model's and the adapted mod
 found, median midpoint error and false accepts on the report's frames. Needs torch:
 
     nice -n 10 /tmp/vtrain/bin/python benchmarks/bench_adapt_real.py [--steps N]
-        [--out /tmp/bench-adapt-real] [--reuse]
+        [--out /tmp/bench-adapt-real] [--reuse] [--pose --name adapt-real-pose]
+
+``--pose``: the frames trained on labelled with pose keypoints (the two facing edge points
+of the pair their polygons give, as LegoScope's studs-v3 labels a pair) instead.
 """
 
 from __future__ import annotations
@@ -36,9 +39,13 @@ from bench_adapt import _adapted, _row
 from bench_robust import DATASET, _saturation, chain, scale, uint8
 from results import write_result
 
+from eif_exec.core.errors import PerceptionError
+from perception.camera import CameraConfig
 from perception.evaluate import Transform, legoscope_config
 from perception.frames import conform
+from perception.knob_fit import fit_knobs
 from perception.labels import LabelledFrame, list_labelled, load_yolo_polygons, split_by_source
+from perception.pair import locate_pair
 from perception.pipeline import read_frame
 from perception.segment.base import Image, Mask
 from sim.experiments.new_look import polygon_line
@@ -92,16 +99,48 @@ def led_dots(n: int = 8, radius: float = 0.16) -> Transform:
 NEW_LOOK: Transform = chain(scale(NEARER), uint8(_saturation(1.7)), dark_bore(), led_dots())
 
 
-def write_look(frames: list[LabelledFrame], out: Path) -> None:
-    """``frames`` in ``NEW_LOOK`` at 640x542 into ``out/images`` and ``out/labels``."""
+def camera() -> CameraConfig:
+    """The new look's camera: ``legoscope_config`` at the nearer tool's height."""
     config = legoscope_config()
+    return config.model_copy(update={"peek_height_mm": config.peek_height_mm / NEARER})
+
+
+def pose_line(masks: list[Mask], config: CameraConfig) -> str | None:
+    """A pose keypoint line (LegoScope's studs-v3 format) of the pair the polygon ``masks``
+    give: its box and the two facing edge points, visible (clamped into the frame); None
+    without a pair."""
+    try:
+        a, b = locate_pair(masks, fit_knobs(masks, config), config)[0].knobs
+    except PerceptionError:
+        return None
+    w, h = config.intrinsics.width, config.intrinsics.height
+    d = math.hypot(b.u - a.u, b.v - a.v)
+    du, dv = (b.u - a.u) / d, (b.v - a.v) / d
+    points = ((a.u + a.r * du, a.v + a.r * dv), (b.u - b.r * du, b.v - b.r * dv))
+    x0, x1 = max(0.0, min(a.u - a.r, b.u - b.r)), min(w, max(a.u + a.r, b.u + b.r))
+    y0, y1 = max(0.0, min(a.v - a.r, b.v - b.r)), min(h, max(a.v + a.r, b.v + b.r))
+
+    def at(u: float, v: float) -> str:
+        return f"{min(max(u / w, 0.0), 1.0):.5f} {min(max(v / h, 0.0), 1.0):.5f}"
+
+    box = f"{at((x0 + x1) / 2, (y0 + y1) / 2)} {(x1 - x0) / w:.5f} {(y1 - y0) / h:.5f}"
+    return f"0 {box} {at(*points[0])} 2 {at(*points[1])} 2"
+
+
+def write_look(frames: list[LabelledFrame], out: Path, *, pose: bool = False) -> None:
+    """``frames`` in ``NEW_LOOK`` at 640x542 into ``out/images`` and ``out/labels``: the
+    labelled masks as polygons, or (``pose``) the pair they give as pose keypoints."""
+    config = camera()
     size = (config.intrinsics.width, config.intrinsics.height)
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "labels").mkdir(parents=True, exist_ok=True)
     for f in frames:
         image = conform(read_frame(f.image), size, "stretch")
         image, masks = NEW_LOOK(image, load_yolo_polygons(f.label, *size))
-        lines = [line for m in masks if (line := polygon_line(m, *size)) is not None]
+        if pose:
+            lines = [line] if (line := pose_line(masks, config)) is not None else []
+        else:
+            lines = [line for m in masks if (line := polygon_line(m, *size)) is not None]
         cv2.imwrite(str(out / "images" / f"{f.image.stem}.png"), image)
         (out / "labels" / f"{f.image.stem}.txt").write_text("\n".join(lines) + "\n")
 
@@ -111,18 +150,25 @@ def main() -> None:
     p.add_argument("--steps", type=int, help="training steps (default: adapt's own)")
     p.add_argument("--out", type=Path, default=Path("/tmp/bench-adapt-real"))
     p.add_argument("--reuse", action="store_true", help="the model already in --out")
+    p.add_argument(
+        "--pose",
+        action="store_true",
+        help="train on pose keypoint labels (the pair's two facing edge points, as LegoScope's "
+        "studs-v3) instead of polygons; reported against the polygons as without",
+    )
+    p.add_argument("--name", default="adapt-real", help="the result file (docs/results/NAME.json)")
     args = p.parse_args()
     out: Path = args.out
     train, held = split_by_source(list_labelled(DATASET), 0.25, 0)
     sources = sorted({f.source for f in train})
     step = (len(sources) - 1) / (TRAIN_SOURCES - 1)
     chosen = {sources[round(i * step)] for i in range(TRAIN_SOURCES)}
-    write_look([f for f in train if f.source in chosen], out / "train")
+    write_look([f for f in train if f.source in chosen], out / "train", pose=args.pose)
     write_look(held, out / "held")
-    config = legoscope_config()
+    config = camera()
     intr = config.intrinsics
     (out / "camera.yaml").write_text(
-        f"peek_height_mm: {config.peek_height_mm / NEARER:.2f}\n"
+        f"peek_height_mm: {config.peek_height_mm:.2f}\n"
         f"intrinsics: {{width: {intr.width}, height: {intr.height}}}\n"
     )
     model = out / "real.onnx"
@@ -133,7 +179,8 @@ def main() -> None:
         "--config", str(out / "camera.yaml"), "--out", str(model),
         *([] if args.steps is None else ["--steps", str(args.steps)]),
     ])  # fmt: skip
-    row = _row("4 labelled source frames (real, new look)", report)
+    labels = "pose keypoints" if args.pose else "polygons"
+    row = _row(f"4 labelled source frames (real, new look, {labels})", report)
     figures = {
         "modes": [row],
         "found share before": round(report["before"]["found"] / report["before"]["frames"], 4),
@@ -143,7 +190,7 @@ def main() -> None:
         "false accepts after": row["false accepts after"],
     }
     targets = {"found share after": ">= 0.95", "median px after": "<= 3"}
-    write_result("adapt-real", figures, targets=targets)
+    write_result(args.name, figures, targets=targets)
 
 
 if __name__ == "__main__":
