@@ -45,16 +45,22 @@ def test_the_shipped_weights_load_back_into_the_network(tmp_path: Path) -> None:
     assert float(np.abs(ours - theirs).max()) < 1e-3
 
 
-def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Path) -> None:
+def _labelled_adapt(tmp_path: Path, out_model: Path) -> list[str]:
+    """``adapt`` on a 4-frame rendered recording of the other cell's look, 2 source frames
+    trained on, no rendered frames mixed in (the arguments; ``--steps`` left to add)."""
     rec = tmp_path / "rec"
     write_recording(rec, 4)
-    out_model = tmp_path / "cell.onnx"
-    out = io.StringIO()
-    args = [
+    return [
         "adapt", "--frames", str(rec / "images"), "--labels", str(rec / "labels"),
         "--config", str(rec / "camera.yaml"), "--out", str(out_model), "--train", "2",
-        "--steps", "10", "--rendered", "0",
+        "--rendered", "0",
     ]  # fmt: skip
+
+
+def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Path) -> None:
+    out_model = tmp_path / "cell.onnx"
+    out = io.StringIO()
+    args = [*_labelled_adapt(tmp_path, out_model), "--steps", "10"]
     assert main(args, out) == 0
     text = out.getvalue()
     assert (
@@ -92,15 +98,9 @@ def test_without_steps_adapt_keeps_the_training_length_that_reads_the_calibratio
     from eif_exec.app import adapt_cli
 
     monkeypatch.setattr(adapt_cli, "STEPS_TRIED", (2, 6))
-    rec = tmp_path / "rec"
-    write_recording(rec, 4)
     out_model = tmp_path / "cell.onnx"
     out = io.StringIO()
-    args = [
-        "adapt", "--frames", str(rec / "images"), "--labels", str(rec / "labels"),
-        "--config", str(rec / "camera.yaml"), "--out", str(out_model), "--train", "2",
-        "--rendered", "0",
-    ]  # fmt: skip
+    args = _labelled_adapt(tmp_path, out_model)
     assert main(args, out) == 0
     text = out.getvalue()
     assert "2 steps, the calibration frames: pair found" in text
