@@ -492,8 +492,14 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         if not choose:
             chosen = ((0, 0.0), steps, model)
             break
-        export_adapted(model, args.out, train, {**metadata, "eif.steps": str(steps)})
-        read = read_frames(split.calibrate, Perception(_with_model(config, args.out)), "")
+        # each candidate beside the model, not in its place: an adapt stopped here leaves
+        # no half-chosen model where the final one goes
+        candidate = args.out.with_suffix(f".{steps}-steps.onnx")
+        export_adapted(model, candidate, train, {**metadata, "eif.steps": str(steps)})
+        try:
+            read = read_frames(split.calibrate, Perception(_with_model(config, candidate)), "")
+        finally:
+            candidate.unlink(missing_ok=True)
         median = read.median_px
         key = (-read.found, math.inf if median is None else median)
         out.write(f"{steps} steps, the calibration frames: {read.line()}\n")

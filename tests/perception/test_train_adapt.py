@@ -113,6 +113,7 @@ def test_without_steps_adapt_keeps_the_training_length_that_reads_the_calibratio
     assert report["steps"] == best["steps"]
     assert f"kept the {best['steps']} steps' model" in text
     assert OnnxKnobSegmenter(out_model).metadata["eif.steps"] == str(best["steps"])
+    assert not list(tmp_path.glob("*-steps.onnx"))  # the candidates were beside it, now gone
     # --steps: that one length, nothing chosen
     out = io.StringIO()
     assert main([*args, "--steps", "2"], out) == 0
