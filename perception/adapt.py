@@ -66,6 +66,30 @@ class CellFrame:
     label_format: str
 
 
+OPENING_MAX_LABELLED_OUTSIDE = 0.05
+"""A measured opening that leaves more than this share of the labelled knob pixels outside
+it is not the tool's: a labelled knob top is seen, so it is inside the opening."""
+
+
+def opening_contradicts(mask: NDArray[np.bool_], labelled: Sequence[CellFrame]) -> str | None:
+    """How a measured opening ``mask`` contradicts what the ``labelled`` frames show (None:
+    it does not): more than ``OPENING_MAX_LABELLED_OUTSIDE`` of the labelled knob pixels
+    outside it. Only polygon labels say which pixels are seen (a knob's visible top); pose
+    and geometry labels are whole discs, parts of them hidden by the tool, and a pair's
+    midpoint may lie behind the tool's tooth."""
+    knobs = outside = 0
+    for f in labelled:
+        if f.label_format != "polygon":
+            continue
+        for m in f.masks:
+            if m.shape == mask.shape:
+                knobs += int(np.count_nonzero(m))
+                outside += int(np.count_nonzero(m & ~mask))
+    if knobs and outside / knobs > OPENING_MAX_LABELLED_OUTSIDE:
+        return f"leaves {outside / knobs:.0%} of the labelled knob pixels out"
+    return None
+
+
 def _truth_of_masks(masks: Sequence[Mask], config: CameraConfig) -> tuple[float, float] | None:
     try:
         return locate_pair(masks, fit_knobs(masks, config), config)[0].midpoint_px

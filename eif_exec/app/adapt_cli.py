@@ -35,9 +35,6 @@ from typing import TYPE_CHECKING, Any, TextIO
 from eif_exec.core.errors import PerceptionError
 
 if TYPE_CHECKING:
-    import numpy as np
-    from numpy.typing import NDArray
-
     from perception.adapt import CellFrame
     from perception.camera import CameraConfig
     from perception.segment.base import Image
@@ -319,6 +316,7 @@ def _opening(
     (``opening_contradicts``)."""
     import cv2
 
+    from perception.adapt import opening_contradicts
     from perception.opening import measure_opening
 
     images = list(frames)
@@ -349,32 +347,6 @@ def _opening(
         f"{path} (the camera config's opening_mask)\n"
     )
     return path
-
-
-OPENING_MAX_LABELLED_OUTSIDE = 0.05
-"""A measured opening that leaves more than this share of the labelled knob pixels outside
-it is not the tool's: a labelled knob top is seen, so it is inside the opening."""
-
-
-def opening_contradicts(mask: NDArray[np.bool_], labelled: Sequence[CellFrame]) -> str | None:
-    """How a measured opening ``mask`` contradicts what the ``labelled`` frames show (None:
-    it does not): more than ``OPENING_MAX_LABELLED_OUTSIDE`` of the labelled knob pixels
-    outside it. Only polygon labels say which pixels are seen (a knob's visible top); pose
-    and geometry labels are whole discs, parts of them hidden by the tool, and a pair's
-    midpoint may lie behind the tool's tooth."""
-    import numpy as np
-
-    knobs = outside = 0
-    for f in labelled:
-        if f.label_format != "polygon":
-            continue
-        for m in f.masks:
-            if m.shape == mask.shape:
-                knobs += int(np.count_nonzero(m))
-                outside += int(np.count_nonzero(m & ~mask))
-    if knobs and outside / knobs > OPENING_MAX_LABELLED_OUTSIDE:
-        return f"leaves {outside / knobs:.0%} of the labelled knob pixels out"
-    return None
 
 
 def _all_frames(args: argparse.Namespace, config: CameraConfig, split: Split) -> list[Image]:
@@ -474,10 +446,11 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
     # the training's length: --steps, else each of STEPS_TRIED, the one that reads the
     # held-out calibration frames best kept (labelled ones: not the no-labels readings)
     tried = (args.steps,) if args.steps is not None else STEPS_TRIED
-    choose = len(tried) > 1 and bool(split.calibrate) and not split.unlabelled
+    if not split.calibrate or split.unlabelled:
+        tried = tried[:1]
     chosen: tuple[tuple[int, float], int, Any] | None = None
     selection: list[dict[str, Any]] = []
-    for steps in tried if choose else tried[:1]:
+    for steps in tried:
         model = fine_tune(
             train,
             base,
@@ -489,26 +462,26 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
             shading=shading,
             bore_cuts=args.bore_cuts,
         )
-        if not choose:
-            chosen = ((0, 0.0), steps, model)
-            break
-        # each candidate beside the model, not in its place: an adapt stopped here leaves
-        # no half-chosen model where the final one goes
-        candidate = args.out.with_suffix(f".{steps}-steps.onnx")
-        export_adapted(model, candidate, train, {**metadata, "eif.steps": str(steps)})
-        try:
-            read = read_frames(split.calibrate, Perception(_with_model(config, candidate)), "")
-        finally:
-            candidate.unlink(missing_ok=True)
-        median = read.median_px
-        key = (-read.found, math.inf if median is None else median)
-        out.write(f"{steps} steps, the calibration frames: {read.line()}\n")
-        selection.append({"steps": steps, "found": read.found, "median_px": median})
+        key = (0, 0.0)
+        if len(tried) > 1:
+            # each candidate beside the model, not in its place: an adapt stopped here
+            # leaves no half-chosen model where the final one goes
+            candidate = args.out.with_suffix(f".{steps}-steps.onnx")
+            export_adapted(model, candidate, train, {**metadata, "eif.steps": str(steps)})
+            try:
+                perception = Perception(_with_model(config, candidate))
+                read = read_frames(split.calibrate, perception, "")
+            finally:
+                candidate.unlink(missing_ok=True)
+            median = read.median_px
+            key = (-read.found, math.inf if median is None else median)
+            out.write(f"{steps} steps, the calibration frames: {read.line()}\n")
+            selection.append({"steps": steps, "found": read.found, "median_px": median})
         if chosen is None or _reads_better(key, chosen[0]):
             chosen = (key, steps, model)
     assert chosen is not None
     _, steps, model = chosen
-    if choose:
+    if selection:
         out.write(f"kept the {steps} steps' model (the calibration frames read best)\n")
     metadata["eif.steps"] = str(steps)
     export_adapted(model, args.out, train, metadata)

@@ -1,7 +1,7 @@
 """The tool's opening measured from frames of different views (``measure_opening``): on the
 simulator's other-cell recording it is the simulated tool's own, which the frames never
 show on its own, at one exposure or several; ``eif-exec adapt`` refuses one that
-contradicts the labelled frames (``opening_contradicts``)."""
+contradicts the labelled frames (``perception.adapt.opening_contradicts``)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
-from eif_exec.app.adapt_cli import opening_contradicts
 from eif_exec.core.errors import PerceptionError
-from perception.adapt import load_cell_frames
+from perception.adapt import load_cell_frames, opening_contradicts
 from perception.metrics import mask_iou
 from perception.opening import measure_opening
 from sim.eif_render import simulated_opening
