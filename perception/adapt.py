@@ -20,7 +20,7 @@ import json
 import math
 import statistics
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -88,6 +88,39 @@ def opening_contradicts(mask: NDArray[np.bool_], labelled: Sequence[CellFrame]) 
     if knobs and outside / knobs > OPENING_MAX_LABELLED_OUTSIDE:
         return f"leaves {outside / knobs:.0%} of the labelled knob pixels out"
     return None
+
+
+def agreed_with(
+    frames: Sequence[CellFrame], base: Perception
+) -> tuple[list[CellFrame], float | None]:
+    """``frames`` with their pose labels trained only where they and ``base``'s masks agree.
+
+    A pose label's discs are whole knobs drawn from two points: on the real frames about 7 %
+    too large at the median, covering a knob's side where it is seen at a slant and the
+    tool's tooth where it hides the knob (0.81 of the disc pixels are knob top). The base
+    model's masks are knob tops, but in a new look they miss parts and spill over. Where one
+    says knob and the other does not, the pixel is left out of training (its region); where
+    both agree (knob, or not knob) it is trained as labelled. Where ``base`` sees no knob
+    the disc is left out whole but the rest of the region still teaches what is not knob.
+    Other labels (polygons, geometry, readings) are returned as they are. Also returns the
+    share of the pose discs' pixels still trained on (None: no pose label)."""
+    out = []
+    kept = total = 0
+    for f in frames:
+        if f.label_format != "pose" or f.region is None:
+            out.append(f)
+            continue
+        seen = np.zeros(f.region.shape, bool)
+        for m in base.segmenter.segment(f.image):
+            seen |= m
+        discs = np.zeros_like(seen)
+        for m in f.masks:
+            discs |= m
+        region = f.region & ~(seen ^ discs)
+        kept += int(np.count_nonzero(discs & region))
+        total += int(np.count_nonzero(discs))
+        out.append(replace(f, region=region))
+    return out, (kept / total if total else None)
 
 
 def _truth_of_masks(masks: Sequence[Mask], config: CameraConfig) -> tuple[float, float] | None:

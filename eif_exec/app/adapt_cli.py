@@ -181,7 +181,8 @@ def held_out_split(frames: list[CellFrame]) -> tuple[list[CellFrame], list[CellF
 
 
 def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
-    from perception.adapt import load_cell_frames, training_sources
+    from perception.adapt import agreed_with, load_cell_frames, training_sources
+    from perception.pipeline import Perception
 
     if args.from_jogs:
         return _jog_split(args, config, out)
@@ -204,6 +205,12 @@ def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split
         train = [f for f in frames if f.source in chosen]
         rest = [f for f in frames if f.source not in chosen]
     calibrate, evaluate = held_out_split(rest)
+    train, agreed = agreed_with(train, Perception(config))
+    if agreed is not None:
+        out.write(
+            f"pose labels: {agreed:.0%} of their discs agree with the base model's masks and "
+            "are trained as knob; the rest is left out (the label's discs are whole knobs)\n"
+        )
     return Split(train, calibrate, evaluate, "labels")
 
 
