@@ -136,7 +136,8 @@ def load_cell_frames(
     """Every labelled frame of ``frames_dir`` (sorted by name), at ``config``'s size.
     ``PerceptionError`` for a missing folder, no labelled frame, a frame of another size
     that ``config.frames`` refuses, or label files of both formats in one folder (naming
-    one of each)."""
+    one of each). An empty label file is of the folder's format: with polygons a frame of
+    no knob, with pose keypoints a frame without a labelled pair (left out)."""
     root, labels = Path(frames_dir), Path(labels_dir)
     for folder in (root, labels):
         if not folder.is_dir():
@@ -144,18 +145,27 @@ def load_cell_frames(
     intr = config.intrinsics
     size = (intr.width, intr.height)
     out: list[CellFrame] = []
+    labelled = [
+        (image_path, label, label_format(label))
+        for image_path in sorted(root.iterdir())
+        if image_path.suffix.lower() in IMAGE_SUFFIXES
+        and (label := labels / f"{image_path.stem}.txt").is_file()
+    ]
     formats: dict[str, str] = {}
-    for image_path in sorted(root.iterdir()):
-        label = labels / f"{image_path.stem}.txt"
-        if image_path.suffix.lower() not in IMAGE_SUFFIXES or not label.is_file():
-            continue
-        kind = label_format(label)
-        formats.setdefault(kind, str(label))
-        if len(formats) > 1:
-            raise PerceptionError(
-                f"{labels}: label files of both formats: {formats['polygon']} (polygons) "
-                f"and {formats['pose']} (pose keypoints); use one"
-            )
+    for _, label, kind in labelled:
+        if kind != "none":
+            formats.setdefault(kind, str(label))
+    if len(formats) > 1:
+        raise PerceptionError(
+            f"{labels}: label files of both formats: {formats['polygon']} (polygons) "
+            f"and {formats['pose']} (pose keypoints); use one"
+        )
+    folder_kind = next(iter(formats), "polygon")
+    for image_path, label, kind in labelled:
+        if kind == "none":  # an empty label file: no knob (polygons), no pair (pose)
+            if folder_kind == "pose":
+                continue
+            kind = "polygon"
         try:
             image = conform(read_frame(image_path), size, config.frames)
         except PerceptionError as exc:

@@ -166,7 +166,8 @@ POSE_FIELDS = 11
 """``CLASS cx cy w h x1 y1 v1 x2 y2 v2``: a box and the two facing edge points of the target
 knob pair, each with a visibility flag (0 not labelled, 1 occluded, 2 visible)."""
 LabelFormat = str
-"""``"polygon"`` (one knob top per line) or ``"pose"`` (one knob pair per line)."""
+"""``"polygon"`` (one knob top per line), ``"pose"`` (one knob pair per line) or ``"none"``
+(an empty file)."""
 
 
 def _is_pose_line(fields: Sequence[str]) -> bool:
@@ -182,14 +183,17 @@ def _is_pose_line(fields: Sequence[str]) -> bool:
 def label_format(label_path: str | Path) -> LabelFormat:
     """Which YOLO format a label file is in, from its lines: ``"pose"`` when every line has
     the 11 fields of ``POSE_FIELDS`` with visibility flags in {0, 1, 2} where they belong,
-    else ``"polygon"`` (whose lines ``load_yolo_polygons`` checks). A file without a line
-    is a polygon file of no knob. ``PerceptionError`` when it cannot be read."""
+    else ``"polygon"`` (whose lines ``load_yolo_polygons`` checks); ``"none"`` for a file
+    without a line (no knob, or no pair: either format). ``PerceptionError`` when it
+    cannot be read."""
     path = Path(label_path)
     try:
         lines = [ln.split() for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
     except (OSError, UnicodeDecodeError) as exc:
         raise PerceptionError(f"{path}: cannot read label file: {exc}") from exc
-    return "pose" if lines and all(_is_pose_line(f) for f in lines) else "polygon"
+    if not lines:
+        return "none"
+    return "pose" if all(_is_pose_line(f) for f in lines) else "polygon"
 
 
 PairPoints = tuple[tuple[float, float], tuple[float, float]]

@@ -9,12 +9,15 @@ import io
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from eif_exec.app.adapt_cli import NO_TORCH
 from eif_exec.app.cli import main
 from eif_exec.core.errors import PerceptionError
 from perception.adapt import (
+    CellFrame,
+    agreed_with,
     calibration_readings,
     load_cell_frames,
     read_frames,
@@ -90,6 +93,30 @@ def test_polygon_and_pose_labels_are_told_apart_and_give_a_pair(
         load_cell_frames(recording / "images", mixed, config)
 
 
+def test_an_empty_label_file_is_of_its_folders_format(recording: Path, tmp_path: Path) -> None:
+    """Roboflow writes an empty file for a frame without labels: with pose keypoints that is
+    a frame without a labelled pair (left out), with polygons a frame of no knob."""
+    pose = tmp_path / "pose"
+    pose_labels(recording, pose)
+    empty = sorted(pose.iterdir())[0]
+    empty.write_text("")
+    assert label_format(empty) == "none"
+    posed = load_cell_frames(recording / "images", pose, CAMERA)
+    assert posed
+    assert all(f.label_format == "pose" for f in posed)
+    assert empty.stem not in {Path(f.name).stem for f in posed}
+    polygons = tmp_path / "polygons"
+    polygons.mkdir()
+    for src in sorted((recording / "labels").iterdir()):
+        (polygons / src.name).write_text(src.read_text())
+    (polygons / empty.name).write_text("")
+    frames = load_cell_frames(recording / "images", polygons, CAMERA)
+    (none,) = [f for f in frames if Path(f.name).stem == empty.stem]
+    assert none.label_format == "polygon"
+    assert none.masks == []
+    assert none.truth is None
+
+
 def test_a_pose_label_implies_two_knobs_one_stud_apart(tmp_path: Path) -> None:
     label = tmp_path / "a.txt"
     label.write_text("0 0.5 0.5 0.3 0.4 0.5 0.45 2 0.5 0.55 2\n0 0.5 0.5 0.3 0.4 0 0 0 0 0 0\n")
@@ -106,6 +133,37 @@ def test_a_pose_label_implies_two_knobs_one_stud_apart(tmp_path: Path) -> None:
     bad = tmp_path / "b.txt"
     bad.write_text("0 0.5 0.5 0.3 0.4 0.5 0.45 2 0.5 0.55 2\n0 0.1 0.2 0.3 0.4 0.5 0.6\n")
     assert label_format(bad) == "polygon"  # not every line is a pose line
+
+
+class _Masks:
+    """A segmenter that returns fixed masks: what the base model saw, for ``agreed_with``."""
+
+    def __init__(self, masks: list[np.ndarray]) -> None:
+        self.masks = masks
+
+    def segment(self, image: np.ndarray) -> list[np.ndarray]:
+        return self.masks
+
+
+def test_pose_labels_train_only_where_the_base_model_agrees() -> None:
+    masks, region = pose_masks(((320.0, 216.0), (320.0, 264.0)), 640, 480)
+    image = np.zeros((480, 640, 3), np.uint8)
+    pose = CellFrame("a.png", "a", image, masks, region, (320.0, 240.0), "pose")
+    polygon = CellFrame("b.png", "b", image, masks, None, (320.0, 240.0), "polygon")
+    seen = np.roll(masks[0], 10, axis=1)  # the upper knob seen 10 px right; the lower not
+    (agreed, kept), share = agreed_with([pose, polygon], Perception(CAMERA, _Masks([seen])))
+    assert kept is polygon  # polygons say which pixels are knob: left as they are
+    assert agreed.region is not None
+    both = masks[0] & seen
+    assert agreed.region[both].all()  # knob by both: trained
+    assert not agreed.region[masks[0] & ~seen].any()  # the disc's edge the model did not see
+    assert not agreed.region[seen & ~masks[0]].any()  # what the model saw outside the disc
+    assert not agreed.region[masks[1]].any()  # a disc the model did not see at all
+    outside = region & ~masks[0] & ~masks[1] & ~seen
+    assert agreed.region[outside].all()  # not knob by both: still teaches the background
+    assert share == pytest.approx(both.sum() / (masks[0].sum() + masks[1].sum()))
+    _, none = agreed_with([polygon], Perception(CAMERA, _Masks([seen])))
+    assert none is None
 
 
 def test_the_sources_trained_on_spread_over_the_recording_and_leave_some(
