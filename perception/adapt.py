@@ -90,20 +90,26 @@ def opening_contradicts(mask: NDArray[np.bool_], labelled: Sequence[CellFrame]) 
     return None
 
 
+AGREE_MIN_SEEN = 0.5
+"""A pose label's disc is narrowed to the base model's mask only where that mask covers at
+least this share of it; a knob the base model hardly sees keeps its disc as drawn."""
+
+
 def agreed_with(
     frames: Sequence[CellFrame], base: Perception
 ) -> tuple[list[CellFrame], float | None]:
     """``frames`` with their pose labels trained only where they and ``base``'s masks agree.
 
-    A pose label's discs are whole knobs drawn from two points: on the real frames about 7 %
-    too large at the median, covering a knob's side where it is seen at a slant and the
-    tool's tooth where it hides the knob (0.81 of the disc pixels are knob top). The base
-    model's masks are knob tops, but in a new look they miss parts and spill over. Where one
-    says knob and the other does not, the pixel is left out of training (its region); where
-    both agree (knob, or not knob) it is trained as labelled. Where ``base`` sees no knob
-    the disc is left out whole but the rest of the region still teaches what is not knob.
-    Other labels (polygons, geometry, readings) are returned as they are. Also returns the
-    share of the pose discs' pixels still trained on (None: no pose label)."""
+    A pose label's discs are whole knobs drawn from two points: larger than the knob tops
+    the tool lets the camera see, over a knob's side where it is seen at a slant and over
+    the tool's tooth where it hides the knob. The base model's masks are knob tops, but in
+    a new look they miss parts and spill over. So what ``base`` segments outside the discs
+    (a spill, or another knob the label does not speak for) is left out of training (the
+    frame's region), and so is what a disc holds that ``base`` does not, where ``base``
+    sees at least ``AGREE_MIN_SEEN`` of that disc; a knob ``base`` hardly sees keeps its
+    disc, so a look the base model cannot read still learns from the labels. Other labels
+    (polygons, geometry, readings) are returned as they are. Also returns the share of the
+    pose discs' pixels still trained as knob (None: no pose label)."""
     out = []
     kept = total = 0
     for f in frames:
@@ -116,7 +122,10 @@ def agreed_with(
         discs = np.zeros_like(seen)
         for m in f.masks:
             discs |= m
-        region = f.region & ~(seen ^ discs)
+        region = f.region & ~(seen & ~discs)
+        for m in f.masks:
+            if np.count_nonzero(m & seen) >= AGREE_MIN_SEEN * np.count_nonzero(m):
+                region &= ~(m & ~seen)
         kept += int(np.count_nonzero(discs & region))
         total += int(np.count_nonzero(discs))
         out.append(replace(f, region=region))

@@ -158,10 +158,15 @@ def test_pose_labels_train_only_where_the_base_model_agrees() -> None:
     assert agreed.region[both].all()  # knob by both: trained
     assert not agreed.region[masks[0] & ~seen].any()  # the disc's edge the model did not see
     assert not agreed.region[seen & ~masks[0]].any()  # what the model saw outside the disc
-    assert not agreed.region[masks[1]].any()  # a disc the model did not see at all
+    assert agreed.region[masks[1]].all()  # a disc the model does not see: as drawn
     outside = region & ~masks[0] & ~masks[1] & ~seen
     assert agreed.region[outside].all()  # not knob by both: still teaches the background
-    assert share == pytest.approx(both.sum() / (masks[0].sum() + masks[1].sum()))
+    assert share == pytest.approx((both.sum() + masks[1].sum()) / (masks[0].sum() + masks[1].sum()))
+    hardly = np.roll(masks[0], 60, axis=1)  # under half of the upper disc: it stays as drawn
+    (agreed,), _ = agreed_with([pose], Perception(CAMERA, _Masks([hardly])))
+    assert agreed.region is not None
+    assert agreed.region[masks[0]].all()
+    assert not agreed.region[hardly & ~masks[0]].any()
     _, none = agreed_with([polygon], Perception(CAMERA, _Masks([seen])))
     assert none is None
 
