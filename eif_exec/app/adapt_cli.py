@@ -168,6 +168,8 @@ class Split:
     """No labels: the frames not trained on (named), on which the threshold is calibrated
     by the checks' agreement (``perception.pseudo_labels.agreement_readings``) instead of
     ``calibrate``'s readings against their labels."""
+    agreed: float | None = None
+    """Pose labels: the share of their discs trained as knob (``agreed_with``)."""
 
 
 def held_out_split(frames: list[CellFrame]) -> tuple[list[CellFrame], list[CellFrame]]:
@@ -211,7 +213,7 @@ def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split
             f"pose labels: {agreed:.0%} of their discs agree with the base model's masks and "
             "are trained as knob; the rest is left out (the label's discs are whole knobs)\n"
         )
-    return Split(train, calibrate, evaluate, "labels")
+    return Split(train, calibrate, evaluate, "labels", agreed=agreed)
 
 
 def _pseudo_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
@@ -524,6 +526,8 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         "seconds": round(time.perf_counter() - begin, 1),
         "calibrated_min_confidence": round(threshold, 4),
     }
+    if split.agreed is not None:
+        extra["pose_discs_agreed"] = round(split.agreed, 4)
     if opening is not None:
         extra["opening_mask"] = str(opening)
     json_path, png_path = write_report(

@@ -92,6 +92,28 @@ def test_a_tiny_adapt_from_the_cli_writes_a_model_perception_takes(tmp_path: Pat
     assert "tool opening measured from 4 frames" in text
 
 
+def test_a_tiny_adapt_from_pose_labels_trains_where_they_agree_with_the_base_model(
+    tmp_path: Path,
+) -> None:
+    from tests.perception.test_adapt import pose_labels
+
+    out_model = tmp_path / "cell.onnx"
+    args = _labelled_adapt(tmp_path, out_model)
+    rec = tmp_path / "rec"
+    pose_labels(rec, tmp_path / "pose")
+    args[args.index("--labels") + 1] = str(tmp_path / "pose")
+    out = io.StringIO()
+    assert main([*args, "--steps", "10"], out) == 0
+    text = out.getvalue()
+    assert "(pose labels)" in text
+    share = re.search(r"pose labels: (\d+)% of their discs agree with the base model", text)
+    assert share is not None
+    report = json.loads(out_model.with_suffix(".report.json").read_text())
+    assert report["label_format"] == "pose"
+    assert 0.5 < report["pose_discs_agreed"] <= 1  # the shipped model sees most of each knob
+    assert round(100 * report["pose_discs_agreed"]) == int(share.group(1))
+
+
 def test_without_steps_adapt_keeps_the_training_length_that_reads_the_calibration_frames_best(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
