@@ -21,6 +21,9 @@ found, median midpoint error and false accepts on the report's frames. Needs tor
 
 ``--pose``: the frames trained on labelled with pose keypoints (the two facing edge points
 of the pair their polygons give, as LegoScope's studs-v3 labels a pair) instead.
+``--no-labels`` (``--name adapt-real-nolabels``): ``adapt --frames`` alone on every frame of
+the shipped model's training split in the new look (49 frames of 26 source frames, their
+labels not given), reported on the same held-out frames.
 """
 
 from __future__ import annotations
@@ -156,6 +159,11 @@ def main() -> None:
         help="train on pose keypoint labels (the pair's two facing edge points, as LegoScope's "
         "studs-v3) instead of polygons; reported against the polygons as without",
     )
+    p.add_argument(
+        "--no-labels",
+        action="store_true",
+        help="adapt from the training split's frames without their labels (self-training)",
+    )
     p.add_argument("--name", default="adapt-real", help="the result file (docs/results/NAME.json)")
     args = p.parse_args()
     out: Path = args.out
@@ -163,7 +171,10 @@ def main() -> None:
     sources = sorted({f.source for f in train})
     step = (len(sources) - 1) / (TRAIN_SOURCES - 1)
     chosen = {sources[round(i * step)] for i in range(TRAIN_SOURCES)}
-    write_look([f for f in train if f.source in chosen], out / "train", pose=args.pose)
+    if args.no_labels:
+        write_look(train, out / "train")
+    else:
+        write_look([f for f in train if f.source in chosen], out / "train", pose=args.pose)
     write_look(held, out / "held")
     config = camera()
     intr = config.intrinsics
@@ -173,14 +184,19 @@ def main() -> None:
     )
     model = out / "real.onnx"
     train_dir, held_dir = out / "train", out / "held"
+    labels = [] if args.no_labels else ["--labels", str(train_dir / "labels")]
     report = _adapted(model, args.reuse, [
-        "--frames", str(train_dir / "images"), "--labels", str(train_dir / "labels"),
+        "--frames", str(train_dir / "images"), *labels,
         "--eval-frames", str(held_dir / "images"), "--eval-labels", str(held_dir / "labels"),
         "--config", str(out / "camera.yaml"), "--out", str(model),
         *([] if args.steps is None else ["--steps", str(args.steps)]),
     ])  # fmt: skip
-    labels = "pose keypoints" if args.pose else "polygons"
-    row = _row(f"4 labelled source frames (real, new look, {labels})", report)
+    if args.no_labels:
+        mode = f"no labels: {len(train)} frames (real, new look)"
+    else:
+        kind = "pose keypoints" if args.pose else "polygons"
+        mode = f"4 labelled source frames (real, new look, {kind})"
+    row = _row(mode, report)
     figures = {
         "modes": [row],
         "found share before": round(report["before"]["found"] / report["before"]["frames"], 4),
@@ -189,7 +205,10 @@ def main() -> None:
         "median px after": row["median px after"],
         "false accepts after": row["false accepts after"],
     }
-    targets = {"found share after": ">= 0.95", "median px after": "<= 3"}
+    targets = {
+        "found share after": ">= 0.95",
+        "median px after": "<= 5" if args.no_labels else "<= 3",
+    }
     write_result(args.name, figures, targets=targets)
 
 
