@@ -43,13 +43,14 @@ from bench_robust import DATASET, _saturation, chain, scale, uint8
 from results import write_result
 
 from eif_exec.core.errors import PerceptionError
-from perception.camera import CameraConfig
+from perception.camera import CameraConfig, load_camera_config
 from perception.evaluate import Transform, legoscope_config
 from perception.frames import conform
 from perception.knob_fit import fit_knobs
 from perception.labels import LabelledFrame, list_labelled, load_yolo_polygons, split_by_source
 from perception.pair import locate_pair
-from perception.pipeline import read_frame
+from perception.pipeline import Perception, read_frame
+from perception.pseudo_labels import pseudo_labels, read_unlabelled
 from perception.segment.base import Image, Mask
 from sim.experiments.new_look import polygon_line
 
@@ -148,6 +149,24 @@ def write_look(frames: list[LabelledFrame], out: Path, *, pose: bool = False) ->
         (out / "labels" / f"{f.image.stem}.txt").write_text("\n".join(lines) + "\n")
 
 
+def _self_trains(images: Path, camera_yaml: Path, name: str) -> bool:
+    """Whether ``adapt`` without labels has frames to train on (at least 2 whose readings
+    pass its checks, ``perception.pseudo_labels``); if not, the result says how many of the
+    frames each check dropped, as ``adapt`` prints before it refuses."""
+    config = load_camera_config(camera_yaml)
+    frames = read_unlabelled(images, config)
+    kept, reasons = pseudo_labels(frames, Perception(config))
+    if len(kept) >= 2:
+        return True
+    dropped = {why: n for why, n in reasons.most_common() if why != "kept"}
+    print(
+        f"no labels: {len(kept)} of {len(frames)} frames pass the checks ({dropped}): adapt refuses"
+    )
+    figures = {"frames": len(frames), "kept": len(kept), "dropped": dropped, "adapted": False}
+    write_result(name, figures, targets={"kept": ">= 2 (to adapt at all)"})
+    return False
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, help="training steps (default: adapt's own)")
@@ -185,6 +204,8 @@ def main() -> None:
     model = out / "real.onnx"
     train_dir, held_dir = out / "train", out / "held"
     labels = [] if args.no_labels else ["--labels", str(train_dir / "labels")]
+    if args.no_labels and not _self_trains(train_dir / "images", out / "camera.yaml", args.name):
+        return
     report = _adapted(model, args.reuse, [
         "--frames", str(train_dir / "images"), *labels,
         "--eval-frames", str(held_dir / "images"), "--eval-labels", str(held_dir / "labels"),
