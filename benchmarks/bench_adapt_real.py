@@ -162,7 +162,12 @@ def _self_trains(images: Path, camera_yaml: Path, name: str) -> bool:
     print(
         f"no labels: {len(kept)} of {len(frames)} frames pass the checks ({dropped}): adapt refuses"
     )
-    figures = {"frames": len(frames), "kept": len(kept), "dropped": dropped, "adapted": False}
+    figures = {
+        "frames": len(frames),
+        "kept": len(kept),
+        "dropped": [{"check": why, "frames": n} for why, n in dropped.items()],
+        "adapted": "no",
+    }
     write_result(name, figures, targets={"kept": ">= 2 (to adapt at all)"})
     return False
 
