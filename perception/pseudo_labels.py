@@ -128,7 +128,18 @@ def _spread(items: list[T], most: int) -> list[T]:
     return [items[round(i * (len(items) - 1) / (most - 1))] for i in range(most)]
 
 
+NO_PAIR = "no pair that fits the geometry"
+RADIUS_OFF = "a knob's radius off the height's"
+EDGE_OFF = "a knob's edge off its circle"
+
+
 def _read(perception: Perception, image: Image, name: str) -> PairPose | None:
+    return _checked(perception, image, name)[0]
+
+
+def _checked(perception: Perception, image: Image, name: str) -> tuple[PairPose | None, str]:
+    """The frame's pair reading if it fits the geometry, or None and which check failed:
+    ``NO_PAIR``, ``RADIUS_OFF`` (``MAX_RADIUS_ERROR``), ``EDGE_OFF`` (``MAX_EDGE_PX``)."""
     m = perception.measure(
         image,
         name,
@@ -138,16 +149,18 @@ def _read(perception: Perception, image: Image, name: str) -> PairPose | None:
         pitch_range=PITCH_RANGE,
         refit_beyond=REFIT_BEYOND,
     )
-    if m.pair is None or m.quality is None or m.quality.radius_error > MAX_RADIUS_ERROR:
-        return None
+    if m.pair is None or m.quality is None:
+        return None, NO_PAIR
+    if m.quality.radius_error > MAX_RADIUS_ERROR:
+        return None, RADIUS_OFF
     blocked = opening.blocked_within(perception.config, image.shape[:2], opening.TOOL_MARGIN_PX)
     for k in m.pair.knobs:
         if not 0 <= k.mask_index < len(m.masks):
             continue
         edge = edge_residual_px(m.masks[k.mask_index], k, blocked)
         if edge is not None and edge > MAX_EDGE_PX:
-            return None
-    return m.pair
+            return None, EDGE_OFF
+    return m.pair, "fits"
 
 
 def _changed(image: Image, du: float, dv: float, gain: float, g: float, blur: float) -> Image:
@@ -166,9 +179,9 @@ def _changed(image: Image, du: float, dv: float, gain: float, g: float, blur: fl
 
 def check_reading(perception: Perception, image: Image, name: str) -> tuple[PairPose | None, str]:
     """The frame's pair reading if it passes the checks (see the module), and why not."""
-    pair = _read(perception, image, name)
+    pair, why = _checked(perception, image, name)
     if pair is None:
-        return None, "no pair that fits the geometry"
+        return None, why
     u, v = pair.midpoint_px
     for what, du, dv, gain, g, blur in AGREEMENT_CHANGES:
         again = _read(perception, _changed(image, du, dv, gain, g, blur), name)

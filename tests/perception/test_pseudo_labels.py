@@ -131,7 +131,7 @@ def test_a_reading_whose_knobs_edge_lies_off_its_circle_is_not_kept(
     assert m.quality.radius_error <= pseudo_labels.MAX_RADIUS_ERROR
     pair, why = check_reading(perception, image, name)
     assert pair is None
-    assert why == "no pair that fits the geometry"
+    assert why == "a knob's edge off its circle"
     monkeypatch.setattr(pseudo_labels, "MAX_EDGE_PX", math.inf)
     assert pseudo_labels._read(perception, image, name) is not None
 
