@@ -210,8 +210,8 @@ def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split
     train, agreed = agreed_with(train, Perception(config))
     if agreed is not None:
         out.write(
-            f"pose labels: {agreed:.0%} of their discs agree with the base model's masks and "
-            "are trained as knob; the rest is left out (the label's discs are whole knobs)\n"
+            f"pose labels: {agreed:.0%} of their discs trained as knob (where the base model's "
+            "masks agree, and knobs it hardly sees); the rest is left out\n"
         )
     return Split(train, calibrate, evaluate, "labels", agreed=agreed)
 

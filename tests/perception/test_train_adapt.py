@@ -106,7 +106,7 @@ def test_a_tiny_adapt_from_pose_labels_trains_where_they_agree_with_the_base_mod
     assert main([*args, "--steps", "10"], out) == 0
     text = out.getvalue()
     assert "(pose labels)" in text
-    share = re.search(r"pose labels: (\d+)% of their discs agree with the base model", text)
+    share = re.search(r"pose labels: (\d+)% of their discs trained as knob \(where the base", text)
     assert share is not None
     report = json.loads(out_model.with_suffix(".report.json").read_text())
     assert report["label_format"] == "pose"
