@@ -17,7 +17,7 @@ Writes ``docs/results/adapt-real.json``: the shipped model's and the adapted mod
 found, median midpoint error and false accepts on the report's frames. Needs torch:
 
     nice -n 10 /tmp/vtrain/bin/python benchmarks/bench_adapt_real.py [--steps N]
-        [--out /tmp/bench-adapt-real] [--reuse] [--pose --name adapt-real-pose]
+        [--out /tmp/bench-adapt-real] [--reuse] [--pose --name adapt-real-pose] [--seed N]
 
 ``--pose``: the frames trained on labelled with pose keypoints (the two facing edge points
 of the pair their polygons give, as LegoScope's studs-v3 labels a pair) instead.
@@ -175,6 +175,7 @@ def _self_trains(images: Path, camera_yaml: Path, name: str) -> bool:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, help="training steps (default: adapt's own)")
+    p.add_argument("--seed", type=int, default=0, help="adapt's training seed")
     p.add_argument("--out", type=Path, default=Path("/tmp/bench-adapt-real"))
     p.add_argument("--reuse", action="store_true", help="the model already in --out")
     p.add_argument(
@@ -215,7 +216,7 @@ def main() -> None:
         "--frames", str(train_dir / "images"), *labels,
         "--eval-frames", str(held_dir / "images"), "--eval-labels", str(held_dir / "labels"),
         "--config", str(out / "camera.yaml"), "--out", str(model),
-        *([] if args.steps is None else ["--steps", str(args.steps)]),
+        "--seed", str(args.seed), *([] if args.steps is None else ["--steps", str(args.steps)]),
     ])  # fmt: skip
     if args.no_labels:
         mode = f"no labels: {len(train)} frames (real, new look)"
