@@ -149,15 +149,15 @@ def write_look(frames: list[LabelledFrame], out: Path, *, pose: bool = False) ->
         (out / "labels" / f"{f.image.stem}.txt").write_text("\n".join(lines) + "\n")
 
 
-def _self_trains(images: Path, camera_yaml: Path, name: str) -> bool:
-    """Whether ``adapt`` without labels has frames to train on (at least 2 whose readings
-    pass its checks, ``perception.pseudo_labels``); if not, the result says how many of the
-    frames each check dropped, as ``adapt`` prints before it refuses."""
+def _refused(images: Path, camera_yaml: Path, name: str) -> bool:
+    """After ``adapt`` without labels failed: whether it refused for too few frames whose
+    readings pass its checks (``perception.pseudo_labels``, fewer than 2); if so, the result
+    says how many of the frames each check dropped, as ``adapt`` printed."""
     config = load_camera_config(camera_yaml)
     frames = read_unlabelled(images, config)
     kept, reasons = pseudo_labels(frames, Perception(config))
     if len(kept) >= 2:
-        return True
+        return False
     dropped = {why: n for why, n in reasons.most_common() if why != "kept"}
     print(
         f"no labels: {len(kept)} of {len(frames)} frames pass the checks ({dropped}): adapt refuses"
@@ -169,7 +169,7 @@ def _self_trains(images: Path, camera_yaml: Path, name: str) -> bool:
         "adapted": "no",
     }
     write_result(name, figures, targets={"kept": ">= 2 (to adapt at all)"})
-    return False
+    return True
 
 
 def main() -> None:
@@ -210,14 +210,17 @@ def main() -> None:
     model = out / "real.onnx"
     train_dir, held_dir = out / "train", out / "held"
     labels = [] if args.no_labels else ["--labels", str(train_dir / "labels")]
-    if args.no_labels and not _self_trains(train_dir / "images", out / "camera.yaml", args.name):
-        return
-    report = _adapted(model, args.reuse, [
-        "--frames", str(train_dir / "images"), *labels,
-        "--eval-frames", str(held_dir / "images"), "--eval-labels", str(held_dir / "labels"),
-        "--config", str(out / "camera.yaml"), "--out", str(model),
-        "--seed", str(args.seed), *([] if args.steps is None else ["--steps", str(args.steps)]),
-    ])  # fmt: skip
+    try:
+        report = _adapted(model, args.reuse, [
+            "--frames", str(train_dir / "images"), *labels,
+            "--eval-frames", str(held_dir / "images"), "--eval-labels", str(held_dir / "labels"),
+            "--config", str(out / "camera.yaml"), "--out", str(model), "--seed", str(args.seed),
+            *([] if args.steps is None else ["--steps", str(args.steps)]),
+        ])  # fmt: skip
+    except SystemExit:
+        if args.no_labels and _refused(train_dir / "images", out / "camera.yaml", args.name):
+            return
+        raise
     if args.no_labels:
         mode = f"no labels: {len(train)} frames (real, new look)"
     else:

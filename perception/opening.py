@@ -129,10 +129,9 @@ def measure_opening(images: list[np.ndarray]) -> Mask:
     first, so a change of exposure or LED level is not taken for the scene moving) changes
     across the frames more than Otsu's threshold of that change splits them at, closed,
     its largest component with its holes filled (the LED's reflection stays put in every
-    frame). Where the scene
-    is alike in every frame (the same brick colour at the bore's edge) it is measured short:
-    a conservative opening. ``PerceptionError`` for fewer than ``OPENING_MIN_FRAMES``
-    frames, frames of different sizes, or frames that do not change."""
+    frame). Where the scene is alike in every frame (the same brick colour at the bore's
+    edge) it is measured short: a conservative opening. ``PerceptionError`` for fewer than
+    ``OPENING_MIN_FRAMES`` frames, frames of different sizes, or frames that do not change."""
     if len(images) < OPENING_MIN_FRAMES:
         raise PerceptionError(
             f"measuring the tool's opening needs {OPENING_MIN_FRAMES} frames or more, "

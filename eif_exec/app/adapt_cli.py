@@ -37,6 +37,7 @@ from eif_exec.core.errors import PerceptionError
 if TYPE_CHECKING:
     from perception.adapt import CellFrame
     from perception.camera import CameraConfig
+    from perception.pipeline import Perception
     from perception.segment.base import Image
 
 NO_TORCH = (
@@ -182,16 +183,17 @@ def held_out_split(frames: list[CellFrame]) -> tuple[list[CellFrame], list[CellF
     return [f for f in frames if f.source in cal], [f for f in frames if f.source not in cal]
 
 
-def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
+def _split(args: argparse.Namespace, base: Perception, out: TextIO) -> Split:
+    """The cell's frames for ``args``' mode, labelled and read with the ``base`` model."""
     from perception.adapt import agreed_with, load_cell_frames, training_sources
-    from perception.pipeline import Perception
 
+    config = base.config
     if args.from_jogs:
-        return _jog_split(args, config, out)
+        return _jog_split(args, base, out)
     if not args.frames:
         raise PerceptionError("adapt needs --frames (with --labels DIR, or none) or --from-jogs")
     if not args.labels:
-        return _pseudo_split(args, config, out)
+        return _pseudo_split(args, base, out)
     frames = load_cell_frames(args.frames, args.labels, config)
     if args.eval_frames:
         if not args.eval_labels:
@@ -207,7 +209,7 @@ def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split
         train = [f for f in frames if f.source in chosen]
         rest = [f for f in frames if f.source not in chosen]
     calibrate, evaluate = held_out_split(rest)
-    train, agreed = agreed_with(train, Perception(config))
+    train, agreed = agreed_with(train, base)
     if agreed is not None:
         out.write(
             f"pose labels: {agreed:.0%} of their discs trained as knob (where the base model's "
@@ -216,7 +218,7 @@ def _split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split
     return Split(train, calibrate, evaluate, "labels", agreed=agreed)
 
 
-def _pseudo_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
+def _pseudo_split(args: argparse.Namespace, base: Perception, out: TextIO) -> Split:
     """No labels (``--frames DIR_OR_VIDEO`` alone): the frames whose readings pass the
     geometry and agreement checks (``perception.pseudo_labels``), labelled by them; every
     fourth kept is held out, the rest train; the threshold is calibrated on every frame
@@ -224,11 +226,11 @@ def _pseudo_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -
     ``--eval-frames`` (labelled) or else on every fourth kept but one, against the readings
     themselves."""
     from perception.adapt import load_cell_frames
-    from perception.pipeline import Perception
     from perception.pseudo_labels import pseudo_labels, read_unlabelled
 
+    config = base.config
     images = read_unlabelled(args.frames, config)
-    kept, reasons = pseudo_labels(list(images), Perception(config))
+    kept, reasons = pseudo_labels(list(images), base)
     dropped = ", ".join(f"{n} {why}" for why, n in reasons.most_common() if why != "kept")
     out.write(
         f"no labels: {len(kept)} of {len(images)} frames kept (their readings fit the "
@@ -255,7 +257,7 @@ def _pseudo_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -
     return Split(train, calibrate, evaluate, "no labels", [im for _, im in images], rest)
 
 
-def _jog_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> Split:
+def _jog_split(args: argparse.Namespace, base: Perception, out: TextIO) -> Split:
     """``--from-jogs``: the protocol's frames (the simulated camera's with ``--sim``, else
     the cell's arm and camera), labelled from geometry (``perception.jog_labels``): every
     fourth calibrates; with ``--sim`` the rest train and a rendered recording of the look
@@ -263,9 +265,8 @@ def _jog_split(args: argparse.Namespace, config: CameraConfig, out: TextIO) -> S
     fourth but one is reported on and the other half trains."""
     from perception.adapt import load_cell_frames
     from perception.jog_labels import JOG_PLAN, label_jog_frames
-    from perception.pipeline import Perception
 
-    base = Perception(config)
+    config = base.config
     if args.sim:
         from sim.adapt_sim import jog_images
         from sim.eif_look import LOOKS
@@ -407,7 +408,8 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
     base = Path(args.model or config.segmentation.model or default_model_path())
     if not base.is_file():
         raise PerceptionError(f"{base}: no such model")
-    split = _split(args, _with_model(config, base), out)
+    before_p = Perception(_with_model(config, base))
+    split = _split(args, before_p, out)
     train, evaluate, mode = split.train, split.evaluate, split.mode
     fmt = train[0].label_format
     sources = sorted({f.source for f in train})
@@ -423,7 +425,6 @@ def adapt(args: argparse.Namespace, out: TextIO) -> int:
         f"adapt: {len(train)} frames of {len(sources)} source frames to train on ({fmt} "
         f"labels), {held}, {len(evaluate)} frames to report on; from {base}\n"
     )
-    before_p = Perception(_with_model(config, base))
     before = read_frames(evaluate, before_p, str(base))
     out.write(f"before: {before.line()}\n")
     out.flush()
